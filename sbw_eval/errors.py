@@ -1,0 +1,48 @@
+"""The project's exception hierarchy.
+
+Every error raised on purpose by sbw-eval derives from :class:`SbwError`, so a
+caller can catch the project's errors with one ``except`` clause.  Messages
+name the parameter (or file and key) and the allowed range.
+"""
+
+from __future__ import annotations
+
+
+class SbwError(Exception):
+    """Base class of every error raised on purpose by sbw-eval."""
+
+
+class ParameterError(SbwError, ValueError):
+    """A parameter value is non-finite, of the wrong type or out of range.
+
+    Parameters
+    ----------
+    field
+        Name of the offending parameter, as the caller spelled it.
+    message
+        What is wrong and which values are allowed.
+    """
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        super().__init__(f"{field}: {message}")
+
+
+class ConfigFileError(SbwError, ValueError):
+    """A data or configuration file is missing, malformed or has bad content.
+
+    Parameters
+    ----------
+    path
+        The file concerned.
+    message
+        What is wrong, naming the key and the allowed values where it applies.
+    """
+
+    def __init__(self, path: str, message: str) -> None:
+        self.path = path
+        super().__init__(f"{path}: {message}")
+
+
+class SimulationError(SbwError, RuntimeError):
+    """A simulation could not be carried out with the inputs given."""

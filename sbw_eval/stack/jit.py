@@ -1,0 +1,31 @@
+"""The one place that decides how the per-sample math is compiled.
+
+All hot-path functions are decorated with :func:`njit`, which is numba's
+``njit(cache=True)``.  Setting ``NUMBA_DISABLE_JIT=1`` runs the very same
+functions as plain Python, which is how tests debug them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import numba
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def njit(func: F) -> F:
+    """Compile ``func`` with numba in nopython mode, caching the machine code.
+
+    Parameters
+    ----------
+    func
+        A function over floats, ints and NumPy arrays only.
+
+    Returns
+    -------
+    Callable
+        The compiled dispatcher (or ``func`` itself under ``NUMBA_DISABLE_JIT=1``).
+    """
+    return numba.njit(cache=True)(func)  # type: ignore[no-any-return]

@@ -1,0 +1,321 @@
+"""Passivity analysis of the haptic rendering, chapter 5, and the γ choice of 6.2.
+
+The rendering model (5.5) ``T_mot = B_m ω_IIR + F_m sat(k_f ω_IIR) + K_m θ_sen``
+on the plant (2.2) with a quantized, sampled angle sensor is passive when
+(5.33a) and the corrected (5.35) hold:
+
+* (5.33a)  ``B_s − (T/2) K_m ≥ 0``
+* (5.34a)  ``F_s − K_m Δ/2 − (B_m + F_m k_f)(E_F(γ) + (1−γ)Δ/T) ≥ 0``
+* (5.34b)  ``F_s − F_m − K_m Δ/2 − B_m (E_F(γ) + (1−γ)Δ/T) ≥ 0``
+* (5.35)   ``max(5.34a, 5.34b) ≥ 0`` — the text prints ``min``; that is a typo
+  (only one of the two needs to hold, and with ``min`` the text's own stable
+  case 7.1 would be non-passive).
+
+Every margin is returned signed, in N·m·s/rad for (5.33a) and N·m for the rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.plant import HandWheelParams
+from sbw_eval.stack.sensors import SensorParams, velocity_estimate_response
+from sbw_eval.stack.steering_model import RenderingCoefficients
+from sbw_eval.validation import finite, in_range, non_negative, positive
+
+GAMMA_SET = tuple(n / 100.0 for n in range(85, 96))
+"""Candidate IIR coefficients of the update algorithm, (6.6)."""
+EFFECTIVE_DAMPING_HZ = (0.2, 0.5, 1.0, 2.0)
+"""Frequencies of the effective-damping sum, (6.5) [Hz]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MotionBounds:
+    """Bounds on admissible hand-wheel motion for the worst case ``E_F`` (5.28).
+
+    Attributes
+    ----------
+    max_rate_rad_s
+        Largest hand-wheel speed [rad/s]; default 15 rad/s (≈ 860 deg/s, about
+        the fastest a driver turns a wheel).
+    max_accel_rad_s2
+        Largest hand-wheel acceleration [rad/s²]; default 50 rad/s² (a brisk
+        evasive steer reaches 400 deg/s in 0.14 s).
+
+    Notes
+    -----
+    Wider bounds give a stricter passivity condition.  Any acceleration bound
+    between about 6 and 250 rad/s² reproduces the text's verdicts for the
+    cases of 7.1.
+    """
+
+    max_rate_rad_s: float = 15.0
+    max_accel_rad_s2: float = 50.0
+
+    def __post_init__(self) -> None:
+        in_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, low_open=True)
+        positive("max_accel_rad_s2", self.max_accel_rad_s2)
+
+
+def worst_case_angle_change(
+    lag_s: np.ndarray, max_rate_rad_s: float, max_accel_rad_s2: float
+) -> np.ndarray:
+    """Largest ``θ(hT) − θ(hT − τ)`` [rad] reachable with the bounds.
+
+    The wheel must reverse right after ``hT`` (the worst case of 5.27: motion
+    before ``hT`` opposes motion after it), so its velocity at ``hT`` is zero
+    and, going back in time, can grow at most at ``max_accel`` up to
+    ``max_rate``.  Every lag's angle change is maximised by the same motion,
+    so this also maximises the weighted sum (5.28).
+    """
+    tau = np.asarray(lag_s, dtype=np.float64)
+    if math.isinf(max_rate_rad_s):
+        return 0.5 * max_accel_rad_s2 * tau**2
+    t_sat = max_rate_rad_s / max_accel_rad_s2
+    return np.where(
+        tau <= t_sat,
+        0.5 * max_accel_rad_s2 * tau**2,
+        max_rate_rad_s * tau - 0.5 * max_rate_rad_s * t_sat,
+    )
+
+
+def filter_energy_term(
+    gamma: float, sample_time_s: float = 1e-3, bounds: MotionBounds | None = None
+) -> float:
+    """Worst-case filter energy term ``E_F(γ)`` (5.28) [rad/s].
+
+    Parameters
+    ----------
+    gamma
+        IIR coefficient [-], in [0, 1).
+    sample_time_s
+        Sampling period ``T`` [s].
+    bounds
+        Admissible hand-wheel motion; defaults to :class:`MotionBounds`.
+
+    Returns
+    -------
+    float
+        ``(1−γ)² Σ_{n≥1} γ^{n−1} (θ(hT) − θ((h−n)T)) / T`` for the worst
+        admissible motion, summed numerically until the terms fall below
+        ``1e-15`` of the total.
+
+    Notes
+    -----
+    Grows with γ.  With an acceleration bound alone it has the closed form
+    ``α T (1+γ) / (2(1−γ))``, which diverges as γ → 1; a finite rate bound
+    caps it at ``max_rate`` (the limit of the weights ``(1−γ)² n γ^{n−1}``).
+    """
+    g = in_range("gamma", gamma, 0.0, 1.0, high_open=True)
+    t = positive("sample_time_s", sample_time_s)
+    b = bounds if bounds is not None else MotionBounds()
+    if g == 0.0:
+        n_max = 1
+    else:
+        # the terms decay like n² γ^n; stop when γ^n n² < 1e-15 · (first term scale)
+        n_max = int(min(5e7, math.ceil((math.log(1e-15) - 2 * math.log(1 - g + 1e-300)) / math.log(g))))
+        n_max = max(n_max, 10)
+    total = 0.0
+    chunk = 1_000_000
+    for start in range(1, n_max + 1, chunk):
+        n = np.arange(start, min(n_max, start + chunk - 1) + 1, dtype=np.float64)
+        dtheta = worst_case_angle_change(n * t, b.max_rate_rad_s, b.max_accel_rad_s2)
+        total += float(np.sum(g ** (n - 1) * dtheta / t))
+    return (1.0 - g) ** 2 * total  # (5.28)
+
+
+@dataclass(frozen=True)
+class PassivityResult:
+    """Signed margins of the passivity conditions and the verdict.
+
+    Attributes
+    ----------
+    margin_5_33a
+        ``B_s − T K_m / 2`` [N·m·s/rad].
+    margin_5_34a, margin_5_34b
+        Left-hand sides of (5.34a), (5.34b) [N·m].
+    margin_5_35
+        ``max(5.34a, 5.34b)`` [N·m] (corrected 5.35).
+    e_f
+        ``E_F(γ)`` [rad/s].
+    passive
+        Both (5.33a) and (5.35) hold.
+    """
+
+    margin_5_33a: float
+    margin_5_34a: float
+    margin_5_34b: float
+    margin_5_35: float
+    e_f: float
+    passive: bool
+
+    @property
+    def verdict(self) -> str:
+        """``passive``, ``fails 5.33a``, ``fails 5.35`` or ``fails 5.33a and 5.35``."""
+        if self.passive:
+            return "passive"
+        failed = [n for n, m in (("5.33a", self.margin_5_33a), ("5.35", self.margin_5_35)) if m < 0]
+        return "fails " + " and ".join(failed)
+
+    def to_dict(self) -> dict[str, float | bool | str]:
+        """The JSON contract of ``sbw-eval passivity --json`` (plus ``verdict``)."""
+        return {
+            "passive": self.passive,
+            "margin_5_33a": self.margin_5_33a,
+            "margin_5_34a": self.margin_5_34a,
+            "margin_5_34b": self.margin_5_34b,
+            "margin_5_35": self.margin_5_35,
+            "e_f": self.e_f,
+            "verdict": self.verdict,
+        }
+
+
+def check_coefficients(coeffs: RenderingCoefficients) -> None:
+    """Validate rendering coefficients: all finite and ≥ 0."""
+    for name in ("b_m", "f_m", "k_f", "k_m"):
+        non_negative(name, getattr(coeffs, name))
+
+
+def analyze(
+    coeffs: RenderingCoefficients,
+    gamma: float,
+    plant: HandWheelParams | None = None,
+    sensor: SensorParams | None = None,
+    bounds: MotionBounds | None = None,
+) -> PassivityResult:
+    """Evaluate (5.33a), (5.34a), (5.34b) and the corrected (5.35).
+
+    Parameters
+    ----------
+    coeffs
+        ``B_m, F_m, k_f, K_m`` of the rendering model (5.5).
+    gamma
+        IIR coefficient [-], in [0, 1).
+    plant
+        Hand-wheel plant (``B_s``, ``F_s``); Table 2 defaults.
+    sensor
+        Sensor (``Δ_s``, ``T``); Table 2 defaults.  Its own ``iir_gamma`` is
+        ignored in favour of ``gamma``.
+    bounds
+        Motion bounds for ``E_F``.
+    """
+    check_coefficients(coeffs)
+    p = plant if plant is not None else HandWheelParams()
+    s = sensor if sensor is not None else SensorParams()
+    t, delta = s.sample_time_s, s.resolution_rad
+    e_f = filter_energy_term(gamma, t, bounds)
+    quant = e_f + (1.0 - gamma) * delta / t
+    m33a = p.damping_nms_per_rad - 0.5 * t * coeffs.k_m  # (5.33a)
+    m34a = (
+        p.friction_nm - 0.5 * coeffs.k_m * delta - (coeffs.b_m + coeffs.f_m * coeffs.k_f) * quant
+    )  # (5.34a)
+    m34b = p.friction_nm - coeffs.f_m - 0.5 * coeffs.k_m * delta - coeffs.b_m * quant  # (5.34b)
+    m35 = max(m34a, m34b)  # (5.35), corrected: max, not min
+    return PassivityResult(m33a, m34a, m34b, m35, e_f, bool(m33a >= 0.0 and m35 >= 0.0))
+
+
+def effective_damping(
+    b_m: float, gamma: float, sample_time_s: float = 1e-3, freqs_hz: tuple[float, ...] = EFFECTIVE_DAMPING_HZ
+) -> float:
+    """Effective damping (6.5): ``Σ_f Re⁺{B_m D(j2πf)}`` [N·m·s/rad].
+
+    ``D`` is the response of the sampled FD + IIR velocity estimate relative
+    to the true velocity (:func:`sbw_eval.stack.sensors.velocity_estimate_response`);
+    ``Re⁺`` keeps the positive part.
+    """
+    non_negative("b_m", b_m)
+    d = velocity_estimate_response(np.asarray(freqs_hz), gamma, sample_time_s)
+    return float(np.sum(np.maximum(0.0, np.real(b_m * d))))
+
+
+@dataclass(frozen=True)
+class GammaChoice:
+    """Result of the γ selection of the update algorithm (6.5, 6.6).
+
+    Attributes
+    ----------
+    gamma
+        Chosen IIR coefficient [-].
+    scale
+        Factor applied to all rendered coefficients, 1 unless no γ was passive.
+    effective_damping
+        (6.5) at the chosen γ with the scaled ``B_m`` [N·m·s/rad].
+    result
+        Passivity of the scaled coefficients at the chosen γ.
+    reduced
+        Whether the coefficients had to be reduced (the logged event).
+    """
+
+    gamma: float
+    scale: float
+    effective_damping: float
+    result: PassivityResult
+    reduced: bool
+
+
+def max_passive_scale(
+    coeffs: RenderingCoefficients,
+    gamma: float,
+    plant: HandWheelParams | None = None,
+    sensor: SensorParams | None = None,
+    bounds: MotionBounds | None = None,
+) -> float:
+    """Largest factor ``s`` for which ``s·(B_m, F_m, K_m)`` is passive at ``gamma``.
+
+    Every margin is affine and non-increasing in ``s`` (``k_f`` is a
+    sensitivity, not scaled), so the bound is the minimum of the (5.33a)
+    limit and the larger of the (5.34a), (5.34b) limits.
+    """
+    p = plant if plant is not None else HandWheelParams()
+    s = sensor if sensor is not None else SensorParams()
+    t, delta = s.sample_time_s, s.resolution_rad
+    quant = filter_energy_term(gamma, t, bounds) + (1.0 - gamma) * delta / t
+    fs = p.friction_nm
+
+    def limit(load: float, budget: float) -> float:
+        return math.inf if load <= 0 else budget / load
+
+    s33 = limit(0.5 * t * coeffs.k_m, p.damping_nms_per_rad)
+    s34a = limit(0.5 * coeffs.k_m * delta + (coeffs.b_m + coeffs.f_m * coeffs.k_f) * quant, fs)
+    s34b = limit(coeffs.f_m + 0.5 * coeffs.k_m * delta + coeffs.b_m * quant, fs)
+    return min(s33, max(s34a, s34b))
+
+
+def select_gamma(
+    coeffs: RenderingCoefficients,
+    plant: HandWheelParams | None = None,
+    sensor: SensorParams | None = None,
+    bounds: MotionBounds | None = None,
+    gammas: tuple[float, ...] = GAMMA_SET,
+) -> GammaChoice:
+    """Choose γ by maximal effective damping subject to passivity (6.5, 6.6).
+
+    If no candidate γ is passive, all rendered coefficients are scaled down
+    by the largest factor that makes one passive (times 0.999, to stay
+    strictly inside), and ``reduced`` is set so the caller can log it.
+    """
+    check_coefficients(coeffs)
+    if not gammas:
+        raise ParameterError("gammas", "must hold at least one candidate in [0, 1)")
+    s = sensor if sensor is not None else SensorParams()
+    candidates = []
+    for g in gammas:
+        finite("gammas", g)
+        res = analyze(coeffs, g, plant, s, bounds)
+        if res.passive:
+            candidates.append((effective_damping(coeffs.b_m, g, s.sample_time_s), g, res))
+    if candidates:
+        eff, g, res = max(candidates, key=lambda c: (c[0], -c[1]))
+        return GammaChoice(g, 1.0, eff, res, False)
+    scales = [(max_passive_scale(coeffs, g, plant, s, bounds), g) for g in gammas]
+    best_scale, g = max(scales, key=lambda c: (c[0], -c[1]))
+    factor = 0.999 * min(1.0, best_scale)
+    scaled = RenderingCoefficients(
+        b_m=coeffs.b_m * factor, f_m=coeffs.f_m * factor, k_f=coeffs.k_f, k_m=coeffs.k_m * factor
+    )
+    res = analyze(scaled, g, plant, s, bounds)
+    return GammaChoice(g, factor, effective_damping(scaled.b_m, g, s.sample_time_s), res, True)

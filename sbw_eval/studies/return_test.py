@@ -1,0 +1,174 @@
+"""The return test of 7.2: hands-off releases, target model against rendered model.
+
+At a constant speed (80 km/h in the text) the wheel is held at rest at an
+angle and released, for every angle from 60 deg down to 5 deg in 5 deg steps.
+Two controllers are compared (Fig. 7.7 and 7.8):
+
+* **target**: the artificial steering model (3.11) evaluated on the true,
+  continuous angle and rate — what the rendering tries to reproduce;
+* **rendered**: feedforward impedance control (6.1) through the real sensor
+  chain (quantized 1 kHz angle, FD + IIR velocity), γ chosen by the update
+  algorithm's rule (6.5, 6.6) for the model linearised at 10 km/h.
+
+Evaluation index (Fig. 7.6): the **overshoot** of a release is how far the
+wheel swings past the centre [deg] (0 if it never crosses); the **remaining
+angle** is the absolute angle where it comes to rest [deg].  The study
+reports the largest of each over all releases, as the text does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.handwheel import HandWheelScenario, simulate_handwheel
+from sbw_eval.stack.passivity import GammaChoice, MotionBounds, select_gamma
+from sbw_eval.stack.plant import HandWheelParams
+from sbw_eval.stack.sensors import SensorParams
+from sbw_eval.stack.steering_model import (
+    LOW_SPEED_KPH,
+    ArtificialSteeringModel,
+    SteeringModelTable,
+    load_table,
+)
+from sbw_eval.validation import in_range
+
+RELEASE_ANGLES_DEG = tuple(float(a) for a in range(60, 0, -5))
+"""Release angles of 7.2 [deg]: 60, 55, …, 5."""
+
+
+def overshoot_deg(theta_rad: np.ndarray, release_rad: float) -> float:
+    """Largest swing past the centre, opposite to the release side [deg]."""
+    side = np.sign(release_rad)
+    return float(max(0.0, np.rad2deg(np.max(-side * theta_rad))))
+
+
+def remaining_angle_deg(theta_rad: np.ndarray) -> float:
+    """Absolute angle at the end of the release [deg]."""
+    return float(abs(np.rad2deg(theta_rad[-1])))
+
+
+@dataclass(frozen=True)
+class ReturnTestResult:
+    """Per-release table and summary of one return test.
+
+    Attributes
+    ----------
+    speed_kph
+        Test speed [km/h].
+    gamma
+        The rendering's IIR coefficient, chosen by (6.5, 6.6).
+    gamma_choice
+        Details of that choice.
+    releases
+        One row per (model, release angle): ``model``, ``release_deg``,
+        ``overshoot_deg``, ``remaining_angle_deg``.
+    histories
+        Long table of the time histories (``model``, ``release_deg``,
+        ``time_s``, ``angle_deg``, ``motor_torque_nm``).
+    """
+
+    speed_kph: float
+    gamma: float
+    gamma_choice: GammaChoice
+    releases: pd.DataFrame
+    histories: pd.DataFrame
+
+    def summary(self, model: str) -> dict[str, float]:
+        """Largest overshoot and remaining angle of one model [deg]."""
+        sel = self.releases[self.releases["model"] == model]
+        return {
+            "overshoot_deg": float(sel["overshoot_deg"].max()),
+            "remaining_angle_deg": float(sel["remaining_angle_deg"].max()),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON contract of ``sbw-eval return-test --json``."""
+        target = self.summary("target")
+        rendered = self.summary("rendered")
+
+        def ratio(key: str) -> float | None:
+            return rendered[key] / target[key] if target[key] > 0 else None
+
+        return {
+            "speed_kph": self.speed_kph,
+            "gamma": self.gamma,
+            "target": target,
+            "rendered": rendered,
+            "overshoot_ratio": ratio("overshoot_deg"),
+            "remaining_angle_ratio": ratio("remaining_angle_deg"),
+        }
+
+
+def run_return_test(
+    speed_kph: float = 80.0,
+    *,
+    table: SteeringModelTable | None = None,
+    release_angles_deg: tuple[float, ...] = RELEASE_ANGLES_DEG,
+    duration_s: float = 4.0,
+    plant: HandWheelParams | None = None,
+    sensor: SensorParams | None = None,
+    bounds: MotionBounds | None = None,
+) -> ReturnTestResult:
+    """Run the return test of 7.2 for the target and the rendered model.
+
+    Parameters
+    ----------
+    speed_kph
+        Vehicle speed [km/h], ≥ 10 (the feel model above the low-speed blend).
+    table
+        Steering-model table; the shipped one by default.
+    release_angles_deg
+        Release angles [deg], each in (0, 180].
+    duration_s
+        Time after each release [s].
+    plant, sensor
+        Plant and sensor; the sensor's γ is replaced by the chosen one.
+    bounds
+        Motion bounds for the passivity analysis of the γ choice.
+    """
+    v = in_range("speed_kph", speed_kph, LOW_SPEED_KPH, 250.0)
+    if not release_angles_deg:
+        raise ParameterError("release_angles_deg", "must hold at least one angle")
+    for ang in release_angles_deg:
+        in_range("release_angles_deg", ang, 0.0, 180.0, low_open=True)
+    tab = table if table is not None else load_table()
+    p = plant if plant is not None else HandWheelParams()
+    s0 = sensor if sensor is not None else SensorParams()
+    model = ArtificialSteeringModel(tab)
+    choice = select_gamma(model.linearize(LOW_SPEED_KPH), p, s0, bounds)
+    s = SensorParams(
+        resolution_rad=s0.resolution_rad, sample_time_s=s0.sample_time_s, iir_gamma=choice.gamma
+    )
+    rho = (choice.scale,) * 3
+    scenarios = [
+        HandWheelScenario(
+            mode=mode, theta_init_rad=float(np.deg2rad(ang)), speed_kph=v, duration_s=duration_s,
+            plant=p, sensor=s, rho=rho if mode == "rendered" else (1.0, 1.0, 1.0),
+        )  # fmt: skip
+        for mode in ("continuous", "rendered")
+        for ang in release_angles_deg
+    ]
+    runs = simulate_handwheel(scenarios, tab)
+    rows = []
+    frames = []
+    for sc, run in zip(scenarios, runs, strict=True):
+        label = "target" if sc.mode == "continuous" else "rendered"
+        theta = run.signals["theta_rad"]
+        rel = float(np.rad2deg(sc.theta_init_rad))
+        rows.append(
+            {"model": label, "release_deg": rel,
+             "overshoot_deg": overshoot_deg(theta, sc.theta_init_rad),
+             "remaining_angle_deg": remaining_angle_deg(theta)}
+        )  # fmt: skip
+        frames.append(
+            pd.DataFrame(
+                {"model": label, "release_deg": rel, "time_s": run.time_s,
+                 "angle_deg": np.rad2deg(theta), "motor_torque_nm": run.signals["motor_torque_nm"]}
+            )  # fmt: skip
+        )
+    return ReturnTestResult(v, choice.gamma, choice, pd.DataFrame(rows), pd.concat(frames, ignore_index=True))
