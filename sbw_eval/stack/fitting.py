@@ -213,7 +213,9 @@ def fit_table(
     )
     for k, v in enumerate(speeds):
         sel = pts[pts["speed_kph"] == v]
-        x = regressors(sel["angle_deg"].to_numpy(), sel["rate_dps"].to_numpy(), targets.f_sen_per_dps)
+        x = regressors(
+            sel["angle_deg"].to_numpy(), sel["rate_dps"].to_numpy(), targets.f_sen_per_dps
+        )
         y = sel["torque_nm"].to_numpy()
         n_coef = x.shape[1]
         xa = np.vstack((x, np.sqrt(ridge) * penalty))
@@ -239,7 +241,9 @@ def fit_table(
     )
 
 
-def fit_file(path: str | Path = DEFAULT_TARGETS_PATH, ridge: float = DEFAULT_RIDGE) -> SteeringModelTable:
+def fit_file(
+    path: str | Path = DEFAULT_TARGETS_PATH, ridge: float = DEFAULT_RIDGE
+) -> SteeringModelTable:
     """Load a target file and fit it; the file's SHA-256 goes into the metadata."""
     p = Path(path)
     targets = load_targets(p)
@@ -255,7 +259,9 @@ def fitted_vs_target(table: SteeringModelTable, targets: TargetFile) -> pd.DataF
     for k, v in enumerate(pts["speed_kph"].to_numpy()):
         a, b = table.coefficients(float(v))
         x = regressors(
-            np.array([pts["angle_deg"].iat[k]]), np.array([pts["rate_dps"].iat[k]]), table.f_sen_per_dps
+            np.array([pts["angle_deg"].iat[k]]),
+            np.array([pts["rate_dps"].iat[k]]),
+            table.f_sen_per_dps,
         )
         fitted[k] = float(x[0] @ np.concatenate((a, b)))
     out = pts.copy()

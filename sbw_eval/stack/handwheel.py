@@ -19,7 +19,7 @@ the divergence is returned.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -46,7 +46,11 @@ from sbw_eval.validation import finite_array, in_range, positive
 MODE_LINEAR = 0
 MODE_MODEL_RENDERED = 1
 MODE_MODEL_CONTINUOUS = 2
-MODES = {"linear": MODE_LINEAR, "rendered": MODE_MODEL_RENDERED, "continuous": MODE_MODEL_CONTINUOUS}
+MODES = {
+    "linear": MODE_LINEAR,
+    "rendered": MODE_MODEL_RENDERED,
+    "continuous": MODE_MODEL_CONTINUOUS,
+}
 
 (C_MODE, C_J, C_B, C_F, C_SUB, C_DELTA, C_T, C_GAMMA, C_BM, C_FM, C_KF, C_KM,
  C_RHO_D, C_RHO_F, C_RHO_K, C_DIVERGE) = range(16)  # fmt: skip
@@ -211,8 +215,8 @@ class HandWheelScenario:
     duration_s: float = 5.0
     rendering: RenderingCoefficients | None = None
     rho: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    plant: HandWheelParams = HandWheelParams()
-    sensor: SensorParams = SensorParams()
+    plant: HandWheelParams = field(default_factory=HandWheelParams)
+    sensor: SensorParams = field(default_factory=SensorParams)
     diverge_rad: float = 3.0 * np.pi
 
     def __post_init__(self) -> None:
@@ -229,10 +233,10 @@ class HandWheelScenario:
     @property
     def n_samples(self) -> int:
         """Number of controller samples."""
-        return int(round(self.duration_s / self.sensor.sample_time_s))
+        return round(self.duration_s / self.sensor.sample_time_s)
 
     def config_row(self) -> np.ndarray:
-        """This scenario as a configuration row of :func:`run_handwheel`."""
+        """Return this scenario as a configuration row of :func:`run_handwheel`."""
         row = np.zeros(N_CFG)
         row[C_MODE] = MODES[self.mode]
         row[C_J] = self.plant.inertia_kgm2
@@ -326,7 +330,9 @@ def simulate_handwheel(
         )
     cfg = np.vstack([sc.config_row() for sc in scenarios])
     theta0 = np.array([sc.theta_init_rad for sc in scenarios])
-    torque = np.vstack([sc.per_sample("driver_torque_nm", sc.driver_torque_nm, -np.inf) for sc in scenarios])
+    torque = np.vstack(
+        [sc.per_sample("driver_torque_nm", sc.driver_torque_nm, -np.inf) for sc in scenarios]
+    )
     speed = np.vstack([sc.per_sample("speed_kph", sc.speed_kph, 0.0) for sc in scenarios])
     out = np.zeros((len(scenarios), m, N_OUT))
     diverged = run_handwheel(cfg, theta0, torque, speed, grid, a_full, b_full, scalars, out)

@@ -28,4 +28,4 @@ def njit(func: F) -> F:
     Callable
         The compiled dispatcher (or ``func`` itself under ``NUMBA_DISABLE_JIT=1``).
     """
-    return numba.njit(cache=True)(func)  # type: ignore[no-any-return]
+    return numba.njit(cache=True)(func)  # type: ignore[return-value]

@@ -40,8 +40,8 @@ class MotionBounds:
     Attributes
     ----------
     max_rate_rad_s
-        Largest hand-wheel speed [rad/s]; default 15 rad/s (≈ 860 deg/s, about
-        the fastest a driver turns a wheel).
+        Largest hand-wheel speed [rad/s], > 0 or ``inf``; default 15 rad/s
+        (≈ 860 deg/s, about the fastest a driver turns a wheel).
     max_accel_rad_s2
         Largest hand-wheel acceleration [rad/s²]; default 50 rad/s² (a brisk
         evasive steer reaches 400 deg/s in 0.14 s).
@@ -57,7 +57,8 @@ class MotionBounds:
     max_accel_rad_s2: float = 50.0
 
     def __post_init__(self) -> None:
-        in_range("max_rate_rad_s", self.max_rate_rad_s, 0.0, low_open=True)
+        if not (isinstance(self.max_rate_rad_s, float) and math.isinf(self.max_rate_rad_s)):
+            positive("max_rate_rad_s", self.max_rate_rad_s)  # inf allowed: no rate bound
         positive("max_accel_rad_s2", self.max_accel_rad_s2)
 
 
@@ -101,8 +102,8 @@ def filter_energy_term(
     -------
     float
         ``(1−γ)² Σ_{n≥1} γ^{n−1} (θ(hT) − θ((h−n)T)) / T`` for the worst
-        admissible motion, summed numerically until the terms fall below
-        ``1e-15`` of the total.
+        admissible motion, summed numerically until the neglected tail is
+        below ``1e-14`` of the total.
 
     Notes
     -----
@@ -116,9 +117,11 @@ def filter_energy_term(
     if g == 0.0:
         n_max = 1
     else:
-        # the terms decay like n² γ^n; stop when γ^n n² < 1e-15 · (first term scale)
-        n_max = int(min(5e7, math.ceil((math.log(1e-15) - 2 * math.log(1 - g + 1e-300)) / math.log(g))))
-        n_max = max(n_max, 10)
+        # the tail beyond N is about N² γ^N (1−γ)² / 2 of the total: make it < 1e-14
+        n_max = 10
+        for _ in range(5):
+            n_max = math.ceil(math.log(1e-14 / (n_max**2 * (1.0 - g) ** 2)) / math.log(g))
+        n_max = int(min(5e7, max(n_max, 10)))
     total = 0.0
     chunk = 1_000_000
     for start in range(1, n_max + 1, chunk):
@@ -219,7 +222,10 @@ def analyze(
 
 
 def effective_damping(
-    b_m: float, gamma: float, sample_time_s: float = 1e-3, freqs_hz: tuple[float, ...] = EFFECTIVE_DAMPING_HZ
+    b_m: float,
+    gamma: float,
+    sample_time_s: float = 1e-3,
+    freqs_hz: tuple[float, ...] = EFFECTIVE_DAMPING_HZ,
 ) -> float:
     """Effective damping (6.5): ``Σ_f Re⁺{B_m D(j2πf)}`` [N·m·s/rad].
 

@@ -1,4 +1,4 @@
-"""Steering-wheel (hand-wheel) plant, equation (2.2).
+r"""Steering-wheel (hand-wheel) plant, equation (2.2).
 
 .. math:: J_s \\ddot\\theta + B_s \\dot\\theta + F_s \\operatorname{sgn}(\\dot\\theta)
           + T_{mot} = T_{sw}

@@ -239,7 +239,9 @@ class SteeringModelTable:
             raise ParameterError("speeds_kph", "must be strictly increasing")
         for name, arr, width in (("a", a, N_STIFF), ("b", b, N_DAMP)):
             if arr.shape != (speeds.size, width):
-                raise ParameterError(name, f"must have shape ({speeds.size}, {width}), got {arr.shape}")
+                raise ParameterError(
+                    name, f"must have shape ({speeds.size}, {width}), got {arr.shape}"
+                )
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ParameterError(name, "coefficients must be finite and >= 0")
         positive("f_sen_per_dps", self.f_sen_per_dps)
@@ -306,7 +308,9 @@ def table_from_dict(data: dict[str, Any], source: str = "<dict>") -> SteeringMod
     unknown = set(data) - _TABLE_KEYS
     missing = (_TABLE_KEYS - {"meta"}) - set(data)
     if unknown:
-        raise ConfigFileError(source, f"unknown key(s) {sorted(unknown)}; allowed {sorted(_TABLE_KEYS)}")
+        raise ConfigFileError(
+            source, f"unknown key(s) {sorted(unknown)}; allowed {sorted(_TABLE_KEYS)}"
+        )
     if missing:
         raise ConfigFileError(source, f"missing key(s) {sorted(missing)}")
     zs = data["zero_speed"]

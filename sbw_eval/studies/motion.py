@@ -1,5 +1,7 @@
-"""Motion figures of a hand-wheel time history: divergence, tail oscillation,
-limit cycles and stick-slip restarts.  Pure functions on arrays."""
+"""Motion figures of a hand-wheel time history.
+
+Divergence, tail oscillation, limit cycles and stick-slip restarts.  Pure functions on arrays.
+"""
 
 from __future__ import annotations
 
@@ -76,7 +78,7 @@ def summarize_motion(
     min_reversals
         Reversals in the tail that make a limit cycle (two full cycles).
     """
-    n_tail = max(2, int(round(tail_s / sample_time_s)))
+    n_tail = max(2, round(tail_s / sample_time_s))
     tail = theta_rad[-n_tail:]
     p2p = float(np.ptp(tail))
     rev = reversals(omega_rad_s[-n_tail:])

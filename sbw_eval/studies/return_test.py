@@ -147,9 +147,14 @@ def run_return_test(
     rho = (choice.scale,) * 3
     scenarios = [
         HandWheelScenario(
-            mode=mode, theta_init_rad=float(np.deg2rad(ang)), speed_kph=v, duration_s=duration_s,
-            plant=p, sensor=s, rho=rho if mode == "rendered" else (1.0, 1.0, 1.0),
-        )  # fmt: skip
+            mode=mode,
+            theta_init_rad=float(np.deg2rad(ang)),
+            speed_kph=v,
+            duration_s=duration_s,
+            plant=p,
+            sensor=s,
+            rho=rho if mode == "rendered" else (1.0, 1.0, 1.0),
+        )
         for mode in ("continuous", "rendered")
         for ang in release_angles_deg
     ]
@@ -167,8 +172,15 @@ def run_return_test(
         )  # fmt: skip
         frames.append(
             pd.DataFrame(
-                {"model": label, "release_deg": rel, "time_s": run.time_s,
-                 "angle_deg": np.rad2deg(theta), "motor_torque_nm": run.signals["motor_torque_nm"]}
-            )  # fmt: skip
+                {
+                    "model": label,
+                    "release_deg": rel,
+                    "time_s": run.time_s,
+                    "angle_deg": np.rad2deg(theta),
+                    "motor_torque_nm": run.signals["motor_torque_nm"],
+                }
+            )
         )
-    return ReturnTestResult(v, choice.gamma, choice, pd.DataFrame(rows), pd.concat(frames, ignore_index=True))
+    return ReturnTestResult(
+        v, choice.gamma, choice, pd.DataFrame(rows), pd.concat(frames, ignore_index=True)
+    )

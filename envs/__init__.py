@@ -1,0 +1,8 @@
+"""Gymnasium environments and wrappers that put the SBW vehicle on a road.
+
+Belongs here: the wrapper that embeds the SBW ego vehicle in highway-env
+environments, the registered environments (own road, highway-env traffic,
+SUMO through libsumo) with friction attached to lanes, their observation and
+action spaces, and rendering.  The SBW physics itself lives in
+``sbw_eval.stack``; this package only couples it to road and traffic.
+"""

@@ -1,0 +1,281 @@
+"""The ``sbw-eval`` command line: a thin layer over the studies and the stack.
+
+Every sub-command validates its arguments before doing any work; on bad input
+it prints ``error: <field>: <what is allowed>`` to stderr, exits with status 2
+and writes no file.  ``--json`` prints a stable machine-readable object
+(documented in the README) instead of tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from sbw_eval.errors import ParameterError, SbwError
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _console() -> Console:
+    """A console at least 150 columns wide, so the tables never fold."""
+    console = Console()
+    if console.width < 150:
+        console = Console(width=150)
+    return console
+
+
+def _print_json(obj: Any) -> None:
+    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, float | np.floating):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def _table(title: str, rows: list[dict[str, Any]], columns: Sequence[str]) -> Table:
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c, justify="right")
+    for r in rows:
+        t.add_row(*(_fmt(r[c]) for c in columns))
+    return t
+
+
+def _output_path(field: str, value: str | None) -> Path | None:
+    """Check an output path's folder exists before any work is done."""
+    if value is None:
+        return None
+    p = Path(value)
+    if p.exists() and p.is_dir():
+        raise ParameterError(field, f"{value} is a folder; give a file name")
+    if not p.parent.exists():
+        raise ParameterError(field, f"folder {p.parent} does not exist")
+    return p
+
+
+# --------------------------------------------------------------------------- passivity
+def _cmd_passivity(args: argparse.Namespace) -> int:
+    from sbw_eval.stack.passivity import MotionBounds, analyze
+    from sbw_eval.stack.plant import HandWheelParams
+    from sbw_eval.stack.sensors import DEG, SensorParams
+    from sbw_eval.stack.steering_model import RenderingCoefficients
+
+    plant = HandWheelParams(damping_nms_per_rad=args.B_s, friction_nm=args.F_s)
+    sensor = SensorParams(resolution_rad=args.resolution_deg * DEG, sample_time_s=args.T_s)
+    bounds = MotionBounds(max_rate_rad_s=args.max_rate, max_accel_rad_s2=args.max_accel)
+    coeffs = RenderingCoefficients(b_m=args.B_m, f_m=args.F_m, k_f=args.k_f, k_m=args.K_m)
+    res = analyze(coeffs, args.gamma, plant, sensor, bounds)
+    if args.json:
+        _print_json(res.to_dict())
+    else:
+        cols = ["margin_5_33a", "margin_5_34a", "margin_5_34b", "margin_5_35", "e_f", "verdict"]
+        _console().print(_table("Passivity of the rendering model (5.5)", [res.to_dict()], cols))
+    return 0
+
+
+# --------------------------------------------------------------------------- thesis cases
+_CASE_COLUMNS = (
+    "case", "verdict", "margin_5_33a", "margin_5_35", "final_angle_deg", "tail_peak_to_peak_deg",
+    "max_abs_angle_deg", "energy_generated_j", "diverged", "limit_cycle", "energy_generated",
+    "restarts",
+)  # fmt: skip
+
+
+def _thesis_cases(duration_s: float) -> tuple[list[dict[str, Any]], Any]:
+    from sbw_eval.studies.thesis_cases import cases_histories, cases_table, run_thesis_cases
+    from sbw_eval.validation import in_range
+
+    in_range("duration_s", duration_s, 2.0, 600.0)
+    results = run_thesis_cases(duration_s=duration_s)
+    table = cases_table(results)
+    rows = [
+        {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
+        for r in table.to_dict(orient="records")
+    ]
+    return rows, cases_histories(results)
+
+
+def _cmd_thesis_cases(args: argparse.Namespace) -> int:
+    from reports.figures import plot_thesis_cases
+
+    figure = _output_path("--figure", args.figure)
+    rows, histories = _thesis_cases(args.duration_s)
+    if figure is not None:
+        plot_thesis_cases(histories, figure)
+    if args.json:
+        _print_json(rows)
+    else:
+        _console().print(
+            _table("Passivity cases of 7.1 (hands-off from 0.66 rad)", rows, _CASE_COLUMNS)
+        )
+    return 0
+
+
+# --------------------------------------------------------------------------- return test
+def _return_test(speed_kph: float, table_path: str | None) -> Any:
+    from sbw_eval.stack.steering_model import load_table
+    from sbw_eval.studies.return_test import run_return_test
+
+    table = load_table(table_path) if table_path else None
+    return run_return_test(speed_kph, table=table)
+
+
+def _print_return(result: Any) -> None:
+    d = result.to_dict()
+    rows = [{"model": m, **d[m]} for m in ("target", "rendered")]
+    rows.append(
+        {"model": "rendered / target", "overshoot_deg": d["overshoot_ratio"],
+         "remaining_angle_deg": d["remaining_angle_ratio"]}
+    )  # fmt: skip
+    title = f"Return test at {d['speed_kph']:g} km/h (releases 60 → 5 deg), γ = {d['gamma']:.2f}"
+    _console().print(_table(title, rows, ["model", "overshoot_deg", "remaining_angle_deg"]))
+
+
+def _cmd_return_test(args: argparse.Namespace) -> int:
+    from reports.figures import plot_return_test
+
+    figure = _output_path("--figure", args.figure)
+    result = _return_test(args.speed_kph, args.table)
+    if figure is not None:
+        plot_return_test(result.histories, figure)
+    if args.json:
+        _print_json(result.to_dict())
+    else:
+        _print_return(result)
+    return 0
+
+
+# --------------------------------------------------------------------------- fit
+def _cmd_fit(args: argparse.Namespace) -> int:
+    from reports.figures import plot_fit
+    from sbw_eval.stack.fitting import fit_file, fitted_vs_target, load_targets, write_table
+
+    table_out = _output_path("--table-out", args.table_out)
+    figure = _output_path("--figure", args.figure)
+    if not np.isfinite(args.ridge) or args.ridge < 0:
+        raise ParameterError("--ridge", f"must be finite and >= 0, got {args.ridge}")
+    table = fit_file(args.targets, args.ridge)
+    points = fitted_vs_target(table, load_targets(args.targets))
+    assert table_out is not None and figure is not None
+    write_table(table, table_out)
+    plot_fit(points, figure)
+    rms = table.meta["residual_rms_nm"]
+    if args.json:
+        _print_json({"table": str(table_out), "figure": str(figure), "residual_rms_nm": rms})
+    else:
+        rows = [{"speed_kph": k, "residual_rms_nm": v} for k, v in rms.items()]
+        _console().print(
+            _table(f"NNLS fit of {args.targets}", rows, ["speed_kph", "residual_rms_nm"])
+        )
+        _console().print(f"table → {table_out}\nfigure → {figure}")
+    return 0
+
+
+# --------------------------------------------------------------------------- demo
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from reports.figures import plot_return_test, plot_thesis_cases
+    from sbw_eval.validation import in_range
+
+    speed = in_range("--speed-kph", args.speed_kph, 10.0, 250.0)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ParameterError("--out", f"{out} exists and is not a folder")
+    console = _console()
+    rows, histories = _thesis_cases(10.0)
+    result = _return_test(speed, None)
+    out.mkdir(parents=True, exist_ok=True)
+    console.print(_table("Passivity cases of 7.1 (hands-off from 0.66 rad)", rows, _CASE_COLUMNS))
+    _print_return(result)
+    files = [
+        plot_thesis_cases(histories, out / "thesis_cases.png"),
+        plot_return_test(result.histories, out / "return_test.png"),
+    ]
+    for name, obj in (("thesis_cases.json", rows), ("return_test.json", result.to_dict())):
+        tmp = out / (name + ".tmp")
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+        tmp.replace(out / name)
+        files.append(out / name)
+    result.releases.to_csv(out / "return_test_releases.csv", index=False)
+    files.append(out / "return_test_releases.csv")
+    console.print("written: " + ", ".join(str(f) for f in files))
+    return 0
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sbw-eval`` argument parser."""
+    from sbw_eval.stack.fitting import DEFAULT_RIDGE, DEFAULT_TARGETS_PATH
+
+    parser = argparse.ArgumentParser(prog="sbw-eval", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("passivity", help="margins of (5.33a), (5.34a/b), corrected (5.35)")
+    p.add_argument("--B-m", type=float, required=True, help="rendered damping B_m [N·m·s/rad]")
+    p.add_argument("--K-m", type=float, required=True, help="rendered stiffness K_m [N·m/rad]")
+    p.add_argument("--F-m", type=float, required=True, help="rendered friction F_m [N·m]")
+    p.add_argument("--k-f", type=float, required=True, help="friction sensitivity k_f [s/rad]")
+    p.add_argument("--gamma", type=float, required=True, help="IIR coefficient γ in [0, 1)")
+    p.add_argument("--B-s", type=float, default=0.011, help="plant damping B_s [N·m·s/rad]")
+    p.add_argument("--F-s", type=float, default=0.25, help="plant friction F_s [N·m]")
+    p.add_argument("--resolution-deg", type=float, default=0.1, help="angle sensor Δ_s [deg]")
+    p.add_argument("--T-s", type=float, default=1e-3, help="sample time T [s]")
+    p.add_argument("--max-rate", type=float, default=15.0, help="E_F bound on rate [rad/s]")
+    p.add_argument("--max-accel", type=float, default=50.0, help="E_F bound on accel [rad/s²]")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_passivity)
+
+    p = sub.add_parser("thesis-cases", help="the five passivity cases of 7.1")
+    p.add_argument("--duration-s", type=float, default=10.0, help="simulated time per case [s]")
+    p.add_argument("--figure", help="write a PNG of the time histories here")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.set_defaults(func=_cmd_thesis_cases)
+
+    p = sub.add_parser("return-test", help="return test of 7.2, target vs rendered")
+    p.add_argument("--speed-kph", type=float, default=80.0, help="vehicle speed [km/h], >= 10")
+    p.add_argument("--table", help="steering-model table (JSON from `sbw-eval fit`)")
+    p.add_argument("--figure", help="write a PNG of the releases here")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_return_test)
+
+    p = sub.add_parser("fit", help="refit the steering-model table from a target file")
+    p.add_argument("--targets", default=str(DEFAULT_TARGETS_PATH), help="target TOML file")
+    p.add_argument("--table-out", default="steering_table.json", help="output table (JSON)")
+    p.add_argument("--figure", default="steering_fit.png", help="output figure (PNG)")
+    p.add_argument("--ridge", type=float, default=DEFAULT_RIDGE, help="ridge weight, >= 0")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser(
+        "demo", help="the main job: thesis cases and return test, tables and figures"
+    )
+    p.add_argument("--out", default="demo_out", help="output folder")
+    p.add_argument("--speed-kph", type=float, default=80.0, help="return-test speed [km/h]")
+    p.set_defaults(func=_cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``sbw-eval`` console script."""
+    args = build_parser().parse_args(argv)
+    handler: Handler = args.func
+    try:
+        return handler(args)
+    except SbwError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

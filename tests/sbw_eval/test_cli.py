@@ -1,0 +1,171 @@
+import json
+
+import pytest
+
+from sbw_eval.cli import main
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_passivity_json_contract(capsys):
+    code, out, _ = run(
+        capsys,
+        "passivity",
+        "--B-m",
+        "0.012",
+        "--K-m",
+        "1.4",
+        "--F-m",
+        "0.35",
+        "--k-f",
+        "0.15",
+        "--gamma",
+        "0.93",
+        "--json",
+    )
+    assert code == 0
+    d = json.loads(out)
+    assert {"passive", "margin_5_33a", "margin_5_34a", "margin_5_34b", "e_f"} <= set(d)
+    assert d["passive"] is True
+
+
+def test_passivity_table_output(capsys):
+    code, out, _ = run(
+        capsys,
+        "passivity",
+        "--B-m",
+        "0.005",
+        "--K-m",
+        "33",
+        "--F-m",
+        "0",
+        "--k-f",
+        "0",
+        "--gamma",
+        "0.92",
+    )
+    assert code == 0 and "fails 5.33a" in out
+
+
+def test_thesis_cases_json_contract(capsys, tmp_path):
+    fig = tmp_path / "cases.png"
+    code, out, _ = run(capsys, "thesis-cases", "--json", "--figure", str(fig))
+    assert code == 0
+    rows = json.loads(out)
+    assert [r["case"] for r in rows] == ["7.1", "7.2", "7.3", "7.4", "7.5"]
+    keys = {
+        "passive",
+        "margin_5_33a",
+        "margin_5_34a",
+        "margin_5_34b",
+        "e_f",
+        "final_angle_deg",
+        "tail_peak_to_peak_deg",
+        "max_abs_angle_deg",
+        "energy_generated_j",
+        "diverged",
+        "limit_cycle",
+        "energy_generated",
+    }
+    assert all(keys <= set(r) for r in rows)
+    assert fig.stat().st_size > 10_000 and fig.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_return_test_json_contract(capsys):
+    code, out, _ = run(capsys, "return-test", "--speed-kph", "80", "--json")
+    assert code == 0
+    d = json.loads(out)
+    for m in ("target", "rendered"):
+        assert {"overshoot_deg", "remaining_angle_deg"} <= set(d[m])
+    assert d["overshoot_ratio"] == pytest.approx(
+        d["rendered"]["overshoot_deg"] / d["target"]["overshoot_deg"]
+    )
+    assert d["remaining_angle_ratio"] > 0
+
+
+def test_fit_writes_table_and_figure(capsys, tmp_path):
+    table, fig = tmp_path / "t.json", tmp_path / "f.png"
+    code, _out, _ = run(capsys, "fit", "--table-out", str(table), "--figure", str(fig), "--json")
+    assert code == 0
+    assert json.loads(table.read_text())["speeds_kph"][0] == 10.0
+    assert fig.read_bytes()[:4] == b"\x89PNG"
+
+
+BAD = [
+    ("passivity", "--B-m", "-1", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "0.9"),
+    ("passivity", "--B-m", "nan", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "0.9"),
+    ("passivity", "--B-m", "0.01", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "1.0"),
+    (
+        "passivity",
+        "--B-m",
+        "0.01",
+        "--K-m",
+        "1",
+        "--F-m",
+        "0",
+        "--k-f",
+        "0",
+        "--gamma",
+        "0.9",
+        "--T-s",
+        "0",
+    ),
+    (
+        "passivity",
+        "--B-m",
+        "0.01",
+        "--K-m",
+        "1",
+        "--F-m",
+        "0",
+        "--k-f",
+        "0",
+        "--gamma",
+        "0.9",
+        "--resolution-deg",
+        "-0.1",
+    ),
+    ("return-test", "--speed-kph", "-3"),
+    ("return-test", "--speed-kph", "inf"),
+    ("thesis-cases", "--duration-s", "0"),
+]
+
+
+@pytest.mark.parametrize("argv", BAD)
+def test_bad_cli_input_exits_nonzero_and_names_the_field(capsys, argv):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == ""
+    assert err.startswith("error: ")
+
+
+def test_bad_input_writes_no_file(capsys, tmp_path):
+    fig = tmp_path / "f.png"
+    code, _, err = run(capsys, "return-test", "--speed-kph", "-3", "--figure", str(fig))
+    assert code == 2 and "speed_kph" in err
+    bad_targets = tmp_path / "bad.toml"
+    bad_targets.write_text('f_sen_per_dps = 0.2\n[meta]\nvehicle = "x"\nsourcse = ["y"]\n')
+    table = tmp_path / "t.json"
+    code, _, err = run(
+        capsys,
+        "fit",
+        "--targets",
+        str(bad_targets),
+        "--table-out",
+        str(table),
+        "--figure",
+        str(fig),
+    )
+    assert code == 2 and "bad.toml" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
+
+
+def test_demo_writes_tables_and_figures(capsys, tmp_path):
+    out = tmp_path / "demo"
+    code, text, _ = run(capsys, "demo", "--out", str(out))
+    assert code == 0 and "7.5" in text
+    names = {p.name for p in out.iterdir()}
+    assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json"} <= names

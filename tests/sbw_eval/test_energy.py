@@ -1,0 +1,44 @@
+import numpy as np
+import pytest
+from scipy.integrate import trapezoid
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.energy import energy_bookkeeping, largest_rise, potential_energy
+
+
+@pytest.mark.parametrize("theta", [0.0, 0.00123, 0.0174, -0.0091, 0.3])
+def test_potential_energy_is_the_integral_of_the_quantized_spring(theta):
+    k, delta = 1.4, np.deg2rad(0.1)
+
+    def spring(x):
+        return k * delta * (np.floor(x / delta) + 0.5)  # (5.8)
+
+    x = np.linspace(0.0, theta, 2_000_001)
+    num = trapezoid(spring(x), x)
+    assert potential_energy(np.array(theta), k, delta) == pytest.approx(num, abs=1e-9)
+    assert potential_energy(np.array(theta), k, delta) >= 0
+
+
+def test_largest_rise():
+    assert largest_rise(np.array([3.0, 2.0, 2.5, 1.0, 1.2])) == pytest.approx(0.5)
+    assert largest_rise(np.array([3.0, 2.0, 1.0])) == 0.0
+
+
+def test_bookkeeping_of_a_decaying_oscillation_generates_nothing():
+    t = np.linspace(0, 2, 2001)
+    w = 30.0
+    theta = 0.5 * np.exp(-t) * np.cos(w * t)
+    omega = -0.5 * np.exp(-t) * (np.cos(w * t) + w * np.sin(w * t))
+    # J th'' + 2J th' + J(w^2+1) th = 0: the stored energy can only fall
+    rep = energy_bookkeeping(
+        theta, omega, k_m=(w**2 + 1) * 0.0019, inertia_kgm2=0.0019, resolution_rad=1e-9
+    )
+    assert rep.dissipated_j[-1] > 0
+    assert not rep.energy_generated
+
+
+def test_bookkeeping_rejects_nan():
+    with pytest.raises(ParameterError, match="theta_rad"):
+        energy_bookkeeping(
+            np.array([0.0, np.nan]), np.zeros(2), k_m=1.0, inertia_kgm2=1.0, resolution_rad=0.01
+        )
