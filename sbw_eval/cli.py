@@ -100,8 +100,8 @@ def _thesis_cases(duration_s: float) -> tuple[list[dict[str, Any]], Any]:
     in_range("duration_s", duration_s, 2.0, 600.0)
     results = run_thesis_cases(duration_s=duration_s)
     table = cases_table(results)
-    rows = [
-        {k: (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
+    rows: list[dict[str, Any]] = [
+        {str(k): (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
         for r in table.to_dict(orient="records")
     ]
     return rows, cases_histories(results)

@@ -100,26 +100,38 @@ def interp_coefficients(
 
 
 @njit
+def _basis_sum(coeffs: np.ndarray, n_terms: int, x: float) -> float:
+    """``Σ_{i=1..n_terms} c_i f_i(x)``, skipping zero coefficients.
+
+    ``(|x|+1)^p = exp(p ln(|x|+1))``: one logarithm serves every term, and the
+    NNLS tables are sparse, so most terms cost nothing.
+    """
+    if x == 0.0:
+        return 0.0
+    log1 = np.log(abs(x) + 1.0)
+    total = 0.0
+    for i in range(1, n_terms + 1):
+        c = coeffs[i - 1]
+        if c != 0.0:
+            total += c * (np.exp((i + 20) / 40.0 * log1) - 1.0)  # (3.3)
+    return total * np.sign(x)
+
+
+@njit
 def stiffness_torque(theta: float, theta0: float, a: np.ndarray) -> float:
     """Stiffness torque (3.2)/(3.11) [N·m] at angle ``theta`` [rad].
 
     ``Σ_{i=1..19} a_i f_i(θ) + a_20 (θ - θ_0)`` with angles in degrees inside.
     """
     x = theta * RAD2DEG
-    total = a[N_STIFF - 1] * (x - theta0 * RAD2DEG)  # (3.11) moving equilibrium
-    for i in range(1, N_STIFF):
-        total += a[i - 1] * basis(i, x)  # (3.2)
-    return total
+    linear = a[N_STIFF - 1] * (x - theta0 * RAD2DEG)  # (3.11) moving equilibrium
+    return linear + _basis_sum(a, N_STIFF - 1, x)  # (3.2)
 
 
 @njit
 def damping_torque(rate: float, b: np.ndarray) -> float:
     """Damping torque ``Σ_{i=1..30} b_i f_i(θ̇)`` (3.4) [N·m] at rate [rad/s]."""
-    x = rate * RAD2DEG
-    total = 0.0
-    for i in range(1, N_DAMP):
-        total += b[i - 1] * basis(i, x)  # (3.4)
-    return total
+    return _basis_sum(b, N_DAMP - 1, rate * RAD2DEG)  # (3.4)
 
 
 @njit
