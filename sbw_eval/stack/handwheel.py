@@ -39,6 +39,7 @@ from sbw_eval.stack.steering_model import (
     equilibrium_scale,
     friction_torque,
     interp_coefficients,
+    load_table,
     stiffness_torque,
 )
 from sbw_eval.validation import finite_array, in_range, positive
@@ -317,8 +318,6 @@ def simulate_handwheel(
         scalars = np.array([1.0, 1.0, 0.0])
     else:
         if table is None:
-            from sbw_eval.stack.steering_model import load_table
-
             table = load_table()
         grid, a_full, b_full = table.grid()
         scalars = np.array(
