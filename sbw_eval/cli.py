@@ -25,10 +25,10 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _console() -> Console:
-    """A console at least 150 columns wide, so the tables never fold."""
+    """A console at least 200 columns wide, so the tables never fold."""
     console = Console()
-    if console.width < 150:
-        console = Console(width=150)
+    if console.width < 200:
+        console = Console(width=200)
     return console
 
 

@@ -12,7 +12,8 @@ Two controllers are compared (Fig. 7.7 and 7.8):
 
 Evaluation index (Fig. 7.6): the **overshoot** of a release is how far the
 wheel swings past the centre [deg] (0 if it never crosses); the **remaining
-angle** is the absolute angle where it comes to rest [deg].  The study
+angle** is the absolute angle at the end of the release window (4 s by
+default; a wheel still creeping then moves by less than 0.01 deg more) [deg].  The study
 reports the largest of each over all releases, as the text does.
 """
 
