@@ -95,40 +95,14 @@ def test_fit_writes_table_and_figure(capsys, tmp_path):
     assert fig.read_bytes()[:4] == b"\x89PNG"
 
 
+PASSIVE = ("passivity", "--B-m", "0.01", "--K-m", "1", "--F-m", "0", "--k-f", "0")
+
 BAD = [
-    ("passivity", "--B-m", "-1", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "0.9"),
-    ("passivity", "--B-m", "nan", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "0.9"),
-    ("passivity", "--B-m", "0.01", "--K-m", "1", "--F-m", "0", "--k-f", "0", "--gamma", "1.0"),
-    (
-        "passivity",
-        "--B-m",
-        "0.01",
-        "--K-m",
-        "1",
-        "--F-m",
-        "0",
-        "--k-f",
-        "0",
-        "--gamma",
-        "0.9",
-        "--T-s",
-        "0",
-    ),
-    (
-        "passivity",
-        "--B-m",
-        "0.01",
-        "--K-m",
-        "1",
-        "--F-m",
-        "0",
-        "--k-f",
-        "0",
-        "--gamma",
-        "0.9",
-        "--resolution-deg",
-        "-0.1",
-    ),
+    (*PASSIVE[:2], "-1", *PASSIVE[3:], "--gamma", "0.9"),
+    (*PASSIVE[:2], "nan", *PASSIVE[3:], "--gamma", "0.9"),
+    (*PASSIVE, "--gamma", "1.0"),
+    (*PASSIVE, "--gamma", "0.9", "--T-s", "0"),
+    (*PASSIVE, "--gamma", "0.9", "--resolution-deg", "-0.1"),
     ("return-test", "--speed-kph", "-3"),
     ("return-test", "--speed-kph", "inf"),
     ("thesis-cases", "--duration-s", "0"),
