@@ -1,0 +1,809 @@
+r"""Road-condition estimator of the rack system, (4.9)–(4.14).
+
+The rack, in rack-steer coordinates (``θ_r = G_r x_r`` [rad], torque [N·m],
+SPEC §2), obeys (4.8) with the lateral load ``Δ_k K̄_r(v) θ_r`` of
+:mod:`sbw_eval.stack.lateral_load`.  Written as a linear regression (4.9),
+(4.12)
+
+.. math:: Y[h] = H[h]\,X,\qquad
+          H[h] = [\hat{\ddot\theta}_r,\ \hat{\dot\theta}_r,\
+                  \operatorname{sgn}(\hat{\dot\theta}_r),\ \bar K_r(v)\,\theta_{r,sen}],\qquad
+          X = [M_r,\ b_r,\ F_r,\ \Delta_k]^T
+
+with a random-walk process model (4.13), a Kalman filter (4.14) tracks
+``X``; the stiffness ratio ``Δ_k = K_r / K̄_r`` (4.10) is the road reading
+(1 on the nominal dry road, below 1 on a slippery one).
+
+Decisions (SPEC §3.5 is binding where the seed is garbled):
+
+* **Y** is the rack torque in rack-steer coordinates [N·m], i.e. ``G_r T_m,r``
+  of (4.12) already multiplied out.  A caller holding the rack motor's torque
+  multiplies it by ``G_r`` (motor → rack steer) before passing it.
+* **Table 1 units.**  Table 1 calls ``R_m, R_b, R_f, R_k`` "the square root
+  of covariance": they are the **standard deviations** of the per-sample random
+  walk (in kg·m², N·m/(rad/s), N·m and [-]), and ``R_1 = diag(R_m², R_b², R_f²,
+  R_k²)`` is the process-noise covariance.  ``R_2 = 1`` is used as the
+  measurement-noise **variance** [N²·m²] (its unit in Table 1 is N·m², and it
+  enters (4.14) directly).  The values are applied **unscaled** in rack-steer
+  N·m (SPEC prototype), per sample of ``T = 1 ms``
+  (:data:`TABLE1_SAMPLE_TIME_S`); at another sample time the walk variances
+  are scaled by ``T / 1 ms`` so that the drift per second is unchanged.
+* **Inertia.**  The state always has four entries ``[M_r, b_r, F_r, Δ_k]``.
+  The acceleration column is too noisy to identify ``M_r`` (text after 4.12),
+  so by default (``estimate_inertia=False``) the first column of ``H`` is zero,
+  ``M̂_r`` stays at ``initial_inertia_kgm2`` and the known inertia term
+  ``M_r θ̈_r`` is subtracted from ``Y`` instead (removes the ``−M_r ω²/K̄_r``
+  bias of ``Δ̂_k``, SPEC trap; set ``initial_inertia_kgm2 = 0`` to drop
+  inertia entirely as the dissertation did).  Pass the smoothest acceleration
+  available (the rack controller's reference acceleration in closed loop).
+  ``estimate_inertia=True`` restores the full regression.
+* **Velocity.**  The damping and sign columns use the **IIR-filtered** rack
+  velocity (5.3): the bare finite difference (4.12) is quantized to
+  ``Δ_r/T`` (0.1 deg per ms = 1.75 rad/s), below which ``sgn(FD) = FD/quantum``
+  and ``b_r`` and ``F_r`` cannot be separated (SPEC trap).  The sign has a
+  small dead band (``sign_deadband_rad_s``) so that the exponentially decaying
+  filter output of a rack at rest does not read as sliding.
+* **Order of (4.14).**  The gain uses ``P[h-1]`` and ``R_1`` is added after the
+  measurement update, i.e. one filterpy ``update()`` followed by one
+  ``predict()`` with ``F = I``, ``Q = R_1``.  The covariance update is filterpy's
+  Joseph form ``P = (I − K H) P (I − K H)^T + K R_2 K^T`` (algebraically equal to
+  (4.14), better conditioned); :func:`kalman_step` does the same arithmetic.
+* **Speed gate.**  The road is estimated at ``v >= 10 km/h`` only (chapter 4):
+  below ``min_speed_mps`` the measurement update is skipped and only the random
+  walk runs (the estimate holds).
+
+Two implementations: :class:`RoadEstimator`, the reference on
+``filterpy.kalman.KalmanFilter`` (time-varying ``H`` set each step), and the
+compiled :func:`kalman_step` / :func:`kalman_batch`, which reproduce it to
+round-off.  :func:`estimate_offline` runs a logged drive.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+from filterpy.kalman import KalmanFilter
+
+from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.stack.jit import njit
+from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
+from sbw_eval.stack.sensors import SensorParams, fd_velocity, iir_lowpass
+from sbw_eval.validation import finite, in_range, non_negative, positive
+
+TABLE1_SAMPLE_TIME_S = 1e-3
+"""Sample time the Table 1 random-walk deviations refer to [s]."""
+
+N_STATE = 4
+"""Length of the state ``X = [M_r, b_r, F_r, Δ_k]``."""
+
+I_INERTIA, I_DAMPING, I_FRICTION, I_RATIO = 0, 1, 2, 3
+"""Indices of ``M_r``, ``b_r``, ``F_r`` and ``Δ_k`` in the state."""
+
+INPUT_COLUMNS = ("time_s", "rack_torque_nm", "rack_angle_rad", "speed_mps")
+"""Columns :func:`estimate_offline` needs, in [s], [N·m], [rad] (rack steer), [m/s]."""
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstimatorParams:
+    """Kalman filter design of the road estimator (Table 1 defaults).
+
+    Attributes
+    ----------
+    inertia_walk_std_kgm2
+        ``R_m``: per-sample random-walk standard deviation of ``M_r`` [kg·m²].
+    damping_walk_std_nms_per_rad
+        ``R_b``: same for ``b_r`` [N·m·s/rad].
+    friction_walk_std_nm
+        ``R_f``: same for ``F_r`` [N·m].
+    stiffness_ratio_walk_std
+        ``R_k``: same for ``Δ_k`` [-].
+    measurement_variance_nm2
+        ``R_2``: variance of the regression error ``Δ_e`` [N²·m²], > 0.
+    initial_inertia_kgm2
+        Initial ``M̂_r`` [kg·m²]; with ``estimate_inertia=False`` the held
+        nominal inertia whose term is subtracted from ``Y``.
+    initial_damping_nms_per_rad
+        Initial ``b̂_r`` [N·m·s/rad].
+    initial_friction_nm
+        Initial ``F̂_r`` [N·m].
+    initial_stiffness_ratio
+        Initial ``Δ̂_k`` [-]; 1 = nominal dry road.
+    initial_variance
+        Diagonal of ``P[0]`` in the units of the state squared, each > 0.
+    estimate_inertia
+        Whether the acceleration column enters ``H`` (``M_r`` estimated).
+    sign_deadband_rad_s
+        ``|θ̇̂_r|`` at or below which the sign column is 0 [rad/s], >= 0.
+    min_speed_mps
+        Speed below which the measurement update is skipped [m/s]; 10 km/h.
+    sample_time_s
+        Sample time ``T`` of the filter [s], in (0, 1]; scales the walk
+        variances relative to :data:`TABLE1_SAMPLE_TIME_S`.
+    """
+
+    inertia_walk_std_kgm2: float = 2.7e-7
+    damping_walk_std_nms_per_rad: float = 1.9e-8
+    friction_walk_std_nm: float = 3.5e-9
+    stiffness_ratio_walk_std: float = 5.2e-5
+    measurement_variance_nm2: float = 1.0
+    initial_inertia_kgm2: float = 0.05
+    initial_damping_nms_per_rad: float = 0.3
+    initial_friction_nm: float = 2.0
+    initial_stiffness_ratio: float = 1.0
+    initial_variance: tuple[float, float, float, float] = (1e-4, 1e-2, 0.25, 0.04)
+    estimate_inertia: bool = False
+    sign_deadband_rad_s: float = 1e-3
+    min_speed_mps: float = 10.0 / 3.6
+    sample_time_s: float = TABLE1_SAMPLE_TIME_S
+
+    def __post_init__(self) -> None:
+        non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
+        non_negative("damping_walk_std_nms_per_rad", self.damping_walk_std_nms_per_rad)
+        non_negative("friction_walk_std_nm", self.friction_walk_std_nm)
+        non_negative("stiffness_ratio_walk_std", self.stiffness_ratio_walk_std)
+        positive("measurement_variance_nm2", self.measurement_variance_nm2)
+        non_negative("initial_inertia_kgm2", self.initial_inertia_kgm2)
+        finite("initial_damping_nms_per_rad", self.initial_damping_nms_per_rad)
+        finite("initial_friction_nm", self.initial_friction_nm)
+        finite("initial_stiffness_ratio", self.initial_stiffness_ratio)
+        if not isinstance(self.initial_variance, tuple) or len(self.initial_variance) != N_STATE:
+            raise ParameterError(
+                "initial_variance",
+                f"must be a tuple of {N_STATE} floats, got {self.initial_variance!r}",
+            )
+        for k, value in enumerate(self.initial_variance):
+            positive(f"initial_variance[{k}]", value)
+        if not isinstance(self.estimate_inertia, bool):
+            raise ParameterError(
+                "estimate_inertia", f"must be True or False, got {self.estimate_inertia!r}"
+            )
+        non_negative("sign_deadband_rad_s", self.sign_deadband_rad_s)
+        non_negative("min_speed_mps", self.min_speed_mps)
+        in_range("sample_time_s", self.sample_time_s, 0.0, 1.0, low_open=True)
+
+    def process_variances(self) -> FloatArray:
+        """Diagonal of ``R_1`` per filter sample [state units squared]."""
+        std = np.array(
+            [
+                self.inertia_walk_std_kgm2,
+                self.damping_walk_std_nms_per_rad,
+                self.friction_walk_std_nm,
+                self.stiffness_ratio_walk_std,
+            ]
+        )
+        return std**2 * (self.sample_time_s / TABLE1_SAMPLE_TIME_S)  # R_1 = diag(R_m², …)
+
+    def initial_state(self) -> FloatArray:
+        """``X̂[0] = [M_r, b_r, F_r, Δ_k]`` [kg·m², N·m·s/rad, N·m, -]."""
+        return np.array(
+            [
+                self.initial_inertia_kgm2,
+                self.initial_damping_nms_per_rad,
+                self.initial_friction_nm,
+                self.initial_stiffness_ratio,
+            ]
+        )
+
+    def initial_covariance(self) -> FloatArray:
+        """``P[0] = diag(initial_variance)``."""
+        return np.diag(np.array(self.initial_variance, dtype=np.float64))
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoadEstimate:
+    """One sample of the estimator's output.
+
+    Attributes
+    ----------
+    inertia_kgm2
+        ``M̂_r`` [kg·m²] (held when inertia is not estimated).
+    damping_nms_per_rad
+        ``b̂_r`` [N·m·s/rad].
+    friction_nm
+        ``F̂_r`` [N·m].
+    stiffness_ratio
+        ``Δ̂_k`` [-] (4.10).
+    stiffness_ratio_std
+        ``sqrt(P_kk)``, the filter's standard deviation of ``Δ̂_k`` [-].
+    lateral_stiffness_nm_per_rad
+        Nominal ``K̄_r(v)`` at this sample [N·m/rad].
+    innovation_nm
+        ``Y − H X̂[h-1]`` [N·m]; 0 when the update was skipped.
+    updated
+        Whether the measurement update ran (speed at or above the gate).
+    """
+
+    inertia_kgm2: float
+    damping_nms_per_rad: float
+    friction_nm: float
+    stiffness_ratio: float
+    stiffness_ratio_std: float
+    lateral_stiffness_nm_per_rad: float
+    innovation_nm: float
+    updated: bool
+
+    @property
+    def stiffness_nm_per_rad(self) -> float:
+        """Estimated lateral stiffness ``Δ̂_k K̄_r(v)`` [N·m/rad]."""
+        return self.stiffness_ratio * self.lateral_stiffness_nm_per_rad
+
+
+@njit
+def regression(
+    rack_torque: float,
+    theta_sen: float,
+    omega: float,
+    accel: float,
+    kbar: float,
+    inertia_hold: float,
+    use_inertia: bool,
+    deadband: float,
+) -> tuple[FloatArray, float]:
+    """Regressor row and measurement of one sample, (4.12).
+
+    Parameters
+    ----------
+    rack_torque
+        Rack torque in rack steer ``G_r T_m,r`` [N·m].
+    theta_sen
+        Sensed rack steer ``θ_r,sen`` [rad].
+    omega
+        IIR-filtered rack-steer velocity ``θ̇̂_r`` [rad/s].
+    accel
+        Rack-steer acceleration ``θ̈̂_r`` [rad/s²].
+    kbar
+        Nominal lateral stiffness ``K̄_r(v)`` [N·m/rad].
+    inertia_hold
+        Nominal ``M_r`` [kg·m²] subtracted when ``use_inertia`` is False.
+    use_inertia
+        Whether the acceleration column is used.
+    deadband
+        Sign dead band [rad/s].
+
+    Returns
+    -------
+    tuple
+        ``H`` (4 floats) and ``Y`` [N·m].
+    """
+    h = np.empty(4)
+    sgn = 0.0
+    if omega > deadband:
+        sgn = 1.0
+    elif omega < -deadband:
+        sgn = -1.0
+    h[1] = omega  # (4.12)
+    h[2] = sgn  # (4.12)
+    h[3] = kbar * theta_sen  # (4.12)
+    if use_inertia:
+        h[0] = accel  # (4.12)
+        y = rack_torque  # (4.12)
+    else:
+        h[0] = 0.0
+        y = rack_torque - inertia_hold * accel  # (4.12) known inertia term moved to Y
+    return h, y
+
+
+@njit
+def kalman_step(
+    x: FloatArray, P: FloatArray, h_row: FloatArray, y: float, q_diag: FloatArray, r: float
+) -> tuple[FloatArray, FloatArray]:
+    """One Kalman update of (4.14) followed by the random-walk prediction (4.13).
+
+    Parameters
+    ----------
+    x
+        State ``X̂[h-1]`` (n,).
+    P
+        Covariance ``P[h-1]`` (n, n).
+    h_row
+        Regressor ``H[h]`` (n,).
+    y
+        Measurement ``Y[h]``.
+    q_diag
+        Diagonal of the process covariance ``R_1`` (n,).
+    r
+        Measurement variance ``R_2``, > 0.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        New state ``X̂[h]`` and covariance ``P[h]`` (fresh arrays; the inputs
+        are not modified).
+
+    Notes
+    -----
+    Same arithmetic as filterpy's ``update()`` (Joseph form) then
+    ``predict()`` with ``F = I``: ``K = P H^T / (H P H^T + R_2)``,
+    ``X̂ += K (Y − H X̂)``, ``P = (I − K H) P (I − K H)^T + K R_2 K^T + R_1``.
+    """
+    n = x.shape[0]
+    pht = np.zeros(n)
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * h_row[j]
+        pht[i] = acc
+    s = r
+    resid = y
+    for i in range(n):
+        s += h_row[i] * pht[i]
+        resid -= h_row[i] * x[i]
+    si = 1.0 / s
+    gain = pht * si  # (4.14) K[h]
+    x_new = x + gain * resid  # (4.14) X̂[h]
+    ikh = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            ikh[i, j] -= gain[i] * h_row[j]
+    tmp = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += ikh[i, k] * P[k, j]
+            tmp[i, j] = acc
+    P_new = np.zeros((n, n))
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += tmp[i, k] * ikh[j, k]
+            P_new[i, j] = acc + gain[i] * r * gain[j]  # (4.14) P[h], Joseph form
+    for i in range(n):
+        P_new[i, i] += q_diag[i]  # (4.13) random walk: P += R_1
+    return x_new, P_new
+
+
+@njit
+def kalman_batch(
+    x0: FloatArray,
+    P0: FloatArray,
+    h_rows: FloatArray,
+    ys: FloatArray,
+    active: npt.NDArray[np.bool_],
+    q_diag: FloatArray,
+    r: float,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Run :func:`kalman_step` over many samples.
+
+    Parameters
+    ----------
+    x0, P0
+        Initial state (n,) and covariance (n, n).
+    h_rows
+        Regressors (m, n).
+    ys
+        Measurements (m,).
+    active
+        Per sample, whether the measurement update runs (m,); where False
+        only the random walk ``P += R_1`` is applied.
+    q_diag, r
+        ``diag(R_1)`` (n,) and ``R_2``.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        State after each sample (m, n), diagonal of ``P`` after each sample
+        (m, n), the final state (n,) and the final covariance (n, n).
+    """
+    m = ys.shape[0]
+    n = x0.shape[0]
+    xs = np.empty((m, n))
+    pdiag = np.empty((m, n))
+    x = x0.copy()
+    P = P0.copy()
+    for k in range(m):
+        if active[k]:
+            x, P = kalman_step(x, P, h_rows[k], ys[k], q_diag, r)
+        else:
+            P = P.copy()
+            for i in range(n):
+                P[i, i] += q_diag[i]  # (4.13)
+        for i in range(n):
+            xs[k, i] = x[i]
+            pdiag[k, i] = P[i, i]
+    return xs, pdiag, x, P
+
+
+@njit
+def regression_rows(
+    rack_torque: FloatArray,
+    theta_sen: FloatArray,
+    omega: FloatArray,
+    accel: FloatArray,
+    speed: FloatArray,
+    a1: float,
+    a2: float,
+    a3: float,
+    inertia_hold: float,
+    use_inertia: bool,
+    deadband: float,
+    min_speed: float,
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], FloatArray]:
+    """Build ``H``, ``Y`` and the speed gate for many samples, (4.8), (4.12).
+
+    Parameters
+    ----------
+    rack_torque, theta_sen, omega, accel, speed
+        Per-sample signals (m,) in [N·m], [rad], [rad/s], [rad/s²], [m/s].
+    a1, a2, a3
+        Lateral load model constants ``A_1..A_3``.
+    inertia_hold, use_inertia, deadband
+        As in :func:`regression`.
+    min_speed
+        Speed gate [m/s].
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``H`` (m, 4), ``Y`` (m,), the gate ``v >= min_speed`` (m,) and
+        ``K̄_r(v)`` (m,) [N·m/rad].
+    """
+    m = rack_torque.shape[0]
+    hs = np.empty((m, 4))
+    ys = np.empty(m)
+    active = np.empty(m, dtype=np.bool_)
+    kbar = np.empty(m)
+    for k in range(m):
+        kbar[k] = lateral_stiffness(speed[k], a1, a2, a3)
+        h, y = regression(
+            rack_torque[k],
+            theta_sen[k],
+            omega[k],
+            accel[k],
+            kbar[k],
+            inertia_hold,
+            use_inertia,
+            deadband,
+        )
+        hs[k] = h
+        ys[k] = y
+        active[k] = speed[k] >= min_speed
+    return hs, ys, active, kbar
+
+
+class RoadEstimator:
+    """Reference road-condition estimator on ``filterpy.kalman.KalmanFilter``.
+
+    Parameters
+    ----------
+    params
+        Filter design; :class:`EstimatorParams` defaults (Table 1) if omitted.
+    load_model
+        Nominal lateral load model ``K̄_r(v)``; the (uncalibrated) model of
+        the default :class:`sbw_eval.stack.vehicle.VehicleParams` if omitted.
+
+    Notes
+    -----
+    Each :meth:`update` sets ``kf.H`` to the sample's regressor, then calls
+    ``kf.update(Y)`` and ``kf.predict()`` (``F = I``, ``Q = R_1``), which is
+    (4.14) in the dissertation's order.
+    """
+
+    def __init__(
+        self, params: EstimatorParams | None = None, load_model: LateralLoadModel | None = None
+    ) -> None:
+        self.params = EstimatorParams() if params is None else params
+        self.load_model = LateralLoadModel.from_vehicle() if load_model is None else load_model
+        self.kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
+        self.reset()
+
+    def reset(self) -> None:
+        """Return the filter to ``X̂[0]``, ``P[0]``."""
+        p = self.params
+        self.kf.x = p.initial_state().reshape(N_STATE, 1)
+        self.kf.P = p.initial_covariance()
+        self.kf.F = np.eye(N_STATE)
+        self.kf.Q = np.diag(p.process_variances())
+        self.kf.R = np.array([[p.measurement_variance_nm2]])
+        self.kf.H = np.zeros((1, N_STATE))
+
+    @property
+    def state(self) -> FloatArray:
+        """Current ``X̂ = [M_r, b_r, F_r, Δ_k]`` (copy)."""
+        return np.asarray(self.kf.x, dtype=np.float64).ravel().copy()
+
+    @property
+    def covariance(self) -> FloatArray:
+        """Current ``P`` (copy)."""
+        return np.asarray(self.kf.P, dtype=np.float64).copy()
+
+    @property
+    def stiffness_ratio(self) -> float:
+        """Current ``Δ̂_k`` [-]."""
+        return float(self.kf.x[I_RATIO, 0])
+
+    def update(
+        self,
+        rack_torque_nm: float,
+        theta_r_sen_rad: float,
+        omega_r_rad_s: float,
+        accel_r_rad_s2: float,
+        speed_mps: float,
+    ) -> RoadEstimate:
+        """Process one sample.
+
+        Parameters
+        ----------
+        rack_torque_nm
+            Rack torque in rack steer, ``Y = G_r T_m,r`` [N·m].
+        theta_r_sen_rad
+            Sensed rack steer ``θ_r,sen`` [rad] (4.11).
+        omega_r_rad_s
+            IIR-filtered rack-steer velocity [rad/s] (4.12), (5.3).
+        accel_r_rad_s2
+            Rack-steer acceleration [rad/s²]: the inertia column, or the
+            subtracted inertia term.
+        speed_mps
+            Vehicle speed ``v`` [m/s], >= 0.
+
+        Returns
+        -------
+        RoadEstimate
+            The estimate after this sample.
+
+        Raises
+        ------
+        ParameterError
+            An input is non-finite, or the speed is negative.
+        """
+        torque = finite("rack_torque_nm", rack_torque_nm)
+        theta = finite("theta_r_sen_rad", theta_r_sen_rad)
+        omega = finite("omega_r_rad_s", omega_r_rad_s)
+        accel = finite("accel_r_rad_s2", accel_r_rad_s2)
+        speed = non_negative("speed_mps", speed_mps)
+        p = self.params
+        m = self.load_model
+        kbar = float(lateral_stiffness(speed, m.a1_m2, m.a2_s2, m.a3_kgm2))
+        innovation = 0.0
+        updated = speed >= p.min_speed_mps
+        if updated:
+            h, y = regression(
+                torque,
+                theta,
+                omega,
+                accel,
+                kbar,
+                p.initial_inertia_kgm2,
+                p.estimate_inertia,
+                p.sign_deadband_rad_s,
+            )
+            self.kf.H = h.reshape(1, N_STATE)
+            self.kf.update(y)  # (4.14)
+            innovation = float(self.kf.y[0, 0])
+        self.kf.predict()  # (4.13)
+        x = self.kf.x[:, 0]
+        return RoadEstimate(
+            inertia_kgm2=float(x[I_INERTIA]),
+            damping_nms_per_rad=float(x[I_DAMPING]),
+            friction_nm=float(x[I_FRICTION]),
+            stiffness_ratio=float(x[I_RATIO]),
+            stiffness_ratio_std=float(np.sqrt(self.kf.P[I_RATIO, I_RATIO])),
+            lateral_stiffness_nm_per_rad=kbar,
+            innovation_nm=innovation,
+            updated=bool(updated),
+        )
+
+
+@njit
+def rack_signals(
+    time: FloatArray, angle: FloatArray, gamma: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Velocity and acceleration of a sensed rack-steer angle, (4.12), (5.3).
+
+    Parameters
+    ----------
+    time
+        Sample instants [s], strictly increasing (m,).
+    angle
+        Sensed rack steer ``θ_r,sen`` [rad] (m,).
+    gamma
+        IIR coefficient ``γ`` [-].
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        Finite-difference velocity [rad/s] (4.12), its IIR-filtered version
+        [rad/s] (5.3), and the acceleration [rad/s²]: the backward difference
+        of the filtered velocity, IIR-filtered again.  All start from rest
+        (0 at the first sample).
+    """
+    m = time.shape[0]
+    w_fd = np.zeros(m)
+    w_iir = np.zeros(m)
+    acc = np.zeros(m)
+    for k in range(1, m):
+        dt = time[k] - time[k - 1]
+        w_fd[k] = fd_velocity(angle[k], angle[k - 1], dt)  # (4.12)
+        w_iir[k] = iir_lowpass(w_iir[k - 1], w_fd[k], gamma)  # (5.3)
+        raw = fd_velocity(w_iir[k], w_iir[k - 1], dt)  # (4.12) second difference
+        acc[k] = iir_lowpass(acc[k - 1], raw, gamma)  # (5.3)
+    return w_fd, w_iir, acc
+
+
+def _read_input(data: pd.DataFrame | str | os.PathLike[str]) -> tuple[pd.DataFrame, str | None]:
+    """Return the input frame and the file it came from (``None`` for a frame)."""
+    if isinstance(data, pd.DataFrame):
+        return data, None
+    if not isinstance(data, str | os.PathLike):
+        raise ParameterError("df", f"must be a pandas DataFrame or a CSV path, got {type(data)}")
+    path = os.fspath(data)
+    if not os.path.isfile(path):
+        raise ConfigFileError(path, "CSV file not found")
+    try:
+        frame = pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ConfigFileError(path, f"malformed CSV ({exc})") from None
+    return frame, path
+
+
+def _validated_columns(frame: pd.DataFrame) -> dict[str, FloatArray]:
+    """Check the input columns and return them as float arrays.
+
+    Raises
+    ------
+    ParameterError
+        Naming the column: missing, not numeric, non-finite, too short,
+        time not strictly increasing, or negative speed.
+    """
+    for col in INPUT_COLUMNS:
+        if col not in frame.columns:
+            raise ParameterError(col, f"missing column; required: {', '.join(INPUT_COLUMNS)}")
+    if len(frame) < 2:
+        raise ParameterError(INPUT_COLUMNS[0], f"need at least 2 samples, got {len(frame)}")
+    cols: dict[str, FloatArray] = {}
+    for col in INPUT_COLUMNS:
+        try:
+            arr = pd.to_numeric(frame[col], errors="raise").to_numpy(dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(col, f"must be numeric ({exc})") from None
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise ParameterError(
+                col, f"must be finite everywhere; row {int(bad[0])} is {arr[bad[0]]}"
+            )
+        cols[col] = arr
+    steps = np.diff(cols["time_s"])
+    if np.any(steps <= 0.0):
+        row = int(np.flatnonzero(steps <= 0.0)[0]) + 1
+        raise ParameterError("time_s", f"must be strictly increasing; row {row} does not advance")
+    if np.any(cols["speed_mps"] < 0.0):
+        row = int(np.flatnonzero(cols["speed_mps"] < 0.0)[0])
+        raise ParameterError("speed_mps", f"must be >= 0; row {row} is {cols['speed_mps'][row]}")
+    return cols
+
+
+def estimate_offline(
+    df: pd.DataFrame | str | os.PathLike[str],
+    *,
+    params: EstimatorParams | None = None,
+    load_model: LateralLoadModel | None = None,
+    sensor: SensorParams | None = None,
+    engine: Literal["filterpy", "numba"] = "filterpy",
+) -> pd.DataFrame:
+    """Run the road estimator over a logged drive.
+
+    Parameters
+    ----------
+    df
+        A DataFrame, or the path of a CSV file, with the columns
+        :data:`INPUT_COLUMNS`: ``time_s`` [s] (strictly increasing),
+        ``rack_torque_nm`` (rack steer, ``G_r T_m,r``) [N·m], ``rack_angle_rad``
+        (sensed rack steer) [rad], ``speed_mps`` [m/s] (>= 0).  Everything is
+        validated before any work.
+    params
+        Filter design; its ``sample_time_s`` is replaced by the median sample
+        step of the log (it scales the Table 1 walk variances).
+    load_model
+        Nominal lateral load model; the default vehicle if omitted.
+    sensor
+        Supplies the IIR coefficient ``γ``; :class:`SensorParams` defaults.
+    engine
+        ``"filterpy"``: the reference :class:`RoadEstimator`;
+        ``"numba"``: the compiled :func:`kalman_batch` (same numbers to
+        round-off, much faster on long logs).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per sample: ``time_s``, ``speed_mps``, ``rack_angle_rad``,
+        ``omega_iir_rad_s``, ``accel_rad_s2``, ``lateral_stiffness_nm_per_rad``,
+        ``inertia_kgm2``, ``damping_nms_per_rad``, ``friction_nm``,
+        ``stiffness_ratio``, ``stiffness_ratio_std``, ``stiffness_nm_per_rad``
+        (``Δ̂_k K̄_r``), ``innovation_nm`` and ``updated``.
+
+    Raises
+    ------
+    ParameterError
+        A bad DataFrame (naming the column) or argument.
+    ConfigFileError
+        A missing or malformed CSV file, or bad content in it (naming the
+        column).
+    """
+    if engine not in ("filterpy", "numba"):
+        raise ParameterError("engine", f"must be 'filterpy' or 'numba', got {engine!r}")
+    frame, path = _read_input(df)
+    try:
+        cols = _validated_columns(frame)
+    except ParameterError as exc:
+        if path is None:
+            raise
+        raise ConfigFileError(path, f"column '{exc.field}': {exc}") from None
+    t = cols["time_s"]
+    dt = float(np.median(np.diff(t)))
+    base = EstimatorParams() if params is None else params
+    p = replace(base, sample_time_s=in_range("time_s", dt, 0.0, 1.0, low_open=True))
+    model = LateralLoadModel.from_vehicle() if load_model is None else load_model
+    sens = SensorParams() if sensor is None else sensor
+    angle = cols["rack_angle_rad"]
+    torque = cols["rack_torque_nm"]
+    speed = cols["speed_mps"]
+    _, omega, accel = rack_signals(t, angle, sens.iir_gamma)
+    m = t.shape[0]
+    if engine == "filterpy":
+        est = RoadEstimator(p, model)
+        states = np.empty((m, N_STATE))
+        ratio_std = np.empty(m)
+        kbar = np.empty(m)
+        innov = np.zeros(m)
+        updated = np.zeros(m, dtype=bool)
+        for k in range(m):
+            e = est.update(torque[k], angle[k], omega[k], accel[k], speed[k])
+            states[k] = (e.inertia_kgm2, e.damping_nms_per_rad, e.friction_nm, e.stiffness_ratio)
+            ratio_std[k] = e.stiffness_ratio_std
+            kbar[k] = e.lateral_stiffness_nm_per_rad
+            innov[k] = e.innovation_nm
+            updated[k] = e.updated
+    else:
+        hs, ys, updated, kbar = regression_rows(
+            torque,
+            angle,
+            omega,
+            accel,
+            speed,
+            model.a1_m2,
+            model.a2_s2,
+            model.a3_kgm2,
+            p.initial_inertia_kgm2,
+            p.estimate_inertia,
+            p.sign_deadband_rad_s,
+            p.min_speed_mps,
+        )
+        x0 = p.initial_state()
+        states, pdiag, _, _ = kalman_batch(
+            x0,
+            p.initial_covariance(),
+            hs,
+            ys,
+            updated,
+            p.process_variances(),
+            p.measurement_variance_nm2,
+        )
+        prior = np.vstack([x0, states[:-1]])
+        innov = np.where(updated, ys - np.einsum("ij,ij->i", hs, prior), 0.0)
+        ratio_std = np.sqrt(pdiag[:, I_RATIO])
+    return pd.DataFrame(
+        {
+            "time_s": t,
+            "speed_mps": speed,
+            "rack_angle_rad": angle,
+            "omega_iir_rad_s": omega,
+            "accel_rad_s2": accel,
+            "lateral_stiffness_nm_per_rad": kbar,
+            "inertia_kgm2": states[:, I_INERTIA],
+            "damping_nms_per_rad": states[:, I_DAMPING],
+            "friction_nm": states[:, I_FRICTION],
+            "stiffness_ratio": states[:, I_RATIO],
+            "stiffness_ratio_std": ratio_std,
+            "stiffness_nm_per_rad": states[:, I_RATIO] * kbar,
+            "innovation_nm": innov,
+            "updated": np.asarray(updated, dtype=bool),
+        }
+    )

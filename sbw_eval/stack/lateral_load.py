@@ -1,0 +1,240 @@
+r"""Lateral load model of the rack, (4.3)–(4.8): ``K̄_r(v) = A_3 v² / (A_1 + A_2 v²)``.
+
+The estimator's view of the road: a linear tyre (4.1) on a steady-state linear
+bicycle model (4.2)–(4.4) gives the front-axle lateral force per unit road-wheel
+angle; the aligning moment is that force times the trail (4.5), and it reaches
+the rack through the tie rods and the steering arm (4.6), (4.7).
+
+Everything is expressed in **rack-steer coordinates** (SPEC §2): the rack
+position converted to an equivalent steering-wheel angle ``θ_r = G_r x_r``
+[rad] and the rack load as a torque [N·m] about that angle.  The road-wheel
+angle is ``δ_f = θ_r / N`` with the overall steering ratio ``N``, so by virtual
+work the rack-steer load torque is ``M_al / N``; the steering-arm length
+``l_arm`` (4.6) and the tie-rod angle ``φ`` (4.7) are absorbed in ``N`` (they
+only fix how a rack displacement maps to a wheel angle).
+
+The vehicle parameters are those of the truth vehicle,
+:class:`sbw_eval.stack.vehicle.VehicleParams` (one place for the car).
+
+Derivation (per-axle cornering stiffnesses ``C_f``, ``C_r``, wheelbase
+``L = a + b``, ``a`` CG→front, ``b`` CG→rear).  In steady state the yaw moment
+balance gives ``F_yf = m a_y b / L`` and the steer angle is
+``δ_f = L a_y / v² + K_us a_y`` with the understeer gradient
+``K_us = (m/L)(b/C_f − a/C_r)``.  Hence
+
+.. math:: F_{yf,ss} = \frac{m\,b\,v^2}{L^2 + m\,v^2 (b/C_f - a/C_r)}\,\delta_f
+
+which is (4.4) divided through by ``C_f C_r``.  (The OCR of (4.4) drops the
+factor ``b`` in the numerator, without which the result is not a force, and
+carries a factor 2 because the dissertation's stiffnesses are per tyre; here
+they are per axle.)  With ``M_al = F_yf (t_m + t_p)`` (4.5) and the rack-steer
+torque ``M_al / N`` at ``δ_f = θ_r / N``:
+
+.. math:: \bar K_r(v) = \frac{A_3 v^2}{A_1 + A_2 v^2},\quad
+          A_1 = L^2,\; A_2 = m (b/C_f - a/C_r),\; A_3 = \frac{m\,b\,(t_m + t_p)}{N^2}
+
+with ``A_1`` [m²], ``A_2`` [s²] (per rad, dimensionless) and ``A_3`` [kg·m²],
+so ``K̄_r`` is in [N·m/rad] of rack steer.  ``K̄_r(0) = 0`` and
+``K̄_r → A_3/A_2`` as ``v → ∞``; the model requires an understeering vehicle
+(``A_2 > 0``), otherwise it has a pole at the critical speed.
+
+The linear model represents the **nominal road, dry asphalt, μ = 0.85**
+(:data:`NOMINAL_FRICTION`); μ itself does not enter it (a linear tyre does not
+saturate).  On a real (saturating) tyre the pneumatic trail collapses as the
+tyre works harder, so a dry road read through the raw linear ``K̄_r`` gives a
+stiffness ratio of 0.8–0.9 rather than 1 at 0.3 g (SPEC §3.5 traps).  As the
+dissertation did for Fig. 4.2 (``A_1..A_3`` tuned to constant-steering runs on
+dry), the model is meant to be calibrated: :meth:`LateralLoadModel.calibrated`
+rescales ``A_3`` by a factor found elsewhere (against the truth model) so that
+dry reads ≈ 1 where drivers are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import overload
+
+import numpy as np
+import numpy.typing as npt
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.jit import njit
+from sbw_eval.stack.vehicle import VehicleParams
+from sbw_eval.validation import finite_array, in_range, non_negative, positive
+
+NOMINAL_FRICTION = 0.85
+"""Friction coefficient of the nominal road the model represents (dry asphalt) [-].
+
+Documentation of the operating point: it does not enter the linear formula
+(4.8).  It is a property of the road, not of the vehicle, so it is not a
+field of :class:`~sbw_eval.stack.vehicle.VehicleParams`.
+"""
+
+
+@njit
+def lateral_stiffness(speed: float, a1: float, a2: float, a3: float) -> float:
+    """Rack-steer stiffness of the lateral load model, (4.8).
+
+    Parameters
+    ----------
+    speed
+        Longitudinal speed ``v`` [m/s].
+    a1, a2, a3
+        Model constants ``A_1`` [m²], ``A_2`` [s²], ``A_3`` [kg·m²].
+
+    Returns
+    -------
+    float
+        ``K̄_r(v) = A_3 v² / (A_1 + A_2 v²)`` [N·m/rad].
+    """
+    v2 = speed * speed
+    return a3 * v2 / (a1 + a2 * v2)  # (4.8)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LateralLoadModel:
+    """Constants of ``K̄_r(v) = A_3 v² / (A_1 + A_2 v²)`` (4.8), rack-steer N·m/rad.
+
+    Build it from vehicle parameters with :meth:`from_vehicle`; rescale it to
+    calibration data with :meth:`calibrated`.
+
+    Attributes
+    ----------
+    a1_m2
+        ``A_1`` [m²], > 0.
+    a2_s2
+        ``A_2`` [s²] (per rad), > 0 (understeer).
+    a3_kgm2
+        ``A_3`` [kg·m²], > 0.
+    calibration_factor
+        Product of all factors applied to ``A_3`` by :meth:`calibrated` [-];
+        1 for the raw bicycle model.  Informational.
+    """
+
+    a1_m2: float
+    a2_s2: float
+    a3_kgm2: float
+    calibration_factor: float = 1.0
+
+    def __post_init__(self) -> None:
+        positive("a1_m2", self.a1_m2)
+        positive("a2_s2", self.a2_s2)
+        positive("a3_kgm2", self.a3_kgm2)
+        positive("calibration_factor", self.calibration_factor)
+
+    @classmethod
+    def from_vehicle(cls, vehicle: VehicleParams | None = None) -> LateralLoadModel:
+        """Derive ``A_1..A_3`` from the steady-state linear bicycle model (4.3)–(4.7).
+
+        Parameters
+        ----------
+        vehicle
+            Vehicle parameters (:class:`sbw_eval.stack.vehicle.VehicleParams`,
+            the truth vehicle's); its defaults if omitted.  Uses ``mass_kg``,
+            ``cg_to_front_m``, ``cg_to_rear_m``,
+            ``cornering_stiffness_front_n_per_rad``,
+            ``cornering_stiffness_rear_n_per_rad``, ``mechanical_trail_m``,
+            ``pneumatic_trail_m`` and ``steering_ratio``.
+
+        Returns
+        -------
+        LateralLoadModel
+            ``A_1 = L²``, ``A_2 = m (b/C_f − a/C_r) = K_us L``,
+            ``A_3 = m b (t_m + t_p) / N²``.
+
+        Raises
+        ------
+        ParameterError
+            The trails sum to zero (``pneumatic_trail_m``), or the vehicle does
+            not understeer, ``b/C_f − a/C_r <= 0``
+            (``cornering_stiffness_rear_n_per_rad``): the model would have a
+            pole at the critical speed.
+        """
+        p = VehicleParams() if vehicle is None else vehicle
+        trail = p.mechanical_trail_m + p.pneumatic_trail_m  # (4.5)
+        if trail <= 0.0:
+            raise ParameterError(
+                "pneumatic_trail_m", "mechanical_trail_m + pneumatic_trail_m must be > 0"
+            )
+        a1 = p.wheelbase_m**2  # (4.4)
+        # A_2 = m (b/C_f − a/C_r) = K_us L with K_us = (m/L)(b/C_f − a/C_r)  (4.4)
+        a2 = p.understeer_gradient_rad_s2_per_m() * p.wheelbase_m
+        if a2 <= 0.0:
+            raise ParameterError(
+                "cornering_stiffness_rear_n_per_rad",
+                "the vehicle must understeer: cg_to_rear_m/cornering_stiffness_front_n_per_rad"
+                " - cg_to_front_m/cornering_stiffness_rear_n_per_rad must be > 0, got "
+                f"{a2 / p.mass_kg:g} rad/N",
+            )
+        a3 = p.mass_kg * p.cg_to_rear_m * trail / p.steering_ratio**2  # (4.4)–(4.7)
+        return cls(a1_m2=a1, a2_s2=a2, a3_kgm2=a3)
+
+    def calibrated(self, factor: float) -> LateralLoadModel:
+        """Return a copy with ``A_3`` multiplied by ``factor``.
+
+        Parameters
+        ----------
+        factor
+            Calibration factor [-], in (0, 100]: the ratio of the stiffness the
+            dry reference runs show to the one this model predicts (so that
+            dry reads ``Δ_k ≈ 1`` afterwards).
+
+        Returns
+        -------
+        LateralLoadModel
+            The rescaled model; ``calibration_factor`` accumulates.
+        """
+        f = in_range("factor", factor, 0.0, 100.0, low_open=True)
+        return LateralLoadModel(
+            a1_m2=self.a1_m2,
+            a2_s2=self.a2_s2,
+            a3_kgm2=self.a3_kgm2 * f,
+            calibration_factor=self.calibration_factor * f,
+        )
+
+    @property
+    def high_speed_limit_nm_per_rad(self) -> float:
+        """``lim_{v→∞} K̄_r(v) = A_3 / A_2`` [N·m/rad]."""
+        return self.a3_kgm2 / self.a2_s2
+
+    def as_array(self) -> npt.NDArray[np.float64]:
+        """Return ``[A_1, A_2, A_3]`` for the compiled kernels."""
+        return np.array([self.a1_m2, self.a2_s2, self.a3_kgm2])
+
+    @overload
+    def stiffness_nm_per_rad(self, speed_mps: float) -> float: ...
+
+    @overload
+    def stiffness_nm_per_rad(
+        self, speed_mps: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]: ...
+
+    def stiffness_nm_per_rad(
+        self, speed_mps: float | npt.NDArray[np.float64]
+    ) -> float | npt.NDArray[np.float64]:
+        """Evaluate ``K̄_r(v)`` (4.8).
+
+        Parameters
+        ----------
+        speed_mps
+            Longitudinal speed ``v`` [m/s], finite and >= 0; scalar or array.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            Rack-steer stiffness [N·m/rad], same shape as ``speed_mps``.
+
+        Raises
+        ------
+        ParameterError
+            ``speed_mps`` is non-finite or negative.
+        """
+        if np.ndim(speed_mps) == 0:
+            v = non_negative("speed_mps", speed_mps)
+            return float(lateral_stiffness(v, self.a1_m2, self.a2_s2, self.a3_kgm2))
+        arr = finite_array("speed_mps", speed_mps)
+        if np.any(arr < 0.0):
+            bad = int(np.flatnonzero(arr < 0.0)[0])
+            raise ParameterError("speed_mps", f"must be >= 0; entry {bad} is {arr.ravel()[bad]}")
+        v2 = arr * arr
+        return np.asarray(self.a3_kgm2 * v2 / (self.a1_m2 + self.a2_s2 * v2))  # (4.8)

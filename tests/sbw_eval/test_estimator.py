@@ -1,0 +1,404 @@
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.stack.estimator import (
+    INPUT_COLUMNS,
+    TABLE1_SAMPLE_TIME_S,
+    EstimatorParams,
+    RoadEstimator,
+    estimate_offline,
+    kalman_batch,
+    kalman_step,
+    rack_signals,
+    regression,
+    regression_rows,
+)
+from sbw_eval.stack.lateral_load import LateralLoadModel
+from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
+
+MODEL = LateralLoadModel.from_vehicle()
+SPEED = 35 / 3.6
+
+
+def synthetic_drive(
+    ratio: float,
+    *,
+    seed: int,
+    speed: float = SPEED,
+    amplitude_rad: float = 1.4,
+    freq_hz: float = 0.3,
+    duration_s: float = 6.0,
+    inertia: float = 0.05,
+    damping: float = 0.4,
+    friction: float = 1.5,
+    noise_nm: float = 0.2,
+) -> pd.DataFrame:
+    """Known linear rack (4.8) with stiffness ratio ``ratio``, quantized angle, noisy torque."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(round(duration_s / 1e-3)) * 1e-3
+    w = 2 * np.pi * freq_hz
+    theta = amplitude_rad * np.sin(w * t)
+    omega = amplitude_rad * w * np.cos(w * t)
+    accel = -amplitude_rad * w * w * np.sin(w * t)
+    kbar = MODEL.stiffness_nm_per_rad(speed)
+    torque = (
+        inertia * accel
+        + damping * omega
+        + friction * np.sign(omega)
+        + ratio * kbar * theta
+        + noise_nm * rng.standard_normal(t.size)
+    )
+    delta = 0.1 * DEG
+    sensed = delta * np.floor(theta / delta + 0.5)
+    return pd.DataFrame(
+        {
+            "time_s": t,
+            "rack_torque_nm": torque,
+            "rack_angle_rad": sensed,
+            "speed_mps": np.full(t.size, speed),
+        }
+    )
+
+
+def test_table1_defaults_are_std_devs_squared():
+    p = EstimatorParams()
+    q = p.process_variances()
+    np.testing.assert_allclose(q, np.array([2.7e-7, 1.9e-8, 3.5e-9, 5.2e-5]) ** 2, rtol=1e-15)
+    assert p.measurement_variance_nm2 == 1.0
+    np.testing.assert_array_equal(np.diag(p.initial_covariance()), [1e-4, 1e-2, 0.25, 0.04])
+    assert p.estimate_inertia is False
+    # variance of a random walk grows with time: 10 ms samples get 10x per sample
+    q10 = replace(p, sample_time_s=10 * TABLE1_SAMPLE_TIME_S).process_variances()
+    np.testing.assert_allclose(q10, 10 * q, rtol=1e-14)
+
+
+def test_kalman_step_equals_filterpy_on_random_sequence():
+    rng = np.random.default_rng(20210901)
+    n, steps = 4, 600
+    a = rng.normal(size=(n, n))
+    p0 = a @ a.T + 0.1 * np.eye(n)
+    x0 = rng.normal(size=n)
+    q = rng.uniform(1e-8, 1e-3, size=n)
+    r = 0.7
+    kf = KalmanFilter(dim_x=n, dim_z=1)
+    kf.x = x0.reshape(n, 1).copy()
+    kf.P = p0.copy()
+    kf.F = np.eye(n)
+    kf.Q = np.diag(q)
+    kf.R = np.array([[r]])
+    x, p = x0.copy(), p0.copy()
+    for _ in range(steps):
+        h = rng.normal(size=n) * rng.uniform(0.1, 5.0)
+        y = float(rng.normal() * 3.0)
+        x_in, p_in = x.copy(), p.copy()
+        x_new, p_new = kalman_step(x, p, h, y, q, r)
+        np.testing.assert_array_equal(x, x_in)  # inputs are left alone
+        np.testing.assert_array_equal(p, p_in)
+        x, p = x_new, p_new
+        kf.H = h.reshape(1, n)
+        kf.update(y)
+        kf.predict()
+        np.testing.assert_allclose(x, kf.x[:, 0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(p, kf.P, rtol=1e-10, atol=1e-14)
+
+
+def test_kalman_step_does_not_modify_inputs():
+    x = np.array([0.05, 0.3, 2.0, 1.0])
+    p = np.diag([1e-4, 1e-2, 0.25, 0.04])
+    x0, p0 = x.copy(), p.copy()
+    kalman_step(x, p, np.array([0.0, 1.0, 1.0, 3.0]), 5.0, np.full(4, 1e-9), 1.0)
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(p, p0)
+
+
+def test_kalman_batch_equals_step_loop_and_gate():
+    rng = np.random.default_rng(7)
+    m, n = 300, 4
+    hs = rng.normal(size=(m, n))
+    ys = rng.normal(size=m)
+    active = rng.uniform(size=m) > 0.3
+    x0 = np.zeros(n)
+    p0 = np.eye(n)
+    q = np.full(n, 1e-6)
+    xs, pdiag, xf, pf = kalman_batch(x0, p0, hs, ys, active, q, 1.0)
+    x, p = x0.copy(), p0.copy()
+    for k in range(m):
+        if active[k]:
+            x, p = kalman_step(x, p, hs[k], ys[k], q, 1.0)
+        else:
+            p = p + np.diag(q)
+        np.testing.assert_allclose(xs[k], x, rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(pdiag[k], np.diag(p), rtol=1e-14)
+    np.testing.assert_allclose(xf, x, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(pf, p, rtol=1e-14)
+
+
+def test_regression_row_inertia_and_sign():
+    h, y = regression(5.0, 0.2, 0.5, -2.0, 6.0, 0.05, False, 1e-3)
+    np.testing.assert_allclose(h, [0.0, 0.5, 1.0, 1.2])
+    assert y == pytest.approx(5.0 + 0.05 * 2.0)  # known inertia term moved to Y
+    h, y = regression(5.0, 0.2, -0.5, -2.0, 6.0, 0.05, True, 1e-3)
+    np.testing.assert_allclose(h, [-2.0, -0.5, -1.0, 1.2])
+    assert y == 5.0
+    h, _ = regression(5.0, 0.2, 5e-4, 0.0, 6.0, 0.05, False, 1e-3)
+    assert h[2] == 0.0  # inside the dead band: not sliding
+
+
+def test_rack_signals_compose_sensor_functions():
+    rng = np.random.default_rng(11)
+    t = np.cumsum(rng.uniform(0.9e-3, 1.1e-3, size=200))
+    angle = np.cumsum(rng.normal(size=200)) * 1e-3
+    w_fd, w_iir, acc = rack_signals(t, angle, 0.93)
+    fd_prev = iir_prev = acc_prev = 0.0
+    for k in range(1, 200):
+        dt = t[k] - t[k - 1]
+        fd = fd_velocity(angle[k], angle[k - 1], dt)
+        iir = iir_lowpass(iir_prev, fd, 0.93)
+        a = iir_lowpass(acc_prev, fd_velocity(iir, iir_prev, dt), 0.93)
+        assert w_fd[k] == pytest.approx(fd, rel=1e-14)
+        assert w_iir[k] == pytest.approx(iir, rel=1e-14, abs=1e-300)
+        assert acc[k] == pytest.approx(a, rel=1e-12, abs=1e-300)
+        fd_prev, iir_prev, acc_prev = fd, iir, a
+    assert w_fd[0] == w_iir[0] == acc[0] == 0.0
+    assert fd_prev == pytest.approx(w_fd[-1])
+
+
+@pytest.mark.parametrize("ratio", [0.6, 1.0])
+def test_estimate_converges_on_known_linear_rack(ratio):
+    df = synthetic_drive(ratio, seed=100 + int(ratio * 10))
+    out = estimate_offline(df)
+    s = out["stiffness_ratio"].to_numpy()
+    t = out["time_s"].to_numpy()
+    settled = t >= 2.0
+    assert np.all(np.abs(s[settled] / ratio - 1.0) < 0.10)
+    assert abs(s[-1] / ratio - 1.0) < 0.05
+    assert np.all(out["updated"])
+    # b and F stay sane (they freeze near where the data put them, SPEC trap)
+    assert 0.0 < out["damping_nms_per_rad"].iloc[-1] < 1.0
+    assert 0.5 < out["friction_nm"].iloc[-1] < 3.0
+    # inertia is held at its nominal value by default
+    assert np.all(out["inertia_kgm2"] == EstimatorParams().initial_inertia_kgm2)
+    np.testing.assert_allclose(
+        out["stiffness_nm_per_rad"], s * MODEL.stiffness_nm_per_rad(SPEED), rtol=1e-14
+    )
+
+
+def test_wet_reads_below_dry():
+    dry = estimate_offline(synthetic_drive(1.0, seed=1))["stiffness_ratio"].iloc[-1]
+    wet = estimate_offline(synthetic_drive(0.6, seed=2))["stiffness_ratio"].iloc[-1]
+    assert dry - wet == pytest.approx(0.4, abs=0.05)
+
+
+def test_estimated_inertia_mode_also_converges():
+    p = EstimatorParams(estimate_inertia=True)
+    out = estimate_offline(synthetic_drive(0.8, seed=5, noise_nm=0.05), params=p)
+    assert out["stiffness_ratio"].iloc[-1] == pytest.approx(0.8, rel=0.10)
+
+
+def test_compiled_engine_reproduces_reference():
+    df = synthetic_drive(0.7, seed=9, duration_s=3.0)
+    df.loc[:500, "speed_mps"] = 1.0  # below the 10 km/h gate at the start
+    ref = estimate_offline(df, engine="filterpy")
+    fast = estimate_offline(df, engine="numba")
+    assert list(ref.columns) == list(fast.columns)
+    for col in ref.columns:
+        np.testing.assert_allclose(
+            fast[col].to_numpy(dtype=float),
+            ref[col].to_numpy(dtype=float),
+            rtol=1e-10,
+            atol=1e-13,
+            err_msg=col,
+        )
+    assert not ref["updated"].iloc[:501].any() and ref["updated"].iloc[501:].all()
+
+
+def test_speed_gate_holds_estimate_and_grows_covariance():
+    est = RoadEstimator()
+    x0, p0 = est.state, est.covariance
+    e = est.update(10.0, 0.3, 1.0, 0.0, 1.0)  # 3.6 km/h < 10 km/h
+    assert not e.updated and e.innovation_nm == 0.0
+    np.testing.assert_array_equal(est.state, x0)
+    np.testing.assert_allclose(est.covariance, p0 + np.diag(est.params.process_variances()))
+    e = est.update(10.0, 0.3, 1.0, 0.0, SPEED)
+    assert e.updated and e.innovation_nm != 0.0
+    assert e.stiffness_ratio == est.stiffness_ratio != x0[3]
+    est.reset()
+    np.testing.assert_array_equal(est.state, x0)
+
+
+def test_never_nan_for_finite_inputs():
+    rng = np.random.default_rng(42)
+    est = RoadEstimator()
+    for k in range(3000):
+        scale = 10.0 ** rng.integers(-3, 4)
+        args = rng.normal(size=4) * scale
+        if k % 7 == 0:
+            args[:] = 0.0
+        speed = float(rng.choice([0.0, 2.0, SPEED, 40.0, 200.0]))
+        e = est.update(*(float(a) for a in args), speed)
+        values = [
+            e.inertia_kgm2,
+            e.damping_nms_per_rad,
+            e.friction_nm,
+            e.stiffness_ratio,
+            e.stiffness_ratio_std,
+            e.lateral_stiffness_nm_per_rad,
+            e.innovation_nm,
+            e.stiffness_nm_per_rad,
+        ]
+        assert np.all(np.isfinite(values))
+    assert np.all(np.isfinite(est.covariance))
+
+
+def test_offline_csv_round_trip(tmp_path):
+    df = synthetic_drive(0.8, seed=3, duration_s=2.0)
+    path = tmp_path / "drive.csv"
+    df.to_csv(path, index=False)
+    from_file = estimate_offline(path)
+    from_str = estimate_offline(str(path))
+    from_frame = estimate_offline(df)
+    assert len(from_file) == len(df)
+    for col in (
+        "time_s",
+        "stiffness_ratio",
+        "damping_nms_per_rad",
+        "friction_nm",
+        "inertia_kgm2",
+        "stiffness_ratio_std",
+        "lateral_stiffness_nm_per_rad",
+        "innovation_nm",
+    ):
+        assert col in from_file.columns
+        np.testing.assert_allclose(from_file[col], from_frame[col], rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(from_file[col], from_str[col])
+    out = tmp_path / "estimates.csv"
+    from_file.to_csv(out, index=False)
+    back = pd.read_csv(out)
+    np.testing.assert_allclose(back["stiffness_ratio"], from_file["stiffness_ratio"], rtol=1e-12)
+
+
+def _bad_frames():
+    base = synthetic_drive(1.0, seed=0, duration_s=0.05)
+    missing = base.drop(columns=["rack_angle_rad"])
+    nan = base.copy()
+    nan.loc[10, "rack_torque_nm"] = np.nan
+    inf = base.copy()
+    inf.loc[3, "rack_angle_rad"] = np.inf
+    backwards = base.copy()
+    backwards.loc[20, "time_s"] = backwards.loc[19, "time_s"]
+    negative = base.copy()
+    negative.loc[5, "speed_mps"] = -1.0
+    text = base.copy()
+    text["speed_mps"] = text["speed_mps"].astype(object)
+    text.loc[2, "speed_mps"] = "fast"
+    return [
+        ("rack_angle_rad", missing),
+        ("rack_torque_nm", nan),
+        ("rack_angle_rad", inf),
+        ("time_s", backwards),
+        ("speed_mps", negative),
+        ("speed_mps", text),
+        ("time_s", base.iloc[:1]),
+    ]
+
+
+@pytest.mark.parametrize(("column", "frame"), _bad_frames())
+def test_bad_frame_raises_naming_column(column, frame):
+    with pytest.raises(ParameterError) as info:
+        estimate_offline(frame)
+    assert info.value.field == column
+
+
+@pytest.mark.parametrize(("column", "frame"), _bad_frames())
+def test_bad_csv_raises_config_error_naming_column(column, frame, tmp_path):
+    path = tmp_path / "bad.csv"
+    frame.to_csv(path, index=False)
+    with pytest.raises(ConfigFileError) as info:
+        estimate_offline(path)
+    assert column in str(info.value)
+    assert info.value.path == str(path)
+
+
+def test_missing_or_malformed_file(tmp_path):
+    with pytest.raises(ConfigFileError, match="not found"):
+        estimate_offline(tmp_path / "nope.csv")
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(ConfigFileError, match="malformed"):
+        estimate_offline(empty)
+    with pytest.raises(ParameterError) as info:
+        estimate_offline(42)  # type: ignore[arg-type]
+    assert info.value.field == "df"
+    with pytest.raises(ParameterError) as info:
+        estimate_offline(synthetic_drive(1.0, seed=0, duration_s=0.01), engine="gpu")  # type: ignore[arg-type]
+    assert info.value.field == "engine"
+
+
+def test_input_columns_are_documented_names():
+    assert INPUT_COLUMNS == ("time_s", "rack_torque_nm", "rack_angle_rad", "speed_mps")
+
+
+@pytest.mark.parametrize(
+    ("field", "position"),
+    [
+        ("rack_torque_nm", 0),
+        ("theta_r_sen_rad", 1),
+        ("omega_r_rad_s", 2),
+        ("accel_r_rad_s2", 3),
+        ("speed_mps", 4),
+    ],
+)
+def test_update_rejects_non_finite_naming_field(field, position):
+    args = [1.0, 0.1, 0.2, 0.0, SPEED]
+    args[position] = float("nan")
+    with pytest.raises(ParameterError) as info:
+        RoadEstimator().update(*args)
+    assert info.value.field == field
+
+
+def test_update_rejects_negative_speed():
+    with pytest.raises(ParameterError) as info:
+        RoadEstimator().update(1.0, 0.1, 0.2, 0.0, -3.0)
+    assert info.value.field == "speed_mps"
+
+
+@pytest.mark.parametrize(
+    ("field", "kwargs"),
+    [
+        ("measurement_variance_nm2", {"measurement_variance_nm2": 0.0}),
+        ("stiffness_ratio_walk_std", {"stiffness_ratio_walk_std": -1.0}),
+        ("initial_variance", {"initial_variance": (1.0, 1.0)}),
+        ("initial_variance[2]", {"initial_variance": (1.0, 1.0, -1.0, 1.0)}),
+        ("estimate_inertia", {"estimate_inertia": 1}),
+        ("sample_time_s", {"sample_time_s": 0.0}),
+        ("initial_stiffness_ratio", {"initial_stiffness_ratio": float("nan")}),
+    ],
+)
+def test_params_validation_names_field(field, kwargs):
+    with pytest.raises(ParameterError) as info:
+        EstimatorParams(**kwargs)
+    assert info.value.field == field
+
+
+def test_regression_rows_match_scalar_regression():
+    df = synthetic_drive(1.0, seed=4, duration_s=0.2)
+    t = df["time_s"].to_numpy()
+    ang = df["rack_angle_rad"].to_numpy()
+    _, w, acc = rack_signals(t, ang, 0.93)
+    spd = df["speed_mps"].to_numpy()
+    hs, ys, active, kbar = regression_rows(
+        df["rack_torque_nm"].to_numpy(), ang, w, acc, spd, *MODEL.as_array(), 0.05, False, 1e-3, 2.0
+    )
+    for k in range(0, len(t), 37):
+        h, y = regression(
+            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3
+        )
+        np.testing.assert_array_equal(hs[k], h)
+        assert ys[k] == y
+    assert np.all(active)
+    np.testing.assert_allclose(kbar, MODEL.stiffness_nm_per_rad(spd), rtol=1e-14)
