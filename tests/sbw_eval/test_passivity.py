@@ -62,8 +62,11 @@ def test_e_f_is_the_worst_case_over_admissible_motion_by_linear_programming():
     assert res.success
     lp = -res.fun
     ef = filter_energy_term(gamma, t_s, MotionBounds(max_rate_rad_s=w_max, max_accel_rad_s2=a_max))
+    # piecewise-constant velocities relax the acceleration bound by half a piece, so
+    # the discretised optimum lies just above the continuous worst case: no admissible
+    # motion beats E_F by more than that discretisation
     assert lp == pytest.approx(ef, rel=2e-2)
-    assert lp <= ef * (1 + 1e-9) + 1e-12 or lp == pytest.approx(ef, rel=2e-2)
+    assert lp >= ef * (1 - 1e-6)
 
 
 def test_thesis_verdicts():
