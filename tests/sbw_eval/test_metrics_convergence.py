@@ -1,0 +1,139 @@
+import math
+
+import numpy as np
+import pytest
+
+from sbw_eval.errors import ParameterError, SimulationError
+from sbw_eval.metrics.convergence import bias, convergence_time_s, final_error, rmse
+
+DT = 1e-3
+TAU = 0.4  # s
+X = 1.7  # true stiffness ratio
+
+
+@pytest.fixture(scope="module")
+def approach():
+    """Estimate x·(1 + exp(−t/τ)): enters the band b at t = τ·ln(1/b)."""
+    t = np.arange(0.0, 5.0, DT)
+    return t, X * (1.0 + np.exp(-t / TAU))
+
+
+@pytest.mark.parametrize("band", [0.1, 0.05, 0.2])
+def test_convergence_time_of_exponential(approach, band):
+    t, est = approach
+    got = convergence_time_s(t, est, X, band=band)
+    assert got == pytest.approx(TAU * math.log(1.0 / band), abs=1e-6)
+
+
+def test_convergence_time_is_measured_from_start(approach):
+    t, est = approach
+    got = convergence_time_s(t, est, X, band=0.1, start_s=0.5)
+    assert got == pytest.approx(TAU * math.log(10.0) - 0.5, abs=1e-6)
+    # already inside at start_s
+    assert convergence_time_s(t, est, X, band=0.1, start_s=2.0) == pytest.approx(0.0)
+
+
+def test_convergence_time_with_per_sample_truth(approach):
+    t, _ = approach
+    truth = X + 0.1 * t  # drifting truth, estimate tracks it with a decaying error
+    est = truth * (1.0 + np.exp(-t / TAU))
+    got = convergence_time_s(t, est, truth, band=0.1)
+    assert got == pytest.approx(TAU * math.log(10.0), abs=1e-6)
+
+
+def test_convergence_requires_staying_in_band(approach):
+    t, est = approach
+    est = est.copy()
+    late = (t > 2.0) & (t < 2.5)
+    est[late] = 3.0 * X  # leaves the band and comes back
+    got = convergence_time_s(t, est, X, band=0.1)
+    assert got is not None
+    assert got == pytest.approx(2.5, abs=2 * DT)
+
+
+def test_never_converging_returns_none(approach):
+    t, _ = approach
+    est = X * (1.5 + 0.1 * np.sin(t))
+    assert convergence_time_s(t, est, X, band=0.1) is None
+
+
+def test_nan_truth_is_skipped(approach):
+    t, est = approach
+    truth = np.full(t.size, X)
+    truth[t < 1.5] = np.nan  # truth unknown until 1.5 s, estimate inside by then
+    assert convergence_time_s(t, est, truth, band=0.1) == pytest.approx(1.5, abs=DT)
+    # an outside estimate where the truth is unknown does not count
+    est2 = est.copy()
+    est2[(t > 3.0) & (t < 3.2)] = 10.0
+    truth2 = np.full(t.size, X)
+    truth2[(t > 3.0) & (t < 3.2)] = np.nan
+    assert convergence_time_s(t, est2, truth2, band=0.1) == pytest.approx(
+        TAU * math.log(10.0), abs=1e-6
+    )
+
+
+def test_error_statistics(approach):
+    t, _ = approach
+    err = np.where(t < 1.0, 1.0, 0.2 * np.sign(np.sin(2 * math.pi * t + 0.1)))
+    est = X + err
+    assert final_error(t, est, X) == pytest.approx(err[-1])
+    assert bias(t, est, X) == pytest.approx(float(np.mean(err)))
+    assert rmse(t, est, X) == pytest.approx(float(np.sqrt(np.mean(err**2))))
+    assert rmse(t, est, X, start_s=1.0) == pytest.approx(0.2)
+    assert bias(t, X + 0.3 * np.ones_like(t), X, start_s=2.0) == pytest.approx(0.3)
+
+
+def test_final_error_uses_last_known_truth(approach):
+    t, est = approach
+    truth = np.full(t.size, X)
+    truth[-10:] = np.nan
+    assert final_error(t, est, truth) == pytest.approx(est[-11] - X)
+
+
+def test_no_known_truth_raises(approach):
+    t, est = approach
+    nan = np.full(t.size, np.nan)
+    for fn in (rmse, bias, final_error, convergence_time_s):
+        with pytest.raises(SimulationError, match="known"):
+            fn(t, est, nan)
+
+
+# ----------------------------------------------------------------- bad inputs
+
+
+def test_length_mismatch_names_argument(approach):
+    t, est = approach
+    with pytest.raises(ParameterError, match="estimate"):
+        rmse(t, est[:-1], X)
+    with pytest.raises(ParameterError, match="truth"):
+        bias(t, est, np.full(t.size - 1, X))
+    with pytest.raises(ParameterError, match="estimate"):
+        convergence_time_s(t, est[:-1], X)
+
+
+def test_nan_names_argument(approach):
+    t, est = approach
+    bad = est.copy()
+    bad[7] = np.nan
+    with pytest.raises(ParameterError, match="estimate"):
+        rmse(t, bad, X)
+    bad_t = t.copy()
+    bad_t[7] = np.nan
+    with pytest.raises(ParameterError, match="time_s"):
+        final_error(bad_t, est, X)
+    with pytest.raises(ParameterError, match="truth"):
+        bias(t, est, np.inf)
+
+
+def test_bad_time_band_and_start(approach):
+    t, est = approach
+    with pytest.raises(ParameterError, match="time_s"):
+        rmse(t[::-1], est, X)
+    with pytest.raises(ParameterError, match="time_s"):
+        rmse([], [], X)
+    with pytest.raises(ParameterError, match="band"):
+        convergence_time_s(t, est, X, band=0.0)
+    with pytest.raises(ParameterError, match="start_s"):
+        convergence_time_s(t, est, X, start_s=100.0)
+    with pytest.raises(ParameterError, match="start_s"):
+        rmse(t, est, X, start_s=float("nan"))
