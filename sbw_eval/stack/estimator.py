@@ -273,6 +273,25 @@ def regression(
         ``H`` (4 floats) and ``Y`` [N·m].
     """
     h = np.empty(4)
+    y = regression_into(
+        h, rack_torque, theta_sen, omega, accel, kbar, inertia_hold, use_inertia, deadband
+    )
+    return h, y
+
+
+@njit
+def regression_into(
+    h: FloatArray,
+    rack_torque: float,
+    theta_sen: float,
+    omega: float,
+    accel: float,
+    kbar: float,
+    inertia_hold: float,
+    use_inertia: bool,
+    deadband: float,
+) -> float:
+    """:func:`regression` writing ``H`` into ``h`` (4,) and returning ``Y`` [N·m]."""
     sgn = 0.0
     if omega > deadband:
         sgn = 1.0
@@ -283,11 +302,9 @@ def regression(
     h[3] = kbar * theta_sen  # (4.12)
     if use_inertia:
         h[0] = accel  # (4.12)
-        y = rack_torque  # (4.12)
-    else:
-        h[0] = 0.0
-        y = rack_torque - inertia_hold * accel  # (4.12) known inertia term moved to Y
-    return h, y
+        return rack_torque  # (4.12)
+    h[0] = 0.0
+    return rack_torque - inertia_hold * accel  # (4.12) known inertia term moved to Y
 
 
 @njit
@@ -807,3 +824,62 @@ def estimate_offline(
             "updated": np.asarray(updated, dtype=bool),
         }
     )
+
+
+@njit
+def kalman_step_inplace(
+    x: FloatArray,
+    P: FloatArray,
+    h_row: FloatArray,
+    y: float,
+    q_diag: FloatArray,
+    r: float,
+    work: FloatArray,
+) -> None:
+    """:func:`kalman_step` without allocations: ``x`` and ``P`` are updated in place.
+
+    Parameters
+    ----------
+    x, P, h_row, y, q_diag, r
+        As :func:`kalman_step`.
+    work
+        Scratch array of shape ``(n + 2, n)``.
+
+    Notes
+    -----
+    The Joseph form ``(I − K H) P (I − K H)^T + K R_2 K^T`` is expanded for a
+    symmetric ``P`` and a single measurement:
+    ``T = P − K (P H)^T``, ``P⁺ = T − (T H) K^T + R_2 K K^T``; the same
+    arithmetic up to rounding, for the hot loop of the compiled kernel.
+    """
+    n = x.shape[0]
+    pht = work[n]
+    th = work[n + 1]
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc += P[i, j] * h_row[j]
+        pht[i] = acc
+    s = r
+    resid = y
+    for i in range(n):
+        s += h_row[i] * pht[i]
+        resid -= h_row[i] * x[i]
+    si = 1.0 / s
+    for i in range(n):
+        pht[i] *= si  # now the gain K (4.14)
+        x[i] += pht[i] * resid  # (4.14)
+    gain = pht
+    s_pht = s  # (P H)_i = K_i s
+    for i in range(n):
+        for j in range(n):
+            work[i, j] = P[i, j] - gain[i] * gain[j] * s_pht  # T = (I − K H) P
+    for i in range(n):
+        acc = 0.0
+        for k in range(n):
+            acc += work[i, k] * h_row[k]
+        th[i] = acc
+    for i in range(n):
+        for j in range(n):
+            P[i, j] = work[i, j] - th[i] * gain[j] + r * gain[i] * gain[j]  # (4.14) Joseph
+        P[i, i] += q_diag[i]  # (4.13)

@@ -101,19 +101,22 @@ def interp_coefficients(
 
 @njit
 def _basis_sum(coeffs: np.ndarray, n_terms: int, x: float) -> float:
-    """``Σ_{i=1..n_terms} c_i f_i(x)``, skipping zero coefficients.
+    """``Σ_{i=1..n_terms} c_i f_i(x)`` for ``n_terms ≤ 30``.
 
-    ``(|x|+1)^p = exp(p ln(|x|+1))``: one logarithm serves every term, and the
-    NNLS tables are sparse, so most terms cost nothing.
+    With ``u = (|x|+1)^(1/40)`` every term is ``u^(i+20) − 1``: one ``exp``
+    and a running product serve all the terms (3.3).
     """
     if x == 0.0:
         return 0.0
     log1 = np.log(abs(x) + 1.0)
+    u = np.exp(log1 / 40.0)
+    power = np.exp(0.5 * log1)  # u^20 = (|x|+1)^(1/2)
     total = 0.0
     for i in range(1, n_terms + 1):
+        power *= u  # u^(i+20)
         c = coeffs[i - 1]
         if c != 0.0:
-            total += c * (np.exp((i + 20) / 40.0 * log1) - 1.0)  # (3.3)
+            total += c * (power - 1.0)  # (3.3)
     return total * np.sign(x)
 
 

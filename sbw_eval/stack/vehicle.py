@@ -309,20 +309,25 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
 
     @njit
     def derivative(
-        state: np.ndarray, delta: float, speed: float, mu: float, w: float, p: np.ndarray
-    ) -> np.ndarray:
-        """Time derivative of the state; the dynamic part scaled by ``w``."""
-        out = np.zeros(N_STATE)
-        psi, vy, r = state[S_PSI], state[S_VY], state[S_R]
-        out[S_X] = speed * math.cos(psi) - vy * math.sin(psi)
-        out[S_Y] = speed * math.sin(psi) + vy * math.cos(psi)
-        out[S_PSI] = r
+        psi: float, vy: float, r: float, delta: float, speed: float, mu: float, w: float,
+        p: np.ndarray,
+    ) -> tuple[float, float, float, float, float]:  # fmt: skip
+        """Time derivative of ``(x, y, ψ, v_y, r)``; the dynamic part scaled by ``w``."""
+        dx = speed * math.cos(psi) - vy * math.sin(psi)
+        dy = speed * math.sin(psi) + vy * math.cos(psi)
+        dvy = 0.0
+        dr = 0.0
         if w > 0.0:
-            fyf, _, fyr, _, _ = axle_forces(state, delta, speed, mu, p)
+            ell = p[P_A] + p[P_B]
+            weight = p[P_MASS] * p[P_G]
+            alpha_f = math.atan2(vy + p[P_A] * r, speed) - delta
+            alpha_r = math.atan2(vy - p[P_B] * r, speed)
+            fyf, _ = tyre(alpha_f, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
+            fyr, _ = tyre(alpha_r, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
             cd = math.cos(delta)
-            out[S_VY] = w * ((fyf * cd + fyr) / p[P_MASS] - speed * r)  # m(v̇y + vx r) = ΣFy
-            out[S_R] = w * (p[P_A] * fyf * cd - p[P_B] * fyr) / p[P_IZ]  # Iz ṙ = a Fyf - b Fyr
-        return out
+            dvy = w * ((fyf * cd + fyr) / p[P_MASS] - speed * r)  # m(v̇y + vx r) = ΣFy
+            dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) / p[P_IZ]  # Iz ṙ = a Fyf - b Fyr
+        return dx, dy, r, dvy, dr
 
     @njit
     def vehicle_step(
@@ -351,22 +356,35 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
         r_kin = speed * math.tan(delta) / ell  # kinematic single track
         vy_kin = p[P_B] * r_kin
         decay = math.exp(-(1.0 - w) * h / p[P_TAU_KIN])
-        x = state_array.copy()
+        px, py, psi, vy, r = (
+            state_array[S_X], state_array[S_Y], state_array[S_PSI], state_array[S_VY],
+            state_array[S_R],
+        )  # fmt: skip
         for _ in range(n_sub):
-            k1 = derivative(x, delta, speed, mu, w, p)  # Heun (RK2)
-            k2 = derivative(x + h * k1, delta, speed, mu, w, p)
-            x = x + 0.5 * h * (k1 + k2)
-            x[S_VY] = vy_kin + (x[S_VY] - vy_kin) * decay  # exact relaxation to kinematic
-            x[S_R] = r_kin + (x[S_R] - r_kin) * decay
+            a1, a2, a3, a4, a5 = derivative(psi, vy, r, delta, speed, mu, w, p)  # Heun (RK2)
+            b1, b2, b3, b4, b5 = derivative(
+                psi + h * a3, vy + h * a4, r + h * a5, delta, speed, mu, w, p
+            )
+            px += 0.5 * h * (a1 + b1)
+            py += 0.5 * h * (a2 + b2)
+            psi += 0.5 * h * (a3 + b3)
+            vy += 0.5 * h * (a4 + b4)
+            r += 0.5 * h * (a5 + b5)
+            vy = vy_kin + (vy - vy_kin) * decay  # exact relaxation to kinematic
+            r = r_kin + (r - r_kin) * decay
+        x = np.empty(N_STATE)
+        x[S_X], x[S_Y], x[S_PSI], x[S_VY], x[S_R] = px, py, psi, vy, r
         out = np.zeros(N_OUT)
         fyf, mzf, fyr, alpha_f, alpha_r = axle_forces(x, delta, speed, mu, p)
-        # kinematic forces: linear-tyre slip carrying a_y,kin = v r_kin
-        weight = p[P_MASS] * p[P_G]
-        ay_kin = speed * r_kin
-        alpha_fk = -(p[P_MASS] * p[P_B] / ell * ay_kin / math.cos(delta)) / p[P_CF]
-        alpha_rk = -(p[P_MASS] * p[P_A] / ell * ay_kin) / p[P_CR]
-        fyf_k, mzf_k = tyre(alpha_fk, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
-        fyr_k, _ = tyre(alpha_rk, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
+        # kinematic forces: linear-tyre slip carrying a_y,kin = v r_kin (only while blending)
+        fyf_k = mzf_k = fyr_k = alpha_fk = alpha_rk = 0.0
+        if w < 1.0:
+            weight = p[P_MASS] * p[P_G]
+            ay_kin = speed * r_kin
+            alpha_fk = -(p[P_MASS] * p[P_B] / ell * ay_kin / math.cos(delta)) / p[P_CF]
+            alpha_rk = -(p[P_MASS] * p[P_A] / ell * ay_kin) / p[P_CR]
+            fyf_k, mzf_k = tyre(alpha_fk, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
+            fyr_k, _ = tyre(alpha_rk, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
         fyf = w * fyf + (1.0 - w) * fyf_k
         mzf = w * mzf + (1.0 - w) * mzf_k
         fyr = w * fyr + (1.0 - w) * fyr_k
