@@ -1,0 +1,378 @@
+"""The compiled 1 kHz loop of the whole SBW vehicle, batched over scenarios.
+
+One call of :func:`run_sbw` advances many independent scenarios over many
+milliseconds: hand-wheel plant and sensor chain, steering model and feel
+controller, rack plant with its sensor and adaptive sliding-mode control,
+truth vehicle with friction, road estimator and passivity-based parameter
+update.  Scenario settings are rows of a float array (columns ``C_*``,
+filled by :mod:`sbw_eval.stack.simulate`), inputs per sample are
+``(n, m, N_IN)`` (columns ``I_*``) and outputs ``(n, m, N_OUT)`` (columns
+``O_*``, names in :data:`OUT_NAMES`).
+
+The per-sample steps shared with the Python reference loop
+(:func:`sbw_eval.stack.simulate.run_reference`) live here as small compiled
+functions: :func:`feel_command` and :func:`advance_plants`.  Only the
+estimator (filterpy there, :func:`kalman_step` here) and the update
+(:func:`select_gamma` there, :func:`update_step` here) differ.
+
+Order within a sample ``h``: sense both angles (5.1a, 5.2b, 5.3), estimate
+(4.12–4.14) with the rack torque applied over the previous sample, update ρ
+and γ (6.2–6.6), compute the feel command (6.2, 6.8, 6.9) and the rack
+command (4.9, 4.10), evaluate the truth vehicle at the rack steer (3.6 of
+SPEC), then integrate both plants over the sample with the commands held.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sbw_eval.stack.control import feedforward_torque
+from sbw_eval.stack.estimator import kalman_step_inplace, regression_into
+from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
+from sbw_eval.stack.jit import njit
+from sbw_eval.stack.lateral_load import lateral_stiffness
+from sbw_eval.stack.plant import plant_substep
+from sbw_eval.stack.rack import rack_sensor_step, smc_step
+from sbw_eval.stack.steering_model import (
+    N_DAMP,
+    N_STIFF,
+    damping_torque,
+    equilibrium_rate,
+    equilibrium_scale,
+    friction_torque,
+    interp_coefficients,
+)
+from sbw_eval.stack.update import limited_ratios, update_step
+from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
+from sbw_eval.stack.vehicle import N_STATE as N_VEH_STATE
+from sbw_eval.stack.vehicle import O_ALPHA_FRONT as VO_ALPHA
+from sbw_eval.stack.vehicle import O_AY, O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, S_R, vehicle_step
+from sbw_eval.stack.vehicle import P_RATIO as VP_RATIO
+
+CONTROLLERS = ("proposed", "proposed-no-update", "rack-force", "position-error")
+"""Feel controllers: (6.9) with update, (6.9) with ρ = 1, and the two baselines."""
+MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
+
+# configuration columns -------------------------------------------------------------
+(C_MODE,
+ C_HW_J, C_HW_B, C_HW_F, C_HW_SUB, C_HW_DELTA, C_T, C_GAMMA0,
+ C_ARM_K, C_ARM_B,
+ C_RK_M, C_RK_B, C_RK_F, C_RK_SUB, C_RK_DELTA, C_RK_GAMMA, C_RK_LIMIT, C_RK_KHAT0,
+ C_EST_INERTIA, C_EST_USE_INERTIA, C_EST_DEADBAND, C_EST_MIN_SPEED, C_EST_R,
+ C_A1, C_A2, C_A3,
+ C_UPD_FLOOR, C_UPD_B, C_UPD_F, C_UPD_MIN_KPH,
+ C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
+ C_VS_K, C_VS_Z,
+ C_RF_GAIN, C_RF_POLE, C_PE_GAIN,
+ C_DIVERGE) = range(40)  # fmt: skip
+C_SMC = 40
+"""First of the 10 SMC gains (:meth:`SmcParams.as_array`)."""
+C_Q = C_SMC + 10
+"""First of the 4 process variances of the estimator."""
+C_X0 = C_Q + 4
+"""First of the 4 initial estimator states."""
+C_P0 = C_X0 + 4
+"""First of the 4 initial estimator variances."""
+C_VEH = C_P0 + 4
+"""First of the vehicle parameters (:meth:`VehicleParams.as_array`)."""
+N_CFG = C_VEH + N_VEH
+
+# inputs per sample --------------------------------------------------------------------
+I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE = range(5)
+N_IN = 5
+IN_NAMES = ("driver_torque_nm", "target_angle_rad", "speed_mps", "mu", "rack_disturbance_nm")
+
+# outputs per sample ---------------------------------------------------------------------
+OUT_NAMES = (
+    "theta_rad", "omega_rad_s", "theta_sen_rad", "omega_iir_rad_s",
+    "driver_torque_nm", "motor_torque_nm", "feedforward_torque_nm", "virtual_spring_torque_nm",
+    "rack_steer_rad", "rack_omega_rad_s", "rack_steer_sen_rad", "rack_motor_torque_nm",
+    "rack_load_nm", "rack_disturbance_nm", "smc_stiffness_nm_per_rad",
+    "fy_front_n", "mz_front_nm", "alpha_front_rad", "ay_mps2", "yaw_rate_rad_s",
+    "speed_mps", "mu", "kbar_nm_per_rad",
+    "est_damping_nms_per_rad", "est_friction_nm", "est_stiffness_ratio",
+    "rho_d", "rho_f", "rho_k", "gamma", "margin_5_33a", "margin_5_35", "update_reduced",
+    "theta0_rad",
+)  # fmt: skip
+(O_THETA, O_OMEGA, O_SEN, O_IIR, O_TSW, O_TMOT, O_TF, O_TADD,
+ O_RK, O_RK_OMEGA, O_RK_SEN, O_RK_TM, O_RK_LOAD, O_RK_DIST, O_KHAT,
+ O_FYF, O_MZF, O_ALPHA, O_AY_, O_YAW, O_SPEED, O_MU, O_KBAR,
+ O_EST_B, O_EST_F, O_EST_K, O_RHO_D, O_RHO_F, O_RHO_K, O_GAMMA, O_M33A, O_M35, O_REDUCED,
+ O_THETA0) = range(34)  # fmt: skip
+N_OUT = 34
+
+
+@njit
+def feel_command(
+    mode: int, theta_sen: float, omega_iir: float, theta0: float,
+    a: np.ndarray, b: np.ndarray, f_sen: float, rho: np.ndarray,
+    rack_sen: float, rack_omega: float, rack_accel: float, rack_motor_prev: float,
+    cfg: np.ndarray, rf_state: float,
+) -> tuple[float, float, float, float]:  # fmt: skip
+    """Hand-wheel motor torque of one sample.
+
+    Returns
+    -------
+    tuple of float
+        Motor torque ``T_haptic`` [N·m], feedforward part ``T_f`` [N·m],
+        virtual-spring part ``T_add,d`` [N·m] and the rack-force low-pass state.
+    """
+    if mode == MODE_PROPOSED or mode == MODE_NO_UPDATE:
+        t_f = feedforward_torque(theta_sen, omega_iir, theta0, a, b, f_sen, rho[0], rho[1], rho[2])
+        t_add = virtual_spring_torque(theta_sen, rack_sen, cfg[C_VS_K], cfg[C_VS_Z])
+        return t_f + t_add, t_f, t_add, rf_state  # (6.9)
+    damp_fric = damping_torque(omega_iir, b) + friction_torque(omega_iir, b, f_sen)
+    if mode == MODE_RACK_FORCE:
+        load = rack_load_estimate(
+            rack_motor_prev, rack_accel, rack_omega,
+            cfg[C_RK_M], cfg[C_RK_B], cfg[C_RK_F], cfg[C_SMC + 5],
+        )  # fmt: skip
+        pole = cfg[C_RF_POLE]
+        rf_state = pole * rf_state + (1.0 - pole) * cfg[C_RF_GAIN] * load
+        return damp_fric + rf_state, damp_fric + rf_state, 0.0, rf_state
+    t_pe = cfg[C_PE_GAIN] * (theta_sen - rack_sen)
+    return damp_fric + t_pe, damp_fric + t_pe, 0.0, rf_state
+
+
+@njit
+def advance_plants(
+    theta: float, omega: float, rack: float, rack_omega: float,
+    motor_torque: float, rack_motor_torque: float, rack_load: float,
+    driver_torque: float, target_angle: float, cfg: np.ndarray,
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """Integrate hand wheel (2.2) and rack (4.8) over one sample, commands held.
+
+    The driver torque is ``T_sw = T_in + K_arm (θ_target − θ) − B_arm θ̇``,
+    evaluated on the true state at every sub-step (an arm is continuous).
+
+    Returns
+    -------
+    tuple of float
+        Hand-wheel angle, rate, rack steer, rack rate at the end of the sample
+        and the mean driver torque over it [N·m].
+    """
+    t_s = cfg[C_T]
+    n_hw = int(cfg[C_HW_SUB])
+    h = t_s / n_hw
+    k_arm = cfg[C_ARM_K]
+    b_arm = cfg[C_ARM_B]
+    t_sw_mean = 0.0
+    for _ in range(n_hw):
+        t_sw = driver_torque + k_arm * (target_angle - theta) - b_arm * omega
+        t_sw_mean += t_sw / n_hw
+        theta, omega = plant_substep(
+            theta, omega, t_sw - motor_torque, cfg[C_HW_J], cfg[C_HW_B], cfg[C_HW_F], h
+        )  # (2.2)
+    n_rk = int(cfg[C_RK_SUB])
+    hr = t_s / n_rk
+    for _ in range(n_rk):
+        rack, rack_omega = plant_substep(
+            rack,
+            rack_omega,
+            rack_motor_torque - rack_load,
+            cfg[C_RK_M],
+            cfg[C_RK_B],
+            cfg[C_RK_F],
+            hr,
+        )  # (4.8)
+    return theta, omega, rack, rack_omega, t_sw_mean
+
+
+@njit
+def run_sbw(
+    cfg: np.ndarray,
+    inputs: np.ndarray,
+    theta_init: np.ndarray,
+    grid_kph: np.ndarray,
+    a_table: np.ndarray,
+    b_table: np.ndarray,
+    model_scalars: np.ndarray,
+    gammas: np.ndarray,
+    ef: np.ndarray,
+    effd: np.ndarray,
+    out: np.ndarray,
+) -> np.ndarray:
+    """Run a batch of whole-vehicle scenarios at 1 kHz.
+
+    Parameters
+    ----------
+    cfg
+        ``(n, N_CFG)`` configuration rows.
+    inputs
+        ``(n, m, N_IN)`` per-sample inputs (``I_*``).
+    theta_init
+        ``(n,)`` initial hand-wheel angles [rad]; rack and vehicle start
+        aligned and at rest relative to it.
+    grid_kph, a_table, b_table, model_scalars
+        Steering model (``SteeringModelTable.grid`` and
+        ``[F_sen, θ_limit, k_0]``).
+    gammas, ef, effd
+        γ candidates and, per scenario, ``(n, len(gammas))`` tables of
+        ``E_F(γ)`` and effective-damping factors.
+    out
+        ``(n, m, N_OUT)`` outputs, written in place.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n,)`` int64 sample index of divergence, or -1.
+    """
+    n, m = inputs.shape[0], inputs.shape[1]
+    diverged_at = -np.ones(n, dtype=np.int64)
+    a = np.empty(N_STIFF)
+    b = np.empty(N_DAMP)
+    rho = np.ones(3)
+    rho_raw = np.ones(3)
+    upd = np.zeros(7)
+    plant_sensor = np.zeros(4)
+    base = np.zeros(4)
+    gains = np.zeros(10)
+    h_row = np.zeros(4)
+    kwork = np.zeros((6, 4))
+    f_sen, limit, k0 = model_scalars[0], model_scalars[1], model_scalars[2]
+    for s in range(n):
+        c = cfg[s]
+        mode = int(c[C_MODE])
+        t_s = c[C_T]
+        delta = c[C_HW_DELTA]
+        plant_sensor[0] = c[C_HW_B]
+        plant_sensor[1] = c[C_HW_F]
+        plant_sensor[2] = delta
+        plant_sensor[3] = t_s
+        for j in range(4):
+            base[j] = c[C_BASE_BM + j]
+        for j in range(10):
+            gains[j] = c[C_SMC + j]
+        q = c[C_Q : C_Q + 4].copy()
+        x = c[C_X0 : C_X0 + 4].copy()
+        p_cov = np.diag(c[C_P0 : C_P0 + 4].copy())
+        veh_p = c[C_VEH : C_VEH + N_VEH].copy()
+        ratio = veh_p[VP_RATIO]
+        veh = np.zeros(N_VEH_STATE)
+        # initial state: wheel held at rest, rack aligned, filters steady
+        theta = theta_init[s]
+        omega = 0.0
+        rack = theta
+        rack_omega = 0.0
+        sen_prev = theta - (theta - delta * np.floor(theta / delta + 0.5))
+        w_iir = 0.0
+        rk_sen_prev = c[C_RK_DELTA] * np.floor(rack / c[C_RK_DELTA] + 0.5)
+        rk_iir = 0.0
+        rk_accel = 0.0
+        ref_rate_prev = 0.0
+        ref_accel = 0.0
+        k_hat = c[C_RK_KHAT0]
+        t_mr_prev = 0.0
+        rf_state = 0.0
+        theta0 = 0.0
+        # γ and ρ for the fixed-parameter controllers: the update at ρ = 1
+        rho_raw[:] = 1.0
+        update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
+        rho[:] = upd[0:3]
+        gamma = upd[3]
+        m33a, m35, reduced = upd[4], upd[5], upd[6]
+        last_speed = -1.0
+        stopped = False
+        for k in range(m):
+            if stopped:
+                for j in range(N_OUT):
+                    out[s, k, j] = out[s, k - 1, j]
+                continue
+            inp = inputs[s, k]
+            speed = inp[I_SPEED]
+            v_kph = 3.6 * speed
+            mu = inp[I_MU]
+            # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12)
+            sen, w_iir = rack_sensor_step(theta, sen_prev, w_iir, delta, t_s, gamma)
+            sen_prev = sen
+            rk_omega_prev = rk_iir
+            rk_sen, rk_iir = rack_sensor_step(
+                rack, rk_sen_prev, rk_iir, c[C_RK_DELTA], t_s, c[C_RK_GAMMA]
+            )
+            rk_sen_prev = rk_sen
+            rk_accel = (rk_iir - rk_omega_prev) / t_s  # FD of the filtered velocity
+            ref_accel = (
+                c[C_RK_GAMMA] * ref_accel + (1.0 - c[C_RK_GAMMA]) * (w_iir - ref_rate_prev) / t_s
+            )
+            ref_rate_prev = w_iir
+            # --- road estimator (4.12)-(4.14), rack torque of the previous sample
+            kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
+            if speed >= c[C_EST_MIN_SPEED]:
+                y = regression_into(
+                    h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+                    c[C_EST_USE_INERTIA] > 0.5, c[C_EST_DEADBAND],
+                )  # fmt: skip
+                kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
+            else:
+                for j in range(4):
+                    p_cov[j, j] += q[j]  # (4.13) prediction only
+            # --- parameter update (6.2)-(6.6)
+            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH]:
+                limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
+                update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
+                rho[:] = upd[0:3]
+                gamma = upd[3]
+                m33a, m35, reduced = upd[4], upd[5], upd[6]
+            # --- steering model at this speed (3.6), equilibrium (3.8), (3.10)
+            if v_kph != last_speed:
+                interp_coefficients(v_kph, grid_kph, a_table, a)
+                interp_coefficients(v_kph, grid_kph, b_table, b)
+                last_speed = v_kph
+            theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
+            # --- commands
+            t_hap, t_f, t_add, rf_state = feel_command(
+                mode, sen, w_iir, theta0 * equilibrium_scale(v_kph), a, b, f_sen, rho,
+                rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
+            )  # fmt: skip
+            t_mr, k_hat = smc_step(
+                sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[C_RK_LIMIT], t_s
+            )
+            # --- truth vehicle at the current rack steer
+            veh, vout = vehicle_step(veh, rack / ratio, speed, mu, t_s, veh_p)
+            load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
+            o = out[s, k]
+            o[O_THETA] = theta
+            o[O_OMEGA] = omega
+            o[O_SEN] = sen
+            o[O_IIR] = w_iir
+            o[O_TMOT] = t_hap
+            o[O_TF] = t_f
+            o[O_TADD] = t_add
+            o[O_RK] = rack
+            o[O_RK_OMEGA] = rack_omega
+            o[O_RK_SEN] = rk_sen
+            o[O_RK_TM] = t_mr
+            o[O_RK_LOAD] = vout[O_RACK_LOAD]
+            o[O_RK_DIST] = inp[I_RACK_DISTURBANCE]
+            o[O_KHAT] = k_hat
+            o[O_FYF] = vout[O_FY_FRONT]
+            o[O_MZF] = vout[O_MZ_FRONT]
+            o[O_ALPHA] = vout[VO_ALPHA]
+            o[O_AY_] = vout[O_AY]
+            o[O_YAW] = veh[S_R]
+            o[O_SPEED] = speed
+            o[O_MU] = mu
+            o[O_KBAR] = kbar
+            o[O_EST_B] = x[1]
+            o[O_EST_F] = x[2]
+            o[O_EST_K] = x[3]
+            o[O_RHO_D] = rho[0]
+            o[O_RHO_F] = rho[1]
+            o[O_RHO_K] = rho[2]
+            o[O_GAMMA] = gamma
+            o[O_M33A] = m33a
+            o[O_M35] = m35
+            o[O_REDUCED] = reduced
+            o[O_THETA0] = theta0
+            # --- integrate both plants over the sample
+            theta, omega, rack, rack_omega, t_sw = advance_plants(
+                theta, omega, rack, rack_omega, t_hap, t_mr, load,
+                inp[I_DRIVER_TORQUE], inp[I_TARGET_ANGLE], c,
+            )  # fmt: skip
+            o[O_TSW] = t_sw
+            t_mr_prev = t_mr
+            bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
+            if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
+                diverged_at[s] = k
+                stopped = True
+    return diverged_at

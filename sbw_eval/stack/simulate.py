@@ -1,0 +1,454 @@
+"""One closed-loop simulation API for the whole SBW vehicle, compiled or reference.
+
+:func:`simulate` runs one scenario — hand wheel, feel controller, rack, tyres,
+road — at 1 kHz for a given driver input, friction along the path and speed,
+and returns a time-history table (pandas) with every signal an engineer would
+plot.  :func:`simulate_batch` runs many scenarios in one call of the compiled
+kernel (:func:`sbw_eval.stack.kernel.run_sbw`).  :func:`run_reference` runs
+the same scenario through a Python loop with the filterpy estimator and the
+reference passivity analysis: it is the reference the kernel is tested
+against.
+
+Controllers: ``proposed`` (6.9 with the update), ``proposed-no-update``
+(ρ = 1), ``rack-force`` and ``position-error`` (the baselines of 7.3).
+
+The ground-truth stiffness ratio (SPEC 3.5) is added after the run from the
+noise-free rack load (:func:`sbw_eval.stack.truth.windowed_stiffness_ratio`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack import kernel as K
+from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
+from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
+from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
+from sbw_eval.stack.passivity import MotionBounds
+from sbw_eval.stack.plant import HandWheelParams
+from sbw_eval.stack.rack import RackParams, SmcParams, rack_sensor_step, smc_step
+from sbw_eval.stack.sensors import SensorParams
+from sbw_eval.stack.steering_model import (
+    LOW_SPEED_KPH,
+    N_DAMP,
+    N_STIFF,
+    ArtificialSteeringModel,
+    SteeringModelTable,
+    equilibrium_rate,
+    equilibrium_scale,
+    interp_coefficients,
+    load_table,
+)
+from sbw_eval.stack.truth import windowed_stiffness_ratio
+from sbw_eval.stack.update import UpdateParams, gamma_tables, reference_update
+from sbw_eval.stack.vehicle import VehicleParams, vehicle_step
+from sbw_eval.validation import finite_array, in_range, non_negative
+
+MU_MAX = 1.5
+"""Largest accepted friction coefficient [-] (racing tyres on a dry track)."""
+DEFAULT_CALIBRATION = 1.0
+"""Calibration factor of ``K̄_r`` applied by default (see :func:`calibrated_load_model`)."""
+
+
+def calibrated_load_model(
+    vehicle: VehicleParams, factor: float = DEFAULT_CALIBRATION
+) -> LateralLoadModel:
+    """The estimator's ``K̄_r(v)`` for a vehicle, with a calibration factor on ``A_3``."""
+    return LateralLoadModel.from_vehicle(vehicle).calibrated(factor)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SbwConfig:
+    """Everything that defines one SBW vehicle and its feel controller.
+
+    Attributes
+    ----------
+    controller
+        One of :data:`sbw_eval.stack.kernel.CONTROLLERS`.
+    plant, sensor
+        Hand-wheel plant and angle sensor (``sensor.iir_gamma`` is replaced by
+        the update's choice).
+    rack, smc
+        Rack plant/sensor and its position control.
+    estimator
+        Road estimator design (Table 1).
+    load_model
+        ``K̄_r(v)``; built from ``vehicle`` when ``None``.
+    update
+        Parameter-update settings.
+    spring
+        Virtual spring with dead zone.
+    baselines
+        Gains of the baseline controllers.
+    vehicle
+        Truth vehicle.
+    bounds
+        Motion bounds for ``E_F``.
+    arm_stiffness_nm_per_rad, arm_damping_nms_per_rad
+        Driver arm impedance towards the target angle (0 = torque input only).
+    diverge_rad
+        Hand-wheel angle beyond which a run counts as diverged [rad].
+    table
+        Steering-model table; the shipped one when ``None``.
+    """
+
+    controller: str = "proposed"
+    plant: HandWheelParams = field(default_factory=lambda: HandWheelParams(substeps=10))
+    sensor: SensorParams = field(default_factory=SensorParams)
+    rack: RackParams = field(default_factory=lambda: RackParams(substeps=5, iir_gamma=0.85))
+    smc: SmcParams = field(default_factory=SmcParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    load_model: LateralLoadModel | None = None
+    update: UpdateParams = field(default_factory=UpdateParams)
+    spring: VirtualSpringParams = field(default_factory=VirtualSpringParams)
+    baselines: BaselineParams = field(default_factory=BaselineParams)
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    bounds: MotionBounds = field(default_factory=MotionBounds)
+    arm_stiffness_nm_per_rad: float = 0.0
+    arm_damping_nms_per_rad: float = 0.0
+    diverge_rad: float = 3.0 * np.pi
+    table: SteeringModelTable | None = None
+
+    def __post_init__(self) -> None:
+        if self.controller not in K.CONTROLLERS:
+            raise ParameterError(
+                "controller", f"must be one of {list(K.CONTROLLERS)}, got {self.controller!r}"
+            )
+        non_negative("arm_stiffness_nm_per_rad", self.arm_stiffness_nm_per_rad)
+        non_negative("arm_damping_nms_per_rad", self.arm_damping_nms_per_rad)
+        in_range("diverge_rad", self.diverge_rad, 0.0, 100.0, low_open=True)
+        if abs(self.rack.sample_time_s - self.sensor.sample_time_s) > 1e-15:
+            raise ParameterError("rack.sample_time_s", "must equal sensor.sample_time_s")
+
+    def steering_table(self) -> SteeringModelTable:
+        """The steering-model table in use."""
+        return self.table if self.table is not None else load_table()
+
+    def lateral_load(self) -> LateralLoadModel:
+        """The estimator's ``K̄_r(v)``."""
+        return (
+            self.load_model if self.load_model is not None else calibrated_load_model(self.vehicle)
+        )
+
+    def config_row(self, table: SteeringModelTable) -> np.ndarray:
+        """Return this configuration as a row of :func:`sbw_eval.stack.kernel.run_sbw`."""
+        c = np.zeros(K.N_CFG)
+        c[K.C_MODE] = K.CONTROLLERS.index(self.controller)
+        p, s, r = self.plant, self.sensor, self.rack
+        c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
+        c[K.C_HW_SUB] = p.substeps
+        c[K.C_HW_DELTA] = s.resolution_rad
+        c[K.C_T] = s.sample_time_s
+        c[K.C_GAMMA0] = s.iir_gamma
+        c[K.C_ARM_K] = self.arm_stiffness_nm_per_rad
+        c[K.C_ARM_B] = self.arm_damping_nms_per_rad
+        c[K.C_RK_M], c[K.C_RK_B], c[K.C_RK_F] = r.as_array()
+        c[K.C_RK_SUB] = r.substeps
+        c[K.C_RK_DELTA] = r.resolution_rad
+        c[K.C_RK_GAMMA] = r.iir_gamma
+        c[K.C_RK_LIMIT] = r.torque_limit_nm
+        lm = self.lateral_load()
+        c[K.C_A1], c[K.C_A2], c[K.C_A3] = lm.a1_m2, lm.a2_s2, lm.a3_kgm2
+        c[K.C_RK_KHAT0] = lm.high_speed_limit_nm_per_rad * 0.5
+        e = self.estimator
+        c[K.C_EST_INERTIA] = e.initial_inertia_kgm2
+        c[K.C_EST_USE_INERTIA] = float(e.estimate_inertia)
+        c[K.C_EST_DEADBAND] = e.sign_deadband_rad_s
+        c[K.C_EST_MIN_SPEED] = e.min_speed_mps
+        c[K.C_EST_R] = e.measurement_variance_nm2
+        c[K.C_Q : K.C_Q + 4] = e.process_variances()
+        c[K.C_X0 : K.C_X0 + 4] = e.initial_state()
+        c[K.C_P0 : K.C_P0 + 4] = np.diag(e.initial_covariance())
+        u = self.update
+        c[K.C_UPD_FLOOR] = u.rho_floor
+        c[K.C_UPD_B] = u.nominal_damping_nms_per_rad
+        c[K.C_UPD_F] = u.nominal_friction_nm
+        c[K.C_UPD_MIN_KPH] = u.min_speed_kph
+        base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
+        c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
+        c[K.C_VS_K] = self.spring.stiffness_nm_per_rad
+        c[K.C_VS_Z] = self.spring.dead_zone_rad
+        c[K.C_RF_GAIN] = self.baselines.rack_force_gain
+        c[K.C_RF_POLE] = self.baselines.lowpass_coefficient(s.sample_time_s)
+        c[K.C_PE_GAIN] = self.baselines.position_gain_nm_per_rad
+        c[K.C_DIVERGE] = self.diverge_rad
+        c[K.C_SMC : K.C_SMC + 10] = self.smc.as_array()
+        c[K.C_VEH :] = self.vehicle.as_array()
+        return c
+
+
+@dataclass(frozen=True, kw_only=True)
+class SbwInputs:
+    """Per-sample inputs of one run (constants are broadcast).
+
+    Attributes
+    ----------
+    duration_s
+        Simulated time [s].
+    driver_torque_nm
+        Driver torque on the hand wheel [N·m].
+    target_angle_rad
+        Angle the driver's arm impedance pulls towards [rad].
+    speed_mps
+        Vehicle speed [m/s], ≥ 0.
+    mu
+        Friction under the front axle [-], in (0, ``MU_MAX``].
+    rack_disturbance_nm
+        Road disturbance torque on the rack (curb, gravel) [N·m].
+    theta_init_rad
+        Initial hand-wheel angle [rad].
+    """
+
+    duration_s: float
+    driver_torque_nm: float | np.ndarray = 0.0
+    target_angle_rad: float | np.ndarray = 0.0
+    speed_mps: float | np.ndarray = 20.0
+    mu: float | np.ndarray = 0.85
+    rack_disturbance_nm: float | np.ndarray = 0.0
+    theta_init_rad: float = 0.0
+
+    def array(self, sample_time_s: float) -> np.ndarray:
+        """Validated ``(m, N_IN)`` input array; errors name the field."""
+        in_range("duration_s", self.duration_s, 0.0, 24 * 3600.0, low_open=True)
+        in_range("theta_init_rad", self.theta_init_rad, -10.0, 10.0)
+        m = round(self.duration_s / sample_time_s)
+        if m < 1:
+            raise ParameterError("duration_s", "must hold at least one sample")
+        cols = []
+        for name in K.IN_NAMES:
+            arr = finite_array(name, getattr(self, name))
+            if arr.ndim == 0:
+                arr = np.full(m, float(arr))
+            if arr.shape != (m,):
+                raise ParameterError(
+                    name, f"must be a constant or have {m} samples, got shape {arr.shape}"
+                )
+            cols.append(arr)
+        out = np.column_stack(cols)
+        if np.any(out[:, K.I_SPEED] < 0):
+            raise ParameterError("speed_mps", "must be >= 0")
+        mu = out[:, K.I_MU]
+        if np.any(mu <= 0) or np.any(mu > MU_MAX):
+            raise ParameterError("mu", f"must be in (0, {MU_MAX}]")
+        return out
+
+
+def _model_arrays(
+    table: SteeringModelTable,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    grid, a_full, b_full = table.grid()
+    scalars = np.array(
+        [
+            table.f_sen_per_dps,
+            np.deg2rad(table.zero_speed.theta_limit_deg),
+            table.zero_speed.k0_per_s,
+        ]
+    )
+    return grid, a_full, b_full, scalars
+
+
+def _frame(
+    out: np.ndarray, inp: np.ndarray, t_s: float, diverged_at: int, cfg: SbwConfig
+) -> pd.DataFrame:
+    """Time-history table of one run, with the ground truth and the applied command."""
+    m = out.shape[0]
+    df = pd.DataFrame(out, columns=list(K.OUT_NAMES))
+    df.insert(0, "time_s", np.arange(m) * t_s)
+    df["target_angle_rad"] = inp[:, K.I_TARGET_ANGLE]
+    df["angle_deg"] = np.rad2deg(df["theta_rad"])
+    window = 10.0 / 3.0
+    excitation = 0.01
+    df["true_stiffness_ratio"] = windowed_stiffness_ratio(
+        df["time_s"].to_numpy(), df["rack_load_nm"].to_numpy(), df["rack_steer_rad"].to_numpy(),
+        df["rack_omega_rad_s"].to_numpy(), df["kbar_nm_per_rad"].to_numpy(),
+        window_s=window, min_excitation_rad=excitation,
+    )  # fmt: skip
+    df["diverged"] = False
+    if diverged_at >= 0:
+        df.loc[diverged_at:, "diverged"] = True
+    df.attrs["controller"] = cfg.controller
+    df.attrs["diverged_at_s"] = None if diverged_at < 0 else float(diverged_at * t_s)
+    return df
+
+
+def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd.DataFrame]:
+    """Run many scenarios in one call of the compiled kernel.
+
+    Parameters
+    ----------
+    configs, inputs
+        One configuration and one input set per scenario; every scenario must
+        have the same number of samples, sample time and steering table.
+
+    Returns
+    -------
+    list of pandas.DataFrame
+        One time history per scenario (see :func:`simulate`).
+    """
+    if not configs or len(configs) != len(inputs):
+        raise ParameterError("configs", "must be non-empty and match inputs one to one")
+    t_s = configs[0].sensor.sample_time_s
+    if any(abs(c.sensor.sample_time_s - t_s) > 1e-15 for c in configs):
+        raise ParameterError(
+            "sensor.sample_time_s", "must be the same for every scenario of a batch"
+        )
+    table = configs[0].steering_table()
+    if any(c.table is not configs[0].table for c in configs):
+        raise ParameterError("table", "must be the same for every scenario of a batch")
+    arrays = [i.array(t_s) for i in inputs]
+    m = arrays[0].shape[0]
+    if any(a.shape[0] != m for a in arrays):
+        raise ParameterError("duration_s", "must be the same for every scenario of a batch")
+    grid, a_full, b_full, scalars = _model_arrays(table)
+    cfg = np.vstack([c.config_row(table) for c in configs])
+    tables = [gamma_tables(c.sensor, c.bounds) for c in configs]
+    gammas = tables[0][0]
+    ef = np.vstack([t[1] for t in tables])
+    effd = np.vstack([t[2] for t in tables])
+    inp = np.ascontiguousarray(np.stack(arrays))
+    theta0 = np.array([i.theta_init_rad for i in inputs])
+    out = np.zeros((len(configs), m, K.N_OUT))
+    diverged = K.run_sbw(cfg, inp, theta0, grid, a_full, b_full, scalars, gammas, ef, effd, out)
+    return [
+        _frame(out[i], arrays[i], t_s, int(diverged[i]), configs[i]) for i in range(len(configs))
+    ]
+
+
+def simulate(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
+    """Simulate one SBW vehicle at 1 kHz with the compiled kernel.
+
+    Parameters
+    ----------
+    config
+        Vehicle, controller and their parameters.
+    inputs
+        Driver input, speed, friction along the path and disturbances.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per 1 ms sample: time, hand-wheel angle/rate (true and
+        sensed), driver, motor, feedforward and virtual-spring torques, rack
+        steer (true and sensed), rack motor torque, rack load, tyre force,
+        aligning moment, slip angle, lateral acceleration, yaw rate, speed, μ,
+        ``K̄_r``, estimates, ρ's, γ, passivity margins, the ground-truth
+        stiffness ratio and a ``diverged`` flag.  ``attrs["diverged_at_s"]``
+        holds the time of divergence or ``None``.
+    """
+    return simulate_batch([config], [inputs])[0]
+
+
+def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
+    """The same run through a Python loop: filterpy estimator, reference update.
+
+    Uses the same per-sample functions as the kernel for the plants, sensors,
+    feel and rack commands and the vehicle; the estimator is
+    :class:`sbw_eval.stack.estimator.RoadEstimator` (filterpy) and the update
+    is :func:`sbw_eval.stack.update.reference_update` (``select_gamma``).
+    Slow by design: it is the reference the kernel is tested against.
+    """
+    table = config.steering_table()
+    t_s = config.sensor.sample_time_s
+    inp = inputs.array(t_s)
+    m = inp.shape[0]
+    c = config.config_row(table)
+    grid, a_full, b_full, scalars = _model_arrays(table)
+    f_sen, limit, k0 = scalars
+    mode = K.CONTROLLERS.index(config.controller)
+    est = RoadEstimator(config.estimator, config.lateral_load())
+    base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
+    gains = config.smc.as_array()
+    veh_p = config.vehicle.as_array()
+    lm = config.lateral_load()
+    a = np.empty(N_STIFF)
+    b = np.empty(N_DAMP)
+
+    def update(
+        rho_raw: tuple[float, float, float],
+    ) -> tuple[np.ndarray, float, float, float, float]:
+        rho_t, g, m33a, m35, red = reference_update(
+            rho_raw, base, config.plant, config.sensor, config.bounds
+        )
+        return np.array(rho_t), g, m33a, m35, float(red)
+
+    rho, gamma, m33a, m35, reduced = update((1.0, 1.0, 1.0))
+    theta = inputs.theta_init_rad
+    omega = 0.0
+    rack = theta
+    rack_omega = 0.0
+    delta = c[K.C_HW_DELTA]
+    sen_prev = delta * np.floor(theta / delta + 0.5)
+    w_iir = 0.0
+    rk_sen_prev = c[K.C_RK_DELTA] * np.floor(rack / c[K.C_RK_DELTA] + 0.5)
+    rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
+    k_hat = c[K.C_RK_KHAT0]
+    t_mr_prev = rf_state = theta0 = 0.0
+    veh = np.zeros(5)
+    out = np.zeros((m, K.N_OUT))
+    diverged_at = -1
+    u = config.update
+    g_r = c[K.C_RK_GAMMA]
+    for k in range(m):
+        row = inp[k]
+        speed = float(row[K.I_SPEED])
+        v_kph = 3.6 * speed
+        mu = float(row[K.I_MU])
+        sen, w_iir = rack_sensor_step(theta, sen_prev, w_iir, delta, t_s, gamma)
+        sen_prev = sen
+        rk_omega_prev = rk_iir
+        rk_sen, rk_iir = rack_sensor_step(rack, rk_sen_prev, rk_iir, c[K.C_RK_DELTA], t_s, g_r)
+        rk_sen_prev = rk_sen
+        rk_accel = (rk_iir - rk_omega_prev) / t_s  # FD of the filtered velocity
+        ref_accel = g_r * ref_accel + (1.0 - g_r) * (w_iir - ref_rate_prev) / t_s
+        ref_rate_prev = w_iir
+        kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
+        e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
+        if mode == K.MODE_PROPOSED and v_kph >= u.min_speed_kph:
+            raw = (
+                min(1.0, max(u.rho_floor, e.damping_nms_per_rad / u.nominal_damping_nms_per_rad)),
+                min(1.0, max(u.rho_floor, e.friction_nm / u.nominal_friction_nm)),
+                min(1.0, max(u.rho_floor, e.stiffness_ratio)),
+            )  # (6.3)
+            rho, gamma, m33a, m35, reduced = update(raw)
+        interp_coefficients(v_kph, grid, a_full, a)
+        interp_coefficients(v_kph, grid, b_full, b)
+        theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
+        t_hap, t_f, t_add, rf_state = K.feel_command(
+            mode, sen, w_iir, theta0 * equilibrium_scale(v_kph), a, b, f_sen, rho,
+            rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
+        )  # fmt: skip
+        t_mr, k_hat = smc_step(
+            sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[K.C_RK_LIMIT], t_s
+        )
+        veh, vout = vehicle_step(veh, rack / veh_p[K.VP_RATIO], speed, mu, t_s, veh_p)
+        load = vout[K.O_RACK_LOAD] + row[K.I_RACK_DISTURBANCE]
+        values: dict[int, Any] = {
+            K.O_THETA: theta, K.O_OMEGA: omega, K.O_SEN: sen, K.O_IIR: w_iir, K.O_TMOT: t_hap,
+            K.O_TF: t_f, K.O_TADD: t_add, K.O_RK: rack, K.O_RK_OMEGA: rack_omega,
+            K.O_RK_SEN: rk_sen, K.O_RK_TM: t_mr, K.O_RK_LOAD: vout[K.O_RACK_LOAD],
+            K.O_RK_DIST: row[K.I_RACK_DISTURBANCE], K.O_KHAT: k_hat,
+            K.O_FYF: vout[K.O_FY_FRONT], K.O_MZF: vout[K.O_MZ_FRONT], K.O_ALPHA: vout[K.VO_ALPHA],
+            K.O_AY_: vout[K.O_AY], K.O_YAW: veh[K.S_R], K.O_SPEED: speed, K.O_MU: mu,
+            K.O_KBAR: kbar, K.O_EST_B: e.damping_nms_per_rad, K.O_EST_F: e.friction_nm,
+            K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho[0], K.O_RHO_F: rho[1], K.O_RHO_K: rho[2],
+            K.O_GAMMA: gamma, K.O_M33A: m33a, K.O_M35: m35, K.O_REDUCED: reduced,
+            K.O_THETA0: theta0,
+        }  # fmt: skip
+        for j, v in values.items():
+            out[k, j] = v
+        theta, omega, rack, rack_omega, t_sw = K.advance_plants(
+            theta, omega, rack, rack_omega, t_hap, t_mr, load,
+            row[K.I_DRIVER_TORQUE], row[K.I_TARGET_ANGLE], c,
+        )  # fmt: skip
+        out[k, K.O_TSW] = t_sw
+        t_mr_prev = t_mr
+        if not (np.isfinite(theta) and np.isfinite(rack)) or abs(theta) > config.diverge_rad:
+            diverged_at = k
+            out[k + 1 :] = out[k]
+            break
+    return _frame(out, inp, t_s, diverged_at, config)

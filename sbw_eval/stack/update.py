@@ -1,0 +1,207 @@
+"""Passivity-based parameter update, 6.2: ρ's from the road estimate, γ by (6.5, 6.6).
+
+The road estimator gives ``b̂_r, F̂_r, Δ̂_k``; the update turns them into the
+ratios of (6.3), ``ρ_d = b̂_r/b̄_r``, ``ρ_f = F̂_r/F̄_r``, ``ρ_k = Δ̂_k``, limited
+to ``[ρ_min, 1]`` (a slippery road only lightens the feel; the floor keeps
+the weak damping/friction signals sane, SPEC 3.5).  The updated model is
+linearised at the origin at 10 km/h (6.4), and γ is chosen from (6.6) by the
+largest effective damping (6.5) among the passive candidates (5.33a and
+corrected 5.35).  If none is passive, all three ratios are scaled down by the
+largest factor that makes one passive (×0.999) and the event is flagged.
+Below 10 km/h nothing is updated: the last applied set is held.
+
+:func:`update_step` is the compiled per-sample form used by the kernel; it
+reproduces :func:`sbw_eval.stack.passivity.select_gamma` (the reference) on
+precomputed ``E_F(γ)`` and effective-damping factors, which
+:func:`gamma_tables` builds once per sensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sbw_eval.stack.jit import njit
+from sbw_eval.stack.passivity import (
+    EFFECTIVE_DAMPING_HZ,
+    GAMMA_SET,
+    MotionBounds,
+    filter_energy_term,
+    select_gamma,
+)
+from sbw_eval.stack.plant import HandWheelParams
+from sbw_eval.stack.sensors import SensorParams, velocity_estimate_response
+from sbw_eval.stack.steering_model import RenderingCoefficients
+from sbw_eval.validation import in_range, positive
+
+UPDATE_MIN_SPEED_KPH = 10.0
+"""No update below this speed [km/h] (6.2)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class UpdateParams:
+    """Settings of the parameter update.
+
+    Attributes
+    ----------
+    rho_floor
+        Lower limit of every ρ [-], in (0, 1].
+    nominal_damping_nms_per_rad
+        ``b̄_r``: rack damping of the nominal road [N·m·s/rad], > 0.
+    nominal_friction_nm
+        ``F̄_r``: rack friction of the nominal road [N·m], > 0.
+    min_speed_kph
+        Speed below which the update holds [km/h].
+    """
+
+    rho_floor: float = 0.3
+    nominal_damping_nms_per_rad: float = 0.3
+    nominal_friction_nm: float = 2.0
+    min_speed_kph: float = UPDATE_MIN_SPEED_KPH
+
+    def __post_init__(self) -> None:
+        in_range("rho_floor", self.rho_floor, 0.0, 1.0, low_open=True)
+        positive("nominal_damping_nms_per_rad", self.nominal_damping_nms_per_rad)
+        positive("nominal_friction_nm", self.nominal_friction_nm)
+        in_range("min_speed_kph", self.min_speed_kph, 0.0, 250.0)
+
+
+def gamma_tables(
+    sensor: SensorParams, bounds: MotionBounds | None = None, gammas: tuple[float, ...] = GAMMA_SET
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-γ constants of the update: ``γ``, ``E_F(γ)`` and ``Σ_f Re⁺ D(γ, f)``.
+
+    The effective damping (6.5) of a rendering with ``B_m ≥ 0`` is
+    ``B_m · Σ_f max(0, Re D(j2πf))``, so one factor per γ serves every ``B_m``.
+    """
+    g = np.asarray(gammas, dtype=np.float64)
+    ef = np.array([filter_energy_term(float(x), sensor.sample_time_s, bounds) for x in g])
+    effd = np.array(
+        [
+            float(np.sum(np.maximum(0.0, np.real(
+                velocity_estimate_response(np.asarray(EFFECTIVE_DAMPING_HZ), float(x),
+                                           sensor.sample_time_s)))))
+            for x in g
+        ]
+    )  # fmt: skip
+    return g, ef, effd
+
+
+@njit
+def _margins(
+    b_m: float, f_m: float, k_f: float, k_m: float, gamma: float, ef: float,
+    b_s: float, f_s: float, delta: float, t_s: float,
+) -> tuple[float, float]:  # fmt: skip
+    quant = ef + (1.0 - gamma) * delta / t_s
+    m33a = b_s - 0.5 * t_s * k_m  # (5.33a)
+    m34a = f_s - 0.5 * k_m * delta - (b_m + f_m * k_f) * quant  # (5.34a)
+    m34b = f_s - f_m - 0.5 * k_m * delta - b_m * quant  # (5.34b)
+    return m33a, max(m34a, m34b)  # (5.35) corrected
+
+
+@njit
+def update_step(
+    rho_raw: np.ndarray,
+    base: np.ndarray,
+    plant_sensor: np.ndarray,
+    gammas: np.ndarray,
+    ef: np.ndarray,
+    effd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Choose γ and the applied ρ's for one set of raw ratios.
+
+    Parameters
+    ----------
+    rho_raw
+        ``(ρ_d, ρ_f, ρ_k)`` after limiting to ``[ρ_min, 1]``.
+    base
+        ``(B_m, F_m, k_f, K_m)`` of the nominal model linearised at 10 km/h (6.4).
+    plant_sensor
+        ``(B_s, F_s, Δ_s, T)``.
+    gammas, ef, effd
+        Candidate γ, ``E_F(γ)`` and effective-damping factors (:func:`gamma_tables`).
+    out
+        Written in place: ``[ρ_d, ρ_f, ρ_k, γ, margin_5_33a, margin_5_35, reduced]``.
+    """
+    b_s, f_s, delta, t_s = plant_sensor[0], plant_sensor[1], plant_sensor[2], plant_sensor[3]
+    b_m = rho_raw[0] * base[0]  # (6.4)
+    f_m = rho_raw[1] * base[1]  # (6.4)
+    k_f = base[2]
+    k_m = rho_raw[2] * base[3]  # (6.4)
+    best = -1
+    best_eff = -1.0
+    for j in range(gammas.shape[0]):
+        m33a, m35 = _margins(b_m, f_m, k_f, k_m, gammas[j], ef[j], b_s, f_s, delta, t_s)
+        if m33a >= 0.0 and m35 >= 0.0:
+            eff = b_m * effd[j]  # (6.5)
+            if eff > best_eff:
+                best_eff = eff
+                best = j
+    scale = 1.0
+    reduced = 0.0
+    if best < 0:
+        # largest factor that makes some γ passive (every margin is affine in the factor)
+        best_scale = -1.0
+        for j in range(gammas.shape[0]):
+            quant = ef[j] + (1.0 - gammas[j]) * delta / t_s
+            s33 = np.inf if k_m <= 0 else b_s / (0.5 * t_s * k_m)
+            la = 0.5 * k_m * delta + (b_m + f_m * k_f) * quant
+            lb = f_m + 0.5 * k_m * delta + b_m * quant
+            s34a = np.inf if la <= 0 else f_s / la
+            s34b = np.inf if lb <= 0 else f_s / lb
+            sj = min(s33, max(s34a, s34b))
+            if sj > best_scale:
+                best_scale = sj
+                best = j
+        scale = 0.999 * min(1.0, best_scale)
+        reduced = 1.0
+    g = gammas[best]
+    m33a, m35 = _margins(
+        scale * b_m, scale * f_m, k_f, scale * k_m, g, ef[best], b_s, f_s, delta, t_s
+    )
+    out[0] = scale * rho_raw[0]
+    out[1] = scale * rho_raw[1]
+    out[2] = scale * rho_raw[2]
+    out[3] = g
+    out[4] = m33a
+    out[5] = m35
+    out[6] = reduced
+
+
+@njit
+def limited_ratios(
+    damping_hat: float, friction_hat: float, ratio_hat: float,
+    nominal_damping: float, nominal_friction: float, floor: float, out: np.ndarray,
+) -> None:  # fmt: skip
+    """Raw ratios (6.3) limited to ``[floor, 1]``, written to ``out``."""
+    out[0] = min(1.0, max(floor, damping_hat / nominal_damping))  # (6.3) ρ_d
+    out[1] = min(1.0, max(floor, friction_hat / nominal_friction))  # (6.3) ρ_f
+    out[2] = min(1.0, max(floor, ratio_hat))  # (6.3) ρ_k
+
+
+def reference_update(
+    rho_raw: tuple[float, float, float],
+    base: RenderingCoefficients,
+    plant: HandWheelParams,
+    sensor: SensorParams,
+    bounds: MotionBounds | None = None,
+) -> tuple[tuple[float, float, float], float, float, float, bool]:
+    """The update by the reference analysis (:func:`select_gamma`).
+
+    Returns
+    -------
+    tuple
+        Applied ``(ρ_d, ρ_f, ρ_k)``, γ, margin 5.33a, margin 5.35, reduced.
+    """
+    coeffs = RenderingCoefficients(
+        b_m=rho_raw[0] * base.b_m,
+        f_m=rho_raw[1] * base.f_m,
+        k_f=base.k_f,
+        k_m=rho_raw[2] * base.k_m,
+    )
+    choice = select_gamma(coeffs, plant, sensor, bounds)
+    s = choice.scale
+    rho = (s * rho_raw[0], s * rho_raw[1], s * rho_raw[2])
+    return rho, choice.gamma, choice.result.margin_5_33a, choice.result.margin_5_35, choice.reduced
