@@ -262,6 +262,8 @@ def run_sbw(
         ref_rate_prev = 0.0
         ref_accel = 0.0
         k_hat = c[C_RK_KHAT0]
+        if k_hat < 0.0:  # start the adaptive stiffness at the nominal load model
+            k_hat = lateral_stiffness(inputs[s, 0, I_SPEED], c[C_A1], c[C_A2], c[C_A3])
         t_mr_prev = 0.0
         rf_state = 0.0
         theta0 = 0.0

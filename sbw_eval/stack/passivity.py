@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -84,6 +85,7 @@ def worst_case_angle_change(
     )
 
 
+@lru_cache(maxsize=4096)
 def filter_energy_term(
     gamma: float, sample_time_s: float = 1e-3, bounds: MotionBounds | None = None
 ) -> float:

@@ -55,6 +55,19 @@ DEFAULT_CALIBRATION = 1.0
 """Calibration factor of ``K̄_r`` applied by default (see :func:`calibrated_load_model`)."""
 
 
+DEFAULT_RACK = RackParams(substeps=5, iir_gamma=0.85, resolution_rad=np.deg2rad(0.02))
+"""Rack of the whole-vehicle loop: a motor-encoder position sensor through the
+ball screw resolves about 0.02 deg of rack steer; with 0.1 deg the velocity
+quantum (1.7 rad/s) swamps the rack rates of an 80 km/h weave and the
+estimate reads 10–15 % low."""
+DEFAULT_SMC = SmcParams(switching_gain_nm=10.0, boundary_layer_rad_s=0.5)
+"""Rack position control: a 10 N·m switching gain (five times the rack
+friction) keeps tracking within 1 deg when the tyre saturates on ice; with
+2 N·m the rack lagged by 13 deg there."""
+DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
+"""Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
+
+
 def calibrated_load_model(
     vehicle: VehicleParams, factor: float = DEFAULT_CALIBRATION
 ) -> LateralLoadModel:
@@ -100,12 +113,12 @@ class SbwConfig:
     controller: str = "proposed"
     plant: HandWheelParams = field(default_factory=lambda: HandWheelParams(substeps=10))
     sensor: SensorParams = field(default_factory=SensorParams)
-    rack: RackParams = field(default_factory=lambda: RackParams(substeps=5, iir_gamma=0.85))
-    smc: SmcParams = field(default_factory=SmcParams)
+    rack: RackParams = field(default_factory=lambda: DEFAULT_RACK)
+    smc: SmcParams = field(default_factory=lambda: DEFAULT_SMC)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     load_model: LateralLoadModel | None = None
     update: UpdateParams = field(default_factory=UpdateParams)
-    spring: VirtualSpringParams = field(default_factory=VirtualSpringParams)
+    spring: VirtualSpringParams = field(default_factory=lambda: DEFAULT_SPRING)
     baselines: BaselineParams = field(default_factory=BaselineParams)
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     bounds: MotionBounds = field(default_factory=MotionBounds)
@@ -154,7 +167,7 @@ class SbwConfig:
         c[K.C_RK_LIMIT] = r.torque_limit_nm
         lm = self.lateral_load()
         c[K.C_A1], c[K.C_A2], c[K.C_A3] = lm.a1_m2, lm.a2_s2, lm.a3_kgm2
-        c[K.C_RK_KHAT0] = lm.high_speed_limit_nm_per_rad * 0.5
+        c[K.C_RK_KHAT0] = -1.0  # the kernel starts k̂ at K̄_r(v) of the first sample
         e = self.estimator
         c[K.C_EST_INERTIA] = e.initial_inertia_kgm2
         c[K.C_EST_USE_INERTIA] = float(e.estimate_inertia)
@@ -386,7 +399,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     w_iir = 0.0
     rk_sen_prev = c[K.C_RK_DELTA] * np.floor(rack / c[K.C_RK_DELTA] + 0.5)
     rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
-    k_hat = c[K.C_RK_KHAT0]
+    k_hat = float(lateral_stiffness(float(inp[0, K.I_SPEED]), lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
     t_mr_prev = rf_state = theta0 = 0.0
     veh = np.zeros(5)
     out = np.zeros((m, K.N_OUT))

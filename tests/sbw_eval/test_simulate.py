@@ -1,0 +1,146 @@
+"""The whole-vehicle loop: compiled kernel against the reference, and the road-to-hand acceptance."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.kernel import CONTROLLERS
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
+
+ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
+# hand-wheel amplitude of a 0.3 g weave (linear bicycle, ratio 15): 35 km/h, 80 km/h
+AMPLITUDE_RAD = {35.0: 1.4, 80.0: 0.37}
+
+
+def weave(duration_s, amp_rad, speed_kph, mu, freq_hz=0.3, **extra):
+    t = np.arange(round(duration_s * 1000)) * 1e-3
+    return SbwInputs(
+        duration_s=duration_s,
+        target_angle_rad=amp_rad * np.sin(2 * np.pi * freq_hz * t),
+        speed_mps=speed_kph / 3.6,
+        mu=mu,
+        **extra,
+    )
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_compiled_kernel_reproduces_the_reference_loop(controller):
+    cfg = SbwConfig(controller=controller, **ARM)
+    inp = weave(2.0, 1.0, 35.0, 0.85, freq_hz=0.5)
+    fast = simulate(cfg, inp)
+    ref = run_reference(cfg, inp)
+    cols = [c for c in fast.columns if fast[c].dtype.kind == "f"]
+    # same per-sample functions; the estimator differs only by the rounding of filterpy's
+    # matrix products (~1e-15), far below one sensor count, so the histories coincide
+    diff = (fast[cols] - ref[cols]).abs().max()
+    assert diff.max() < 1e-9, diff.sort_values().tail()
+
+
+def test_batch_equals_single_runs():
+    cfgs = [SbwConfig(controller=c, **ARM) for c in ("proposed", "rack-force")]
+    inps = [weave(1.0, 0.5, 50.0, 0.85), weave(1.0, 0.8, 30.0, 0.5)]
+    batch = simulate_batch(cfgs, inps)
+    for cfg, inp, df in zip(cfgs, inps, batch, strict=True):
+        pd.testing.assert_frame_equal(df, simulate(cfg, inp))
+
+
+@pytest.fixture(scope="module")
+def weaves():
+    out = {}
+    for v, amp in AMPLITUDE_RAD.items():
+        for mu in (0.85, 0.5):
+            out[v, mu] = simulate(SbwConfig(**ARM), weave(20.0, amp, v, mu))
+    return out
+
+
+@pytest.mark.parametrize("speed_kph", [35.0, 80.0])
+def test_estimate_ends_within_ten_percent_of_truth_and_wet_reads_lower(weaves, speed_kph):
+    final = {}
+    for mu in (0.85, 0.5):
+        df = weaves[speed_kph, mu]
+        assert df["ay_mps2"].abs().max() > 0.25 * 9.81  # the manoeuvre excites the tyre
+        est, truth = df["est_stiffness_ratio"].iloc[-1], df["true_stiffness_ratio"].iloc[-1]
+        assert abs(est - truth) <= 0.1 * truth
+        final[mu] = est
+    assert final[0.5] < final[0.85] - 0.05
+
+
+def test_every_applied_update_is_passive(weaves):
+    for df in weaves.values():
+        moving = df["speed_mps"] * 3.6 >= 10.0
+        assert (df.loc[moving, "margin_5_33a"] >= 0).all()
+        assert (df.loc[moving, "margin_5_35"] >= 0).all()
+        assert df["gamma"].between(0.85, 0.95).all()
+        assert df[["rho_d", "rho_f", "rho_k"]].le(1.0).all().all()
+
+
+def test_friction_step_dry_to_wet_reconverges():
+    n = 40000
+    mu = np.where(np.arange(n) < n // 2, 0.85, 0.5)
+    df = simulate(SbwConfig(**ARM), weave(40.0, 1.4, 35.0, mu))
+    after = df[df["time_s"] >= 20.0]
+    err = (after["est_stiffness_ratio"] - after["true_stiffness_ratio"]).abs()
+    inside = err <= 0.1 * after["true_stiffness_ratio"]
+    # enters the ±10 % band after the step and stays there to the end
+    last_out = inside[~inside].index.max()
+    t_conv = df.loc[last_out + 1, "time_s"] - 20.0 if not pd.isna(last_out) else 0.0
+    assert t_conv < 15.0
+    assert (
+        after["est_stiffness_ratio"].iloc[-1]
+        < df.loc[df["time_s"] < 20, "est_stiffness_ratio"].iloc[-1]
+    )
+
+
+def test_ice_with_large_steering_goes_light_without_diverging():
+    dry = simulate(SbwConfig(**ARM), weave(10.0, 1.2, 50.0, 0.85))
+    ice = simulate(SbwConfig(**ARM), weave(10.0, 1.2, 50.0, 0.1))
+    assert ice.attrs["diverged_at_s"] is None and dry.attrs["diverged_at_s"] is None
+    fz_front = 1600 * 9.81 * 1.6 / 2.8
+    assert ice["fy_front_n"].abs().max() == pytest.approx(0.1 * fz_front, rel=0.02)  # saturated
+    assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
+    assert ice["motor_torque_nm"].abs().max() < dry["motor_torque_nm"].abs().max()
+    assert (
+        np.isfinite(ice.select_dtypes("number").to_numpy()).all()
+        or ice["true_stiffness_ratio"].isna().any()
+    )
+
+
+def test_curb_strike_reaches_the_hand_wheel_through_the_virtual_spring():
+    n = 3000
+    dist = np.zeros(n)
+    t = np.arange(n) * 1e-3
+    pulse = (t >= 1.0) & (t < 1.03)
+    dist[pulse] = 150.0 * np.sin(np.pi * (t[pulse] - 1.0) / 0.03)
+    df = simulate(SbwConfig(**ARM), weave(3.0, 0.2, 50.0, 0.85, rack_disturbance_nm=dist))
+    quiet = df.loc[df["time_s"] < 0.95, "virtual_spring_torque_nm"].abs().max()
+    strike = (
+        df.loc[(df["time_s"] >= 1.0) & (df["time_s"] < 1.2), "virtual_spring_torque_nm"].abs().max()
+    )
+    assert quiet == 0.0
+    assert strike > 0.05
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"driver_torque_nm": np.nan}, "driver_torque_nm"),
+        ({"mu": 0.0}, "mu"),
+        ({"mu": -0.3}, "mu"),
+        ({"mu": 2.0}, "mu"),
+        ({"mu": np.inf}, "mu"),
+        ({"speed_mps": -1.0}, "speed_mps"),
+        ({"duration_s": 0.0}, "duration_s"),
+        ({"driver_torque_nm": np.zeros(7)}, "driver_torque_nm"),
+    ],
+)
+def test_bad_inputs_are_rejected_before_any_simulation(kwargs, field):
+    base = {"duration_s": 1.0}
+    base.update(kwargs)
+    with pytest.raises(ParameterError, match=field):
+        simulate(SbwConfig(), SbwInputs(**base))
+
+
+def test_unknown_controller_is_rejected():
+    with pytest.raises(ParameterError, match="controller"):
+        SbwConfig(controller="magic")
