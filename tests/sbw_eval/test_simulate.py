@@ -1,4 +1,4 @@
-"""The whole-vehicle loop: compiled kernel against the reference, and the road-to-hand acceptance."""
+"""The whole-vehicle loop: compiled kernel against the reference, road-to-hand acceptance."""
 
 import numpy as np
 import pandas as pd
@@ -100,10 +100,8 @@ def test_ice_with_large_steering_goes_light_without_diverging():
     assert ice["fy_front_n"].abs().max() == pytest.approx(0.1 * fz_front, rel=0.02)  # saturated
     assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
     assert ice["motor_torque_nm"].abs().max() < dry["motor_torque_nm"].abs().max()
-    assert (
-        np.isfinite(ice.select_dtypes("number").to_numpy()).all()
-        or ice["true_stiffness_ratio"].isna().any()
-    )
+    signals = ice.drop(columns=["true_stiffness_ratio"]).select_dtypes("number")
+    assert np.isfinite(signals.to_numpy()).all()
 
 
 def test_curb_strike_reaches_the_hand_wheel_through_the_virtual_spring():
