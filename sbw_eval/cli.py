@@ -213,6 +213,37 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- road side
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.road_estimate import run_estimate
+
+    result = run_estimate(args.surface, args.speed_kph, args.duration_s).to_dict()
+    if args.json:
+        _print_json(result)
+    else:
+        cols = ["surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
+                "convergence_time_s", "rmse", "max_lateral_acc_mps2"]  # fmt: skip
+        _console().print(
+            _table("Road estimate: 0.3 Hz weave sized for 0.3 g on dry", [result], cols)
+        )
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.bench import run_bench
+    from sbw_eval.validation import positive_int
+
+    result = run_bench(batch=positive_int("--batch", args.batch, 1, 4096))
+    if args.json:
+        _print_json(result)
+    else:
+        rows = [{"figure": k, "value": v} for k, v in result.items()]
+        _console().print(
+            _table("Simulated seconds per wall second (one run)", rows, ["figure", "value"])
+        )
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The ``sbw-eval`` argument parser."""
@@ -256,6 +287,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ridge", type=float, default=DEFAULT_RIDGE, help="ridge weight, >= 0")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("estimate", help="road estimator on a constant-speed weave")
+    p.add_argument("--surface", required=True, help="dry, wet, snow or ice")
+    p.add_argument("--speed-kph", type=float, required=True, help="speed [km/h], 10 … 200")
+    p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_estimate)
+
+    p = sub.add_parser("bench", help="reference, compiled and batched real-time factors")
+    p.add_argument("--batch", type=int, default=256, help="scenarios in the batched run")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser(
         "demo", help="the main job: thesis cases and return test, tables and figures"

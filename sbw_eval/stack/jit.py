@@ -29,3 +29,8 @@ def njit(func: F) -> F:
         The compiled dispatcher (or ``func`` itself under ``NUMBA_DISABLE_JIT=1``).
     """
     return numba.njit(cache=True)(func)  # type: ignore[return-value]
+
+
+def njit_parallel(func: F) -> F:
+    """Like :func:`njit`, with ``parallel=True`` so ``numba.prange`` loops run on all cores."""
+    return numba.njit(cache=True, parallel=True)(func)  # type: ignore[return-value]

@@ -25,11 +25,12 @@ SPEC), then integrate both plants over the sample with the commands held.
 from __future__ import annotations
 
 import numpy as np
+from numba import prange
 
 from sbw_eval.stack.control import feedforward_torque
 from sbw_eval.stack.estimator import kalman_step_inplace, regression_into
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
-from sbw_eval.stack.jit import njit
+from sbw_eval.stack.jit import njit, njit_parallel
 from sbw_eval.stack.lateral_load import lateral_stiffness
 from sbw_eval.stack.plant import plant_substep
 from sbw_eval.stack.rack import rack_sensor_step, smc_step
@@ -178,7 +179,7 @@ def advance_plants(
     return theta, omega, rack, rack_omega, t_sw_mean
 
 
-@njit
+@njit_parallel
 def run_sbw(
     cfg: np.ndarray,
     inputs: np.ndarray,
@@ -219,18 +220,18 @@ def run_sbw(
     """
     n, m = inputs.shape[0], inputs.shape[1]
     diverged_at = -np.ones(n, dtype=np.int64)
-    a = np.empty(N_STIFF)
-    b = np.empty(N_DAMP)
-    rho = np.ones(3)
-    rho_raw = np.ones(3)
-    upd = np.zeros(7)
-    plant_sensor = np.zeros(4)
-    base = np.zeros(4)
-    gains = np.zeros(10)
-    h_row = np.zeros(4)
-    kwork = np.zeros((6, 4))
     f_sen, limit, k0 = model_scalars[0], model_scalars[1], model_scalars[2]
-    for s in range(n):
+    for s in prange(n):  # scenarios are independent: one per core
+        a = np.empty(N_STIFF)
+        b = np.empty(N_DAMP)
+        rho = np.ones(3)
+        rho_raw = np.ones(3)
+        upd = np.zeros(7)
+        plant_sensor = np.zeros(4)
+        base = np.zeros(4)
+        gains = np.zeros(10)
+        h_row = np.zeros(4)
+        kwork = np.zeros((6, 4))
         c = cfg[s]
         mode = int(c[C_MODE])
         t_s = c[C_T]

@@ -143,3 +143,38 @@ def test_demo_writes_tables_and_figures(capsys, tmp_path):
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
     assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json"} <= names
+
+
+def test_estimate_json_contract(capsys):
+    code, out, _ = run(capsys, "estimate", "--surface", "wet", "--speed-kph", "35", "--json")
+    assert code == 0
+    d = json.loads(out)
+    keys = {"surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
+            "convergence_time_s", "rmse"}  # fmt: skip
+    assert keys <= set(d)
+    assert (
+        abs(d["estimated_stiffness_ratio"] - d["true_stiffness_ratio"])
+        < 0.1 * d["true_stiffness_ratio"]
+    )
+
+
+def test_bench_json_contract(capsys):
+    code, out, _ = run(capsys, "bench", "--batch", "2", "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert {"reference_rtf", "compiled_rtf", "batched_rtf", "compiled_over_reference"} <= set(d)
+    assert all(d[k] > 0 for k in ("reference_rtf", "compiled_rtf", "batched_rtf"))
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (("estimate", "--surface", "mud", "--speed-kph", "50"), "surface"),
+        (("estimate", "--surface", "dry", "--speed-kph", "5"), "speed_kph"),
+        (("estimate", "--surface", "dry", "--speed-kph", "nan"), "speed_kph"),
+        (("bench", "--batch", "0"), "--batch"),
+    ],
+)
+def test_bad_road_side_cli_input(capsys, argv, field):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == "" and field in err

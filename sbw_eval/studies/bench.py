@@ -1,0 +1,57 @@
+"""``sbw-eval bench``: simulated seconds per wall-clock second, all in one run.
+
+Measured: the Python/filterpy reference loop, the compiled kernel on one
+scenario, and the compiled kernel batched over many scenarios (aggregate).
+Compilation is done before timing.  Ratios taken in the same run are the
+figures to compare; absolute values drift on a shared machine.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from sbw_eval.stack import kernel as K
+from sbw_eval.stack.simulate import SbwConfig, _model_arrays, run_reference
+from sbw_eval.stack.update import gamma_tables
+from sbw_eval.studies.road_estimate import study_config, weave_inputs
+
+
+def _kernel_rtf(cfg: SbwConfig, n: int, duration_s: float) -> float:
+    table = cfg.steering_table()
+    inp = weave_inputs(35.0, 0.85, duration_s).array(cfg.sensor.sample_time_s)
+    grid, a_full, b_full, scalars = _model_arrays(table)
+    row = cfg.config_row(table)
+    g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
+    args = (
+        np.ascontiguousarray(np.repeat(row[None, :], n, axis=0)),
+        np.ascontiguousarray(np.repeat(inp[None, :, :], n, axis=0)),
+        np.zeros(n), grid, a_full, b_full, scalars, g,
+        np.repeat(ef[None, :], n, axis=0), np.repeat(effd[None, :], n, axis=0),
+    )  # fmt: skip
+    out = np.zeros((n, inp.shape[0], K.N_OUT))
+    start = time.perf_counter()
+    K.run_sbw(*args, out)
+    return n * duration_s / (time.perf_counter() - start)
+
+
+def run_bench(
+    batch: int = 256, duration_s: float = 10.0, reference_s: float = 2.0
+) -> dict[str, Any]:
+    """Measure and return the ``bench --json`` object."""
+    cfg = study_config()
+    _kernel_rtf(cfg, 1, 0.01)  # compile
+    compiled = _kernel_rtf(cfg, 1, duration_s)
+    batched = _kernel_rtf(cfg, batch, duration_s / 5)
+    start = time.perf_counter()
+    run_reference(cfg, weave_inputs(35.0, 0.85, reference_s))
+    reference = reference_s / (time.perf_counter() - start)
+    return {
+        "reference_rtf": reference,
+        "compiled_rtf": compiled,
+        "batched_rtf": batched,
+        "batch": batch,
+        "compiled_over_reference": compiled / reference,
+    }

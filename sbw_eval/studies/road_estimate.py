@@ -1,0 +1,104 @@
+"""Road-condition estimation study: a constant-speed weave on one surface.
+
+The driver's arm tracks a 0.3 Hz sinusoidal hand-wheel angle whose amplitude
+would give 0.3 g on dry asphalt in the linear bicycle model (SPEC 3.5: a
+manoeuvre meant to reveal a wet road must excite a meaningful share of the
+friction limit).  The run is scored against the windowed ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sbw_eval.metrics.convergence import convergence_time_s, rmse
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
+from sbw_eval.stack.vehicle import VehicleParams
+from sbw_eval.surfaces import surface_mu
+from sbw_eval.validation import in_range
+
+WEAVE_HZ = 0.3
+"""Weave frequency [Hz]."""
+REFERENCE_LAT_ACC_MPS2 = 0.3 * 9.81
+"""Lateral acceleration the weave amplitude is sized for, on dry [m/s²]."""
+ARM_STIFFNESS_NM_PER_RAD = 30.0
+"""Driver arm stiffness of the studies (a relaxed grip) [N·m/rad]."""
+ARM_DAMPING_NMS_PER_RAD = 0.3
+"""Driver arm damping of the studies [N·m·s/rad]."""
+
+
+def study_config(controller: str = "proposed") -> SbwConfig:
+    """The whole-vehicle configuration of the studies: defaults plus the study arm."""
+    return SbwConfig(
+        controller=controller,
+        arm_stiffness_nm_per_rad=ARM_STIFFNESS_NM_PER_RAD,
+        arm_damping_nms_per_rad=ARM_DAMPING_NMS_PER_RAD,
+    )
+
+
+def weave_amplitude_rad(speed_mps: float, vehicle: VehicleParams | None = None) -> float:
+    """Hand-wheel amplitude [rad] of a weave at the reference lateral acceleration."""
+    p = vehicle if vehicle is not None else VehicleParams()
+    delta = (
+        p.wheelbase_m / speed_mps**2 + p.understeer_gradient_rad_s2_per_m()
+    ) * REFERENCE_LAT_ACC_MPS2
+    return float(p.steering_ratio * delta)
+
+
+def weave_inputs(speed_kph: float, mu: float | np.ndarray, duration_s: float) -> SbwInputs:
+    """Inputs of a constant-speed weave sized by :func:`weave_amplitude_rad`."""
+    v = speed_kph / 3.6
+    t = np.arange(round(duration_s * 1000)) * 1e-3
+    amp = weave_amplitude_rad(v)
+    return SbwInputs(
+        duration_s=duration_s,
+        target_angle_rad=amp * np.sin(2 * np.pi * WEAVE_HZ * t),
+        speed_mps=v,
+        mu=mu,
+    )
+
+
+@dataclass(frozen=True)
+class EstimateResult:
+    """Outcome of :func:`run_estimate`."""
+
+    surface: str
+    speed_kph: float
+    history: pd.DataFrame
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON contract of ``sbw-eval estimate --json``."""
+        df = self.history
+        t = df["time_s"].to_numpy()
+        est = df["est_stiffness_ratio"].to_numpy()
+        truth = df["true_stiffness_ratio"].to_numpy()
+        return {
+            "surface": self.surface,
+            "speed_kph": self.speed_kph,
+            "true_stiffness_ratio": float(truth[-1]),
+            "estimated_stiffness_ratio": float(est[-1]),
+            "convergence_time_s": convergence_time_s(t, est, truth, band=0.1),
+            "rmse": rmse(t, est, truth, start_s=5.0),
+            "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
+        }
+
+
+def run_estimate(surface: str, speed_kph: float, duration_s: float = 30.0) -> EstimateResult:
+    """Run the weave on one surface with the proposed controller.
+
+    Parameters
+    ----------
+    surface
+        ``dry``, ``wet``, ``snow`` or ``ice``.
+    speed_kph
+        Constant speed [km/h], 10 … 200 (no estimation below 10 km/h).
+    duration_s
+        Simulated time [s], ≥ 10.
+    """
+    mu = surface_mu(surface)
+    v = in_range("speed_kph", speed_kph, 10.0, 200.0)
+    d = in_range("duration_s", duration_s, 10.0, 600.0)
+    return EstimateResult(surface, v, simulate(study_config(), weave_inputs(v, mu, d)))
