@@ -244,6 +244,26 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare_feel(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.compare_feel import run_compare_feel
+
+    result = run_compare_feel(args.scenario, args.speed_kph)
+    if args.json:
+        _print_json(result)
+    else:
+        rows = [{"controller": k, **v} for k, v in result.items()]
+        cols = [
+            "controller",
+            "torque_gradient_nm_per_deg",
+            "hysteresis_nm",
+            "hf_torque_rms_nm",
+            "gain",
+        ]
+        title = f"Feel on the {args.scenario} road at {args.speed_kph:g} km/h (equal low-frequency gradient)"
+        _console().print(_table(title, rows, cols))
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The ``sbw-eval`` argument parser."""
@@ -294,6 +314,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_estimate)
+
+    p = sub.add_parser(
+        "compare-feel", help="proposed vs baselines on a rough road, equal low-frequency feel"
+    )
+    p.add_argument("--scenario", default="gravel", help="gravel (with a curb strike) or smooth")
+    p.add_argument("--speed-kph", type=float, default=40.0, help="speed [km/h], 20 … 150")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_compare_feel)
 
     p = sub.add_parser("bench", help="reference, compiled and batched real-time factors")
     p.add_argument("--batch", type=int, default=256, help="scenarios in the batched run")

@@ -236,8 +236,16 @@ def effective_damping(
     ``Re⁺`` keeps the positive part.
     """
     non_negative("b_m", b_m)
+    return b_m * _effective_damping_factor(float(gamma), float(sample_time_s), tuple(freqs_hz))
+
+
+@lru_cache(maxsize=4096)
+def _effective_damping_factor(
+    gamma: float, sample_time_s: float, freqs_hz: tuple[float, ...]
+) -> float:
+    """``Σ_f max(0, Re D(j2πf))``: (6.5) per unit ``B_m ≥ 0``, cached per γ."""
     d = velocity_estimate_response(np.asarray(freqs_hz), gamma, sample_time_s)
-    return float(np.sum(np.maximum(0.0, np.real(b_m * d))))
+    return float(np.sum(np.maximum(0.0, np.real(d))))
 
 
 @dataclass(frozen=True)

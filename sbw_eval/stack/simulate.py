@@ -191,6 +191,11 @@ class SbwConfig:
         c[K.C_PE_GAIN] = self.baselines.position_gain_nm_per_rad
         c[K.C_DIVERGE] = self.diverge_rad
         c[K.C_SMC : K.C_SMC + 10] = self.smc.as_array()
+        if self.controller == "position-error":
+            # position-position feel: the rack control must not learn the load away,
+            # or the tracking error that carries the feel vanishes (k̂ held at 0)
+            c[K.C_SMC + 3] = 1e30  # adaptation gain ρ → no adaptation (4.10)
+            c[K.C_RK_KHAT0] = 0.0
         c[K.C_VEH :] = self.vehicle.as_array()
         return c
 
@@ -375,7 +380,6 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     mode = K.CONTROLLERS.index(config.controller)
     est = RoadEstimator(config.estimator, config.lateral_load())
     base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
-    gains = config.smc.as_array()
     veh_p = config.vehicle.as_array()
     lm = config.lateral_load()
     a = np.empty(N_STIFF)
@@ -399,7 +403,10 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     w_iir = 0.0
     rk_sen_prev = c[K.C_RK_DELTA] * np.floor(rack / c[K.C_RK_DELTA] + 0.5)
     rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
-    k_hat = float(lateral_stiffness(float(inp[0, K.I_SPEED]), lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
+    k_hat = c[K.C_RK_KHAT0]
+    if k_hat < 0.0:
+        k_hat = float(lateral_stiffness(float(inp[0, K.I_SPEED]), lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
+    gains = c[K.C_SMC : K.C_SMC + 10].copy()
     t_mr_prev = rf_state = theta0 = 0.0
     veh = np.zeros(5)
     out = np.zeros((m, K.N_OUT))

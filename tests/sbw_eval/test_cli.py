@@ -178,3 +178,21 @@ def test_bench_json_contract(capsys):
 def test_bad_road_side_cli_input(capsys, argv, field):
     code, out, err = run(capsys, *argv)
     assert code == 2 and out == "" and field in err
+
+
+def test_compare_feel_json_contract_and_the_proposed_controller_is_smoothest(capsys):
+    code, out, _ = run(capsys, "compare-feel", "--scenario", "gravel", "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert set(d) >= {"proposed", "rack-force", "position-error"}
+    keys = {"torque_gradient_nm_per_deg", "hysteresis_nm", "hf_torque_rms_nm"}
+    assert all(keys <= set(v) for v in d.values())
+    grads = [v["torque_gradient_nm_per_deg"] for v in d.values()]
+    assert max(grads) <= 1.1 * min(grads)  # equal low-frequency feel
+    p = d["proposed"]["hf_torque_rms_nm"]
+    assert p < d["rack-force"]["hf_torque_rms_nm"] and p < d["position-error"]["hf_torque_rms_nm"]
+
+
+def test_compare_feel_rejects_unknown_scenario(capsys):
+    code, out, err = run(capsys, "compare-feel", "--scenario", "mud")
+    assert code == 2 and out == "" and "scenario" in err

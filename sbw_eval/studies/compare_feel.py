@@ -1,0 +1,157 @@
+"""Feel comparison of 7.3 (Fig. 7.15).
+
+The proposed controller against the two baselines on the same rough-road run,
+with equal low-frequency feel.
+
+All three drive the same scenario — a 0.3 Hz weave on gravel (band-limited
+5–50 Hz rack torque) with a curb strike, or on a smooth road — and each
+baseline's gain is tuned on that run so that its low-frequency on-centre
+torque gradient matches the proposed controller's (secant iterations on the
+gain, to within 2 %).  Low-frequency feel (gradient, hysteresis) is scored on
+the motor torque low-passed at ``FEEL_CUTOFF_HZ`` (zero phase); the
+high-frequency content is the 5–50 Hz RMS of the raw motor torque.  The
+driver's arm tracks the same target angle in every run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from sbw_eval.metrics.feel import (
+    hf_torque_rms_nm,
+    torque_at_zero_angle_nm,
+    torque_gradient_nm_per_deg,
+)
+from sbw_eval.stack.feel import BaselineParams
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
+from sbw_eval.stack.vehicle import curb_strike_torque, gravel_torque_sequence
+from sbw_eval.studies.road_estimate import study_config, weave_amplitude_rad
+from sbw_eval.validation import in_range
+
+SCENARIOS = ("gravel", "smooth")
+"""Road of the comparison: ``gravel`` (with a curb strike) or ``smooth``."""
+COMPARED = ("proposed", "rack-force", "position-error")
+GRADIENT_WINDOW_DEG = 10.0
+"""On-centre window of the torque gradient [deg]."""
+GRAVEL_RMS_NM = 3.0
+"""RMS of the gravel torque on the rack, rack-steer coordinates [N·m]."""
+FEEL_CUTOFF_HZ = 2.0
+"""Low-pass of the torque for the low-frequency feel metrics [Hz]."""
+CURB_NM = 40.0
+"""Peak of the curb strike on the rack [N·m] (about five times the steady rack load of
+the weave), a 30 ms half-sine at half time."""
+
+
+def _inputs(speed_kph: float, duration_s: float, disturbance: np.ndarray | float) -> SbwInputs:
+    v = speed_kph / 3.6
+    t = np.arange(round(duration_s * 1000)) * 1e-3
+    amp = 0.5 * weave_amplitude_rad(v)  # about 0.15 g: the on-centre range
+    return SbwInputs(
+        duration_s=duration_s, target_angle_rad=amp * np.sin(2 * np.pi * 0.3 * t), speed_mps=v,
+        mu=0.85, rack_disturbance_nm=disturbance,
+    )  # fmt: skip
+
+
+def low_frequency(torque_nm: np.ndarray, sample_time_s: float = 1e-3) -> np.ndarray:
+    """Zero-phase 4th-order Butterworth low-pass at ``FEEL_CUTOFF_HZ``."""
+    sos = signal.butter(4, FEEL_CUTOFF_HZ, fs=1.0 / sample_time_s, output="sos")
+    return np.asarray(signal.sosfiltfilt(sos, np.asarray(torque_nm)))
+
+
+def _run(cfg: SbwConfig, inputs: SbwInputs) -> tuple[Any, np.ndarray]:
+    """The run after the first truth window (3.4 s) and its low-frequency torque."""
+    df = simulate(cfg, inputs)
+    late = df[df["time_s"] >= 3.4]
+    return late, low_frequency(late["motor_torque_nm"].to_numpy())
+
+
+def _gradient(cfg: SbwConfig, inputs: SbwInputs) -> float:
+    late, lf = _run(cfg, inputs)
+    return torque_gradient_nm_per_deg(
+        late["theta_rad"], lf, late["omega_rad_s"], GRADIENT_WINDOW_DEG
+    )
+
+
+def _scored(cfg: SbwConfig, inputs: SbwInputs) -> dict[str, float]:
+    late, lf = _run(cfg, inputs)
+    return {
+        "torque_gradient_nm_per_deg": torque_gradient_nm_per_deg(
+            late["theta_rad"], lf, late["omega_rad_s"], GRADIENT_WINDOW_DEG
+        ),
+        # torque width of the loop at 0 deg: twice the mean |torque| at the angle's zero
+        # crossings (robust where the low-passed torque crosses zero off the branches)
+        "hysteresis_nm": 2.0 * torque_at_zero_angle_nm(late["theta_rad"], lf),
+        "hf_torque_rms_nm": hf_torque_rms_nm(late["motor_torque_nm"], 1e-3),
+    }
+
+
+def _with_gain(cfg: SbwConfig, controller: str, gain: float) -> SbwConfig:
+    if controller == "rack-force":
+        b = replace(cfg.baselines, rack_force_gain=gain)
+    else:
+        b = replace(cfg.baselines, position_gain_nm_per_rad=gain)
+    return replace(cfg, controller=controller, baselines=b)
+
+
+def tune_baseline(
+    controller: str, target_gradient: float, inputs: SbwInputs
+) -> tuple[SbwConfig, float]:
+    """Tune a baseline's gain to a target on-centre gradient (secant method).
+
+    Returns
+    -------
+    tuple
+        The tuned configuration and its gradient [N·m/deg].
+    """
+    base = study_config()
+    g0 = (
+        BaselineParams().rack_force_gain
+        if controller == "rack-force"
+        else BaselineParams().position_gain_nm_per_rad
+    )
+    g1 = 2.0 * g0
+    f0 = _gradient(_with_gain(base, controller, g0), inputs) - target_gradient
+    f1 = _gradient(_with_gain(base, controller, g1), inputs) - target_gradient
+    for _ in range(8):
+        if abs(f1) <= 0.02 * abs(target_gradient) or f1 == f0:
+            break
+        g0, g1 = g1, max(1e-6, g1 - f1 * (g1 - g0) / (f1 - f0))
+        f0, f1 = f1, _gradient(_with_gain(base, controller, g1), inputs) - target_gradient
+    cfg = _with_gain(base, controller, g1)
+    return cfg, f1 + target_gradient
+
+
+def run_compare_feel(
+    scenario: str = "gravel", speed_kph: float = 40.0, duration_s: float = 20.0, seed: int = 7
+) -> dict[str, Any]:
+    """Compare the three controllers; returns the ``compare-feel --json`` object."""
+    if scenario not in SCENARIOS:
+        from sbw_eval.errors import ParameterError
+
+        raise ParameterError("scenario", f"must be one of {list(SCENARIOS)}, got {scenario!r}")
+    v = in_range("speed_kph", speed_kph, 20.0, 150.0)
+    d = in_range("duration_s", duration_s, 8.0, 600.0)
+    n = round(d * 1000)
+    if scenario == "gravel":
+        t = np.arange(n) * 1e-3
+        dist = gravel_torque_sequence(n, rms_nm=GRAVEL_RMS_NM, rng=np.random.default_rng(seed))
+        dist = dist + np.array([curb_strike_torque(x, 0.5 * d, CURB_NM, 0.03) for x in t])
+    else:
+        dist = np.zeros(n)
+    road = _inputs(v, d, dist)
+    proposed = study_config()
+    out: dict[str, Any] = {"proposed": {**_scored(proposed, road), "gain": None}}
+    target = out["proposed"]["torque_gradient_nm_per_deg"]
+    for name in COMPARED[1:]:
+        cfg, _ = tune_baseline(name, target, road)
+        gain = (
+            cfg.baselines.rack_force_gain
+            if name == "rack-force"
+            else cfg.baselines.position_gain_nm_per_rad
+        )
+        out[name] = {**_scored(cfg, road), "gain": gain}
+    return out
