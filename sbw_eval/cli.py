@@ -259,7 +259,7 @@ def _cmd_compare_feel(args: argparse.Namespace) -> int:
             "hf_torque_rms_nm",
             "gain",
         ]
-        title = f"Feel on the {args.scenario} road at {args.speed_kph:g} km/h (equal low-frequency gradient)"
+        title = f"Feel on the {args.scenario} road at {args.speed_kph:g} km/h, equal gradient"
         _console().print(_table(title, rows, cols))
     return 0
 
