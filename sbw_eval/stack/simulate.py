@@ -51,10 +51,6 @@ from sbw_eval.validation import finite_array, in_range, non_negative
 
 MU_MAX = 1.5
 """Largest accepted friction coefficient [-] (racing tyres on a dry track)."""
-DEFAULT_CALIBRATION = 1.0
-"""Calibration factor of ``K̄_r`` applied by default (see :func:`calibrated_load_model`)."""
-
-
 DEFAULT_RACK = RackParams(substeps=5, iir_gamma=0.85, resolution_rad=np.deg2rad(0.02))
 """Rack of the whole-vehicle loop: a motor-encoder position sensor through the
 ball screw resolves about 0.02 deg of rack steer; with 0.1 deg the velocity
@@ -68,11 +64,22 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
 
-def calibrated_load_model(
-    vehicle: VehicleParams, factor: float = DEFAULT_CALIBRATION
-) -> LateralLoadModel:
-    """The estimator's ``K̄_r(v)`` for a vehicle, with a calibration factor on ``A_3``."""
-    return LateralLoadModel.from_vehicle(vehicle).calibrated(factor)
+DRY_CALIBRATED = LateralLoadModel(a1_m2=7.84, a2_s2=0.0097076, a3_kgm2=0.514965)
+"""``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (20–110 km/h) by
+:func:`sbw_eval.studies.calibration.calibrate` (as Fig. 4.2 of the text): 10–20 %
+below the linear bicycle model, so that dry asphalt reads ≈ 1."""
+
+
+def default_load_model(vehicle: VehicleParams) -> LateralLoadModel:
+    """The estimator's ``K̄_r(v)`` for a vehicle.
+
+    The dry calibration :data:`DRY_CALIBRATED` for the default vehicle, else the
+    linear bicycle model of ``vehicle`` (calibrate it with
+    :func:`sbw_eval.studies.calibration.calibrate`).
+    """
+    if vehicle == VehicleParams():
+        return DRY_CALIBRATED
+    return LateralLoadModel.from_vehicle(vehicle)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -144,9 +151,7 @@ class SbwConfig:
 
     def lateral_load(self) -> LateralLoadModel:
         """The estimator's ``K̄_r(v)``."""
-        return (
-            self.load_model if self.load_model is not None else calibrated_load_model(self.vehicle)
-        )
+        return self.load_model if self.load_model is not None else default_load_model(self.vehicle)
 
     def config_row(self, table: SteeringModelTable) -> np.ndarray:
         """Return this configuration as a row of :func:`sbw_eval.stack.kernel.run_sbw`."""
