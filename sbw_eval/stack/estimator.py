@@ -843,43 +843,34 @@ def kalman_step_inplace(
     x, P, h_row, y, q_diag, r
         As :func:`kalman_step`.
     work
-        Scratch array of shape ``(n + 2, n)``.
+        Scratch array of shape ``(n + 2, n)`` (row ``n`` is used).
 
     Notes
     -----
-    The Joseph form ``(I − K H) P (I − K H)^T + K R_2 K^T`` is expanded for a
-    symmetric ``P`` and a single measurement:
-    ``T = P − K (P H)^T``, ``P⁺ = T − (T H) K^T + R_2 K K^T``; the same
-    arithmetic up to rounding, for the hot loop of the compiled kernel.
+    For the optimal gain of a single measurement the Joseph form
+    ``(I − K H) P (I − K H)^T + K R_2 K^T`` equals ``P − S K K^T`` exactly
+    (``K^T H = 1 − R_2/S``), so the symmetric rank-one downdate is used: the
+    same covariance as filterpy's Joseph form up to rounding, for the hot loop.
     """
     n = x.shape[0]
-    pht = work[n]
-    th = work[n + 1]
+    gain = work[n]
     for i in range(n):
         acc = 0.0
         for j in range(n):
             acc += P[i, j] * h_row[j]
-        pht[i] = acc
+        gain[i] = acc  # P H
     s = r
     resid = y
     for i in range(n):
-        s += h_row[i] * pht[i]
+        s += h_row[i] * gain[i]
         resid -= h_row[i] * x[i]
     si = 1.0 / s
     for i in range(n):
-        pht[i] *= si  # now the gain K (4.14)
-        x[i] += pht[i] * resid  # (4.14)
-    gain = pht
-    s_pht = s  # (P H)_i = K_i s
+        gain[i] *= si  # K (4.14)
+        x[i] += gain[i] * resid  # (4.14)
     for i in range(n):
-        for j in range(n):
-            work[i, j] = P[i, j] - gain[i] * gain[j] * s_pht  # T = (I − K H) P
-    for i in range(n):
-        acc = 0.0
-        for k in range(n):
-            acc += work[i, k] * h_row[k]
-        th[i] = acc
-    for i in range(n):
-        for j in range(n):
-            P[i, j] = work[i, j] - th[i] * gain[j] + r * gain[i] * gain[j]  # (4.14) Joseph
+        for j in range(i, n):
+            v = P[i, j] - s * gain[i] * gain[j]  # (4.14) P − S K K^T
+            P[i, j] = v
+            P[j, i] = v
         P[i, i] += q_diag[i]  # (4.13)

@@ -32,7 +32,7 @@ from sbw_eval.stack.estimator import kalman_step_inplace, regression_into
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit, njit_parallel
 from sbw_eval.stack.lateral_load import lateral_stiffness
-from sbw_eval.stack.plant import plant_substep
+from sbw_eval.stack.plant import plant_substep_pre
 from sbw_eval.stack.rack import rack_sensor_step, smc_step
 from sbw_eval.stack.steering_model import (
     N_DAMP,
@@ -47,7 +47,7 @@ from sbw_eval.stack.update import limited_ratios, update_step
 from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
 from sbw_eval.stack.vehicle import N_STATE as N_VEH_STATE
 from sbw_eval.stack.vehicle import O_ALPHA_FRONT as VO_ALPHA
-from sbw_eval.stack.vehicle import O_AY, O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, S_R, vehicle_step
+from sbw_eval.stack.vehicle import O_AY, O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, S_R, vehicle_step_into
 from sbw_eval.stack.vehicle import P_RATIO as VP_RATIO
 
 CONTROLLERS = ("proposed", "proposed-no-update", "rack-force", "position-error")
@@ -65,8 +65,8 @@ MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
  C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
  C_VS_K, C_VS_Z,
  C_RF_GAIN, C_RF_POLE, C_PE_GAIN,
- C_DIVERGE) = range(40)  # fmt: skip
-C_SMC = 40
+ C_DIVERGE, C_UPD_EVERY) = range(41)  # fmt: skip
+C_SMC = 41
 """First of the 10 SMC gains (:meth:`SmcParams.as_array`)."""
 C_Q = C_SMC + 10
 """First of the 4 process variances of the estimator."""
@@ -155,26 +155,28 @@ def advance_plants(
     t_s = cfg[C_T]
     n_hw = int(cfg[C_HW_SUB])
     h = t_s / n_hw
+    gain = h / cfg[C_HW_J]
+    inv_imp = 1.0 / (1.0 + gain * cfg[C_HW_B])
+    f_s = cfg[C_HW_F]
     k_arm = cfg[C_ARM_K]
     b_arm = cfg[C_ARM_B]
     t_sw_mean = 0.0
     for _ in range(n_hw):
         t_sw = driver_torque + k_arm * (target_angle - theta) - b_arm * omega
-        t_sw_mean += t_sw / n_hw
-        theta, omega = plant_substep(
-            theta, omega, t_sw - motor_torque, cfg[C_HW_J], cfg[C_HW_B], cfg[C_HW_F], h
+        t_sw_mean += t_sw
+        theta, omega = plant_substep_pre(
+            theta, omega, t_sw - motor_torque, f_s, h, gain, inv_imp
         )  # (2.2)
+    t_sw_mean /= n_hw
     n_rk = int(cfg[C_RK_SUB])
     hr = t_s / n_rk
+    gain_r = hr / cfg[C_RK_M]
+    inv_imp_r = 1.0 / (1.0 + gain_r * cfg[C_RK_B])
+    applied = rack_motor_torque - rack_load
+    f_r = cfg[C_RK_F]
     for _ in range(n_rk):
-        rack, rack_omega = plant_substep(
-            rack,
-            rack_omega,
-            rack_motor_torque - rack_load,
-            cfg[C_RK_M],
-            cfg[C_RK_B],
-            cfg[C_RK_F],
-            hr,
+        rack, rack_omega = plant_substep_pre(
+            rack, rack_omega, applied, f_r, hr, gain_r, inv_imp_r
         )  # (4.8)
     return theta, omega, rack, rack_omega, t_sw_mean
 
@@ -232,8 +234,11 @@ def run_sbw(
         gains = np.zeros(10)
         h_row = np.zeros(4)
         kwork = np.zeros((6, 4))
+        kwork3 = np.zeros((5, 3))
         c = cfg[s]
         mode = int(c[C_MODE])
+        update_every = max(1, int(c[C_UPD_EVERY]))
+        use_inertia = c[C_EST_USE_INERTIA] > 0.5
         t_s = c[C_T]
         delta = c[C_HW_DELTA]
         plant_sensor[0] = c[C_HW_B]
@@ -250,6 +255,7 @@ def run_sbw(
         veh_p = c[C_VEH : C_VEH + N_VEH].copy()
         ratio = veh_p[VP_RATIO]
         veh = np.zeros(N_VEH_STATE)
+        vout = np.zeros(8)
         # initial state: wheel held at rest, rack aligned, filters steady
         theta = theta_init[s]
         omega = 0.0
@@ -303,14 +309,22 @@ def run_sbw(
             if speed >= c[C_EST_MIN_SPEED]:
                 y = regression_into(
                     h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-                    c[C_EST_USE_INERTIA] > 0.5, c[C_EST_DEADBAND],
+                    use_inertia, c[C_EST_DEADBAND],
                 )  # fmt: skip
-                kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
+                if use_inertia:
+                    kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
+                else:
+                    # zero inertia column: M_r stays decoupled from the rest (P0, Q
+                    # diagonal), so the filter is exactly the 3-state one plus a walk
+                    kalman_step_inplace(
+                        x[1:], p_cov[1:, 1:], h_row[1:], y, q[1:], c[C_EST_R], kwork3
+                    )
+                    p_cov[0, 0] += q[0]
             else:
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
             # --- parameter update (6.2)-(6.6)
-            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH]:
+            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and k % update_every == 0:
                 limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
                 update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
                 rho[:] = upd[0:3]
@@ -331,7 +345,7 @@ def run_sbw(
                 sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[C_RK_LIMIT], t_s
             )
             # --- truth vehicle at the current rack steer
-            veh, vout = vehicle_step(veh, rack / ratio, speed, mu, t_s, veh_p)
+            vehicle_step_into(veh, rack / ratio, speed, mu, t_s, veh_p, vout)
             load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
             o = out[s, k]
             o[O_THETA] = theta

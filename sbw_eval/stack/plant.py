@@ -88,14 +88,40 @@ def plant_substep(
     ``|applied_torque| <= F_s`` stays exactly at rest.  Angle uses the
     trapezoidal rule.
     """
-    implicit = 1.0 + h * damping / inertia
+    gain = h / inertia
+    return plant_substep_pre(
+        theta, omega, applied_torque, friction, h, gain, 1.0 / (1.0 + gain * damping)
+    )
+
+
+@njit
+def plant_substep_pre(
+    theta: float,
+    omega: float,
+    applied_torque: float,
+    friction: float,
+    h: float,
+    gain: float,
+    inv_implicit: float,
+) -> tuple[float, float]:
+    """:func:`plant_substep` with the step constants precomputed (the hot loop).
+
+    Parameters
+    ----------
+    theta, omega, applied_torque, friction, h
+        As :func:`plant_substep`.
+    gain
+        ``h / J`` [s/(kg·m²)].
+    inv_implicit
+        ``1 / (1 + h B / J)`` [-], the implicit viscous damping factor.
+    """
     if omega == 0.0:
         if abs(applied_torque) <= friction:  # sticking (2.2) with |T| <= F_s
             return theta, 0.0
         drive = applied_torque - friction * np.sign(applied_torque)
-        omega_new = (h * drive / inertia) / implicit
+        omega_new = gain * drive * inv_implicit
     else:
-        omega_new = (omega + h * (applied_torque - friction * np.sign(omega)) / inertia) / implicit
+        omega_new = (omega + gain * (applied_torque - friction * np.sign(omega))) * inv_implicit
         if omega_new * omega < 0.0:  # velocity reversal inside the step: stop, re-test stick
             omega_new = 0.0
     theta_new = theta + 0.5 * h * (omega + omega_new)

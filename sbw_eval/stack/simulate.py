@@ -46,13 +46,14 @@ from sbw_eval.stack.steering_model import (
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
 from sbw_eval.stack.update import UpdateParams, gamma_tables, reference_update
-from sbw_eval.stack.vehicle import VehicleParams, vehicle_step
+from sbw_eval.stack.vehicle import VehicleParams, vehicle_step_into
 from sbw_eval.validation import finite_array, in_range, non_negative
 
 MU_MAX = 1.5
 """Largest accepted friction coefficient [-] (racing tyres on a dry track)."""
-DEFAULT_RACK = RackParams(substeps=5, iir_gamma=0.85, resolution_rad=np.deg2rad(0.02))
-"""Rack of the whole-vehicle loop: a motor-encoder position sensor through the
+DEFAULT_RACK = RackParams(substeps=2, iir_gamma=0.85, resolution_rad=np.deg2rad(0.02))
+"""Rack of the whole-vehicle loop (2 sub-steps: its fastest mode, the SMC's
+damping on M_r, has a time constant of 2.5 ms): a motor-encoder position sensor through the
 ball screw resolves about 0.02 deg of rack steer; with 0.1 deg the velocity
 quantum (1.7 rad/s) swamps the rack rates of an 80 km/h weave and the
 estimate reads 10–15 % low."""
@@ -187,6 +188,7 @@ class SbwConfig:
         c[K.C_UPD_B] = u.nominal_damping_nms_per_rad
         c[K.C_UPD_F] = u.nominal_friction_nm
         c[K.C_UPD_MIN_KPH] = u.min_speed_kph
+        c[K.C_UPD_EVERY] = max(1, round(u.period_s / s.sample_time_s))
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
         c[K.C_VS_K] = self.spring.stiffness_nm_per_rad
@@ -414,9 +416,11 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     gains = c[K.C_SMC : K.C_SMC + 10].copy()
     t_mr_prev = rf_state = theta0 = 0.0
     veh = np.zeros(5)
+    vout = np.zeros(8)
     out = np.zeros((m, K.N_OUT))
     diverged_at = -1
     u = config.update
+    update_every = int(c[K.C_UPD_EVERY])
     g_r = c[K.C_RK_GAMMA]
     for k in range(m):
         row = inp[k]
@@ -433,7 +437,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         ref_rate_prev = w_iir
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        if mode == K.MODE_PROPOSED and v_kph >= u.min_speed_kph:
+        if mode == K.MODE_PROPOSED and v_kph >= u.min_speed_kph and k % update_every == 0:
             raw = (
                 min(1.0, max(u.rho_floor, e.damping_nms_per_rad / u.nominal_damping_nms_per_rad)),
                 min(1.0, max(u.rho_floor, e.friction_nm / u.nominal_friction_nm)),
@@ -450,7 +454,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         t_mr, k_hat = smc_step(
             sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[K.C_RK_LIMIT], t_s
         )
-        veh, vout = vehicle_step(veh, rack / veh_p[K.VP_RATIO], speed, mu, t_s, veh_p)
+        vehicle_step_into(veh, rack / veh_p[K.VP_RATIO], speed, mu, t_s, veh_p, vout)
         load = vout[K.O_RACK_LOAD] + row[K.I_RACK_DISTURBANCE]
         values: dict[int, Any] = {
             K.O_THETA: theta, K.O_OMEGA: omega, K.O_SEN: sen, K.O_IIR: w_iir, K.O_TMOT: t_hap,

@@ -15,6 +15,7 @@ convert.  Coefficients are in N·m per unit basis value.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -103,21 +104,33 @@ def interp_coefficients(
 def _basis_sum(coeffs: np.ndarray, n_terms: int, x: float) -> float:
     """``Σ_{i=1..n_terms} c_i f_i(x)`` for ``n_terms ≤ 30``.
 
-    With ``u = (|x|+1)^(1/40)`` every term is ``u^(i+20) − 1``: one ``exp``
-    and a running product serve all the terms (3.3).
+    With ``u = (|x|+1)^(1/40)`` every term is ``u^(i+20) − 1`` (3.3), so the sum
+    is ``u^21 P(u) − Σ c_i`` with the polynomial ``P(u) = Σ c_{j+1} u^j``,
+    evaluated by Horner's rule in two interleaved chains (even and odd powers
+    in ``u²``) to halve the dependency latency of the hot loop.
     """
     if x == 0.0:
         return 0.0
-    log1 = np.log(abs(x) + 1.0)
-    u = np.exp(log1 / 40.0)
-    power = np.exp(0.5 * log1)  # u^20 = (|x|+1)^(1/2)
-    total = 0.0
-    for i in range(1, n_terms + 1):
-        power *= u  # u^(i+20)
-        c = coeffs[i - 1]
-        if c != 0.0:
-            total += c * (power - 1.0)  # (3.3)
-    return total * np.sign(x)
+    ax = abs(x) + 1.0
+    u = np.exp(np.log(ax) / 40.0)
+    u2 = u * u
+    # the coefficient of u^j in P is c_{j+1} = coeffs[j]
+    even = 0.0
+    odd = 0.0
+    j = n_terms - 1
+    if j % 2 == 0:  # highest power even: start the even chain alone
+        even = coeffs[j]
+        j -= 1
+    while j >= 1:  # j odd here: one odd and one even coefficient per turn
+        odd = odd * u2 + coeffs[j]
+        even = even * u2 + coeffs[j - 1]
+        j -= 2
+    total_c = 0.0
+    for i in range(n_terms):
+        total_c += coeffs[i]
+    poly = even + u * odd  # even chain: powers 0, 2, 4, …; odd chain: 1, 3, 5, … (in u²)
+    u21 = math.sqrt(ax) * u  # u^20 · u
+    return (u21 * poly - total_c) * np.sign(x)
 
 
 @njit

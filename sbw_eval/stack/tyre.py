@@ -43,14 +43,17 @@ The mechanical (caster) trail is not part of the tyre; the vehicle adds it.
 
 Swapping the tyre
 -----------------
-The vehicle calls one function with the signature of :func:`tyre_forces`::
+The vehicle calls one function with the signature of :func:`tyre_forces_tan`::
 
-    tyre(alpha_rad, fz_n, mu, c_alpha_n_per_rad, trail_m) -> (fy_n, mz_nm)
+    tyre(tan_alpha, fz_n, mu, c_alpha_n_per_rad, trail_m) -> (fy_n, mz_nm)
 
-all floats, compiled with :func:`sbw_eval.stack.jit.njit`.  Any function with
-that signature (for instance :func:`linear_tyre_forces`, or a Dugoff or Magic
-Formula tyre written the same way) can be handed to
-:func:`sbw_eval.stack.vehicle.make_vehicle_kernels`.  A tyre must return finite
+all floats, compiled with :func:`sbw_eval.stack.jit.njit`.  The slip is handed
+over as ``tan α`` (the brush model depends on nothing else, and the vehicle gets
+it from the contact velocities without an ``atan2``/``tan`` pair — the hot loop
+runs it at 1 kHz).  Any function with that signature (for instance
+:func:`linear_tyre_forces_tan`, or a Dugoff or Magic Formula tyre written the
+same way) can be handed to :func:`sbw_eval.stack.vehicle.make_vehicle_kernels`;
+``tan α = ±inf`` means the contact slides sideways at 90 deg.  A tyre must return finite
 values for every finite input, including ``fz_n ≤ 0`` (a lifted wheel) and
 ``mu ≤ 0`` (no grip), for which the brush tyre returns zero.
 """
@@ -66,7 +69,7 @@ from sbw_eval.stack.jit import njit
 from sbw_eval.validation import finite_array, non_negative, positive
 
 TyreFn = Callable[[float, float, float, float, float], tuple[float, float]]
-"""Signature of a tyre: ``(alpha_rad, fz_n, mu, c_alpha_n_per_rad, trail_m) -> (fy_n, mz_nm)``."""
+"""Signature of a tyre: ``(tan_alpha, fz_n, mu, c_alpha_n_per_rad, trail_m) -> (fy_n, mz_nm)``."""
 
 
 @njit
@@ -102,13 +105,50 @@ def sliding_slip_angle(fz: float, mu: float, c_alpha: float) -> float:
 
 
 @njit
+def slip_tangent(alpha: float) -> float:
+    """``tan α`` of a slip angle, ``±inf`` at and beyond ±90 deg (wrapped to (−π, π])."""
+    a = wrap_angle(alpha)
+    if abs(a) >= 0.5 * np.pi:
+        return np.inf if a > 0.0 else -np.inf
+    return np.tan(a)
+
+
+@njit
 def _brush_slip_fraction(alpha: float, fz: float, mu: float, c_alpha: float) -> float:
     """Return ``x = θ |tan α|`` clipped to [0, 1]; 1 means full sliding."""
-    a = wrap_angle(alpha)
-    if abs(a) >= sliding_slip_angle(fz, mu, c_alpha):
-        return 1.0
     theta = c_alpha / (3.0 * mu * fz)  # brush tyre parameter θ
-    return min(theta * abs(np.tan(a)), 1.0)
+    # x ≥ 1 exactly when |α| ≥ α_sl = atan(3 μ F_z / C_α)
+    return min(theta * abs(slip_tangent(alpha)), 1.0)
+
+
+@njit
+def brush_tyre_forces_tan(
+    tan_alpha: float, fz: float, mu: float, c_alpha: float, trail0: float
+) -> tuple[float, float]:
+    """Lateral force and aligning moment of the brush tyre for a slip ``tan α``.
+
+    Parameters
+    ----------
+    tan_alpha
+        Tangent of the slip angle [-] (``±inf``: sliding sideways).
+    fz, mu, c_alpha, trail0
+        As :func:`brush_tyre_forces`.
+
+    Returns
+    -------
+    tuple of float
+        ``F_y`` [N] and ``M_z`` [N·m].
+    """
+    if fz <= 0.0 or mu <= 0.0 or c_alpha <= 0.0 or tan_alpha == 0.0:
+        return 0.0, 0.0
+    sgn = 1.0 if tan_alpha > 0.0 else -1.0
+    # x = θ |tan α|; x ≥ 1 exactly when |α| ≥ α_sl = atan(3 μ F_z / C_α)
+    x = min(c_alpha / (3.0 * mu * fz) * abs(tan_alpha), 1.0)
+    lam = 1.0 - x
+    lam3 = lam * lam * lam
+    fy = -sgn * mu * fz * (1.0 - lam3)  # (brush F_y), Pacejka §3.2.2
+    mz = sgn * mu * fz * (3.0 * trail0) * x * lam3  # (brush M_z), a = 3 t_0
+    return fy, mz
 
 
 @njit
@@ -137,18 +177,7 @@ def brush_tyre_forces(
         ``F_y`` [N] and ``M_z`` [N·m].  ``|F_y| ≤ μ F_z`` always, with
         equality at and beyond ``α_sl``, where ``M_z = 0``.
     """
-    if fz <= 0.0 or mu <= 0.0 or c_alpha <= 0.0:
-        return 0.0, 0.0
-    a = wrap_angle(alpha)
-    if a == 0.0:
-        return 0.0, 0.0
-    sgn = 1.0 if a > 0.0 else -1.0
-    x = _brush_slip_fraction(a, fz, mu, c_alpha)
-    lam = 1.0 - x
-    lam3 = lam * lam * lam
-    fy = -sgn * mu * fz * (1.0 - lam3)  # (brush F_y), Pacejka §3.2.2
-    mz = sgn * mu * fz * (3.0 * trail0) * x * lam3  # (brush M_z), a = 3 t_0
-    return fy, mz
+    return brush_tyre_forces_tan(slip_tangent(alpha), fz, mu, c_alpha, trail0)
 
 
 @njit
@@ -226,6 +255,26 @@ def linear_tyre_forces(
     """
     fy = -c_alpha * wrap_angle(alpha)  # (4.1)
     return fy, -trail0 * fy
+
+
+@njit
+def tyre_forces_tan(
+    tan_alpha: float, fz: float, mu: float, c_alpha: float, trail0: float
+) -> tuple[float, float]:
+    """The vehicle's swap point: the brush tyre for a slip given as ``tan α``.
+
+    See the module docstring; the arguments are those of
+    :func:`brush_tyre_forces_tan`.
+    """
+    return brush_tyre_forces_tan(tan_alpha, fz, mu, c_alpha, trail0)
+
+
+@njit
+def linear_tyre_forces_tan(
+    tan_alpha: float, fz: float, mu: float, c_alpha: float, trail0: float
+) -> tuple[float, float]:
+    """:func:`linear_tyre_forces` for a slip given as ``tan α`` (exactly linear in α)."""
+    return linear_tyre_forces(np.arctan(tan_alpha), fz, mu, c_alpha, trail0)
 
 
 def brush_tyre_curve(

@@ -53,18 +53,23 @@ class UpdateParams:
         ``F̄_r``: rack friction of the nominal road [N·m], > 0.
     min_speed_kph
         Speed below which the update holds [km/h].
+    period_s
+        Time between two updates [s]: the road estimate moves on a scale of
+        seconds, so 100 Hz is ample; the estimator itself runs every sample.
     """
 
     rho_floor: float = 0.3
     nominal_damping_nms_per_rad: float = 0.3
     nominal_friction_nm: float = 2.0
     min_speed_kph: float = UPDATE_MIN_SPEED_KPH
+    period_s: float = 0.01
 
     def __post_init__(self) -> None:
         in_range("rho_floor", self.rho_floor, 0.0, 1.0, low_open=True)
         positive("nominal_damping_nms_per_rad", self.nominal_damping_nms_per_rad)
         positive("nominal_friction_nm", self.nominal_friction_nm)
         in_range("min_speed_kph", self.min_speed_kph, 0.0, 250.0)
+        in_range("period_s", self.period_s, 1e-4, 1.0)
 
 
 def gamma_tables(

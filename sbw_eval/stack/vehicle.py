@@ -23,7 +23,7 @@ velocity and yaw rate at the centre of gravity):
     \dot x = v_x \cos\psi - v_y \sin\psi, \quad
     \dot y &= v_x \sin\psi + v_y \cos\psi, \quad \dot\psi = r
 
-with axle forces ``F_y`` from the tyre (:func:`sbw_eval.stack.tyre.tyre_forces`,
+with axle forces ``F_y`` from the tyre (:func:`sbw_eval.stack.tyre.tyre_forces_tan`,
 brush model by default) at the static axle loads ``F_zf = m g b / L``,
 ``F_zr = m g a / L`` (no load transfer: ``v_x`` is held).  Both axles see the
 friction ``μ`` of the segment under the front axle.  Reverse driving is not
@@ -90,7 +90,7 @@ from scipy import signal
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.jit import njit
-from sbw_eval.stack.tyre import TyreFn, tyre_forces
+from sbw_eval.stack.tyre import TyreFn, tyre_forces_tan
 from sbw_eval.validation import finite_array, in_range, non_negative, positive, positive_int
 
 # state vector layout
@@ -276,19 +276,19 @@ RunFn = Callable[
 ]
 
 
-def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
+def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., None]]:
     """Build the compiled vehicle kernels around a tyre.
 
     Parameters
     ----------
     tyre
         A compiled tyre with the signature of
-        :func:`sbw_eval.stack.tyre.tyre_forces`.
+        :func:`sbw_eval.stack.tyre.tyre_forces_tan`.
 
     Returns
     -------
     tuple
-        ``(vehicle_step, run_vehicle)`` compiled with
+        ``(vehicle_step, run_vehicle, vehicle_step_into)`` compiled with
         :func:`sbw_eval.stack.jit.njit`; see the module-level
         :func:`vehicle_step` and :func:`run_vehicle` (built from the brush
         tyre) for their documentation.
@@ -296,48 +296,55 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
 
     @njit
     def axle_forces(
-        state: np.ndarray, delta: float, speed: float, mu: float, p: np.ndarray
+        vy: float, r: float, tan_delta: float, speed: float, mu: float, p: np.ndarray
     ) -> tuple[float, float, float, float, float]:
-        """Return ``F_yf, M_zf, F_yr, α_f, α_r`` at the state's slip angles."""
+        """Return ``F_yf, M_zf, F_yr, tan α_f, tan α_r`` at a lateral velocity and yaw rate.
+
+        ``tan α_f = tan(atan2(v_y + a r, v) − δ)`` is evaluated as
+        ``(u − v tan δ)/(v + u tan δ)`` with ``u = v_y + a r``: no ``atan2``/``tan``
+        pair in the hot loop.  ``speed`` must be > 0.
+        """
         ell = p[P_A] + p[P_B]
         weight = p[P_MASS] * p[P_G]
-        alpha_f = math.atan2(state[S_VY] + p[P_A] * state[S_R], speed) - delta
-        alpha_r = math.atan2(state[S_VY] - p[P_B] * state[S_R], speed)
-        fyf, mzf = tyre(alpha_f, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
-        fyr, _ = tyre(alpha_r, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
-        return fyf, mzf, fyr, alpha_f, alpha_r
+        u_f = vy + p[P_A] * r
+        den = speed + u_f * tan_delta
+        num = u_f - speed * tan_delta
+        if den > 0.0:
+            tan_f = num / den
+        else:  # contact velocity at or beyond 90 deg to the wheel
+            tan_f = np.inf if num >= 0.0 else -np.inf
+        tan_r = (vy - p[P_B] * r) / speed
+        fyf, mzf = tyre(tan_f, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
+        fyr, _ = tyre(tan_r, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
+        return fyf, mzf, fyr, tan_f, tan_r
 
     @njit
     def derivative(
-        psi: float, vy: float, r: float, delta: float, speed: float, mu: float, w: float,
-        p: np.ndarray,
+        psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
+        fyf: float, fyr: float, p: np.ndarray,
     ) -> tuple[float, float, float, float, float]:  # fmt: skip
-        """Time derivative of ``(x, y, ψ, v_y, r)``; the dynamic part scaled by ``w``."""
+        """Time derivative of ``(x, y, ψ, v_y, r)`` for given axle forces (dynamics × ``w``)."""
         dx = speed * math.cos(psi) - vy * math.sin(psi)
         dy = speed * math.sin(psi) + vy * math.cos(psi)
         dvy = 0.0
         dr = 0.0
         if w > 0.0:
-            ell = p[P_A] + p[P_B]
-            weight = p[P_MASS] * p[P_G]
-            alpha_f = math.atan2(vy + p[P_A] * r, speed) - delta
-            alpha_r = math.atan2(vy - p[P_B] * r, speed)
-            fyf, _ = tyre(alpha_f, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
-            fyr, _ = tyre(alpha_r, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
-            cd = math.cos(delta)
+            cd = cos_delta
             dvy = w * ((fyf * cd + fyr) / p[P_MASS] - speed * r)  # m(v̇y + vx r) = ΣFy
             dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) / p[P_IZ]  # Iz ṙ = a Fyf - b Fyr
         return dx, dy, r, dvy, dr
 
     @njit
-    def vehicle_step(
+    def vehicle_step_into(
         state_array: np.ndarray,
         delta_rad: float,
         speed_mps: float,
         mu: float,
         dt: float,
         params_array: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray]:
+        out: np.ndarray,
+    ) -> None:
+        """:func:`vehicle_step` in place: ``state_array`` is advanced, ``out`` written."""
         p = params_array
         delta = delta_rad
         speed = max(speed_mps, 0.0)
@@ -355,15 +362,29 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
         h = dt / n_sub
         r_kin = speed * math.tan(delta) / ell  # kinematic single track
         vy_kin = p[P_B] * r_kin
-        decay = math.exp(-(1.0 - w) * h / p[P_TAU_KIN])
+        decay = 1.0 if w >= 1.0 else math.exp(-(1.0 - w) * h / p[P_TAU_KIN])
         px, py, psi, vy, r = (
             state_array[S_X], state_array[S_Y], state_array[S_PSI], state_array[S_VY],
             state_array[S_R],
         )  # fmt: skip
-        for _ in range(n_sub):
-            a1, a2, a3, a4, a5 = derivative(psi, vy, r, delta, speed, mu, w, p)  # Heun (RK2)
+        tan_delta = math.tan(delta)
+        cos_delta = math.cos(delta)
+        # forces at the start of the step: the outputs, and the first Heun stage
+        fyf = mzf = fyr = alpha_f = alpha_r = 0.0
+        if w > 0.0:
+            fyf, mzf, fyr, tan_f, tan_r = axle_forces(vy, r, tan_delta, speed, mu, p)
+            alpha_f = math.atan(tan_f)
+            alpha_r = math.atan(tan_r)
+        f1, r1 = fyf, fyr
+        for k in range(n_sub):
+            if k > 0 and w > 0.0:
+                f1, _, r1, _, _ = axle_forces(vy, r, tan_delta, speed, mu, p)
+            a1, a2, a3, a4, a5 = derivative(psi, vy, r, cos_delta, speed, w, f1, r1, p)  # Heun
+            f2 = r2 = 0.0
+            if w > 0.0:
+                f2, _, r2, _, _ = axle_forces(vy + h * a4, r + h * a5, tan_delta, speed, mu, p)
             b1, b2, b3, b4, b5 = derivative(
-                psi + h * a3, vy + h * a4, r + h * a5, delta, speed, mu, w, p
+                psi + h * a3, vy + h * a4, r + h * a5, cos_delta, speed, w, f2, r2, p
             )
             px += 0.5 * h * (a1 + b1)
             py += 0.5 * h * (a2 + b2)
@@ -372,10 +393,8 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
             r += 0.5 * h * (a5 + b5)
             vy = vy_kin + (vy - vy_kin) * decay  # exact relaxation to kinematic
             r = r_kin + (r - r_kin) * decay
-        x = np.empty(N_STATE)
+        x = state_array
         x[S_X], x[S_Y], x[S_PSI], x[S_VY], x[S_R] = px, py, psi, vy, r
-        out = np.zeros(N_OUT)
-        fyf, mzf, fyr, alpha_f, alpha_r = axle_forces(x, delta, speed, mu, p)
         # kinematic forces: linear-tyre slip carrying a_y,kin = v r_kin (only while blending)
         fyf_k = mzf_k = fyr_k = alpha_fk = alpha_rk = 0.0
         if w < 1.0:
@@ -383,8 +402,10 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
             ay_kin = speed * r_kin
             alpha_fk = -(p[P_MASS] * p[P_B] / ell * ay_kin / math.cos(delta)) / p[P_CF]
             alpha_rk = -(p[P_MASS] * p[P_A] / ell * ay_kin) / p[P_CR]
-            fyf_k, mzf_k = tyre(alpha_fk, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
-            fyr_k, _ = tyre(alpha_rk, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
+            fyf_k, mzf_k = tyre(
+                math.tan(alpha_fk), weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU]
+            )
+            fyr_k, _ = tyre(math.tan(alpha_rk), weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
         fyf = w * fyf + (1.0 - w) * fyf_k
         mzf = w * mzf + (1.0 - w) * mzf_k
         fyr = w * fyr + (1.0 - w) * fyr_k
@@ -396,6 +417,19 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
         out[O_ALPHA_REAR] = w * alpha_r + (1.0 - w) * alpha_rk
         out[O_AY] = (fyf * math.cos(delta) + fyr) / p[P_MASS]
         out[O_BLEND] = w
+
+    @njit
+    def vehicle_step(
+        state_array: np.ndarray,
+        delta_rad: float,
+        speed_mps: float,
+        mu: float,
+        dt: float,
+        params_array: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        x = state_array.copy()
+        out = np.zeros(N_OUT)
+        vehicle_step_into(x, delta_rad, speed_mps, mu, dt, params_array, out)
         return x, out
 
     @njit
@@ -418,10 +452,13 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn]:
             outputs[k] = out
         return states, outputs
 
-    return vehicle_step, run_vehicle
+    return vehicle_step, run_vehicle, vehicle_step_into
 
 
-_brush_step, _brush_run = make_vehicle_kernels(tyre_forces)
+_brush_step, _brush_run, _brush_step_into = make_vehicle_kernels(tyre_forces_tan)
+
+vehicle_step_into = _brush_step_into
+"""In-place :func:`vehicle_step` (no allocation) — compiled; the whole-vehicle kernel uses it."""
 
 vehicle_step: StepFn = _brush_step
 """Advance the truth vehicle (brush tyre) by one step — compiled.
@@ -447,7 +484,9 @@ params_array
 Returns
 -------
 tuple of ndarray
-    The state at the end of the step, and the outputs at that state
+    The state at the end of the step, and the outputs at the state at the
+    **start** of the step (the forces that act over it, which is what a
+    sampled controller sees and what the rack feels during the step)
     (``O_*`` layout, names in ``OUT_NAMES``): front lateral force [N], front
     aligning moment [N·m], rack load in rack-steer coordinates [N·m], rear
     lateral force [N], front and rear slip angle [rad], lateral acceleration
@@ -471,7 +510,8 @@ params_array
 Returns
 -------
 tuple of ndarray
-    States ``(n, N_STATE)`` and outputs ``(n, N_OUT)`` at the end of each step.
+    States ``(n, N_STATE)`` at the end of each step and outputs ``(n, N_OUT)``
+    at its start.
 """
 
 
@@ -503,7 +543,7 @@ def simulate_vehicle(
         ``[x, y, ψ, v_y, r]`` at t = 0; zeros by default.
     tyre
         A compiled tyre with the signature of
-        :func:`sbw_eval.stack.tyre.tyre_forces`; the brush tyre by default.
+        :func:`sbw_eval.stack.tyre.tyre_forces_tan` (slip as tan α); the brush tyre by default.
 
     Returns
     -------

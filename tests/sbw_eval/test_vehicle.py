@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.stack.tyre import linear_tyre_forces
+from sbw_eval.stack.tyre import linear_tyre_forces_tan
 from sbw_eval.stack.vehicle import (
     N_OUT,
     N_STATE,
@@ -55,7 +55,7 @@ def test_steady_state_yaw_rate_gain_matches_linear_bicycle(speed):
 
 def test_linear_tyre_can_be_swapped_in_and_matches_the_linear_gain_tighter():
     delta, speed = 0.002, 30.0
-    r_lin = settle(delta, speed, tyre=linear_tyre_forces)["yaw_rate_rad_s"].iloc[-1]
+    r_lin = settle(delta, speed, tyre=linear_tyre_forces_tan)["yaw_rate_rad_s"].iloc[-1]
     r_brush = settle(delta, speed)["yaw_rate_rad_s"].iloc[-1]
     gain = P.linear_yaw_rate_gain(speed)
     assert r_lin / delta == pytest.approx(gain, rel=1e-3)
