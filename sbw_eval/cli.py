@@ -217,12 +217,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from sbw_eval.studies.road_estimate import run_estimate
 
-    result = run_estimate(args.surface, args.speed_kph, args.duration_s).to_dict()
+    result = run_estimate(args.surface, args.speed_kph, args.duration_s, args.step_from).to_dict()
     if args.json:
         _print_json(result)
     else:
         cols = ["surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
                 "convergence_time_s", "rmse", "max_lateral_acc_mps2"]  # fmt: skip
+        if "reconvergence_time_s" in result:
+            cols += ["step_from", "stiffness_ratio_before_step", "reconvergence_time_s",
+                     "tracking_90_time_s"]  # fmt: skip
         _console().print(
             _table("Road estimate: 0.3 Hz weave sized for 0.3 g on dry", [result], cols)
         )
@@ -312,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--surface", required=True, help="dry, wet, snow or ice")
     p.add_argument("--speed-kph", type=float, required=True, help="speed [km/h], 10 … 200")
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
+    p.add_argument("--step-from", help="start on this surface and step to --surface at half time")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_estimate)
 

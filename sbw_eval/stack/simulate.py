@@ -18,6 +18,7 @@ noise-free rack load (:func:`sbw_eval.stack.truth.windowed_stiffness_ratio`).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,6 +50,8 @@ from sbw_eval.stack.update import UpdateParams, gamma_tables, reference_update
 from sbw_eval.stack.vehicle import VehicleParams, vehicle_step_into
 from sbw_eval.validation import finite_array, in_range, non_negative
 
+LOG = logging.getLogger("sbw_eval")
+"""The project's logger; the update's reductions are reported on it."""
 MU_MAX = 1.5
 """Largest accepted friction coefficient [-] (racing tyres on a dry track)."""
 DEFAULT_RACK = RackParams(substeps=2, iir_gamma=0.85, resolution_rad=np.deg2rad(0.02))
@@ -293,6 +296,14 @@ def _frame(
         df["rack_omega_rad_s"].to_numpy(), df["kbar_nm_per_rad"].to_numpy(),
         window_s=window, min_excitation_rad=excitation,
     )  # fmt: skip
+    reduced = int((df["update_reduced"] > 0.5).sum())
+    if reduced:
+        LOG.warning(
+            "%s: no passive γ for the updated model at %d samples; rendered coefficients "
+            "were scaled down there (column update_reduced)",
+            cfg.controller,
+            reduced,
+        )
     df["diverged"] = False
     if diverged_at >= 0:
         df.loc[diverged_at:, "diverged"] = True

@@ -63,11 +63,25 @@ def weave_inputs(speed_kph: float, mu: float | np.ndarray, duration_s: float) ->
 
 @dataclass(frozen=True)
 class EstimateResult:
-    """Outcome of :func:`run_estimate`."""
+    """Outcome of :func:`run_estimate`.
+
+    Attributes
+    ----------
+    surface, speed_kph
+        The run's surface (the one after the step, if any) and speed.
+    history
+        The time history (:func:`sbw_eval.stack.simulate.simulate`).
+    step_s
+        Time of the friction step [s], or ``None``.
+    step_from
+        Surface before the step, or ``None``.
+    """
 
     surface: str
     speed_kph: float
     history: pd.DataFrame
+    step_s: float | None = None
+    step_from: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON contract of ``sbw-eval estimate --json``."""
@@ -75,7 +89,7 @@ class EstimateResult:
         t = df["time_s"].to_numpy()
         est = df["est_stiffness_ratio"].to_numpy()
         truth = df["true_stiffness_ratio"].to_numpy()
-        return {
+        out: dict[str, Any] = {
             "surface": self.surface,
             "speed_kph": self.speed_kph,
             "true_stiffness_ratio": float(truth[-1]),
@@ -84,9 +98,32 @@ class EstimateResult:
             "rmse": rmse(t, est, truth, start_s=5.0),
             "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
         }
+        if self.step_s is not None:
+            before = df["time_s"] < self.step_s
+            out["step_from"] = self.step_from
+            out["step_s"] = self.step_s
+            out["stiffness_ratio_before_step"] = float(
+                df.loc[before, "est_stiffness_ratio"].iloc[-1]
+            )
+            out["reconvergence_time_s"] = convergence_time_s(
+                t, est, truth, band=0.1, start_s=self.step_s
+            )
+            # 90 % tracked: the estimate has covered 90 % of its own change across the
+            # step (pre-step value → final value) and stays there
+            pre = out["stiffness_ratio_before_step"]
+            final = float(est[-1])
+            band = 0.1 * abs(pre - final) / abs(final)
+            out["tracking_90_time_s"] = (
+                convergence_time_s(t, est, final, band=band, start_s=self.step_s)
+                if band > 0
+                else 0.0
+            )
+        return out
 
 
-def run_estimate(surface: str, speed_kph: float, duration_s: float = 30.0) -> EstimateResult:
+def run_estimate(
+    surface: str, speed_kph: float, duration_s: float = 30.0, step_from: str | None = None
+) -> EstimateResult:
     """Run the weave on one surface with the proposed controller.
 
     Parameters
@@ -97,8 +134,20 @@ def run_estimate(surface: str, speed_kph: float, duration_s: float = 30.0) -> Es
         Constant speed [km/h], 10 … 200 (no estimation below 10 km/h).
     duration_s
         Simulated time [s], ≥ 10.
+    step_from
+        If given, the first half of the run is on this surface and the
+        friction steps to ``surface`` at half time; the result then reports
+        the re-convergence time after the step (back within ±10 % of the
+        windowed truth) and the time until the estimate has made 90 % of its
+        change across the step.
     """
     mu = surface_mu(surface)
     v = in_range("speed_kph", speed_kph, 10.0, 200.0)
     d = in_range("duration_s", duration_s, 10.0, 600.0)
-    return EstimateResult(surface, v, simulate(study_config(), weave_inputs(v, mu, d)))
+    if step_from is None:
+        return EstimateResult(surface, v, simulate(study_config(), weave_inputs(v, mu, d)))
+    mu0 = surface_mu(step_from)
+    n = round(d * 1000)
+    mu_path = np.where(np.arange(n) < n // 2, mu0, mu)
+    df = simulate(study_config(), weave_inputs(v, mu_path, d))
+    return EstimateResult(surface, v, df, step_s=(n // 2) * 1e-3, step_from=step_from)

@@ -7,6 +7,7 @@ import pytest
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
+from sbw_eval.studies.road_estimate import run_estimate
 
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
 # hand-wheel amplitude of a 0.3 g weave (linear bicycle, ratio 15): 35 km/h, 80 km/h
@@ -75,21 +76,21 @@ def test_every_applied_update_is_passive(weaves):
         assert df[["rho_d", "rho_f", "rho_k"]].le(1.0).all().all()
 
 
-def test_friction_step_dry_to_wet_reconverges():
-    n = 40000
-    mu = np.where(np.arange(n) < n // 2, 0.85, 0.5)
-    df = simulate(SbwConfig(**ARM), weave(40.0, 1.4, 35.0, mu))
-    after = df[df["time_s"] >= 20.0]
-    err = (after["est_stiffness_ratio"] - after["true_stiffness_ratio"]).abs()
-    inside = err <= 0.1 * after["true_stiffness_ratio"]
-    # enters the ±10 % band after the step and stays there to the end
-    last_out = inside[~inside].index.max()
-    t_conv = df.loc[last_out + 1, "time_s"] - 20.0 if not pd.isna(last_out) else 0.0
-    assert t_conv < 15.0
-    assert (
-        after["est_stiffness_ratio"].iloc[-1]
-        < df.loc[df["time_s"] < 20, "est_stiffness_ratio"].iloc[-1]
-    )
+@pytest.mark.parametrize(
+    "after, drop",
+    [("wet", 0.07), ("snow", 0.25)],
+)
+def test_friction_step_from_dry_reconverges_and_the_time_is_reported(after, drop):
+    res = run_estimate(after, 35.0, duration_s=40.0, step_from="dry").to_dict()
+    # the estimate falls with the road and ends within ±10 % of the windowed truth …
+    assert res["stiffness_ratio_before_step"] - res["estimated_stiffness_ratio"] > drop
+    est, truth = res["estimated_stiffness_ratio"], res["true_stiffness_ratio"]
+    assert abs(est - truth) <= 0.1 * truth
+    # … and the times are reported: back inside the band, and 90 % of its change made
+    assert res["reconvergence_time_s"] is not None and res["reconvergence_time_s"] < 15.0
+    assert res["tracking_90_time_s"] is not None and res["tracking_90_time_s"] < 20.0
+    if after == "snow":  # a large step leaves the band first, then re-enters it
+        assert res["reconvergence_time_s"] > 1.0
 
 
 def test_ice_with_large_steering_goes_light_without_diverging():
@@ -142,3 +143,19 @@ def test_bad_inputs_are_rejected_before_any_simulation(kwargs, field):
 def test_unknown_controller_is_rejected():
     with pytest.raises(ParameterError, match="controller"):
         SbwConfig(controller="magic")
+
+
+def test_reference_loop_passes_the_acceptance_checks_too():
+    """The Python/filterpy path on the same acceptance checks (shorter runs: it is slow)."""
+    ends = {}
+    for mu in (0.85, 0.5):
+        df = run_reference(SbwConfig(**ARM), weave(12.0, AMPLITUDE_RAD[35.0], 35.0, mu))
+        est, truth = df["est_stiffness_ratio"].iloc[-1], df["true_stiffness_ratio"].iloc[-1]
+        assert abs(est - truth) <= 0.1 * truth
+        assert (df["margin_5_33a"] >= 0).all() and (df["margin_5_35"] >= 0).all()
+        ends[mu] = est
+    assert ends[0.5] < ends[0.85] - 0.05
+    ice = run_reference(SbwConfig(**ARM), weave(5.0, 1.2, 50.0, 0.1))
+    dry = run_reference(SbwConfig(**ARM), weave(5.0, 1.2, 50.0, 0.85))
+    assert ice.attrs["diverged_at_s"] is None
+    assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
