@@ -15,19 +15,22 @@ driver's arm tracks the same target angle in every run.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from scipy import signal
 
+from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.feel import (
     hf_torque_rms_nm,
     torque_at_zero_angle_nm,
     torque_gradient_nm_per_deg,
 )
 from sbw_eval.stack.feel import BaselineParams
-from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate
 from sbw_eval.stack.vehicle import curb_strike_torque, gravel_torque_sequence
 from sbw_eval.studies.road_estimate import study_config, weave_amplitude_rad
 from sbw_eval.validation import in_range
@@ -62,22 +65,27 @@ def low_frequency(torque_nm: np.ndarray, sample_time_s: float = 1e-3) -> np.ndar
     return np.asarray(signal.sosfiltfilt(sos, np.asarray(torque_nm)))
 
 
-def _run(cfg: SbwConfig, inputs: SbwInputs) -> tuple[Any, np.ndarray]:
+Engine = Callable[[SbwConfig, SbwInputs], pd.DataFrame]
+ENGINES: dict[str, Engine] = {"compiled": simulate, "reference": run_reference}
+"""The compiled kernel or the Python/filterpy reference loop."""
+
+
+def _run(cfg: SbwConfig, inputs: SbwInputs, engine: Engine = simulate) -> tuple[Any, np.ndarray]:
     """The run after the first truth window (3.4 s) and its low-frequency torque."""
-    df = simulate(cfg, inputs)
+    df = engine(cfg, inputs)
     late = df[df["time_s"] >= 3.4]
     return late, low_frequency(late["motor_torque_nm"].to_numpy())
 
 
-def _gradient(cfg: SbwConfig, inputs: SbwInputs) -> float:
-    late, lf = _run(cfg, inputs)
+def _gradient(cfg: SbwConfig, inputs: SbwInputs, engine: Engine = simulate) -> float:
+    late, lf = _run(cfg, inputs, engine)
     return torque_gradient_nm_per_deg(
         late["theta_rad"], lf, late["omega_rad_s"], GRADIENT_WINDOW_DEG
     )
 
 
-def _scored(cfg: SbwConfig, inputs: SbwInputs) -> dict[str, float]:
-    late, lf = _run(cfg, inputs)
+def _scored(cfg: SbwConfig, inputs: SbwInputs, engine: Engine = simulate) -> dict[str, float]:
+    late, lf = _run(cfg, inputs, engine)
     return {
         "torque_gradient_nm_per_deg": torque_gradient_nm_per_deg(
             late["theta_rad"], lf, late["omega_rad_s"], GRADIENT_WINDOW_DEG
@@ -98,7 +106,7 @@ def _with_gain(cfg: SbwConfig, controller: str, gain: float) -> SbwConfig:
 
 
 def tune_baseline(
-    controller: str, target_gradient: float, inputs: SbwInputs
+    controller: str, target_gradient: float, inputs: SbwInputs, engine: Engine = simulate
 ) -> tuple[SbwConfig, float]:
     """Tune a baseline's gain to a target on-centre gradient (secant method).
 
@@ -114,25 +122,44 @@ def tune_baseline(
         else BaselineParams().position_gain_nm_per_rad
     )
     g1 = 2.0 * g0
-    f0 = _gradient(_with_gain(base, controller, g0), inputs) - target_gradient
-    f1 = _gradient(_with_gain(base, controller, g1), inputs) - target_gradient
+    f0 = _gradient(_with_gain(base, controller, g0), inputs, engine) - target_gradient
+    f1 = _gradient(_with_gain(base, controller, g1), inputs, engine) - target_gradient
     for _ in range(8):
         if abs(f1) <= 0.02 * abs(target_gradient) or f1 == f0:
             break
         g0, g1 = g1, max(1e-6, g1 - f1 * (g1 - g0) / (f1 - f0))
-        f0, f1 = f1, _gradient(_with_gain(base, controller, g1), inputs) - target_gradient
+        f0, f1 = f1, _gradient(_with_gain(base, controller, g1), inputs, engine) - target_gradient
     cfg = _with_gain(base, controller, g1)
     return cfg, f1 + target_gradient
 
 
 def run_compare_feel(
-    scenario: str = "gravel", speed_kph: float = 40.0, duration_s: float = 20.0, seed: int = 7
+    scenario: str = "gravel",
+    speed_kph: float = 40.0,
+    duration_s: float = 20.0,
+    seed: int = 7,
+    engine: str = "compiled",
 ) -> dict[str, Any]:
-    """Compare the three controllers; returns the ``compare-feel --json`` object."""
-    if scenario not in SCENARIOS:
-        from sbw_eval.errors import ParameterError
+    """Compare the three controllers; returns the ``compare-feel --json`` object.
 
+    Parameters
+    ----------
+    scenario
+        ``gravel`` (band-limited rack torque and a curb strike) or ``smooth``.
+    speed_kph
+        Constant speed [km/h], 20 … 150.
+    duration_s
+        Simulated time per run [s], ≥ 8.
+    seed
+        Seed of the gravel sequence.
+    engine
+        ``compiled`` (the kernel) or ``reference`` (the Python/filterpy loop).
+    """
+    if scenario not in SCENARIOS:
         raise ParameterError("scenario", f"must be one of {list(SCENARIOS)}, got {scenario!r}")
+    if engine not in ENGINES:
+        raise ParameterError("engine", f"must be one of {sorted(ENGINES)}, got {engine!r}")
+    run = ENGINES[engine]
     v = in_range("speed_kph", speed_kph, 20.0, 150.0)
     d = in_range("duration_s", duration_s, 8.0, 600.0)
     n = round(d * 1000)
@@ -144,14 +171,14 @@ def run_compare_feel(
         dist = np.zeros(n)
     road = _inputs(v, d, dist)
     proposed = study_config()
-    out: dict[str, Any] = {"proposed": {**_scored(proposed, road), "gain": None}}
+    out: dict[str, Any] = {"proposed": {**_scored(proposed, road, run), "gain": None}}
     target = out["proposed"]["torque_gradient_nm_per_deg"]
     for name in COMPARED[1:]:
-        cfg, _ = tune_baseline(name, target, road)
+        cfg, _ = tune_baseline(name, target, road, run)
         gain = (
             cfg.baselines.rack_force_gain
             if name == "rack-force"
             else cfg.baselines.position_gain_nm_per_rad
         )
-        out[name] = {**_scored(cfg, road), "gain": gain}
+        out[name] = {**_scored(cfg, road, run), "gain": gain}
     return out

@@ -159,3 +159,13 @@ def test_reference_loop_passes_the_acceptance_checks_too():
     dry = run_reference(SbwConfig(**ARM), weave(5.0, 1.2, 50.0, 0.85))
     assert ice.attrs["diverged_at_s"] is None
     assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
+
+
+def test_reference_loop_shows_the_same_feel_ranking_on_gravel():
+    from sbw_eval.studies.compare_feel import run_compare_feel
+
+    d = run_compare_feel("gravel", duration_s=10.0, engine="reference")
+    grads = [v["torque_gradient_nm_per_deg"] for v in d.values()]
+    assert max(grads) <= 1.1 * min(grads)
+    p = d["proposed"]["hf_torque_rms_nm"]
+    assert p < d["rack-force"]["hf_torque_rms_nm"] and p < d["position-error"]["hf_torque_rms_nm"]
