@@ -181,11 +181,85 @@ def advance_plants(
     return theta, omega, rack, rack_omega, t_sw_mean
 
 
+# persistent state per scenario (between calls of run_sbw) ------------------------------
+(K_THETA, K_OMEGA, K_RACK, K_RACK_OMEGA, K_SEN_PREV, K_W_IIR, K_RK_SEN_PREV, K_RK_IIR,
+ K_RK_ACCEL, K_REF_RATE_PREV, K_REF_ACCEL, K_KHAT, K_TMR_PREV, K_RF, K_THETA0,
+ K_RHO_D, K_RHO_F, K_RHO_K, K_GAMMA, K_M33A, K_M35, K_REDUCED, K_SAMPLE,
+ K_DIVERGED) = range(24)  # fmt: skip
+K_VEH = 24
+"""First of the 5 vehicle states."""
+K_X = K_VEH + N_VEH_STATE
+"""First of the 4 estimator states."""
+K_P = K_X + 4
+"""First of the 16 estimator covariance entries (row major)."""
+K_LAST = K_P + 16
+"""First of the ``N_OUT`` entries of the last output row (held after divergence)."""
+N_KSTATE = K_LAST + N_OUT
+
+
+@njit
+def init_state(
+    cfg: np.ndarray,
+    theta_init: np.ndarray,
+    speed0: np.ndarray,
+    gammas: np.ndarray,
+    ef: np.ndarray,
+    effd: np.ndarray,
+    state: np.ndarray,
+) -> None:
+    """Initial state of a batch: wheel held at rest, rack aligned, filters steady.
+
+    Parameters
+    ----------
+    cfg
+        ``(n, N_CFG)`` configuration rows.
+    theta_init
+        ``(n,)`` initial hand-wheel angles [rad].
+    speed0
+        ``(n,)`` speed at the first sample [m/s] (starts ``k̂_r`` at ``K̄_r(v)``).
+    gammas, ef, effd
+        γ tables (see :func:`run_sbw`).
+    state
+        ``(n, N_KSTATE)``, written in place.
+    """
+    n = cfg.shape[0]
+    upd = np.zeros(7)
+    base = np.zeros(4)
+    plant_sensor = np.zeros(4)
+    ones = np.ones(3)
+    for s in range(n):
+        c = cfg[s]
+        st = state[s]
+        st[:] = 0.0
+        theta = theta_init[s]
+        st[K_THETA] = theta
+        st[K_RACK] = theta
+        st[K_SEN_PREV] = c[C_HW_DELTA] * np.floor(theta / c[C_HW_DELTA] + 0.5)
+        st[K_RK_SEN_PREV] = c[C_RK_DELTA] * np.floor(theta / c[C_RK_DELTA] + 0.5)
+        k_hat = c[C_RK_KHAT0]
+        if k_hat < 0.0:  # start the adaptive stiffness at the nominal load model
+            k_hat = lateral_stiffness(speed0[s], c[C_A1], c[C_A2], c[C_A3])
+        st[K_KHAT] = k_hat
+        for j in range(4):
+            st[K_X + j] = c[C_X0 + j]
+            st[K_P + 5 * j] = c[C_P0 + j]
+            base[j] = c[C_BASE_BM + j]
+        plant_sensor[0] = c[C_HW_B]
+        plant_sensor[1] = c[C_HW_F]
+        plant_sensor[2] = c[C_HW_DELTA]
+        plant_sensor[3] = c[C_T]
+        # γ and ρ for the fixed-parameter controllers: the update at ρ = 1
+        update_step(ones, base, plant_sensor, gammas, ef[s], effd[s], upd)
+        for j in range(7):
+            st[K_RHO_D + j] = upd[j]
+        st[K_DIVERGED] = -1.0
+
+
 @njit_parallel
 def run_sbw(
     cfg: np.ndarray,
     inputs: np.ndarray,
-    theta_init: np.ndarray,
+    state: np.ndarray,
     grid_kph: np.ndarray,
     a_table: np.ndarray,
     b_table: np.ndarray,
@@ -203,9 +277,9 @@ def run_sbw(
         ``(n, N_CFG)`` configuration rows.
     inputs
         ``(n, m, N_IN)`` per-sample inputs (``I_*``).
-    theta_init
-        ``(n,)`` initial hand-wheel angles [rad]; rack and vehicle start
-        aligned and at rest relative to it.
+    state
+        ``(n, N_KSTATE)`` state at the start of the call (:func:`init_state`),
+        advanced in place: consecutive calls continue the same runs.
     grid_kph, a_table, b_table, model_scalars
         Steering model (``SteeringModelTable.grid`` and
         ``[F_sen, θ_limit, k_0]``).
@@ -218,7 +292,9 @@ def run_sbw(
     Returns
     -------
     numpy.ndarray
-        ``(n,)`` int64 sample index of divergence, or -1.
+        ``(n,)`` int64 sample index (within this call) at which a scenario
+        diverged, or -1.  A diverged scenario stays stopped in later calls and
+        repeats its last output row.
     """
     n, m = inputs.shape[0], inputs.shape[1]
     diverged_at = -np.ones(n, dtype=np.int64)
@@ -236,6 +312,7 @@ def run_sbw(
         kwork = np.zeros((6, 4))
         kwork3 = np.zeros((5, 3))
         c = cfg[s]
+        st = state[s]
         mode = int(c[C_MODE])
         update_every = max(1, int(c[C_UPD_EVERY]))
         use_inertia = c[C_EST_USE_INERTIA] > 0.5
@@ -250,42 +327,28 @@ def run_sbw(
         for j in range(10):
             gains[j] = c[C_SMC + j]
         q = c[C_Q : C_Q + 4].copy()
-        x = c[C_X0 : C_X0 + 4].copy()
-        p_cov = np.diag(c[C_P0 : C_P0 + 4].copy())
         veh_p = c[C_VEH : C_VEH + N_VEH].copy()
         ratio = veh_p[VP_RATIO]
-        veh = np.zeros(N_VEH_STATE)
         vout = np.zeros(8)
-        # initial state: wheel held at rest, rack aligned, filters steady
-        theta = theta_init[s]
-        omega = 0.0
-        rack = theta
-        rack_omega = 0.0
-        sen_prev = theta - (theta - delta * np.floor(theta / delta + 0.5))
-        w_iir = 0.0
-        rk_sen_prev = c[C_RK_DELTA] * np.floor(rack / c[C_RK_DELTA] + 0.5)
-        rk_iir = 0.0
-        rk_accel = 0.0
-        ref_rate_prev = 0.0
-        ref_accel = 0.0
-        k_hat = c[C_RK_KHAT0]
-        if k_hat < 0.0:  # start the adaptive stiffness at the nominal load model
-            k_hat = lateral_stiffness(inputs[s, 0, I_SPEED], c[C_A1], c[C_A2], c[C_A3])
-        t_mr_prev = 0.0
-        rf_state = 0.0
-        theta0 = 0.0
-        # γ and ρ for the fixed-parameter controllers: the update at ρ = 1
-        rho_raw[:] = 1.0
-        update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
-        rho[:] = upd[0:3]
-        gamma = upd[3]
-        m33a, m35, reduced = upd[4], upd[5], upd[6]
+        # unpack the state
+        theta, omega = st[K_THETA], st[K_OMEGA]
+        rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
+        sen_prev, w_iir = st[K_SEN_PREV], st[K_W_IIR]
+        rk_sen_prev, rk_iir, rk_accel = st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL]
+        ref_rate_prev, ref_accel = st[K_REF_RATE_PREV], st[K_REF_ACCEL]
+        k_hat, t_mr_prev, rf_state, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_RF], st[K_THETA0]
+        rho[0], rho[1], rho[2] = st[K_RHO_D], st[K_RHO_F], st[K_RHO_K]
+        gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
+        sample = int(st[K_SAMPLE])
+        veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
+        x = st[K_X : K_X + 4].copy()
+        p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
         last_speed = -1.0
-        stopped = False
+        stopped = st[K_DIVERGED] >= 0.0
         for k in range(m):
             if stopped:
                 for j in range(N_OUT):
-                    out[s, k, j] = out[s, k - 1, j]
+                    out[s, k, j] = st[K_LAST + j]
                 continue
             inp = inputs[s, k]
             speed = inp[I_SPEED]
@@ -304,8 +367,13 @@ def run_sbw(
                 c[C_RK_GAMMA] * ref_accel + (1.0 - c[C_RK_GAMMA]) * (w_iir - ref_rate_prev) / t_s
             )
             ref_rate_prev = w_iir
+            # --- steering model and K̄_r at this speed (3.6), (4.8)
+            if v_kph != last_speed:
+                interp_coefficients(v_kph, grid_kph, a_table, a)
+                interp_coefficients(v_kph, grid_kph, b_table, b)
+                kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
+                last_speed = v_kph
             # --- road estimator (4.12)-(4.14), rack torque of the previous sample
-            kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
             if speed >= c[C_EST_MIN_SPEED]:
                 y = regression_into(
                     h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
@@ -324,17 +392,17 @@ def run_sbw(
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
             # --- parameter update (6.2)-(6.6)
-            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and k % update_every == 0:
+            if (
+                mode == MODE_PROPOSED
+                and v_kph >= c[C_UPD_MIN_KPH]
+                and (sample + k) % update_every == 0
+            ):
                 limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
                 update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
                 rho[:] = upd[0:3]
                 gamma = upd[3]
                 m33a, m35, reduced = upd[4], upd[5], upd[6]
-            # --- steering model at this speed (3.6), equilibrium (3.8), (3.10)
-            if v_kph != last_speed:
-                interp_coefficients(v_kph, grid_kph, a_table, a)
-                interp_coefficients(v_kph, grid_kph, b_table, b)
-                last_speed = v_kph
+            # --- elastic equilibrium (3.8), (3.10)
             theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
             # --- commands
             t_hap, t_f, t_add, rf_state = feel_command(
@@ -392,4 +460,24 @@ def run_sbw(
             if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
                 diverged_at[s] = k
                 stopped = True
+                st[K_DIVERGED] = sample + k
+                for j in range(N_OUT):
+                    st[K_LAST + j] = o[j]
+        # pack the state
+        if not stopped or diverged_at[s] >= 0:
+            st[K_THETA], st[K_OMEGA] = theta, omega
+            st[K_RACK], st[K_RACK_OMEGA] = rack, rack_omega
+            st[K_SEN_PREV], st[K_W_IIR] = sen_prev, w_iir
+            st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL] = rk_sen_prev, rk_iir, rk_accel
+            st[K_REF_RATE_PREV], st[K_REF_ACCEL] = ref_rate_prev, ref_accel
+            st[K_KHAT], st[K_TMR_PREV], st[K_RF], st[K_THETA0] = k_hat, t_mr_prev, rf_state, theta0
+            st[K_RHO_D], st[K_RHO_F], st[K_RHO_K] = rho[0], rho[1], rho[2]
+            st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
+            st[K_SAMPLE] = sample + m
+            st[K_VEH : K_VEH + N_VEH_STATE] = veh
+            st[K_X : K_X + 4] = x
+            st[K_P : K_P + 16] = p_cov.ravel()
+            if m > 0 and diverged_at[s] < 0:
+                for j in range(N_OUT):
+                    st[K_LAST + j] = out[s, m - 1, j]
     return diverged_at

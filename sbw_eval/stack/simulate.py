@@ -348,8 +348,10 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     effd = np.vstack([t[2] for t in tables])
     inp = np.ascontiguousarray(np.stack(arrays))
     theta0 = np.array([i.theta_init_rad for i in inputs])
+    state = np.zeros((len(configs), K.N_KSTATE))
+    K.init_state(cfg, theta0, inp[:, 0, K.I_SPEED].copy(), gammas, ef, effd, state)
     out = np.zeros((len(configs), m, K.N_OUT))
-    diverged = K.run_sbw(cfg, inp, theta0, grid, a_full, b_full, scalars, gammas, ef, effd, out)
+    diverged = K.run_sbw(cfg, inp, state, grid, a_full, b_full, scalars, gammas, ef, effd, out)
     return [
         _frame(out[i], arrays[i], t_s, int(diverged[i]), configs[i]) for i in range(len(configs))
     ]

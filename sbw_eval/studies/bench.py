@@ -27,17 +27,17 @@ def _kernel_rtf(cfg: SbwConfig, n: int, duration_s: float, repeats: int = 3) -> 
     grid, a_full, b_full, scalars = _model_arrays(table)
     row = cfg.config_row(table)
     g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
-    args = (
-        np.ascontiguousarray(np.repeat(row[None, :], n, axis=0)),
-        np.ascontiguousarray(np.repeat(inp[None, :, :], n, axis=0)),
-        np.zeros(n), grid, a_full, b_full, scalars, g,
-        np.repeat(ef[None, :], n, axis=0), np.repeat(effd[None, :], n, axis=0),
-    )  # fmt: skip
+    cfg_rows = np.ascontiguousarray(np.repeat(row[None, :], n, axis=0))
+    inputs = np.ascontiguousarray(np.repeat(inp[None, :, :], n, axis=0))
+    ef_n = np.repeat(ef[None, :], n, axis=0)
+    effd_n = np.repeat(effd[None, :], n, axis=0)
+    state = np.zeros((n, K.N_KSTATE))
     out = np.ones((n, inp.shape[0], K.N_OUT))  # touched: no page faults in the timing
     best = np.inf
     for _ in range(repeats):
+        K.init_state(cfg_rows, np.zeros(n), inputs[:, 0, K.I_SPEED].copy(), g, ef_n, effd_n, state)
         start = time.perf_counter()
-        K.run_sbw(*args, out)
+        K.run_sbw(cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out)
         best = min(best, time.perf_counter() - start)
     return n * duration_s / best
 

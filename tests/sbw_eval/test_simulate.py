@@ -169,3 +169,35 @@ def test_reference_loop_shows_the_same_feel_ranking_on_gravel():
     assert max(grads) <= 1.1 * min(grads)
     p = d["proposed"]["hf_torque_rms_nm"]
     assert p < d["rack-force"]["hf_torque_rms_nm"] and p < d["position-error"]["hf_torque_rms_nm"]
+
+
+def test_kernel_state_carries_over_between_calls():
+    """Two calls of 1 s with the state carried equal one call of 2 s, bit for bit."""
+    from sbw_eval.stack import kernel as K
+    from sbw_eval.stack.simulate import _model_arrays
+    from sbw_eval.stack.update import gamma_tables
+
+    cfg = SbwConfig(**ARM)
+    table = cfg.steering_table()
+    inp = weave(2.0, 1.0, 35.0, 0.85).array(1e-3)[None]
+    grid, a, b, sc = _model_arrays(table)
+    row = cfg.config_row(table)[None]
+    g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
+    tabs = (grid, a, b, sc, g, ef[None], effd[None])
+
+    def fresh():
+        st = np.zeros((1, K.N_KSTATE))
+        K.init_state(row, np.zeros(1), inp[:, 0, K.I_SPEED].copy(), g, ef[None], effd[None], st)
+        return st
+
+    whole = np.zeros((1, 2000, K.N_OUT))
+    st = fresh()
+    K.run_sbw(row, inp, st, *tabs, whole)
+    parts = np.zeros((1, 2000, K.N_OUT))
+    st2 = fresh()
+    for lo in (0, 1000):
+        chunk = np.zeros((1, 1000, K.N_OUT))
+        K.run_sbw(row, np.ascontiguousarray(inp[:, lo : lo + 1000]), st2, *tabs, chunk)
+        parts[:, lo : lo + 1000] = chunk
+    np.testing.assert_array_equal(parts, whole)
+    np.testing.assert_array_equal(st2, st)
