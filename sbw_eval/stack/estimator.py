@@ -874,3 +874,43 @@ def kalman_step_inplace(
             P[i, j] = v
             P[j, i] = v
         P[i, i] += q_diag[i]  # (4.13)
+
+
+@njit
+def kalman_step_decoupled(
+    x: FloatArray, P: FloatArray, h_row: FloatArray, y: float, q_diag: FloatArray, r: float
+) -> None:
+    """:func:`kalman_step_inplace` for the default filter: zero inertia column.
+
+    With ``H[0] = 0`` and diagonal ``P0`` and ``Q``, ``M_r`` never couples to
+    the other states, so the update is the 3-state one on ``(b_r, F_r, Δ_k)``
+    — written out with scalars for the 1 kHz loop — plus the random walk of
+    ``P[0, 0]``.  A test checks it against :func:`kalman_step` on 4 states.
+    """
+    h1, h2, h3 = h_row[1], h_row[2], h_row[3]
+    p11, p12, p13 = P[1, 1], P[1, 2], P[1, 3]
+    p22, p23, p33 = P[2, 2], P[2, 3], P[3, 3]
+    g1 = p11 * h1 + p12 * h2 + p13 * h3  # P H
+    g2 = p12 * h1 + p22 * h2 + p23 * h3
+    g3 = p13 * h1 + p23 * h2 + p33 * h3
+    s = r + h1 * g1 + h2 * g2 + h3 * g3
+    resid = y - h1 * x[1] - h2 * x[2] - h3 * x[3]
+    si = 1.0 / s
+    k1, k2, k3 = g1 * si, g2 * si, g3 * si  # K (4.14)
+    x[1] += k1 * resid  # (4.14)
+    x[2] += k2 * resid
+    x[3] += k3 * resid
+    # (4.14) P − S K K^T (= the Joseph form for the optimal gain), then (4.13) + R_1
+    P[1, 1] = p11 - s * k1 * k1 + q_diag[1]
+    P[2, 2] = p22 - s * k2 * k2 + q_diag[2]
+    P[3, 3] = p33 - s * k3 * k3 + q_diag[3]
+    v12 = p12 - s * k1 * k2
+    v13 = p13 - s * k1 * k3
+    v23 = p23 - s * k2 * k3
+    P[1, 2] = v12
+    P[2, 1] = v12
+    P[1, 3] = v13
+    P[3, 1] = v13
+    P[2, 3] = v23
+    P[3, 2] = v23
+    P[0, 0] += q_diag[0]  # (4.13) M_r: random walk only

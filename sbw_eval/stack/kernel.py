@@ -28,12 +28,13 @@ import numpy as np
 from numba import prange
 
 from sbw_eval.stack.control import feedforward_torque
-from sbw_eval.stack.estimator import kalman_step_inplace, regression_into
+from sbw_eval.stack.estimator import kalman_step_decoupled, kalman_step_inplace, regression_into
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit, njit_parallel
 from sbw_eval.stack.lateral_load import lateral_stiffness
 from sbw_eval.stack.plant import plant_substep_pre
-from sbw_eval.stack.rack import rack_sensor_step, smc_step
+from sbw_eval.stack.rack import smc_step
+from sbw_eval.stack.sensors import sense_and_filter
 from sbw_eval.stack.steering_model import (
     N_DAMP,
     N_STIFF,
@@ -310,14 +311,18 @@ def run_sbw(
         gains = np.zeros(10)
         h_row = np.zeros(4)
         kwork = np.zeros((6, 4))
-        kwork3 = np.zeros((5, 3))
         c = cfg[s]
         st = state[s]
         mode = int(c[C_MODE])
         update_every = max(1, int(c[C_UPD_EVERY]))
         use_inertia = c[C_EST_USE_INERTIA] > 0.5
         t_s = c[C_T]
+        inv_t = 1.0 / t_s
         delta = c[C_HW_DELTA]
+        inv_delta = 1.0 / delta
+        rk_delta = c[C_RK_DELTA]
+        inv_rk_delta = 1.0 / rk_delta
+        rk_gamma = c[C_RK_GAMMA]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
         plant_sensor[2] = delta
@@ -355,17 +360,15 @@ def run_sbw(
             v_kph = 3.6 * speed
             mu = inp[I_MU]
             # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12)
-            sen, w_iir = rack_sensor_step(theta, sen_prev, w_iir, delta, t_s, gamma)
+            sen, w_iir = sense_and_filter(theta, sen_prev, w_iir, delta, inv_delta, inv_t, gamma)
             sen_prev = sen
             rk_omega_prev = rk_iir
-            rk_sen, rk_iir = rack_sensor_step(
-                rack, rk_sen_prev, rk_iir, c[C_RK_DELTA], t_s, c[C_RK_GAMMA]
+            rk_sen, rk_iir = sense_and_filter(
+                rack, rk_sen_prev, rk_iir, rk_delta, inv_rk_delta, inv_t, rk_gamma
             )
             rk_sen_prev = rk_sen
-            rk_accel = (rk_iir - rk_omega_prev) / t_s  # FD of the filtered velocity
-            ref_accel = (
-                c[C_RK_GAMMA] * ref_accel + (1.0 - c[C_RK_GAMMA]) * (w_iir - ref_rate_prev) / t_s
-            )
+            rk_accel = (rk_iir - rk_omega_prev) * inv_t  # FD of the filtered velocity
+            ref_accel = rk_gamma * ref_accel + (1.0 - rk_gamma) * (w_iir - ref_rate_prev) * inv_t
             ref_rate_prev = w_iir
             # --- steering model and K̄_r at this speed (3.6), (4.8)
             if v_kph != last_speed:
@@ -384,10 +387,7 @@ def run_sbw(
                 else:
                     # zero inertia column: M_r stays decoupled from the rest (P0, Q
                     # diagonal), so the filter is exactly the 3-state one plus a walk
-                    kalman_step_inplace(
-                        x[1:], p_cov[1:, 1:], h_row[1:], y, q[1:], c[C_EST_R], kwork3
-                    )
-                    p_cov[0, 0] += q[0]
+                    kalman_step_decoupled(x, p_cov, h_row, y, q, c[C_EST_R])
             else:
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
@@ -404,9 +404,10 @@ def run_sbw(
                 m33a, m35, reduced = upd[4], upd[5], upd[6]
             # --- elastic equilibrium (3.8), (3.10)
             theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
+            theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
             # --- commands
             t_hap, t_f, t_add, rf_state = feel_command(
-                mode, sen, w_iir, theta0 * equilibrium_scale(v_kph), a, b, f_sen, rho,
+                mode, sen, w_iir, theta0_felt, a, b, f_sen, rho,
                 rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
             )  # fmt: skip
             t_mr, k_hat = smc_step(

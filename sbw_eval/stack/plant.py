@@ -118,10 +118,11 @@ def plant_substep_pre(
     if omega == 0.0:
         if abs(applied_torque) <= friction:  # sticking (2.2) with |T| <= F_s
             return theta, 0.0
-        drive = applied_torque - friction * np.sign(applied_torque)
+        drive = applied_torque - friction if applied_torque > 0.0 else applied_torque + friction
         omega_new = gain * drive * inv_implicit
     else:
-        omega_new = (omega + gain * (applied_torque - friction * np.sign(omega))) * inv_implicit
+        fric = friction if omega > 0.0 else -friction  # F_s sgn(θ̇)
+        omega_new = (omega + gain * (applied_torque - fric)) * inv_implicit
         if omega_new * omega < 0.0:  # velocity reversal inside the step: stop, re-test stick
             omega_new = 0.0
     theta_new = theta + 0.5 * h * (omega + omega_new)

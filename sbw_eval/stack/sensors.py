@@ -107,3 +107,38 @@ def velocity_estimate_response(
     a = np.array([1.0, -gamma])
     _, h = signal.freqz(b, a, worN=w)
     return np.asarray(h / (1j * 2.0 * np.pi * f))
+
+
+@njit
+def sense_and_filter(
+    value: float,
+    sensed_prev: float,
+    filtered_prev: float,
+    resolution: float,
+    inv_resolution: float,
+    inv_sample_time: float,
+    gamma: float,
+) -> tuple[float, float]:
+    """One sample of the whole chain, (5.1a), (5.2b), (5.3), with inverses precomputed.
+
+    Parameters
+    ----------
+    value
+        Continuous angle [rad].
+    sensed_prev, filtered_prev
+        Previous quantized angle [rad] and filtered velocity [rad/s].
+    resolution, inv_resolution
+        ``Δ`` [rad] and ``1/Δ`` [1/rad].
+    inv_sample_time
+        ``1/T`` [1/s].
+    gamma
+        IIR coefficient [-].
+
+    Returns
+    -------
+    tuple of float
+        Quantized angle [rad] and filtered velocity [rad/s].
+    """
+    sensed = resolution * np.floor(value * inv_resolution + 0.5)  # (5.1a)
+    raw = (sensed - sensed_prev) * inv_sample_time  # (5.2b)
+    return sensed, gamma * filtered_prev + (1.0 - gamma) * raw  # (5.3)

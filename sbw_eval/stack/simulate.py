@@ -32,8 +32,8 @@ from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
 from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
 from sbw_eval.stack.passivity import MotionBounds
 from sbw_eval.stack.plant import HandWheelParams
-from sbw_eval.stack.rack import RackParams, SmcParams, rack_sensor_step, smc_step
-from sbw_eval.stack.sensors import SensorParams
+from sbw_eval.stack.rack import RackParams, SmcParams, smc_step
+from sbw_eval.stack.sensors import SensorParams, sense_and_filter
 from sbw_eval.stack.steering_model import (
     LOW_SPEED_KPH,
     N_DAMP,
@@ -440,13 +440,16 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         speed = float(row[K.I_SPEED])
         v_kph = 3.6 * speed
         mu = float(row[K.I_MU])
-        sen, w_iir = rack_sensor_step(theta, sen_prev, w_iir, delta, t_s, gamma)
+        sen, w_iir = sense_and_filter(theta, sen_prev, w_iir, delta, 1.0 / delta, 1.0 / t_s, gamma)
         sen_prev = sen
         rk_omega_prev = rk_iir
-        rk_sen, rk_iir = rack_sensor_step(rack, rk_sen_prev, rk_iir, c[K.C_RK_DELTA], t_s, g_r)
+        rk_delta = c[K.C_RK_DELTA]
+        rk_sen, rk_iir = sense_and_filter(
+            rack, rk_sen_prev, rk_iir, rk_delta, 1.0 / rk_delta, 1.0 / t_s, g_r
+        )
         rk_sen_prev = rk_sen
-        rk_accel = (rk_iir - rk_omega_prev) / t_s  # FD of the filtered velocity
-        ref_accel = g_r * ref_accel + (1.0 - g_r) * (w_iir - ref_rate_prev) / t_s
+        rk_accel = (rk_iir - rk_omega_prev) * (1.0 / t_s)  # FD of the filtered velocity
+        ref_accel = g_r * ref_accel + (1.0 - g_r) * (w_iir - ref_rate_prev) * (1.0 / t_s)
         ref_rate_prev = w_iir
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)

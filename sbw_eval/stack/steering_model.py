@@ -187,6 +187,8 @@ def equilibrium_rate(theta: float, theta0: float, limit: float, k0: float) -> fl
 @njit
 def equilibrium_scale(speed_kph: float) -> float:
     """Fade of the elastic equilibrium with speed, (3.10): ``max(0, 1 - v/10)``."""
+    if speed_kph >= LOW_SPEED_KPH:
+        return 0.0
     return max(0.0, 1.0 - speed_kph / LOW_SPEED_KPH)
 
 

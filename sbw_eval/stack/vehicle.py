@@ -296,16 +296,16 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
 
     @njit
     def axle_forces(
-        vy: float, r: float, tan_delta: float, speed: float, mu: float, p: np.ndarray
-    ) -> tuple[float, float, float, float, float]:
+        vy: float, r: float, tan_delta: float, speed: float, mu: float, p: np.ndarray,
+        fz_f: float, fz_r: float, inv_speed: float,
+    ) -> tuple[float, float, float, float, float]:  # fmt: skip
         """Return ``F_yf, M_zf, F_yr, tan α_f, tan α_r`` at a lateral velocity and yaw rate.
 
         ``tan α_f = tan(atan2(v_y + a r, v) − δ)`` is evaluated as
         ``(u − v tan δ)/(v + u tan δ)`` with ``u = v_y + a r``: no ``atan2``/``tan``
-        pair in the hot loop.  ``speed`` must be > 0.
+        pair in the hot loop.  ``speed`` must be > 0; ``fz_f``, ``fz_r`` are the
+        static axle loads [N] and ``inv_speed`` is ``1/v`` [s/m].
         """
-        ell = p[P_A] + p[P_B]
-        weight = p[P_MASS] * p[P_G]
         u_f = vy + p[P_A] * r
         den = speed + u_f * tan_delta
         num = u_f - speed * tan_delta
@@ -313,15 +313,15 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
             tan_f = num / den
         else:  # contact velocity at or beyond 90 deg to the wheel
             tan_f = np.inf if num >= 0.0 else -np.inf
-        tan_r = (vy - p[P_B] * r) / speed
-        fyf, mzf = tyre(tan_f, weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU])
-        fyr, _ = tyre(tan_r, weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
+        tan_r = (vy - p[P_B] * r) * inv_speed
+        fyf, mzf = tyre(tan_f, fz_f, mu, p[P_CF], p[P_TRAIL_PNEU])
+        fyr, _ = tyre(tan_r, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
         return fyf, mzf, fyr, tan_f, tan_r
 
     @njit
     def derivative(
         psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
-        fyf: float, fyr: float, p: np.ndarray,
+        fyf: float, fyr: float, p: np.ndarray, inv_mass: float, inv_iz: float,
     ) -> tuple[float, float, float, float, float]:  # fmt: skip
         """Time derivative of ``(x, y, ψ, v_y, r)`` for given axle forces (dynamics × ``w``)."""
         dx = speed * math.cos(psi) - vy * math.sin(psi)
@@ -330,8 +330,8 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         dr = 0.0
         if w > 0.0:
             cd = cos_delta
-            dvy = w * ((fyf * cd + fyr) / p[P_MASS] - speed * r)  # m(v̇y + vx r) = ΣFy
-            dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) / p[P_IZ]  # Iz ṙ = a Fyf - b Fyr
+            dvy = w * ((fyf * cd + fyr) * inv_mass - speed * r)  # m(v̇y + vx r) = ΣFy
+            dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) * inv_iz  # Iz ṙ = a Fyf - b Fyr
         return dx, dy, r, dvy, dr
 
     @njit
@@ -369,22 +369,44 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         )  # fmt: skip
         tan_delta = math.tan(delta)
         cos_delta = math.cos(delta)
+        weight = p[P_MASS] * p[P_G]
+        fz_f = weight * p[P_B] / ell  # static axle loads
+        fz_r = weight * p[P_A] / ell
+        inv_speed = 1.0 / speed if speed > 0.0 else 0.0
+        inv_mass = 1.0 / p[P_MASS]
+        inv_iz = 1.0 / p[P_IZ]
         # forces at the start of the step: the outputs, and the first Heun stage
         fyf = mzf = fyr = alpha_f = alpha_r = 0.0
         if w > 0.0:
-            fyf, mzf, fyr, tan_f, tan_r = axle_forces(vy, r, tan_delta, speed, mu, p)
+            fyf, mzf, fyr, tan_f, tan_r = axle_forces(
+                vy, r, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed
+            )
             alpha_f = math.atan(tan_f)
             alpha_r = math.atan(tan_r)
         f1, r1 = fyf, fyr
         for k in range(n_sub):
             if k > 0 and w > 0.0:
-                f1, _, r1, _, _ = axle_forces(vy, r, tan_delta, speed, mu, p)
-            a1, a2, a3, a4, a5 = derivative(psi, vy, r, cos_delta, speed, w, f1, r1, p)  # Heun
+                f1, _, r1, _, _ = axle_forces(vy, r, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed)
+            a1, a2, a3, a4, a5 = derivative(
+                psi, vy, r, cos_delta, speed, w, f1, r1, p, inv_mass, inv_iz
+            )  # Heun
             f2 = r2 = 0.0
             if w > 0.0:
-                f2, _, r2, _, _ = axle_forces(vy + h * a4, r + h * a5, tan_delta, speed, mu, p)
+                f2, _, r2, _, _ = axle_forces(
+                    vy + h * a4, r + h * a5, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed
+                )
             b1, b2, b3, b4, b5 = derivative(
-                psi + h * a3, vy + h * a4, r + h * a5, cos_delta, speed, w, f2, r2, p
+                psi + h * a3,
+                vy + h * a4,
+                r + h * a5,
+                cos_delta,
+                speed,
+                w,
+                f2,
+                r2,
+                p,
+                inv_mass,
+                inv_iz,
             )
             px += 0.5 * h * (a1 + b1)
             py += 0.5 * h * (a2 + b2)
@@ -398,14 +420,11 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         # kinematic forces: linear-tyre slip carrying a_y,kin = v r_kin (only while blending)
         fyf_k = mzf_k = fyr_k = alpha_fk = alpha_rk = 0.0
         if w < 1.0:
-            weight = p[P_MASS] * p[P_G]
             ay_kin = speed * r_kin
-            alpha_fk = -(p[P_MASS] * p[P_B] / ell * ay_kin / math.cos(delta)) / p[P_CF]
+            alpha_fk = -(p[P_MASS] * p[P_B] / ell * ay_kin / cos_delta) / p[P_CF]
             alpha_rk = -(p[P_MASS] * p[P_A] / ell * ay_kin) / p[P_CR]
-            fyf_k, mzf_k = tyre(
-                math.tan(alpha_fk), weight * p[P_B] / ell, mu, p[P_CF], p[P_TRAIL_PNEU]
-            )
-            fyr_k, _ = tyre(math.tan(alpha_rk), weight * p[P_A] / ell, mu, p[P_CR], p[P_TRAIL_PNEU])
+            fyf_k, mzf_k = tyre(math.tan(alpha_fk), fz_f, mu, p[P_CF], p[P_TRAIL_PNEU])
+            fyr_k, _ = tyre(math.tan(alpha_rk), fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
         fyf = w * fyf + (1.0 - w) * fyf_k
         mzf = w * mzf + (1.0 - w) * mzf_k
         fyr = w * fyr + (1.0 - w) * fyr_k

@@ -49,7 +49,7 @@ def run_bench(
     cfg = study_config()
     _kernel_rtf(cfg, 1, 0.01, 1)  # compile
     compiled = _kernel_rtf(cfg, 1, duration_s)
-    batched = _kernel_rtf(cfg, batch, max(0.5, duration_s * 8 / batch))
+    batched = _kernel_rtf(cfg, batch, 2.0)
     start = time.perf_counter()
     run_reference(cfg, weave_inputs(35.0, 0.85, reference_s))
     reference = reference_s / (time.perf_counter() - start)

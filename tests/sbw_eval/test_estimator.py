@@ -402,3 +402,29 @@ def test_regression_rows_match_scalar_regression():
         assert ys[k] == y
     assert np.all(active)
     np.testing.assert_allclose(kbar, MODEL.stiffness_nm_per_rad(spd), rtol=1e-14)
+
+
+def test_decoupled_and_in_place_steps_equal_the_reference_step() -> None:
+    from sbw_eval.stack.estimator import (
+        kalman_step,
+        kalman_step_decoupled,
+        kalman_step_inplace,
+    )
+
+    rng = np.random.default_rng(11)
+    q = np.array([1e-9, 3e-10, 2e-9, 5e-9])
+    x_ref = np.array([0.05, 0.3, 2.0, 1.0])
+    p_ref = np.diag([1e-4, 1e-2, 0.25, 0.04])
+    x_in, p_in = x_ref.copy(), p_ref.copy()
+    x_dc, p_dc = x_ref.copy(), p_ref.copy()
+    work = np.zeros((6, 4))
+    for _ in range(2000):
+        h = np.array([0.0, *rng.normal(size=3)])
+        y = float(rng.normal())
+        x_ref, p_ref = kalman_step(x_ref, p_ref, h, y, q, 1.0)
+        kalman_step_inplace(x_in, p_in, h, y, q, 1.0, work)
+        kalman_step_decoupled(x_dc, p_dc, h, y, q, 1.0)
+    np.testing.assert_allclose(x_in, x_ref, rtol=1e-10)
+    np.testing.assert_allclose(x_dc, x_ref, rtol=1e-10)
+    np.testing.assert_allclose(p_dc, p_ref, rtol=1e-8, atol=1e-18)
+    np.testing.assert_allclose(p_in, p_ref, rtol=1e-8, atol=1e-18)
