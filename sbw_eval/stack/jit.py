@@ -1,11 +1,12 @@
 """The one place that decides how the per-sample math is compiled.
 
-All hot-path functions are decorated with :func:`njit`, which is numba's
-``njit(cache=True, fastmath={"contract"})``: floating-point contraction only
+All hot-path functions are decorated with :func:`njit`: numba's ``njit`` with
+``cache=True`` and ``fastmath={"contract"}``, i.e. floating-point contraction only
 (``a*b + c`` may become one fused multiply-add, which shortens the Horner and
 dot-product chains of the 1 kHz loop); no assumption about NaN or infinity
-is made, so the divergence checks and ``tan α = ±inf`` stay exact.  Setting ``NUMBA_DISABLE_JIT=1`` runs the very same
-functions as plain Python, which is how tests debug them.
+is made, so the divergence checks and ``tan α = ±inf`` stay exact.  Setting
+``NUMBA_DISABLE_JIT=1`` runs the very same functions as plain Python, which is
+how tests debug them.
 """
 
 from __future__ import annotations
