@@ -6,3 +6,7 @@ SUMO through libsumo) with friction attached to lanes, their observation and
 action spaces, and rendering.  The SBW physics itself lives in
 ``sbw_eval.stack``; this package only couples it to road and traffic.
 """
+
+from gymnasium.envs.registration import register
+
+register(id="sbw/Road-v0", entry_point="envs.road_env:SbwRoadEnv", max_episode_steps=None)

@@ -1,0 +1,48 @@
+"""Observation layout shared by the environments and the drivers.
+
+Every environment of this package returns the same ``float32`` vector; the
+drivers read it by these indices.  All values are SI.
+
+| index | name | unit | bounds |
+|---|---|---|---|
+| 0 | hand-wheel angle | rad | ±3π |
+| 1 | hand-wheel rate | rad/s | ±100 |
+| 2 | speed | m/s | 0 … 70 |
+| 3 | yaw rate | rad/s | ±5 |
+| 4 | lateral offset from the lane centre (left +) | m | ±20 |
+| 5 | heading error to the lane direction (left +) | rad | ±π |
+| 6 | path curvature at the vehicle (left +) | 1/m | ±0.5 |
+| 7 | path curvature 1 s ahead | 1/m | ±0.5 |
+| 8 | path curvature 2 s ahead | 1/m | ±0.5 |
+| 9 | last hand-wheel motor torque | N·m | ±50 |
+| 10 | lateral acceleration | m/s² | ±30 |
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+(OBS_ANGLE, OBS_RATE, OBS_SPEED, OBS_YAW_RATE, OBS_OFFSET, OBS_HEADING, OBS_CURV_0,
+ OBS_CURV_1, OBS_CURV_2, OBS_MOTOR_TORQUE, OBS_LAT_ACC) = range(11)  # fmt: skip
+N_OBS = 11
+OBS_NAMES = (
+    "angle_rad", "rate_rad_s", "speed_mps", "yaw_rate_rad_s", "lateral_offset_m",
+    "heading_error_rad", "curvature_1pm", "curvature_1s_1pm", "curvature_2s_1pm",
+    "motor_torque_nm", "lateral_acc_mps2",
+)  # fmt: skip
+OBS_HIGH = np.array(
+    [3 * np.pi, 100.0, 70.0, 5.0, 20.0, np.pi, 0.5, 0.5, 0.5, 50.0, 30.0], dtype=np.float32
+)
+OBS_LOW = -OBS_HIGH
+OBS_LOW[OBS_SPEED] = 0.0
+
+
+def observation_space() -> spaces.Box:
+    """The observation Box of every environment (see the module table)."""
+    return spaces.Box(low=OBS_LOW.copy(), high=OBS_HIGH.copy(), dtype=np.float32)
+
+
+def clip_observation(values: np.ndarray) -> np.ndarray:
+    """Clip to the documented bounds and cast to ``float32``."""
+    return np.clip(values, OBS_LOW, OBS_HIGH).astype(np.float32)

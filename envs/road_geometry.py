@@ -1,0 +1,119 @@
+"""A road of its own: straight and curved sections, friction segments along it.
+
+The centre line is built from sections ``(length_m, curvature_1pm)`` (constant
+curvature each: a straight has 0, a left curve > 0) and sampled every
+``STEP_M``.  Friction is given as consecutive segments ``(length_m, surface)``
+that partition the route; a segment's index is its id.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.surfaces import surface_mu
+from sbw_eval.validation import in_range
+
+STEP_M = 0.25
+"""Sampling step of the centre line [m]."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoadSpec:
+    """Geometry and friction of a road.
+
+    Attributes
+    ----------
+    sections
+        ``(length_m, curvature_1pm)`` pairs: length > 0, |curvature| ≤ 0.2.
+    segments
+        ``(length_m, surface)`` pairs partitioning the route into friction
+        segments; the last one extends to the end of the road.
+    lane_width_m
+        Lane width [m]; leaving ``±(lane_width/2 + 1 m)`` ends the episode.
+    """
+
+    sections: tuple[tuple[float, float], ...] = (
+        (300.0, 0.0), (400.0, 1 / 250), (200.0, 0.0), (300.0, -1 / 300), (400.0, 0.0),
+    )  # fmt: skip
+    segments: tuple[tuple[float, str], ...] = ((1600.0, "dry"),)
+    lane_width_m: float = 3.5
+
+    def __post_init__(self) -> None:
+        if not self.sections:
+            raise ParameterError("sections", "must hold at least one (length_m, curvature_1pm)")
+        for k, (length, curv) in enumerate(self.sections):
+            in_range(f"sections[{k}].length_m", length, 0.0, 1e5, low_open=True)
+            in_range(f"sections[{k}].curvature_1pm", curv, -0.2, 0.2)
+        if not self.segments:
+            raise ParameterError("segments", "must hold at least one (length_m, surface)")
+        for k, (length, surface) in enumerate(self.segments):
+            in_range(f"segments[{k}].length_m", length, 0.0, 1e5, low_open=True)
+            surface_mu(surface)
+        in_range("lane_width_m", self.lane_width_m, 2.0, 10.0)
+
+    @property
+    def length_m(self) -> float:
+        """Route length [m]."""
+        return float(sum(length for length, _ in self.sections))
+
+
+class Road:
+    """Sampled centre line and friction lookup of a :class:`RoadSpec`."""
+
+    def __init__(self, spec: RoadSpec) -> None:
+        self.spec = spec
+        n = int(np.ceil(spec.length_m / STEP_M)) + 1
+        self.s = np.arange(n) * STEP_M
+        bounds = np.cumsum([0.0] + [length for length, _ in spec.sections])
+        idx = np.clip(np.searchsorted(bounds, self.s, side="right") - 1, 0, len(spec.sections) - 1)
+        self.curvature = np.array([spec.sections[i][1] for i in idx])
+        # heading and position by integrating the curvature (trapezoid in ψ, midpoint in x, y)
+        psi = np.concatenate(
+            ([0.0], np.cumsum(0.5 * (self.curvature[1:] + self.curvature[:-1]) * STEP_M))
+        )
+        mid = 0.5 * (psi[1:] + psi[:-1])
+        self.x = np.concatenate(([0.0], np.cumsum(np.cos(mid) * STEP_M)))
+        self.y = np.concatenate(([0.0], np.cumsum(np.sin(mid) * STEP_M)))
+        self.psi = psi
+        seg_bounds = np.cumsum([0.0] + [length for length, _ in spec.segments])
+        self.segment_start_m = seg_bounds[:-1]
+        self.segment_mu = np.array([surface_mu(name) for _, name in spec.segments])
+        self.segment_surface = tuple(name for _, name in spec.segments)
+
+    def segment_at(self, s_m: np.ndarray | float) -> np.ndarray:
+        """Friction segment id at arc length ``s`` (the last segment extends to the end)."""
+        return np.clip(
+            np.searchsorted(self.segment_start_m, s_m, side="right") - 1,
+            0,
+            len(self.segment_mu) - 1,
+        )
+
+    def mu_at(self, s_m: np.ndarray | float) -> np.ndarray:
+        """Friction coefficient at arc length ``s`` [-]."""
+        return self.segment_mu[self.segment_at(s_m)]
+
+    def curvature_at(self, s_m: float) -> float:
+        """Centre-line curvature at arc length ``s`` [1/m] (0 beyond the end)."""
+        if s_m < 0.0 or s_m > self.s[-1]:
+            return 0.0
+        return float(self.curvature[min(len(self.s) - 1, int(s_m / STEP_M))])
+
+    def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
+        """Arc length, lateral offset (left +) [m] and path heading [rad] of a point.
+
+        Searches the centre line within ±20 m of ``s_hint_m`` (the vehicle moves
+        less than that between two calls).
+        """
+        k0 = max(0, int((s_hint_m - 20.0) / STEP_M))
+        k1 = min(len(self.s), int((s_hint_m + 20.0) / STEP_M) + 2)
+        dx = x_m - self.x[k0:k1]
+        dy = y_m - self.y[k0:k1]
+        k = k0 + int(np.argmin(dx * dx + dy * dy))
+        c, s = np.cos(self.psi[k]), np.sin(self.psi[k])
+        ex, ey = x_m - self.x[k], y_m - self.y[k]
+        along = ex * c + ey * s
+        offset = -ex * s + ey * c
+        return float(self.s[k] + along), float(offset), float(self.psi[k])

@@ -1,0 +1,122 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs  # noqa: F401  (registers the ids)
+from drivers.base import to_action
+from drivers.preview import PreviewDriver
+from envs.observation import N_OBS
+from envs.road_env import SbwRoadEnv
+from envs.road_geometry import RoadSpec
+from sbw_eval.errors import ParameterError
+
+
+def test_gymnasium_env_checker_passes():
+    check_env(SbwRoadEnv(render_mode="rgb_array", duration_s=2.0))
+
+
+def test_registered_id_makes_the_env():
+    env = gym.make("envs:sbw/Road-v0")
+    obs, info = env.reset(seed=1)
+    assert obs.shape == (N_OBS,) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs)
+    assert {"mu", "segment_id", "estimated_stiffness_ratio", "gamma", "margin_5_35"} <= set(info)
+
+
+def run_episode(env, driver, steps):
+    obs, info = env.reset(seed=3)
+    driver.reset(3)
+    hist = []
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(to_action(driver.act(obs, info), env.max_torque_nm))
+        hist.append(obs.copy())
+        if term or trunc:
+            break
+    return np.array(hist), info
+
+
+def test_same_seed_gives_the_same_trajectory():
+    a, _ = run_episode(SbwRoadEnv(), PreviewDriver(), 300)
+    b, _ = run_episode(SbwRoadEnv(), PreviewDriver(), 300)
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("surface, speed_kph", [("dry", 80.0), ("wet", 80.0), ("snow", 50.0)])
+def test_model_based_driver_keeps_the_lane_for_60_s(surface, speed_kph):
+    road = RoadSpec(segments=((1600.0, surface),))
+    env = SbwRoadEnv(road=road, speed_kph=speed_kph, duration_s=60.0)
+    obs, info = env.reset(seed=0)
+    driver = PreviewDriver()
+    driver.reset(0)
+    worst = 0.0
+    for _ in range(3000):
+        obs, _, term, trunc, info = env.step(to_action(driver.act(obs, info), env.max_torque_nm))
+        worst = max(worst, abs(info["lateral_offset_m"]))
+        assert not term
+        if trunc:
+            break
+    assert info["time_s"] == pytest.approx(60.0)
+    assert worst < 0.75  # within the lane of 3.5 m with margin
+
+
+def test_info_reports_the_friction_of_the_segment_under_the_front_axle():
+    road = RoadSpec(segments=((100.0, "dry"), (100.0, "wet"), (1400.0, "dry")))
+    env = SbwRoadEnv(road=road, speed_kph=72.0)
+    obs, info = env.reset(seed=0)
+    driver = PreviewDriver()
+    seen = {}
+    for _ in range(600):
+        obs, _, _, _, info = env.step(to_action(driver.act(obs, info), env.max_torque_nm))
+        front = info["s_m"] + env.config.vehicle.cg_to_front_m
+        if 5.0 < front < 95.0 or 105.0 < front < 195.0 or 205.0 < front < 295.0:
+            seen.setdefault(info["segment_id"], set()).add(info["mu"])
+    assert seen == {0: {0.85}, 1: {0.5}, 2: {0.85}}
+
+
+@pytest.mark.parametrize("action", [np.array([np.nan]), np.array([np.inf]), np.zeros(2), "left"])
+def test_bad_actions_raise_and_the_env_stays_usable_after_reset(action):
+    env = SbwRoadEnv()
+    env.reset(seed=0)
+    with pytest.raises(ParameterError, match="action"):
+        env.step(action)
+    env.reset(seed=0)
+    obs, *_ = env.step(np.zeros(1, dtype=np.float32))
+    assert np.isfinite(obs).all()
+
+
+@pytest.mark.parametrize(
+    "options, field",
+    [
+        ({"speed": 50}, "options"),
+        ({"speed_kph": -5}, "speed_kph"),
+        ({"theta_init_rad": np.nan}, "theta_init_rad"),
+    ],
+)
+def test_bad_reset_options(options, field):
+    with pytest.raises(ParameterError, match=field):
+        SbwRoadEnv().reset(seed=0, options=options)
+
+
+def test_step_before_reset_is_an_error():
+    with pytest.raises(ParameterError, match="reset"):
+        SbwRoadEnv().step(np.zeros(1))
+
+
+def test_render_gives_an_rgb_image():
+    env = SbwRoadEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(np.zeros(1, dtype=np.float32))
+    img = env.render()
+    assert img is not None and img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
+    assert img.std() > 5  # not a blank frame
+
+
+def test_leaving_the_road_terminates():
+    env = SbwRoadEnv(speed_kph=80.0)
+    env.reset(seed=0)
+    for _ in range(2000):
+        _, reward, term, trunc, info = env.step(np.array([0.1], dtype=np.float32))
+        if term or trunc:
+            break
+    assert term and info["off_road"] and not info["diverged"] and reward == 0.0
