@@ -209,6 +209,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             self._row, np.array([theta0]), np.array([self._speed_mps]), self._gammas,
             self._ef, self._effd, self._state,
         )  # fmt: skip
+        self._steps = 0
         self._time_s = 0.0
         self._s_m = 0.0
         self._last = np.zeros(K.N_OUT)
@@ -253,7 +254,8 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         out = self._out[0]
         self._last = out[-1].copy()
         self._truth.add(out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR])
-        self._time_s += self.dt_s
+        self._steps += 1
+        self._time_s = self._steps * self.dt_s
         st = self._state[0]
         x, y, psi = st[K.K_VEH + S_X], st[K.K_VEH + S_Y], st[K.K_VEH + S_PSI]
         self._s_m, self._offset_m, path_psi = self.road.project(x, y, self._s_m)

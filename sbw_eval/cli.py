@@ -267,6 +267,26 @@ def _cmd_compare_feel(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_drive(args: argparse.Namespace) -> int:
+    from envs.drive import drive
+
+    result = drive(args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed)
+    if args.json:
+        _print_json(result)
+    else:
+        cols = ["env", "driver", "duration_s", "left_road", "diverged", "max_abs_lateral_offset_m"]
+        _console().print(_table("Episode", [result], cols))
+        seg_cols = [
+            "segment_id",
+            "surface",
+            "mu",
+            "true_stiffness_ratio",
+            "estimated_stiffness_ratio",
+        ]
+        _console().print(_table("Segments", result["segments"], seg_cols))
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def build_parser() -> argparse.ArgumentParser:
     """The ``sbw-eval`` argument parser."""
@@ -326,6 +346,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed-kph", type=float, default=40.0, help="speed [km/h], 20 … 150")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_compare_feel)
+
+    p = sub.add_parser("drive", help="drive one episode of an environment with a named driver")
+    p.add_argument("--env", default="sbw/Road-v0", help="environment id (sbw/Road-v0)")
+    p.add_argument(
+        "--driver",
+        default="model-based",
+        help="weave, transition, hands-off, step, lane-change, model-based",
+    )
+    p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
+    p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
+    p.add_argument("--duration-s", type=float, default=30.0, help="time limit [s]")
+    p.add_argument("--seed", type=int, default=0, help="seed of reset and driver")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_drive)
 
     p = sub.add_parser("bench", help="reference, compiled and batched real-time factors")
     p.add_argument("--batch", type=int, default=256, help="scenarios in the batched run")

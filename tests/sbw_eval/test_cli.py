@@ -196,3 +196,41 @@ def test_compare_feel_json_contract_and_the_proposed_controller_is_smoothest(cap
 def test_compare_feel_rejects_unknown_scenario(capsys):
     code, out, err = run(capsys, "compare-feel", "--scenario", "mud")
     assert code == 2 and out == "" and "scenario" in err
+
+
+@pytest.mark.parametrize(
+    "driver", ["weave", "transition", "hands-off", "step", "lane-change", "model-based"]
+)
+def test_drive_json_contract_for_every_named_driver(capsys, driver):
+    argv = ("drive", "--env", "sbw/Road-v0", "--driver", driver, "--duration-s", "3", "--json")
+    code, out, _ = run(capsys, *argv)
+    assert code == 0
+    d = json.loads(out)
+    keys = {
+        "env",
+        "driver",
+        "duration_s",
+        "collided",
+        "left_road",
+        "max_abs_lateral_offset_m",
+        "segments",
+    }
+    assert keys <= set(d)
+    assert d["duration_s"] == pytest.approx(3.0) or d["left_road"] or d["diverged"]
+    assert all(
+        {"mu", "true_stiffness_ratio", "estimated_stiffness_ratio"} <= set(s) for s in d["segments"]
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (("drive", "--env", "sbw/Nowhere-v0"), "env"),
+        (("drive", "--driver", "robot"), "driver"),
+        (("drive", "--surface", "lava"), "surface"),
+        (("drive", "--speed-kph", "500"), "speed_kph"),
+    ],
+)
+def test_bad_drive_input(capsys, argv, field):
+    code, out, err = run(capsys, *argv)
+    assert code == 2 and out == "" and field in err
