@@ -50,9 +50,13 @@ def run_bench(
     _kernel_rtf(cfg, 1, 0.01, 1)  # compile
     compiled = _kernel_rtf(cfg, 1, duration_s)
     batched = _kernel_rtf(cfg, batch, 2.0)
-    start = time.perf_counter()
-    run_reference(cfg, weave_inputs(35.0, 0.85, reference_s))
-    reference = reference_s / (time.perf_counter() - start)
+    run_reference(cfg, weave_inputs(35.0, 0.85, 0.2))  # warm the cached passivity tables
+    best = np.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        run_reference(cfg, weave_inputs(35.0, 0.85, reference_s))
+        best = min(best, time.perf_counter() - start)
+    reference = reference_s / best
     return {
         "reference_rtf": reference,
         "compiled_rtf": compiled,

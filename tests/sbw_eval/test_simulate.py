@@ -201,3 +201,27 @@ def test_kernel_state_carries_over_between_calls():
         parts[:, lo : lo + 1000] = chunk
     np.testing.assert_array_equal(parts, whole)
     np.testing.assert_array_equal(st2, st)
+
+
+def test_reference_loop_passes_the_remaining_acceptance_checks():
+    """80 km/h, a friction step and the curb strike on the Python/filterpy path (short runs)."""
+    ends = {}
+    for mu in (0.85, 0.5):
+        df = run_reference(SbwConfig(**ARM), weave(12.0, AMPLITUDE_RAD[80.0], 80.0, mu))
+        est, truth = df["est_stiffness_ratio"].iloc[-1], df["true_stiffness_ratio"].iloc[-1]
+        assert abs(est - truth) <= 0.1 * truth
+        ends[mu] = est
+    assert ends[0.5] < ends[0.85] - 0.05
+    n = 24000
+    mu_path = np.where(np.arange(n) < n // 2, 0.85, 0.3)  # dry → snow at 12 s
+    df = run_reference(SbwConfig(**ARM), weave(24.0, AMPLITUDE_RAD[35.0], 35.0, mu_path))
+    after = df[df["time_s"] >= 12.0]
+    err = (after["est_stiffness_ratio"] - after["true_stiffness_ratio"]).abs()
+    assert (err <= 0.1 * after["true_stiffness_ratio"]).iloc[-2000:].all()  # re-converged
+    dist = np.zeros(3000)
+    t = np.arange(3000) * 1e-3
+    pulse = (t >= 1.0) & (t < 1.03)
+    dist[pulse] = 150.0 * np.sin(np.pi * (t[pulse] - 1.0) / 0.03)
+    curb = run_reference(SbwConfig(**ARM), weave(3.0, 0.2, 50.0, 0.85, rack_disturbance_nm=dist))
+    strike = curb.loc[(curb["time_s"] >= 1.0) & (curb["time_s"] < 1.2), "virtual_spring_torque_nm"]
+    assert strike.abs().max() > 0.05
