@@ -192,17 +192,35 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ParameterError("--out", f"{out} exists and is not a folder")
+    from sbw_eval.studies.compare_feel import run_compare_feel
+    from sbw_eval.studies.road_estimate import run_estimate
+
     console = _console()
     rows, histories = _thesis_cases(10.0)
     result = _return_test(speed, None)
+    estimates = [
+        run_estimate(surface, v).to_dict() for surface in ("dry", "wet") for v in (35.0, 80.0)
+    ]
+    feel = run_compare_feel("gravel")
     out.mkdir(parents=True, exist_ok=True)
     console.print(_table("Passivity cases of 7.1 (hands-off from 0.66 rad)", rows, _CASE_COLUMNS))
     _print_return(result)
+    est_cols = ["surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
+                "convergence_time_s", "rmse"]  # fmt: skip
+    console.print(_table("Road estimate: 0.3 Hz weave sized for 0.3 g on dry", estimates, est_cols))
+    feel_rows = [{"controller": k, **v} for k, v in feel.items()]
+    feel_cols = ["controller", "torque_gradient_nm_per_deg", "hysteresis_nm", "hf_torque_rms_nm"]
+    console.print(_table("Feel on gravel with a curb strike, equal gradient", feel_rows, feel_cols))
     files = [
         plot_thesis_cases(histories, out / "thesis_cases.png"),
         plot_return_test(result.histories, out / "return_test.png"),
     ]
-    for name, obj in (("thesis_cases.json", rows), ("return_test.json", result.to_dict())):
+    for name, obj in (
+        ("thesis_cases.json", rows),
+        ("return_test.json", result.to_dict()),
+        ("estimate.json", estimates),
+        ("compare_feel.json", feel),
+    ):
         tmp = out / (name + ".tmp")
         tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
         tmp.replace(out / name)
@@ -367,7 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser(
-        "demo", help="the main job: thesis cases and return test, tables and figures"
+        "demo", help="the main job: thesis cases, return test, road estimate, feel comparison"
     )
     p.add_argument("--out", default="demo_out", help="output folder")
     p.add_argument("--speed-kph", type=float, default=80.0, help="return-test speed [km/h]")

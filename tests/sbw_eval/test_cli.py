@@ -142,7 +142,9 @@ def test_demo_writes_tables_and_figures(capsys, tmp_path):
     code, text, _ = run(capsys, "demo", "--out", str(out))
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
-    assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json"} <= names
+    assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json",
+            "estimate.json", "compare_feel.json"} <= names  # fmt: skip
+    assert len(json.loads((out / "estimate.json").read_text())) == 4
 
 
 def test_estimate_json_contract(capsys):
