@@ -67,16 +67,20 @@ from envs.observation import (
 from envs.road_geometry import Road, RoadSpec
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
-from sbw_eval.stack.simulate import SbwConfig, _model_arrays
-from sbw_eval.stack.truth import deadband_sign
+from sbw_eval.stack.simulate import SbwConfig, model_arrays
+from sbw_eval.stack.truth import (
+    DEFAULT_MIN_EXCITATION_RAD,
+    DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_WINDOW_S,
+    MAX_CONDITION,
+    deadband_sign,
+)
 from sbw_eval.stack.update import gamma_tables
 from sbw_eval.stack.vehicle import S_PSI, S_X, S_Y
 from sbw_eval.validation import in_range, positive_int
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad")
 """Keys accepted in ``reset(options=...)``."""
-TRUTH_WINDOW_S = 10.0 / 3.0
-"""Window of the ground-truth stiffness ratio [s] (whole half-cycles at 0.3 Hz)."""
 
 
 class _RunningTruth:
@@ -88,7 +92,9 @@ class _RunningTruth:
     steps' contributions (the window is a whole number of steps).
     """
 
-    def __init__(self, window_steps: int, min_excitation_rad: float = 0.01) -> None:
+    def __init__(
+        self, window_steps: int, min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD
+    ) -> None:
         self.window_steps = window_steps
         self.min_excitation = min_excitation_rad
         self.parts: deque[tuple[np.ndarray, np.ndarray, float, int]] = deque()
@@ -98,7 +104,9 @@ class _RunningTruth:
         self.count = 0
 
     def add(self, load: np.ndarray, theta: np.ndarray, omega: np.ndarray, kbar: np.ndarray) -> None:
-        h = np.column_stack((omega, deadband_sign(omega, 1e-3), kbar * theta))
+        h = np.column_stack(
+            (omega, deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S), kbar * theta)
+        )
         part = (h.T @ h, h.T @ load, float(theta @ theta), load.shape[0])
         self.parts.append(part)
         self.a += part[0]
@@ -119,7 +127,7 @@ class _RunningTruth:
             return None
         d = np.sqrt(np.maximum(np.diag(self.a), 1e-300))
         scaled = self.a / np.outer(d, d)
-        if np.linalg.cond(scaled) > 1e6:
+        if np.linalg.cond(scaled) > MAX_CONDITION:
             return None
         return float(np.linalg.solve(self.a, self.c)[2])
 
@@ -177,7 +185,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = observation_space()
         table = self.config.steering_table()
-        self._tables = _model_arrays(table)
+        self._tables = model_arrays(table)
         self._row = self.config.config_row(table)[None, :]
         self._gammas, ef, effd = gamma_tables(self.config.sensor, self.config.bounds)
         self._ef, self._effd = ef[None, :], effd[None, :]
@@ -227,7 +235,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             (K.O_M35, K.K_M35),
         ):
             self._last[o_col] = st[k_col]  # fmt: skip
-        self._truth = _RunningTruth(max(1, round(TRUTH_WINDOW_S / self.dt_s)))
+        self._truth = _RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
         self._offset_m = 0.0
         self._heading_err = 0.0
         self._trail = [(0.0, 0.0)]

@@ -57,7 +57,7 @@ MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
 
 # configuration columns -------------------------------------------------------------
 (C_MODE,
- C_HW_J, C_HW_B, C_HW_F, C_HW_SUB, C_HW_DELTA, C_T, C_GAMMA0,
+ C_HW_J, C_HW_B, C_HW_F, C_HW_SUB, C_HW_DELTA, C_T,
  C_ARM_K, C_ARM_B,
  C_RK_M, C_RK_B, C_RK_F, C_RK_SUB, C_RK_DELTA, C_RK_GAMMA, C_RK_LIMIT, C_RK_KHAT0,
  C_EST_INERTIA, C_EST_USE_INERTIA, C_EST_DEADBAND, C_EST_MIN_SPEED, C_EST_R,
@@ -66,8 +66,8 @@ MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
  C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
  C_VS_K, C_VS_Z,
  C_RF_GAIN, C_RF_POLE, C_PE_GAIN,
- C_DIVERGE, C_UPD_EVERY) = range(41)  # fmt: skip
-C_SMC = 41
+ C_DIVERGE, C_UPD_EVERY) = range(40)  # fmt: skip
+C_SMC = 40
 """First of the 10 SMC gains (:meth:`SmcParams.as_array`)."""
 C_Q = C_SMC + 10
 """First of the 4 process variances of the estimator."""

@@ -64,7 +64,7 @@ import numpy as np
 
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.plant import plant_substep
-from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass, quantize
+from sbw_eval.stack.sensors import DEG, quantize, sense_and_filter
 from sbw_eval.stack.steering_model import saturate
 from sbw_eval.validation import in_range, non_negative, positive, positive_int
 
@@ -261,9 +261,9 @@ def rack_sensor_step(
     tuple of float
         Quantized rack steer [rad] and filtered velocity estimate [rad/s].
     """
-    sensed = quantize(theta_r, resolution)  # (4.11)
-    raw = fd_velocity(sensed, sensed_prev, sample_time)  # (4.12)
-    return sensed, iir_lowpass(omega_est_prev, raw, gamma)  # (5.3)
+    return sense_and_filter(
+        theta_r, sensed_prev, omega_est_prev, resolution, 1.0 / resolution, 1.0 / sample_time, gamma
+    )  # (4.11), (4.12), (5.3)
 
 
 @njit

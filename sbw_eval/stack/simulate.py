@@ -46,7 +46,7 @@ from sbw_eval.stack.steering_model import (
     load_table,
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
-from sbw_eval.stack.update import UpdateParams, gamma_tables, reference_update
+from sbw_eval.stack.update import UpdateParams, gamma_tables, limited_ratios, reference_update
 from sbw_eval.stack.vehicle import VehicleParams, vehicle_step_into
 from sbw_eval.validation import finite_array, in_range, non_negative
 
@@ -166,7 +166,6 @@ class SbwConfig:
         c[K.C_HW_SUB] = p.substeps
         c[K.C_HW_DELTA] = s.resolution_rad
         c[K.C_T] = s.sample_time_s
-        c[K.C_GAMMA0] = s.iir_gamma
         c[K.C_ARM_K] = self.arm_stiffness_nm_per_rad
         c[K.C_ARM_B] = self.arm_damping_nms_per_rad
         c[K.C_RK_M], c[K.C_RK_B], c[K.C_RK_F] = r.as_array()
@@ -266,9 +265,10 @@ class SbwInputs:
         return out
 
 
-def _model_arrays(
+def model_arrays(
     table: SteeringModelTable,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Kernel arrays of a table: grid, ``a`` and ``b`` rows, ``[F_sen, θ_limit, k_0]``."""
     grid, a_full, b_full = table.grid()
     scalars = np.array(
         [
@@ -289,13 +289,13 @@ def _frame(
     df.insert(0, "time_s", np.arange(m) * t_s)
     df["target_angle_rad"] = inp[:, K.I_TARGET_ANGLE]
     df["angle_deg"] = np.rad2deg(df["theta_rad"])
-    window = 10.0 / 3.0
-    excitation = 0.01
     df["true_stiffness_ratio"] = windowed_stiffness_ratio(
-        df["time_s"].to_numpy(), df["rack_load_nm"].to_numpy(), df["rack_steer_rad"].to_numpy(),
-        df["rack_omega_rad_s"].to_numpy(), df["kbar_nm_per_rad"].to_numpy(),
-        window_s=window, min_excitation_rad=excitation,
-    )  # fmt: skip
+        df["time_s"].to_numpy(),
+        df["rack_load_nm"].to_numpy(),
+        df["rack_steer_rad"].to_numpy(),
+        df["rack_omega_rad_s"].to_numpy(),
+        df["kbar_nm_per_rad"].to_numpy(),
+    )  # fmt: skip  (window and excitation: the truth module's defaults)
     reduced = int((df["update_reduced"] > 0.5).sum())
     if reduced:
         LOG.warning(
@@ -340,7 +340,7 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     m = arrays[0].shape[0]
     if any(a.shape[0] != m for a in arrays):
         raise ParameterError("duration_s", "must be the same for every scenario of a batch")
-    grid, a_full, b_full, scalars = _model_arrays(table)
+    grid, a_full, b_full, scalars = model_arrays(table)
     cfg = np.vstack([c.config_row(table) for c in configs])
     tables = [gamma_tables(c.sensor, c.bounds) for c in configs]
     gammas = tables[0][0]
@@ -395,7 +395,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     inp = inputs.array(t_s)
     m = inp.shape[0]
     c = config.config_row(table)
-    grid, a_full, b_full, scalars = _model_arrays(table)
+    grid, a_full, b_full, scalars = model_arrays(table)
     f_sen, limit, k0 = scalars
     mode = K.CONTROLLERS.index(config.controller)
     est = RoadEstimator(config.estimator, config.lateral_load())
@@ -435,6 +435,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     u = config.update
     update_every = int(c[K.C_UPD_EVERY])
     g_r = c[K.C_RK_GAMMA]
+    raw = np.ones(3)
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
@@ -454,12 +455,16 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
         if mode == K.MODE_PROPOSED and v_kph >= u.min_speed_kph and k % update_every == 0:
-            raw = (
-                min(1.0, max(u.rho_floor, e.damping_nms_per_rad / u.nominal_damping_nms_per_rad)),
-                min(1.0, max(u.rho_floor, e.friction_nm / u.nominal_friction_nm)),
-                min(1.0, max(u.rho_floor, e.stiffness_ratio)),
-            )  # (6.3)
-            rho, gamma, m33a, m35, reduced = update(raw)
+            limited_ratios(
+                e.damping_nms_per_rad,
+                e.friction_nm,
+                e.stiffness_ratio,
+                u.nominal_damping_nms_per_rad,
+                u.nominal_friction_nm,
+                u.rho_floor,
+                raw,
+            )  # fmt: skip  (6.3)
+            rho, gamma, m33a, m35, reduced = update((raw[0], raw[1], raw[2]))
         interp_coefficients(v_kph, grid, a_full, a)
         interp_coefficients(v_kph, grid, b_full, b)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)

@@ -65,6 +65,10 @@ from sbw_eval.validation import finite_array, non_negative, positive
 
 FloatArray = npt.NDArray[np.float64]
 
+DEFAULT_WINDOW_S = 10.0 / 3.0
+"""Default truth window [s]: two half-cycles of the 0.3 Hz weave of the studies."""
+DEFAULT_MIN_EXCITATION_RAD = 0.01
+"""Default RMS rack steer below which the ratio is not identifiable [rad]."""
 MAX_CONDITION = 1e6
 """Largest condition number of the unit-diagonal normal matrix still trusted [-]."""
 
@@ -114,8 +118,8 @@ def windowed_stiffness_ratio(
     omega_r_rad_s: Any,
     kbar_nm_per_rad: Any,
     *,
-    window_s: float = 3.0,
-    min_excitation_rad: float = 0.01,
+    window_s: float = DEFAULT_WINDOW_S,
+    min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD,
     sign_deadband_rad_s: float = DEFAULT_SIGN_DEADBAND_RAD_S,
 ) -> FloatArray:
     """True stiffness ratio over a trailing window, the estimator's target (SPEC §3.5).

@@ -24,14 +24,14 @@ import numpy as np
 
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.passivity import (
-    EFFECTIVE_DAMPING_HZ,
     GAMMA_SET,
     MotionBounds,
+    effective_damping,
     filter_energy_term,
     select_gamma,
 )
 from sbw_eval.stack.plant import HandWheelParams
-from sbw_eval.stack.sensors import SensorParams, velocity_estimate_response
+from sbw_eval.stack.sensors import SensorParams
 from sbw_eval.stack.steering_model import RenderingCoefficients
 from sbw_eval.validation import in_range, positive
 
@@ -82,14 +82,7 @@ def gamma_tables(
     """
     g = np.asarray(gammas, dtype=np.float64)
     ef = np.array([filter_energy_term(float(x), sensor.sample_time_s, bounds) for x in g])
-    effd = np.array(
-        [
-            float(np.sum(np.maximum(0.0, np.real(
-                velocity_estimate_response(np.asarray(EFFECTIVE_DAMPING_HZ), float(x),
-                                           sensor.sample_time_s)))))
-            for x in g
-        ]
-    )  # fmt: skip
+    effd = np.array([effective_damping(1.0, float(x), sensor.sample_time_s) for x in g])  # (6.5)
     return g, ef, effd
 
 

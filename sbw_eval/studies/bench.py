@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from sbw_eval.stack import kernel as K
-from sbw_eval.stack.simulate import SbwConfig, _model_arrays, run_reference
+from sbw_eval.stack.simulate import SbwConfig, model_arrays, run_reference
 from sbw_eval.stack.update import gamma_tables
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 
@@ -24,7 +24,7 @@ from sbw_eval.studies.road_estimate import study_config, weave_inputs
 def _kernel_rtf(cfg: SbwConfig, n: int, duration_s: float, repeats: int = 3) -> float:
     table = cfg.steering_table()
     inp = weave_inputs(35.0, 0.85, duration_s).array(cfg.sensor.sample_time_s)
-    grid, a_full, b_full, scalars = _model_arrays(table)
+    grid, a_full, b_full, scalars = model_arrays(table)
     row = cfg.config_row(table)
     g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
     cfg_rows = np.ascontiguousarray(np.repeat(row[None, :], n, axis=0))
