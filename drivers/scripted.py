@@ -102,19 +102,28 @@ class LaneChangeDriver(_AngleTracking):
         return self.amplitude_rad * float(np.sin(2 * np.pi * tau / self.duration_s))
 
 
-class HandsOffDriver(_Timed):
-    """Holds a torque until ``release_s``, then lets go (return test)."""
+class HandsOffDriver(_AngleTracking):
+    """Holds the wheel at an angle through the arm until ``release_s``, then lets go.
 
-    def __init__(
-        self, hold_torque_nm: float = 2.0, release_s: float = 2.0, decision_dt_s: float = 0.02
-    ) -> None:
-        super().__init__(decision_dt_s)
-        self.hold_torque_nm = finite("hold_torque_nm", hold_torque_nm)
+    The return test: after the release the driver applies no torque at all.
+    """
+
+    def __init__(self, hold_rad: float = 0.1, release_s: float = 1.0,
+                 arm: ArmParams | None = None, decision_dt_s: float = 0.02) -> None:  # fmt: skip
+        super().__init__(arm, decision_dt_s)
+        self.hold_rad = in_range("hold_rad", hold_rad, -8.0, 8.0)
         self.release_s = non_negative("release_s", release_s)
 
+    def target_rad(self, t_s: float) -> float:
+        """The held angle [rad] (only used before the release)."""
+        return self.hold_rad
+
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> float:
-        """Holding torque before the release, 0 after [N·m]."""
-        return self.hold_torque_nm if self._tick() < self.release_s else 0.0
+        """Arm torque towards the held angle before the release, 0 after [N·m]."""
+        if self.k * self.dt_s < self.release_s:
+            return super().act(obs, info)
+        self.k += 1
+        return 0.0
 
 
 class TorqueStepDriver(_Timed):

@@ -11,7 +11,7 @@ from drivers.scripted import (
     TransitionDriver,
     WeaveDriver,
 )
-from envs.observation import N_OBS, OBS_ANGLE, OBS_CURV_0, OBS_CURV_1, OBS_SPEED
+from envs.observation import N_OBS, OBS_CURV_0, OBS_CURV_1, OBS_SPEED
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.vehicle import VehicleParams
 
@@ -35,6 +35,17 @@ def test_weave_target_is_a_sine():
     d = WeaveDriver(amplitude_rad=0.4, frequency_hz=0.5)
     assert d.target_rad(0.5) == pytest.approx(0.4)
     assert d.target_rad(1.0) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_hands_off_driver_holds_then_applies_no_torque():
+    arm = ArmParams(stiffness_nm_per_rad=6.0, damping_nms_per_rad=0.0, reflex_delay_s=0.1)
+    d = HandsOffDriver(hold_rad=0.2, release_s=0.3, arm=arm)  # 15 decisions held
+    obs = np.zeros(N_OBS, dtype=np.float32)
+    before = [d.act(obs, {}) for _ in range(15)]
+    after = [d.act(obs, {}) for _ in range(20)]
+    assert before[:5] == [0.0] * 5  # the reflex delay: 0.1 s = 5 decisions
+    assert before[5:] == pytest.approx([6.0 * 0.2] * 10)
+    assert after == [0.0] * 20
 
 
 def test_transition_ramps_at_its_rate_and_holds():
@@ -63,7 +74,6 @@ def test_preview_feedforward_is_the_steady_state_steer():
         p.steering_ratio * (p.wheelbase_m + p.understeer_gradient_rad_s2_per_m() * 400.0) * 0.01
     )
     assert d.desired_angle_rad(obs) == pytest.approx(expected, rel=1e-6)
-    obs[OBS_ANGLE] = 0.0
 
 
 @pytest.mark.parametrize(
@@ -71,7 +81,7 @@ def test_preview_feedforward_is_the_steady_state_steer():
     [
         (lambda: WeaveDriver(frequency_hz=0.0), "frequency_hz"),
         (lambda: TransitionDriver(rate_rad_s=-1.0), "rate_rad_s"),
-        (lambda: HandsOffDriver(hold_torque_nm=np.nan), "hold_torque_nm"),
+        (lambda: HandsOffDriver(hold_rad=np.nan), "hold_rad"),
         (lambda: ArmParams(stiffness_nm_per_rad=0.0), "stiffness_nm_per_rad"),
         (lambda: PreviewDriver(near_s=0.0), "near_s"),
         (lambda: to_action(np.inf, 8.0), "torque_nm"),

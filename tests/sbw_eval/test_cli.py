@@ -200,9 +200,19 @@ def test_compare_feel_rejects_unknown_scenario(capsys):
     assert code == 2 and out == "" and "scenario" in err
 
 
-@pytest.mark.parametrize(
-    "driver", ["weave", "transition", "hands-off", "step", "lane-change", "model-based"]
-)
+# at 80 km/h on dry: the lane keepers and gentle manoeuvres stay on the 3.5 m lane for 3 s;
+# the default weave (0.3 rad) and torque step (1 N·m) take the car off it
+STAYS_ON_ROAD = {
+    "weave": False,
+    "transition": True,
+    "hands-off": True,
+    "step": False,
+    "lane-change": True,
+    "model-based": True,
+}
+
+
+@pytest.mark.parametrize("driver", sorted(STAYS_ON_ROAD))
 def test_drive_json_contract_for_every_named_driver(capsys, driver):
     argv = ("drive", "--env", "sbw/Road-v0", "--driver", driver, "--duration-s", "3", "--json")
     code, out, _ = run(capsys, *argv)
@@ -218,7 +228,11 @@ def test_drive_json_contract_for_every_named_driver(capsys, driver):
         "segments",
     }
     assert keys <= set(d)
-    assert d["duration_s"] == pytest.approx(3.0) or d["left_road"] or d["diverged"]
+    assert not d["diverged"] and d["left_road"] is not STAYS_ON_ROAD[driver]
+    if STAYS_ON_ROAD[driver]:
+        assert d["duration_s"] == pytest.approx(3.0)
+    else:
+        assert d["duration_s"] < 3.0 and d["max_abs_lateral_offset_m"] > 2.75
     assert all(
         {"mu", "true_stiffness_ratio", "estimated_stiffness_ratio"} <= set(s) for s in d["segments"]
     )

@@ -174,13 +174,13 @@ def test_reference_loop_shows_the_same_feel_ranking_on_gravel():
 def test_kernel_state_carries_over_between_calls():
     """Two calls of 1 s with the state carried equal one call of 2 s, bit for bit."""
     from sbw_eval.stack import kernel as K
-    from sbw_eval.stack.simulate import _model_arrays
+    from sbw_eval.stack.simulate import model_arrays
     from sbw_eval.stack.update import gamma_tables
 
     cfg = SbwConfig(**ARM)
     table = cfg.steering_table()
     inp = weave(2.0, 1.0, 35.0, 0.85).array(1e-3)[None]
-    grid, a, b, sc = _model_arrays(table)
+    grid, a, b, sc = model_arrays(table)
     row = cfg.config_row(table)[None]
     g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
     tabs = (grid, a, b, sc, g, ef[None], effd[None])

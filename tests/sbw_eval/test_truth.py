@@ -6,6 +6,7 @@ from sbw_eval.stack.estimator import EstimatorParams
 from sbw_eval.stack.lateral_load import LateralLoadModel
 from sbw_eval.stack.truth import (
     DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_WINDOW_S,
     deadband_sign,
     half_cycle_window_s,
     windowed_stiffness_ratio,
@@ -36,7 +37,7 @@ def test_constant_ratio_recovered_after_first_window():
     kbar = MODEL.stiffness_nm_per_rad(35 / 3.6)
     out = windowed_stiffness_ratio(t, load(0.7, kbar, theta, omega), theta, omega, kbar)
     assert out.shape == t.shape
-    before = t < 3.0 - 1e-9
+    before = t < DEFAULT_WINDOW_S - 1e-9
     assert np.all(np.isnan(out[before]))
     assert np.all(np.isfinite(out[~before]))
     np.testing.assert_allclose(out[~before], 0.7, rtol=0, atol=1e-6)
@@ -68,7 +69,7 @@ def test_tiny_amplitude_is_not_identifiable():
     loose = windowed_stiffness_ratio(
         t, load(0.7, kbar, theta, omega), theta, omega, kbar, min_excitation_rad=0.0
     )
-    np.testing.assert_allclose(loose[t >= 3.0], 0.7, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(loose[t >= DEFAULT_WINDOW_S], 0.7, rtol=0, atol=1e-6)
 
 
 def test_rack_at_rest_is_not_identifiable():
@@ -85,7 +86,7 @@ def test_speed_varying_kbar():
     kbar = MODEL.stiffness_nm_per_rad(speed)
     assert np.ptp(kbar) > 0.2 * np.max(kbar)
     out = windowed_stiffness_ratio(t, load(0.7, kbar, theta, omega), theta, omega, kbar)
-    np.testing.assert_allclose(out[t >= 3.0], 0.7, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(out[t >= DEFAULT_WINDOW_S], 0.7, rtol=0, atol=1e-6)
     # a constant K̄ (the one at 35 km/h) misreads the same load
     k35 = MODEL.stiffness_nm_per_rad(35 / 3.6)
     wrong = windowed_stiffness_ratio(t, load(0.7, kbar, theta, omega), theta, omega, k35)
