@@ -1,0 +1,354 @@
+"""The SBW ego vehicle as the environments use it: one compiled kernel run.
+
+Every environment of this package (own road, highway-env traffic, SUMO)
+embeds the same object: :class:`SbwEgo` holds the explicit state of one
+scenario of :func:`sbw_eval.stack.kernel.run_sbw`, advances it by one driver
+decision (``samples_per_step`` samples at 1 kHz, driver torque held) given the
+speed and the friction under the front axle per sample, and turns its last
+output row into the observation and ``info`` entries the environments share.
+The environments own the road: where the car is on it, which μ it is on and
+what traffic is around.
+
+Frame: the kernel's vehicle frame is ISO (x forward, y left, ψ counter-
+clockwise).  Environments whose world uses another convention (highway-env's
+y points down) convert at their edge.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from envs.observation import (
+    N_OBS,
+    OBS_ANGLE,
+    OBS_CURV_0,
+    OBS_CURV_1,
+    OBS_CURV_2,
+    OBS_HEADING,
+    OBS_LAT_ACC,
+    OBS_MOTOR_TORQUE,
+    OBS_OFFSET,
+    OBS_RATE,
+    OBS_SPEED,
+    OBS_YAW_RATE,
+    clip_observation,
+)
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack import kernel as K
+from sbw_eval.stack.simulate import SbwConfig, model_arrays
+from sbw_eval.stack.truth import (
+    DEFAULT_MIN_EXCITATION_RAD,
+    DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_WINDOW_S,
+    MAX_CONDITION,
+    deadband_sign,
+)
+from sbw_eval.stack.update import gamma_tables
+from sbw_eval.stack.vehicle import S_PSI, S_VY, S_X, S_Y
+from sbw_eval.validation import in_range, positive_int
+
+
+class RunningTruth:
+    """Windowed least-squares truth of the stiffness ratio, updated step by step.
+
+    Same regression as :func:`sbw_eval.stack.truth.windowed_stiffness_ratio`
+    (``[ω, sgn ω, K̄ θ]`` against the noise-free rack load over a trailing
+    window), kept as running normal-equation sums over a ring buffer of the
+    steps' contributions (the window is a whole number of steps).
+
+    Parameters
+    ----------
+    window_steps
+        Window length in driver decisions.
+    min_excitation_rad
+        RMS rack angle below which the ratio is not identifiable [rad].
+    """
+
+    def __init__(
+        self, window_steps: int, min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD
+    ) -> None:
+        self.window_steps = window_steps
+        self.min_excitation = min_excitation_rad
+        self.parts: deque[tuple[np.ndarray, np.ndarray, float, int]] = deque()
+        self.a = np.zeros((3, 3))
+        self.c = np.zeros(3)
+        self.theta2 = 0.0
+        self.count = 0
+
+    def add(self, load: np.ndarray, theta: np.ndarray, omega: np.ndarray, kbar: np.ndarray) -> None:
+        """Add one decision's samples (rack load [N·m], angle [rad], rate [rad/s], K̄)."""
+        h = np.column_stack(
+            (omega, deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S), kbar * theta)
+        )
+        part = (h.T @ h, h.T @ load, float(theta @ theta), load.shape[0])
+        self.parts.append(part)
+        self.a += part[0]
+        self.c += part[1]
+        self.theta2 += part[2]
+        self.count += part[3]
+        if len(self.parts) > self.window_steps:
+            a0, c0, t0, n0 = self.parts.popleft()
+            self.a -= a0
+            self.c -= c0
+            self.theta2 -= t0
+            self.count -= n0
+
+    def value(self) -> float | None:
+        """The ratio over the window, or ``None`` while it is not identifiable."""
+        if len(self.parts) < self.window_steps:
+            return None
+        if np.sqrt(max(self.theta2, 0.0) / self.count) < self.min_excitation:
+            return None
+        d = np.sqrt(np.maximum(np.diag(self.a), 1e-300))
+        scaled = self.a / np.outer(d, d)
+        if np.linalg.cond(scaled) > MAX_CONDITION:
+            return None
+        return float(np.linalg.solve(self.a, self.c)[2])
+
+
+_STATE_TO_OUT = (
+    (K.O_RHO_D, K.K_RHO_D),
+    (K.O_RHO_F, K.K_RHO_F),
+    (K.O_RHO_K, K.K_RHO_K),
+    (K.O_GAMMA, K.K_GAMMA),
+    (K.O_M33A, K.K_M33A),
+    (K.O_M35, K.K_M35),
+)
+
+
+class SbwEgo:
+    """One SBW vehicle advanced decision by decision by the compiled kernel.
+
+    Parameters
+    ----------
+    config
+        SBW vehicle and controller.  The arm impedance is forced to zero: the
+        agent supplies the whole driver torque.
+    decision_hz
+        Driver decisions per second; must divide the 1 kHz sample rate.
+    max_torque_nm
+        Torque of action +1 [N·m], 0 … 50.
+    """
+
+    def __init__(
+        self,
+        config: SbwConfig | None = None,
+        decision_hz: int = 50,
+        max_torque_nm: float = 8.0,
+    ) -> None:
+        base = config if config is not None else SbwConfig()
+        self.config = replace(base, arm_stiffness_nm_per_rad=0.0, arm_damping_nms_per_rad=0.0)
+        hz = positive_int("decision_hz", decision_hz, 1, 1000)
+        self.sample_time_s = t_s = self.config.sensor.sample_time_s
+        self.samples_per_step = round(1.0 / (hz * t_s))
+        if abs(self.samples_per_step * hz * t_s - 1.0) > 1e-9:
+            raise ParameterError("decision_hz", f"must divide {round(1 / t_s)} samples per second")
+        self.dt_s = self.samples_per_step * t_s
+        self.max_torque_nm = in_range("max_torque_nm", max_torque_nm, 0.0, 50.0, low_open=True)
+        table = self.config.steering_table()
+        self._tables = model_arrays(table)
+        self._row = self.config.config_row(table)[None, :]
+        self._gammas, ef, effd = gamma_tables(self.config.sensor, self.config.bounds)
+        self._ef, self._effd = ef[None, :], effd[None, :]
+        self._state = np.zeros((1, K.N_KSTATE))
+        self._inputs = np.zeros((1, self.samples_per_step, K.N_IN))
+        self._out = np.zeros((1, self.samples_per_step, K.N_OUT))
+        self.last = np.zeros(K.N_OUT)
+        self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
+        self.steps = 0
+        self.offsets_s = t_s * np.arange(self.samples_per_step)
+        """Time of each sample of a decision after its start [s]."""
+
+    # ------------------------------------------------------------------ state
+    def reset(
+        self,
+        *,
+        speed_mps: float,
+        mu: float,
+        x_m: float = 0.0,
+        y_m: float = 0.0,
+        psi_rad: float = 0.0,
+        theta_init_rad: float = 0.0,
+    ) -> None:
+        """Wheel held at rest at ``theta_init_rad``, car at the given pose and speed.
+
+        Parameters
+        ----------
+        speed_mps
+            Speed at the first sample [m/s].
+        mu
+            Friction under the front axle at the start (reported until the
+            first step).
+        x_m, y_m, psi_rad
+            Pose in the ISO world frame [m, m, rad].
+        theta_init_rad
+            Initial hand-wheel angle [rad].
+        """
+        K.init_state(
+            self._row, np.array([theta_init_rad]), np.array([speed_mps]), self._gammas,
+            self._ef, self._effd, self._state,
+        )  # fmt: skip
+        st = self._state[0]
+        st[K.K_VEH + S_X] = x_m
+        st[K.K_VEH + S_Y] = y_m
+        st[K.K_VEH + S_PSI] = psi_rad
+        self.last = np.zeros(K.N_OUT)
+        self.last[K.O_THETA] = theta_init_rad
+        self.last[K.O_SPEED] = speed_mps
+        self.last[K.O_MU] = mu
+        self.last[K.O_EST_K] = st[K.K_X + 3]
+        for o_col, k_col in _STATE_TO_OUT:
+            self.last[o_col] = st[k_col]
+        self.truth = RunningTruth(self.truth.window_steps)
+        self.steps = 0
+
+    def torque_from_action(self, action: Any) -> float:
+        """Driver torque [N·m] of a normalised action; rejects bad actions.
+
+        Raises
+        ------
+        ParameterError
+            The action is not a finite float of shape ``(1,)`` (or a scalar).
+        """
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ParameterError(
+                "action", f"must be a float array of shape (1,), got {action!r}"
+            ) from None
+        if arr.shape not in ((1,), ()):
+            raise ParameterError("action", f"must have shape (1,), got {arr.shape}")
+        value = float(arr.reshape(-1)[0])
+        if not np.isfinite(value):
+            raise ParameterError("action", f"must be finite, got {value}")
+        return float(np.clip(value, -1.0, 1.0)) * self.max_torque_nm
+
+    def advance(
+        self, torque_nm: float, speed_mps: np.ndarray | float, mu: np.ndarray | float
+    ) -> bool:
+        """Run one decision of the kernel; returns whether the wheel diverged.
+
+        Parameters
+        ----------
+        torque_nm
+            Driver torque held over the decision [N·m].
+        speed_mps
+            Speed per sample (or one value) [m/s].
+        mu
+            Friction under the front axle per sample (or one value).
+        """
+        inp = self._inputs[0]
+        inp[:, K.I_DRIVER_TORQUE] = torque_nm
+        inp[:, K.I_SPEED] = speed_mps
+        inp[:, K.I_MU] = mu
+        grid, a_tab, b_tab, scalars = self._tables
+        diverged = K.run_sbw(
+            self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
+            self._ef, self._effd, self._out,
+        )  # fmt: skip
+        out = self._out[0]
+        self.last = out[-1].copy()
+        self.truth.add(out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR])
+        self.steps += 1
+        return bool(diverged[0] >= 0 or self.diverged)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def out(self) -> np.ndarray:
+        """Outputs of the last decision, ``(samples_per_step, N_OUT)`` (``K.O_*``)."""
+        return self._out[0]
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since ``reset`` [s]."""
+        return self.steps * self.dt_s
+
+    @property
+    def diverged(self) -> bool:
+        """Whether the hand wheel has diverged (the kernel stopped this run)."""
+        return bool(self._state[0, K.K_DIVERGED] >= 0)
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        """``(x [m], y [m], ψ [rad])`` in the ISO world frame, now."""
+        st = self._state[0]
+        return float(st[K.K_VEH + S_X]), float(st[K.K_VEH + S_Y]), float(st[K.K_VEH + S_PSI])
+
+    @property
+    def lateral_speed_mps(self) -> float:
+        """Lateral speed at the centre of gravity, ISO (left +) [m/s]."""
+        return float(self._state[0, K.K_VEH + S_VY])
+
+    @property
+    def yaw_rate_rad_s(self) -> float:
+        """Yaw rate now, ISO (counter-clockwise +) [rad/s]."""
+        return float(self._state[0, K.K_VEH + 4])
+
+    @property
+    def road_wheel_angle_rad(self) -> float:
+        """Front road-wheel angle now (rack angle over the steering ratio) [rad]."""
+        return float(self._state[0, K.K_RACK] / self.config.vehicle.steering_ratio)
+
+    @property
+    def cg_to_front_m(self) -> float:
+        """Distance from the centre of gravity to the front axle [m]."""
+        return float(self.config.vehicle.cg_to_front_m)
+
+    def observation(
+        self,
+        *,
+        speed_mps: float,
+        offset_m: float,
+        heading_error_rad: float,
+        curvatures_1pm: tuple[float, float, float],
+    ) -> np.ndarray:
+        """The shared observation vector (:mod:`envs.observation`).
+
+        Parameters
+        ----------
+        speed_mps
+            Speed now [m/s].
+        offset_m, heading_error_rad
+            Lateral offset and heading error to the lane centre, left + [m, rad].
+        curvatures_1pm
+            Path curvature at the car, 1 s and 2 s ahead, left + [1/m].
+        """
+        o = self.last
+        obs = np.zeros(N_OBS)
+        obs[OBS_ANGLE] = o[K.O_THETA]
+        obs[OBS_RATE] = o[K.O_OMEGA]
+        obs[OBS_SPEED] = speed_mps
+        obs[OBS_YAW_RATE] = o[K.O_YAW]
+        obs[OBS_OFFSET] = offset_m
+        obs[OBS_HEADING] = heading_error_rad
+        obs[OBS_CURV_0], obs[OBS_CURV_1], obs[OBS_CURV_2] = curvatures_1pm
+        obs[OBS_MOTOR_TORQUE] = o[K.O_TMOT]
+        obs[OBS_LAT_ACC] = o[K.O_AY_]
+        return clip_observation(obs)
+
+    def info(self) -> dict[str, Any]:
+        """The SBW entries of every environment's ``info``."""
+        o = self.last
+        return {
+            "time_s": self.time_s,
+            "true_stiffness_ratio": self.truth.value(),
+            "estimated_stiffness_ratio": float(o[K.O_EST_K]),
+            "rho_d": float(o[K.O_RHO_D]),
+            "rho_f": float(o[K.O_RHO_F]),
+            "rho_k": float(o[K.O_RHO_K]),
+            "gamma": float(o[K.O_GAMMA]),
+            "margin_5_33a": float(o[K.O_M33A]),
+            "margin_5_35": float(o[K.O_M35]),
+            "driver_torque_nm": float(o[K.O_TSW]),
+            "hand_wheel_angle_rad": float(o[K.O_THETA]),
+            "diverged": self.diverged,
+        }
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Angle wrapped into [-π, π) [rad]."""
+    return float((angle_rad + np.pi) % (2 * np.pi) - np.pi)
