@@ -51,6 +51,9 @@ from sbw_eval.stack.update import gamma_tables
 from sbw_eval.stack.vehicle import S_PSI, S_VY, S_X, S_Y
 from sbw_eval.validation import in_range, positive_int
 
+DEFAULT_HAND_DAMPING_NMS_PER_RAD = 0.3
+"""Passive damping of hands on the wheel [N·m·s/rad] (see :class:`SbwEgo`)."""
+
 
 class RunningTruth:
     """Windowed least-squares truth of the stiffness ratio, updated step by step.
@@ -126,12 +129,29 @@ class SbwEgo:
     Parameters
     ----------
     config
-        SBW vehicle and controller.  The arm impedance is forced to zero: the
-        agent supplies the whole driver torque.
+        SBW vehicle and controller.  Its arm fields are replaced: the agent
+        supplies the driver torque, and the hands' passive damping below is
+        the only impedance the kernel adds.
     decision_hz
         Driver decisions per second; must divide the 1 kHz sample rate.
     max_torque_nm
         Torque of action +1 [N·m], 0 … 50.
+    hand_damping_nms_per_rad
+        Passive damping of the driver's hands on the wheel [N·m·s/rad], 0 … 5,
+        applied at every 1 ms sub-step (``T_sw = T_action − B_hand θ̇``).
+
+    Notes
+    -----
+    Why the hands' damping lives in the kernel: the agent's torque is held
+    over a decision (20 ms at 50 Hz) while the hand wheel's own time
+    constants are milliseconds (inertia 0.0019 kg·m²).  An arm impedance
+    evaluated only once per decision is a sampled-data loop on that plant:
+    damping ``B`` held for ``Δt`` is unstable above ``B = 2 J / Δt``
+    (0.19 N·m·s/rad at 50 Hz), and a stiffness of 6 N·m/rad already puts
+    ``ω_n Δt`` above 1.  Real hands damp the wheel continuously; with that
+    damping inside the 1 kHz loop the wheel answers a held torque as a
+    first-order lag and the agent's slower corrections stay stable.  Set it
+    to 0 for hands-off runs.
     """
 
     def __init__(
@@ -139,9 +159,17 @@ class SbwEgo:
         config: SbwConfig | None = None,
         decision_hz: int = 50,
         max_torque_nm: float = 8.0,
+        hand_damping_nms_per_rad: float = DEFAULT_HAND_DAMPING_NMS_PER_RAD,
     ) -> None:
         base = config if config is not None else SbwConfig()
-        self.config = replace(base, arm_stiffness_nm_per_rad=0.0, arm_damping_nms_per_rad=0.0)
+        self.hand_damping_nms_per_rad = in_range(
+            "hand_damping_nms_per_rad", hand_damping_nms_per_rad, 0.0, 5.0
+        )
+        self.config = replace(
+            base,
+            arm_stiffness_nm_per_rad=0.0,
+            arm_damping_nms_per_rad=self.hand_damping_nms_per_rad,
+        )
         hz = positive_int("decision_hz", decision_hz, 1, 1000)
         self.sample_time_s = t_s = self.config.sensor.sample_time_s
         self.samples_per_step = round(1.0 / (hz * t_s))
@@ -246,7 +274,7 @@ class SbwEgo:
         inp[:, K.I_SPEED] = speed_mps
         inp[:, K.I_MU] = mu
         grid, a_tab, b_tab, scalars = self._tables
-        diverged = K.run_sbw(
+        diverged = K.run_sbw_serial(
             self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
             self._ef, self._effd, self._out,
         )  # fmt: skip

@@ -11,6 +11,7 @@ how tests debug them.
 
 from __future__ import annotations
 
+import types
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -38,3 +39,32 @@ def njit(func: F) -> F:
 def njit_parallel(func: F) -> F:
     """Like :func:`njit`, with ``parallel=True`` so ``numba.prange`` loops run on all cores."""
     return numba.njit(cache=True, parallel=True, fastmath={"contract"})(func)  # type: ignore[return-value]
+
+
+def serial_twin(func: F, name: str) -> F:
+    """A single-threaded compilation of a :func:`njit_parallel` function.
+
+    ``prange`` loops run as plain loops.  One scenario per call (an
+    environment advancing one car per driver decision) gains nothing from
+    threads, and a parallel launch costs microseconds on an idle machine and
+    milliseconds on a loaded one, where its worker threads wait for cores.
+
+    Parameters
+    ----------
+    func
+        The parallel dispatcher (or, under ``NUMBA_DISABLE_JIT=1``, the plain
+        function, which is returned as it is).
+    name
+        Name of the twin; numba's on-disk cache is keyed by the function's
+        qualified name, so the twin must not share the original's.
+    """
+    py_func = getattr(func, "py_func", None)
+    if py_func is None:
+        return func
+    twin = types.FunctionType(
+        py_func.__code__, py_func.__globals__, name, py_func.__defaults__, py_func.__closure__
+    )
+    twin.__qualname__ = name
+    twin.__doc__ = py_func.__doc__
+    twin.__module__ = py_func.__module__
+    return njit(twin)  # type: ignore[return-value]

@@ -30,7 +30,7 @@ from numba import prange
 from sbw_eval.stack.control import feedforward_torque
 from sbw_eval.stack.estimator import kalman_step_decoupled, kalman_step_inplace, regression_into
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
-from sbw_eval.stack.jit import njit, njit_parallel
+from sbw_eval.stack.jit import njit, njit_parallel, serial_twin
 from sbw_eval.stack.lateral_load import lateral_stiffness
 from sbw_eval.stack.plant import plant_substep_pre
 from sbw_eval.stack.rack import smc_step
@@ -482,3 +482,7 @@ def run_sbw(
                 for j in range(N_OUT):
                     st[K_LAST + j] = out[s, m - 1, j]
     return diverged_at
+
+
+run_sbw_serial = serial_twin(run_sbw, "run_sbw_serial")
+""":func:`run_sbw` compiled single-threaded: for one scenario per call (the environments)."""
