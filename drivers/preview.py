@@ -53,6 +53,10 @@ class PreviewDriver:
         Vehicle whose steady-state steer the driver has learned.
     decision_dt_s
         Time between decisions [s].
+    weave_amplitude_rad, weave_frequency_hz
+        A sinusoidal hand-wheel angle added to the path-following target
+        [rad, Hz]: the lateral excitation the road estimator needs on a
+        straight road (0 = none).
     """
 
     def __init__(
@@ -62,15 +66,21 @@ class PreviewDriver:
         arm: ArmParams | None = None,
         vehicle: VehicleParams | None = None,
         decision_dt_s: float = 0.02,
+        weave_amplitude_rad: float = 0.0,
+        weave_frequency_hz: float = 0.3,
     ) -> None:
         self.near_s = in_range("near_s", near_s, 0.1, 5.0)
         self.far_weight = in_range("far_weight", far_weight, 0.0, 1.0)
         self.vehicle = vehicle if vehicle is not None else VehicleParams()
         self.arm = Arm(arm, positive("decision_dt_s", decision_dt_s))
+        self.weave_amplitude_rad = in_range("weave_amplitude_rad", weave_amplitude_rad, 0.0, 2.0)
+        self.weave_frequency_hz = in_range("weave_frequency_hz", weave_frequency_hz, 0.0, 5.0)
+        self.steps = 0
 
     def reset(self, seed: int | None = None) -> None:
-        """Forget the arm's delayed commands."""
+        """Forget the arm's delayed commands and restart the weave."""
         self.arm.reset()
+        self.steps = 0
 
     def desired_angle_rad(self, obs: np.ndarray) -> float:
         """Hand-wheel angle the driver aims for [rad]."""
@@ -85,10 +95,13 @@ class PreviewDriver:
         d = v * self.near_s
         e = float(obs[OBS_OFFSET]) + d * float(obs[OBS_HEADING])  # near-point lateral error
         delta_fb = -2.0 * p.wheelbase_m * e / (d * d)
-        return p.steering_ratio * (delta_ff + delta_fb)
+        t_s = self.steps * self.arm.dt_s
+        weave = self.weave_amplitude_rad * np.sin(2.0 * np.pi * self.weave_frequency_hz * t_s)
+        return p.steering_ratio * (delta_ff + delta_fb) + weave
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> float:
         """Hand-wheel torque [N·m]."""
+        self.steps += 1
         return self.arm.torque_nm(
             self.desired_angle_rad(obs), float(obs[OBS_ANGLE]), float(obs[OBS_RATE]),
             float(obs[OBS_MOTOR_TORQUE]),
