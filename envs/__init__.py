@@ -10,3 +10,4 @@ action spaces, and rendering.  The SBW physics itself lives in
 from gymnasium.envs.registration import register
 
 register(id="sbw/Road-v0", entry_point="envs.road_env:SbwRoadEnv", max_episode_steps=None)
+register(id="sbw/Highway-v0", entry_point="envs.highway:SbwHighwayEnv", max_episode_steps=None)

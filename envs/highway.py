@@ -1,0 +1,633 @@
+"""The SBW ego vehicle embedded in any highway-env environment.
+
+## Description
+:class:`SteerByWire` wraps a highway-env environment (``highway-v0``,
+``merge-v0``, ``roundabout-v0``, ``racetrack-v0`` or a user's own) and
+replaces its controlled vehicle by the steer-by-wire car of this project.  The
+wrapped env keeps its road network, its IDM/MOBIL traffic, its rewards,
+collision handling and rendering; the ego's pose comes from our vehicle
+dynamics (brush tyres, rack, the whole SBW stack at 1 kHz in the compiled
+kernel), never from highway-env's kinematic model.  ``sbw/Highway-v0``
+(:class:`SbwHighwayEnv`) is the wrapper over ``highway-v0`` with 20 other
+vehicles and friction patches.
+
+How it is coupled:
+
+* At ``reset`` the wrapped env builds its scene; the wrapper then swaps its
+  ego for an :class:`SbwVehicle` at the same pose and speed (same slot of
+  ``road.vehicles`` and ``controlled_vehicles``, ``route`` kept for
+  roundabout) and starts the SBW state there.
+* A step is one driver decision (default 50 Hz): the kernel advances the SBW
+  car by 20 samples with the driver torque held; the ego's pose in the
+  traffic scene is updated after every decision.  Traffic runs at its own
+  rate (``traffic_hz``, default 15 Hz, the wrapped env's
+  ``simulation_frequency``): whenever a traffic tick is due the wrapper runs
+  one frame of the wrapped env's own simulation (``road.act``,
+  ``road.step``, collisions) and evaluates its reward and termination.  The
+  wrapped env's observation is not computed (ours replaces it), which is
+  also why the embedded car is cheaper than stock highway-env.
+* Speed: drivers only steer; an IDM cruise controller
+  (:mod:`envs.longitudinal`) follows the leader in the ego's lane.
+* Friction: a side table of :class:`FrictionPatch` (road ``(from, to)``,
+  optional lane id, a longitudinal range → surface) gives μ under the front
+  axle per 1 ms sample; the default surface applies elsewhere.  Only the ego
+  feels μ: highway-env's traffic ignores it.
+
+Frames: highway-env's y axis points down (right of a car driving along +x);
+the SBW stack is ISO (y left, ψ counter-clockwise).  The wrapper mirrors y and
+ψ at its edge; the observation is left-positive like every env of this
+package.
+
+## Action Space
+``Box(-1, 1, (1,), float32)``: driver torque scaled by ``max_torque_nm``.
+
+## Observation Space
+The 11-value ``float32`` Box of :mod:`envs.observation`; lateral offset,
+heading error and curvature preview are taken to the centre of the ego's
+reference lane (its start lane, followed along the planned route).
+
+## Info
+As ``sbw/Road-v0`` (``mu``, ``segment_id``, ``surface``, ``s_m``,
+``lateral_offset_m``, stiffness ratios, ρ's, γ, margins, ``diverged``) plus
+``crashed``, ``off_road``, ``lane_index``, ``speed_mps``,
+``traffic_reward`` and ``traffic_vehicles``.
+
+## Rewards
+The wrapped env's reward at the most recent traffic tick (its definitions
+assume its own ego: e.g. racetrack's action penalty sees the neutral action).
+
+## Episode End
+Terminated on a collision (``crashed``), on leaving the road (more than 1 m
+outside the closest lane) or when the hand wheel diverges; truncated at
+``duration_s``, at the wrapped env's own time limit, or at the end of the
+route.
+
+## Version History
+* v0: first version.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env.road.lane import AbstractLane
+from highway_env.vehicle.kinematics import Vehicle
+
+from envs.ego import SbwEgo, wrap_angle
+from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
+from envs.observation import observation_space
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.simulate import SbwConfig
+from sbw_eval.surfaces import SURFACE_MU, surface_mu
+from sbw_eval.validation import in_range, positive_int
+
+LaneIndex = tuple[str, str, int]
+
+RESET_OPTIONS = ("speed_kph", "theta_init_rad")
+_JOIN_TOLERANCE_M = 10.0
+"""Longest overrun of a lane end while the next lane has not started [m]."""
+"""Keys accepted in ``reset(options=...)``."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class FrictionPatch:
+    """A surface on part of a highway-env road.
+
+    Attributes
+    ----------
+    road
+        ``(from, to)`` node names of the road in the wrapped env's network.
+    surface
+        Surface name of :data:`sbw_eval.surfaces.SURFACE_MU`.
+    start_m, end_m
+        Longitudinal range along the lane [m], ``start_m < end_m``.
+    lane
+        Lane id, or ``None`` for every lane of the road.
+    """
+
+    road: tuple[str, str]
+    surface: str
+    start_m: float = 0.0
+    end_m: float = float("inf")
+    lane: int | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.road) != 2 or not all(isinstance(n, str) for n in self.road):
+            raise ParameterError(
+                "road", f"must be a (from, to) pair of node names, got {self.road}"
+            )
+        surface_mu(self.surface)
+        in_range("start_m", self.start_m, 0.0)
+        if not self.end_m > self.start_m:
+            raise ParameterError("end_m", f"must exceed start_m={self.start_m}, got {self.end_m}")
+        if self.lane is not None and (not isinstance(self.lane, int) or self.lane < 0):
+            raise ParameterError("lane", f"must be None or a lane id ≥ 0, got {self.lane!r}")
+
+    @property
+    def mu(self) -> float:
+        """Friction coefficient of the surface."""
+        return SURFACE_MU[self.surface]
+
+
+class LaneFriction:
+    """μ by lane and longitudinal position: the patches, a default elsewhere.
+
+    Parameters
+    ----------
+    patches
+        Friction patches (later patches win where they overlap).
+    default_surface
+        Surface everywhere else.
+    """
+
+    def __init__(self, patches: Sequence[FrictionPatch] = (), default_surface: str = "dry") -> None:
+        surface_mu(default_surface)
+        self.default_surface = default_surface
+        self.patches = tuple(patches)
+        self._by_road: dict[tuple[str, str], list[tuple[int, FrictionPatch]]] = {}
+        for k, p in enumerate(self.patches):
+            if not isinstance(p, FrictionPatch):
+                raise ParameterError("friction", f"entries must be FrictionPatch, got {p!r}")
+            self._by_road.setdefault(p.road, []).append((k + 1, p))
+
+    def lookup(self, lane_index: LaneIndex, s_m: float) -> tuple[float, str, int]:
+        """``(μ, surface, patch number)`` at ``s_m`` on a lane; patch 0 is the default."""
+        found: tuple[float, str, int] = (SURFACE_MU[self.default_surface], self.default_surface, 0)
+        for k, p in self._by_road.get((lane_index[0], lane_index[1]), ()):
+            if (p.lane is None or p.lane == lane_index[2]) and p.start_m <= s_m < p.end_m:
+                found = (p.mu, p.surface, k)
+        return found
+
+
+class SbwVehicle(Vehicle):
+    """highway-env's view of the SBW ego: pose written by the wrapper.
+
+    ``act`` ignores its input and ``step`` does not integrate: the pose,
+    heading, speed and lateral speed come from the SBW vehicle dynamics after
+    every driver decision (:meth:`set_state`).  ``step`` only applies a
+    collision impact (as :meth:`Vehicle.step` marks ``crashed``) and updates
+    the lane.  ``target_speed`` and ``speed_index`` are what highway-env's
+    traffic models and rewards read from an ego.
+    """
+
+    def __init__(
+        self,
+        road: Any,
+        position: Any,
+        heading: float = 0.0,
+        speed: float = 0.0,
+        predition_type: str = "constant_steering",
+    ) -> None:
+        super().__init__(road, position, heading, speed, predition_type)
+        self.target_speed = float(speed)
+        self.speed_index = 0
+        self.lateral_speed = 0.0
+        self.route: list[LaneIndex] | None = None
+
+    def act(self, action: Any = None) -> None:
+        """Ignored: the SBW car is driven through the wrapper."""
+
+    def step(self, dt: float) -> None:
+        """No integration (the SBW kernel moves the car); impacts mark a crash."""
+        if getattr(self, "impact", None) is not None:
+            self.crashed = True
+            self.impact = None
+        self.on_state_update()
+
+    def set_state(
+        self, x_m: float, y_m: float, heading_rad: float, speed_mps: float,
+        lateral_speed_mps: float, road_wheel_angle_rad: float,
+    ) -> None:  # fmt: skip
+        """Write the pose in highway-env's frame (y down, heading clockwise)."""
+        self.position = np.array([x_m, y_m])
+        self.heading = heading_rad
+        self.speed = speed_mps
+        self.lateral_speed = lateral_speed_mps
+        self.action["steering"] = road_wheel_angle_rad
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """Velocity with the lateral (sideslip) part, highway-env frame [m/s]."""
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        # highway-env's y points down: the ISO left of the car is (sin h, -cos h)
+        return np.array(
+            [self.speed * c + self.lateral_speed * s, self.speed * s - self.lateral_speed * c]
+        )
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> Vehicle:
+        """A plain :class:`Vehicle` snapshot (for highway-env's predictions and history)."""
+        v = Vehicle(self.road, np.array(self.position), self.heading, self.speed)
+        v.crashed = self.crashed
+        v.lane_index, v.lane = self.lane_index, self.lane
+        v.action = copy.deepcopy(self.action, memo)
+        return v
+
+    @classmethod
+    def create_from(cls, vehicle: Vehicle) -> Vehicle:
+        """History snapshots are plain vehicles (see :meth:`__deepcopy__`)."""
+        return Vehicle.create_from(vehicle)
+
+
+class _LanePlan:
+    """The ego's reference lane followed along its route, and the lanes after it."""
+
+    def __init__(self, network: Any, start: LaneIndex, route: list[LaneIndex] | None, seed: int):
+        self.network = network
+        self.lanes: list[LaneIndex] = [start]
+        self.route = list(route) if route else None
+        self.rng = np.random.RandomState(seed)
+        self.ended = False
+
+    def lane(self, k: int) -> AbstractLane | None:
+        """The k-th lane of the plan (extended on demand), ``None`` after the route end."""
+        while len(self.lanes) <= k and not self.ended:
+            last = self.lanes[-1]
+            if last[1] not in self.network.graph:
+                self.ended = True
+                break
+            end = self.network.get_lane(last).position(self.network.get_lane(last).length, 0)
+            try:
+                nxt = self.network.next_lane(
+                    last, route=self.route, position=end, np_random=self.rng
+                )
+            except (KeyError, ValueError):
+                self.ended = True
+                break
+            self.lanes.append(nxt)
+        return self.network.get_lane(self.lanes[k]) if k < len(self.lanes) else None
+
+    def choose_lane(self, k: int, position: np.ndarray) -> AbstractLane:
+        """Re-pick the lane id of plan step ``k`` as the one closest to ``position``.
+
+        The plan fixes the roads ahead; which lane of a road the car enters
+        is only known when it gets there (roundabout entries, merges).
+        """
+        _from, _to, _ = self.lanes[k]
+        lanes = self.network.graph[_from][_to]
+        best = min(range(len(lanes)), key=lambda i: abs(lanes[i].local_coordinates(position)[1]))
+        self.lanes[k] = (_from, _to, best)
+        return lanes[best]
+
+    def locate(self, k: int, s_m: float) -> tuple[int, float] | None:
+        """Walk ``s_m`` (on plan lane ``k``) forward/backward into the plan's lanes."""
+        lane = self.lane(k)
+        while lane is not None and s_m >= lane.length:
+            nxt = self.lane(k + 1)
+            if nxt is None:
+                return None
+            s_m -= lane.length
+            k, lane = k + 1, nxt
+        return (k, s_m) if lane is not None else None
+
+
+def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> tuple[float, float]:
+    """Lane coordinates with the arc length kept continuous on circular lanes.
+
+    highway-env's ``CircularLane.local_coordinates`` wraps the angle, so near
+    the end of a long arc it can return an ``s`` a whole circumference early
+    (racetrack's ``d → e``); the multiple of ``2π r`` nearest the previous
+    ``s`` is added back.
+    """
+    s_m, lat = lane.local_coordinates(position)
+    radius = getattr(lane, "radius", None)
+    if radius:
+        circumference = 2.0 * np.pi * float(radius)
+        s_m += round((s_prev_m - s_m) / circumference) * circumference
+    return float(s_m), float(lat)
+
+
+class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
+    """Embed the SBW ego vehicle in a highway-env environment (see the module docstring).
+
+    Parameters
+    ----------
+    env
+        A highway-env environment (e.g. ``gym.make("highway-v0")``), not yet
+        reset.  Its ``simulation_frequency`` and ``policy_frequency`` are set
+        to ``traffic_hz`` (one wrapped frame per traffic tick).
+    surfaces
+        Friction patches, or a mapping ``(from, to) → surface`` for whole roads.
+    default_surface
+        Surface outside the patches.
+    config
+        SBW vehicle and controller.
+    speed_kph
+        Set speed of the cruise controller and start speed [km/h]; ``None``
+        keeps the wrapped env's ego speed (and its ``target_speed``).
+    decision_hz
+        Driver decisions per second; must divide 1000.
+    traffic_hz
+        Traffic ticks per second, 1 … 100.
+    max_torque_nm
+        Torque of action +1 [N·m].
+    duration_s
+        Time limit [s] (also the wrapped env's ``duration``).
+    cruise
+        IDM parameters of the cruise controller.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env[Any, Any],
+        surfaces: Sequence[FrictionPatch] | Mapping[tuple[str, str], str] = (),
+        default_surface: str = "dry",
+        config: SbwConfig | None = None,
+        speed_kph: float | None = None,
+        decision_hz: int = 50,
+        traffic_hz: int = 15,
+        max_torque_nm: float = 8.0,
+        duration_s: float = 60.0,
+        cruise: CruiseParams | None = None,
+    ) -> None:
+        super().__init__(env)
+        inner = env.unwrapped
+        if not hasattr(inner, "road") or not hasattr(inner, "configure"):
+            raise ParameterError("env", f"must be a highway-env environment, got {inner!r}")
+        if isinstance(surfaces, Mapping):
+            patches = [FrictionPatch(road=tuple(k), surface=v) for k, v in surfaces.items()]  # type: ignore[arg-type]
+        else:
+            patches = list(surfaces)
+        self.friction = LaneFriction(patches, default_surface)
+        self.ego = SbwEgo(config, decision_hz, max_torque_nm)
+        self.speed_kph = None if speed_kph is None else in_range("speed_kph", speed_kph, 5.0, 200.0)
+        self.traffic_hz = positive_int("traffic_hz", traffic_hz, 1, 100)
+        self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
+        self.cruise = cruise if cruise is not None else CruiseParams()
+        self.dt_s = self.ego.dt_s
+        self.max_torque_nm = self.ego.max_torque_nm
+        inner.configure(
+            {
+                "simulation_frequency": self.traffic_hz,
+                "policy_frequency": self.traffic_hz,
+                "duration": self.duration_s,
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = observation_space()
+        self._needs_reset = True
+        self._route_ended = False
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the wrapped env, swap its ego for the SBW car, start the SBW state."""
+        opts = dict(options or {})
+        unknown = set(opts) - set(RESET_OPTIONS)
+        if unknown:
+            raise ParameterError(
+                "options", f"unknown key(s) {sorted(unknown)}; allowed {list(RESET_OPTIONS)}"
+            )
+        speed_kph = opts.get("speed_kph", self.speed_kph)
+        if speed_kph is not None:
+            speed_kph = in_range("options.speed_kph", speed_kph, 5.0, 200.0)
+        theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
+        self.env.reset(seed=seed)
+        inner: Any = self.env.unwrapped
+        old = inner.controlled_vehicles[0]
+        speed = float(old.speed) if speed_kph is None else speed_kph / 3.6
+        set_speed = float(getattr(old, "target_speed", speed)) if speed_kph is None else speed
+        car = SbwVehicle(inner.road, np.array(old.position, dtype=float), float(old.heading), speed)
+        car.target_speed = max(set_speed, 0.5)
+        car.speed_index = int(getattr(old, "speed_index", 0))
+        car.route = list(old.route) if getattr(old, "route", None) else None
+        car.color = getattr(old, "color", None)
+        slot = next(i for i, v in enumerate(inner.road.vehicles) if v is old)
+        inner.road.vehicles[slot] = car
+        inner.controlled_vehicles[0] = car
+        viewer = getattr(inner, "viewer", None)
+        if viewer is not None:
+            viewer.observer_vehicle = car
+        self.car = car
+        self._speed_mps = speed
+        self._accel_mps2 = 0.0
+        plan_seed = 0 if seed is None else int(seed)
+        self.plan = _LanePlan(inner.road.network, old.lane_index, car.route, plan_seed)
+        self._plan_k = 0
+        s_m, _ = self.plan.lane(0).local_coordinates(car.position)  # type: ignore[union-attr]
+        self._s_m = float(s_m)
+        self._distance_m = 0.0
+        mu, _, _ = self._friction_at(self._s_m + self.ego.cg_to_front_m)
+        self.ego.reset(
+            speed_mps=speed, mu=mu, x_m=float(car.position[0]), y_m=-float(car.position[1]),
+            psi_rad=-float(car.heading), theta_init_rad=theta0,
+        )  # fmt: skip
+        self._sync_car()
+        self._next_tick_s = 1.0 / self.traffic_hz
+        self._traffic_reward = 0.0
+        self._traffic_terminated = False
+        self._traffic_truncated = False
+        self._update_cruise()
+        self._needs_reset = False
+        self._project()
+        return self._observation(), self._info(off_road=False)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One driver decision; traffic ticks run when due."""
+        if self._needs_reset:
+            raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
+        torque = self.ego.torque_from_action(action)
+        speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
+        s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * self.ego.sample_time_s
+        mu = np.array([self._friction_at(s)[0] for s in s_front])
+        diverged = self.ego.advance(torque, speeds, mu)
+        self._speed_mps = float(speeds[-1] + self._accel_mps2 * self.ego.sample_time_s)
+        self._sync_car()
+        self._project()
+        inner: Any = self.env.unwrapped
+        while self.ego.time_s >= self._next_tick_s - 1e-9:
+            self._next_tick_s += 1.0 / self.traffic_hz
+            inner.time += 1.0 / self.traffic_hz
+            inner._simulate(None)
+            neutral = self._neutral_action()
+            self._traffic_reward = float(inner._reward(neutral))
+            self._traffic_terminated = bool(inner._is_terminated())
+            self._traffic_truncated = bool(inner._is_truncated())
+            self._update_cruise()
+            if self.car.crashed:
+                break
+        off_road = self._off_road()
+        route_end = self._route_ended
+        terminated = bool(self.car.crashed or off_road or diverged or self._traffic_terminated)
+        truncated = bool(
+            not terminated
+            and (self.ego.time_s >= self.duration_s - 1e-9 or self._traffic_truncated or route_end)
+        )
+        if terminated or truncated:
+            self._needs_reset = True
+        return (
+            self._observation(),
+            self._traffic_reward,
+            terminated,
+            truncated,
+            self._info(off_road=off_road),
+        )
+
+    def render(self) -> Any:
+        """The wrapped env's rendering (``rgb_array``), with the SBW car in it."""
+        return self.env.render()
+
+    # ------------------------------------------------------------------ coupling
+    def _sync_car(self) -> None:
+        x, y, psi = self.ego.pose
+        self.car.set_state(
+            x, -y, -psi, self._speed_mps, self.ego.lateral_speed_mps,
+            -self.ego.road_wheel_angle_rad,
+        )  # fmt: skip
+
+    def _neutral_action(self) -> Any:
+        inner: Any = self.env.unwrapped
+        indexes = getattr(inner.action_type, "actions_indexes", None)
+        if indexes is not None and "IDLE" in indexes:
+            return indexes["IDLE"]
+        return np.zeros(inner.action_space.shape, dtype=np.float32)
+
+    def _update_cruise(self) -> None:
+        road: Any = self.env.unwrapped.road  # type: ignore[attr-defined]
+        front, _ = road.neighbour_vehicles(self.car, self.car.lane_index)
+        gap = lead_speed = None
+        if front is not None:
+            gap = float(self.car.lane_distance_to(front)) - 0.5 * (self.car.LENGTH + front.LENGTH)
+            lead_speed = float(front.speed)
+        self._accel_mps2 = idm_acceleration(
+            self._speed_mps, self.car.target_speed, gap, lead_speed, self.cruise
+        )
+
+    def _friction_at(self, s_m: float) -> tuple[float, str, int]:
+        where = self.plan.locate(self._plan_k, s_m)
+        if where is None:  # past the route end: the default surface
+            return self.friction.lookup(("", "", 0), 0.0)
+        return self.friction.lookup(self.plan.lanes[where[0]], where[1])
+
+    def _project(self) -> None:
+        """Locate the car on its plan: lane, arc length, offset, heading error."""
+        pos = self.car.position
+        lane = self.plan.lane(self._plan_k)
+        assert lane is not None
+        s_m, lat = _continuous_s(lane, pos, self._s_m)
+        self._route_ended = False
+        while s_m >= lane.length:
+            nxt = self.plan.lane(self._plan_k + 1)
+            if nxt is None:
+                self._route_ended = True
+                break
+            nxt = self.plan.choose_lane(self._plan_k + 1, pos)
+            s_next, lat_next = nxt.local_coordinates(pos)
+            # highway-env's lanes do not always join end to start (roundabout
+            # entries, racetrack joins): keep the current lane, extrapolated,
+            # until the car has reached the start of the next one
+            if s_next < 0.0 and s_m < lane.length + _JOIN_TOLERANCE_M:
+                break
+            self._plan_k += 1
+            lane, s_m, lat = nxt, s_next, lat_next
+        self._s_m, self._lat = float(s_m), float(lat)
+        self._lane_heading = float(lane.heading_at(s_m))
+
+    def _off_road(self) -> bool:
+        lane = self.car.lane
+        return not bool(lane.on_lane(self.car.position, margin=1.0))
+
+    def _curvature(self, ds_m: float) -> float:
+        """Plan curvature ``ds_m`` ahead, ISO (left +) [1/m]."""
+        where = self.plan.locate(self._plan_k, self._s_m + ds_m)
+        if where is None:
+            return 0.0
+        lane = self.plan.lane(where[0])
+        assert lane is not None
+        h = 0.5
+        s = min(max(where[1], h), max(lane.length - h, h))
+        dpsi = wrap_angle(float(lane.heading_at(s + h)) - float(lane.heading_at(s - h)))
+        return -dpsi / (2 * h)
+
+    def _observation(self) -> np.ndarray:
+        v = self._speed_mps
+        heading_err = -wrap_angle(float(self.car.heading) - self._lane_heading)
+        return self.ego.observation(
+            speed_mps=v, offset_m=-self._lat, heading_error_rad=heading_err,
+            curvatures_1pm=(self._curvature(0.0), self._curvature(v), self._curvature(2 * v)),
+        )  # fmt: skip
+
+    def _info(self, off_road: bool) -> dict[str, Any]:
+        mu, surface, patch = self._friction_at(self._s_m + self.ego.cg_to_front_m)
+        where = self.plan.locate(self._plan_k, self._s_m + self.ego.cg_to_front_m)
+        road = self.plan.lanes[where[0]] if where is not None else self.plan.lanes[-1]
+        info = self.ego.info()
+        info.update(
+            s_m=self._distance_along(),
+            lateral_offset_m=-self._lat,
+            segment_id=f"{road[0]}-{road[1]}/{patch}",
+            surface=surface,
+            mu=mu,
+            crashed=bool(self.car.crashed),
+            off_road=off_road,
+            lane_index=tuple(self.car.lane_index),
+            speed_mps=self._speed_mps,
+            traffic_reward=self._traffic_reward,
+            traffic_vehicles=len(self.env.unwrapped.road.vehicles) - 1,  # type: ignore[attr-defined]
+        )
+        return info
+
+    def _distance_along(self) -> float:
+        done = sum(self.plan.network.get_lane(li).length for li in self.plan.lanes[: self._plan_k])
+        return float(done + self._s_m)
+
+
+HIGHWAY_CONFIG: dict[str, Any] = {
+    "lanes_count": 3,
+    "vehicles_count": 20,
+    "vehicles_density": 1.0,
+    "offroad_terminal": False,
+}
+"""highway-env configuration of ``sbw/Highway-v0`` (on top of ``highway-v0``'s)."""
+
+DEFAULT_HIGHWAY_PATCHES = (
+    FrictionPatch(road=("0", "1"), surface="wet", start_m=600.0, end_m=1200.0),
+)
+"""``sbw/Highway-v0``'s default friction layout: dry, a wet stretch, dry again."""
+
+
+class SbwHighwayEnv(SteerByWire):
+    """``sbw/Highway-v0``: the SBW car in highway-env's highway traffic.
+
+    Parameters
+    ----------
+    vehicles
+        Number of other vehicles, 0 … 200.
+    lanes
+        Number of lanes, 1 … 6.
+    surfaces
+        Friction patches on road ``("0", "1")`` (the highway); default: wet
+        from 600 m to 1200 m after the start of the road.
+    default_surface
+        Surface outside the patches.
+    render_mode
+        ``None`` or ``"rgb_array"``.
+    **kwargs
+        Passed to :class:`SteerByWire` (``speed_kph`` defaults to 80 km/h).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 15}  # noqa: RUF012 (gymnasium API)
+
+    def __init__(
+        self,
+        vehicles: int = 20,
+        lanes: int = 3,
+        surfaces: Sequence[FrictionPatch] | Mapping[tuple[str, str], str] = DEFAULT_HIGHWAY_PATCHES,
+        default_surface: str = "dry",
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
+        cfg = dict(HIGHWAY_CONFIG)
+        cfg["vehicles_count"] = positive_int("vehicles", vehicles, 0, 200)
+        cfg["lanes_count"] = positive_int("lanes", lanes, 1, 6)
+        kwargs.setdefault("speed_kph", 80.0)
+        inner = gym.make("highway-v0", config=cfg, render_mode=render_mode)
+        super().__init__(inner, surfaces=surfaces, default_surface=default_surface, **kwargs)
