@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import sys
 from typing import Any
 
 import numpy as np
@@ -9,14 +11,53 @@ import numpy as np
 from drivers.base import to_action
 from drivers.catalogue import make_driver
 from envs.observation import OBS_ANGLE
-from envs.road_env import SbwRoadEnv
-from envs.road_geometry import RoadSpec
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range
 
-ENV_IDS = ("sbw/Road-v0",)
+ENV_IDS = ("sbw/Road-v0", "sbw/Highway-v0", "sbw/Sumo-v0")
 """Environments ``drive`` can run."""
+
+HANDS_OFF_DRIVERS = ("hands-off",)
+"""Drivers that let go of the wheel: no passive hand damping in the loop."""
+
+
+def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> Any:
+    """One of :data:`ENV_IDS` with a single surface everywhere.
+
+    Parameters
+    ----------
+    env_id
+        Environment id.
+    surface
+        Surface of the whole road / highway / route.
+    speed_kph
+        Speed (set speed in traffic) [km/h].
+    duration_s
+        Time limit [s].
+    """
+    surface_mu(surface)
+    if env_id == "sbw/Road-v0":
+        from envs.road_env import SbwRoadEnv
+        from envs.road_geometry import RoadSpec
+
+        road = RoadSpec(segments=((RoadSpec().length_m, surface),))
+        return SbwRoadEnv(road=road, speed_kph=speed_kph, duration_s=duration_s)
+    if env_id == "sbw/Highway-v0":
+        from envs.highway import SbwHighwayEnv
+
+        return SbwHighwayEnv(
+            surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=duration_s
+        )
+    if env_id == "sbw/Sumo-v0":
+        # importing libsumo prints a pyarrow ABI warning on stdout: keep stdout for results
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo  # noqa: F401
+
+            from envs.sumo_env import SbwSumoEnv
+
+        return SbwSumoEnv(surfaces=surface, speed_kph=speed_kph, duration_s=duration_s)
+    raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")
 
 
 def drive(
@@ -34,11 +75,11 @@ def drive(
     env_id
         One of :data:`ENV_IDS`.
     driver
-        A name of :data:`drivers.catalogue.DRIVERS`.
+        A name of :data:`drivers.catalogue.DRIVERS` or ``policy:PATH``.
     surface
         Surface of the whole road.
     speed_kph
-        Constant speed [km/h].
+        Speed [km/h].
     duration_s
         Time limit [s].
     seed
@@ -48,13 +89,23 @@ def drive(
         raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")
     surface_mu(surface)
     d = in_range("duration_s", duration_s, 0.1, 3600.0)
-    road = RoadSpec(segments=((RoadSpec().length_m, surface),))
-    env = SbwRoadEnv(road=road, speed_kph=speed_kph, duration_s=d)
-    agent = make_driver(driver, env.dt_s)
+    in_range("speed_kph", speed_kph, 10.0, 200.0)
+    agent = make_driver(driver, 0.02)  # validated before any simulator starts
+    env = make_env(env_id, surface, speed_kph, d)
+    try:
+        if driver in HANDS_OFF_DRIVERS:
+            env.ego.set_hand_damping(0.0)
+        agent = make_driver(driver, env.dt_s)
+        return _episode(env, env_id, driver, agent, seed)
+    finally:
+        env.close()
+
+
+def _episode(env: Any, env_id: str, name: str, agent: Any, seed: int) -> dict[str, Any]:
     obs, info = env.reset(seed=seed)
     agent.reset(seed)
     worst = 0.0
-    segments: dict[int, dict[str, Any]] = {}
+    segments: dict[Any, dict[str, Any]] = {}
     term = trunc = False
     while not (term or trunc):
         obs, _, term, trunc, info = env.step(to_action(agent.act(obs, info), env.max_torque_nm))
@@ -67,12 +118,12 @@ def drive(
         seg["estimated_stiffness_ratio"] = info["estimated_stiffness_ratio"]
     return {
         "env": env_id,
-        "driver": driver,
+        "driver": name,
         "duration_s": float(info["time_s"]),
-        "collided": False,  # no traffic on this road
+        "collided": bool(info.get("collided", False)),
         "left_road": bool(info.get("off_road", False)),
         "diverged": bool(info["diverged"]),
         "max_abs_lateral_offset_m": float(worst),
-        "segments": [segments[k] for k in sorted(segments)],
+        "segments": list(segments.values()),
         "final_hand_wheel_angle_deg": float(np.rad2deg(obs[OBS_ANGLE])),
     }

@@ -39,13 +39,13 @@ from envs.observation import (
 )
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.jit import njit
 from sbw_eval.stack.simulate import SbwConfig, model_arrays
 from sbw_eval.stack.truth import (
     DEFAULT_MIN_EXCITATION_RAD,
     DEFAULT_SIGN_DEADBAND_RAD_S,
     DEFAULT_WINDOW_S,
     MAX_CONDITION,
-    deadband_sign,
 )
 from sbw_eval.stack.update import gamma_tables
 from sbw_eval.stack.vehicle import S_PSI, S_VY, S_X, S_Y
@@ -53,6 +53,39 @@ from sbw_eval.validation import in_range, positive_int
 
 DEFAULT_HAND_DAMPING_NMS_PER_RAD = 0.3
 """Passive damping of hands on the wheel [N·m·s/rad] (see :class:`SbwEgo`)."""
+
+
+@njit
+def _regression_sums(
+    load: np.ndarray,
+    theta: np.ndarray,
+    omega: np.ndarray,
+    kbar: np.ndarray,
+    deadband: float,
+    a: np.ndarray,
+    c: np.ndarray,
+) -> float:
+    """Normal-equation sums ``HᵀH``, ``Hᵀy`` and ``Σθ²`` of ``H = [ω, sgn ω, K̄ θ]``.
+
+    The sign has the estimator's dead band
+    (:func:`sbw_eval.stack.truth.deadband_sign`); ``a`` (3×3) and ``c`` (3)
+    are written in place.
+    """
+    a[:, :] = 0.0
+    c[:] = 0.0
+    theta2 = 0.0
+    h = np.empty(3)
+    for k in range(load.shape[0]):
+        w = omega[k]
+        h[0] = w
+        h[1] = 1.0 if w > deadband else (-1.0 if w < -deadband else 0.0)
+        h[2] = kbar[k] * theta[k]
+        for i in range(3):
+            c[i] += h[i] * load[k]
+            for j in range(3):
+                a[i, j] += h[i] * h[j]
+        theta2 += theta[k] * theta[k]
+    return theta2
 
 
 class RunningTruth:
@@ -84,14 +117,14 @@ class RunningTruth:
 
     def add(self, load: np.ndarray, theta: np.ndarray, omega: np.ndarray, kbar: np.ndarray) -> None:
         """Add one decision's samples (rack load [N·m], angle [rad], rate [rad/s], K̄)."""
-        h = np.column_stack(
-            (omega, deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S), kbar * theta)
-        )
-        part = (h.T @ h, h.T @ load, float(theta @ theta), load.shape[0])
+        a = np.empty((3, 3))
+        c = np.empty(3)
+        theta2 = _regression_sums(load, theta, omega, kbar, DEFAULT_SIGN_DEADBAND_RAD_S, a, c)
+        part = (a, c, theta2, load.shape[0])
         self.parts.append(part)
-        self.a += part[0]
-        self.c += part[1]
-        self.theta2 += part[2]
+        self.a += a
+        self.c += c
+        self.theta2 += theta2
         self.count += part[3]
         if len(self.parts) > self.window_steps:
             a0, c0, t0, n0 = self.parts.popleft()
@@ -106,11 +139,24 @@ class RunningTruth:
             return None
         if np.sqrt(max(self.theta2, 0.0) / self.count) < self.min_excitation:
             return None
-        d = np.sqrt(np.maximum(np.diag(self.a), 1e-300))
-        scaled = self.a / np.outer(d, d)
-        if np.linalg.cond(scaled) > MAX_CONDITION:
-            return None
-        return float(np.linalg.solve(self.a, self.c)[2])
+        ratio = _solve_ratio(self.a, self.c, MAX_CONDITION)
+        return None if np.isnan(ratio) else float(ratio)
+
+
+@njit
+def _solve_ratio(a: np.ndarray, c: np.ndarray, max_condition: float) -> float:
+    """Third unknown of ``a x = c``, or NaN when the scaled ``a`` is worse than ``max_condition``.
+
+    ``a`` is symmetric positive semi-definite, so its 2-norm condition number
+    is the ratio of its extreme eigenvalues (what ``numpy.linalg.cond``
+    returns), taken after scaling rows and columns to a unit diagonal.
+    """
+    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
+    scaled = a / np.outer(d, d)
+    eig = np.abs(np.linalg.eigvalsh(scaled))
+    if eig.min() <= 0.0 or eig.max() / eig.min() > max_condition:
+        return np.nan
+    return np.linalg.solve(a, c)[2]
 
 
 _STATE_TO_OUT = (
@@ -192,6 +238,13 @@ class SbwEgo:
         """Time of each sample of a decision after its start [s]."""
 
     # ------------------------------------------------------------------ state
+    def set_hand_damping(self, damping_nms_per_rad: float) -> None:
+        """Change the hands' passive damping [N·m·s/rad] (0 for a hands-off driver)."""
+        value = in_range("hand_damping_nms_per_rad", damping_nms_per_rad, 0.0, 5.0)
+        self.hand_damping_nms_per_rad = value
+        self.config = replace(self.config, arm_damping_nms_per_rad=value)
+        self._row[0, K.C_ARM_B] = value
+
     def reset(
         self,
         *,

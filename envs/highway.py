@@ -49,7 +49,7 @@ reference lane (its start lane, followed along the planned route).
 ## Info
 As ``sbw/Road-v0`` (``mu``, ``segment_id``, ``surface``, ``s_m``,
 ``lateral_offset_m``, stiffness ratios, ρ's, γ, margins, ``diverged``) plus
-``crashed``, ``off_road``, ``lane_index``, ``speed_mps``,
+``crashed`` (highway-env's name) and ``collided``, ``off_road``, ``lane_index``, ``speed_mps``,
 ``traffic_reward`` and ``traffic_vehicles``.
 
 ## Rewards
@@ -435,7 +435,12 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         torque = self.ego.torque_from_action(action)
         speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
         s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * self.ego.sample_time_s
-        mu = np.array([self._friction_at(s)[0] for s in s_front])
+        mu_first, _, patch_first = self._friction_at(float(s_front[0]))
+        mu_last, _, patch_last = self._friction_at(float(s_front[-1]))
+        if patch_first == patch_last and mu_first == mu_last:  # one patch: no edge inside
+            mu: float | np.ndarray = mu_first
+        else:
+            mu = np.array([self._friction_at(float(s))[0] for s in s_front])
         diverged = self.ego.advance(torque, speeds, mu)
         self._speed_mps = float(speeds[-1] + self._accel_mps2 * self.ego.sample_time_s)
         self._sync_car()
@@ -565,6 +570,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             surface=surface,
             mu=mu,
             crashed=bool(self.car.crashed),
+            collided=bool(self.car.crashed),
             off_road=off_road,
             lane_index=tuple(self.car.lane_index),
             speed_mps=self._speed_mps,

@@ -85,11 +85,8 @@ class Road:
 
     def segment_at(self, s_m: np.ndarray | float) -> np.ndarray:
         """Friction segment id at arc length ``s`` (the last segment extends to the end)."""
-        return np.clip(
-            np.searchsorted(self.segment_start_m, s_m, side="right") - 1,
-            0,
-            len(self.segment_mu) - 1,
-        )
+        k = np.searchsorted(self.segment_start_m, s_m, side="right") - 1
+        return np.minimum(np.maximum(k, 0), len(self.segment_mu) - 1)
 
     def mu_at(self, s_m: np.ndarray | float) -> np.ndarray:
         """Friction coefficient at arc length ``s`` [-]."""

@@ -255,6 +255,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from sbw_eval.validation import positive_int
 
     result = run_bench(batch=positive_int("--batch", args.batch, 1, 4096))
+    if not args.kernel_only:
+        from envs.bench import env_bench
+
+        result.update(env_bench(sumo=not args.no_sumo))
     if args.json:
         _print_json(result)
     else:
@@ -292,7 +296,15 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     if args.json:
         _print_json(result)
     else:
-        cols = ["env", "driver", "duration_s", "left_road", "diverged", "max_abs_lateral_offset_m"]
+        cols = [
+            "env",
+            "driver",
+            "duration_s",
+            "collided",
+            "left_road",
+            "diverged",
+            "max_abs_lateral_offset_m",
+        ]
         _console().print(_table("Episode", [result], cols))
         seg_cols = [
             "segment_id",
@@ -366,11 +378,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_compare_feel)
 
     p = sub.add_parser("drive", help="drive one episode of an environment with a named driver")
-    p.add_argument("--env", default="sbw/Road-v0", help="environment id (sbw/Road-v0)")
+    p.add_argument(
+        "--env", default="sbw/Road-v0", help="sbw/Road-v0, sbw/Highway-v0 or sbw/Sumo-v0"
+    )
     p.add_argument(
         "--driver",
         default="model-based",
-        help="weave, transition, hands-off, step, lane-change, model-based",
+        help="weave, transition, hands-off, step, lane-change, model-based, or policy:PATH "
+        "(a PPO model saved by python -m drivers.train)",
     )
     p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
     p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
@@ -379,8 +394,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_drive)
 
-    p = sub.add_parser("bench", help="reference, compiled and batched real-time factors")
+    p = sub.add_parser(
+        "bench", help="real-time factors: reference, compiled, batched kernel and the envs"
+    )
     p.add_argument("--batch", type=int, default=256, help="scenarios in the batched run")
+    p.add_argument("--kernel-only", action="store_true", help="skip the environment figures")
+    p.add_argument("--no-sumo", action="store_true", help="skip the SUMO figure")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_bench)
 

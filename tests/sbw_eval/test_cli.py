@@ -161,7 +161,7 @@ def test_estimate_json_contract(capsys):
 
 
 def test_bench_json_contract(capsys):
-    code, out, _ = run(capsys, "bench", "--batch", "2", "--json")
+    code, out, _ = run(capsys, "bench", "--batch", "2", "--kernel-only", "--json")
     assert code == 0
     d = json.loads(out)
     assert {"reference_rtf", "compiled_rtf", "batched_rtf", "compiled_over_reference"} <= set(d)
@@ -238,10 +238,22 @@ def test_drive_json_contract_for_every_named_driver(capsys, driver):
     )
 
 
+@pytest.mark.parametrize("env_id", ["sbw/Highway-v0", "sbw/Sumo-v0"])
+def test_drive_json_in_traffic(capsys, env_id):
+    argv = ("drive", "--env", env_id, "--surface", "wet", "--duration-s", "4", "--json")
+    code, out, _ = run(capsys, *argv)
+    assert code == 0
+    d = json.loads(out)
+    assert d["env"] == env_id and d["duration_s"] == pytest.approx(4.0)
+    assert not d["collided"] and not d["left_road"] and d["max_abs_lateral_offset_m"] < 0.75
+    assert {s["mu"] for s in d["segments"]} == {0.5}
+
+
 @pytest.mark.parametrize(
     "argv, field",
     [
         (("drive", "--env", "sbw/Nowhere-v0"), "env"),
+        (("drive", "--driver", "policy:/no/such/model.zip"), "policy"),
         (("drive", "--driver", "robot"), "driver"),
         (("drive", "--surface", "lava"), "surface"),
         (("drive", "--speed-kph", "500"), "speed_kph"),
