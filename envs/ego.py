@@ -309,7 +309,11 @@ class SbwEgo:
         return float(np.clip(value, -1.0, 1.0)) * self.max_torque_nm
 
     def advance(
-        self, torque_nm: float, speed_mps: np.ndarray | float, mu: np.ndarray | float
+        self,
+        torque_nm: float,
+        speed_mps: np.ndarray | float,
+        mu: np.ndarray | float,
+        disturbance_nm: np.ndarray | float = 0.0,
     ) -> bool:
         """Run one decision of the kernel; returns whether the wheel diverged.
 
@@ -321,11 +325,14 @@ class SbwEgo:
             Speed per sample (or one value) [m/s].
         mu
             Friction under the front axle per sample (or one value).
+        disturbance_nm
+            Rack disturbance torque per sample (or one value) [N·m].
         """
         inp = self._inputs[0]
         inp[:, K.I_DRIVER_TORQUE] = torque_nm
         inp[:, K.I_SPEED] = speed_mps
         inp[:, K.I_MU] = mu
+        inp[:, K.I_RACK_DISTURBANCE] = disturbance_nm
         grid, a_tab, b_tab, scalars = self._tables
         diverged = K.run_sbw_serial(
             self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
@@ -342,6 +349,11 @@ class SbwEgo:
     def out(self) -> np.ndarray:
         """Outputs of the last decision, ``(samples_per_step, N_OUT)`` (``K.O_*``)."""
         return self._out[0]
+
+    @property
+    def sample_index(self) -> int:
+        """Samples run since ``reset``."""
+        return self.steps * self.samples_per_step
 
     @property
     def time_s(self) -> float:

@@ -29,7 +29,8 @@ How it is coupled:
 * Speed: drivers only steer; an IDM cruise controller
   (:mod:`envs.longitudinal`) follows the leader in the ego's lane.
 * Friction: a side table of :class:`FrictionPatch` (road ``(from, to)``,
-  optional lane id, a longitudinal range → surface) gives μ under the front
+  optional lane id, a longitudinal range → surface) gives μ (and the rack
+  disturbance of gravel and curbs, :mod:`envs.disturbance`) under the front
   axle per 1 ms sample; the default surface applies elsewhere.  Only the ego
   feels μ: highway-env's traffic ignores it.
 
@@ -79,6 +80,7 @@ from gymnasium import spaces
 from highway_env.road.lane import AbstractLane
 from highway_env.vehicle.kinematics import Vehicle
 
+from envs.disturbance import RackDisturbance
 from envs.ego import SbwEgo, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
@@ -418,6 +420,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             speed_mps=speed, mu=mu, x_m=float(car.position[0]), y_m=-float(car.position[1]),
             psi_rad=-float(car.heading), theta_init_rad=theta0,
         )  # fmt: skip
+        self._disturbance = RackDisturbance(self.ego.sample_time_s, self.duration_s, plan_seed)
         self._sync_car()
         self._next_tick_s = 1.0 / self.traffic_hz
         self._traffic_reward = 0.0
@@ -435,13 +438,17 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         torque = self.ego.torque_from_action(action)
         speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
         s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * self.ego.sample_time_s
-        mu_first, _, patch_first = self._friction_at(float(s_front[0]))
-        mu_last, _, patch_last = self._friction_at(float(s_front[-1]))
-        if patch_first == patch_last and mu_first == mu_last:  # one patch: no edge inside
+        mu_first, surf_first, patch_first = self._friction_at(float(s_front[0]))
+        _, surf_last, patch_last = self._friction_at(float(s_front[-1]))
+        if patch_first == patch_last and surf_first == surf_last:  # one patch: no edge inside
             mu: float | np.ndarray = mu_first
+            surfaces = [surf_first] * len(s_front)
         else:
-            mu = np.array([self._friction_at(float(s))[0] for s in s_front])
-        diverged = self.ego.advance(torque, speeds, mu)
+            where = [self._friction_at(float(s)) for s in s_front]
+            mu = np.array([w[0] for w in where])
+            surfaces = [w[1] for w in where]
+        dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
+        diverged = self.ego.advance(torque, speeds, mu, dist)
         self._speed_mps = float(speeds[-1] + self._accel_mps2 * self.ego.sample_time_s)
         self._sync_car()
         self._project()

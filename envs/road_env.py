@@ -40,12 +40,15 @@ hand wheel diverges; truncated at ``duration_s`` or the end of the road.
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from envs.disturbance import RackDisturbance
 from envs.ego import SbwEgo, wrap_angle
 from envs.observation import observation_space
 from envs.road_geometry import Road, RoadSpec
@@ -68,7 +71,10 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         SBW vehicle and controller; the arm impedance is forced to zero (the
         agent supplies the whole driver torque).
     speed_kph
-        Constant speed [km/h], 10 … 200.
+        Constant speed [km/h], 10 … 200 (unless ``speed_profile_kph``).
+    speed_profile_kph
+        ``(time_s, speed_kph)`` points of a piecewise-linear speed profile
+        (times increasing from 0; held after the last point), or ``None``.
     decision_hz
         Driver decisions per second; must divide 1000.
     max_torque_nm
@@ -90,8 +96,10 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         max_torque_nm: float = 8.0,
         duration_s: float = 60.0,
         render_mode: str | None = None,
+        speed_profile_kph: Sequence[tuple[float, float]] | None = None,
     ) -> None:
         self.road_spec = road if road is not None else RoadSpec()
+        self.speed_profile = _profile(speed_profile_kph)
         self.road = Road(self.road_spec)
         self.ego = SbwEgo(config, decision_hz, max_torque_nm)
         self.config = self.ego.config
@@ -124,7 +132,11 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             "options.speed_kph", opts.get("speed_kph", self.speed_kph), 10.0, 200.0
         )
         theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
-        self._speed_mps = speed_kph / 3.6
+        self._profile = None if "speed_kph" in opts else self.speed_profile
+        self._speed_mps = speed_kph / 3.6 if self._profile is None else self._speed_at(0.0)
+        self._disturbance = RackDisturbance(
+            self.ego.sample_time_s, self.duration_s, 0 if seed is None else int(seed)
+        )
         self.ego.reset(
             speed_mps=self._speed_mps, mu=float(self.road.mu_at(0.0)), theta_init_rad=theta0
         )
@@ -140,8 +152,19 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         if self._needs_reset:
             raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
         torque = self.ego.torque_from_action(action)
-        s_front = self._s_m + self.ego.cg_to_front_m + self._speed_mps * self.ego.offsets_s
-        is_diverged = self.ego.advance(torque, self._speed_mps, self.road.mu_at(s_front))
+        t_s = self.ego.sample_time_s
+        if self._profile is None:
+            speed: float | np.ndarray = self._speed_mps
+            s_front = self._s_m + self.ego.cg_to_front_m + self._speed_mps * self.ego.offsets_s
+        else:
+            speed = self._speed_at(self.ego.time_s + self.ego.offsets_s)
+            s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speed) * t_s - speed * t_s
+        seg = self.road.segment_at(s_front)
+        surfaces = [self.road.segment_surface[k] for k in seg]
+        dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
+        is_diverged = self.ego.advance(torque, speed, self.road.segment_mu[seg], dist)
+        if self._profile is not None:
+            self._speed_mps = float(self._speed_at(self.ego.time_s))
         x, y, psi = self.ego.pose
         self._s_m, self._offset_m, path_psi = self.road.project(x, y, self._s_m)
         self._heading_err = wrap_angle(psi - path_psi)
@@ -151,9 +174,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         terminated = bool(off_road or is_diverged)
         truncated = bool(
             (not terminated)
-            and (
-                self.ego.time_s >= self.duration_s - 1e-9 or self._s_m >= float(self.road.s[-1])
-            )
+            and (self.ego.time_s >= self.duration_s - 1e-9 or self._s_m >= float(self.road.s[-1]))
         )
         reward = 0.0 if off_road else float(1.0 - min(1.0, (self._offset_m / half) ** 2))
         if terminated or truncated:
@@ -173,6 +194,10 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         )
 
     # ------------------------------------------------------------------ helpers
+    def _speed_at(self, t_s: Any) -> Any:
+        assert self._profile is not None
+        return np.interp(t_s, self._profile[0], self._profile[1])
+
     def _observation(self) -> np.ndarray:
         v = self._speed_mps
         curv = (
@@ -196,3 +221,23 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             mu=float(self.road.segment_mu[seg]),
         )
         return info
+
+
+def _profile(points: Sequence[tuple[float, float]] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Validated ``(times [s], speeds [m/s])`` of a speed profile, or ``None``."""
+    if points is None:
+        return None
+    pts = list(points)
+    if not pts:
+        raise ParameterError("speed_profile_kph", "must hold at least one (time_s, speed_kph)")
+    times, speeds = [], []
+    for k, pair in enumerate(pts):
+        if len(pair) != 2:
+            raise ParameterError(
+                f"speed_profile_kph[{k}]", f"must be (time_s, speed_kph), got {pair}"
+            )
+        times.append(in_range(f"speed_profile_kph[{k}].time_s", pair[0], 0.0, 24 * 3600.0))
+        speeds.append(in_range(f"speed_profile_kph[{k}].speed_kph", pair[1], 10.0, 200.0) / 3.6)
+    if times[0] != 0.0 or any(b <= a for a, b in itertools.pairwise(times)):
+        raise ParameterError("speed_profile_kph", f"times must increase from 0, got {times}")
+    return np.array(times), np.array(speeds)

@@ -33,6 +33,7 @@ from sbw_eval.stack.feel import BaselineParams
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate
 from sbw_eval.stack.vehicle import curb_strike_torque, gravel_torque_sequence
 from sbw_eval.studies.road_estimate import study_config, weave_amplitude_rad
+from sbw_eval.surfaces import SURFACES
 from sbw_eval.validation import in_range
 
 SCENARIOS = ("gravel", "smooth")
@@ -40,11 +41,11 @@ SCENARIOS = ("gravel", "smooth")
 COMPARED = ("proposed", "rack-force", "position-error")
 GRADIENT_WINDOW_DEG = 10.0
 """On-centre window of the torque gradient [deg]."""
-GRAVEL_RMS_NM = 3.0
+GRAVEL_RMS_NM = SURFACES["gravel"].disturbance_nm
 """RMS of the gravel torque on the rack, rack-steer coordinates [N·m]."""
 FEEL_CUTOFF_HZ = 2.0
 """Low-pass of the torque for the low-frequency feel metrics [Hz]."""
-CURB_NM = 40.0
+CURB_NM = SURFACES["curb"].disturbance_nm
 """Peak of the curb strike on the rack [N·m] (about five times the steady rack load of
 the weave), a 30 ms half-sine at half time."""
 

@@ -10,6 +10,7 @@ from envs.observation import N_OBS
 from envs.road_env import SbwRoadEnv
 from envs.road_geometry import RoadSpec
 from sbw_eval.errors import ParameterError
+from sbw_eval.stack import kernel as K
 
 
 def test_gymnasium_env_checker_passes():
@@ -120,3 +121,57 @@ def test_leaving_the_road_terminates():
         if term or trunc:
             break
     assert term and info["off_road"] and not info["diverged"] and reward == 0.0
+
+
+def test_speed_profile_is_followed():
+    env = SbwRoadEnv(speed_profile_kph=((0.0, 45.0), (10.0, 49.0)), duration_s=12.0)
+    obs, info = env.reset(seed=0)
+    assert obs[2] == pytest.approx(45.0 / 3.6, rel=1e-6)
+    speeds = {}
+    for _ in range(600):
+        obs, _, _, trunc, info = env.step(np.zeros(1, dtype=np.float32))
+        speeds[round(info["time_s"], 2)] = float(obs[2])
+        if trunc:
+            break
+    assert speeds[5.0] == pytest.approx(47.0 / 3.6, rel=1e-5)
+    assert speeds[12.0] == pytest.approx(49.0 / 3.6, rel=1e-5)
+
+
+@pytest.mark.parametrize(
+    "profile, field",
+    [
+        ((), "speed_profile_kph"),
+        (((1.0, 50.0),), "speed_profile_kph"),
+        (((0.0, 500.0),), "speed_kph"),
+    ],
+)
+def test_bad_speed_profiles(profile, field):
+    with pytest.raises(ParameterError, match=field):
+        SbwRoadEnv(speed_profile_kph=profile)
+
+
+def test_gravel_and_curb_disturb_the_rack():
+    road = RoadSpec(segments=((100.0, "dry"), (100.0, "curb"), (100.0, "gravel"), (1300.0, "dry")))
+    env = SbwRoadEnv(road=road, speed_kph=72.0)
+    obs, info = env.reset(seed=0)
+    driver = PreviewDriver()
+    dist = {}
+    trace = []
+    before = int(env.road.segment_at(env.ego.cg_to_front_m))
+    for _ in range(900):
+        obs, _, term, _, info = env.step(to_action(driver.act(obs, info), env.max_torque_nm))
+        assert not term
+        after = int(env.road.segment_at(env._s_m + env.ego.cg_to_front_m))
+        trace.extend(env.ego.out[:, K.O_RK_DIST])
+        if after == before:  # steps that straddle an edge hold samples of both segments
+            dist.setdefault(after, []).extend(env.ego.out[:, K.O_RK_DIST])
+        before = after
+    assert np.all(np.array(dist[0]) == 0.0) and np.all(np.array(dist[3]) == 0.0)
+    # one half-sine strike of 40 N·m, 30 ms, where the front axle enters the curb (100 m, 5 s)
+    t = np.arange(len(trace)) * 1e-3
+    strike = np.nonzero(np.array(trace)[t < 9.0])[0]
+    assert strike[-1] - strike[0] + 1 == len(strike) == pytest.approx(30, abs=1)
+    assert t[strike[0]] == pytest.approx((100.0 - env.ego.cg_to_front_m) / 20.0, abs=0.03)
+    assert max(trace[: strike[-1] + 1]) == pytest.approx(40.0, rel=1e-3)
+    gravel = np.array(dist[2])
+    assert np.sqrt(np.mean(gravel**2)) == pytest.approx(3.0, rel=0.3)
