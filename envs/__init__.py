@@ -11,3 +11,4 @@ from gymnasium.envs.registration import register
 
 register(id="sbw/Road-v0", entry_point="envs.road_env:SbwRoadEnv", max_episode_steps=None)
 register(id="sbw/Highway-v0", entry_point="envs.highway:SbwHighwayEnv", max_episode_steps=None)
+register(id="sbw/Sumo-v0", entry_point="envs.sumo_env:SbwSumoEnv", max_episode_steps=None)

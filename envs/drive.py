@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from typing import Any
 
 import numpy as np
@@ -50,11 +48,7 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
             surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=duration_s
         )
     if env_id == "sbw/Sumo-v0":
-        # importing libsumo prints a pyarrow ABI warning on stdout: keep stdout for results
-        with contextlib.redirect_stdout(sys.stderr):
-            import libsumo  # noqa: F401
-
-            from envs.sumo_env import SbwSumoEnv
+        from envs.sumo_env import SbwSumoEnv
 
         return SbwSumoEnv(surfaces=surface, speed_kph=speed_kph, duration_s=duration_s)
     raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")

@@ -1,0 +1,916 @@
+"""``sbw/Sumo-v0``: the SBW vehicle driving in SUMO traffic through libsumo.
+
+## Description
+The agent is the driver: it applies torque to the hand wheel of a
+steer-by-wire car on a SUMO network, among SUMO traffic.  Inside every step
+the whole SBW stack — hand wheel, sensors, feel controller with parameter
+update, rack with its position control, road estimator and the brush-tyre
+truth vehicle — runs at 1 kHz in the compiled kernel
+(:mod:`sbw_eval.stack.kernel`), with the driver torque held over the step,
+exactly as in ``sbw/Road-v0``.  SUMO supplies the road and the traffic:
+
+* **the road** — a network (by default the shipped ``envs/networks/default``:
+  3 km, 3 lanes, straights and curves, friction per lane) and a route in it.
+  Lane ``friction`` (written in the network, or set by ``surfaces`` through
+  ``libsumo.lane.setFriction``) is read back from SUMO with
+  ``lane.getFriction`` for the lane under the front axle: located on its
+  lane of the route at the start of a step and extrapolated along that lane
+  per 1 ms sample.  Junction-internal lanes carry the friction of the lane
+  they lead into (``junction_mu="entering"``) or their own, interpolated by
+  netconvert (``"sumo"``); see :mod:`envs.sumo_net`.  **Only the ego feels
+  μ**: SUMO traffic ignores friction.
+* **the traffic** — ``vehicles`` SUMO cars (Krauss car following, LC2013
+  lane changing, speed factor ``normc(0.9, 0.1, 0.6, 1.2)`` of the speed
+  limit) spread over the first 800 m of the route (the ego starts at
+  ``start_m`` = 150 m), inserted from a generated route file one traffic
+  step after the ego at free places (``departPos="random_free"``, random
+  lane, safe speed) chosen by SUMO's random generator, whose ``--seed`` is
+  drawn from the reset seed.  Vehicles and flows of the user's route file
+  run as well.
+* **the ego in SUMO** — a vehicle ``sbw_ego`` on the route, moved to the
+  pose of our dynamics with ``vehicle.moveToXY`` (front bumper, SUMO angle
+  ``90° − ψ``) before every traffic step, with SUMO's speed and lane-change
+  control off.  SUMO maps it onto the nearest lane of the route (at that
+  lane's centre: its lateral offset is ours only), so traffic follows it,
+  changes lanes around it and collides with it lane by lane.
+
+Traffic runs at its own step (``traffic_step_s``, default 0.1 s, a whole
+number of driver decisions); the ego is integrated at 1 kHz in between.  Its
+speed comes from an IDM cruise controller (:mod:`envs.longitudinal`)
+following the leader SUMO reports (``vehicle.getLeader``) at the set speed
+``speed_kph``.  Collisions are detected by SUMO (``--collision.action warn``,
+gap < 0 counts, junctions checked, no teleports) and end the episode.
+
+libsumo runs **one simulation per process**: constructing or resetting a
+second ``SbwSumoEnv`` while one is running raises
+:class:`~sbw_eval.errors.SimulationError`; ``close()`` ends the simulation
+and frees the process for another env.  Run parallel episodes in worker
+processes.  Every network is loaded once by the ``sumo`` binary in a
+subprocess before libsumo sees it (a malformed network segfaults libsumo).
+
+## Action Space
+``Box(-1, 1, (1,), float32)``: hand-wheel driver torque, scaled to N·m by
+``max_torque_nm`` (default 8 N·m).  NaN, infinite or wrongly shaped actions
+raise :class:`sbw_eval.errors.ParameterError`; the environment stays usable
+after the next ``reset``.
+
+## Observation Space
+``Box(float32, (11,))`` — see :mod:`envs.observation` for the table (angle,
+rate, speed, yaw rate, lateral offset, heading error, curvature now / 1 s /
+2 s ahead, last motor torque, lateral acceleration).  Offset and heading
+error are to the centre of the lane the car is in (the route lane nearest to
+its centre of gravity), curvature is that lane's.
+
+## Info
+``mu`` (friction under the front axle, from SUMO), ``segment_id`` (index in
+the route of the edge under the front axle), ``surface`` (the name of
+:data:`sbw_eval.surfaces.SURFACE_MU` whose μ that is, else ``"custom"``),
+``s_m`` (arc length along the car's lane of the route), ``lateral_offset_m``,
+``lane_id`` (SUMO lane under the front axle), ``edge_id``, ``lane_index``
+(SUMO index of the car's lane, 0 = rightmost), ``speed_mps``, ``collided``,
+``traffic_vehicles`` (SUMO vehicles besides the ego), ``sumo_time_s``, the
+SBW entries of :meth:`envs.ego.SbwEgo.info` (``true_stiffness_ratio``,
+``estimated_stiffness_ratio``, ``rho_d``, ``rho_f``, ``rho_k``, ``gamma``,
+``margin_5_33a``, ``margin_5_35``, ``diverged``, …) and, from ``step``,
+``off_road``.
+
+## Rewards
+``1 − (offset / half lane)²`` per step while on the road and not collided: a
+lane-keeping score in [0, 1].
+
+## Episode End
+Terminated when the car collides (SUMO reports the ego among the colliding
+vehicles), leaves the road (its centre of gravity more than 1 m outside
+every lane of the route) or the hand wheel diverges; truncated at
+``duration_s`` or 5 m before the end of its lane of the route.
+
+## Version History
+* v0: first version.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import shutil
+import sys
+import tempfile
+import time
+import weakref
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from envs.ego import SbwEgo, wrap_angle
+from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
+from envs.observation import observation_space
+from envs.sumo_net import (
+    DEFAULT_NET_FILE,
+    DEFAULT_ROUTE_FILE,
+    JUNCTION_MU,
+    LaneApi,
+    LanePath,
+    existing_file,
+    read_route,
+    route_lane_paths,
+    sumo_binary,
+    validate_network,
+)
+from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from sbw_eval.stack.simulate import SbwConfig
+from sbw_eval.surfaces import SURFACE_MU, surface_mu
+from sbw_eval.validation import in_range, positive_int
+
+RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
+"""Keys accepted in ``reset(options=...)``."""
+
+EGO_ID = "sbw_ego"
+"""SUMO id of the ego vehicle."""
+
+EGO_TYPE = "sbw_ego_type"
+"""SUMO vehicle type of the ego."""
+
+TRAFFIC_TYPE = "sbw_traffic_type"
+"""SUMO vehicle type of the generated traffic."""
+
+FRONT_OVERHANG_M = 0.9
+"""Front axle to front bumper [m] (SUMO positions a vehicle by its front bumper)."""
+
+REAR_OVERHANG_M = 1.0
+"""Rear axle to rear bumper [m]."""
+
+EGO_WIDTH_M = 1.8
+"""Ego width in SUMO [m]."""
+
+EGO_MIN_GAP_M = 2.5
+"""Ego ``minGap`` in SUMO [m] (``getLeader`` measures from it)."""
+
+TRAFFIC_WINDOW_M = 800.0
+"""Length of route from its start over which the traffic is spread [m]."""
+
+TRAFFIC_SPEED_FACTOR = "normc(0.9,0.1,0.6,1.2)"
+"""Speed factor distribution of the traffic (times the lane speed limit)."""
+
+ROUTE_END_MARGIN_M = 5.0
+"""Gap to the end of the lane path at which an episode is truncated [m]."""
+
+LEADER_LOOKAHEAD_S = 5.0
+"""Leader search distance of the cruise controller, in seconds of travel [s] (≥ 100 m)."""
+
+OFF_ROAD_MARGIN_M = 1.0
+"""Distance outside every lane at which the car has left the road [m]."""
+
+_SUMO_OPTIONS = (
+    "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+    "--collision.action", "warn", "--collision.mingap-factor", "0",
+    "--collision.check-junctions", "true", "--time-to-teleport", "-1",
+)  # fmt: skip
+"""SUMO options of every run (collisions are reported, nothing is teleported)."""
+
+
+# --------------------------------------------------------------------------- one per process
+class _Slot:
+    """libsumo's one simulation of this process: which env runs it."""
+
+    owner: weakref.ref[SbwSumoEnv] | None = None
+    token: object | None = None
+
+
+_SLOT = _Slot()
+
+
+def _running_env() -> SbwSumoEnv | None:
+    return _SLOT.owner() if _SLOT.owner is not None else None
+
+
+def _one_per_process(other: SbwSumoEnv) -> SimulationError:
+    return SimulationError(
+        f"another SbwSumoEnv (id {id(other):#x}) is running a SUMO simulation in this process; "
+        "libsumo runs one simulation per process (a second start would silently replace it): "
+        "close() that env first, or run this one in another process"
+    )
+
+
+def _close_orphan(token: object) -> None:
+    """Finalizer of a collected env: end its simulation if it still owns libsumo."""
+    if _SLOT.token is token:
+        _SLOT.owner = _SLOT.token = None
+        _libsumo_close()
+
+
+def _libsumo() -> Any:
+    """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
+
+    libsumo prints that warning on stdout, which would corrupt the JSON the
+    command line prints there.
+    """
+    with contextlib.redirect_stdout(sys.stderr):
+        import libsumo
+    return libsumo
+
+
+def _libsumo_close() -> None:
+    libsumo = _libsumo()
+
+    try:
+        if libsumo.simulation.isLoaded():
+            libsumo.close()
+    except Exception:  # closing a dead simulation must not raise
+        pass
+
+
+def _finite(what: str, *values: float) -> None:
+    """Raise before a non-finite value reaches SUMO (which accepts NaN silently)."""
+    if not all(math.isfinite(v) for v in values):
+        raise SimulationError(f"{what} is not finite ({values}); not sent to SUMO")
+
+
+def surface_name(mu: float) -> str:
+    """Name of the surface of :data:`SURFACE_MU` with friction ``mu``, else ``"custom"``."""
+    for name, value in SURFACE_MU.items():
+        if abs(value - mu) < 1e-6:
+            return name
+    return "custom"
+
+
+def _route_edge_lengths(net_file: Path, edges: Sequence[str]) -> dict[str, float]:
+    """Length of the first lane of each route edge, from the network XML [m]."""
+    wanted = set(edges)
+    out: dict[str, float] = {}
+    try:
+        for _, elem in ET.iterparse(net_file, events=("end",)):
+            if elem.tag == "edge":
+                eid = elem.get("id", "")
+                lane = elem.find("lane")
+                if eid in wanted and lane is not None:
+                    out[eid] = float(lane.get("length", "0"))
+                elem.clear()
+            elif elem.tag in ("junction", "connection", "tlLogic"):
+                elem.clear()
+    except (ET.ParseError, ValueError) as err:
+        raise ConfigFileError(str(net_file), f"cannot read its edges: {err}") from None
+    missing = [e for e in edges if e not in out]
+    if missing:
+        raise ConfigFileError(str(net_file), f"has no edge(s) {missing} of the route")
+    return out
+
+
+class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
+    """The SBW vehicle in SUMO traffic (see the module docstring: the manual).
+
+    Parameters
+    ----------
+    net_file
+        SUMO network; ``None`` for the shipped default network.
+    route_file
+        Route file holding the ego's route (and, if wanted, traffic of the
+        user's own); ``None`` for the default network's route.  Needed with
+        a ``net_file`` of one's own.
+    route_id
+        Id of the ego's route in ``route_file``; ``None`` takes the first.
+    surfaces
+        ``None`` keeps the friction written in the network; one surface name
+        sets every lane of the route to it; a sequence of names, one per
+        route edge, sets each edge's lanes (``libsumo.lane.setFriction`` at
+        every reset).
+    junction_mu
+        ``"entering"`` or ``"sumo"``: friction of junction-internal lanes
+        (module docstring).
+    vehicles
+        SUMO traffic vehicles generated around the ego, 0 … 500.
+    config
+        SBW vehicle and controller; its arm fields are replaced as
+        :class:`envs.ego.SbwEgo` does (the agent supplies the driver torque).
+    speed_kph
+        Set speed of the cruise controller [km/h], 10 … 200.
+    lane_index
+        Lane the ego starts in (0 = rightmost); ``None`` takes the middle
+        (right of middle for an even count).
+    start_m
+        Arc length of the ego's start along its lane of the route [m].
+    decision_hz
+        Driver decisions per second; must divide 1000.
+    traffic_step_s
+        SUMO step length [s]: a whole number of decisions, ≤ 1 s.
+    max_torque_nm
+        Torque of action +1 [N·m].
+    duration_s
+        Time limit [s].
+    cruise
+        IDM parameters of the cruise controller.
+    render_mode
+        ``None`` or ``"rgb_array"``.
+
+    Raises
+    ------
+    ConfigFileError
+        A network or route file is missing or SUMO cannot load it (checked
+        in a subprocess), or the route is not in the route file.
+    SimulationError
+        Another ``SbwSumoEnv`` of this process is running a simulation.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium API)
+
+    def __init__(
+        self,
+        net_file: str | Path | None = None,
+        route_file: str | Path | None = None,
+        route_id: str | None = None,
+        surfaces: str | Sequence[str] | None = None,
+        junction_mu: str = "entering",
+        vehicles: int = 30,
+        config: SbwConfig | None = None,
+        speed_kph: float = 80.0,
+        lane_index: int | None = None,
+        start_m: float = 150.0,
+        decision_hz: int = 50,
+        traffic_step_s: float = 0.1,
+        max_torque_nm: float = 8.0,
+        duration_s: float = 60.0,
+        cruise: CruiseParams | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        other = _running_env()
+        if other is not None:
+            raise _one_per_process(other)
+        self.ego = SbwEgo(config, decision_hz, max_torque_nm)
+        self.config = self.ego.config
+        self.samples_per_step = self.ego.samples_per_step
+        self.dt_s = self.ego.dt_s
+        self.max_torque_nm = self.ego.max_torque_nm
+        self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
+        self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
+        self.start_m = in_range("start_m", start_m, 0.0, 1e5)
+        self.vehicles = positive_int("vehicles", vehicles, 0, 500)
+        if lane_index is not None:
+            positive_int("lane_index", lane_index, 0, 100)
+        self.lane_index = lane_index
+        if junction_mu not in JUNCTION_MU:
+            raise ParameterError(
+                "junction_mu", f"must be one of {list(JUNCTION_MU)}, got {junction_mu!r}"
+            )
+        self.junction_mu = junction_mu
+        tick = in_range("traffic_step_s", traffic_step_s, 0.0, 1.0, low_open=True)
+        self._steps_per_tick = max(1, round(tick / self.dt_s))
+        if abs(self._steps_per_tick * self.dt_s - tick) > 1e-9:
+            raise ParameterError(
+                "traffic_step_s", f"must be a whole number of decisions of {self.dt_s:g} s"
+            )
+        self.traffic_step_s = self._steps_per_tick * self.dt_s
+        self.cruise = cruise if cruise is not None else CruiseParams()
+        if render_mode not in (None, "rgb_array"):
+            raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        # ---- files: the network, the ego's route, the generated traffic
+        if net_file is None:
+            self.net_file = DEFAULT_NET_FILE
+            self.route_file = existing_file(
+                route_file if route_file is not None else DEFAULT_ROUTE_FILE, "SUMO route file"
+            )
+        else:
+            self.net_file = existing_file(net_file, "SUMO network file")
+            if route_file is None:
+                raise ParameterError("route_file", "is needed with a net_file of your own")
+            self.route_file = existing_file(route_file, "SUMO route file")
+        validate_network(self.net_file, [self.route_file])
+        self.route_id, self.route_edges = read_route(self.route_file, route_id)
+        self.surfaces = self._check_surfaces(surfaces)
+        self._front_m = self.ego.cg_to_front_m + FRONT_OVERHANG_M
+        """Centre of gravity to front bumper [m]."""
+        self._length_m = self._front_m + self.config.vehicle.cg_to_rear_m + REAR_OVERHANG_M
+        self._tmp = Path(tempfile.mkdtemp(prefix="sbw-sumo-"))
+        weakref.finalize(self, shutil.rmtree, self._tmp, True)
+        self.traffic_file = self._write_traffic()
+        validate_network(self.net_file, [self.route_file, self.traffic_file])
+        # ---- spaces and state
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = observation_space()
+        self._paths: list[LanePath] = []
+        self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
+        self._running = False
+        self._token = object()
+        weakref.finalize(self, _close_orphan, self._token)
+        self._needs_reset = True
+        self._trail: list[tuple[float, float]] = []
+
+    # ------------------------------------------------------------------ set-up
+    def _check_surfaces(self, surfaces: str | Sequence[str] | None) -> tuple[float, ...] | None:
+        if surfaces is None:
+            return None
+        if isinstance(surfaces, str):
+            return (surface_mu(surfaces),) * len(self.route_edges)
+        names = list(surfaces)
+        if len(names) != len(self.route_edges):
+            raise ParameterError(
+                "surfaces",
+                f"must name one surface per route edge ({len(self.route_edges)}: "
+                f"{list(self.route_edges)}), got {len(names)}",
+            )
+        out = []
+        for k, name in enumerate(names):
+            try:
+                out.append(surface_mu(name))
+            except ParameterError as err:
+                raise ParameterError(f"surfaces[{k}]", str(err)) from None
+        return tuple(out)
+
+    def _write_traffic(self) -> Path:
+        """The generated route file: vehicle types and the traffic vehicles."""
+        lines = [
+            "<routes>",
+            f'    <vType id="{EGO_TYPE}" length="{self._length_m:.3f}" width="{EGO_WIDTH_M}" '
+            f'minGap="{EGO_MIN_GAP_M}" accel="3.0" decel="8.0" emergencyDecel="9.0" '
+            'maxSpeed="70" speedFactor="1" speedDev="0" color="1,0,0"/>',
+            f'    <vType id="{TRAFFIC_TYPE}" length="4.5" width="1.8" minGap="2.5" '
+            f'speedFactor="{TRAFFIC_SPEED_FACTOR}"/>',
+        ]
+        if self.vehicles:
+            lengths = _route_edge_lengths(self.net_file, self.route_edges)
+            starts = self._traffic_start_edges([lengths[e] for e in self.route_edges])
+            for i, k in enumerate(starts):
+                lines.append(
+                    f'    <vehicle id="sbw_traffic_{i}" type="{TRAFFIC_TYPE}" '
+                    f'depart="{self.traffic_step_s:.6g}" departLane="random" '
+                    'departPos="random_free" departSpeed="max">'
+                    f'<route edges="{" ".join(self.route_edges[k:])}"/></vehicle>'
+                )
+        lines.append("</routes>")
+        path = self._tmp / "sbw_traffic.rou.xml"
+        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+        return path
+
+    def _traffic_start_edges(self, lengths_m: Sequence[float]) -> list[int]:
+        """Start edge of each traffic vehicle: spread over the first part of the route.
+
+        Edges get vehicles in proportion to their length within
+        :data:`TRAFFIC_WINDOW_M` of the route start (largest remainders).
+        """
+        begin = np.concatenate(([0.0], np.cumsum(lengths_m)[:-1]))
+        share = np.clip(TRAFFIC_WINDOW_M - begin, 0.0, np.asarray(lengths_m))
+        if share.sum() <= 0.0:
+            share = np.asarray(lengths_m, dtype=float)
+        quota = self.vehicles * share / share.sum()
+        count = np.floor(quota).astype(int)
+        for k in np.argsort(-(quota - count))[: self.vehicles - int(count.sum())]:
+            count[k] += 1
+        return [k for k, n in enumerate(count) for _ in range(n)]
+
+    def _sumo_args(self, seed: int) -> list[str]:
+        return [
+            sumo_binary("sumo"), "--net-file", str(self.net_file), "--route-files",
+            f"{self.route_file},{self.traffic_file}", "--step-length",
+            f"{self.traffic_step_s:.6g}", "--seed", str(seed), "--begin", "0", *_SUMO_OPTIONS,
+        ]  # fmt: skip
+
+    def _start_sumo(self, seed: int) -> None:
+        """Start (or reload) this env's simulation; enforces one per process."""
+        libsumo = _libsumo()
+
+        other = _running_env()
+        if other is not None and other is not self:
+            raise _one_per_process(other)
+        args = self._sumo_args(seed)
+        if not self.traffic_file.exists():  # the temp folder was cleaned up under us
+            self._tmp.mkdir(parents=True, exist_ok=True)
+            self.traffic_file = self._write_traffic()
+        try:
+            if self._running and libsumo.simulation.isLoaded():
+                libsumo.load(args[1:])  # this env's own simulation: reload it
+            else:
+                if libsumo.simulation.isLoaded():
+                    raise SimulationError(
+                        "a libsumo simulation not started by SbwSumoEnv is running in this "
+                        "process; libsumo runs one per process: close it first"
+                    )
+                libsumo.start(args)
+        except (libsumo.TraCIException, libsumo.FatalTraCIError) as err:
+            self._running = False
+            _SLOT.owner = _SLOT.token = None
+            raise SimulationError(f"SUMO could not start on {self.net_file}: {err}") from None
+        self._running = True
+        _SLOT.owner, _SLOT.token = weakref.ref(self), self._token
+
+    def _build_paths(self) -> None:
+        """Lane paths of the route and the lanes to draw (once: the network is fixed)."""
+        libsumo = _libsumo()
+
+        counts = [int(libsumo.edge.getLaneNumber(e)) for e in self.route_edges]
+        self._paths = route_lane_paths(
+            self.route_edges, counts, LaneApi.from_libsumo(), self.junction_mu
+        )
+        self._lanes_drawn = []
+        for lane in libsumo.lane.getIDList():
+            pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
+            box = np.concatenate((pts.min(axis=0), pts.max(axis=0)))
+            self._lanes_drawn.append((pts, float(libsumo.lane.getWidth(lane)), box))
+
+    def _apply_surfaces(self) -> None:
+        libsumo = _libsumo()
+
+        if self.surfaces is None:
+            return
+        for edge, mu in zip(self.route_edges, self.surfaces, strict=True):
+            for j in range(int(libsumo.edge.getLaneNumber(edge))):
+                libsumo.lane.setFriction(f"{edge}_{j}", mu)
+
+    @property
+    def lane_paths(self) -> tuple[LanePath, ...]:
+        """The route's lanes, one path per lane of its first edge (after the first reset)."""
+        return tuple(self._paths)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode: SUMO (re)started, seeded from ``seed``; the ego at ``start_m``."""
+        libsumo = _libsumo()
+
+        super().reset(seed=seed)
+        opts = dict(options or {})
+        unknown = set(opts) - set(RESET_OPTIONS)
+        if unknown:
+            raise ParameterError(
+                "options", f"unknown key(s) {sorted(unknown)}; allowed {list(RESET_OPTIONS)}"
+            )
+        speed_kph = in_range(
+            "options.speed_kph", opts.get("speed_kph", self.speed_kph), 10.0, 200.0
+        )
+        theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
+        lane_opt = opts.get("lane_index", self.lane_index)
+        if lane_opt is not None:
+            positive_int("options.lane_index", lane_opt, 0, 100)
+        self._needs_reset = True
+        self._start_sumo(int(self.np_random.integers(0, 2**31 - 1)))
+        if not self._paths:
+            self._build_paths()
+        lanes = len(self._paths)
+        k = (lanes - 1) // 2 if lane_opt is None else int(lane_opt)
+        if k >= lanes:
+            raise ParameterError(
+                "lane_index", f"must be in [0, {lanes - 1}] (lanes of {self.route_edges[0]})"
+            )
+        path = self._paths[k]
+        first_end = float(path.piece_start_m[1]) if len(path.pieces) > 1 else path.length_m
+        if self.start_m + self._front_m > first_end - 1.0:
+            raise ParameterError(
+                "start_m",
+                f"must leave the ego's front on the first route edge ({first_end:.1f} m long), "
+                f"got {self.start_m:g}",
+            )
+        self._apply_surfaces()
+        self._set_speed_mps = speed_kph / 3.6
+        self._speed_mps = self._set_speed_mps
+        x0, y0, psi0 = path.point_at(self.start_m)
+        libsumo.vehicle.add(
+            EGO_ID, self.route_id, typeID=EGO_TYPE, depart="now", departLane=str(k),
+            departPos=f"{self.start_m + self._front_m:.3f}", departSpeed=f"{self._speed_mps:.4f}",
+        )  # fmt: skip
+        libsumo.simulationStep()  # the ego is inserted
+        if EGO_ID not in libsumo.simulation.getDepartedIDList():
+            raise SimulationError(
+                f"SUMO could not insert the ego at {self.start_m + self._front_m:.1f} m on "
+                f"{path.pieces[0]} (occupied by a vehicle of {self.route_file}?)"
+            )
+        libsumo.vehicle.setSpeedMode(EGO_ID, 0)  # our dynamics move it: no SUMO speed control
+        libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)  # ... and no SUMO lane changes
+        self._move_ego(x0, y0, psi0)
+        libsumo.simulationStep()  # the traffic is inserted around it; the ego holds its place
+        self._hints = [self.start_m] * len(self._paths)
+        self._locate(x0, y0, psi0)
+        self.ego.reset(
+            speed_mps=self._speed_mps, mu=self._mu_now(), x_m=x0, y_m=y0, psi_rad=psi0,
+            theta_init_rad=theta0,
+        )  # fmt: skip
+        self._read_traffic()
+        self._trail = [(x0, y0)]
+        self._needs_reset = False
+        return self._observation(), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Advance one driver decision (``samples_per_step`` samples at 1 kHz)."""
+        if self._needs_reset:
+            raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
+        torque = self.ego.torque_from_action(action)
+        v0 = self._speed_mps
+        acc = idm_acceleration(
+            v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
+        )
+        speeds = speed_profile(v0, acc, self.ego.offsets_s)
+        travel = np.concatenate(([0.0], np.cumsum(speeds[:-1]))) * self.ego.sample_time_s
+        mu = self._mu_along(self._front_path, self._s_front + travel)
+        is_diverged = self.ego.advance(torque, speeds, mu)
+        self._speed_mps = float(speed_profile(v0, acc, np.array([self.dt_s]))[0])
+        x, y, psi = self.ego.pose
+        if not all(math.isfinite(v) for v in (x, y, psi)):
+            if not is_diverged:
+                raise SimulationError(f"the ego's pose is not finite ({x}, {y}, {psi})")
+            self._needs_reset = True
+            info = self._info()
+            info["off_road"] = False
+            return self._observation(), 0.0, True, False, info
+        self._locate(x, y, psi)
+        self._trail.append((x, y))
+        if self.ego.steps % self._steps_per_tick == 0:
+            self._traffic_step(x, y, psi)
+        path = self._paths[self._lane]
+        off_road = self._off_road
+        terminated = bool(off_road or is_diverged or self._collided)
+        truncated = bool(
+            (not terminated)
+            and (
+                self.ego.time_s >= self.duration_s - 1e-9
+                or self._s_m >= path.length_m - self._front_m - ROUTE_END_MARGIN_M
+            )
+        )
+        half = 0.5 * path.width_at(self._s_m)
+        reward = (
+            0.0
+            if (off_road or self._collided)
+            else float(1.0 - min(1.0, (self._offset_m / half) ** 2))
+        )
+        if terminated or truncated:
+            self._needs_reset = True
+        info = self._info()
+        info["off_road"] = off_road
+        return self._observation(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """Top view around the ego: lanes, SUMO vehicles, the ego and its track (``rgb_array``)."""
+        if self.render_mode != "rgb_array":
+            return None
+        if not self._trail:
+            raise ParameterError("reset", "call reset() before render()")
+        libsumo = _libsumo()
+
+        boxes = []
+        if self._running:
+            for vid in libsumo.vehicle.getIDList():
+                if vid == EGO_ID:
+                    continue
+                bx, by = libsumo.vehicle.getPosition(vid)
+                heading = math.radians(90.0 - libsumo.vehicle.getAngle(vid))
+                boxes.append(
+                    (bx, by, heading, libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
+                )
+        x, y, psi = self.ego.pose
+        ego_box = (
+            x + self._front_m * math.cos(psi), y + self._front_m * math.sin(psi), psi,
+            self._length_m, EGO_WIDTH_M,
+        )  # fmt: skip
+        return sumo_top_view(self._lanes_drawn, boxes, ego_box, np.array(self._trail))
+
+    def close(self) -> None:
+        """End the SUMO simulation and free the process for another env."""
+        if self._running:
+            self._running = False
+            if _SLOT.token is self._token:
+                _SLOT.owner = _SLOT.token = None
+            _libsumo_close()
+        self._needs_reset = True
+        super().close()
+
+    # ------------------------------------------------------------------ helpers
+    def _move_ego(self, x_m: float, y_m: float, psi_rad: float) -> None:
+        """Place the ego in SUMO at our pose (front bumper, SUMO angle)."""
+        libsumo = _libsumo()
+
+        bx = x_m + self._front_m * math.cos(psi_rad)
+        by = y_m + self._front_m * math.sin(psi_rad)
+        angle = (90.0 - math.degrees(psi_rad)) % 360.0
+        _finite("the ego's SUMO position", bx, by, angle)
+        try:
+            libsumo.vehicle.moveToXY(EGO_ID, "", -1, bx, by, angle=angle, keepRoute=1)
+        except libsumo.TraCIException as err:
+            raise SimulationError(
+                f"SUMO cannot place the ego at ({bx:.2f}, {by:.2f}): {err}"
+            ) from None
+
+    def _traffic_step(self, x_m: float, y_m: float, psi_rad: float) -> None:
+        """One SUMO step with the ego at our pose, then what the ego needs from it."""
+        libsumo = _libsumo()
+
+        self._move_ego(x_m, y_m, psi_rad)
+        libsumo.simulationStep()
+        self._read_traffic()
+
+    def _read_traffic(self) -> None:
+        """Collision flag, leader gap and speed, vehicle count after a SUMO step."""
+        libsumo = _libsumo()
+
+        self._collided = EGO_ID in libsumo.simulation.getCollidingVehiclesIDList()
+        _finite("the leader search distance", self._speed_mps)
+        lookahead = max(100.0, LEADER_LOOKAHEAD_S * self._speed_mps)
+        leader = libsumo.vehicle.getLeader(EGO_ID, lookahead)
+        if leader and leader[0] and leader[1] >= -EGO_MIN_GAP_M:
+            self._gap_m: float | None = float(leader[1]) + EGO_MIN_GAP_M
+            self._leader_speed_mps: float | None = float(libsumo.vehicle.getSpeed(leader[0]))
+        else:
+            self._gap_m = self._leader_speed_mps = None
+        self._traffic_count = int(libsumo.vehicle.getIDCount()) - 1
+        self._sumo_time_s = float(libsumo.simulation.getTime())
+
+    def _locate(self, x_m: float, y_m: float, psi_rad: float) -> None:
+        """Lane, arc length, offset and heading error of the car; its front axle's place.
+
+        The centre of gravity is projected onto every lane path of the route;
+        the car is in the lane whose centre is nearest.  The front axle, a
+        distance ``a`` ahead, sits at ``s + a cos e_ψ`` with offset
+        ``e_y + a sin e_ψ`` on each path (curvature over ``a`` neglected) and is
+        on the lane whose centre is nearest to it.
+        """
+        a = self.ego.cg_to_front_m
+        best = best_front = -1
+        best_off = best_front_off = outside = math.inf
+        found: list[tuple[float, float, float]] = []
+        for i, p in enumerate(self._paths):
+            s, off, hdg = p.project(x_m, y_m, self._hints[i])
+            self._hints[i] = s
+            found.append((s, off, hdg))
+            if -1.0 <= s <= p.length_m + 1.0:
+                outside = min(outside, abs(off) - 0.5 * p.width_at(s))
+                off_front = abs(off + a * math.sin(psi_rad - hdg))
+                if abs(off) < best_off:
+                    best, best_off = i, abs(off)
+                if off_front < best_front_off:
+                    best_front, best_front_off = i, off_front
+        if best < 0:  # beyond the ends of every lane path
+            best = best_front = int(np.argmin([abs(f[1]) for f in found]))
+        self._lane = best
+        self._s_m, self._offset_m, path_psi = found[best]
+        self._heading_err = wrap_angle(psi_rad - path_psi)
+        s_f, _, hdg_f = found[best_front]
+        self._front_path = self._paths[best_front]
+        self._s_front = s_f + a * math.cos(psi_rad - hdg_f)
+        self._off_road = bool(outside > OFF_ROAD_MARGIN_M)
+
+    def _mu_along(self, path: LanePath, s_m: np.ndarray) -> np.ndarray | float:
+        """Friction read from SUMO at arc lengths ``s`` of a lane path."""
+        libsumo = _libsumo()
+
+        idx = path.piece_at(s_m)
+        if idx[0] == idx[-1]:
+            return float(libsumo.lane.getFriction(path.mu_lanes[int(idx[0])]))
+        values = {int(i): float(libsumo.lane.getFriction(path.mu_lanes[int(i)])) for i in set(idx)}
+        return np.array([values[int(i)] for i in idx])
+
+    def _mu_now(self) -> float:
+        libsumo = _libsumo()
+
+        piece = self._front_path.piece_index(self._s_front)
+        return float(libsumo.lane.getFriction(self._front_path.mu_lanes[piece]))
+
+    def _observation(self) -> np.ndarray:
+        path = self._paths[self._lane]
+        v = self._speed_mps
+        curv = (
+            path.curvature_at(self._s_m),
+            path.curvature_at(self._s_m + v),
+            path.curvature_at(self._s_m + 2 * v),
+        )
+        return self.ego.observation(
+            speed_mps=v, offset_m=self._offset_m, heading_error_rad=self._heading_err,
+            curvatures_1pm=curv,
+        )  # fmt: skip
+
+    def _info(self) -> dict[str, Any]:
+        front = self._front_path
+        piece = front.piece_index(self._s_front)
+        seg = int(front.route_index[piece])
+        mu = self._mu_now()
+        path = self._paths[self._lane]
+        lane_here = path.pieces[path.piece_index(self._s_m)]
+        info = self.ego.info()
+        info.update(
+            s_m=self._s_m,
+            lateral_offset_m=self._offset_m,
+            segment_id=seg,
+            surface=surface_name(mu),
+            mu=mu,
+            lane_id=front.pieces[piece],
+            edge_id=self.route_edges[seg],
+            lane_index=int(lane_here.rsplit("_", 1)[1]),
+            speed_mps=self._speed_mps,
+            collided=bool(self._collided),
+            traffic_vehicles=self._traffic_count,
+            sumo_time_s=self._sumo_time_s,
+        )
+        return info
+
+
+# --------------------------------------------------------------------------- drawing
+def sumo_top_view(
+    lanes: Sequence[tuple[np.ndarray, float, np.ndarray]],
+    vehicles: Sequence[tuple[float, float, float, float, float]],
+    ego: tuple[float, float, float, float, float],
+    track_xy_m: np.ndarray,
+    size_px: int = 320,
+    window_m: float = 120.0,
+) -> np.ndarray:
+    """Top view around the ego as an ``(size, size, 3)`` uint8 image (matplotlib Agg).
+
+    Parameters
+    ----------
+    lanes
+        ``(shape (n, 2) [m], width [m], bounding box (x0, y0, x1, y1) [m])``
+        per lane; those outside the window are skipped.
+    vehicles
+        ``(front x [m], front y [m], heading [rad], length [m], width [m])``
+        per SUMO vehicle (SUMO positions vehicles by the front bumper).
+    ego
+        The ego in the same form (drawn red).
+    track_xy_m
+        ``(n, 2)`` centre-of-gravity positions of the ego so far [m].
+    size_px
+        Image side [px].
+    window_m
+        Side of the square shown, centred on the ego [m].
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
+    fig = Figure(figsize=(size_px / 80, size_px / 80), dpi=80)
+    ax = fig.add_axes((0, 0, 1, 1))
+    cx, cy = float(track_xy_m[-1, 0]), float(track_xy_m[-1, 1])
+    half = window_m / 2
+    px_per_m = size_px / window_m
+    pt_per_m = px_per_m * 72.0 / 80.0  # line widths are in points
+    for pts, width, box in lanes:
+        if box[2] < cx - half or box[0] > cx + half or box[3] < cy - half or box[1] > cy + half:
+            continue
+        ax.plot(pts[:, 0], pts[:, 1], color="0.45", lw=width * pt_per_m, solid_capstyle="butt")
+        if len(pts) >= 2:  # lane borders: the centre line shifted by ± width / 2
+            tangent = np.gradient(pts, axis=0)
+            normal = np.column_stack((-tangent[:, 1], tangent[:, 0]))
+            normal /= np.maximum(np.hypot(normal[:, 0], normal[:, 1]), 1e-12)[:, None]
+            for side in (-0.5, 0.5):
+                border = pts + side * width * normal
+                ax.plot(border[:, 0], border[:, 1], color="0.9", lw=0.5, ls=(0, (4, 6)))
+    for shape, color in [(b, "tab:cyan") for b in vehicles] + [(ego, "tab:red")]:
+        fx, fy, heading, length, width = shape
+        c, s = math.cos(heading), math.sin(heading)
+        corners = np.array(
+            [[0.0, -width / 2], [0.0, width / 2], [-length, width / 2], [-length, -width / 2]]
+        )
+        xy = np.column_stack(
+            (fx + corners[:, 0] * c - corners[:, 1] * s, fy + corners[:, 0] * s + corners[:, 1] * c)
+        )
+        ax.add_patch(Polygon(xy, closed=True, color=color, zorder=3))
+    ax.plot(track_xy_m[:, 0], track_xy_m[:, 1], color="tab:orange", lw=1.0, zorder=4)
+    ax.set_xlim(cx - half, cx + half)
+    ax.set_ylim(cy - half, cy + half)
+    ax.set_aspect("equal")
+    ax.set_facecolor("#3c6e3c")
+    ax.set_axis_off()
+    fig.patch.set_facecolor("#3c6e3c")
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
+
+
+# --------------------------------------------------------------------------- benchmark
+def sumo_env_rtf(duration_s: float = 20.0, vehicles: int = 50) -> float:
+    """Simulated seconds per wall second of ``sbw/Sumo-v0`` with the model-based driver.
+
+    Drives the default network at 80 km/h among ``vehicles`` SUMO cars; the
+    first second (start-up, compiled-kernel loading) is not timed.  Needs
+    the process's libsumo free (no other ``SbwSumoEnv`` running).
+
+    Parameters
+    ----------
+    duration_s
+        Simulated time that is timed [s], 1 … 100 (the default route lasts ~125 s).
+    vehicles
+        SUMO traffic vehicles.
+    """
+    from drivers.base import to_action
+    from drivers.catalogue import make_driver
+
+    d = in_range("duration_s", duration_s, 1.0, 100.0)
+    env = SbwSumoEnv(vehicles=vehicles, duration_s=d + 2.0)
+    try:
+        driver = make_driver("model-based", env.dt_s)
+        obs, info = env.reset(seed=0)
+        driver.reset(0)
+        warm = round(1.0 / env.dt_s)
+        steps = round(d / env.dt_s)
+        t0 = 0.0
+        for k in range(warm + steps):
+            if k == warm:
+                t0 = time.perf_counter()
+            obs, _, term, trunc, info = env.step(
+                to_action(driver.act(obs, info), env.max_torque_nm)
+            )
+            if term or trunc:
+                raise SimulationError(
+                    f"the benchmark episode ended early at {info['time_s']:.2f} s"
+                )
+        return d / (time.perf_counter() - t0)
+    finally:
+        env.close()

@@ -1,0 +1,638 @@
+"""SUMO networks of ``sbw/Sumo-v0``: building, validating, and the route's lanes.
+
+Three jobs, each for the environment of :mod:`envs.sumo_env`:
+
+* **building** — a :class:`NetworkSpec` (straight and curved sections, one
+  edge each, a surface per edge or per lane) is written as SUMO *plain*
+  node/edge/route files (curves as the edge ``shape``, friction as the lane
+  ``friction`` attribute, ``<lane index="0" friction="0.5"/>``) and turned
+  into a ``.net.xml`` by ``netconvert`` (:func:`build_network`;
+  ``tools/make_sumo_networks.py`` regenerates the shipped files in
+  ``envs/networks/``);
+* **validating** — a malformed network segfaults ``libsumo.start`` and with
+  it the Python process, so every network is first loaded by the ``sumo``
+  binary in a subprocess (:func:`validate_network`), and a failure becomes a
+  :class:`~sbw_eval.errors.ConfigFileError` naming the file;
+* **the route's lanes** — :class:`LanePath` follows one lane of the route
+  through the network, edge lanes and the junction-internal lanes between
+  them, as a resampled centre line with heading and curvature, and tells
+  which SUMO lane lies at each arc length (to read its friction back from
+  SUMO).
+
+Frames: SUMO's network coordinates are x east, y north, the ISO world frame
+of :class:`envs.ego.SbwEgo`; headings here are counter-clockwise from +x.
+Lane index 0 is the rightmost lane (SUMO's convention).
+
+The shipped default network (``envs/networks/default.*``, 3 lanes of 3.5 m,
+100 km/h limit, one way, nodes ``n0`` … ``n7``, route ``route``):
+
+| edge | length [m] | geometry | friction (lane 0 / 1 / 2) |
+|---|---|---|---|
+| e0 | 600 | straight | dry 0.85 |
+| e1 | 400 | left curve, R 400 m | dry 0.85 |
+| e2 | 400 | straight | wet 0.5 |
+| e3 | 400 | right curve, R 300 m | wet 0.5 |
+| e4 | 400 | straight | wet 0.5 / dry 0.85 / dry 0.85 |
+| e5 | 400 | left curve, R 500 m | snow 0.3 |
+| e6 | 400 | straight | dry 0.85 |
+
+Junction-internal lanes: ``netconvert`` gives them a friction interpolated
+between the lanes they join (e.g. 0.68 between 0.85 and 0.5) — a value
+nobody specified.  With ``junction_mu="entering"`` (the default) an
+internal lane takes the friction of the normal lane it leads into, so the
+surface changes in one step where the junction begins; ``"sumo"`` reads the
+internal lane's own value (netconvert's interpolation, or whatever
+``lane.setFriction`` put there).
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import os
+import subprocess
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from sbw_eval.surfaces import surface_mu
+from sbw_eval.validation import in_range, positive_int
+
+NETWORK_DIR = Path(__file__).resolve().parent / "networks"
+"""Folder of the shipped networks."""
+
+DEFAULT_NET_FILE = NETWORK_DIR / "default.net.xml"
+"""The shipped default network (built by ``tools/make_sumo_networks.py``)."""
+
+DEFAULT_ROUTE_FILE = NETWORK_DIR / "default.rou.xml"
+"""The route of the shipped default network (route id :data:`ROUTE_ID`)."""
+
+ROUTE_ID = "route"
+"""Id of the route written by :func:`write_plain_files`."""
+
+PATH_STEP_M = 0.5
+"""Resampling step of a lane path's centre line [m]."""
+
+PROJECT_WINDOW_M = 10.0
+"""Half-length of the stretch of a lane path searched around the last arc length [m]."""
+
+CURVATURE_WINDOW_M = 10.0
+"""Length over which a lane path's curvature is averaged [m] (polyline kinks)."""
+
+SHAPE_STEP_M = 5.0
+"""Spacing of the shape points of a curved edge in the plain edge file [m]."""
+
+JUNCTION_MU = ("entering", "sumo")
+"""Accepted values of ``junction_mu`` (see the module docstring)."""
+
+VALIDATE_TIMEOUT_S = 120.0
+"""Time allowed to the ``sumo`` subprocess that checks a network [s]."""
+
+
+# --------------------------------------------------------------------------- building
+@dataclass(frozen=True, kw_only=True)
+class NetworkSpec:
+    """A one-way road of straight and curved edges with friction per lane.
+
+    Attributes
+    ----------
+    sections
+        ``(length_m, curvature_1pm)`` per edge, left curves > 0: length in
+        (0, 10 km], ``|curvature| ≤ 0.05`` [m, 1/m].
+    surfaces
+        Per edge, one surface name of :data:`sbw_eval.surfaces.SURFACE_MU`
+        for all its lanes, or a tuple of ``lanes`` names (index 0 = rightmost).
+    lanes
+        Lanes per edge, 1 … 6.
+    lane_width_m
+        Lane width [m], 2.5 … 5.
+    speed_limit_mps
+        Speed limit of every lane [m/s], (0, 70]; SUMO traffic drives at it
+        times its speed factor.
+    """
+
+    sections: tuple[tuple[float, float], ...] = (
+        (600.0, 0.0), (400.0, 1 / 400), (400.0, 0.0), (400.0, -1 / 300), (400.0, 0.0),
+        (400.0, 1 / 500), (400.0, 0.0),
+    )  # fmt: skip
+    surfaces: tuple[str | tuple[str, ...], ...] = (
+        "dry", "dry", "wet", "wet", ("wet", "dry", "dry"), "snow", "dry",
+    )  # fmt: skip
+    lanes: int = 3
+    lane_width_m: float = 3.5
+    speed_limit_mps: float = 100.0 / 3.6
+
+    def __post_init__(self) -> None:
+        if not self.sections:
+            raise ParameterError("sections", "must hold at least one (length_m, curvature_1pm)")
+        for k, (length, curv) in enumerate(self.sections):
+            in_range(f"sections[{k}].length_m", length, 0.0, 1e4, low_open=True)
+            in_range(f"sections[{k}].curvature_1pm", curv, -0.05, 0.05)
+        positive_int("lanes", self.lanes, 1, 6)
+        in_range("lane_width_m", self.lane_width_m, 2.5, 5.0)
+        in_range("speed_limit_mps", self.speed_limit_mps, 0.0, 70.0, low_open=True)
+        if len(self.surfaces) != len(self.sections):
+            raise ParameterError(
+                "surfaces",
+                f"must name one surface per section ({len(self.sections)}), "
+                f"got {len(self.surfaces)}",
+            )
+        for k, _ in enumerate(self.surfaces):
+            self.lane_mu(k)
+
+    @property
+    def length_m(self) -> float:
+        """Length of the road's centre line [m]."""
+        return float(sum(length for length, _ in self.sections))
+
+    @property
+    def edge_ids(self) -> tuple[str, ...]:
+        """Edge ids in route order (``e0``, ``e1``, …)."""
+        return tuple(f"e{k}" for k in range(len(self.sections)))
+
+    def lane_mu(self, edge: int) -> tuple[float, ...]:
+        """Friction per lane of edge ``edge`` (index 0 = rightmost) [-]."""
+        entry = self.surfaces[edge]
+        names = (entry,) * self.lanes if isinstance(entry, str) else tuple(entry)
+        if len(names) != self.lanes:
+            raise ParameterError(
+                f"surfaces[{edge}]", f"must name {self.lanes} lane surfaces, got {len(names)}"
+            )
+        out = []
+        for j, name in enumerate(names):
+            try:
+                out.append(surface_mu(name))
+            except ParameterError as err:
+                raise ParameterError(f"surfaces[{edge}][{j}]", str(err)) from None
+        return tuple(out)
+
+
+def centre_line(spec: NetworkSpec) -> list[np.ndarray]:
+    """Shape points of each edge's centre line, ``(n, 2)`` arrays [m].
+
+    The road starts at the origin heading east; a section of curvature ``κ``
+    is an arc of radius ``1/κ`` sampled every :data:`SHAPE_STEP_M` (a
+    straight needs only its end points).  Consecutive edges share their end
+    point (the node).
+    """
+    x, y, psi = 0.0, 0.0, 0.0
+    shapes = []
+    for length, curv in spec.sections:
+        n = 2 if curv == 0.0 else max(2, int(np.ceil(length / SHAPE_STEP_M)) + 1)
+        s = np.linspace(0.0, length, n)
+        if curv == 0.0:
+            px, py = x + s * np.cos(psi), y + s * np.sin(psi)
+        else:
+            px = x + (np.sin(psi + curv * s) - np.sin(psi)) / curv
+            py = y - (np.cos(psi + curv * s) - np.cos(psi)) / curv
+        shapes.append(np.column_stack((px, py)))
+        x, y, psi = float(px[-1]), float(py[-1]), psi + curv * length
+    return shapes
+
+
+def _xy(points: np.ndarray) -> str:
+    return " ".join(f"{px:.3f},{py:.3f}" for px, py in points)
+
+
+def write_plain_files(
+    spec: NetworkSpec, folder: str | Path, name: str = "default"
+) -> tuple[Path, Path, Path]:
+    """Write the plain node, edge and route files of a network.
+
+    Parameters
+    ----------
+    spec
+        The road.
+    folder
+        Output folder (created if missing).
+    name
+        File stem: ``NAME.nod.xml``, ``NAME.edg.xml``, ``NAME.rou.xml``.
+
+    Returns
+    -------
+    tuple of Path
+        The node, edge and route files.  The route file holds the route
+        :data:`ROUTE_ID` over all edges and no vehicles.
+    """
+    out = Path(folder)
+    out.mkdir(parents=True, exist_ok=True)
+    shapes = centre_line(spec)
+    nodes = [shapes[0][0]] + [shape[-1] for shape in shapes]
+    nod = ["<nodes>"]
+    nod += [
+        f'    <node id="n{k}" x="{px:.3f}" y="{py:.3f}" type="priority"/>'
+        for k, (px, py) in enumerate(nodes)
+    ]
+    nod.append("</nodes>")
+    edg = ["<edges>"]
+    for k, (edge_id, shape) in enumerate(zip(spec.edge_ids, shapes, strict=True)):
+        length, curv = spec.sections[k]
+        edg.append(
+            f"    <!-- {length:g} m, curvature {curv:.6g} 1/m, surfaces {spec.surfaces[k]!r} -->"
+        )
+        edg.append(
+            f'    <edge id="{edge_id}" from="n{k}" to="n{k + 1}" numLanes="{spec.lanes}" '
+            f'speed="{spec.speed_limit_mps:.4f}" width="{spec.lane_width_m:g}" '
+            f'spreadType="center" shape="{_xy(shape)}">'
+        )
+        edg += [
+            f'        <lane index="{j}" friction="{mu:g}"/>' for j, mu in enumerate(spec.lane_mu(k))
+        ]
+        edg.append("    </edge>")
+    edg.append("</edges>")
+    rou = [
+        "<routes>",
+        f'    <route id="{ROUTE_ID}" edges="{" ".join(spec.edge_ids)}"/>',
+        "</routes>",
+    ]
+    paths = (out / f"{name}.nod.xml", out / f"{name}.edg.xml", out / f"{name}.rou.xml")
+    for path, lines in zip(paths, (nod, edg, rou), strict=True):
+        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return paths
+
+
+def sumo_binary(name: str = "sumo") -> str:
+    """Path of a SUMO executable (``sumo``, ``netconvert``) of the ``eclipse-sumo`` wheel.
+
+    Falls back to ``$SUMO_HOME/bin`` and then to the bare name (``PATH``).
+    """
+    try:
+        import sumo  # the eclipse-sumo wheel
+
+        home: str | None = sumo.SUMO_HOME
+    except ImportError:  # pragma: no cover - the wheel is a dependency
+        home = os.environ.get("SUMO_HOME")
+    if home:
+        path = Path(home) / "bin" / name
+        if path.exists():
+            return str(path)
+    return name
+
+
+def build_network(
+    spec: NetworkSpec, folder: str | Path, name: str = "default"
+) -> tuple[Path, Path]:
+    """Write the plain files of ``spec`` and run ``netconvert`` on them.
+
+    Returns
+    -------
+    tuple of Path
+        The ``NAME.net.xml`` network and the ``NAME.rou.xml`` route file.
+
+    Raises
+    ------
+    SimulationError
+        ``netconvert`` failed (its error output is in the message).
+    """
+    nod, edg, rou = write_plain_files(spec, folder, name)
+    net = Path(folder) / f"{name}.net.xml"
+    cmd = [
+        sumo_binary("netconvert"), "--node-files", nod.name, "--edge-files", edg.name,
+        "--output-file", net.name, "--no-turnarounds", "true", "--offset.disable-normalization",
+        "true", "--output.street-names", "false", "--no-warnings", "true",
+    ]  # fmt: skip
+    # relative names, run in the folder: the configuration netconvert writes into the
+    # header of the network then holds no machine-specific paths
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, check=False, timeout=300, cwd=net.parent
+    )
+    if proc.returncode != 0:
+        raise SimulationError(f"netconvert failed on {edg}: {proc.stderr.strip()[-2000:]}")
+    return net, rou
+
+
+# --------------------------------------------------------------------------- validation
+def existing_file(path: str | Path, what: str) -> Path:
+    """``path`` as a resolved :class:`Path`; raises if it is not a readable file.
+
+    Raises
+    ------
+    ConfigFileError
+        Missing, a folder, or unreadable (the message says which ``what``).
+    """
+    p = Path(path).expanduser()
+    if not p.is_file():
+        raise ConfigFileError(str(path), f"{what} does not exist or is not a file")
+    if not os.access(p, os.R_OK):
+        raise ConfigFileError(str(path), f"{what} is not readable")
+    return p.resolve()
+
+
+_VALIDATED: set[str] = set()
+"""Keys of the (file set, contents) combinations that already loaded cleanly."""
+
+
+def _digest(paths: Sequence[Path]) -> str:
+    h = hashlib.sha1(usedforsecurity=False)
+    for p in paths:
+        data = p.read_bytes()
+        h.update(len(data).to_bytes(8, "little"))
+        h.update(data)
+    return h.hexdigest()
+
+
+def _load_in_subprocess(net_file: Path, route_files: Sequence[Path]) -> tuple[int, str]:
+    cmd = [
+        sumo_binary("sumo"), "--net-file", str(net_file), "--begin", "0", "--end", "0",
+        "--no-step-log", "true", "--no-warnings", "true", "--duration-log.disable", "true",
+    ]  # fmt: skip
+    if route_files:
+        cmd += ["--route-files", ",".join(str(p) for p in route_files)]
+    try:
+        proc = subprocess.run(
+            cmd, capture_output=True, text=True, check=False, timeout=VALIDATE_TIMEOUT_S
+        )
+    except subprocess.TimeoutExpired:
+        return -1, f"sumo did not finish loading within {VALIDATE_TIMEOUT_S:g} s"
+    return proc.returncode, (proc.stderr + proc.stdout).strip()
+
+
+def _failure(rc: int, text: str) -> str:
+    reason = " ".join(line for line in text.splitlines() if "rror" in line) or text
+    if rc < 0 or rc >= 128:
+        crash = (
+            f"sumo crashed (signal {-rc if rc < 0 else rc - 128}) loading it: the file is "
+            "malformed (libsumo would have crashed this process)"
+        )
+        return f"{crash}; {reason[-1000:]}" if reason else crash
+    return f"SUMO cannot load it (exit {rc}): {reason[-1000:]}"
+
+
+def validate_network(net_file: str | Path, route_files: Sequence[str | Path] = ()) -> None:
+    """Load a network (and route files) with the ``sumo`` binary in a subprocess.
+
+    A malformed network crashes SUMO (segmentation fault), which in-process
+    ``libsumo`` would do to the caller; in a subprocess it only fails the
+    check.  Combinations that loaded once are remembered by content.
+
+    Parameters
+    ----------
+    net_file
+        The ``.net.xml`` file.
+    route_files
+        Route files to load with it.
+
+    Raises
+    ------
+    ConfigFileError
+        A file is missing, or SUMO cannot load it; the path is the network
+        when the network alone fails, else the route files.
+    """
+    net = existing_file(net_file, "SUMO network file")
+    routes = [existing_file(r, "SUMO route file") for r in route_files]
+    key = _digest([net, *routes])
+    if key in _VALIDATED:
+        return
+    rc, text = _load_in_subprocess(net, routes)
+    if rc != 0:
+        net_rc, net_text = _load_in_subprocess(net, ()) if routes else (rc, text)
+        if net_rc != 0:
+            raise ConfigFileError(str(net_file), _failure(net_rc, net_text))
+        names = ", ".join(str(r) for r in route_files)
+        raise ConfigFileError(names, _failure(rc, text))
+    _VALIDATED.add(key)
+
+
+def read_route(route_file: str | Path, route_id: str | None = None) -> tuple[str, tuple[str, ...]]:
+    """Id and edges of a ``<route id=… edges=…/>`` of a route file.
+
+    Parameters
+    ----------
+    route_file
+        SUMO route file.
+    route_id
+        The route to take; ``None`` takes the first top-level route.
+
+    Raises
+    ------
+    ConfigFileError
+        Missing or not XML, no such route, or a route without edges.
+    """
+    path = existing_file(route_file, "SUMO route file")
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as err:
+        raise ConfigFileError(str(route_file), f"is not valid XML: {err}") from None
+    routes = [r for r in root.findall("route") if r.get("id")]
+    if route_id is not None:
+        routes = [r for r in routes if r.get("id") == route_id]
+    if not routes:
+        which = f"id {route_id!r}" if route_id is not None else "an id"
+        raise ConfigFileError(str(route_file), f"holds no top-level <route> with {which}")
+    edges = tuple((routes[0].get("edges") or "").split())
+    if not edges:
+        raise ConfigFileError(str(route_file), f"route {routes[0].get('id')!r} has no edges")
+    return str(routes[0].get("id")), edges
+
+
+# --------------------------------------------------------------------------- lane paths
+@dataclass(frozen=True)
+class LaneApi:
+    """The few ``libsumo.lane`` queries a :class:`LanePath` needs (injectable for tests).
+
+    Attributes
+    ----------
+    shape
+        Lane id → list of ``(x, y)`` shape points [m].
+    width
+        Lane id → width [m].
+    links
+        Lane id → ``(next lane id, internal lane id or "")`` of its connections.
+    """
+
+    shape: Callable[[str], Sequence[tuple[float, float]]]
+    width: Callable[[str], float]
+    links: Callable[[str], Sequence[tuple[str, str]]]
+
+    @classmethod
+    def from_libsumo(cls) -> LaneApi:
+        """Queries of the running libsumo simulation."""
+        import libsumo
+
+        def links(lane_id: str) -> list[tuple[str, str]]:
+            return [(str(lk[0]), str(lk[4])) for lk in libsumo.lane.getLinks(lane_id)]
+
+        return cls(shape=libsumo.lane.getShape, width=libsumo.lane.getWidth, links=links)
+
+
+def _edge_of(lane_id: str) -> str:
+    return lane_id.rsplit("_", 1)[0]
+
+
+def _lane_index(lane_id: str) -> int:
+    return int(lane_id.rsplit("_", 1)[1])
+
+
+class LanePath:
+    """One lane followed along a route: centre line, heading, curvature, lanes per arc length.
+
+    Parameters
+    ----------
+    pieces
+        SUMO lane ids in driving order (normal and junction-internal lanes).
+    route_index
+        Per piece, the index in the route of the edge it belongs to (an
+        internal piece: of the edge it leads into).
+    mu_lanes
+        Per piece, the lane whose friction applies there.
+    api
+        Lane shapes and widths.
+
+    Attributes
+    ----------
+    s, x, y, psi, curvature
+        Centre line resampled every :data:`PATH_STEP_M`: arc length [m],
+        position [m], heading (counter-clockwise from +x, unwrapped) [rad]
+        and curvature averaged over :data:`CURVATURE_WINDOW_M` (left +) [1/m].
+    piece_start_m, piece_width_m
+        Arc length at which each piece begins, and its width [m].
+    length_m
+        Length of the path [m].
+    """
+
+    def __init__(
+        self,
+        pieces: Sequence[str],
+        route_index: Sequence[int],
+        mu_lanes: Sequence[str],
+        api: LaneApi,
+    ) -> None:
+        self.pieces = tuple(pieces)
+        self.route_index = np.asarray(route_index, dtype=np.int64)
+        self.mu_lanes = tuple(mu_lanes)
+        self.start_lane_index = _lane_index(self.pieces[0])
+        points: list[np.ndarray] = []
+        starts = []
+        total = 0.0
+        for lane in self.pieces:
+            pts = np.asarray(api.shape(lane), dtype=np.float64).reshape(-1, 2)
+            if points:  # the step from the previous piece's end (0 where they meet)
+                total += float(np.hypot(*(pts[0] - points[-1][-1])))
+            starts.append(total)
+            total += float(np.hypot(*np.diff(pts, axis=0).T).sum())
+            points.append(pts)
+        poly = np.vstack(points)
+        arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))))
+        keep = np.concatenate(([True], np.diff(arc) > 1e-9))
+        poly, arc = poly[keep], arc[keep]
+        if arc[-1] < 2 * PATH_STEP_M:
+            raise SimulationError(f"lane path from {self.pieces[0]} is shorter than 1 m")
+        self.piece_start_m = np.asarray(starts)
+        self.piece_width_m = np.array([float(api.width(lane)) for lane in self.pieces])
+        n = int(arc[-1] / PATH_STEP_M) + 1
+        self.s = np.arange(n) * PATH_STEP_M
+        self.x = np.interp(self.s, arc, poly[:, 0])
+        self.y = np.interp(self.s, arc, poly[:, 1])
+        dx, dy = np.gradient(self.x), np.gradient(self.y)
+        self.psi = np.unwrap(np.arctan2(dy, dx))
+        raw = np.gradient(self.psi, PATH_STEP_M)
+        w = max(1, round(CURVATURE_WINDOW_M / PATH_STEP_M))
+        kernel = np.ones(w) / w
+        padded = np.concatenate((np.full(w, raw[0]), raw, np.full(w, raw[-1])))
+        self.curvature = np.convolve(padded, kernel, mode="same")[w:-w]
+        self.length_m = float(self.s[-1])
+        self._curv = self.curvature.tolist()
+        # plain-float copies for the per-step scalar lookups (numpy scalars are slow)
+        self._starts = [float(v) for v in self.piece_start_m]
+        self._widths = [float(v) for v in self.piece_width_m]
+        self._sl, self._xl, self._yl = self.s.tolist(), self.x.tolist(), self.y.tolist()
+        self._psil = self.psi.tolist()
+        self._cos, self._sin = np.cos(self.psi).tolist(), np.sin(self.psi).tolist()
+
+    # ------------------------------------------------------------------ lookups
+    def piece_at(self, s_m: np.ndarray) -> np.ndarray:
+        """Index of the piece at each arc length ``s`` (clamped to the path)."""
+        idx = np.searchsorted(self.piece_start_m, s_m, side="right") - 1
+        return np.minimum(np.maximum(idx, 0), len(self.pieces) - 1)
+
+    def piece_index(self, s_m: float) -> int:
+        """Index of the piece at one arc length ``s`` (clamped to the path)."""
+        return min(max(bisect.bisect_right(self._starts, s_m) - 1, 0), len(self.pieces) - 1)
+
+    def width_at(self, s_m: float) -> float:
+        """Width of the lane at arc length ``s`` [m]."""
+        return self._widths[self.piece_index(s_m)]
+
+    def curvature_at(self, s_m: float) -> float:
+        """Curvature at arc length ``s``, left + [1/m] (0 beyond the ends)."""
+        if s_m < 0.0 or s_m > self.length_m:
+            return 0.0
+        return self._curv[min(len(self._curv) - 1, int(s_m / PATH_STEP_M))]
+
+    def point_at(self, s_m: float) -> tuple[float, float, float]:
+        """``(x [m], y [m], heading [rad])`` of the centre line at ``s``."""
+        k = int(np.clip(round(s_m / PATH_STEP_M), 0, len(self.s) - 1))
+        c, sn = np.cos(self.psi[k]), np.sin(self.psi[k])
+        ds = s_m - self.s[k]
+        return float(self.x[k] + ds * c), float(self.y[k] + ds * sn), float(self.psi[k])
+
+    def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
+        """Arc length, lateral offset (left +) [m] and heading [rad] of a point.
+
+        Searches within ±:data:`PROJECT_WINDOW_M` of ``s_hint_m``.
+        """
+        n = len(self.s)
+        k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
+        k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
+        dx = x_m - self.x[k0:k1]
+        dy = y_m - self.y[k0:k1]
+        k = k0 + int(np.argmin(dx * dx + dy * dy))
+        c, sn = self._cos[k], self._sin[k]
+        ex, ey = x_m - self._xl[k], y_m - self._yl[k]
+        return self._sl[k] + ex * c + ey * sn, -ex * sn + ey * c, self._psil[k]
+
+
+def route_lane_paths(
+    route_edges: Sequence[str],
+    lane_counts: Sequence[int],
+    api: LaneApi,
+    junction_mu: str = "entering",
+) -> list[LanePath]:
+    """A :class:`LanePath` from every lane of the route's first edge.
+
+    Each path follows the connection to the next route edge that keeps the
+    lane index (or the nearest index), through its junction-internal lanes.
+    A lane without a connection to the next route edge ends its path there.
+
+    Parameters
+    ----------
+    route_edges
+        Edge ids of the route.
+    lane_counts
+        Lanes of each route edge.
+    api
+        Lane queries of the network.
+    junction_mu
+        One of :data:`JUNCTION_MU`: whose friction an internal lane carries.
+    """
+    if junction_mu not in JUNCTION_MU:
+        raise ParameterError(
+            "junction_mu", f"must be one of {list(JUNCTION_MU)}, got {junction_mu!r}"
+        )
+    paths = []
+    for start in range(lane_counts[0]):
+        lane = f"{route_edges[0]}_{start}"
+        pieces, index, mu_lanes = [lane], [0], [lane]
+        for k in range(1, len(route_edges)):
+            options = [
+                (nxt, via) for nxt, via in api.links(lane) if _edge_of(nxt) == route_edges[k]
+            ]
+            if not options:
+                break
+            nxt, via = min(options, key=lambda o: abs(_lane_index(o[0]) - _lane_index(lane)))
+            while via:
+                pieces.append(via)
+                index.append(k)
+                mu_lanes.append(nxt if junction_mu == "entering" else via)
+                follow = [v for n, v in api.links(via) if n == nxt]
+                via = follow[0] if follow else ""
+            pieces.append(nxt)
+            index.append(k)
+            mu_lanes.append(nxt)
+            lane = nxt
+        paths.append(LanePath(pieces, index, mu_lanes, api))
+    return paths
