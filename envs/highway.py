@@ -111,6 +111,9 @@ class FrictionPatch:
         Longitudinal range along the lane [m], ``start_m < end_m``.
     lane
         Lane id, or ``None`` for every lane of the road.
+    mu_override
+        Friction in place of the surface's μ (a measured value), 0 < μ ≤ 1.5,
+        or ``None``.
     """
 
     road: tuple[str, str]
@@ -118,6 +121,7 @@ class FrictionPatch:
     start_m: float = 0.0
     end_m: float = float("inf")
     lane: int | None = None
+    mu_override: float | None = None
 
     def __post_init__(self) -> None:
         if len(self.road) != 2 or not all(isinstance(n, str) for n in self.road):
@@ -130,11 +134,13 @@ class FrictionPatch:
             raise ParameterError("end_m", f"must exceed start_m={self.start_m}, got {self.end_m}")
         if self.lane is not None and (not isinstance(self.lane, int) or self.lane < 0):
             raise ParameterError("lane", f"must be None or a lane id ≥ 0, got {self.lane!r}")
+        if self.mu_override is not None:
+            in_range("mu_override", self.mu_override, 0.0, 1.5, low_open=True)
 
     @property
     def mu(self) -> float:
-        """Friction coefficient of the surface."""
-        return SURFACE_MU[self.surface]
+        """Friction coefficient of the patch."""
+        return SURFACE_MU[self.surface] if self.mu_override is None else float(self.mu_override)
 
 
 class LaneFriction:

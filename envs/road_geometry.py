@@ -30,7 +30,9 @@ class RoadSpec:
         ``(length_m, curvature_1pm)`` pairs: length > 0, |curvature| ≤ 0.2.
     segments
         ``(length_m, surface)`` pairs partitioning the route into friction
-        segments; the last one extends to the end of the road.
+        segments (or ``(length_m, surface, mu)`` to override the surface's
+        μ with a measured value, 0 < μ ≤ 1.5); the last one extends to the
+        end of the road.
     lane_width_m
         Lane width [m]; leaving ``±(lane_width/2 + 1 m)`` ends the episode.
     """
@@ -38,7 +40,7 @@ class RoadSpec:
     sections: tuple[tuple[float, float], ...] = (
         (300.0, 0.0), (400.0, 1 / 250), (200.0, 0.0), (300.0, -1 / 300), (400.0, 0.0),
     )  # fmt: skip
-    segments: tuple[tuple[float, str], ...] = ((1600.0, "dry"),)
+    segments: tuple[tuple[float, str] | tuple[float, str, float], ...] = ((1600.0, "dry"),)
     lane_width_m: float = 3.5
 
     def __post_init__(self) -> None:
@@ -49,15 +51,26 @@ class RoadSpec:
             in_range(f"sections[{k}].curvature_1pm", curv, -0.2, 0.2)
         if not self.segments:
             raise ParameterError("segments", "must hold at least one (length_m, surface)")
-        for k, (length, surface) in enumerate(self.segments):
-            in_range(f"segments[{k}].length_m", length, 0.0, 1e5, low_open=True)
-            surface_mu(surface)
+        for k, seg in enumerate(self.segments):
+            if len(seg) not in (2, 3):
+                raise ParameterError(
+                    f"segments[{k}]", f"must be (length_m, surface[, mu]), got {seg}"
+                )
+            in_range(f"segments[{k}].length_m", seg[0], 0.0, 1e5, low_open=True)
+            surface_mu(seg[1])
+            if len(seg) == 3:
+                in_range(f"segments[{k}].mu", seg[2], 0.0, 1.5, low_open=True)
         in_range("lane_width_m", self.lane_width_m, 2.0, 10.0)
 
     @property
     def length_m(self) -> float:
         """Route length [m]."""
         return float(sum(length for length, _ in self.sections))
+
+    def segment_mu(self, k: int) -> float:
+        """Friction of segment ``k``: its override, else its surface's μ."""
+        seg = self.segments[k]
+        return float(seg[2]) if len(seg) == 3 else surface_mu(seg[1])
 
 
 class Road:
@@ -78,10 +91,10 @@ class Road:
         self.x = np.concatenate(([0.0], np.cumsum(np.cos(mid) * STEP_M)))
         self.y = np.concatenate(([0.0], np.cumsum(np.sin(mid) * STEP_M)))
         self.psi = psi
-        seg_bounds = np.cumsum([0.0] + [length for length, _ in spec.segments])
+        seg_bounds = np.cumsum([0.0] + [seg[0] for seg in spec.segments])
         self.segment_start_m = seg_bounds[:-1]
-        self.segment_mu = np.array([surface_mu(name) for _, name in spec.segments])
-        self.segment_surface = tuple(name for _, name in spec.segments)
+        self.segment_mu = np.array([spec.segment_mu(k) for k in range(len(spec.segments))])
+        self.segment_surface = tuple(seg[1] for seg in spec.segments)
 
     def segment_at(self, s_m: np.ndarray | float) -> np.ndarray:
         """Friction segment id at arc length ``s`` (the last segment extends to the end)."""
