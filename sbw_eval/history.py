@@ -1,0 +1,165 @@
+"""The time history of one episode: what the scorer reads and the batch stores.
+
+An :class:`EpisodeHistory` holds the full 1 kHz kernel output of an episode
+(columns :data:`sbw_eval.stack.kernel.OUT_NAMES`), one row per driver decision
+of what the environment knew at that step (position along the route, the road
+segment and its μ, the windowed ground truth of the stiffness ratio), and the
+run's metadata.  Sample ``k`` belongs to decision ``k // samples_per_step`` and
+happens at ``k · sample_time_s``; decision ``j`` ends at
+``(j + 1) · samples_per_step · sample_time_s`` (its ``time_s``).
+
+:func:`stored_history` decimates it to the table written per run
+(:data:`STORED_COLUMNS`, 100 Hz by default): enough for the chapter-7 style
+plots, a few hundred kB per minute instead of 16 MB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack import kernel as K
+
+STEP_COLUMNS = (
+    "time_s",
+    "s_m",
+    "lateral_offset_m",
+    "mu",
+    "segment_id",
+    "surface",
+    "true_stiffness_ratio",
+    "speed_mps",
+)
+"""Columns of :attr:`EpisodeHistory.steps` (``segment_id`` and ``surface`` are
+strings; ``true_stiffness_ratio`` is NaN while not identifiable)."""
+
+STORED_COLUMNS = (
+    "time_s",
+    "theta_deg",
+    "omega_dps",
+    "driver_torque_nm",
+    "motor_torque_nm",
+    "rack_load_nm",
+    "mu",
+    "estimated_stiffness_ratio",
+    "true_stiffness_ratio",
+    "rho_d",
+    "rho_f",
+    "rho_k",
+    "gamma",
+    "margin_5_33a",
+    "margin_5_35",
+    "speed_kph",
+    "lateral_acc_mps2",
+    "lateral_offset_m",
+    "segment_id",
+)
+"""Columns of the stored (decimated) history table."""
+
+
+@dataclass(frozen=True)
+class EpisodeHistory:
+    """One episode's time history.
+
+    Attributes
+    ----------
+    meta
+        Run metadata: ``run_id``, ``scenario``, ``env``, ``controller``,
+        ``driver``, ``seed`` and, when the driver has them, ``release_s``
+        (time the hands-off driver lets go [s]) and ``ramp`` (``True`` for a
+        constant-rate transition driver).
+    samples
+        ``(n, N_OUT)`` kernel outputs at 1 kHz.
+    steps
+        One row per decision, columns :data:`STEP_COLUMNS`.
+    samples_per_step
+        Samples per decision.
+    sample_time_s
+        Sample time [s].
+    hand_wheel_inertia_kgm2
+        Hand-wheel inertia [kg·m²] (for the stored-energy bookkeeping).
+    """
+
+    meta: dict[str, Any]
+    samples: np.ndarray
+    steps: pd.DataFrame
+    samples_per_step: int
+    sample_time_s: float
+    hand_wheel_inertia_kgm2: float = 0.0019
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.samples.ndim != 2 or self.samples.shape[1] != K.N_OUT:
+            raise ParameterError("samples", f"must be (n, {K.N_OUT}), got {self.samples.shape}")
+        if self.samples.shape[0] != len(self.steps) * self.samples_per_step:
+            raise ParameterError(
+                "steps",
+                f"{len(self.steps)} steps × {self.samples_per_step} "
+                f"≠ {self.samples.shape[0]} samples",
+            )
+        missing = set(STEP_COLUMNS) - set(self.steps.columns)
+        if missing:
+            raise ParameterError("steps", f"missing columns {sorted(missing)}")
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """Time of every sample [s]."""
+        return np.arange(self.samples.shape[0]) * self.sample_time_s
+
+    def column(self, name: str) -> np.ndarray:
+        """A kernel output column by its name in ``OUT_NAMES``."""
+        try:
+            return self.samples[:, K.OUT_NAMES.index(name)]
+        except ValueError:
+            raise ParameterError("column", f"unknown output {name!r}") from None
+
+    def per_sample(self, step_column: str) -> np.ndarray:
+        """A step column repeated onto the samples of each decision."""
+        return np.repeat(self.steps[step_column].to_numpy(), self.samples_per_step)
+
+
+def stored_history(history: EpisodeHistory, rate_hz: float = 100.0) -> pd.DataFrame:
+    """The decimated table stored per run (:data:`STORED_COLUMNS`).
+
+    Parameters
+    ----------
+    history
+        The episode.
+    rate_hz
+        Output rate [Hz]; must divide the sample rate.
+    """
+    every = round(1.0 / (rate_hz * history.sample_time_s))
+    if every < 1 or abs(every * rate_hz * history.sample_time_s - 1.0) > 1e-9:
+        raise ParameterError("rate_hz", f"must divide {1 / history.sample_time_s:g} Hz")
+    s = history.samples[every - 1 :: every]
+    idx = np.arange(every - 1, history.samples.shape[0], every)
+    step_of = idx // history.samples_per_step
+    steps = history.steps
+    return pd.DataFrame(
+        {
+            "time_s": (idx + 1) * history.sample_time_s,
+            "theta_deg": np.rad2deg(s[:, K.O_THETA]),
+            "omega_dps": np.rad2deg(s[:, K.O_OMEGA]),
+            "driver_torque_nm": s[:, K.O_TSW],
+            "motor_torque_nm": s[:, K.O_TMOT],
+            "rack_load_nm": s[:, K.O_RK_LOAD],
+            "mu": s[:, K.O_MU],
+            "estimated_stiffness_ratio": s[:, K.O_EST_K],
+            "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
+            "rho_d": s[:, K.O_RHO_D],
+            "rho_f": s[:, K.O_RHO_F],
+            "rho_k": s[:, K.O_RHO_K],
+            "gamma": s[:, K.O_GAMMA],
+            "margin_5_33a": s[:, K.O_M33A],
+            "margin_5_35": s[:, K.O_M35],
+            "speed_kph": 3.6 * s[:, K.O_SPEED],
+            "lateral_acc_mps2": s[:, K.O_AY_],
+            "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
+            "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
+        },
+        columns=list(STORED_COLUMNS),
+    )

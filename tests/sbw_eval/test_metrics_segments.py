@@ -1,0 +1,466 @@
+"""Per-segment scoring on synthetic histories with known answers."""
+
+import math
+import time
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.history import EpisodeHistory
+from sbw_eval.metrics.feel import STANDARD_GRAVITY_MPS2
+from sbw_eval.metrics.segments import (
+    SEGMENT_COLUMNS,
+    cut_segments,
+    score_episode,
+    score_segments,
+)
+from sbw_eval.stack import kernel as K
+
+DT = 1e-3
+SPS = 20  # samples per decision
+DEG = math.pi / 180.0
+META = {"run_id": "r1", "scenario": "sc", "env": "road", "controller": "proposed",
+        "driver": "weave", "seed": 7}  # fmt: skip
+
+
+def make_history(
+    samples: np.ndarray,
+    segments: list[tuple[str, float]],
+    *,
+    truth: np.ndarray | None = None,
+    meta: dict | None = None,
+    inertia_kgm2: float = 0.0019,
+    mu: float = 0.85,
+    lateral_offset_m: np.ndarray | None = None,
+) -> EpisodeHistory:
+    """A history whose decisions belong to ``segments`` = [(id, duration_s), ...]."""
+    n_steps = samples.shape[0] // SPS
+    ids = np.array([sid for sid, d in segments for _ in range(round(d / (SPS * DT)))], dtype=str)
+    assert ids.size == n_steps
+    steps = pd.DataFrame(
+        {
+            "time_s": (np.arange(n_steps) + 1) * SPS * DT,
+            "s_m": np.arange(n_steps) * 0.4,
+            "lateral_offset_m": (
+                np.zeros(n_steps) if lateral_offset_m is None else lateral_offset_m
+            ),
+            "mu": mu,
+            "segment_id": ids,
+            "surface": [f"surf-{i}" for i in ids],
+            "true_stiffness_ratio": np.full(n_steps, np.nan) if truth is None else truth,
+            "speed_mps": 20.0,
+        }
+    )
+    return EpisodeHistory(
+        meta={**META, **(meta or {})}, samples=samples, steps=steps,
+        samples_per_step=SPS, sample_time_s=DT, hand_wheel_inertia_kgm2=inertia_kgm2,
+    )  # fmt: skip
+
+
+def zeros(duration_s: float) -> tuple[np.ndarray, np.ndarray]:
+    n = round(duration_s / DT)
+    s = np.zeros((n, K.N_OUT))
+    s[:, K.O_SPEED] = 20.0
+    return s, np.arange(n) * DT
+
+
+def weave(s: np.ndarray, t: np.ndarray, amp_deg: float, freq_hz: float) -> None:
+    w = 2 * math.pi * freq_hz
+    s[:, K.O_THETA] = amp_deg * DEG * np.sin(w * t)
+    s[:, K.O_OMEGA] = amp_deg * DEG * w * np.cos(w * t)
+
+
+# --- cutting --------------------------------------------------------------------------
+
+
+def test_cut_segments_recurring_id_is_a_new_segment():
+    s, _ = zeros(5 * SPS * DT)
+    h = make_history(s, [("a", 0.04), ("b", 0.04), ("a", 0.02)])
+    assert cut_segments(h) == [("a", 0, 2), ("b", 2, 4), ("a", 4, 5)]
+    df = score_segments(h)
+    assert list(df["segment_index"]) == [0, 1, 2]
+    assert list(df["segment_id"]) == ["a", "b", "a"]
+    assert df["start_s"].to_numpy() == pytest.approx([0.0, 0.04, 0.08])
+    assert df["end_s"].to_numpy() == pytest.approx([0.04, 0.08, 0.10])
+    assert df["duration_s"].to_numpy() == pytest.approx([0.04, 0.04, 0.02])
+
+
+def test_columns_dtypes_and_ids():
+    s, _ = zeros(2.0)
+    s[:1000, K.O_SPEED] = 10.0
+    df = score_segments(make_history(s, [("a", 2.0)], mu=0.3))
+    assert tuple(df.columns) == SEGMENT_COLUMNS
+    row = df.iloc[0]
+    assert (row["run_id"], row["env"], row["controller"], row["seed"]) == (
+        "r1",
+        "road",
+        "proposed",
+        7,
+    )
+    assert (row["surface"], row["mu"]) == ("surf-a", 0.3)
+    assert (row["speed_min_kph"], row["speed_max_kph"]) == pytest.approx((36.0, 72.0))
+    assert df["converged"].dtype == bool and df["limit_cycle"].dtype == bool
+    assert df["segment_index"].dtype == np.int64
+    assert df["torque_gradient_nm_per_deg"].dtype == np.float64
+    assert df["generated_energy_j"].dtype == np.float64
+
+
+def test_unseeded_run_has_missing_seed():
+    s, _ = zeros(0.1)
+    df = score_segments(make_history(s, [("a", 0.1)], meta={"seed": None}))
+    assert df["seed"].dtype == "Int64" and df["seed"].isna().all()
+
+
+def test_empty_history_gives_empty_frame():
+    h = make_history(np.zeros((0, K.N_OUT)), [])
+    df = score_segments(h)
+    assert len(df) == 0 and tuple(df.columns) == SEGMENT_COLUMNS
+    assert score_episode(h)["n_segments"] == 0
+
+
+def test_missing_meta_key_is_named():
+    s, _ = zeros(0.1)
+    h = make_history(s, [("a", 0.1)])
+    del h.meta["controller"]
+    with pytest.raises(ParameterError, match="controller"):
+        score_segments(h)
+
+
+# --- feel -------------------------------------------------------------------------------
+
+KG = 0.1  # N·m/deg
+A_DEG = 5.0
+FREQ = 0.25  # Hz: three cycles in 12 s
+
+
+def test_linear_spring_weave():
+    s, t = zeros(12.0)
+    weave(s, t, A_DEG, FREQ)
+    s[:, K.O_TSW] = KG * np.rad2deg(s[:, K.O_THETA])
+    row = score_segments(make_history(s, [("a", 12.0)])).iloc[0]
+    assert row["torque_gradient_nm_per_deg"] == pytest.approx(KG, rel=1e-4)
+    assert row["torque_at_zero_deg_nm"] == pytest.approx(0.0, abs=1e-4)
+    assert row["hysteresis_area_nm_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert row["hysteresis_width_deg"] == pytest.approx(0.0, abs=1e-3)
+    assert row["hysteresis_torque_width_nm"] == pytest.approx(0.0, abs=1e-4)
+    # nothing in the 5–50 Hz band (but band_rms's short edge padding leaves ~2e-4 N·m)
+    assert row["hf_torque_rms_nm"] == pytest.approx(0.0, abs=1e-3)
+    assert np.isnan(row["transition_torque_at_5deg_nm"])
+    assert np.isnan(row["return_overshoot_deg"])
+    assert not row["limit_cycle"]
+
+
+def test_friction_weave_hysteresis():
+    c = 0.2  # N·m
+    s, t = zeros(12.0)
+    weave(s, t, A_DEG, FREQ)
+    s[:, K.O_TSW] = KG * np.rad2deg(s[:, K.O_THETA]) + c * np.sign(s[:, K.O_OMEGA])
+    row = score_segments(make_history(s, [("a", 12.0)])).iloc[0]
+    # the low-pass rounds the friction step at the turning points only
+    assert row["torque_at_zero_deg_nm"] == pytest.approx(c, rel=1e-3)
+    assert row["hysteresis_torque_width_nm"] == pytest.approx(2 * c, rel=1e-3)
+    assert row["hysteresis_width_deg"] == pytest.approx(2 * c / KG, rel=1e-3)
+    assert row["hysteresis_area_nm_deg"] == pytest.approx(4 * c * A_DEG, rel=1e-3)
+    assert row["torque_gradient_nm_per_deg"] == pytest.approx(KG, rel=1e-3)
+
+
+def test_steering_sensitivity():
+    sens = 0.8  # g/100 deg
+    s, t = zeros(6.0)
+    weave(s, t, A_DEG, FREQ)
+    s[:, K.O_AY_] = sens / 100.0 * STANDARD_GRAVITY_MPS2 * np.rad2deg(s[:, K.O_THETA])
+    row = score_segments(make_history(s, [("a", 6.0)])).iloc[0]
+    assert row["steering_sensitivity_g_per_100deg"] == pytest.approx(sens, rel=1e-9)
+
+
+def test_hf_torque_rms_of_a_20hz_sine():
+    amp = 0.3
+    s, t = zeros(5.0)
+    s[:, K.O_TSW] = amp * np.sin(2 * math.pi * 20.0 * t)
+    row = score_segments(make_history(s, [("a", 5.0)])).iloc[0]
+    assert row["hf_torque_rms_nm"] == pytest.approx(amp / math.sqrt(2), rel=1e-2)
+
+
+def test_quiet_and_short_segments_are_nan_without_raising():
+    s, _ = zeros(2.02)
+    df = score_segments(make_history(s, [("quiet", 2.0), ("short", 0.02)]))
+    feel_cols = ["torque_at_zero_deg_nm", "torque_gradient_nm_per_deg", "hysteresis_area_nm_deg",
+                 "hysteresis_width_deg", "hysteresis_torque_width_nm",
+                 "steering_sensitivity_g_per_100deg", "return_overshoot_deg",
+                 "convergence_time_s", "est_rmse", "est_bias", "est_final_error"]  # fmt: skip
+    assert df[feel_cols].isna().all().all()
+    assert df["hf_torque_rms_nm"].iloc[0] == 0.0  # a quiet wheel has no HF content
+    assert np.isnan(df["hf_torque_rms_nm"].iloc[1])  # 20 ms: shorter than one 5 Hz period
+    assert not df["converged"].any() and not df["limit_cycle"].any()
+    assert (df["generated_energy_j"] == 0.0).all()  # no motion, no work
+
+
+def test_small_wiggle_is_not_a_weave():
+    s, t = zeros(4.0)
+    weave(s, t, 0.5, FREQ)  # crosses zero, but stays within ±1 deg
+    s[:, K.O_TSW] = KG * np.rad2deg(s[:, K.O_THETA])
+    row = score_segments(make_history(s, [("a", 4.0)])).iloc[0]
+    assert np.isnan(row["torque_gradient_nm_per_deg"])
+
+
+RATE_DPS = 5.0
+FINAL_DEG = 20.0
+DEADBAND_DEG = 2.0
+
+
+def ramp_history(ramp: bool) -> EpisodeHistory:
+    """1 s at 0, a 5 deg/s ramp to 20 deg, 2 s hold; T = k·max(0, θ − d)."""
+    s, t = zeros(7.0)
+    ang = np.clip(RATE_DPS * (t - 1.0), 0.0, FINAL_DEG)
+    s[:, K.O_THETA] = ang * DEG
+    s[:, K.O_OMEGA] = np.where((t > 1.0) & (ang < FINAL_DEG), RATE_DPS * DEG, 0.0)
+    s[:, K.O_TSW] = KG * np.maximum(0.0, ang - DEADBAND_DEG)
+    return make_history(s, [("a", 7.0)], meta={"ramp": ramp, "driver": "transition"})
+
+
+def test_transition_ramp():
+    row = score_segments(ramp_history(True)).iloc[0]
+    assert row["transition_torque_at_5deg_nm"] == pytest.approx(KG * (5 - DEADBAND_DEG), rel=1e-3)
+    assert row["transition_torque_at_10deg_nm"] == pytest.approx(KG * (10 - DEADBAND_DEG), rel=1e-3)
+    assert row["transition_gradient_5_10_nm_per_deg"] == pytest.approx(KG, rel=1e-3)
+    expected_deadband = DEADBAND_DEG + 0.1 * (FINAL_DEG - DEADBAND_DEG)
+    assert row["transition_torque_deadband_deg"] == pytest.approx(expected_deadband, abs=0.05)
+
+
+def test_transition_needs_a_ramp_driver():
+    row = score_segments(ramp_history(False)).iloc[0]
+    assert np.isnan(row["transition_torque_at_5deg_nm"])
+
+
+# --- return test, limit cycle, hands-off energy ------------------------------------------
+
+THETA0_DEG = 10.0
+SIGMA = 2.0  # 1/s
+OMEGA_D = 2 * math.pi * 1.5  # rad/s
+RELEASE_S = 2.0
+
+
+def release_history(sigma: float = SIGMA, amp_deg: float = THETA0_DEG, w: float = OMEGA_D,
+                    hold_deg: float | None = None, segments=None, duration_s: float = 8.0,
+                    meta: dict | None = None) -> EpisodeHistory:  # fmt: skip
+    """Held at θ0 until 2 s, then θ = θ0·e^(−στ)·cos(wτ); motor T_m = Kθ + Bω (J θ̈ = −T_m)."""
+    j = 0.0019
+    s, t = zeros(duration_s)
+    tau = np.maximum(t - RELEASE_S, 0.0)
+    a = amp_deg * DEG
+    env = a * np.exp(-sigma * tau)
+    theta = env * np.cos(w * tau)
+    omega = np.where(t >= RELEASE_S, -env * (sigma * np.cos(w * tau) + w * np.sin(w * tau)), 0.0)
+    if hold_deg is not None:
+        theta = np.where(t >= RELEASE_S, theta, hold_deg * DEG)
+    k_m, b_m = j * (sigma**2 + w**2), 2 * j * sigma
+    s[:, K.O_THETA], s[:, K.O_OMEGA] = theta, omega
+    s[:, K.O_TMOT] = k_m * theta + b_m * omega
+    s[:, K.O_TSW] = np.where(t < RELEASE_S, s[:, K.O_TMOT], 0.0)
+    return make_history(
+        s, segments or [("a", 4.0), ("b", duration_s - 4.0)], inertia_kgm2=j,
+        meta={"release_s": RELEASE_S, "driver": "hands-off", **(meta or {})},
+    )  # fmt: skip
+
+
+def test_return_overshoot_and_remaining_angle():
+    df = score_segments(release_history(segments=[("a", 7.0), ("b", 1.0)]))
+    # the first swing past the centre peaks where tan(wτ) = −σ/w
+    tau_peak = (math.pi - math.atan(SIGMA / OMEGA_D)) / OMEGA_D
+    overshoot = -THETA0_DEG * math.exp(-SIGMA * tau_peak) * math.cos(OMEGA_D * tau_peak)
+    remaining = abs(THETA0_DEG * math.exp(-SIGMA * 4.0) * math.cos(OMEGA_D * 4.0))
+    assert df["return_overshoot_deg"].iloc[0] == pytest.approx(overshoot, rel=1e-4)
+    assert df["return_remaining_deg"].iloc[0] == pytest.approx(remaining, rel=1e-3)
+    assert np.isnan(df["return_overshoot_deg"].iloc[1])  # the release is not in it
+    # a passive (K, B) rendering generates nothing, held or released
+    assert (df["generated_energy_j"] == 0.0).all()
+    assert not df["limit_cycle"].any()  # decays, and at 1.5 Hz
+
+
+def test_return_window_ends_with_the_segment():
+    df = score_segments(release_history())  # its last sample is 2 s − 1 ms after the release
+    tau = 2.0 - DT
+    remaining = abs(THETA0_DEG * math.exp(-SIGMA * tau) * math.cos(OMEGA_D * tau))
+    assert df["return_remaining_deg"].iloc[0] == pytest.approx(remaining, rel=1e-3)
+    # feel torque metrics use the driven part only: the second segment has none
+    assert np.isnan(df["hf_torque_rms_nm"].iloc[1])
+
+
+def test_growing_oscillation_generates_energy():
+    df = score_segments(release_history(sigma=-0.3))
+    h0 = 0.5 * 0.0019 * (0.3**2 + OMEGA_D**2) * (THETA0_DEG * DEG) ** 2
+    assert df["generated_energy_j"].iloc[1] > 0.1 * h0
+
+
+W_LC = 2 * math.pi * 5.0
+
+
+@pytest.mark.parametrize(
+    ("sigma", "amp_deg", "expected"),
+    [(0.0, 0.3, True), (0.0, 3.0, False), (3.0, 0.3, False), (0.0, 0.0, False)],
+    ids=["small-sustained", "large", "decaying", "at-rest"],
+)
+def test_limit_cycle_after_release(sigma, amp_deg, expected):
+    h = release_history(sigma=sigma, amp_deg=amp_deg, w=W_LC, hold_deg=0.0)
+    assert list(score_segments(h)["limit_cycle"]) == [expected, expected]
+
+
+def test_limit_cycle_needs_a_two_second_tail():
+    h = release_history(sigma=0.0, amp_deg=0.3, w=W_LC, hold_deg=0.0,
+                        segments=[("a", 3.5), ("b", 4.5)])  # fmt: skip
+    assert list(score_segments(h)["limit_cycle"]) == [False, True]  # 1.5 s, then 4.5 s
+
+
+def test_driven_oscillation_is_no_limit_cycle():
+    h = release_history(sigma=0.0, amp_deg=0.3, w=W_LC, meta={"release_s": None})
+    assert not score_segments(h)["limit_cycle"].any()
+
+
+# --- driven energy ------------------------------------------------------------------------
+
+K_NM_PER_RAD = 5.0
+B_NMS = 0.05
+
+
+def spring_damper_run(b_nms: float, duration_s: float = 6.0) -> np.ndarray:
+    """J θ̈ = T_sw − T_m, T_m = kθ + bω held per sample, driver T_sw = sin(2π·0.5 t)."""
+    j, sub = 0.0019, 20
+    s, t = zeros(duration_s)
+    h = DT / sub
+    theta = omega = 0.0
+    for i, ti in enumerate(t):
+        t_m = K_NM_PER_RAD * theta + b_nms * omega
+        s[i, K.O_THETA], s[i, K.O_OMEGA], s[i, K.O_TMOT] = theta, omega, t_m
+        t_sw = 0.0
+        for m in range(sub):
+            drv = math.sin(math.pi * (ti + m * h))
+            t_sw += drv / sub
+            omega += h * (drv - t_m) / j
+            theta += h * omega
+        s[i, K.O_TSW] = t_sw
+    return s
+
+
+def test_passive_spring_damper_generates_no_energy():
+    s = spring_damper_run(B_NMS)
+    df = score_segments(make_history(s, [("a", 3.0), ("b", 3.0)]))
+    assert (df["generated_energy_j"] == 0.0).all()
+    # and the driver's feel of it: T_sw ≈ kθ (quasi-static), ≈ 5/57.3 N·m/deg
+    assert df["torque_gradient_nm_per_deg"].iloc[1] == pytest.approx(K_NM_PER_RAD * DEG, rel=2e-2)
+
+
+def test_negative_damping_generates_energy():
+    """Prescribed θ = A sin(wt) with T_m = kθ − bω held per sample.
+
+    Per sample the motor's work beyond the spring storage is b·ω_h·Δθ_h + ½·k·Δθ_h²,
+    so over whole cycles it generates (b + k·T/2)·A²w²·t/2.
+    """
+    a, w, dur = 0.2, 2 * math.pi * 0.5, 4.0
+    s, t = zeros(dur)
+    s[:, K.O_THETA] = a * np.sin(w * t)
+    s[:, K.O_OMEGA] = a * w * np.cos(w * t)
+    s[:, K.O_TMOT] = K_NM_PER_RAD * s[:, K.O_THETA] - B_NMS * s[:, K.O_OMEGA]
+    row = score_segments(make_history(s, [("a", dur)])).iloc[0]
+    expected = (B_NMS + K_NM_PER_RAD * DT / 2) * a**2 * w**2 * dur / 2
+    assert row["generated_energy_j"] == pytest.approx(expected, rel=1e-2)
+
+
+# --- estimator ----------------------------------------------------------------------------
+
+
+def steps_time(n_steps: int) -> np.ndarray:
+    return (np.arange(n_steps) + 1) * SPS * DT
+
+
+def estimator_history(est_of_t, truth_of_t, seg_s: float = 10.0) -> EpisodeHistory:
+    """Two segments; estimate and truth as functions of the time since each segment start."""
+    s, t = zeros(2 * seg_s)
+    tau = np.mod(t + DT, seg_s)  # time at the end of each sample since the segment start
+    tau[tau < DT / 2] = seg_s
+    s[:, K.O_EST_K] = est_of_t(tau)
+    ts = steps_time(s.shape[0] // SPS)
+    tau_steps = np.mod(ts, seg_s)
+    tau_steps[tau_steps < DT / 2] = seg_s
+    return make_history(s, [("a", seg_s), ("b", seg_s)], truth=truth_of_t(tau_steps))
+
+
+def test_estimate_exact_once_truth_is_known():
+    truth = 1.2
+    h = estimator_history(
+        lambda tau: np.where(tau >= 3.0 - 1e-9, truth, 2.0),
+        lambda tau: np.where(tau >= 3.0 - 1e-9, truth, np.nan),
+    )
+    df = score_segments(h)
+    assert df["converged"].all()
+    assert df["convergence_time_s"].to_numpy() == pytest.approx([3.0, 3.0])
+    for col in ("est_bias", "est_rmse", "est_final_error"):
+        assert df[col].to_numpy() == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert df["final_true_stiffness_ratio"].to_numpy() == pytest.approx([truth, truth])
+    assert df["final_estimated_stiffness_ratio"].to_numpy() == pytest.approx([truth, truth])
+
+
+def test_exponential_convergence_time():
+    tau_s = 1.0
+    h = estimator_history(lambda tau: 0.8 * (1 + np.exp(-tau / tau_s)), lambda tau: 0.8 + 0 * tau)
+    df = score_segments(h)
+    assert df["converged"].all()
+    assert df["convergence_time_s"].to_numpy() == pytest.approx(
+        [tau_s * math.log(10.0)] * 2, abs=1e-3
+    )
+
+
+def test_estimate_never_within_band():
+    h = estimator_history(lambda tau: 2.0 + 0 * tau, lambda tau: 1.0 + 0 * tau)
+    row = score_segments(h).iloc[1]
+    assert not row["converged"] and np.isnan(row["convergence_time_s"])
+    assert (row["est_bias"], row["est_rmse"], row["est_final_error"]) == pytest.approx((1, 1, 1))
+
+
+def test_unknown_truth_is_not_converged():
+    h = estimator_history(lambda tau: 1.0 + 0 * tau, lambda tau: np.nan + tau)
+    df = score_segments(h)
+    assert not df["converged"].any()
+    assert df[["convergence_time_s", "est_rmse", "est_bias"]].isna().all().all()
+
+
+def test_final_update_state_and_margins():
+    s, _ = zeros(2.0)
+    s[:, K.O_RHO_D], s[:, K.O_RHO_F], s[:, K.O_RHO_K] = 0.9, 0.8, 0.7
+    s[:, K.O_GAMMA] = np.linspace(0.9, 0.95, s.shape[0])
+    s[:, K.O_M33A] = 1.0
+    s[1500, K.O_M33A] = -0.25
+    s[:, K.O_M35] = np.linspace(2.0, 0.5, s.shape[0])
+    offset = np.zeros(100)
+    offset[70] = -1.5
+    df = score_segments(h := make_history(s, [("a", 1.0), ("b", 1.0)], lateral_offset_m=offset))
+    last = df.iloc[1]
+    assert (last["final_rho_d"], last["final_rho_f"], last["final_rho_k"]) == (0.9, 0.8, 0.7)
+    assert last["final_gamma"] == pytest.approx(0.95)
+    assert df["min_margin_5_33a"].to_numpy() == pytest.approx([1.0, -0.25])
+    assert df["min_margin_5_35"].iloc[1] == pytest.approx(0.5)
+    run = score_episode(h, df)
+    assert run["n_segments"] == 2 and run["duration_s"] == pytest.approx(2.0)
+    assert run["min_margin_5_33a"] == pytest.approx(-0.25)
+    assert run["min_margin_5_35"] == pytest.approx(0.5)
+    assert run["max_abs_lateral_offset_m"] == pytest.approx(1.5)
+    assert run["generated_energy_j"] == 0.0 and run["run_id"] == "r1"
+
+
+# --- speed --------------------------------------------------------------------------------
+
+
+def test_sixty_second_episode_scores_fast():
+    s, t = zeros(60.0)
+    weave(s, t, 20.0, 0.3)
+    s[:, K.O_TSW] = KG * np.rad2deg(s[:, K.O_THETA]) + 0.2 * np.sign(s[:, K.O_OMEGA])
+    s[:, K.O_TMOT] = 0.9 * s[:, K.O_TSW]
+    s[:, K.O_EST_K] = 1.0
+    h = make_history(s, [(f"seg{i % 4}", 6.0) for i in range(10)], truth=np.ones(3000))
+    score_segments(h)  # warm up
+    start = time.perf_counter()
+    df = score_segments(h)
+    elapsed = time.perf_counter() - start
+    assert len(df) == 10 and df["converged"].all()
+    assert elapsed < 1.0
