@@ -1,0 +1,907 @@
+"""The batch report: Markdown and self-contained HTML from a batch output folder.
+
+A batch output folder ``DIR`` holds
+
+* ``segments.parquet`` (or ``segments.csv``): one row per road segment per run;
+* ``episodes.parquet`` (or ``episodes.csv``): one row per run, ``status`` ``"ok"``
+  or ``"failed"`` with its ``error``;
+* ``histories/<run_id>.parquet``: the stored 100 Hz history of each successful
+  run (:data:`sbw_eval.history.STORED_COLUMNS`), optional per run;
+* ``sweep.json``: the expanded sweep, optional (used to list planned runs that
+  have no episode row).
+
+:func:`write_report` reads them and writes ``DIR/report.md``,
+``DIR/report.html`` (figures embedded as base64 PNG, no external resources),
+the figures as PNG files in ``DIR/figures/`` and the aggregate tables as
+tidy CSV files in ``DIR/tables/``.
+
+Aggregates are two-stage: each run's segments in a group are averaged first,
+then the report gives mean ± standard deviation over the runs of the group
+(seeds, speeds, …) and the number of runs with a value, ``mean ± std (n)``.
+The fraction converged counts segments where the estimator was scored
+(finite ``est_rmse``).  The passivity figure is computed from the project's
+own analysis (:mod:`sbw_eval.stack.passivity`) for the default plant, sensor,
+motion bounds and shipped steering model (those
+:class:`sbw_eval.stack.simulate.SbwConfig` uses); nothing is simulated.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from reports.plots import (
+    FEEL_METRICS,
+    plot_convergence,
+    plot_feel_comparison,
+    plot_passivity_gamma,
+    plot_time_history,
+)
+from sbw_eval.errors import ConfigFileError
+from sbw_eval.stack.passivity import (
+    GAMMA_SET,
+    MotionBounds,
+    analyze,
+    effective_damping,
+    select_gamma,
+)
+from sbw_eval.stack.plant import HandWheelParams
+from sbw_eval.stack.sensors import SensorParams
+from sbw_eval.stack.steering_model import (
+    LOW_SPEED_KPH,
+    ArtificialSteeringModel,
+    RenderingCoefficients,
+    load_table,
+)
+
+SEGMENT_REQUIRED = ("run_id", "surface", "controller", "driver", "seed", "segment_id")
+"""Columns ``segments`` must have; every metric column is optional."""
+EPISODE_REQUIRED = ("run_id", "status")
+"""Columns ``episodes`` must have; the others are filled in when absent."""
+TEXT_COLUMNS = (
+    "run_id", "scenario", "env", "controller", "driver", "segment_id", "surface", "status",
+    "error",
+)  # fmt: skip
+"""Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``)."""
+BOOL_COLUMNS = ("limit_cycle", "converged", "collided", "left_road", "diverged")
+"""Columns read as nullable booleans."""
+EPISODE_DEFAULTS: dict[str, Any] = {
+    "scenario": "—", "env": "—", "controller": "—", "driver": "—", "surface": "—",
+    "speed_kph": math.nan, "seed": math.nan, "error": "", "attempts": math.nan,
+    "duration_s": math.nan, "collided": False, "left_road": False, "diverged": False,
+    "diverged_at_s": math.nan, "max_abs_lateral_offset_m": math.nan, "n_segments": math.nan,
+    "wall_s": math.nan,
+}  # fmt: skip
+"""Values of episode columns that the file does not have."""
+
+KEY_METRICS: dict[str, str] = {
+    "torque_gradient_nm_per_deg": "torque gradient [N·m/deg]",
+    "hysteresis_area_nm_deg": "hysteresis area [N·m·deg]",
+    "hf_torque_rms_nm": "HF torque RMS [N·m]",
+    "min_margin_5_35": "min margin (5.35) [N·m]",
+    "convergence_time_s": "convergence time [s]",
+    "est_rmse": "estimator RMSE [-]",
+    "final_estimated_stiffness_ratio": "final est. stiffness ratio [-]",
+    "final_true_stiffness_ratio": "final true stiffness ratio [-]",
+    "final_gamma": "final γ [-]",
+}
+"""Metrics of the aggregate tables and their column headers (units in brackets)."""
+CONVERGED_HEADER = "converged [fraction (k/N)]"
+GROUPINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("surface", ("surface",)),
+    ("controller", ("controller",)),
+    ("driver", ("driver",)),
+    ("surface_controller", ("surface", "controller")),
+)
+"""Aggregate tables: file stem and grouping columns."""
+PROPOSED = "proposed"
+"""The controller whose runs the time-history figures prefer."""
+MISSING = "—"
+"""How a missing value is shown."""
+
+_CSS = """
+body { font-family: sans-serif; margin: 1.5em auto; max-width: 1200px; color: #222; }
+h1, h2, h3 { color: #123; }
+table { border-collapse: collapse; font-size: 12px; margin: 0.5em 0 1.2em 0; }
+th, td { border: 1px solid #bbb; padding: 2px 6px; text-align: right; white-space: nowrap; }
+th { background: #eef2f6; }
+td:first-child, th:first-child { text-align: left; }
+.wide { overflow-x: auto; }
+figure { margin: 1em 0; }
+figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 13px; color: #444; }
+.note { font-size: 12px; color: #8a4b00; }
+"""
+
+
+# --------------------------------------------------------------------------- loading
+@dataclass(frozen=True)
+class BatchTables:
+    """The tables of one batch output folder, with normalised dtypes.
+
+    Attributes
+    ----------
+    root
+        The batch output folder.
+    segments
+        One row per road segment per run.
+    episodes
+        One row per run.
+    sweep
+        The expanded sweep (list of run dicts), ``None`` when absent.
+    notes
+        What was missing or unreadable but optional.
+    """
+
+    root: Path
+    segments: pd.DataFrame
+    episodes: pd.DataFrame
+    sweep: list[dict[str, Any]] | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def history_path(self, run_id: str) -> Path:
+        """Path of the stored history of ``run_id``."""
+        return self.root / "histories" / f"{run_id}.parquet"
+
+
+def _read_table(root: Path, stem: str, required: tuple[str, ...]) -> pd.DataFrame:
+    """Read ``root/stem.parquet`` (or ``.csv``); raise :class:`ConfigFileError` naming it."""
+    parquet, csv = root / f"{stem}.parquet", root / f"{stem}.csv"
+    path = parquet if parquet.is_file() else csv if csv.is_file() else None
+    if path is None:
+        raise ConfigFileError(str(parquet), f"missing: the batch writes {stem}.parquet (or .csv)")
+    try:
+        df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    except Exception as exc:  # any reader failure: corrupt, truncated, not a table
+        raise ConfigFileError(str(path), f"cannot be read as a table: {exc}") from exc
+    missing = [c for c in required if c not in df.columns]
+    if missing:
+        raise ConfigFileError(str(path), f"missing columns {missing}; has {list(df.columns)}")
+    return df
+
+
+def _as_bool(values: pd.Series) -> pd.Series:
+    """Nullable booleans from bools, 0/1 or ``"true"``/``"false"`` text."""
+    mapping = {"true": True, "false": False, "1": True, "0": False, "1.0": True, "0.0": False}
+
+    def one(v: Any) -> Any:
+        if v is None or (isinstance(v, float) and math.isnan(v)) or v is pd.NA:
+            return pd.NA
+        if isinstance(v, bool | np.bool_):
+            return bool(v)
+        if isinstance(v, int | float | np.integer | np.floating):
+            return bool(v)
+        return mapping.get(str(v).strip().lower(), pd.NA)
+
+    return pd.Series([one(v) for v in values], index=values.index, dtype="boolean")
+
+
+def _normalise(df: pd.DataFrame) -> pd.DataFrame:
+    """Text columns as ``str``, flag columns as booleans, the rest as floats."""
+    out = df.copy()
+    for col in out.columns:
+        if col in TEXT_COLUMNS:
+            fill = "" if col == "error" else MISSING
+            s = out[col].astype(object).where(out[col].notna(), fill)
+            out[col] = s.astype(str)
+        elif col in BOOL_COLUMNS:
+            out[col] = _as_bool(out[col])
+        else:
+            out[col] = pd.to_numeric(out[col], errors="coerce").astype(np.float64)
+    return out
+
+
+def _read_sweep(root: Path, notes: list[str]) -> list[dict[str, Any]] | None:
+    """The runs of ``sweep.json`` (a list, or an object with ``runs``); ``None`` if absent."""
+    path = root / "sweep.json"
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        notes.append(f"sweep.json ignored: cannot be read ({exc})")
+        return None
+    runs = data.get("runs") if isinstance(data, dict) else data
+    if not isinstance(runs, list) or not all(isinstance(r, dict) and "run_id" in r for r in runs):
+        notes.append("sweep.json ignored: expected a list of run objects with 'run_id'")
+        return None
+    return runs
+
+
+def _merge_bookkeeping(root: Path, episodes: pd.DataFrame, notes: list[str]) -> None:
+    """Fill ``attempts``/``wall_s`` from ``runs.csv`` where the episodes lack them.
+
+    The batch engine keeps these non-reproducible numbers out of the episode
+    table, in ``runs.csv`` (``run_id, attempts, wall_s``).
+    """
+    wanted = [c for c in ("attempts", "wall_s") if c not in episodes.columns]
+    path = root / "runs.csv"
+    if not wanted or not path.is_file():
+        return
+    try:
+        book = pd.read_csv(path)
+    except Exception as exc:  # optional file: note it and go on
+        notes.append(f"runs.csv ignored: cannot be read ({exc})")
+        return
+    if "run_id" not in book.columns:
+        notes.append("runs.csv ignored: no run_id column")
+        return
+    book = book.drop_duplicates("run_id", keep="last").set_index("run_id")
+    book.index = book.index.astype(str)
+    ids = episodes["run_id"].astype(str)
+    for col in wanted:
+        if col in book.columns:
+            episodes[col] = ids.map(book[col]).to_numpy()
+
+
+def load_batch(out_dir: str | Path) -> BatchTables:
+    """Read and validate the tables of a batch output folder.
+
+    Parameters
+    ----------
+    out_dir
+        The batch output folder.
+
+    Raises
+    ------
+    ConfigFileError
+        The folder, ``segments`` or ``episodes`` is missing or unreadable, or a
+        required column is absent (the error names the path).
+    """
+    root = Path(out_dir)
+    if not root.exists():
+        raise ConfigFileError(str(root), "batch output folder does not exist")
+    if not root.is_dir():
+        raise ConfigFileError(str(root), "is not a folder (expected a batch output folder)")
+    segments = _normalise(_read_table(root, "segments", SEGMENT_REQUIRED))
+    episodes = _read_table(root, "episodes", EPISODE_REQUIRED)
+    notes: list[str] = []
+    _merge_bookkeeping(root, episodes, notes)
+    absent = [c for c in EPISODE_DEFAULTS if c not in episodes.columns]
+    for col in absent:
+        episodes[col] = EPISODE_DEFAULTS[col]
+    if absent:
+        notes.append(f"episodes table lacks {absent}; shown as defaults")
+    episodes = _normalise(episodes)
+    episodes["status"] = episodes["status"].str.strip().str.lower()
+    sort = [c for c in ("run_id", "segment_index", "start_s") if c in segments.columns]
+    segments = segments.sort_values(sort, kind="stable").reset_index(drop=True)
+    episodes = episodes.sort_values("run_id", kind="stable").reset_index(drop=True)
+    return BatchTables(root, segments, episodes, _read_sweep(root, notes), notes)
+
+
+# --------------------------------------------------------------------------- numbers
+def fmt_number(x: Any, digits: int = 4) -> str:
+    """A cell: ``digits`` significant digits, integers as integers, NaN as ``—``."""
+    if x is None or x is pd.NA:
+        return MISSING
+    if isinstance(x, bool | np.bool_):
+        return str(bool(x))
+    if isinstance(x, int | np.integer):
+        return str(int(x))
+    if isinstance(x, float | np.floating):
+        v = float(x)
+        if math.isnan(v):
+            return MISSING
+        if v.is_integer() and abs(v) < 1e9:
+            return str(int(v))
+        return f"{v:.{digits}g}"
+    return str(x)
+
+
+def fmt_mean_std(mean: float, std: float, n: int) -> str:
+    """``mean ± std (n)``; ``—`` without values, ``± —`` for a single value."""
+    if n == 0 or not np.isfinite(mean):
+        return MISSING
+    s = f"{std:.2g}" if np.isfinite(std) else MISSING
+    m = f"{mean:#.3g}".rstrip(".")  # keep significant zeros (1.00), drop a bare "105."
+    return f"{m} ± {s} ({n})"
+
+
+def _formatted(df: pd.DataFrame, digits: int = 4) -> pd.DataFrame:
+    """Every cell of ``df`` as display text."""
+    return pd.DataFrame(
+        {c: [fmt_number(v, digits) for v in df[c].tolist()] for c in df.columns}, dtype=object
+    )
+
+
+# --------------------------------------------------------------------------- tables
+def aggregate(
+    segments: pd.DataFrame, by: tuple[str, ...], metrics: tuple[str, ...] = tuple(KEY_METRICS)
+) -> pd.DataFrame:
+    """Mean, standard deviation and count over runs of each metric per group.
+
+    Each run's segments within a group are averaged first (NaN skipped), so
+    ``n`` counts runs with a value and ``std`` is the spread over runs
+    (seeds, speeds, scenarios).
+
+    Parameters
+    ----------
+    segments
+        Per-segment table.
+    by
+        Grouping columns (e.g. ``("surface", "controller")``).
+    metrics
+        Metric columns; absent ones give ``n = 0``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Tidy: ``*by, metric, mean, std, n``.
+    """
+    cols = list(by)
+    if segments.empty:
+        return pd.DataFrame(columns=[*cols, "metric", "mean", "std", "n"])
+    work = segments[[*cols, "run_id"]].copy()
+    for m in metrics:
+        work[m] = segments[m].astype(np.float64) if m in segments else np.nan
+    per_run = work.groupby([*cols, "run_id"], sort=False)[list(metrics)].mean().reset_index()
+    long = per_run.melt(id_vars=[*cols, "run_id"], value_vars=list(metrics), var_name="metric")
+    stats = (
+        long.groupby([*cols, "metric"], sort=False)["value"]
+        .agg(mean="mean", std="std", n="count")
+        .reset_index()
+    )
+    stats["n"] = stats["n"].astype(int)
+    return stats
+
+
+def converged_counts(segments: pd.DataFrame, by: tuple[str, ...]) -> pd.DataFrame:
+    """Converged segments ``k`` of ``N`` scored ones (finite ``est_rmse``) per group."""
+    cols = list(by)
+    if segments.empty or "converged" not in segments:
+        return pd.DataFrame(columns=[*cols, "k", "N"])
+    scored = (
+        segments["est_rmse"].notna() if "est_rmse" in segments else segments["converged"].notna()
+    )
+    work = segments.loc[scored, cols].copy()
+    work["k"] = segments.loc[scored, "converged"].fillna(False).astype(int)
+    out = work.groupby(cols, sort=False)["k"].agg(k="sum", N="count").reset_index()
+    return out
+
+
+def summary_table(segments: pd.DataFrame, by: tuple[str, ...]) -> pd.DataFrame:
+    """Display table per group: runs, segments and ``mean ± std (n)`` per key metric.
+
+    Parameters
+    ----------
+    segments
+        Per-segment table.
+    by
+        Grouping columns.
+    """
+    cols = list(by)
+    if segments.empty:
+        return pd.DataFrame(columns=[*cols, "runs", "segments", *KEY_METRICS.values()])
+    stats = aggregate(segments, by)
+    counts = converged_counts(segments, by)
+    cell = {
+        (tuple(r[c] for c in cols), str(r["metric"])): (
+            float(r["mean"]),
+            float(r["std"]),
+            int(r["n"]),
+        )
+        for r in stats.to_dict("records")
+    }
+    conv = {
+        tuple(r[c] for c in cols): (int(r["k"]), int(r["N"])) for r in counts.to_dict("records")
+    }
+    rows = []
+    for key, g in segments.groupby(cols, sort=True):
+        key_t = key if isinstance(key, tuple) else (key,)
+        row: dict[str, Any] = dict(zip(cols, key_t, strict=True))
+        row["runs"] = str(g["run_id"].nunique())
+        row["segments"] = str(len(g))
+        for m, header in KEY_METRICS.items():
+            row[header] = fmt_mean_std(*cell.get((key_t, m), (math.nan, math.nan, 0)))
+            if m == "convergence_time_s":
+                k, n = conv.get(key_t, (0, 0))
+                row[CONVERGED_HEADER] = f"{k / n:.2f} ({k}/{n})" if n else MISSING
+        rows.append(row)
+    return pd.DataFrame(rows, dtype=object)
+
+
+def run_summary(
+    episodes: pd.DataFrame, segments: pd.DataFrame, sweep: list[dict[str, Any]] | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Counts of the batch, the failed runs and the runs with an incident.
+
+    Returns
+    -------
+    summary
+        ``quantity, value`` rows (runs ok/failed, collisions, off-road,
+        divergences, segments with a limit cycle or a negative margin, …).
+    failed
+        One row per failed run with its error message.
+    incidents
+        Runs that collided, left the road or diverged.
+    """
+    ok = episodes["status"] == "ok"
+
+    def flag(name: str) -> pd.Series:
+        return episodes[name].fillna(False).astype(bool)
+
+    rows: list[tuple[str, str]] = []
+    if sweep is not None:
+        planned = {str(r["run_id"]) for r in sweep}
+        missing = sorted(planned - set(episodes["run_id"]))
+        rows.append(("runs planned (sweep.json)", str(len(planned))))
+        rows.append(("planned runs without an episode row", str(len(missing))))
+    rows += [
+        ("runs in episodes", str(len(episodes))),
+        ("runs ok", str(int(ok.sum()))),
+        ("runs failed", str(int((~ok).sum()))),
+        ("runs that collided", str(int(flag("collided").sum()))),
+        ("runs that left the road", str(int(flag("left_road").sum()))),
+        ("runs that diverged", str(int(flag("diverged").sum()))),
+        ("segments scored", str(len(segments))),
+    ]
+    if "limit_cycle" in segments:
+        rows.append(("segments with a limit cycle", str(int(segments["limit_cycle"].sum()))))
+    if "min_margin_5_35" in segments:
+        rows.append(
+            (
+                "segments with min margin (5.35) < 0",
+                str(int((segments["min_margin_5_35"] < 0).sum())),
+            )
+        )
+    if "generated_energy_j" in segments and segments["generated_energy_j"].notna().any():
+        top = float(segments["generated_energy_j"].max())
+        rows.append(("largest energy generated in a segment [J]", fmt_number(top)))
+    rows.append(("simulated time [s]", fmt_number(float(episodes["duration_s"].sum()))))
+    rows.append(("wall time, sum over runs [s]", fmt_number(float(episodes["wall_s"].sum()))))
+    summary = pd.DataFrame(rows, columns=["quantity", "value"], dtype=object)
+
+    fcols = ["run_id", "scenario", "surface", "controller", "driver", "seed", "attempts", "error"]
+    failed = _formatted(episodes.loc[~ok, fcols].reset_index(drop=True))
+    failed["error"] = [e if e.strip() else "(no message)" for e in failed["error"]]
+    icols = [
+        "run_id", "scenario", "surface", "controller", "driver", "speed_kph", "seed",
+        "collided", "left_road", "diverged", "diverged_at_s", "max_abs_lateral_offset_m",
+    ]  # fmt: skip
+    hit = flag("collided") | flag("left_road") | flag("diverged")
+    incidents = _formatted(episodes.loc[hit, icols].reset_index(drop=True))
+    return summary, failed, incidents
+
+
+def segment_table(segments: pd.DataFrame) -> pd.DataFrame:
+    """The full per-segment table, every number to 4 significant digits."""
+    return _formatted(segments)
+
+
+def select_history_runs(batch: BatchTables, max_runs: int = 6) -> tuple[list[str], list[str]]:
+    """One run per surface for the time-history figures.
+
+    Prefers the ``proposed`` controller, then the first seed, among successful
+    runs whose history file exists.
+
+    Returns
+    -------
+    run_ids
+        Selected runs, in surface order.
+    notes
+        Surfaces without a stored history.
+    """
+    ep = batch.episodes[batch.episodes["status"] == "ok"].copy()
+    if "surface" not in ep or (ep["surface"] == MISSING).all():
+        first = batch.segments.groupby("run_id", sort=False)["surface"].first()
+        ep["surface"] = ep["run_id"].map(first).fillna(MISSING)
+    ep["_rank"] = (ep["controller"] != PROPOSED).astype(int)
+    ep = ep.sort_values(["surface", "_rank", "seed", "run_id"], kind="stable", na_position="last")
+    chosen: list[str] = []
+    notes: list[str] = []
+    for surface, g in ep.groupby("surface", sort=True):
+        found = [r for r in g["run_id"] if batch.history_path(r).is_file()]
+        if found:
+            chosen.append(found[0])
+        else:
+            notes.append(f"no stored history for any successful run on surface {surface!r}")
+    if len(chosen) > max_runs:
+        notes.append(f"time histories limited to {max_runs} of {len(chosen)} surfaces")
+    return chosen[:max_runs], notes
+
+
+# --------------------------------------------------------------------------- passivity
+def passivity_vs_gamma(
+    segments: pd.DataFrame, gammas: np.ndarray | None = None
+) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, str]]:
+    """Passivity margins and effective damping over γ for the default configuration.
+
+    The nominal case renders the shipped steering model linearised at
+    10 km/h (6.4, ρ = 1); one more case per surface scales it by the median
+    final ``ρ_d, ρ_f, ρ_k`` of that surface's segments (proposed controller
+    where present), as the update does (6.4).  Plant, sensor and motion
+    bounds are the defaults :class:`sbw_eval.stack.simulate.SbwConfig` uses
+    (Table 2 plant and sensor, :class:`~sbw_eval.stack.passivity.MotionBounds`),
+    taken from their own modules so that reports import no simulator.
+
+    Parameters
+    ----------
+    segments
+        Per-segment table (``surface``, ``controller``, ``final_rho_*``,
+        ``final_gamma``; all optional).
+    gammas
+        Grid of γ [-] in [0, 1); default 0.50 … 0.99 plus the candidate set.
+
+    Returns
+    -------
+    curves
+        ``case, gamma, e_f_rad_s, margin_5_33a, margin_5_34a, margin_5_34b,
+        margin_5_35, passive, effective_damping_nms_per_rad, candidate``.
+    choices
+        The γ selection (6.5, 6.6) per case: coefficients, chosen γ, its
+        effective damping and margins, the scale applied, and the median
+        final γ the runs reported.
+    setup
+        The configuration used, as display text.
+    """
+    # the defaults of sbw_eval.stack.simulate.SbwConfig (plant, sensor, bounds,
+    # shipped table), built from their own modules: reports import no simulator
+    plant, sensor, bounds = HandWheelParams(), SensorParams(), MotionBounds()
+    base = ArtificialSteeringModel(load_table()).linearize(LOW_SPEED_KPH)  # (6.4), ρ = 1
+    if gammas is None:
+        gammas = np.concatenate([np.arange(0.50, 0.99 + 1e-9, 0.005), np.asarray(GAMMA_SET)])
+    grid = np.unique(np.round(np.asarray(gammas, dtype=np.float64), 6))
+
+    cases: list[tuple[str, tuple[float, float, float], str]] = [
+        ("nominal (ρ = 1)", (1.0, 1.0, 1.0), "")
+    ]
+    rho_cols = ["final_rho_d", "final_rho_f", "final_rho_k"]
+    if all(c in segments for c in rho_cols) and len(segments):
+        src = segments
+        if (segments["controller"] == PROPOSED).any():
+            src = segments[segments["controller"] == PROPOSED]
+        src = src[np.isfinite(src[rho_cols].to_numpy(np.float64)).all(axis=1)]
+        for surface, g in src.groupby("surface", sort=True):
+            med = g[rho_cols].median()
+            rho = (float(med.iloc[0]), float(med.iloc[1]), float(med.iloc[2]))
+            cases.append((f"{surface} (median ρ of runs)", rho, str(surface)))
+
+    curve_rows: list[dict[str, Any]] = []
+    choice_rows: list[dict[str, Any]] = []
+    candidates = set(np.round(GAMMA_SET, 6))
+    for name, (rd, rf, rk), surface in cases:
+        coeffs = RenderingCoefficients(
+            b_m=rd * base.b_m, f_m=rf * base.f_m, k_f=base.k_f, k_m=rk * base.k_m
+        )  # (6.4)
+        for g in grid:
+            res = analyze(coeffs, float(g), plant, sensor, bounds)
+            curve_rows.append(
+                {
+                    "case": name,
+                    "gamma": float(g),
+                    "e_f_rad_s": res.e_f,
+                    "margin_5_33a": res.margin_5_33a,
+                    "margin_5_34a": res.margin_5_34a,
+                    "margin_5_34b": res.margin_5_34b,
+                    "margin_5_35": res.margin_5_35,
+                    "passive": res.passive,
+                    "effective_damping_nms_per_rad": effective_damping(
+                        coeffs.b_m, float(g), sensor.sample_time_s
+                    ),  # (6.5)
+                    "candidate": float(g) in candidates,
+                }
+            )
+        choice = select_gamma(coeffs, plant, sensor, bounds)  # (6.5, 6.6)
+        observed = math.nan
+        if surface and "final_gamma" in segments:
+            og = segments.loc[segments["surface"] == surface, "final_gamma"]
+            if (segments["controller"] == PROPOSED).any():
+                og = segments.loc[
+                    (segments["surface"] == surface) & (segments["controller"] == PROPOSED),
+                    "final_gamma",
+                ]
+            observed = float(og.median()) if og.notna().any() else math.nan
+        choice_rows.append(
+            {
+                "case": name,
+                "rho_d": rd,
+                "rho_f": rf,
+                "rho_k": rk,
+                "B_m [N·m·s/rad]": coeffs.b_m,
+                "F_m [N·m]": coeffs.f_m,
+                "k_f [s/rad]": coeffs.k_f,
+                "K_m [N·m/rad]": coeffs.k_m,
+                "gamma": choice.gamma,
+                "effective_damping_nms_per_rad": choice.effective_damping,
+                "margin_5_33a": choice.result.margin_5_33a,
+                "margin_5_35": choice.result.margin_5_35,
+                "scale": choice.scale,
+                "reduced": choice.reduced,
+                "median final γ of runs": observed,
+            }
+        )
+    setup = {
+        "plant": f"B_s = {plant.damping_nms_per_rad:g} N·m·s/rad, F_s = {plant.friction_nm:g} N·m",
+        "sensor": f"Δ_s = {np.rad2deg(sensor.resolution_rad):g} deg, "
+        f"T = {sensor.sample_time_s * 1e3:g} ms",
+        "bounds": f"|θ̇| ≤ {bounds.max_rate_rad_s:g} rad/s, "
+        f"|θ̈| ≤ {bounds.max_accel_rad_s2:g} rad/s²",
+        "model": f"shipped steering model at {LOW_SPEED_KPH:g} km/h: B_m = {base.b_m:.4g} "
+        f"N·m·s/rad, F_m = {base.f_m:.4g} N·m, k_f = {base.k_f:.4g} s/rad, "
+        f"K_m = {base.k_m:.4g} N·m/rad",
+    }
+    return pd.DataFrame(curve_rows), pd.DataFrame(choice_rows), setup
+
+
+# --------------------------------------------------------------------------- documents
+@dataclass(frozen=True)
+class _Block:
+    """One element of the document, rendered to both Markdown and HTML."""
+
+    kind: Literal["h1", "h2", "h3", "p", "list", "table", "figure"]
+    text: str = ""
+    items: tuple[str, ...] = ()
+    table: pd.DataFrame | None = None
+    path: Path | None = None
+    wide: bool = False
+
+
+def _md_cell(text: Any) -> str:
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ").strip()
+
+
+def _md_table(df: pd.DataFrame) -> str:
+    header = "| " + " | ".join(_md_cell(c) for c in df.columns) + " |"
+    rule = "|" + "|".join("---" for _ in df.columns) + "|"
+    body = ["| " + " | ".join(_md_cell(v) for v in row) + " |" for row in df.itertuples(False)]
+    return "\n".join([header, rule, *body])
+
+
+def _render_md(blocks: list[_Block], root: Path) -> str:
+    out: list[str] = []
+    for b in blocks:
+        if b.kind in ("h1", "h2", "h3"):
+            out.append("#" * int(b.kind[1]) + " " + b.text)
+        elif b.kind == "p":
+            out.append(b.text)
+        elif b.kind == "list":
+            out.append("\n".join(f"- {i}" for i in b.items))
+        elif b.kind == "table" and b.table is not None:
+            out.append(_md_table(b.table) if len(b.table) else "*(no rows)*")
+        elif b.kind == "figure" and b.path is not None:
+            rel = b.path.relative_to(root).as_posix()
+            out.append(f"![{b.text}]({rel})\n\n*{b.text}*")
+            if b.items:
+                out.append("\n".join(f"- note: {i}" for i in b.items))
+    return "\n\n".join(out) + "\n"
+
+
+def _render_html(blocks: list[_Block], title: str) -> str:
+    esc = html.escape
+    out = [
+        "<!DOCTYPE html>",
+        '<html lang="en"><head><meta charset="utf-8">',
+        f"<title>{esc(title)}</title>",
+        f"<style>{_CSS}</style></head><body>",
+    ]
+    for b in blocks:
+        if b.kind in ("h1", "h2", "h3"):
+            out.append(f"<{b.kind}>{esc(b.text)}</{b.kind}>")
+        elif b.kind == "p":
+            out.append(f"<p>{esc(b.text)}</p>")
+        elif b.kind == "list":
+            out.append("<ul>" + "".join(f"<li>{esc(i)}</li>" for i in b.items) + "</ul>")
+        elif b.kind == "table" and b.table is not None:
+            if len(b.table):
+                t = b.table.to_html(index=False, escape=True, border=0, na_rep=MISSING)
+                out.append(f'<div class="wide">{t}</div>' if b.wide else t)
+            else:
+                out.append("<p><em>(no rows)</em></p>")
+        elif b.kind == "figure" and b.path is not None:
+            data = base64.b64encode(b.path.read_bytes()).decode("ascii")
+            notes = "".join(f'<p class="note">note: {esc(i)}</p>' for i in b.items)
+            out.append(
+                f'<figure><img src="data:image/png;base64,{data}" alt="{esc(b.text)}">'
+                f"<figcaption>{esc(b.text)}</figcaption>{notes}</figure>"
+            )
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def _write_text(path: Path, text: str) -> None:
+    """Write ``text`` atomically (temp file, then rename)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _safe_name(run_id: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", run_id).strip("._") or "run"
+
+
+def _history_title(episodes: pd.DataFrame, run_id: str) -> str:
+    row = episodes[episodes["run_id"] == run_id]
+    if row.empty:
+        return run_id
+    r = row.iloc[0]
+    return (
+        f"{run_id}: {r['scenario']}, {r['surface']}, {fmt_number(r['speed_kph'])} km/h, "
+        f"controller {r['controller']}, driver {r['driver']}, seed {fmt_number(r['seed'])}"
+    )
+
+
+def write_report(out_dir: str | Path, max_history_runs: int = 6) -> tuple[Path, Path]:
+    """Write the batch report of a batch output folder.
+
+    Parameters
+    ----------
+    out_dir
+        The batch output folder ``DIR`` (see the module docstring).
+    max_history_runs
+        Most time-history figures (one per surface).
+
+    Returns
+    -------
+    markdown, html
+        ``DIR/report.md`` and the self-contained ``DIR/report.html``; the
+        figures are in ``DIR/figures/`` and the tidy aggregates in
+        ``DIR/tables/``.
+
+    Raises
+    ------
+    ConfigFileError
+        ``DIR``, ``segments`` or ``episodes`` is missing or unreadable; nothing
+        is written then.
+    """
+    batch = load_batch(out_dir)
+    root, seg, ep = batch.root, batch.segments, batch.episodes
+    fig_dir, tab_dir = root / "figures", root / "tables"
+
+    summary, failed, incidents = run_summary(ep, seg, batch.sweep)
+    history_runs, history_notes = select_history_runs(batch, max_history_runs)
+    curves, choices, setup = passivity_vs_gamma(seg)
+    feel_stats = aggregate(seg, ("surface", "controller"), tuple(FEEL_METRICS))
+
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    tab_dir.mkdir(parents=True, exist_ok=True)
+    for name, by in GROUPINGS:
+        aggregate(seg, by).to_csv(tab_dir / f"by_{name}.csv", index=False)
+    curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
+    choices.to_csv(tab_dir / "gamma_choice.csv", index=False)
+
+    surfaces = sorted((set(seg["surface"]) | set(ep["surface"])) - {MISSING})
+    controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
+    drivers = sorted((set(seg["driver"]) | set(ep["driver"])) - {MISSING})
+    n_ok = int((ep["status"] == "ok").sum())
+    blocks: list[_Block] = [
+        _Block("h1", f"Steer-by-wire batch report: {root.name}"),
+        _Block(
+            "p",
+            f"{len(ep)} runs ({n_ok} ok, {len(ep) - n_ok} failed), {len(seg)} road segments. "
+            f"Surfaces: {', '.join(surfaces) or MISSING}. Controllers: "
+            f"{', '.join(controllers) or MISSING}. Drivers: {', '.join(drivers) or MISSING}.",
+        ),
+    ]
+    if batch.notes:
+        blocks.append(_Block("list", items=tuple(batch.notes)))
+
+    blocks += [_Block("h2", "1. Run summary"), _Block("table", table=summary)]
+    blocks.append(_Block("h3", "Failed runs"))
+    blocks.append(
+        _Block("table", table=failed, wide=True) if len(failed) else _Block("p", "No run failed.")
+    )
+    blocks.append(_Block("h3", "Collisions, off-road and divergences"))
+    blocks.append(
+        _Block("table", table=incidents, wide=True)
+        if len(incidents)
+        else _Block("p", "No run collided, left the road or diverged.")
+    )
+    if batch.sweep is not None:
+        missing = sorted({str(r["run_id"]) for r in batch.sweep} - set(ep["run_id"]))
+        if missing:
+            shown = missing[:20] + (
+                [f"… and {len(missing) - 20} more"] if len(missing) > 20 else []
+            )
+            blocks.append(_Block("p", "Planned runs without an episode row (batch incomplete?):"))
+            blocks.append(_Block("list", items=tuple(shown)))
+
+    blocks += [
+        _Block("h2", "2. Aggregates"),
+        _Block(
+            "p",
+            "Cells are mean ± std (n): each run's segments in the group are averaged first, "
+            "then mean and standard deviation are taken over the runs (seeds, speeds, "
+            "scenarios); n counts runs with a value, — means no value. Convergence time is "
+            "over converged segments only; the converged fraction counts segments where the "
+            "estimator was scored (finite est_rmse). Tidy numbers: tables/by_*.csv.",
+        ),
+    ]
+    titles = {
+        "surface": "Per surface",
+        "controller": "Per controller",
+        "driver": "Per driver",
+        "surface_controller": "Per surface × controller",
+    }
+    for name, by in GROUPINGS:
+        blocks.append(_Block("h3", titles[name]))
+        blocks.append(_Block("table", table=summary_table(seg, by), wide=True))
+
+    blocks.append(_Block("h2", "3. Figures"))
+    produced: set[Path] = set()
+    for run_id in history_runs:
+        path = fig_dir / f"history_{_safe_name(run_id)}.png"
+        try:
+            hist = pd.read_parquet(batch.history_path(run_id))
+        except Exception as exc:  # an optional file: report it, do not fail the report
+            history_notes.append(f"history of {run_id} unreadable: {exc}")
+            continue
+        title = _history_title(ep, run_id)
+        p, notes = plot_time_history(hist, path, title)
+        produced.add(p)
+        blocks.append(
+            _Block(
+                "figure",
+                f"Time history of {title} (chapter 7 style); dotted lines: segment boundaries.",
+                items=tuple(notes),
+                path=p,
+            )
+        )
+    if history_notes:
+        blocks.append(_Block("list", items=tuple(f"note: {n}" for n in history_notes)))
+    for old in fig_dir.glob("history_*.png"):
+        if old not in produced:
+            old.unlink()
+    p, notes = plot_convergence(seg, fig_dir / "convergence.png")
+    blocks.append(
+        _Block(
+            "figure",
+            "Estimator convergence per surface: convergence time (left) and final estimated "
+            "against final true stiffness ratio with the identity line and ±10 % band (right).",
+            items=tuple(notes),
+            path=p,
+        )
+    )
+    p, notes = plot_feel_comparison(feel_stats, fig_dir / "feel_comparison.png")
+    blocks.append(
+        _Block(
+            "figure",
+            "Feel metrics per controller and surface: torque gradient, hysteresis area and "
+            "high-frequency torque RMS (mean ± std over runs).",
+            items=tuple(notes),
+            path=p,
+        )
+    )
+    observed = seg[["surface", "final_gamma"]] if "final_gamma" in seg else None
+    p, notes = plot_passivity_gamma(
+        curves, choices, fig_dir / "passivity_gamma.png", observed, GAMMA_SET
+    )
+    blocks.append(
+        _Block(
+            "figure",
+            "Passivity margins of (5.34a/b), corrected (5.35) and (5.33a), and effective "
+            "damping (6.5) against γ; green: nominal rendering passive; grey: candidate γ "
+            "(6.6); ★: chosen γ.",
+            items=tuple(notes),
+            path=p,
+        )
+    )
+
+    blocks.append(_Block("h2", "4. Passivity and the γ choice"))
+    blocks.append(_Block("list", items=tuple(f"{k}: {v}" for k, v in setup.items())))
+    blocks.append(_Block("h3", "Nominal rendering per candidate γ"))
+    nominal = curves[(curves["case"] == curves["case"].iloc[0]) & curves["candidate"]]
+    blocks.append(
+        _Block("table", table=_formatted(nominal.drop(columns=["case", "candidate"])), wide=True)
+    )
+    blocks.append(_Block("h3", "γ chosen by the update (6.5, 6.6) per case"))
+    blocks.append(_Block("table", table=_formatted(choices), wide=True))
+
+    blocks.append(_Block("h2", "5. Per-segment results"))
+    blocks.append(_Block("p", "Every scored road segment; numbers to 4 significant digits."))
+    blocks.append(_Block("table", table=segment_table(seg), wide=True))
+
+    md_path, html_path = root / "report.md", root / "report.html"
+    _write_text(md_path, _render_md(blocks, root))
+    _write_text(html_path, _render_html(blocks, f"SBW batch report: {root.name}"))
+    return md_path, html_path
