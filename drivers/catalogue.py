@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
+from typing import Any
 
 from drivers.base import Driver
 from drivers.learned import Sb3Driver
@@ -16,21 +18,32 @@ from drivers.scripted import (
 )
 from sbw_eval.errors import ParameterError
 
-DRIVERS: dict[str, Callable[[float], Driver]] = {
-    "weave": lambda dt: WeaveDriver(decision_dt_s=dt),
-    "transition": lambda dt: TransitionDriver(decision_dt_s=dt),
-    "hands-off": lambda dt: HandsOffDriver(decision_dt_s=dt),
-    "step": lambda dt: TorqueStepDriver(decision_dt_s=dt),
-    "lane-change": lambda dt: LaneChangeDriver(decision_dt_s=dt),
-    "model-based": lambda dt: PreviewDriver(decision_dt_s=dt),
+DRIVERS: dict[str, Callable[..., Driver]] = {
+    "weave": WeaveDriver,
+    "transition": TransitionDriver,
+    "hands-off": HandsOffDriver,
+    "step": TorqueStepDriver,
+    "lane-change": LaneChangeDriver,
+    "model-based": PreviewDriver,
 }
-"""Constructors by name, each taking the decision period [s]."""
+"""Driver classes by name; each takes ``decision_dt_s`` and its own keyword parameters."""
 
 POLICY_PREFIX = "policy:"
 """``policy:PATH`` names a PPO model saved by :mod:`drivers.train` (a zip file)."""
 
 
-def make_driver(name: str, decision_dt_s: float = 0.02) -> Driver:
+def driver_parameters(name: str) -> tuple[str, ...]:
+    """Keyword parameters a named driver accepts (besides ``decision_dt_s`` and ``arm``)."""
+    try:
+        sig = inspect.signature(DRIVERS[name])
+    except KeyError:
+        raise ParameterError(
+            "driver", f"must be one of {sorted(DRIVERS)} or {POLICY_PREFIX}PATH, got {name!r}"
+        ) from None
+    return tuple(p for p in sig.parameters if p not in ("decision_dt_s", "arm", "vehicle"))
+
+
+def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver:
     """A driver by name.
 
     Parameters
@@ -41,6 +54,9 @@ def make_driver(name: str, decision_dt_s: float = 0.02) -> Driver:
     decision_dt_s
         Time between decisions [s]; a learned policy ignores it (it acts at
         the rate it was trained at).
+    **params
+        Constructor parameters of the driver (:func:`driver_parameters`);
+        unknown names raise.
 
     Raises
     ------
@@ -52,10 +68,13 @@ def make_driver(name: str, decision_dt_s: float = 0.02) -> Driver:
         path = name[len(POLICY_PREFIX) :]
         if not path:
             raise ParameterError("driver", f"{POLICY_PREFIX}PATH needs a path, got {name!r}")
+        if params:
+            raise ParameterError("driver.params", f"a policy takes no parameters, got {params}")
         return Sb3Driver.load(path)
-    try:
-        return DRIVERS[name](decision_dt_s)
-    except KeyError:
+    allowed = driver_parameters(name)
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
         raise ParameterError(
-            "driver", f"must be one of {sorted(DRIVERS)} or {POLICY_PREFIX}PATH, got {name!r}"
-        ) from None
+            "driver.params", f"unknown for {name!r}: {unknown}; allowed {list(allowed)}"
+        )
+    return DRIVERS[name](decision_dt_s=decision_dt_s, **params)

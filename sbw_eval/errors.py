@@ -25,7 +25,12 @@ class ParameterError(SbwError, ValueError):
 
     def __init__(self, field: str, message: str) -> None:
         self.field = field
+        self.message = message
         super().__init__(f"{field}: {message}")
+
+    def __reduce__(self) -> tuple[type[ParameterError], tuple[str, str]]:
+        """Pickle with both arguments (errors cross process boundaries in batches)."""
+        return (type(self), (self.field, self.message))
 
 
 class ConfigFileError(SbwError, ValueError):
@@ -41,7 +46,12 @@ class ConfigFileError(SbwError, ValueError):
 
     def __init__(self, path: str, message: str) -> None:
         self.path = path
+        self.message = message
         super().__init__(f"{path}: {message}")
+
+    def __reduce__(self) -> tuple[type[ConfigFileError], tuple[str, str]]:
+        """Pickle with both arguments (errors cross process boundaries in batches)."""
+        return (type(self), (self.path, self.message))
 
 
 class SimulationError(SbwError, RuntimeError):
