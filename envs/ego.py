@@ -366,6 +366,12 @@ class SbwEgo:
         return bool(self._state[0, K.K_DIVERGED] >= 0)
 
     @property
+    def diverged_at_sample(self) -> int | None:
+        """Sample (since ``reset``) at which the wheel diverged, or ``None``."""
+        at = self._state[0, K.K_DIVERGED]
+        return None if at < 0 else int(at)
+
+    @property
     def pose(self) -> tuple[float, float, float]:
         """``(x [m], y [m], ψ [rad])`` in the ISO world frame, now."""
         st = self._state[0]

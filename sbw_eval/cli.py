@@ -289,6 +289,83 @@ def _cmd_compare_feel(args: argparse.Namespace) -> int:
     return 0
 
 
+SEGMENT_SUMMARY = [
+    "segment_id",
+    "surface",
+    "mu",
+    "duration_s",
+    "torque_gradient_nm_per_deg",
+    "hysteresis_area_nm_deg",
+    "hf_torque_rms_nm",
+    "min_margin_5_35",
+    "converged",
+    "convergence_time_s",
+    "final_estimated_stiffness_ratio",
+    "final_true_stiffness_ratio",
+    "final_gamma",
+]
+"""Per-segment columns ``sbw-eval run`` prints (the JSON has them all)."""
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sbw_eval.batch.runner import run_scenario
+    from scenarios.schema import load_scenario
+    from scenarios.sweep import run_id_of, surface_label
+
+    scenario = load_scenario(args.scenario)
+    label = surface_label(scenario)
+    result = run_scenario(scenario, run_id_of(scenario, label), label)
+    table = result.segments
+    if args.json:
+        episode = {
+            k: None if isinstance(v, float) and not np.isfinite(v) else v
+            for k, v in result.episode.items()
+        }
+        _print_json({"episode": episode, "segments": json.loads(table.to_json(orient="records"))})
+    else:
+        ep = result.episode
+        _console().print(
+            f"{ep['run_id']}: {ep['env']}, {ep['controller']}, driver {ep['driver']}, "
+            f"{ep['duration_s']:.2f} s, collided {ep['collided']}, left road {ep['left_road']}, "
+            f"diverged {ep['diverged']}"
+        )
+        rows = json.loads(table[SEGMENT_SUMMARY].to_json(orient="records"))
+        _console().print(_table("Per-segment scores", rows, SEGMENT_SUMMARY))
+    return 0
+
+
+def _cmd_batch(args: argparse.Namespace) -> int:
+    from sbw_eval.batch.engine import run_batch
+
+    summary = run_batch(
+        args.sweep, args.out, workers=args.workers, engine=args.engine,
+        max_attempts=args.max_attempts, ray_address=args.ray_address, progress=not args.json,
+    )  # fmt: skip
+    result = {
+        "out": str(summary.out_dir),
+        "runs": summary.total,
+        "ran": summary.ran,
+        "skipped": summary.skipped,
+        "failed": summary.failed,
+    }
+    if args.json:
+        _print_json(result)
+    else:
+        _console().print(_table("Batch", [result], list(result)))
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from reports.report import write_report
+
+    md, html = write_report(args.dir)
+    if args.json:
+        _print_json({"report_md": str(md), "report_html": str(html)})
+    else:
+        _console().print(f"wrote {md} and {html}")
+    return 0
+
+
 def _cmd_drive(args: argparse.Namespace) -> int:
     from envs.drive import drive
 
@@ -393,6 +470,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of reset and driver")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_drive)
+
+    p = sub.add_parser("run", help="run one scenario file and print its per-segment table")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("batch", help="run a sweep into a folder of tables and histories")
+    p.add_argument("sweep", help="sweep TOML file")
+    p.add_argument("--out", required=True, help="output folder (resumed if it exists)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (local engine)")
+    p.add_argument("--engine", default="local", help="local or ray")
+    p.add_argument("--max-attempts", type=int, default=2, help="attempts per run")
+    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_batch)
+
+    p = sub.add_parser("report", help="write report.md and report.html for a batch folder")
+    p.add_argument("dir", help="batch output folder")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser(
         "bench", help="real-time factors: reference, compiled, batched kernel and the envs"

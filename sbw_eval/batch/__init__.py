@@ -1,0 +1,1 @@
+"""Running scenarios: one episode (:mod:`.runner`) and whole sweeps (:mod:`.engine`)."""

@@ -1,0 +1,264 @@
+"""Run one scenario: build its environment and driver, drive the episode, score it.
+
+:func:`run_scenario` is what ``sbw-eval run`` and every batch worker call.
+It depends only on the scenario (seeded env and driver), so the same
+scenario gives the same tables in any process, worker count or engine.  The
+1 kHz kernel output of every decision is kept in a preallocated array (no
+Python objects in the loop beyond the env's own step) and scored after the
+episode (:mod:`sbw_eval.metrics.segments`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from drivers.base import to_action
+from drivers.catalogue import make_driver
+from drivers.scripted import HandsOffDriver, TransitionDriver
+from sbw_eval.errors import ParameterError
+from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
+from sbw_eval.stack import kernel as K
+from sbw_eval.stack.simulate import SbwConfig
+from scenarios.schema import ENV_IDS, SURFACE_PLACEHOLDER, Scenario
+
+EPISODE_COLUMNS = (
+    "run_id",
+    "scenario",
+    "env",
+    "controller",
+    "driver",
+    "surface",
+    "speed_kph",
+    "seed",
+    "status",
+    "error",
+    "duration_s",
+    "collided",
+    "left_road",
+    "diverged",
+    "diverged_at_s",
+    "max_abs_lateral_offset_m",
+    "n_segments",
+)
+"""Columns of the per-episode table (one row per run, failed runs included)."""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What one run produced.
+
+    Attributes
+    ----------
+    history
+        The full time history.
+    segments
+        Per-segment table (:data:`sbw_eval.metrics.segments.SEGMENT_COLUMNS`).
+    episode
+        Per-episode row (:data:`EPISODE_COLUMNS`).
+    wall_s
+        Wall time of the run [s] (not part of the tables: it is not reproducible).
+    """
+
+    history: EpisodeHistory
+    segments: pd.DataFrame
+    episode: dict[str, Any]
+    wall_s: float
+
+
+def make_env(scenario: Scenario) -> Any:
+    """The environment of a scenario (surfaces, speed, traffic, controller, duration)."""
+    for seg in scenario.segments:
+        if seg.surface == SURFACE_PLACEHOLDER:
+            raise ParameterError(
+                "segments.surface",
+                f"{SURFACE_PLACEHOLDER!r} is filled in by a sweep's surfaces axis",
+            )
+    config = SbwConfig(controller=scenario.controller)
+    common: dict[str, Any] = {
+        "config": config,
+        "duration_s": scenario.duration_s,
+        "decision_hz": scenario.decision_hz,
+    }
+    if scenario.env == "road":
+        from envs.road_env import SbwRoadEnv
+        from envs.road_geometry import RoadSpec
+
+        segs = tuple(
+            (s.length_m, s.surface) if s.mu is None else (s.length_m, s.surface, s.mu)
+            for s in scenario.segments
+        )
+        kwargs: dict[str, Any] = {"segments": segs}
+        if scenario.sections is not None:
+            kwargs["sections"] = tuple((s.length_m, s.curvature_1pm) for s in scenario.sections)
+        road = RoadSpec(**kwargs)
+        if scenario.speed.profile is not None:
+            return SbwRoadEnv(road=road, speed_profile_kph=tuple(scenario.speed.profile), **common)
+        return SbwRoadEnv(road=road, speed_kph=scenario.speed.start_kph, **common)
+    if scenario.env == "highway":
+        from envs.highway import FrictionPatch, SbwHighwayEnv
+
+        patches = [
+            FrictionPatch(
+                road=s.road,
+                surface=s.surface,
+                start_m=s.start_m or 0.0,
+                end_m=math.inf if s.end_m is None else s.end_m,
+                lane=s.lane,
+                mu_override=s.mu,
+            )
+            for s in scenario.segments
+            if s.road is not None
+        ]
+        return SbwHighwayEnv(
+            vehicles=scenario.traffic.vehicles, surfaces=patches,
+            default_surface=scenario.default_surface, speed_kph=scenario.speed.start_kph, **common,
+        )  # fmt: skip
+    from envs.sumo_env import SbwSumoEnv
+
+    names = [s.surface for s in scenario.segments]
+    net = scenario.network
+    return SbwSumoEnv(
+        net_file=None if net is None else net.net_file,
+        route_file=None if net is None else net.route_file,  # required with a net_file
+        route_id=None if net is None else net.route_id,
+        surfaces=names[0] if len(names) == 1 else names,
+        vehicles=scenario.traffic.vehicles,
+        speed_kph=scenario.speed.start_kph,
+        **common,
+    )
+
+
+def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
+    meta: dict[str, Any] = {
+        "run_id": run_id,
+        "scenario": scenario.name,
+        "env": scenario.env,
+        "controller": scenario.controller,
+        "driver": scenario.driver.name,
+        "seed": scenario.seed,
+    }
+    if isinstance(driver, HandsOffDriver):
+        meta["release_s"] = driver.release_s
+    if isinstance(driver, TransitionDriver):
+        meta["ramp"] = True
+    return meta
+
+
+def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict[str, Any]]:
+    """Drive one episode of a scenario; returns its history and the env's end state."""
+    env = make_env(scenario)
+    try:
+        driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
+        if isinstance(driver, HandsOffDriver):
+            env.ego.set_hand_damping(0.0)  # a driver who lets go has no hands on the wheel
+        obs, info = env.reset(seed=scenario.seed)
+        driver.reset(scenario.seed)
+        n = env.ego.samples_per_step
+        max_steps = round(scenario.duration_s / env.dt_s) + 1
+        samples = np.empty((max_steps, n, K.N_OUT))
+        rows: dict[str, list[Any]] = {c: [] for c in STEP_COLUMNS}
+        k = 0
+        term = trunc = False
+        worst = 0.0
+        while not (term or trunc) and k < max_steps:
+            obs, _, term, trunc, info = env.step(
+                to_action(driver.act(obs, info), env.max_torque_nm)
+            )
+            samples[k] = env.ego.out
+            truth = info["true_stiffness_ratio"]
+            rows["time_s"].append(info["time_s"])
+            rows["s_m"].append(info["s_m"])
+            rows["lateral_offset_m"].append(info["lateral_offset_m"])
+            rows["mu"].append(info["mu"])
+            rows["segment_id"].append(str(info["segment_id"]))
+            rows["surface"].append(info["surface"])
+            rows["true_stiffness_ratio"].append(np.nan if truth is None else truth)
+            rows["speed_mps"].append(float(obs[2]))
+            worst = max(worst, abs(info["lateral_offset_m"]))
+            k += 1
+        history = EpisodeHistory(
+            meta=_meta(scenario, run_id, driver),
+            samples=samples[:k].reshape(k * n, K.N_OUT),
+            steps=pd.DataFrame(rows, columns=list(STEP_COLUMNS)),
+            samples_per_step=n,
+            sample_time_s=env.ego.sample_time_s,
+            hand_wheel_inertia_kgm2=env.ego.config.plant.inertia_kgm2,
+            extra={"resolution_rad": env.ego.config.sensor.resolution_rad},
+        )
+        diverged_at = env.ego.diverged_at_sample
+        end = {
+            "duration_s": float(info["time_s"]),
+            "collided": bool(info.get("collided", False)),
+            "left_road": bool(info.get("off_road", False)),
+            "diverged": bool(info["diverged"]),
+            "diverged_at_s": math.nan
+            if diverged_at is None
+            else float(diverged_at * env.ego.sample_time_s),
+            "max_abs_lateral_offset_m": float(worst),
+        }
+        return history, end
+    finally:
+        env.close()
+
+
+def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResult:
+    """Drive and score one scenario.
+
+    Parameters
+    ----------
+    scenario
+        A fully resolved scenario (no surface placeholder).
+    run_id
+        Id written into every row.
+    surface
+        Surface label of the run in the episode table.
+    """
+    from sbw_eval.metrics.segments import score_segments
+
+    start = time.perf_counter()
+    history, end = drive_episode(scenario, run_id)
+    segments = score_segments(history)
+    episode = {
+        "run_id": run_id,
+        "scenario": scenario.name,
+        "env": ENV_IDS[scenario.env],
+        "controller": scenario.controller,
+        "driver": scenario.driver.name,
+        "surface": surface or ",".join(sorted({s.surface for s in scenario.segments})),
+        "speed_kph": scenario.speed.start_kph,
+        "seed": scenario.seed,
+        "status": "ok",
+        "error": "",
+        **end,
+        "n_segments": len(segments),
+    }
+    return RunResult(history, segments, episode, time.perf_counter() - start)
+
+
+def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
+    """The episode row of a run that failed (its parameters, the error, NaN results)."""
+    return {
+        "run_id": row["run_id"],
+        "scenario": row["scenario"],
+        "env": ENV_IDS.get(row["env"], row["env"]),
+        "controller": row["controller"],
+        "driver": row["driver"],
+        "surface": row["surface"],
+        "speed_kph": row["speed_kph"],
+        "seed": row["seed"],
+        "status": "failed",
+        "error": error,
+        "duration_s": math.nan,
+        "collided": False,
+        "left_road": False,
+        "diverged": False,
+        "diverged_at_s": math.nan,
+        "max_abs_lateral_offset_m": math.nan,
+        "n_segments": 0,
+    }

@@ -1,0 +1,238 @@
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sbw_eval.batch.engine import run_batch
+from sbw_eval.batch.runner import run_scenario
+from sbw_eval.cli import main
+from sbw_eval.errors import ConfigFileError, ParameterError
+from scenarios.schema import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
+CATALOGUE = ROOT / "scenarios" / "catalogue"
+
+
+def tables(out):
+    seg = pd.read_parquet(out / "segments.parquet")
+    ep = pd.read_parquet(out / "episodes.parquet")
+    return seg, ep
+
+
+def assert_same_tables(a, b):
+    for x, y in zip(tables(a), tables(b), strict=True):
+        pd.testing.assert_frame_equal(x, y)
+
+
+@pytest.fixture(scope="module")
+def smoke_one_worker(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke1")
+    summary = run_batch(SMOKE, out, workers=1)
+    assert summary.total >= 8 and summary.failed == 0
+    return out
+
+
+def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
+    out = smoke_one_worker
+    seg, ep = tables(out)
+    assert len(ep) >= 8 and (ep["status"] == "ok").all()
+    assert set(ep["surface"]) == {"dry", "wet"} and set(ep["controller"]) == {
+        "proposed",
+        "rack-force",
+    }
+    assert set(ep["env"]) == {"sbw/Road-v0", "sbw/Highway-v0"}
+    assert set(seg["run_id"]) == set(ep["run_id"])
+    for run_id in ep["run_id"]:
+        hist = pd.read_parquet(out / "histories" / f"{run_id}.parquet")
+        assert len(hist) > 100 and np.isfinite(hist["theta_deg"]).all()
+    assert (out / "segments.csv").is_file() and (out / "episodes.csv").is_file()
+    assert json.loads((out / "sweep.json").read_text())[0]["run_id"] == ep["run_id"][0]
+    assert not list(out.rglob(".*.tmp-*"))
+
+
+def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
+    run_batch(SMOKE, tmp_path / "w2", workers=2)
+    assert_same_tables(smoke_one_worker, tmp_path / "w2")
+    pytest.importorskip("ray")
+    run_batch(SMOKE, tmp_path / "ray", engine="ray")
+    assert_same_tables(smoke_one_worker, tmp_path / "ray")
+
+
+def test_rerun_skips_finished_runs(smoke_one_worker):
+    summary = run_batch(SMOKE, smoke_one_worker, workers=1)
+    assert summary.ran == 0 and summary.skipped == summary.total
+
+
+def _start_batch(out, workers):
+    code = (
+        "from sbw_eval.batch.engine import run_batch; "
+        f"run_batch({str(SMOKE)!r}, {str(out)!r}, workers={workers})"
+    )
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+
+
+def _wait_for_runs(out, count, proc, timeout_s=120.0):
+    start = time.time()
+    while time.time() - start < timeout_s:
+        done = list((out / "runs").glob("*.json")) if (out / "runs").is_dir() else []
+        if len(done) >= count:
+            return
+        assert proc.poll() is None, "batch ended before it could be interrupted"
+        time.sleep(0.05)
+    raise AssertionError("batch made no progress")
+
+
+def _children(pid):
+    kids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == pid and "spawn_main" in cmd:
+            kids.append(int(entry.name))
+    return kids
+
+
+def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_one_worker, tmp_path):
+    out = tmp_path / "killed"
+    proc = _start_batch(out, workers=1)
+    _wait_for_runs(out, 2, proc)
+    workers = _children(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    for pid in workers:  # the orphaned pool would finish its run; end it like a crash would
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert not (out / "episodes.parquet").exists()
+    summary = run_batch(SMOKE, out, workers=1)
+    assert 0 < summary.skipped < summary.total
+    assert_same_tables(smoke_one_worker, out)
+    assert not list(out.rglob(".*.tmp-*"))
+
+
+def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker, tmp_path):
+    out = tmp_path / "worker"
+    proc = _start_batch(out, workers=2)
+    _wait_for_runs(out, 1, proc)
+    workers = _children(proc.pid)
+    assert workers
+    os.kill(workers[0], signal.SIGKILL)
+    assert proc.wait(timeout=240) == 0
+    assert_same_tables(smoke_one_worker, out)
+    book = pd.read_csv(out / "runs.csv")
+    assert book["attempts"].max() >= 2  # the runs the dead worker carried ran again
+
+
+BROKEN_SUMO = """
+name = "broken_network"
+env = "sumo"
+duration_s = 2.0
+
+[speed]
+kph = 50.0
+
+[[segments]]
+surface = "dry"
+
+[network]
+net_file = "bad.net.xml"
+route_file = "r.rou.xml"
+"""
+
+ROAD = """
+name = "short_road"
+env = "road"
+duration_s = 2.0
+
+[speed]
+kph = 50.0
+
+[[segments]]
+length_m = 1600.0
+surface = "dry"
+"""
+
+
+def test_a_run_that_fails_is_recorded_and_the_others_complete(tmp_path):
+    (tmp_path / "bad.net.xml").write_text("<net><edge id='x'/></net>")  # segfaults SUMO
+    (tmp_path / "r.rou.xml").write_text("<routes/>")
+    (tmp_path / "broken.toml").write_text(BROKEN_SUMO)
+    (tmp_path / "road.toml").write_text(ROAD)
+    (tmp_path / "w.toml").write_text('name = "w"\nscenarios = ["broken.toml", "road.toml"]\n')
+    summary = run_batch(tmp_path / "w.toml", tmp_path / "out", workers=1, max_attempts=2)
+    assert summary.failed == 1
+    _, ep = tables(tmp_path / "out")
+    bad = ep[ep["scenario"] == "broken_network"].iloc[0]
+    assert bad["status"] == "failed" and "bad.net.xml" in bad["error"]
+    assert ep[ep["scenario"] == "short_road"].iloc[0]["status"] == "ok"
+    attempts = pd.read_csv(tmp_path / "out" / "runs.csv").set_index("run_id")["attempts"]
+    assert attempts[bad["run_id"]] == 2
+
+
+@pytest.mark.parametrize(
+    "sweep, error",
+    [
+        ('name = "w"\nscenarios = [', "malformed TOML"),
+        ('name = "w"\nscenarios = ["missing.toml"]\n', "missing.toml"),
+        ('name = "w"\nscenarios = []\n', "scenarios"),
+        ('name = "w"\nscenarios = ["road.toml"]\nsurfaces = ["lava"]\n', "lava"),
+    ],
+)
+def test_bad_sweeps_write_nothing(tmp_path, capsys, sweep, error):
+    (tmp_path / "road.toml").write_text(ROAD.replace('"dry"', '"{surface}"'))
+    (tmp_path / "w.toml").write_text(sweep)
+    out = tmp_path / "out"
+    with pytest.raises(ConfigFileError, match=error):
+        run_batch(tmp_path / "w.toml", out)
+    assert not out.exists()
+    code = main(["batch", str(tmp_path / "w.toml"), "--out", str(out)])
+    assert code == 2 and not out.exists() and error in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "kwargs, field", [({"workers": 0}, "workers"), ({"engine": "spark"}, "engine")]
+)
+def test_bad_batch_options(tmp_path, kwargs, field):
+    with pytest.raises(ParameterError, match=field):
+        run_batch(SMOKE, tmp_path / "out", **kwargs)
+    assert not (tmp_path / "out").exists()
+
+
+def test_dry_wet_dry_segments_converge_and_wet_reads_lower():
+    scenario = load_scenario(CATALOGUE / "road_dry_wet_dry.toml")
+    result = run_scenario(scenario, "dwd")
+    seg = result.segments
+    assert list(seg["surface"]) == ["dry", "wet", "dry"]
+    assert seg["converged"].all()
+    dry1, wet, dry2 = seg["final_estimated_stiffness_ratio"]
+    assert wet < dry1 - 0.05 and wet < dry2 - 0.05
+    t1, tw, t2 = seg["final_true_stiffness_ratio"]
+    assert tw < t1 and tw < t2
+    assert result.episode["status"] == "ok" and not result.episode["left_road"]
+
+
+def test_run_command_prints_the_segment_table(capsys):
+    code = main(["run", str(CATALOGUE / "sim_return_80.toml"), "--json"])
+    assert code == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["episode"]["env"] == "sbw/Road-v0" and d["segments"]
+    seg = d["segments"][0]
+    # the hands-off driver lets go at 1 s: the return test is scored
+    assert seg["return_overshoot_deg"] is not None and seg["return_remaining_deg"] is not None
