@@ -90,10 +90,8 @@ every lane of the route) or the hand wheel diverges; truncated at
 
 from __future__ import annotations
 
-import contextlib
 import math
 import shutil
-import sys
 import tempfile
 import time
 import weakref
@@ -116,6 +114,7 @@ from envs.sumo_net import (
     LaneApi,
     LanePath,
     existing_file,
+    libsumo_module,
     read_route,
     route_lane_paths,
     sumo_binary,
@@ -204,14 +203,8 @@ def _close_orphan(token: object) -> None:
 
 
 def _libsumo() -> Any:
-    """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
-
-    libsumo prints that warning on stdout, which would corrupt the JSON the
-    command line prints there.
-    """
-    with contextlib.redirect_stdout(sys.stderr):
-        import libsumo
-    return libsumo
+    """The libsumo module (imported quietly: :func:`envs.sumo_net.libsumo_module`)."""
+    return libsumo_module()
 
 
 def _libsumo_close() -> None:

@@ -48,13 +48,16 @@ internal lane's own value (netconvert's interpolation, or whatever
 from __future__ import annotations
 
 import bisect
+import contextlib
 import hashlib
 import os
 import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -430,6 +433,17 @@ def read_route(route_file: str | Path, route_id: str | None = None) -> tuple[str
 
 
 # --------------------------------------------------------------------------- lane paths
+def libsumo_module() -> Any:
+    """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
+
+    libsumo prints that warning on stdout, which would corrupt the JSON the
+    command line prints there.
+    """
+    with contextlib.redirect_stdout(sys.stderr):
+        import libsumo
+    return libsumo
+
+
 @dataclass(frozen=True)
 class LaneApi:
     """The few ``libsumo.lane`` queries a :class:`LanePath` needs (injectable for tests).
@@ -451,7 +465,7 @@ class LaneApi:
     @classmethod
     def from_libsumo(cls) -> LaneApi:
         """Queries of the running libsumo simulation."""
-        import libsumo
+        libsumo = libsumo_module()
 
         def links(lane_id: str) -> list[tuple[str, str]]:
             return [(str(lk[0]), str(lk[4])) for lk in libsumo.lane.getLinks(lane_id)]

@@ -19,6 +19,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+import scenarios
 from sbw_eval.errors import ParameterError, SbwError
 
 Handler = Callable[[argparse.Namespace], int]
@@ -228,6 +229,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     result.releases.to_csv(out / "return_test_releases.csv", index=False)
     files.append(out / "return_test_releases.csv")
     console.print("written: " + ", ".join(str(f) for f in files))
+    if args.sweep != "none":
+        from reports.report import write_report
+        from sbw_eval.batch.engine import run_batch
+
+        summary = run_batch(args.sweep, out / "batch", workers=args.workers, progress=True)
+        md, html = write_report(out / "batch")
+        console.print(
+            f"sweep {args.sweep}: {summary.total} runs ({summary.ran} ran, {summary.skipped} "
+            f"resumed, {summary.failed} failed); report: {md}, {html}"
+        )
     return 0
 
 
@@ -288,6 +299,9 @@ def _cmd_compare_feel(args: argparse.Namespace) -> int:
         _console().print(_table(title, rows, cols))
     return 0
 
+
+DEFAULT_SWEEP = Path(scenarios.__file__).resolve().parent / "sweeps" / "default.toml"
+"""The shipped sweep of the main job."""
 
 SEGMENT_SUMMARY = [
     "segment_id",
@@ -501,10 +515,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser(
-        "demo", help="the main job: thesis cases, return test, road estimate, feel comparison"
+        "demo",
+        help="the main job: thesis cases, return test, road estimate, feel comparison, "
+        "and the default sweep with its report",
     )
     p.add_argument("--out", default="demo_out", help="output folder")
     p.add_argument("--speed-kph", type=float, default=80.0, help="return-test speed [km/h]")
+    p.add_argument(
+        "--sweep",
+        default=str(DEFAULT_SWEEP),
+        help="sweep run into OUT/batch with its report (default: the shipped default sweep; "
+        "'none' skips it)",
+    )
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the sweep")
     p.set_defaults(func=_cmd_demo)
     return parser
 

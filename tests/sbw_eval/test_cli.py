@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import pytest
 
@@ -139,12 +140,15 @@ def test_bad_input_writes_no_file(capsys, tmp_path):
 
 def test_demo_writes_tables_and_figures(capsys, tmp_path):
     out = tmp_path / "demo"
-    code, text, _ = run(capsys, "demo", "--out", str(out))
+    smoke = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "smoke.toml"
+    code, text, _ = run(capsys, "demo", "--out", str(out), "--sweep", str(smoke))
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
     assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json",
-            "estimate.json", "compare_feel.json"} <= names  # fmt: skip
+            "estimate.json", "compare_feel.json", "batch"} <= names  # fmt: skip
     assert len(json.loads((out / "estimate.json").read_text())) == 4
+    batch = {p.name for p in (out / "batch").iterdir()}
+    assert {"segments.parquet", "episodes.parquet", "report.md", "report.html"} <= batch
 
 
 def test_estimate_json_contract(capsys):
