@@ -77,7 +77,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from highway_env.road.lane import AbstractLane
+from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.disturbance import RackDisturbance
@@ -558,6 +558,10 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             return 0.0
         lane = self.plan.lane(where[0])
         assert lane is not None
+        if isinstance(lane, StraightLane) and not isinstance(lane, SineLane):
+            return 0.0
+        if isinstance(lane, CircularLane):  # heading grows by direction / radius per metre
+            return -float(lane.direction) / float(lane.radius)
         h = 0.5
         s = min(max(where[1], h), max(lane.length - h, h))
         dpsi = wrap_angle(float(lane.heading_at(s + h)) - float(lane.heading_at(s - h)))

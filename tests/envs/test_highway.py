@@ -71,9 +71,12 @@ def test_racetrack_is_followed_for_20_s_on_snow():
     assert env._plan_k >= 4  # through several arcs of the track
 
 
-@pytest.mark.parametrize("surface", ["dry", "wet"])
-def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(surface):
-    env = SbwHighwayEnv(vehicles=20, surfaces=(), default_surface=surface, duration_s=60.0)
+# highway-v0 is straight: the curve on snow is the racetrack test above
+@pytest.mark.parametrize("surface, speed_kph", [("dry", 80.0), ("wet", 80.0), ("snow", 50.0)])
+def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(surface, speed_kph):
+    env = SbwHighwayEnv(
+        vehicles=20, surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=60.0
+    )
     info, worst, term, trunc = drive(env, 60.0, seed=0)
     assert not term and trunc
     assert info["time_s"] == pytest.approx(60.0)
