@@ -220,6 +220,13 @@ class Scenario(_Strict):
                     raise ValueError(f"segments[{k}]: end_m must exceed start_m")
             else:
                 _only(seg, k, {"surface"}, "sumo")
+        if self.env == "highway":
+            seen = set()
+            for k, seg in enumerate(self.segments):
+                key = (seg.road, seg.lane, seg.start_m, seg.end_m)
+                if key in seen:
+                    raise ValueError(f"segments[{k}]: duplicate segment {key}")
+                seen.add(key)
         if self.sections is not None and self.env != "road":
             raise ValueError("'sections' is only for env 'road'")
         if self.network is not None and self.env != "sumo":

@@ -1,3 +1,4 @@
+import hashlib
 import json
 import os
 import signal
@@ -27,9 +28,23 @@ def tables(out):
     return seg, ep
 
 
+def history_hashes(out):
+    """SHA-256 of every stored time history's values, by run id."""
+    hashes = {}
+    for f in sorted((out / "histories").glob("*.parquet")):
+        df = pd.read_parquet(f)
+        num = df.drop(columns=["segment_id"]).to_numpy(dtype=np.float64)
+        digest = hashlib.sha256(num.tobytes())
+        digest.update("|".join(df["segment_id"]).encode())
+        hashes[f.stem] = digest.hexdigest()
+    return hashes
+
+
 def assert_same_tables(a, b):
     for x, y in zip(tables(a), tables(b), strict=True):
         pd.testing.assert_frame_equal(x, y)
+    ha, hb = history_hashes(a), history_hashes(b)
+    assert ha and ha == hb  # bit-identical time histories
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +79,35 @@ def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
     pytest.importorskip("ray")
     run_batch(SMOKE, tmp_path / "ray", engine="ray")
     assert_same_tables(smoke_one_worker, tmp_path / "ray")
+
+
+def test_histories_are_bit_identical_to_an_in_process_run(smoke_one_worker):
+    from sbw_eval.history import stored_history
+    from scenarios.sweep import load_sweep
+
+    _, runs = load_sweep(SMOKE)
+    run = runs[0]
+    here = stored_history(run_scenario(run.scenario, run.run_id, run.surface).history)
+    there = pd.read_parquet(smoke_one_worker / "histories" / f"{run.run_id}.parquet")
+    pd.testing.assert_frame_equal(here, there)
+    assert history_hashes(smoke_one_worker)[run.run_id]
+
+
+def test_divergence_ends_the_episode_cleanly_with_its_time():
+    scenario = load_scenario(CATALOGUE / "diverge_torque_step.toml")
+    result = run_scenario(scenario, "div")
+    ep = result.episode
+    assert ep["status"] == "ok" and ep["diverged"]
+    assert 0.5 < ep["diverged_at_s"] < 3.0 and ep["duration_s"] < scenario.duration_s
+    assert np.isfinite(result.history.samples).all()
+    seg = result.segments
+    for col in (
+        "duration_s",
+        "min_margin_5_33a",
+        "min_margin_5_35",
+        "final_estimated_stiffness_ratio",
+    ):
+        assert np.isfinite(seg[col]).all()
 
 
 def test_rerun_skips_finished_runs(smoke_one_worker):
