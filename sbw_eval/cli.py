@@ -380,6 +380,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reliability(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.reliability import run_reliability
+
+    result = run_reliability(args.sweep, args.out, workers=args.workers)
+    if args.json:
+        _print_json(result)
+    else:
+        rows = [{"figure": k, "value": str(v)} for k, v in result.items()]
+        _console().print(_table("Batch reliability (one run of each)", rows, ["figure", "value"]))
+    return 0
+
+
 def _cmd_drive(args: argparse.Namespace) -> int:
     from envs.drive import drive
 
@@ -499,6 +511,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_batch)
+
+    p = sub.add_parser(
+        "reliability", help="a batch uninterrupted, with a worker killed, and killed then resumed"
+    )
+    p.add_argument(
+        "--sweep",
+        default=str(DEFAULT_SWEEP.with_name("reliability.toml")),
+        help="sweep (default: the shipped reliability sweep)",
+    )
+    p.add_argument("--out", required=True, help="folder for the three batches")
+    p.add_argument("--workers", type=int, default=2, help="worker processes (≥ 2)")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_reliability)
 
     p = sub.add_parser("report", help="write report.md and report.html for a batch folder")
     p.add_argument("dir", help="batch output folder")

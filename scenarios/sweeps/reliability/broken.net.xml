@@ -1,0 +1,1 @@
+<net><edge id='x'/></net>
