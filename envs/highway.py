@@ -84,6 +84,7 @@ from envs.disturbance import RackDisturbance
 from envs.ego import SbwEgo, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
+from envs.options import parse_reset_options
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.surfaces import SURFACE_MU, surface_mu
@@ -386,16 +387,9 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the wrapped env, swap its ego for the SBW car, start the SBW state."""
-        opts = dict(options or {})
-        unknown = set(opts) - set(RESET_OPTIONS)
-        if unknown:
-            raise ParameterError(
-                "options", f"unknown key(s) {sorted(unknown)}; allowed {list(RESET_OPTIONS)}"
-            )
-        speed_kph = opts.get("speed_kph", self.speed_kph)
-        if speed_kph is not None:
-            speed_kph = in_range("options.speed_kph", speed_kph, 5.0, 200.0)
-        theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
+        _, speed_kph, theta0 = parse_reset_options(
+            options, RESET_OPTIONS, self.speed_kph, (5.0, 200.0)
+        )
         self.env.reset(seed=seed)
         inner: Any = self.env.unwrapped
         old = inner.controlled_vehicles[0]

@@ -51,6 +51,7 @@ from gymnasium import spaces
 from envs.disturbance import RackDisturbance
 from envs.ego import SbwEgo, wrap_angle
 from envs.observation import observation_space
+from envs.options import parse_reset_options
 from envs.road_geometry import Road, RoadSpec
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
@@ -122,16 +123,8 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at the beginning of the road, wheel at rest."""
         super().reset(seed=seed)
-        opts = dict(options or {})
-        unknown = set(opts) - set(RESET_OPTIONS)
-        if unknown:
-            raise ParameterError(
-                "options", f"unknown key(s) {sorted(unknown)}; allowed {list(RESET_OPTIONS)}"
-            )
-        speed_kph = in_range(
-            "options.speed_kph", opts.get("speed_kph", self.speed_kph), 10.0, 200.0
-        )
-        theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
+        opts, speed, theta0 = parse_reset_options(options, RESET_OPTIONS, self.speed_kph)
+        speed_kph = float(speed if speed is not None else self.speed_kph)
         self._profile = None if "speed_kph" in opts else self.speed_profile
         self._speed_mps = speed_kph / 3.6 if self._profile is None else self._speed_at(0.0)
         self._disturbance = RackDisturbance(

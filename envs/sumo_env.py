@@ -107,6 +107,7 @@ from gymnasium import spaces
 from envs.ego import SbwEgo, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
+from envs.options import parse_reset_options
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
@@ -525,16 +526,8 @@ class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
         libsumo = _libsumo()
 
         super().reset(seed=seed)
-        opts = dict(options or {})
-        unknown = set(opts) - set(RESET_OPTIONS)
-        if unknown:
-            raise ParameterError(
-                "options", f"unknown key(s) {sorted(unknown)}; allowed {list(RESET_OPTIONS)}"
-            )
-        speed_kph = in_range(
-            "options.speed_kph", opts.get("speed_kph", self.speed_kph), 10.0, 200.0
-        )
-        theta0 = in_range("options.theta_init_rad", opts.get("theta_init_rad", 0.0), -1.0, 1.0)
+        opts, speed, theta0 = parse_reset_options(options, RESET_OPTIONS, self.speed_kph)
+        speed_kph = float(speed if speed is not None else self.speed_kph)
         lane_opt = opts.get("lane_index", self.lane_index)
         if lane_opt is not None:
             positive_int("options.lane_index", lane_opt, 0, 100)

@@ -57,7 +57,8 @@ def same_results(a: Path, b: Path) -> bool:
     return history_hashes(a) == history_hashes(b)
 
 
-def _children(pid: int) -> list[int]:
+def pool_workers(pid: int) -> list[int]:
+    """Process ids of the spawned pool workers of process ``pid`` (from ``/proc``)."""
     kids = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -128,7 +129,7 @@ def run_reliability(
     crashed = root / "worker_killed"
     proc = _start(sweep, crashed, workers)
     _wait_for(crashed, 3, proc, timeout_s)
-    victims = _children(proc.pid)[:1]
+    victims = pool_workers(proc.pid)[:1]
     for pid in victims:
         _kill(pid)
     worker_rc = proc.wait(timeout=timeout_s)
@@ -140,7 +141,7 @@ def run_reliability(
     resumed = root / "parent_killed"
     proc = _start(sweep, resumed, workers)
     _wait_for(resumed, max(3, summary.total // 3), proc, timeout_s)
-    orphans = _children(proc.pid)
+    orphans = pool_workers(proc.pid)
     _kill(proc.pid)
     proc.wait()
     for pid in orphans:

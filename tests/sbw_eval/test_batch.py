@@ -1,4 +1,3 @@
-import hashlib
 import json
 import os
 import signal
@@ -15,6 +14,7 @@ from sbw_eval.batch.engine import run_batch
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
 from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.studies.reliability import history_hashes, pool_workers
 from scenarios.schema import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,18 +26,6 @@ def tables(out):
     seg = pd.read_parquet(out / "segments.parquet")
     ep = pd.read_parquet(out / "episodes.parquet")
     return seg, ep
-
-
-def history_hashes(out):
-    """SHA-256 of every stored time history's values, by run id."""
-    hashes = {}
-    for f in sorted((out / "histories").glob("*.parquet")):
-        df = pd.read_parquet(f)
-        num = df.drop(columns=["segment_id"]).to_numpy(dtype=np.float64)
-        digest = hashlib.sha256(num.tobytes())
-        digest.update("|".join(df["segment_id"]).encode())
-        hashes[f.stem] = digest.hexdigest()
-    return hashes
 
 
 def assert_same_tables(a, b):
@@ -136,27 +124,11 @@ def _wait_for_runs(out, count, proc, timeout_s=120.0):
     raise AssertionError("batch made no progress")
 
 
-def _children(pid):
-    kids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
-        except OSError:
-            continue
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid and "spawn_main" in cmd:
-            kids.append(int(entry.name))
-    return kids
-
-
 def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_one_worker, tmp_path):
     out = tmp_path / "killed"
     proc = _start_batch(out, workers=1)
     _wait_for_runs(out, 2, proc)
-    workers = _children(proc.pid)
+    workers = pool_workers(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     for pid in workers:  # the orphaned pool would finish its run; end it like a crash would
@@ -175,7 +147,7 @@ def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker,
     out = tmp_path / "worker"
     proc = _start_batch(out, workers=2)
     _wait_for_runs(out, 1, proc)
-    workers = _children(proc.pid)
+    workers = pool_workers(proc.pid)
     assert workers
     os.kill(workers[0], signal.SIGKILL)
     assert proc.wait(timeout=240) == 0
