@@ -9,6 +9,13 @@ output row into the observation and ``info`` entries the environments share.
 The environments own the road: where the car is on it, which μ it is on and
 what traffic is around.
 
+Faults (:attr:`sbw_eval.stack.simulate.SbwConfig.faults`) act as in
+:func:`sbw_eval.stack.simulate.simulate`: the update is told the degraded
+hand-wheel sensor, and the noise and dropout draws are drawn decision by
+decision from one stream per episode (:meth:`sbw_eval.stack.faults.Faults.stream`),
+so an episode sees the same draws as a :func:`~sbw_eval.stack.simulate.simulate`
+run with the same seeds.
+
 Frame: the kernel's vehicle frame is ISO (x forward, y left, ψ counter-
 clockwise).  Environments whose world uses another convention (highway-env's
 y points down) convert at their edge.
@@ -39,6 +46,7 @@ from envs.observation import (
 )
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.faults import FaultStream
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.simulate import SbwConfig, model_arrays
 from sbw_eval.stack.truth import (
@@ -226,7 +234,8 @@ class SbwEgo:
         table = self.config.steering_table()
         self._tables = model_arrays(table)
         self._row = self.config.config_row(table)[None, :]
-        self._gammas, ef, effd = gamma_tables(self.config.sensor, self.config.bounds)
+        self._gammas, ef, effd = gamma_tables(self.config.update_sensor(), self.config.bounds)
+        self._fault_stream: FaultStream | None = None
         self._ef, self._effd = ef[None, :], effd[None, :]
         self._state = np.zeros((1, K.N_KSTATE))
         self._inputs = np.zeros((1, self.samples_per_step, K.N_IN))
@@ -254,6 +263,7 @@ class SbwEgo:
         y_m: float = 0.0,
         psi_rad: float = 0.0,
         theta_init_rad: float = 0.0,
+        seed: int | None = None,
     ) -> None:
         """Wheel held at rest at ``theta_init_rad``, car at the given pose and speed.
 
@@ -268,7 +278,17 @@ class SbwEgo:
             Pose in the ISO world frame [m, m, rad].
         theta_init_rad
             Initial hand-wheel angle [rad].
+        seed
+            Episode seed of the sensor-fault noise and dropout draws, combined
+            with ``config.faults.seed``; ``None`` continues the previous
+            episode's draws (the first episode starts from ``faults.seed``).
+            Unused without noise or dropouts.
         """
+        faults = self.config.faults
+        if not faults.is_random:
+            self._fault_stream = None
+        elif seed is not None or self._fault_stream is None:
+            self._fault_stream = faults.stream(seed)
         K.init_state(
             self._row, np.array([theta_init_rad]), np.array([speed_mps]), self._gammas,
             self._ef, self._effd, self._state,
@@ -333,6 +353,8 @@ class SbwEgo:
         inp[:, K.I_SPEED] = speed_mps
         inp[:, K.I_MU] = mu
         inp[:, K.I_RACK_DISTURBANCE] = disturbance_nm
+        if self._fault_stream is not None:
+            inp[:, K.I_HW_NOISE : K.I_RK_DROP + 1] = self._fault_stream.draw(self.samples_per_step)
         grid, a_tab, b_tab, scalars = self._tables
         diverged = K.run_sbw_serial(
             self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,

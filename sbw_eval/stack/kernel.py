@@ -15,6 +15,13 @@ functions: :func:`feel_command` and :func:`advance_plants`.  Only the
 estimator (filterpy there, :func:`kalman_step` here) and the update
 (:func:`select_gamma` there, :func:`update_step` here) differ.
 
+Sensor and actuator faults (:mod:`sbw_eval.stack.faults`, semantics there)
+are configuration columns (``C_HW_PERIOD`` … ``C_RK_LOST``), their noise and
+dropout draws are inputs (``I_HW_NOISE`` … ``I_RK_DROP``), and the delay
+ring buffers, update ages and the motor-rate limiter are state
+(``K_HW_AGE`` … ``K_RK_BUF``): the kernel itself draws nothing.  Without
+faults every sample computes exactly what it did before they existed.
+
 Order within a sample ``h``: sense both angles (5.1a, 5.2b, 5.3), estimate
 (4.12–4.14) with the rack torque applied over the previous sample, update ρ
 and γ (6.2–6.6), compute the feel command (6.2, 6.8, 6.9) and the rack
@@ -29,12 +36,13 @@ from numba import prange
 
 from sbw_eval.stack.control import feedforward_torque
 from sbw_eval.stack.estimator import kalman_step_decoupled, kalman_step_inplace, regression_into
+from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit, njit_parallel, serial_twin
 from sbw_eval.stack.lateral_load import lateral_stiffness
 from sbw_eval.stack.plant import plant_substep_pre
 from sbw_eval.stack.rack import smc_step
-from sbw_eval.stack.sensors import sense_and_filter
+from sbw_eval.stack.sensors import iir_lowpass, sense_and_filter
 from sbw_eval.stack.steering_model import (
     N_DAMP,
     N_STIFF,
@@ -44,7 +52,7 @@ from sbw_eval.stack.steering_model import (
     friction_torque,
     interp_coefficients,
 )
-from sbw_eval.stack.update import limited_ratios, update_step
+from sbw_eval.stack.update import fixed_update, limited_ratios, update_step
 from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
 from sbw_eval.stack.vehicle import N_STATE as N_VEH_STATE
 from sbw_eval.stack.vehicle import O_ALPHA_FRONT as VO_ALPHA
@@ -77,12 +85,30 @@ C_P0 = C_X0 + 4
 """First of the 4 initial estimator variances."""
 C_VEH = C_P0 + 4
 """First of the vehicle parameters (:meth:`VehicleParams.as_array`)."""
-N_CFG = C_VEH + N_VEH
+# faults (:mod:`sbw_eval.stack.faults`); the sensors' resolutions are C_HW_DELTA, C_RK_DELTA.
+# Times are sample indices, -1 for never; limits are -1 for none.
+(C_HW_PERIOD, C_HW_BIAS, C_HW_DELAY, C_HW_STUCK,
+ C_RK_PERIOD, C_RK_BIAS, C_RK_DELAY, C_RK_STUCK,
+ C_TM_LIMIT, C_TM_RATE, C_RK_LOST,
+ C_FIX_RHO_D, C_FIX_RHO_F, C_FIX_RHO_K, C_FIX_GAMMA, C_FIX_REDUCED,
+ ) = range(C_VEH + N_VEH, C_VEH + N_VEH + 16)  # fmt: skip
+"""``C_FIX_*``: the fixed-parameter controllers' nominal design (update at ρ = 1 on the
+nominal sensor), used when the fitted hand-wheel sensor differs (``C_FIX_GAMMA`` > 0)."""
+N_CFG = C_FIX_REDUCED + 1
 
 # inputs per sample --------------------------------------------------------------------
-I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE = range(5)
-N_IN = 5
-IN_NAMES = ("driver_torque_nm", "target_angle_rad", "speed_mps", "mu", "rack_disturbance_nm")
+(I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
+ I_HW_NOISE, I_HW_DROP, I_RK_NOISE, I_RK_DROP) = range(9)  # fmt: skip
+N_IN = 9
+N_DRIVER_IN = 5
+"""The first ``N_DRIVER_IN`` inputs are the scenario's; the rest are fault draws."""
+FAULT_INPUTS = (I_HW_NOISE, I_HW_DROP, I_RK_NOISE, I_RK_DROP)
+"""Input columns of :meth:`sbw_eval.stack.faults.FaultStream.draw`, in its column order:
+noise added to the sensed angle at an update [rad] and dropout flag (1: update lost)."""
+IN_NAMES = (
+    "driver_torque_nm", "target_angle_rad", "speed_mps", "mu", "rack_disturbance_nm",
+    "hand_wheel_noise_rad", "hand_wheel_dropout", "rack_noise_rad", "rack_dropout",
+)  # fmt: skip
 
 # outputs per sample ---------------------------------------------------------------------
 OUT_NAMES = (
@@ -182,6 +208,73 @@ def advance_plants(
     return theta, omega, rack, rack_omega, t_sw_mean
 
 
+BUF_LEN = MAX_DELAY_SAMPLES + 1
+"""Length of each sensor's delay ring buffer [samples]: the current angle and 50 past."""
+
+
+@njit
+def sense_with_faults(
+    value: float, h: int, period: int, delay: int, bias: float, noise: float, dropped: float,
+    stuck_from: float, buf: np.ndarray, buf_start: int, sensed_prev: float,
+    filtered_prev: float, age: int, resolution: float, inv_resolution: float,
+    sample_time: float, inv_sample_time: float, gamma: float,
+) -> tuple[float, float, int, float]:  # fmt: skip
+    """One sample of a (possibly degraded) angle sensor chain, (5.1a), (5.2b), (5.3).
+
+    Semantics in :mod:`sbw_eval.stack.faults`.  With no fault (period 1, no
+    delay, bias, noise, dropout or sticking) this is
+    :func:`sbw_eval.stack.sensors.sense_and_filter` bit for bit.
+
+    Parameters
+    ----------
+    value
+        True angle now [rad].
+    h
+        Absolute sample index [-].
+    period, delay
+        Update period and delay [samples].
+    bias, noise
+        Offset and this sample's noise draw [rad].
+    dropped
+        > 0.5 if this sample's update is lost.
+    stuck_from
+        Sample from which the output is frozen, or -1.
+    buf, buf_start
+        State array holding the ring buffer of past angles at
+        ``buf[buf_start : buf_start + BUF_LEN]`` (written only with a delay).
+    sensed_prev, filtered_prev
+        Held angle [rad] and filtered velocity [rad/s].
+    age
+        Samples since the last received update, before this sample.
+    resolution, inv_resolution
+        ``Δ`` [rad] and ``1/Δ`` [1/rad].
+    sample_time, inv_sample_time
+        Kernel sample time ``T`` [s] and ``1/T`` [1/s].
+    gamma
+        IIR coefficient [-].
+
+    Returns
+    -------
+    tuple
+        Sensed angle [rad], filtered velocity [rad/s], samples since the last
+        received update (0 if received now), and ``1/Δt`` of the finite
+        difference taken now [1/s] (0 if nothing was received).
+    """
+    if delay > 0:
+        buf[buf_start + h % BUF_LEN] = value
+        value = buf[buf_start + (h - delay + BUF_LEN) % BUF_LEN]
+    age += 1
+    if (period > 1 and h % period != 0) or dropped > 0.5:
+        return sensed_prev, filtered_prev, age, 0.0  # held: no update received
+    inv_dt = inv_sample_time if age == 1 else 1.0 / (age * sample_time)  # FD over the gap
+    if stuck_from >= 0.0 and h >= stuck_from:
+        return sensed_prev, iir_lowpass(filtered_prev, 0.0, gamma), 0, inv_dt  # (5.3)
+    sensed, filtered = sense_and_filter(
+        value + bias + noise, sensed_prev, filtered_prev, resolution, inv_resolution, inv_dt, gamma
+    )  # (5.1a), (5.2b), (5.3)
+    return sensed, filtered, 0, inv_dt
+
+
 # persistent state per scenario (between calls of run_sbw) ------------------------------
 (K_THETA, K_OMEGA, K_RACK, K_RACK_OMEGA, K_SEN_PREV, K_W_IIR, K_RK_SEN_PREV, K_RK_IIR,
  K_RK_ACCEL, K_REF_RATE_PREV, K_REF_ACCEL, K_KHAT, K_TMR_PREV, K_RF, K_THETA0,
@@ -195,7 +288,13 @@ K_P = K_X + 4
 """First of the 16 estimator covariance entries (row major)."""
 K_LAST = K_P + 16
 """First of the ``N_OUT`` entries of the last output row (held after divergence)."""
-N_KSTATE = K_LAST + N_OUT
+K_HW_AGE, K_RK_AGE, K_TMOT_PREV = range(K_LAST + N_OUT, K_LAST + N_OUT + 3)
+"""Samples since each sensor's last received update; delivered hand-wheel motor torque."""
+K_HW_BUF = K_TMOT_PREV + 1
+"""First of the ``BUF_LEN`` past hand-wheel angles (delay ring buffer, slot ``h % BUF_LEN``)."""
+K_RK_BUF = K_HW_BUF + BUF_LEN
+"""First of the ``BUF_LEN`` past rack angles."""
+N_KSTATE = K_RK_BUF + BUF_LEN
 
 
 @njit
@@ -235,8 +334,14 @@ def init_state(
         theta = theta_init[s]
         st[K_THETA] = theta
         st[K_RACK] = theta
-        st[K_SEN_PREV] = c[C_HW_DELTA] * np.floor(theta / c[C_HW_DELTA] + 0.5)
-        st[K_RK_SEN_PREV] = c[C_RK_DELTA] * np.floor(theta / c[C_RK_DELTA] + 0.5)
+        # what the sensors showed before the run (the wheel was held at theta)
+        st[K_SEN_PREV] = c[C_HW_DELTA] * np.floor((theta + c[C_HW_BIAS]) / c[C_HW_DELTA] + 0.5)
+        st[K_RK_SEN_PREV] = c[C_RK_DELTA] * np.floor((theta + c[C_RK_BIAS]) / c[C_RK_DELTA] + 0.5)
+        st[K_HW_AGE] = max(1.0, c[C_HW_PERIOD]) - 1.0  # the first sample is an update instant
+        st[K_RK_AGE] = max(1.0, c[C_RK_PERIOD]) - 1.0
+        for j in range(BUF_LEN):
+            st[K_HW_BUF + j] = theta
+            st[K_RK_BUF + j] = theta
         k_hat = c[C_RK_KHAT0]
         if k_hat < 0.0:  # start the adaptive stiffness at the nominal load model
             k_hat = lateral_stiffness(speed0[s], c[C_A1], c[C_A2], c[C_A3])
@@ -248,9 +353,16 @@ def init_state(
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
         plant_sensor[2] = c[C_HW_DELTA]
-        plant_sensor[3] = c[C_T]
-        # γ and ρ for the fixed-parameter controllers: the update at ρ = 1
+        plant_sensor[3] = c[C_T] * max(1.0, c[C_HW_PERIOD])  # sensor period N T
+        # γ and ρ until the first update, and of the fixed-parameter controllers: the
+        # update at ρ = 1 ...
         update_step(ones, base, plant_sensor, gammas, ef[s], effd[s], upd)
+        if int(c[C_MODE]) != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0:
+            # ... but a fixed design is made for the nominal sensor: its margins on the
+            # degraded one fitted
+            design = c[C_FIX_RHO_D : C_FIX_RHO_K + 1]
+            fixed_update(design, c[C_FIX_GAMMA], base, plant_sensor, gammas, ef[s], upd)
+            upd[6] = c[C_FIX_REDUCED]
         for j in range(7):
             st[K_RHO_D + j] = upd[j]
         st[K_DIVERGED] = -1.0
@@ -288,7 +400,9 @@ def run_sbw(
         γ candidates and, per scenario, ``(n, len(gammas))`` tables of
         ``E_F(γ)`` and effective-damping factors.
     out
-        ``(n, m, N_OUT)`` outputs, written in place.
+        ``(n, m, N_OUT)`` outputs, written in place.  The motor torques
+        (``O_TMOT``, ``O_RK_TM``) are those delivered, after the actuator
+        faults; ``O_TF`` and ``O_TADD`` are the parts of the command.
 
     Returns
     -------
@@ -323,10 +437,20 @@ def run_sbw(
         rk_delta = c[C_RK_DELTA]
         inv_rk_delta = 1.0 / rk_delta
         rk_gamma = c[C_RK_GAMMA]
+        # faults
+        hw_period = max(1, int(c[C_HW_PERIOD]))
+        hw_delay = int(c[C_HW_DELAY])
+        hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
+        rk_period = max(1, int(c[C_RK_PERIOD]))
+        rk_delay = int(c[C_RK_DELAY])
+        rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
+        tm_limit = c[C_TM_LIMIT]
+        tm_step = c[C_TM_RATE] * t_s  # largest change of the motor torque per sample
+        rk_lost = c[C_RK_LOST]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
         plant_sensor[2] = delta
-        plant_sensor[3] = t_s
+        plant_sensor[3] = t_s * hw_period  # the update sees the sensor's period
         for j in range(4):
             base[j] = c[C_BASE_BM + j]
         for j in range(10):
@@ -345,6 +469,7 @@ def run_sbw(
         rho[0], rho[1], rho[2] = st[K_RHO_D], st[K_RHO_F], st[K_RHO_K]
         gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
         sample = int(st[K_SAMPLE])
+        hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
         veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
         x = st[K_X : K_X + 4].copy()
         p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
@@ -359,15 +484,23 @@ def run_sbw(
             speed = inp[I_SPEED]
             v_kph = 3.6 * speed
             mu = inp[I_MU]
-            # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12)
-            sen, w_iir = sense_and_filter(theta, sen_prev, w_iir, delta, inv_delta, inv_t, gamma)
+            h = sample + k
+            # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
+            sen, w_iir, hw_age, _ = sense_with_faults(
+                theta, h, hw_period, hw_delay, hw_bias, inp[I_HW_NOISE], inp[I_HW_DROP],
+                hw_stuck, st, K_HW_BUF, sen_prev, w_iir, hw_age, delta, inv_delta, t_s, inv_t,
+                gamma,
+            )  # fmt: skip
             sen_prev = sen
             rk_omega_prev = rk_iir
-            rk_sen, rk_iir = sense_and_filter(
-                rack, rk_sen_prev, rk_iir, rk_delta, inv_rk_delta, inv_t, rk_gamma
-            )
+            rk_sen, rk_iir, rk_age, inv_dt = sense_with_faults(
+                rack, h, rk_period, rk_delay, rk_bias, inp[I_RK_NOISE], inp[I_RK_DROP],
+                rk_stuck, st, K_RK_BUF, rk_sen_prev, rk_iir, rk_age, rk_delta, inv_rk_delta,
+                t_s, inv_t, rk_gamma,
+            )  # fmt: skip
             rk_sen_prev = rk_sen
-            rk_accel = (rk_iir - rk_omega_prev) * inv_t  # FD of the filtered velocity
+            if inv_dt > 0.0:  # a rack update arrived
+                rk_accel = (rk_iir - rk_omega_prev) * inv_dt  # FD of the filtered velocity
             ref_accel = rk_gamma * ref_accel + (1.0 - rk_gamma) * (w_iir - ref_rate_prev) * inv_t
             ref_rate_prev = w_iir
             # --- steering model and K̄_r at this speed (3.6), (4.8)
@@ -392,11 +525,7 @@ def run_sbw(
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
             # --- parameter update (6.2)-(6.6)
-            if (
-                mode == MODE_PROPOSED
-                and v_kph >= c[C_UPD_MIN_KPH]
-                and (sample + k) % update_every == 0
-            ):
+            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
                 limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
                 update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
                 rho[:] = upd[0:3]
@@ -410,9 +539,15 @@ def run_sbw(
                 mode, sen, w_iir, theta0_felt, a, b, f_sen, rho,
                 rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
             )  # fmt: skip
+            if tm_limit >= 0.0:  # hand-wheel motor saturation
+                t_hap = min(max(t_hap, -tm_limit), tm_limit)
+            if tm_step >= 0.0:  # and slew rate
+                t_hap = min(max(t_hap, t_hap_prev - tm_step), t_hap_prev + tm_step)
+            t_hap_prev = t_hap
             t_mr, k_hat = smc_step(
                 sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[C_RK_LIMIT], t_s
             )
+            t_mr_out = 0.0 if (rk_lost >= 0.0 and h >= rk_lost) else t_mr  # rack motor lost
             # --- truth vehicle at the current rack steer
             vehicle_step_into(veh, rack / ratio, speed, mu, t_s, veh_p, vout)
             load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
@@ -427,7 +562,7 @@ def run_sbw(
             o[O_RK] = rack
             o[O_RK_OMEGA] = rack_omega
             o[O_RK_SEN] = rk_sen
-            o[O_RK_TM] = t_mr
+            o[O_RK_TM] = t_mr_out
             o[O_RK_LOAD] = vout[O_RACK_LOAD]
             o[O_RK_DIST] = inp[I_RACK_DISTURBANCE]
             o[O_KHAT] = k_hat
@@ -452,11 +587,11 @@ def run_sbw(
             o[O_THETA0] = theta0
             # --- integrate both plants over the sample
             theta, omega, rack, rack_omega, t_sw = advance_plants(
-                theta, omega, rack, rack_omega, t_hap, t_mr, load,
+                theta, omega, rack, rack_omega, t_hap, t_mr_out, load,
                 inp[I_DRIVER_TORQUE], inp[I_TARGET_ANGLE], c,
             )  # fmt: skip
             o[O_TSW] = t_sw
-            t_mr_prev = t_mr
+            t_mr_prev = t_mr  # the controllers know their command only
             bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
             if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
                 diverged_at[s] = k
@@ -475,6 +610,7 @@ def run_sbw(
             st[K_RHO_D], st[K_RHO_F], st[K_RHO_K] = rho[0], rho[1], rho[2]
             st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
             st[K_SAMPLE] = sample + m
+            st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
             st[K_VEH : K_VEH + N_VEH_STATE] = veh
             st[K_X : K_X + 4] = x
             st[K_P : K_P + 16] = p_cov.ravel()

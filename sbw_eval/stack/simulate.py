@@ -12,6 +12,11 @@ against.
 Controllers: ``proposed`` (6.9 with the update), ``proposed-no-update``
 (ρ = 1), ``rack-force`` and ``position-error`` (the baselines of 7.3).
 
+Sensor and actuator faults (:mod:`sbw_eval.stack.faults`) are part of the
+configuration (:attr:`SbwConfig.faults`); their noise and dropout draws are
+made here, before the run, from the faults' seed.  :func:`run_reference`
+runs the nominal sensors and motors only and rejects any fault.
+
 The ground-truth stiffness ratio (SPEC 3.5) is added after the run from the
 noise-free rack load (:func:`sbw_eval.stack.truth.windowed_stiffness_ratio`).
 """
@@ -19,7 +24,7 @@ noise-free rack load (:func:`sbw_eval.stack.truth.windowed_stiffness_ratio`).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -28,6 +33,7 @@ import pandas as pd
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
+from sbw_eval.stack.faults import Faults, sample_index
 from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
 from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
 from sbw_eval.stack.passivity import MotionBounds
@@ -39,6 +45,7 @@ from sbw_eval.stack.steering_model import (
     N_DAMP,
     N_STIFF,
     ArtificialSteeringModel,
+    RenderingCoefficients,
     SteeringModelTable,
     equilibrium_rate,
     equilibrium_scale,
@@ -46,7 +53,13 @@ from sbw_eval.stack.steering_model import (
     load_table,
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
-from sbw_eval.stack.update import UpdateParams, gamma_tables, limited_ratios, reference_update
+from sbw_eval.stack.update import (
+    UpdateParams,
+    gamma_tables,
+    limited_ratios,
+    reference_update,
+    update_step,
+)
 from sbw_eval.stack.vehicle import VehicleParams, vehicle_step_into
 from sbw_eval.validation import finite_array, in_range, non_negative
 
@@ -119,6 +132,9 @@ class SbwConfig:
         Hand-wheel angle beyond which a run counts as diverged [rad].
     table
         Steering-model table; the shipped one when ``None``.
+    faults
+        Sensor and actuator faults (:mod:`sbw_eval.stack.faults`); nominal
+        by default.
     """
 
     controller: str = "proposed"
@@ -137,8 +153,11 @@ class SbwConfig:
     arm_damping_nms_per_rad: float = 0.0
     diverge_rad: float = 3.0 * np.pi
     table: SteeringModelTable | None = None
+    faults: Faults = field(default_factory=Faults)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.faults, Faults):
+            raise ParameterError("faults", f"must be a Faults, got {type(self.faults).__name__}")
         if self.controller not in K.CONTROLLERS:
             raise ParameterError(
                 "controller", f"must be one of {list(K.CONTROLLERS)}, got {self.controller!r}"
@@ -157,6 +176,24 @@ class SbwConfig:
         """The estimator's ``K̄_r(v)``."""
         return self.load_model if self.load_model is not None else default_load_model(self.vehicle)
 
+    def update_sensor(self) -> SensorParams:
+        """The hand-wheel sensor as fitted, for the passivity-based update.
+
+        :attr:`sensor` with the fault's resolution ``Δ`` and the sampling
+        period ``N T`` of a slower sensor (``N`` = ``period_samples``); the
+        γ tables (:func:`sbw_eval.stack.update.gamma_tables`) and the update's
+        margins are computed for it.  :attr:`sensor` itself when the fault
+        changes neither.
+        """
+        f = self.faults.hand_wheel_sensor
+        s = self.sensor
+        resolution = s.resolution_rad if f.resolution_rad is None else f.resolution_rad
+        if resolution == s.resolution_rad and f.period_samples == 1:
+            return s
+        return replace(
+            s, resolution_rad=resolution, sample_time_s=s.sample_time_s * f.period_samples
+        )
+
     def config_row(self, table: SteeringModelTable) -> np.ndarray:
         """Return this configuration as a row of :func:`sbw_eval.stack.kernel.run_sbw`."""
         c = np.zeros(K.N_CFG)
@@ -164,13 +201,14 @@ class SbwConfig:
         p, s, r = self.plant, self.sensor, self.rack
         c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
         c[K.C_HW_SUB] = p.substeps
-        c[K.C_HW_DELTA] = s.resolution_rad
+        c[K.C_HW_DELTA] = self.update_sensor().resolution_rad
         c[K.C_T] = s.sample_time_s
         c[K.C_ARM_K] = self.arm_stiffness_nm_per_rad
         c[K.C_ARM_B] = self.arm_damping_nms_per_rad
         c[K.C_RK_M], c[K.C_RK_B], c[K.C_RK_F] = r.as_array()
         c[K.C_RK_SUB] = r.substeps
-        c[K.C_RK_DELTA] = r.resolution_rad
+        rk_res = self.faults.rack_sensor.resolution_rad
+        c[K.C_RK_DELTA] = r.resolution_rad if rk_res is None else rk_res
         c[K.C_RK_GAMMA] = r.iir_gamma
         c[K.C_RK_LIMIT] = r.torque_limit_nm
         lm = self.lateral_load()
@@ -205,8 +243,36 @@ class SbwConfig:
             # or the tracking error that carries the feel vanishes (k̂ held at 0)
             c[K.C_SMC + 3] = 1e30  # adaptation gain ρ → no adaptation (4.10)
             c[K.C_RK_KHAT0] = 0.0
-        c[K.C_VEH :] = self.vehicle.as_array()
+        c[K.C_VEH : K.C_HW_PERIOD] = self.vehicle.as_array()
+        self._fault_columns(c, base)
         return c
+
+    def _fault_columns(self, c: np.ndarray, base: RenderingCoefficients) -> None:
+        """Write the fault columns ``C_HW_PERIOD`` … ``C_FIX_REDUCED`` of a config row."""
+        t_s = self.sensor.sample_time_s
+        hw, rk, act = self.faults.hand_wheel_sensor, self.faults.rack_sensor, self.faults.actuators
+        for fault, first in ((hw, K.C_HW_PERIOD), (rk, K.C_RK_PERIOD)):
+            c[first] = fault.period_samples
+            c[first + 1] = fault.bias_rad
+            c[first + 2] = fault.delay_samples
+            c[first + 3] = sample_index(fault.stuck_at_s, t_s)
+        c[K.C_TM_LIMIT] = -1.0 if act.torque_limit_nm is None else act.torque_limit_nm
+        c[K.C_TM_RATE] = -1.0 if act.rate_limit_nm_per_s is None else act.rate_limit_nm_per_s
+        c[K.C_RK_LOST] = sample_index(act.rack_motor_lost_at_s, t_s)
+        c[K.C_FIX_GAMMA] = -1.0
+        if self.controller != "proposed" and self.update_sensor() is not self.sensor:
+            # a fixed design is made for the nominal sensor: the update at ρ = 1 there
+            g, ef, effd = gamma_tables(self.sensor, self.bounds)
+            design = np.zeros(7)
+            p = self.plant
+            plant_sensor = np.array(
+                [p.damping_nms_per_rad, p.friction_nm, self.sensor.resolution_rad, t_s]
+            )
+            base_arr = np.array([base.b_m, base.f_m, base.k_f, base.k_m])
+            update_step(np.ones(3), base_arr, plant_sensor, g, ef, effd, design)
+            c[K.C_FIX_RHO_D : K.C_FIX_RHO_K + 1] = design[0:3]
+            c[K.C_FIX_GAMMA] = design[3]
+            c[K.C_FIX_REDUCED] = design[6]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,15 +305,22 @@ class SbwInputs:
     rack_disturbance_nm: float | np.ndarray = 0.0
     theta_init_rad: float = 0.0
 
-    def array(self, sample_time_s: float) -> np.ndarray:
-        """Validated ``(m, N_IN)`` input array; errors name the field."""
+    def array(
+        self, sample_time_s: float, faults: Faults | None = None, episode_seed: int | None = None
+    ) -> np.ndarray:
+        """Validated ``(m, N_IN)`` input array; errors name the field.
+
+        The fault columns (``K.FAULT_INPUTS``) hold the noise and dropout
+        draws of ``faults`` (:meth:`sbw_eval.stack.faults.Faults.sequences`
+        with ``episode_seed``), zeros without.
+        """
         in_range("duration_s", self.duration_s, 0.0, 24 * 3600.0, low_open=True)
         in_range("theta_init_rad", self.theta_init_rad, -10.0, 10.0)
         m = round(self.duration_s / sample_time_s)
         if m < 1:
             raise ParameterError("duration_s", "must hold at least one sample")
         cols = []
-        for name in K.IN_NAMES:
+        for name in K.IN_NAMES[: K.N_DRIVER_IN]:
             arr = finite_array(name, getattr(self, name))
             if arr.ndim == 0:
                 arr = np.full(m, float(arr))
@@ -256,7 +329,10 @@ class SbwInputs:
                     name, f"must be a constant or have {m} samples, got shape {arr.shape}"
                 )
             cols.append(arr)
-        out = np.column_stack(cols)
+        draws = np.zeros((m, len(K.FAULT_INPUTS)))
+        if faults is not None and faults.is_random:
+            draws = faults.sequences(m, episode_seed)
+        out = np.column_stack([*cols, draws])
         if np.any(out[:, K.I_SPEED] < 0):
             raise ParameterError("speed_mps", "must be >= 0")
         mu = out[:, K.I_MU]
@@ -336,13 +412,13 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     table = configs[0].steering_table()
     if any(c.table is not configs[0].table for c in configs):
         raise ParameterError("table", "must be the same for every scenario of a batch")
-    arrays = [i.array(t_s) for i in inputs]
+    arrays = [i.array(t_s, c.faults) for c, i in zip(configs, inputs, strict=True)]
     m = arrays[0].shape[0]
     if any(a.shape[0] != m for a in arrays):
         raise ParameterError("duration_s", "must be the same for every scenario of a batch")
     grid, a_full, b_full, scalars = model_arrays(table)
     cfg = np.vstack([c.config_row(table) for c in configs])
-    tables = [gamma_tables(c.sensor, c.bounds) for c in configs]
+    tables = [gamma_tables(c.update_sensor(), c.bounds) for c in configs]
     gammas = tables[0][0]
     ef = np.vstack([t[1] for t in tables])
     effd = np.vstack([t[2] for t in tables])
@@ -389,7 +465,15 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     :class:`sbw_eval.stack.estimator.RoadEstimator` (filterpy) and the update
     is :func:`sbw_eval.stack.update.reference_update` (``select_gamma``).
     Slow by design: it is the reference the kernel is tested against.
+
+    Raises
+    ------
+    ParameterError
+        ``config.faults`` is not nominal: the reference loop runs the nominal
+        sensors and motors only (the faults are tested on the kernel alone).
     """
+    if not config.faults.is_nominal:
+        raise ParameterError("faults", "the reference loop runs the nominal sensors only")
     table = config.steering_table()
     t_s = config.sensor.sample_time_s
     inp = inputs.array(t_s)

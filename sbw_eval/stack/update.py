@@ -169,6 +169,48 @@ def update_step(
 
 
 @njit
+def fixed_update(
+    rho: np.ndarray,
+    gamma: float,
+    base: np.ndarray,
+    plant_sensor: np.ndarray,
+    gammas: np.ndarray,
+    ef: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Margins of a fixed design ``(ρ, γ)`` on a given sensor, no choice made.
+
+    The fixed-parameter controllers keep the ρ's and γ of their design
+    (for the nominal sensor); this evaluates (5.33a) and (5.35) for them on
+    the sensor actually fitted (a degraded one: :mod:`sbw_eval.stack.faults`).
+
+    Parameters
+    ----------
+    rho
+        Applied ``(ρ_d, ρ_f, ρ_k)``.
+    gamma
+        Applied IIR coefficient [-]; ``E_F`` is taken at the nearest entry of ``gammas``.
+    base, plant_sensor, gammas, ef
+        As for :func:`update_step` (tables of the fitted sensor).
+    out
+        Written in place like :func:`update_step`, with ``reduced = 0``.
+    """
+    j_best = 0
+    for j in range(gammas.shape[0]):
+        if abs(gammas[j] - gamma) < abs(gammas[j_best] - gamma):
+            j_best = j
+    m33a, m35 = _margins(
+        rho[0] * base[0], rho[1] * base[1], base[2], rho[2] * base[3], gamma, ef[j_best],
+        plant_sensor[0], plant_sensor[1], plant_sensor[2], plant_sensor[3],
+    )  # fmt: skip
+    out[0], out[1], out[2] = rho[0], rho[1], rho[2]
+    out[3] = gamma
+    out[4] = m33a
+    out[5] = m35
+    out[6] = 0.0
+
+
+@njit
 def limited_ratios(
     damping_hat: float, friction_hat: float, ratio_hat: float,
     nominal_damping: float, nominal_friction: float, floor: float, out: np.ndarray,
