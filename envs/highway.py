@@ -418,7 +418,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         mu, _, _ = self._friction_at(self._s_m + self.ego.cg_to_front_m)
         self.ego.reset(
             speed_mps=speed, mu=mu, x_m=float(car.position[0]), y_m=-float(car.position[1]),
-            psi_rad=-float(car.heading), theta_init_rad=theta0,
+            psi_rad=-float(car.heading), theta_init_rad=theta0, seed=seed,
         )  # fmt: skip
         self._disturbance = RackDisturbance(self.ego.sample_time_s, self.duration_s, plan_seed)
         self._sync_car()

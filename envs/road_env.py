@@ -131,8 +131,9 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             self.ego.sample_time_s, self.duration_s, 0 if seed is None else int(seed)
         )
         self.ego.reset(
-            speed_mps=self._speed_mps, mu=float(self.road.mu_at(0.0)), theta_init_rad=theta0
-        )
+            speed_mps=self._speed_mps, mu=float(self.road.mu_at(0.0)), theta_init_rad=theta0,
+            seed=seed,
+        )  # fmt: skip
         self._s_m = 0.0
         self._offset_m = 0.0
         self._heading_err = 0.0

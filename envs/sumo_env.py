@@ -571,7 +571,7 @@ class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
         self._locate(x0, y0, psi0)
         self.ego.reset(
             speed_mps=self._speed_mps, mu=self._mu_now(), x_m=x0, y_m=y0, psi_rad=psi0,
-            theta_init_rad=theta0,
+            theta_init_rad=theta0, seed=seed,
         )  # fmt: skip
         self._read_traffic()
         self._trail = [(x0, y0)]

@@ -42,6 +42,10 @@ Per environment, ``segments`` mean:
   for a user's own network (paths relative to the scenario file);
   ``[traffic] vehicles``.
 
+Sensor and actuator faults: ``faults = "aux_sensor"`` (a preset of
+``scenarios/fault_presets.toml``) or an inline ``[faults]`` table
+(:mod:`scenarios.faults`); default ``"nominal"``.
+
 A surface may be the placeholder ``"{surface}"``: sweeps substitute it
 (:mod:`scenarios.sweep`).
 """
@@ -59,6 +63,7 @@ from drivers.catalogue import DRIVERS, make_driver
 from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
+from scenarios.faults import FaultSpec, resolve
 
 SURFACE_PLACEHOLDER = "{surface}"
 """Surface name that a sweep replaces by each surface of its axis."""
@@ -189,6 +194,25 @@ class Scenario(_Strict):
     driver: Driver = Field(default_factory=Driver)
     network: Network | None = None
     decision_hz: Annotated[int, Field(ge=1, le=1000)] = 50
+    faults: str | FaultSpec = "nominal"
+
+    @field_validator("faults", mode="before")
+    @classmethod
+    def _faults(cls, value: Any) -> str | FaultSpec:
+        if isinstance(value, str):
+            resolve(value)  # an unknown preset raises naming the allowed ones
+            return value
+        return resolve(value)
+
+    @property
+    def fault_spec(self) -> FaultSpec:
+        """The resolved fault set."""
+        return resolve(self.faults)
+
+    @property
+    def faults_label(self) -> str:
+        """The preset name, or ``"custom"`` for an inline table."""
+        return self.faults if isinstance(self.faults, str) else "custom"
 
     _default_surface = field_validator("default_surface")(_check_surface)
 

@@ -9,6 +9,7 @@ Example::
     controllers = ["proposed", "rack-force"]
     drivers = ["model-based"]          # replaces driver.name (params kept for the same name)
     seeds = [0, 1]
+    faults = ["nominal", "aux_sensor"] # fault presets (scenarios/fault_presets.toml)
     duration_s = 10.0                  # optional: overrides every scenario's duration
 
 Every axis is optional (a missing axis keeps the scenario's own value); an
@@ -62,6 +63,7 @@ class SweepFile(BaseModel):
     seeds: (
         Annotated[list[Annotated[int, Field(ge=0, le=2**32 - 1)]], Field(min_length=1)] | None
     ) = None
+    faults: Annotated[list[str], Field(min_length=1)] | None = None
     duration_s: Annotated[float, Field(gt=0.0, le=3600.0)] | None = None
 
 
@@ -100,6 +102,7 @@ class Run:
             "driver": s.driver.name,
             "seed": s.seed,
             "duration_s": s.duration_s,
+            "faults": s.faults_label,
         }
 
 
@@ -113,7 +116,15 @@ def run_id_of(scenario: Scenario, surface: str) -> str:
         json.dumps(scenario.model_dump(mode="json"), sort_keys=True).encode()
     ).hexdigest()[:8]
     speed = f"{scenario.speed.start_kph:g}kph"
-    parts = (scenario.name, surface, speed, scenario.controller, scenario.driver.name)
+    parts: tuple[str, ...] = (
+        scenario.name,
+        surface,
+        speed,
+        scenario.controller,
+        scenario.driver.name,
+    )
+    if scenario.faults_label != "nominal":
+        parts = (*parts, scenario.faults_label)
     return _slug("-".join(parts)) + f"-s{scenario.seed}-{digest}"
 
 
@@ -138,7 +149,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         The scenario.
     **changes
         ``surface``, ``speed_kph``, ``controller``, ``driver``, ``seed``,
-        ``duration_s`` (each optional).
+        ``duration_s``, ``faults`` (each optional).
     """
     data = scenario.model_dump(mode="python")
     if "surface" in changes:
@@ -154,7 +165,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         data["controller"] = changes["controller"]
     if "driver" in changes and changes["driver"] != data["driver"]["name"]:
         data["driver"] = {"name": changes["driver"], "params": {}}
-    for key in ("seed", "duration_s"):
+    for key in ("seed", "duration_s", "faults"):
         if key in changes:
             data[key] = changes[key]
     return scenario_from_dict(data, f"<{scenario.name}>")
@@ -184,6 +195,7 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         "controller": sweep.controllers,
         "driver": sweep.drivers,
         "seed": sweep.seeds,
+        "faults": sweep.faults,
     }
     for entry in sweep.scenarios:
         file = (base / entry).resolve()

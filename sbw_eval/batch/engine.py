@@ -299,8 +299,7 @@ def run_batch(
         raise ConfigFileError(str(out), "output path exists and is not a folder")
     for sub in ("runs", "histories"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    for stale in out.rglob(".*.tmp-*"):  # left by an interrupted batch
-        stale.unlink()
+    _remove_stale(out)  # left by an interrupted batch
     _write_json(
         out / "sweep.json",
         [{**r.row(), "resolved": r.scenario.model_dump(mode="json")} for r in runs],
@@ -324,7 +323,14 @@ def run_batch(
     else:
         failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, no_tick)
     _assemble(out, runs)
+    _remove_stale(out)  # a worker killed mid-write leaves its temporary file
     return BatchSummary(out, len(runs), len(todo), skipped, failed)
+
+
+def _remove_stale(out: Path) -> None:
+    """Delete temporary files: their writers are gone (the pool has shut down)."""
+    for stale in out.rglob(".*.tmp-*"):
+        stale.unlink(missing_ok=True)
 
 
 def _dispatch(

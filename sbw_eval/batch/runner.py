@@ -35,6 +35,7 @@ EPISODE_COLUMNS = (
     "driver",
     "surface",
     "speed_kph",
+    "faults",
     "seed",
     "status",
     "error",
@@ -79,7 +80,7 @@ def make_env(scenario: Scenario) -> Any:
                 "segments.surface",
                 f"{SURFACE_PLACEHOLDER!r} is filled in by a sweep's surfaces axis",
             )
-    config = SbwConfig(controller=scenario.controller)
+    config = SbwConfig(controller=scenario.controller, faults=scenario.fault_spec.build())
     common: dict[str, Any] = {
         "config": config,
         "duration_s": scenario.duration_s,
@@ -142,6 +143,7 @@ def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
         "controller": scenario.controller,
         "driver": scenario.driver.name,
         "seed": scenario.seed,
+        "faults": scenario.faults_label,
     }
     if isinstance(driver, HandsOffDriver):
         meta["release_s"] = driver.release_s
@@ -232,6 +234,7 @@ def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResul
         "driver": scenario.driver.name,
         "surface": surface or ",".join(sorted({s.surface for s in scenario.segments})),
         "speed_kph": scenario.speed.start_kph,
+        "faults": scenario.faults_label,
         "seed": scenario.seed,
         "status": "ok",
         "error": "",
@@ -251,6 +254,7 @@ def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
         "driver": row["driver"],
         "surface": row["surface"],
         "speed_kph": row["speed_kph"],
+        "faults": row["faults"],
         "seed": row["seed"],
         "status": "failed",
         "error": error,

@@ -19,6 +19,7 @@ scenario                            str         meta['scenario']
 env                                 str         meta['env']
 controller                          str         meta['controller']
 driver                              str         meta['driver']
+faults                              str         meta['faults'] (fault preset, default "nominal")
 seed                                int or <NA> meta['seed'] (<NA> when None)
 segment_index                       int         0, 1, ... in time order
 segment_id                          str         road segment id of its decisions
@@ -183,6 +184,7 @@ SEGMENT_COLUMNS = (
     "env",
     "controller",
     "driver",
+    "faults",
     "seed",
     "segment_index",
     "segment_id",
@@ -226,7 +228,9 @@ SEGMENT_COLUMNS = (
 )
 """Columns of :func:`score_segments`, in order (see the module docstring)."""
 
-_STR_COLUMNS = ("run_id", "scenario", "env", "controller", "driver", "segment_id", "surface")
+_STR_COLUMNS = (
+    "run_id", "scenario", "env", "controller", "driver", "faults", "segment_id", "surface",
+)  # fmt: skip
 _BOOL_COLUMNS = ("limit_cycle", "converged")
 _DTYPES: dict[str, str] = dict.fromkeys(SEGMENT_COLUMNS, "float64")
 _DTYPES.update(dict.fromkeys(_STR_COLUMNS, "object"))
@@ -521,6 +525,7 @@ def _meta(history: EpisodeHistory) -> dict[str, Any]:
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
         raise ParameterError("meta", f"seed must be an integer or None, got {seed!r}")
     ids["seed"] = None if seed is None else int(seed)
+    ids["faults"] = str(history.meta.get("faults", "nominal"))
     return ids
 
 
