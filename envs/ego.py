@@ -473,3 +473,10 @@ class SbwEgo:
 def wrap_angle(angle_rad: float) -> float:
     """Angle wrapped into [-π, π) [rad]."""
     return float((angle_rad + np.pi) % (2 * np.pi) - np.pi)
+
+
+def lane_keeping_reward(offset_m: float, half_width_m: float, failed: bool = False) -> float:
+    """``1 − (offset / half lane)²`` clipped to [0, 1]; 0 once off the road or collided."""
+    if failed:
+        return 0.0
+    return float(1.0 - min(1.0, (offset_m / half_width_m) ** 2))

@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.disturbance import RackDisturbance
-from envs.ego import SbwEgo, wrap_angle
+from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from envs.road_geometry import Road, RoadSpec
@@ -170,7 +170,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
             (not terminated)
             and (self.ego.time_s >= self.duration_s - 1e-9 or self._s_m >= float(self.road.s[-1]))
         )
-        reward = 0.0 if off_road else float(1.0 - min(1.0, (self._offset_m / half) ** 2))
+        reward = lane_keeping_reward(self._offset_m, half, off_road)
         if terminated or truncated:
             self._needs_reset = True
         info = self._info()

@@ -104,7 +104,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.ego import SbwEgo, wrap_angle
+from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
@@ -615,11 +615,7 @@ class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
             )
         )
         half = 0.5 * path.width_at(self._s_m)
-        reward = (
-            0.0
-            if (off_road or self._collided)
-            else float(1.0 - min(1.0, (self._offset_m / half) ** 2))
-        )
+        reward = lane_keeping_reward(self._offset_m, half, off_road or self._collided)
         if terminated or truncated:
             self._needs_reset = True
         info = self._info()
