@@ -479,8 +479,8 @@ def segment_table(segments: pd.DataFrame) -> pd.DataFrame:
     return _formatted(segments)
 
 
-def select_history_runs(batch: BatchTables, max_runs: int = 6) -> tuple[list[str], list[str]]:
-    """One run per surface for the time-history figures.
+def select_history_runs(batch: BatchTables, max_runs: int = 16) -> tuple[list[str], list[str]]:
+    """One run per environment and surface for the time-history figures.
 
     Prefers the ``proposed`` controller, then the first seed, among successful
     runs whose history file exists.
@@ -488,26 +488,30 @@ def select_history_runs(batch: BatchTables, max_runs: int = 6) -> tuple[list[str
     Returns
     -------
     run_ids
-        Selected runs, in surface order.
+        Selected runs, by environment then surface.
     notes
-        Surfaces without a stored history.
+        Surfaces without a stored history, and a note when ``max_runs`` cut the list.
     """
     ep = batch.episodes[batch.episodes["status"] == "ok"].copy()
     if "surface" not in ep or (ep["surface"] == MISSING).all():
         first = batch.segments.groupby("run_id", sort=False)["surface"].first()
         ep["surface"] = ep["run_id"].map(first).fillna(MISSING)
+    if "env" not in ep:
+        ep["env"] = MISSING
     ep["_rank"] = (ep["controller"] != PROPOSED).astype(int)
-    ep = ep.sort_values(["surface", "_rank", "seed", "run_id"], kind="stable", na_position="last")
+    ep = ep.sort_values(
+        ["env", "surface", "_rank", "seed", "run_id"], kind="stable", na_position="last"
+    )
     chosen: list[str] = []
     notes: list[str] = []
-    for surface, g in ep.groupby("surface", sort=True):
+    for (env, surface), g in ep.groupby(["env", "surface"], sort=True):
         found = [r for r in g["run_id"] if batch.history_path(r).is_file()]
         if found:
             chosen.append(found[0])
         else:
-            notes.append(f"no stored history for any successful run on surface {surface!r}")
+            notes.append(f"no stored history for any successful run on {env} / {surface!r}")
     if len(chosen) > max_runs:
-        notes.append(f"time histories limited to {max_runs} of {len(chosen)} surfaces")
+        notes.append(f"time histories limited to {max_runs} of {len(chosen)} env/surface pairs")
     return chosen[:max_runs], notes
 
 
@@ -731,7 +735,7 @@ def _history_title(episodes: pd.DataFrame, run_id: str) -> str:
     )
 
 
-def write_report(out_dir: str | Path, max_history_runs: int = 6) -> tuple[Path, Path]:
+def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path, Path]:
     """Write the batch report of a batch output folder.
 
     Parameters
@@ -765,6 +769,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 6) -> tuple[Path, 
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     tab_dir.mkdir(parents=True, exist_ok=True)
+    for old in fig_dir.glob("history_*.png"):  # from an earlier report of a changed batch
+        old.unlink()
     for name, by in GROUPINGS:
         aggregate(seg, by).to_csv(tab_dir / f"by_{name}.csv", index=False)
     curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
