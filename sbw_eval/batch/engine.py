@@ -15,9 +15,11 @@ Guarantees:
 * **Atomic**: every file is written to a temporary name in the same folder,
   flushed to disk and renamed (``os.replace``): never a truncated file.
 * **Fault tolerant**: a run that raises is retried up to ``max_attempts``
-  times, then recorded as failed with its error; a crashed worker process
-  (segfault, SIGKILL) costs the runs it was carrying one attempt each, the
-  pool is rebuilt and the batch goes on.
+  times (bad input found only at run time, ``ParameterError`` or
+  ``ConfigFileError``, is recorded at once), then recorded as failed with
+  its error; a crashed worker process (segfault, SIGKILL) breaks the pool:
+  the runs in flight rerun one at a time in a new pool, and only the one
+  that crashes again alone is charged an attempt.
 
 Layout of the output folder::
 
@@ -33,6 +35,7 @@ Layout of the output folder::
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable
@@ -45,7 +48,7 @@ from typing import Any
 import pandas as pd
 
 from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode
-from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
 from scenarios.sweep import Run, load_sweep
 
@@ -87,7 +90,8 @@ def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    atomic_write(path, lambda p: p.write_text(json.dumps(data, indent=1, sort_keys=True)))
+    text = json.dumps(data, indent=1, sort_keys=True, allow_nan=False)
+    atomic_write(path, lambda p: p.write_text(text))
 
 
 def _write_table(df: pd.DataFrame, stem: Path) -> None:
@@ -128,10 +132,16 @@ def _payload(run: Run, out_dir: Path) -> dict[str, Any]:
     }
 
 
-def _record(out_dir: Path, run: Run, episode: dict[str, Any], attempts: int, wall_s: float) -> None:
+def _record(
+    out_dir: Path, run: Run, episode: dict[str, Any], attempts: int | None, wall_s: float,
+    reruns: int = 0,
+) -> None:  # fmt: skip
+    clean = {
+        k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in episode.items()
+    }
     _write_json(
         out_dir / "runs" / f"{run.run_id}.json",
-        {"episode": episode, "attempts": attempts, "wall_s": wall_s},
+        {"episode": clean, "attempts": attempts, "reruns_after_crash": reruns, "wall_s": wall_s},
     )
 
 
@@ -143,7 +153,11 @@ def _done(out_dir: Path, run: Run) -> bool:
         status = json.loads(marker.read_text())["episode"]["status"]
     except (ValueError, KeyError):
         return False
-    return bool(status == "ok" and (out_dir / "runs" / f"{run.run_id}.segments.parquet").is_file())
+    return bool(
+        status == "ok"
+        and (out_dir / "runs" / f"{run.run_id}.segments.parquet").is_file()
+        and (out_dir / "histories" / f"{run.run_id}.parquet").is_file()
+    )
 
 
 # ------------------------------------------------------------------ engines
@@ -151,14 +165,35 @@ def _error_text(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
 
 
+DETERMINISTIC_ERRORS = (ConfigFileError, ParameterError)
+"""Errors a retry cannot cure (bad input found only at run time): recorded at once."""
+
+
 def _run_local(
     runs: list[Run], out_dir: Path, workers: int, max_attempts: int, tick: Callable[[], None]
 ) -> int:
-    """Process-pool engine; returns the number of failed runs."""
+    """Process-pool engine; returns the number of failed runs.
+
+    A crashed worker breaks the whole pool, and the pool does not say which
+    run it was carrying.  The runs in flight then become *suspects*: they are
+    not charged an attempt, and each reruns alone in the next pool.  A
+    suspect that crashes the pool while running alone is the culprit and is
+    charged; one that completes is cleared.
+    """
     ctx = multiprocessing.get_context("spawn")
     attempts = {r.run_id: 0 for r in runs}
+    reruns = {r.run_id: 0 for r in runs}
+    suspects: set[str] = set()
     queue = list(runs)
     failed = 0
+
+    def fail(run: Run, error: str) -> None:
+        nonlocal failed
+        _record(out_dir, run, failed_episode(run.row(), error), attempts[run.run_id], 0.0,
+                reruns[run.run_id])  # fmt: skip
+        failed += 1
+        tick()
+
     while queue:
         pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
         in_flight: dict[Future[dict[str, Any]], Run] = {}
@@ -166,37 +201,45 @@ def _run_local(
         try:
             while (queue or in_flight) and not broken:
                 while queue and len(in_flight) < workers:
+                    if queue[0].run_id in suspects and in_flight:
+                        break  # a suspect runs alone
                     run = queue.pop(0)
                     attempts[run.run_id] += 1
                     in_flight[pool.submit(execute_run, _payload(run, out_dir))] = run
+                    if run.run_id in suspects:
+                        break
                 done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     run = in_flight.pop(fut)
                     err = fut.exception()
                     if err is None:
                         res = fut.result()
-                        _record(out_dir, run, res["episode"], attempts[run.run_id], res["wall_s"])
+                        suspects.discard(run.run_id)
+                        _record(out_dir, run, res["episode"], attempts[run.run_id],
+                                res["wall_s"], reruns[run.run_id])  # fmt: skip
                         tick()
                     elif isinstance(err, BrokenProcessPool):
                         broken = True
                         in_flight[fut] = run  # handled with the others below
+                    elif isinstance(err, DETERMINISTIC_ERRORS):
+                        fail(run, _error_text(err))
                     elif attempts[run.run_id] < max_attempts:
                         queue.insert(0, run)
                     else:
-                        _record(out_dir, run, failed_episode(run.row(), _error_text(err)),
-                                attempts[run.run_id], 0.0)  # fmt: skip
-                        failed += 1
-                        tick()
-            if broken:  # a worker died: every run it may have carried pays one attempt
+                        fail(run, _error_text(err))
+            if broken:
+                alone = len(in_flight) == 1
                 for run in in_flight.values():
-                    if attempts[run.run_id] < max_attempts:
+                    reruns[run.run_id] += 1
+                    if not alone:  # not known to be the culprit: this attempt does not count
+                        attempts[run.run_id] -= 1
+                        suspects.add(run.run_id)
+                        queue.insert(0, run)
+                    elif attempts[run.run_id] < max_attempts:
+                        suspects.add(run.run_id)
                         queue.insert(0, run)
                     else:
-                        msg = "worker process crashed (killed or segfault) on every attempt"
-                        _record(out_dir, run, failed_episode(run.row(), msg),
-                                attempts[run.run_id], 0.0)  # fmt: skip
-                        failed += 1
-                        tick()
+                        fail(run, "worker process crashed (killed or segfault) on every attempt")
         finally:
             pool.shutdown(wait=not broken, cancel_futures=True)
     return failed
@@ -225,11 +268,12 @@ def _run_ray(
                 res = ray.get(ready[0])
             except Exception as err:  # RayTaskError wraps the run's own exception
                 cause = getattr(err, "cause", None) or err
-                _record(out_dir, run, failed_episode(run.row(), _error_text(cause)),
-                        max_attempts, 0.0)  # fmt: skip
+                _record(
+                    out_dir, run, failed_episode(run.row(), _error_text(cause)), None, 0.0
+                )  # fmt: skip  (Ray does not report its retries)
                 failed += 1
             else:
-                _record(out_dir, run, res["episode"], 0, res["wall_s"])
+                _record(out_dir, run, res["episode"], None, res["wall_s"])
             tick()
         return failed
     finally:
@@ -243,11 +287,26 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
     for run in runs:
         rec = json.loads((out_dir / "runs" / f"{run.run_id}.json").read_text())
         episodes.append(rec["episode"])
-        book.append({"run_id": run.run_id, "attempts": rec["attempts"], "wall_s": rec["wall_s"]})
+        book.append(
+            {
+                "run_id": run.run_id,
+                "attempts": rec["attempts"],
+                "reruns_after_crash": rec.get("reruns_after_crash", 0),
+                "wall_s": rec["wall_s"],
+            }
+        )
         seg_file = out_dir / "runs" / f"{run.run_id}.segments.parquet"
-        if rec["episode"]["status"] == "ok" and seg_file.is_file():
+        if rec["episode"]["status"] == "ok":
+            if not seg_file.is_file():  # e.g. Ray workers on a cluster without a shared folder
+                raise SimulationError(
+                    f"run {run.run_id} is ok but its segment table {seg_file} is missing "
+                    "(on a Ray cluster the output folder must be shared by every node)"
+                )
             segments.append(pd.read_parquet(seg_file))
     ep = pd.DataFrame(episodes, columns=list(EPISODE_COLUMNS))
+    ep["diverged_at_s"] = ep["diverged_at_s"].astype(float)  # null (not diverged) → NaN
+    ep["duration_s"] = ep["duration_s"].astype(float)
+    ep["max_abs_lateral_offset_m"] = ep["max_abs_lateral_offset_m"].astype(float)
     _write_table(ep, out_dir / "episodes")
     if segments:
         seg = pd.concat(segments, ignore_index=True)

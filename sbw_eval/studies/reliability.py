@@ -133,10 +133,8 @@ def run_reliability(
     for pid in victims:
         _kill(pid)
     worker_rc = proc.wait(timeout=timeout_s)
-    book = pd.read_csv(crashed / "runs.csv").merge(
-        pd.read_parquet(crashed / "episodes.parquet")[["run_id", "status"]], on="run_id"
-    )
-    retried = int(((book["attempts"] > 1) & (book["status"] == "ok")).sum())
+    book = pd.read_csv(crashed / "runs.csv")
+    retried = int((book["reruns_after_crash"] > 0).sum())
 
     resumed = root / "parent_killed"
     proc = _start(sweep, resumed, workers)

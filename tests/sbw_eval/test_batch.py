@@ -103,10 +103,10 @@ def test_rerun_skips_finished_runs(smoke_one_worker):
     assert summary.ran == 0 and summary.skipped == summary.total
 
 
-def _start_batch(out, workers):
+def _start_batch(out, workers, max_attempts=2):
     code = (
         "from sbw_eval.batch.engine import run_batch; "
-        f"run_batch({str(SMOKE)!r}, {str(out)!r}, workers={workers})"
+        f"run_batch({str(SMOKE)!r}, {str(out)!r}, workers={workers}, max_attempts={max_attempts})"
     )
     return subprocess.Popen(
         [sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
@@ -145,7 +145,8 @@ def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_on
 
 def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker, tmp_path):
     out = tmp_path / "worker"
-    proc = _start_batch(out, workers=2)
+    # one attempt only: a run that shared the pool with the killed worker must not be failed
+    proc = _start_batch(out, workers=2, max_attempts=1)
     _wait_for_runs(out, 1, proc)
     workers = pool_workers(proc.pid)
     assert workers
@@ -153,7 +154,8 @@ def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker,
     assert proc.wait(timeout=240) == 0
     assert_same_tables(smoke_one_worker, out)
     book = pd.read_csv(out / "runs.csv")
-    assert book["attempts"].max() >= 2  # the runs the dead worker carried ran again
+    assert book["reruns_after_crash"].max() >= 1  # the runs in flight ran again, one at a time
+    assert book["attempts"].max() == 1  # and none was charged: none crashed on its own
 
 
 BROKEN_SUMO = """
@@ -199,7 +201,7 @@ def test_a_run_that_fails_is_recorded_and_the_others_complete(tmp_path):
     assert bad["status"] == "failed" and "bad.net.xml" in bad["error"]
     assert ep[ep["scenario"] == "short_road"].iloc[0]["status"] == "ok"
     attempts = pd.read_csv(tmp_path / "out" / "runs.csv").set_index("run_id")["attempts"]
-    assert attempts[bad["run_id"]] == 2
+    assert attempts[bad["run_id"]] == 1  # bad input found at run time is not retried
 
 
 @pytest.mark.parametrize(
