@@ -113,7 +113,12 @@ class Speed(_Strict):
 
     kph: Annotated[float, Field(ge=10.0, le=200.0)] | None = None
     profile: (
-        list[tuple[Annotated[float, Field(ge=0.0)], Annotated[float, Field(ge=10.0, le=200.0)]]]
+        list[
+            tuple[
+                Annotated[float, Field(ge=0.0, le=86400.0)],
+                Annotated[float, Field(ge=10.0, le=200.0)],
+            ]
+        ]
         | None
     ) = None
 
@@ -216,6 +221,15 @@ class Scenario(_Strict):
 
     _default_surface = field_validator("default_surface")(_check_surface)
 
+    @field_validator("decision_hz")
+    @classmethod
+    def _divides(cls, hz: int) -> int:
+        if 1000 % hz:
+            raise ValueError(
+                f"must divide the 1000 Hz loop rate (e.g. 10, 20, 25, 50, 100), got {hz}"
+            )
+        return hz
+
     @field_validator("controller")
     @classmethod
     def _controller(cls, name: str) -> str:
@@ -247,7 +261,8 @@ class Scenario(_Strict):
         if self.env == "highway":
             seen = set()
             for k, seg in enumerate(self.segments):
-                key = (seg.road, seg.lane, seg.start_m, seg.end_m)
+                end = seg.end_m if seg.end_m is not None else float("inf")
+                key = (seg.road, seg.lane, seg.start_m or 0.0, end)
                 if key in seen:
                     raise ValueError(f"segments[{k}]: duplicate segment {key}")
                 seen.add(key)

@@ -207,6 +207,8 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         for key, axis in axes.items():
             if axis is None or (key == "surface" and not has_placeholder):
                 continue
+            if key == "speed_kph" and scenario.speed.profile is not None:
+                continue  # a speed profile is kept
             values[key] = list(axis)
         if has_placeholder and "surface" not in values:
             raise ConfigFileError(

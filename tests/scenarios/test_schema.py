@@ -95,6 +95,8 @@ BAD_SCENARIOS = [
     (GOOD + '\n[driver]\nname = "weave"\nparams = { wobble = 1.0 }\n', "wobble"),
     (GOOD + '\n[driver]\nname = "policy:/no/such/model.zip"\n', "policy"),
     (GOOD + "\n[traffic]\nvehicles = -3\n", "vehicles"),
+    (GOOD + "\ndecision_hz = 3\n", "decision_hz"),
+    (GOOD.replace("kph = 50.0", "profile = [[0.0, 40.0], [1e9, 50.0]]"), "profile"),
     (GOOD + '\n[network]\nnet_file = "x.net.xml"\n', "network"),
     (
         GOOD.replace('env = "road"', 'env = "sumo"').replace("length_m = 100.0\n", "")
@@ -150,6 +152,13 @@ def test_surface_placeholder_needs_a_surfaces_axis(tmp_path):
     p = write(tmp_path, sweep_text(), "w.toml")
     with pytest.raises(ConfigFileError, match="surfaces"):
         load_sweep(p)
+
+
+def test_a_speeds_axis_keeps_a_speed_profile(tmp_path):
+    write(tmp_path, GOOD.replace("kph = 50.0", "profile = [[0.0, 40.0], [4.0, 50.0]]"))
+    p = write(tmp_path, sweep_text(extra="speeds_kph = [30.0, 60.0]\n"), "w.toml")
+    _, runs = load_sweep(p)
+    assert len(runs) == 1 and runs[0].scenario.speed.profile is not None
 
 
 def test_axes_multiply_and_substitute(tmp_path):
