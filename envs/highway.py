@@ -165,6 +165,34 @@ class LaneFriction:
                 raise ParameterError("friction", f"entries must be FrictionPatch, got {p!r}")
             self._by_road.setdefault(p.road, []).append((k + 1, p))
 
+    def has_edge(self, road: tuple[str, str], s0_m: float, s1_m: float) -> bool:
+        """Whether a patch of ``road`` starts or ends in ``[s0_m, s1_m]``."""
+        return any(
+            s0_m <= p.start_m <= s1_m or s0_m <= p.end_m <= s1_m
+            for _, p in self._by_road.get(road, ())
+        )
+
+    def check_network(self, network: Any) -> None:
+        """Every patch must name a road of ``network`` and one of its lanes.
+
+        Raises
+        ------
+        ParameterError
+            A patch on a road or lane the wrapped env does not have.
+        """
+        roads = {(a, b): len(lanes) for a, tos in network.graph.items() for b, lanes in tos.items()}
+        for k, p in enumerate(self.patches):
+            if p.road not in roads:
+                raise ParameterError(
+                    f"surfaces[{k}].road",
+                    f"{p.road} is not a road of this env; roads {sorted(roads)}",
+                )
+            if p.lane is not None and p.lane >= roads[p.road]:
+                raise ParameterError(
+                    f"surfaces[{k}].lane",
+                    f"road {p.road} has lanes 0…{roads[p.road] - 1}, got {p.lane}",
+                )
+
     def lookup(self, lane_index: LaneIndex, s_m: float) -> tuple[float, str, int]:
         """``(μ, surface, patch number)`` at ``s_m`` on a lane; patch 0 is the default."""
         found: tuple[float, str, int] = (SURFACE_MU[self.default_surface], self.default_surface, 0)
@@ -392,6 +420,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         )
         self.env.reset(seed=seed)
         inner: Any = self.env.unwrapped
+        self.friction.check_network(inner.road.network)
         old = inner.controlled_vehicles[0]
         speed = float(old.speed) if speed_kph is None else speed_kph / 3.6
         set_speed = float(getattr(old, "target_speed", speed)) if speed_kph is None else speed
@@ -412,6 +441,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         plan_seed = 0 if seed is None else int(seed)
         self.plan = _LanePlan(inner.road.network, old.lane_index, car.route, plan_seed)
         self._plan_k = 0
+        self._lane_id = int(old.lane_index[2])
         s_m, _ = self.plan.lane(0).local_coordinates(car.position)  # type: ignore[union-attr]
         self._s_m = float(s_m)
         self._distance_m = 0.0
@@ -437,10 +467,17 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
         torque = self.ego.torque_from_action(action)
         speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
-        s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * self.ego.sample_time_s
+        t_s = self.ego.sample_time_s
+        # front axle at the start of each sample (as sbw/Road-v0)
+        s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * t_s - speeds * t_s
+        self._lane_id = self._current_lane_id()
         mu_first, surf_first, patch_first = self._friction_at(float(s_front[0]))
         _, surf_last, patch_last = self._friction_at(float(s_front[-1]))
-        if patch_first == patch_last and surf_first == surf_last:  # one patch: no edge inside
+        if (
+            patch_first == patch_last
+            and surf_first == surf_last
+            and not self._edge_inside(float(s_front[0]), float(s_front[-1]))
+        ):  # one patch over the whole decision
             mu: float | np.ndarray = mu_first
             surfaces = [surf_first] * len(s_front)
         else:
@@ -449,7 +486,7 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             surfaces = [w[1] for w in where]
         dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
         diverged = self.ego.advance(torque, speeds, mu, dist)
-        self._speed_mps = float(speeds[-1] + self._accel_mps2 * self.ego.sample_time_s)
+        self._speed_mps = max(0.0, float(speeds[-1] + self._accel_mps2 * t_s))
         self._sync_car()
         self._project()
         inner: Any = self.env.unwrapped
@@ -511,11 +548,29 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             self._speed_mps, self.car.target_speed, gap, lead_speed, self.cruise
         )
 
+    def _current_lane_id(self) -> int:
+        """Lane of the plan's current road the car is in now (lane changes move it)."""
+        _from, _to, _ = self.plan.lanes[self._plan_k]
+        lanes = self.plan.network.graph[_from][_to]
+        if len(lanes) == 1:
+            return 0
+        pos = self.car.position
+        return min(range(len(lanes)), key=lambda i: abs(lanes[i].local_coordinates(pos)[1]))
+
     def _friction_at(self, s_m: float) -> tuple[float, str, int]:
+        """μ, surface and patch at ``s_m`` along the plan, in the lane the car is in."""
         where = self.plan.locate(self._plan_k, s_m)
         if where is None:  # past the route end: the default surface
             return self.friction.lookup(("", "", 0), 0.0)
-        return self.friction.lookup(self.plan.lanes[where[0]], where[1])
+        lane = self.plan.lanes[where[0]]
+        if where[0] == self._plan_k:
+            lane = (lane[0], lane[1], self._lane_id)
+        return self.friction.lookup(lane, where[1])
+
+    def _edge_inside(self, s0_m: float, s1_m: float) -> bool:
+        """Whether a patch starts or ends on the plan's current road between two positions."""
+        road = self.plan.lanes[self._plan_k][:2]
+        return self.friction.has_edge((road[0], road[1]), s0_m, s1_m)
 
     def _project(self) -> None:
         """Locate the car on its plan: lane, arc length, offset, heading error."""

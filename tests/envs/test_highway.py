@@ -206,3 +206,50 @@ def test_observation_is_left_positive():
     obs = env._observation()
     assert obs[OBS_OFFSET] == pytest.approx(0.5, abs=1e-6)
     assert obs[OBS_HEADING] == pytest.approx(0.05, abs=1e-6)
+
+
+def test_a_lane_patch_is_felt_in_that_lane_only():
+    env = SbwHighwayEnv(vehicles=0, surfaces=(), duration_s=5.0)
+    env.reset(seed=0)
+    start_lane = env.car.lane_index[2]
+    other = 0 if start_lane != 0 else 1
+    patch = FrictionPatch(road=("0", "1"), surface="ice", lane=other)
+    env = SbwHighwayEnv(vehicles=0, surfaces=(patch,), duration_s=5.0)
+    _, info = env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+    assert info["mu"] == pytest.approx(0.85)  # the start lane is dry
+    lane = env.unwrapped.road.network.get_lane(("0", "1", other))
+    x, _, _ = env.ego.pose
+    env.ego._state[0, K.K_VEH + S_Y] = -lane.position(x, 0.0)[1]  # ISO y of that lane's centre
+    env._sync_car()
+    _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
+    assert info["mu"] == pytest.approx(0.1) and info["surface"] == "ice"
+
+
+def test_a_patch_shorter_than_one_decision_is_still_felt():
+    env = SbwHighwayEnv(vehicles=0, surfaces=(), duration_s=5.0)
+    env.reset(seed=0)
+    x0 = env.car.position[0]
+    hits = []
+    for start in (x0 + 40.0, x0 + 40.13, x0 + 40.27):
+        patch = FrictionPatch(road=("0", "1"), surface="curb", start_m=start, end_m=start + 0.3)
+        env = SbwHighwayEnv(vehicles=0, surfaces=(patch,), duration_s=5.0)
+        env.reset(seed=0)
+        peak = 0.0
+        for _ in range(150):
+            env.step(np.zeros(1, dtype=np.float32))
+            peak = max(peak, float(np.abs(env.ego.out[:, K.O_RK_DIST]).max()))
+        hits.append(peak)
+    assert all(h == pytest.approx(40.0, rel=0.01) for h in hits)
+
+
+@pytest.mark.parametrize(
+    "patch, field",
+    [
+        (FrictionPatch(road=("1", "2"), surface="wet"), "road"),
+        (FrictionPatch(road=("0", "1"), surface="wet", lane=9), "lane"),
+    ],
+)
+def test_patches_the_env_does_not_have_are_refused(patch, field):
+    with pytest.raises(ParameterError, match=field):
+        SbwHighwayEnv(vehicles=0, surfaces=(patch,)).reset(seed=0)
