@@ -1,8 +1,9 @@
 """The time history of one episode: what the scorer reads and the batch stores.
 
 An :class:`EpisodeHistory` holds the full 1 kHz kernel output of an episode
-(columns :data:`sbw_eval.stack.kernel.OUT_NAMES`), one row per driver decision
-of what the environment knew at that step (position along the route, the road
+(columns :data:`sbw_eval.stack.kernel.OUT_NAMES`: the state at the start of
+each sample), one row per driver decision of what the environment knew at
+the end of that step (position along the route, the road
 segment and its μ, the windowed ground truth of the stiffness ratio), and the
 run's metadata.  Sample ``k`` belongs to decision ``k // samples_per_step`` and
 happens at ``k · sample_time_s``; decision ``j`` ends at
@@ -10,7 +11,10 @@ happens at ``k · sample_time_s``; decision ``j`` ends at
 
 :func:`stored_history` decimates it to the table written per run
 (:data:`STORED_COLUMNS`, 100 Hz by default): enough for the chapter-7 style
-plots, a few hundred kB per minute instead of 16 MB.
+plots, a few hundred kB per minute instead of 16 MB.  Its per-sample columns
+are stamped with their sample time ``k · T``; its per-decision columns
+(lateral offset, truth, segment) carry the value at the end of the decision
+the sample belongs to.
 """
 
 from __future__ import annotations
@@ -141,7 +145,7 @@ def stored_history(history: EpisodeHistory, rate_hz: float = 100.0) -> pd.DataFr
     steps = history.steps
     return pd.DataFrame(
         {
-            "time_s": (idx + 1) * history.sample_time_s,
+            "time_s": idx * history.sample_time_s,
             "theta_deg": np.rad2deg(s[:, K.O_THETA]),
             "omega_dps": np.rad2deg(s[:, K.O_OMEGA]),
             "driver_torque_nm": s[:, K.O_TSW],
