@@ -175,3 +175,30 @@ def test_gravel_and_curb_disturb_the_rack():
     assert max(trace[: strike[-1] + 1]) == pytest.approx(40.0, rel=1e-3)
     gravel = np.array(dist[2])
     assert np.sqrt(np.mean(gravel**2)) == pytest.approx(3.0, rel=0.3)
+
+
+def test_running_truth_agrees_with_the_offline_windowed_truth():
+    from sbw_eval.stack.truth import windowed_stiffness_ratio
+
+    env = SbwRoadEnv(speed_kph=72.0, duration_s=12.0)
+    obs, info = env.reset(seed=0)
+    driver = PreviewDriver(weave_amplitude_rad=0.3, weave_frequency_hz=0.5)
+    driver.reset(0)
+    outs, running = [], []
+    trunc = False
+    while not trunc:
+        obs, _, term, trunc, info = env.step(to_action(driver.act(obs, info), env.max_torque_nm))
+        assert not term
+        outs.append(env.ego.out.copy())
+        v = info["true_stiffness_ratio"]
+        running.append(np.nan if v is None else v)
+    o = np.concatenate(outs)
+    offline = windowed_stiffness_ratio(
+        np.arange(len(o)) * 1e-3, o[:, K.O_RK_LOAD], o[:, K.O_RK], o[:, K.O_RK_OMEGA],
+        o[:, K.O_KBAR],
+    )[env.samples_per_step - 1 :: env.samples_per_step]  # fmt: skip
+    running = np.array(running)
+    # the running window is a whole number of decisions (3.34 s against 3.333 s offline)
+    known = np.isfinite(running) & np.isfinite(offline)
+    assert known.sum() > 0.5 * len(running)
+    np.testing.assert_allclose(running[known], offline[known], atol=1e-3)
