@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from envs.observation import N_OBS
+from envs.observation import N_OBS, action_to_torque
 from sbw_eval.errors import ParameterError
 from sbw_eval.validation import in_range
 
@@ -60,42 +60,6 @@ def _observation(obs: Any) -> np.ndarray:
     if arr.shape != (N_OBS,):
         raise ParameterError("obs", f"must have shape ({N_OBS},), got {arr.shape}")
     return arr
-
-
-def action_to_torque(action: Any, max_torque_nm: float) -> float:
-    """Hand-wheel torque [N·m] of a normalised policy action.
-
-    Parameters
-    ----------
-    action
-        Normalised action, a scalar or an array of shape ``(1,)``; values
-        outside [-1, 1] are clipped.
-    max_torque_nm
-        Torque of action +1 [N·m].
-
-    Returns
-    -------
-    float
-        ``clip(action, -1, 1) · max_torque_nm`` [N·m].
-
-    Raises
-    ------
-    ParameterError
-        If the action is not numeric, not of shape ``()`` or ``(1,)``, or not
-        finite (field ``action``).
-    """
-    try:
-        arr = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            "action", f"must be a number or a float array of shape (1,), got {action!r}"
-        ) from None
-    if arr.shape not in ((), (1,)):
-        raise ParameterError("action", f"must be a scalar or have shape (1,), got {arr.shape}")
-    value = float(arr.reshape(-1)[0])
-    if not np.isfinite(value):
-        raise ParameterError("action", f"must be finite, got {value}")
-    return float(np.clip(value, -1.0, 1.0)) * max_torque_nm
 
 
 class CallableDriver:

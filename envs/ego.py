@@ -42,6 +42,7 @@ from envs.observation import (
     OBS_RATE,
     OBS_SPEED,
     OBS_YAW_RATE,
+    action_to_torque,
     clip_observation,
 )
 from sbw_eval.errors import ParameterError
@@ -315,18 +316,7 @@ class SbwEgo:
         ParameterError
             The action is not a finite float of shape ``(1,)`` (or a scalar).
         """
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                "action", f"must be a float array of shape (1,), got {action!r}"
-            ) from None
-        if arr.shape not in ((1,), ()):
-            raise ParameterError("action", f"must have shape (1,), got {arr.shape}")
-        value = float(arr.reshape(-1)[0])
-        if not np.isfinite(value):
-            raise ParameterError("action", f"must be finite, got {value}")
-        return float(np.clip(value, -1.0, 1.0)) * self.max_torque_nm
+        return action_to_torque(action, self.max_torque_nm)
 
     def advance(
         self,
@@ -480,3 +470,29 @@ def lane_keeping_reward(offset_m: float, half_width_m: float, failed: bool = Fal
     if failed:
         return 0.0
     return float(1.0 - min(1.0, (offset_m / half_width_m) ** 2))
+
+
+class EgoEnvMixin:
+    """The SBW car's figures on an environment that holds one in ``self.ego``."""
+
+    ego: SbwEgo
+
+    @property
+    def config(self) -> SbwConfig:
+        """The SBW vehicle and controller in use (hand damping included)."""
+        return self.ego.config
+
+    @property
+    def samples_per_step(self) -> int:
+        """1 kHz samples per driver decision."""
+        return self.ego.samples_per_step
+
+    @property
+    def dt_s(self) -> float:
+        """Time between driver decisions [s]."""
+        return self.ego.dt_s
+
+    @property
+    def max_torque_nm(self) -> float:
+        """Driver torque of action +1 [N·m]."""
+        return self.ego.max_torque_nm

@@ -81,7 +81,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.disturbance import RackDisturbance
-from envs.ego import SbwEgo, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
@@ -339,7 +339,7 @@ def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> 
     return float(s_m), float(lat)
 
 
-class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
+class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
     """Embed the SBW ego vehicle in a highway-env environment (see the module docstring).
 
     Parameters
@@ -396,8 +396,6 @@ class SteerByWire(gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         self.traffic_hz = positive_int("traffic_hz", traffic_hz, 1, 100)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         self.cruise = cruise if cruise is not None else CruiseParams()
-        self.dt_s = self.ego.dt_s
-        self.max_torque_nm = self.ego.max_torque_nm
         inner.configure(
             {
                 "simulation_frequency": self.traffic_hz,

@@ -1,4 +1,4 @@
-"""Observation layout shared by the environments and the drivers.
+"""Observation layout and action scaling shared by the environments and the drivers.
 
 Every environment of this package returns the same ``float32`` vector; the
 drivers read it by these indices.  All values are SI.
@@ -20,8 +20,12 @@ drivers read it by these indices.  All values are SI.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from gymnasium import spaces
+
+from sbw_eval.errors import ParameterError
 
 (OBS_ANGLE, OBS_RATE, OBS_SPEED, OBS_YAW_RATE, OBS_OFFSET, OBS_HEADING, OBS_CURV_0,
  OBS_CURV_1, OBS_CURV_2, OBS_MOTOR_TORQUE, OBS_LAT_ACC) = range(11)  # fmt: skip
@@ -46,3 +50,39 @@ def observation_space() -> spaces.Box:
 def clip_observation(values: np.ndarray) -> np.ndarray:
     """Clip to the documented bounds and cast to ``float32``."""
     return np.clip(values, OBS_LOW, OBS_HIGH).astype(np.float32)
+
+
+def action_to_torque(action: Any, max_torque_nm: float) -> float:
+    """Hand-wheel torque [N·m] of a normalised policy action.
+
+    Parameters
+    ----------
+    action
+        Normalised action, a scalar or an array of shape ``(1,)``; values
+        outside [-1, 1] are clipped.
+    max_torque_nm
+        Torque of action +1 [N·m].
+
+    Returns
+    -------
+    float
+        ``clip(action, -1, 1) · max_torque_nm`` [N·m].
+
+    Raises
+    ------
+    ParameterError
+        If the action is not numeric, not of shape ``()`` or ``(1,)``, or not
+        finite (field ``action``).
+    """
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            "action", f"must be a number or a float array of shape (1,), got {action!r}"
+        ) from None
+    if arr.shape not in ((), (1,)):
+        raise ParameterError("action", f"must be a scalar or have shape (1,), got {arr.shape}")
+    value = float(arr.reshape(-1)[0])
+    if not np.isfinite(value):
+        raise ParameterError("action", f"must be finite, got {value}")
+    return float(np.clip(value, -1.0, 1.0)) * max_torque_nm

@@ -49,7 +49,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.disturbance import RackDisturbance
-from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, lane_keeping_reward, wrap_angle
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from envs.road_geometry import Road, RoadSpec
@@ -61,7 +61,7 @@ RESET_OPTIONS = ("speed_kph", "theta_init_rad")
 """Keys accepted in ``reset(options=...)``."""
 
 
-class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
+class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     """The SBW vehicle on its own road (see the module docstring: the manual).
 
     Parameters
@@ -103,11 +103,7 @@ class SbwRoadEnv(gym.Env[np.ndarray, np.ndarray]):
         self.speed_profile = _profile(speed_profile_kph)
         self.road = Road(self.road_spec)
         self.ego = SbwEgo(config, decision_hz, max_torque_nm)
-        self.config = self.ego.config
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
-        self.samples_per_step = self.ego.samples_per_step
-        self.dt_s = self.ego.dt_s
-        self.max_torque_nm = self.ego.max_torque_nm
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         if render_mode not in (None, "rgb_array"):
             raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")

@@ -104,7 +104,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, lane_keeping_reward, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
@@ -254,7 +254,7 @@ def _route_edge_lengths(net_file: Path, edges: Sequence[str]) -> dict[str, float
     return out
 
 
-class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
+class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     """The SBW vehicle in SUMO traffic (see the module docstring: the manual).
 
     Parameters
@@ -334,10 +334,6 @@ class SbwSumoEnv(gym.Env[np.ndarray, np.ndarray]):
         if other is not None:
             raise _one_per_process(other)
         self.ego = SbwEgo(config, decision_hz, max_torque_nm)
-        self.config = self.ego.config
-        self.samples_per_step = self.ego.samples_per_step
-        self.dt_s = self.ego.dt_s
-        self.max_torque_nm = self.ego.max_torque_nm
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         self.start_m = in_range("start_m", start_m, 0.0, 1e5)

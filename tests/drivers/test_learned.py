@@ -7,9 +7,9 @@ import torch
 
 from drivers.base import Driver, to_action
 from drivers.catalogue import make_driver
-from drivers.learned import CallableDriver, Sb3Driver, TorchDriver, action_to_torque
+from drivers.learned import CallableDriver, Sb3Driver, TorchDriver
 from drivers.train import main, train_ppo
-from envs.observation import N_OBS, OBS_SPEED
+from envs.observation import N_OBS, OBS_SPEED, action_to_torque
 from envs.road_env import SbwRoadEnv
 from sbw_eval.errors import ParameterError
 
