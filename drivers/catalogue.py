@@ -78,3 +78,8 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
             "driver.params", f"unknown for {name!r}: {unknown}; allowed {list(allowed)}"
         )
     return DRIVERS[name](decision_dt_s=decision_dt_s, **params)
+
+
+def lets_go_of_the_wheel(driver: Driver) -> bool:
+    """Whether a driver releases the wheel (then no passive hand damping belongs in the loop)."""
+    return isinstance(driver, HandsOffDriver)

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from drivers.base import to_action
-from drivers.catalogue import make_driver
+from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from envs.observation import OBS_ANGLE
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import surface_mu
@@ -16,8 +16,8 @@ from sbw_eval.validation import in_range
 ENV_IDS = ("sbw/Road-v0", "sbw/Highway-v0", "sbw/Sumo-v0")
 """Environments ``drive`` can run."""
 
-HANDS_OFF_DRIVERS = ("hands-off",)
-"""Drivers that let go of the wheel: no passive hand damping in the loop."""
+DECISION_HZ = 50
+"""Driver decisions per second of every env ``drive`` builds."""
 
 
 def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> Any:
@@ -40,17 +40,22 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
         from envs.road_geometry import RoadSpec
 
         road = RoadSpec(segments=((RoadSpec().length_m, surface),))
-        return SbwRoadEnv(road=road, speed_kph=speed_kph, duration_s=duration_s)
+        return SbwRoadEnv(
+            road=road, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
+        )
     if env_id == "sbw/Highway-v0":
         from envs.highway import SbwHighwayEnv
 
         return SbwHighwayEnv(
-            surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=duration_s
-        )
+            surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=duration_s,
+            decision_hz=DECISION_HZ,
+        )  # fmt: skip
     if env_id == "sbw/Sumo-v0":
         from envs.sumo_env import SbwSumoEnv
 
-        return SbwSumoEnv(surfaces=surface, speed_kph=speed_kph, duration_s=duration_s)
+        return SbwSumoEnv(
+            surfaces=surface, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
+        )
     raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")
 
 
@@ -84,12 +89,11 @@ def drive(
     surface_mu(surface)
     d = in_range("duration_s", duration_s, 0.1, 3600.0)
     in_range("speed_kph", speed_kph, 10.0, 200.0)
-    agent = make_driver(driver, 0.02)  # validated before any simulator starts
+    agent = make_driver(driver, 1.0 / DECISION_HZ)  # before any simulator starts
     env = make_env(env_id, surface, speed_kph, d)
     try:
-        if driver in HANDS_OFF_DRIVERS:
+        if lets_go_of_the_wheel(agent):
             env.ego.set_hand_damping(0.0)
-        agent = make_driver(driver, env.dt_s)
         return _episode(env, env_id, driver, agent, seed)
     finally:
         env.close()

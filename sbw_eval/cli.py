@@ -322,7 +322,7 @@ SEGMENT_SUMMARY = [
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from sbw_eval.batch.runner import run_scenario
+    from sbw_eval.batch.runner import json_safe, run_scenario
     from scenarios.schema import load_scenario
     from scenarios.sweep import run_id_of, surface_label
 
@@ -331,11 +331,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     result = run_scenario(scenario, run_id_of(scenario, label), label)
     table = result.segments
     if args.json:
-        episode = {
-            k: None if isinstance(v, float) and not np.isfinite(v) else v
-            for k, v in result.episode.items()
-        }
-        _print_json({"episode": episode, "segments": json.loads(table.to_json(orient="records"))})
+        segments = json.loads(table.to_json(orient="records"))
+        _print_json({"episode": json_safe(result.episode), "segments": segments})
     else:
         ep = result.episode
         _console().print(

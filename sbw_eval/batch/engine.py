@@ -35,7 +35,6 @@ Layout of the output folder::
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable
@@ -47,7 +46,7 @@ from typing import Any
 
 import pandas as pd
 
-from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode
+from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
 from scenarios.sweep import Run, load_sweep
@@ -136,12 +135,14 @@ def _record(
     out_dir: Path, run: Run, episode: dict[str, Any], attempts: int | None, wall_s: float,
     reruns: int = 0,
 ) -> None:  # fmt: skip
-    clean = {
-        k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in episode.items()
-    }
     _write_json(
         out_dir / "runs" / f"{run.run_id}.json",
-        {"episode": clean, "attempts": attempts, "reruns_after_crash": reruns, "wall_s": wall_s},
+        {
+            "episode": json_safe(episode),
+            "attempts": attempts,
+            "reruns_after_crash": reruns,
+            "wall_s": wall_s,
+        },
     )
 
 

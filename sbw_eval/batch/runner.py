@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from drivers.base import to_action
-from drivers.catalogue import make_driver
+from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.scripted import HandsOffDriver, TransitionDriver
 from sbw_eval.errors import ParameterError
 from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
@@ -157,7 +157,7 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
     env = make_env(scenario)
     try:
         driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
-        if isinstance(driver, HandsOffDriver):
+        if lets_go_of_the_wheel(driver):
             env.ego.set_hand_damping(0.0)  # a driver who lets go has no hands on the wheel
         obs, info = env.reset(seed=scenario.seed)
         driver.reset(scenario.seed)
@@ -242,6 +242,11 @@ def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResul
         "n_segments": len(segments),
     }
     return RunResult(history, segments, episode, time.perf_counter() - start)
+
+
+def json_safe(row: dict[str, Any]) -> dict[str, Any]:
+    """A row with non-finite floats as ``None`` (strict JSON has no NaN)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
 
 
 def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
