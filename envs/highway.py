@@ -590,6 +590,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             if s_next < 0.0 and s_m < lane.length + _JOIN_TOLERANCE_M:
                 break
             self._plan_k += 1
+            self._distance_m += float(lane.length)  # the plan lanes finished so far
             lane, s_m, lat = nxt, s_next, lat_next
         self._s_m, self._lat = float(s_m), float(lat)
         self._lane_heading = float(lane.heading_at(s_m))
@@ -628,7 +629,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         road = self.plan.lanes[where[0]] if where is not None else self.plan.lanes[-1]
         info = self.ego.info()
         info.update(
-            s_m=self._distance_along(),
+            s_m=self._distance_m + self._s_m,
             lateral_offset_m=-self._lat,
             segment_id=f"{road[0]}-{road[1]}/{patch}",
             surface=surface,
@@ -642,10 +643,6 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             traffic_vehicles=len(self.env.unwrapped.road.vehicles) - 1,  # type: ignore[attr-defined]
         )
         return info
-
-    def _distance_along(self) -> float:
-        done = sum(self.plan.network.get_lane(li).length for li in self.plan.lanes[: self._plan_k])
-        return float(done + self._s_m)
 
 
 HIGHWAY_CONFIG: dict[str, Any] = {
