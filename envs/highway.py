@@ -288,7 +288,8 @@ class _LanePlan:
             if last[1] not in self.network.graph:
                 self.ended = True
                 break
-            end = self.network.get_lane(last).position(self.network.get_lane(last).length, 0)
+            last_lane = self.network.get_lane(last)
+            end = last_lane.position(last_lane.length, 0)
             try:
                 nxt = self.network.next_lane(
                     last, route=self.route, position=end, np_random=self.rng
