@@ -94,12 +94,16 @@ _CASE_COLUMNS = (
 )  # fmt: skip
 
 
-def _thesis_cases(duration_s: float) -> tuple[list[dict[str, Any]], Any]:
+def _thesis_cases(
+    duration_s: float, excitation: str = "hands-off"
+) -> tuple[list[dict[str, Any]], Any]:
     from sbw_eval.studies.thesis_cases import cases_histories, cases_table, run_thesis_cases
     from sbw_eval.validation import in_range
 
     in_range("duration_s", duration_s, 2.0, 600.0)
-    results = run_thesis_cases(duration_s=duration_s)
+    if excitation == "reversal":
+        in_range("duration_s", duration_s, 6.0, 600.0)  # the reversals start at 5 s
+    results = run_thesis_cases(duration_s=duration_s, excitation=excitation)
     table = cases_table(results)
     rows: list[dict[str, Any]] = [
         {str(k): (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
@@ -112,15 +116,18 @@ def _cmd_thesis_cases(args: argparse.Namespace) -> int:
     from reports.figures import plot_thesis_cases
 
     figure = _output_path("--figure", args.figure)
-    rows, histories = _thesis_cases(args.duration_s)
+    rows, histories = _thesis_cases(args.duration_s, args.excitation)
     if figure is not None:
         plot_thesis_cases(histories, figure)
     if args.json:
         _print_json(rows)
     else:
-        _console().print(
-            _table("Passivity cases of 7.1 (hands-off from 0.66 rad)", rows, _CASE_COLUMNS)
+        how = (
+            "hands-off from 0.66 rad"
+            if args.excitation == "hands-off"
+            else "released from 0.66 rad, ±0.5 N·m square wave at 2 Hz from 5 s"
         )
+        _console().print(_table(f"Passivity cases of 7.1 ({how})", rows, _CASE_COLUMNS))
     return 0
 
 
@@ -246,18 +253,46 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def _cmd_estimate(args: argparse.Namespace) -> int:
     from sbw_eval.studies.road_estimate import run_estimate
 
-    result = run_estimate(args.surface, args.speed_kph, args.duration_s, args.step_from).to_dict()
+    result = run_estimate(
+        args.surface, args.speed_kph, args.duration_s, args.step_from, args.controller
+    ).to_dict()
     if args.json:
         _print_json(result)
     else:
-        cols = ["surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
-                "convergence_time_s", "rmse", "max_lateral_acc_mps2"]  # fmt: skip
+        cols = [
+            "controller", "surface", "speed_kph", "true_stiffness_ratio",
+            "estimated_stiffness_ratio", "relative_error", "convergence_time_s", "rmse",
+            "rho_d_final", "rho_f_final", "gamma_final", "rack_accel_hf_rms_rad_s2",
+        ]  # fmt: skip
         if "reconvergence_time_s" in result:
             cols += ["step_from", "stiffness_ratio_before_step", "reconvergence_time_s",
                      "tracking_90_time_s"]  # fmt: skip
         _console().print(
             _table("Road estimate: 0.3 Hz weave sized for 0.3 g on dry", [result], cols)
         )
+    return 0
+
+
+def _cmd_gamma_map(args: argparse.Namespace) -> int:
+    from sbw_eval.stack.passivity import MotionBounds
+    from sbw_eval.studies.gamma_map import gamma_map, gamma_map_figure
+
+    figure = _output_path("--figure", args.figure)
+    bounds = MotionBounds(max_rate_rad_s=args.max_rate, max_accel_rad_s2=args.max_accel)
+    rows = gamma_map(args.speed_kph, bounds)
+    if figure is not None:
+        gamma_map_figure(rows, figure, args.speed_kph)
+    dicts = [r.to_dict() for r in rows]
+    if args.json:
+        _print_json(dicts)
+    else:
+        cols = ["gamma", "passive", "max_passive_damping_nms_per_rad", "effective_damping",
+                "model_effective_damping", "selected"]  # fmt: skip
+        title = (
+            f"Maximum passive damping against γ at {args.speed_kph:g} km/h "
+            f"(E_F bounds {args.max_rate:g} rad/s, {args.max_accel:g} rad/s²)"
+        )
+        _console().print(_table(title, dicts, cols))
     return 0
 
 
@@ -418,6 +453,19 @@ def _cmd_drive(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+def _bounds_arguments(p: argparse.ArgumentParser) -> None:
+    """The ``E_F`` motion-bound options, defaulting to :class:`MotionBounds`."""
+    from sbw_eval.stack.passivity import MotionBounds
+
+    d = MotionBounds()
+    p.add_argument(
+        "--max-rate", type=float, default=d.max_rate_rad_s, help="E_F bound on rate [rad/s]"
+    )
+    p.add_argument(
+        "--max-accel", type=float, default=d.max_accel_rad_s2, help="E_F bound on accel [rad/s²]"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``sbw-eval`` argument parser."""
     from sbw_eval.stack.fitting import DEFAULT_RIDGE, DEFAULT_TARGETS_PATH
@@ -435,13 +483,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--F-s", type=float, default=0.25, help="plant friction F_s [N·m]")
     p.add_argument("--resolution-deg", type=float, default=0.1, help="angle sensor Δ_s [deg]")
     p.add_argument("--T-s", type=float, default=1e-3, help="sample time T [s]")
-    p.add_argument("--max-rate", type=float, default=15.0, help="E_F bound on rate [rad/s]")
-    p.add_argument("--max-accel", type=float, default=50.0, help="E_F bound on accel [rad/s²]")
+    _bounds_arguments(p)
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_passivity)
 
+    p = sub.add_parser("gamma-map", help="maximum passive damping against γ (Fig. 6.1)")
+    p.add_argument("--speed-kph", type=float, default=80.0, help="model speed [km/h], 0 … 250")
+    _bounds_arguments(p)
+    p.add_argument("--figure", help="write a PNG of the map here")
+    p.add_argument("--json", action="store_true", help="print a JSON list")
+    p.set_defaults(func=_cmd_gamma_map)
+
     p = sub.add_parser("thesis-cases", help="the five passivity cases of 7.1")
     p.add_argument("--duration-s", type=float, default=10.0, help="simulated time per case [s]")
+    p.add_argument(
+        "--excitation",
+        choices=("hands-off", "reversal"),
+        default="hands-off",
+        help="hands-off return, or the return then a ±0.5 N·m 2 Hz square wave from 5 s",
+    )
     p.add_argument("--figure", help="write a PNG of the time histories here")
     p.add_argument("--json", action="store_true", help="print a JSON list")
     p.set_defaults(func=_cmd_thesis_cases)
@@ -462,8 +522,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("estimate", help="road estimator on a constant-speed weave")
-    p.add_argument("--surface", required=True, help="dry, wet, snow or ice")
+    p.add_argument("--surface", required=True, help="dry, wet, snow, ice or gravel")
     p.add_argument("--speed-kph", type=float, required=True, help="speed [km/h], 10 … 200")
+    p.add_argument(
+        "--controller",
+        default="proposed",
+        help="feel controller: proposed, rack-force or position-error",
+    )
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
     p.add_argument("--step-from", help="start on this surface and step to --surface at half time")
     p.add_argument("--json", action="store_true", help="print a JSON object")

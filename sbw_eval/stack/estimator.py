@@ -51,6 +51,35 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
 * **Speed gate.**  The road is estimated at ``v >= 10 km/h`` only (chapter 4):
   below ``min_speed_mps`` the measurement update is skipped and only the random
   walk runs (the estimate holds).
+* **Measurement pre-filter.**  ``Y`` and every column of ``H`` pass through the
+  same low-pass filter (two cascaded first-order sections at
+  ``prefilter_hz``, :func:`prefilter_into`) before the Kalman update.  A
+  regression ``Y = H X`` with constant ``X`` holds for the filtered signals
+  exactly (the filter is linear and time invariant), while the rack's
+  50–500 Hz motion under the quantized sliding-mode control — which the
+  lagged, quantized regressors cannot explain and which otherwise biases
+  ``Δ̂_k`` low as an errors-in-variables problem (SPEC 3.9) — is removed from
+  both sides.  The weave and road content (< 2 Hz) passes.  ``prefilter_hz =
+  0`` restores the unfiltered regression.
+* **b̂ and F̂ are nearly constant and physical.**  Table 1's walks ``R_b``,
+  ``R_f`` are so small that ``b_r`` and ``F_r`` are constants to the filter:
+  their initial variance alone decides how far data can move them.  With
+  wide priors (1e-2, 0.25) they leave nominal within seconds and absorb the
+  tyre's own velocity-like load — its relaxation lag, +1.1 N·m·s/rad at
+  35 km/h and −1.4 at 80 km/h on the default car — so ``b̂`` went negative
+  and ``ρ_d`` sat at its floor on dry asphalt (SPEC 3.9); ``F̂`` took up the
+  tyre's saturation.  The default ``P[0]`` holds them at the rack's
+  calibrated hardware values (1e-6: a standard deviation of 0.001 N·m·s/rad
+  and 0.001 N·m), so the road is carried by ``Δ_k`` alone, as Table 1's
+  walks intend, and the rendered damping and friction stay nominal.  The
+  price: the tyre's velocity-like load is left in the residual; over whole
+  weave cycles it is orthogonal to ``K̄_r θ`` (``∮ θ θ̇ dt = 0``), within a
+  cycle it ripples ``Δ̂_k`` by 1–4 %.  Every update is followed by a
+  projection of ``M̂_r``, ``b̂_r``, ``F̂_r`` onto their physical ranges
+  (``≥ 0``, ``≥ min_damping_nms_per_rad``, ``≥ min_friction_nm``): the
+  estimate-projection form of a constrained Kalman filter (Simon 2010,
+  *IET Control Theory Appl.* 4(8)); the covariance is left as the
+  unconstrained filter has it.
 
 Two implementations: :class:`RoadEstimator`, the reference on
 ``filterpy.kalman.KalmanFilter`` (time-varying ``H`` set each step), and the
@@ -126,6 +155,14 @@ class EstimatorParams:
     sample_time_s
         Sample time ``T`` of the filter [s], in (0, 1]; scales the walk
         variances relative to :data:`TABLE1_SAMPLE_TIME_S`.
+    prefilter_hz
+        Corner frequency of the measurement pre-filter applied alike to ``Y``
+        and ``H`` [Hz], in [0, 100]; 0 switches it off.  Default 5 Hz: a
+        decade above the road's content, 25× attenuation at 50 Hz.
+    min_damping_nms_per_rad
+        Lower bound of ``b̂_r`` [N·m·s/rad], >= 0 (projection after each update).
+    min_friction_nm
+        Lower bound of ``F̂_r`` [N·m], >= 0 (projection after each update).
     """
 
     inertia_walk_std_kgm2: float = 2.7e-7
@@ -137,11 +174,14 @@ class EstimatorParams:
     initial_damping_nms_per_rad: float = 0.3
     initial_friction_nm: float = 2.0
     initial_stiffness_ratio: float = 1.0
-    initial_variance: tuple[float, float, float, float] = (1e-4, 1e-2, 0.25, 0.04)
+    initial_variance: tuple[float, float, float, float] = (1e-4, 1e-6, 1e-6, 0.04)
     estimate_inertia: bool = False
     sign_deadband_rad_s: float = 1e-3
     min_speed_mps: float = 10.0 / 3.6
     sample_time_s: float = TABLE1_SAMPLE_TIME_S
+    prefilter_hz: float = 5.0
+    min_damping_nms_per_rad: float = 0.0
+    min_friction_nm: float = 0.0
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -167,6 +207,19 @@ class EstimatorParams:
         non_negative("sign_deadband_rad_s", self.sign_deadband_rad_s)
         non_negative("min_speed_mps", self.min_speed_mps)
         in_range("sample_time_s", self.sample_time_s, 0.0, 1.0, low_open=True)
+        in_range("prefilter_hz", self.prefilter_hz, 0.0, 100.0)
+        non_negative("min_damping_nms_per_rad", self.min_damping_nms_per_rad)
+        non_negative("min_friction_nm", self.min_friction_nm)
+
+    def prefilter_pole(self) -> float:
+        """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
+        if self.prefilter_hz == 0.0:
+            return 0.0
+        return float(np.exp(-2.0 * np.pi * self.prefilter_hz * self.sample_time_s))
+
+    def lower_bounds(self) -> FloatArray:
+        """Physical lower bounds of ``[M_r, b_r, F_r, Δ_k]``; ``Δ_k`` is unbounded."""
+        return np.array([0.0, self.min_damping_nms_per_rad, self.min_friction_nm, -np.inf])
 
     def process_variances(self) -> FloatArray:
         """Diagonal of ``R_1`` per filter sample [state units squared]."""
@@ -307,6 +360,65 @@ def regression_into(
     return rack_torque - inertia_hold * accel  # (4.12) known inertia term moved to Y
 
 
+N_PREFILTER = 2 * (N_STATE + 1)
+"""Pre-filter state: two sections for ``Y`` and each of the ``N_STATE`` columns of ``H``."""
+
+
+@njit
+def prefilter_into(h: FloatArray, y: float, state: FloatArray, pole: float) -> float:
+    """Low-pass ``H`` (in place) and ``Y`` alike: one sample of the measurement pre-filter.
+
+    Parameters
+    ----------
+    h
+        Regressor row (``N_STATE``,), replaced by its filtered value.
+    y
+        Measurement [N·m].
+    state
+        ``(N_PREFILTER,)`` section outputs, advanced in place: entries
+        ``0 … N_STATE`` are the first section (``H`` columns, then ``Y``),
+        the next ``N_STATE + 1`` the second.
+    pole
+        Section pole ``p`` [-] (:meth:`EstimatorParams.prefilter_pole`); 0
+        passes the signals through unchanged.
+
+    Returns
+    -------
+    float
+        Filtered measurement [N·m].
+
+    Notes
+    -----
+    Each section is ``z[h] = p z[h−1] + (1 − p) u[h]``; two in cascade give a
+    critically damped second-order low pass with unit gain at DC.  Because
+    ``Y`` and ``H`` see the same linear filter, ``Y = H X`` for constant ``X``
+    implies ``Y_f = H_f X`` (see the module notes).
+    """
+    if pole == 0.0:
+        return y
+    n = h.shape[0]
+    g = 1.0 - pole
+    for j in range(n + 1):
+        u = y if j == n else h[j]
+        z1 = pole * state[j] + g * u
+        state[j] = z1
+        z2 = pole * state[n + 1 + j] + g * z1
+        state[n + 1 + j] = z2
+        if j == n:
+            y = z2
+        else:
+            h[j] = z2
+    return y
+
+
+@njit
+def project_into(x: FloatArray, lower: FloatArray) -> None:
+    """Project the state onto its physical range: ``x = max(x, lower)`` entry by entry."""
+    for i in range(x.shape[0]):
+        if x[i] < lower[i]:
+            x[i] = lower[i]
+
+
 @njit
 def kalman_step(
     x: FloatArray, P: FloatArray, h_row: FloatArray, y: float, q_diag: FloatArray, r: float
@@ -387,8 +499,9 @@ def kalman_batch(
     active: npt.NDArray[np.bool_],
     q_diag: FloatArray,
     r: float,
+    lower: FloatArray,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Run :func:`kalman_step` over many samples.
+    """Run :func:`kalman_step` over many samples, each update projected onto ``lower``.
 
     Parameters
     ----------
@@ -403,6 +516,9 @@ def kalman_batch(
         only the random walk ``P += R_1`` is applied.
     q_diag, r
         ``diag(R_1)`` (n,) and ``R_2``.
+    lower
+        Lower bounds of the state (n,) (:meth:`EstimatorParams.lower_bounds`;
+        ``-inf`` for none), applied after each measurement update.
 
     Returns
     -------
@@ -419,6 +535,7 @@ def kalman_batch(
     for k in range(m):
         if active[k]:
             x, P = kalman_step(x, P, h_rows[k], ys[k], q_diag, r)
+            project_into(x, lower)
         else:
             P = P.copy()
             for i in range(n):
@@ -486,6 +603,18 @@ def regression_rows(
     return hs, ys, active, kbar
 
 
+@njit
+def prefilter_rows(hs: FloatArray, ys: FloatArray, pole: float) -> tuple[FloatArray, FloatArray]:
+    """:func:`prefilter_into` over many samples from rest: filtered copies of ``H``, ``Y``."""
+    m = ys.shape[0]
+    hf = hs.copy()
+    yf = np.empty(m)
+    state = np.zeros(N_PREFILTER)
+    for k in range(m):
+        yf[k] = prefilter_into(hf[k], ys[k], state, pole)
+    return hf, yf
+
+
 class RoadEstimator:
     """Reference road-condition estimator on ``filterpy.kalman.KalmanFilter``.
 
@@ -499,9 +628,11 @@ class RoadEstimator:
 
     Notes
     -----
-    Each :meth:`update` sets ``kf.H`` to the sample's regressor, then calls
-    ``kf.update(Y)`` and ``kf.predict()`` (``F = I``, ``Q = R_1``), which is
-    (4.14) in the dissertation's order.
+    Each :meth:`update` pre-filters the sample's regressor and measurement
+    (:func:`prefilter_into`, at every sample), sets ``kf.H`` to it, then calls
+    ``kf.update(Y)``, projects the state onto its physical range
+    (:func:`project_into`) and calls ``kf.predict()`` (``F = I``,
+    ``Q = R_1``), which is (4.14) in the dissertation's order.
     """
 
     def __init__(
@@ -521,6 +652,9 @@ class RoadEstimator:
         self.kf.Q = np.diag(p.process_variances())
         self.kf.R = np.array([[p.measurement_variance_nm2]])
         self.kf.H = np.zeros((1, N_STATE))
+        self._prefilter = np.zeros(N_PREFILTER)
+        self._pole = p.prefilter_pole()
+        self._lower = p.lower_bounds()
 
     @property
     def state(self) -> FloatArray:
@@ -581,20 +715,24 @@ class RoadEstimator:
         kbar = float(lateral_stiffness(speed, m.a1_m2, m.a2_s2, m.a3_kgm2))
         innovation = 0.0
         updated = speed >= p.min_speed_mps
+        h, y = regression(
+            torque,
+            theta,
+            omega,
+            accel,
+            kbar,
+            p.initial_inertia_kgm2,
+            p.estimate_inertia,
+            p.sign_deadband_rad_s,
+        )
+        y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
         if updated:
-            h, y = regression(
-                torque,
-                theta,
-                omega,
-                accel,
-                kbar,
-                p.initial_inertia_kgm2,
-                p.estimate_inertia,
-                p.sign_deadband_rad_s,
-            )
             self.kf.H = h.reshape(1, N_STATE)
             self.kf.update(y)  # (4.14)
             innovation = float(self.kf.y[0, 0])
+            x_now = self.kf.x[:, 0]
+            project_into(x_now, self._lower)  # physical range of M_r, b_r, F_r
+            self.kf.x = x_now.reshape(N_STATE, 1)
         self.kf.predict()  # (4.13)
         x = self.kf.x[:, 0]
         return RoadEstimate(
@@ -793,6 +931,7 @@ def estimate_offline(
             p.sign_deadband_rad_s,
             p.min_speed_mps,
         )
+        hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
         x0 = p.initial_state()
         states, pdiag, _, _ = kalman_batch(
             x0,
@@ -802,6 +941,7 @@ def estimate_offline(
             updated,
             p.process_variances(),
             p.measurement_variance_nm2,
+            p.lower_bounds(),
         )
         prior = np.vstack([x0, states[:-1]])
         innov = np.where(updated, ys - np.einsum("ij,ij->i", hs, prior), 0.0)

@@ -35,7 +35,14 @@ import numpy as np
 from numba import prange
 
 from sbw_eval.stack.control import feedforward_torque
-from sbw_eval.stack.estimator import kalman_step_decoupled, kalman_step_inplace, regression_into
+from sbw_eval.stack.estimator import (
+    N_PREFILTER,
+    kalman_step_decoupled,
+    kalman_step_inplace,
+    prefilter_into,
+    project_into,
+    regression_into,
+)
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit, njit_parallel, serial_twin
@@ -94,7 +101,13 @@ C_VEH = C_P0 + 4
  ) = range(C_VEH + N_VEH, C_VEH + N_VEH + 16)  # fmt: skip
 """``C_FIX_*``: the fixed-parameter controllers' nominal design (update at ρ = 1 on the
 nominal sensor), used when the fitted hand-wheel sensor differs (``C_FIX_GAMMA`` > 0)."""
-N_CFG = C_FIX_REDUCED + 1
+C_EST_PF_POLE = C_FIX_REDUCED + 1
+"""Pole of the estimator's measurement pre-filter sections (0: off)."""
+C_EST_LOWER = C_EST_PF_POLE + 1
+"""First of the 3 lower bounds of ``M̂_r``, ``b̂_r``, ``F̂_r`` (projection after each update)."""
+C_UPD_GAMMA_RULE = C_EST_LOWER + 3
+"""γ criterion of the update (:data:`sbw_eval.stack.update.GAMMA_RULES` index)."""
+N_CFG = C_UPD_GAMMA_RULE + 1
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -294,7 +307,9 @@ K_HW_BUF = K_TMOT_PREV + 1
 """First of the ``BUF_LEN`` past hand-wheel angles (delay ring buffer, slot ``h % BUF_LEN``)."""
 K_RK_BUF = K_HW_BUF + BUF_LEN
 """First of the ``BUF_LEN`` past rack angles."""
-N_KSTATE = K_RK_BUF + BUF_LEN
+K_PF = K_RK_BUF + BUF_LEN
+"""First of the ``N_PREFILTER`` states of the estimator's measurement pre-filter."""
+N_KSTATE = K_PF + N_PREFILTER
 
 
 @njit
@@ -356,7 +371,7 @@ def init_state(
         plant_sensor[3] = c[C_T] * max(1.0, c[C_HW_PERIOD])  # sensor period N T
         # γ and ρ until the first update, and of the fixed-parameter controllers: the
         # update at ρ = 1 ...
-        update_step(ones, base, plant_sensor, gammas, ef[s], effd[s], upd)
+        update_step(ones, base, plant_sensor, gammas, ef[s], effd[s], upd, int(c[C_UPD_GAMMA_RULE]))
         if int(c[C_MODE]) != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0:
             # ... but a fixed design is made for the nominal sensor: its margins on the
             # degraded one fitted
@@ -429,6 +444,7 @@ def run_sbw(
         st = state[s]
         mode = int(c[C_MODE])
         update_every = max(1, int(c[C_UPD_EVERY]))
+        gamma_rule = int(c[C_UPD_GAMMA_RULE])
         use_inertia = c[C_EST_USE_INERTIA] > 0.5
         t_s = c[C_T]
         inv_t = 1.0 / t_s
@@ -473,6 +489,11 @@ def run_sbw(
         veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
         x = st[K_X : K_X + 4].copy()
         p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
+        pf_state = st[K_PF : K_PF + N_PREFILTER].copy()
+        pf_pole = c[C_EST_PF_POLE]
+        lower = np.empty(4)
+        lower[0], lower[1], lower[2] = c[C_EST_LOWER], c[C_EST_LOWER + 1], c[C_EST_LOWER + 2]
+        lower[3] = -np.inf
         last_speed = -1.0
         stopped = st[K_DIVERGED] >= 0.0
         for k in range(m):
@@ -509,25 +530,28 @@ def run_sbw(
                 interp_coefficients(v_kph, grid_kph, b_table, b)
                 kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
                 last_speed = v_kph
-            # --- road estimator (4.12)-(4.14), rack torque of the previous sample
+            # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
+            # Y and H pre-filtered alike at every sample
+            y = regression_into(
+                h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+                use_inertia, c[C_EST_DEADBAND],
+            )  # fmt: skip
+            y = prefilter_into(h_row, y, pf_state, pf_pole)
             if speed >= c[C_EST_MIN_SPEED]:
-                y = regression_into(
-                    h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-                    use_inertia, c[C_EST_DEADBAND],
-                )  # fmt: skip
                 if use_inertia:
                     kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
                 else:
                     # zero inertia column: M_r stays decoupled from the rest (P0, Q
                     # diagonal), so the filter is exactly the 3-state one plus a walk
                     kalman_step_decoupled(x, p_cov, h_row, y, q, c[C_EST_R])
+                project_into(x, lower)  # physical range of M_r, b_r, F_r
             else:
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
             # --- parameter update (6.2)-(6.6)
             if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
                 limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
-                update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd)
+                update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd, gamma_rule)
                 rho[:] = upd[0:3]
                 gamma = upd[3]
                 m33a, m35, reduced = upd[4], upd[5], upd[6]
@@ -614,6 +638,7 @@ def run_sbw(
             st[K_VEH : K_VEH + N_VEH_STATE] = veh
             st[K_X : K_X + 4] = x
             st[K_P : K_P + 16] = p_cov.ravel()
+            st[K_PF : K_PF + N_PREFILTER] = pf_state
             if m > 0 and diverged_at[s] < 0:
                 for j in range(N_OUT):
                     st[K_LAST + j] = out[s, m - 1, j]

@@ -41,21 +41,29 @@ class MotionBounds:
     Attributes
     ----------
     max_rate_rad_s
-        Largest hand-wheel speed [rad/s], > 0 or ``inf``; default 15 rad/s
-        (≈ 860 deg/s, about the fastest a driver turns a wheel).
+        Largest hand-wheel speed [rad/s], > 0 or ``inf``; default 20 rad/s
+        (≈ 1,150 deg/s, a fast evasive flick).
     max_accel_rad_s2
-        Largest hand-wheel acceleration [rad/s²]; default 50 rad/s² (a brisk
-        evasive steer reaches 400 deg/s in 0.14 s).
+        Largest hand-wheel acceleration [rad/s²] sustained in the motion
+        behind the worst case; default 10 rad/s² (a steering reversal of the
+        road-feel band: ±1 rad at 0.5 Hz peaks at 10 rad/s²).
 
     Notes
     -----
-    Wider bounds give a stricter passivity condition.  Any acceleration bound
-    between about 6 and 250 rad/s² reproduces the text's verdicts for the
-    cases of 7.1.
+    Wider bounds give a stricter passivity condition.  The defaults are
+    chosen so that the *maximum passive damping* against γ (the damping
+    ``B_m`` at which (5.35) is just met, :func:`max_passive_damping`) has an
+    interior maximum in the (6.6) set, as Fig. 6.1 of the text shows: with
+    the Table 2 plant and sensor it peaks at γ = 0.92, beside Table 2's
+    γ = 0.93.  ``E_F`` grows with γ while the quantization term
+    ``(1−γ)Δ/T`` falls; with 15 rad/s and 50 rad/s² the growth wins from the
+    start and the maximum moves to 0.83, outside (6.6), so the criterion
+    would always pick its edge.  The verdicts of the five cases of 7.1 are
+    the same with either set (a test checks both).
     """
 
-    max_rate_rad_s: float = 15.0
-    max_accel_rad_s2: float = 50.0
+    max_rate_rad_s: float = 20.0
+    max_accel_rad_s2: float = 10.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_rate_rad_s, float) and math.isinf(self.max_rate_rad_s)):
@@ -301,32 +309,91 @@ def max_passive_scale(
     return min(s33, max(s34a, s34b))
 
 
+def max_passive_damping(
+    coeffs: RenderingCoefficients,
+    gamma: float,
+    plant: HandWheelParams | None = None,
+    sensor: SensorParams | None = None,
+    bounds: MotionBounds | None = None,
+) -> float:
+    """Largest damping ``B_m`` [N·m·s/rad] passive at ``gamma`` with ``F_m, k_f, K_m`` kept.
+
+    Both (5.34a) and (5.34b) fall linearly in ``B_m``; (5.35) holds up to the
+    larger of their roots.  Returns ``-inf`` when (5.33a) fails (no damping
+    makes the rendering passive) and a negative value when the friction and
+    stiffness alone already violate (5.35).  Fig. 6.1 of the text plots this
+    against γ.
+    """
+    check_coefficients(coeffs)
+    p = plant if plant is not None else HandWheelParams()
+    s = sensor if sensor is not None else SensorParams()
+    t, delta = s.sample_time_s, s.resolution_rad
+    if p.damping_nms_per_rad - 0.5 * t * coeffs.k_m < 0.0:  # (5.33a)
+        return -math.inf
+    quant = filter_energy_term(gamma, t, bounds) + (1.0 - gamma) * delta / t
+    budget = p.friction_nm - 0.5 * coeffs.k_m * delta
+    b_a = budget / quant - coeffs.f_m * coeffs.k_f  # root of (5.34a) in B_m
+    b_b = (budget - coeffs.f_m) / quant  # root of (5.34b) in B_m
+    return max(b_a, b_b)  # (5.35), corrected
+
+
+GAMMA_RULES = ("capacity", "rendered")
+"""γ criteria of the update (6.5): ``capacity`` maximises the effective damping of the
+largest passive damping at each γ (Fig. 6.1), ``rendered`` that of the model's own
+``B_m`` (the literal (6.5), which always picks the smallest passive γ)."""
+
+
 def select_gamma(
     coeffs: RenderingCoefficients,
     plant: HandWheelParams | None = None,
     sensor: SensorParams | None = None,
     bounds: MotionBounds | None = None,
     gammas: tuple[float, ...] = GAMMA_SET,
+    rule: str = "capacity",
 ) -> GammaChoice:
     """Choose γ by maximal effective damping subject to passivity (6.5, 6.6).
+
+    Among the candidates at which the rendering is passive, ``rule =
+    "capacity"`` (default) takes the γ whose largest passive damping
+    (:func:`max_passive_damping`) has the largest effective damping (6.5):
+    the filter coefficient that lets the device render the most damping, the
+    reading of Fig. 6.1 and of "the damping coefficient and filter
+    coefficient must be determined so that the effective damping torque can
+    be maximized".  ``rule = "rendered"`` evaluates (6.5) with the model's
+    own ``B_m``; the factor ``Σ Re⁺ D`` falls monotonically with γ, so that
+    reading always picks the smallest passive γ and the selection is inert.
+    Ties go to the smaller γ.
 
     If no candidate γ is passive, all rendered coefficients are scaled down
     by the largest factor that makes one passive (times 0.999, to stay
     strictly inside), and ``reduced`` is set so the caller can log it.
+
+    Returns
+    -------
+    GammaChoice
+        ``effective_damping`` is (6.5) of the rendered ``B_m`` at the chosen γ.
     """
     check_coefficients(coeffs)
     if not gammas:
         raise ParameterError("gammas", "must hold at least one candidate in [0, 1)")
+    if rule not in GAMMA_RULES:
+        raise ParameterError("rule", f"must be one of {list(GAMMA_RULES)}, got {rule!r}")
     s = sensor if sensor is not None else SensorParams()
     candidates = []
     for g in gammas:
         finite("gammas", g)
         res = analyze(coeffs, g, plant, s, bounds)
         if res.passive:
-            candidates.append((effective_damping(coeffs.b_m, g, s.sample_time_s), g, res))
+            b_score = (
+                coeffs.b_m
+                if rule == "rendered"
+                else max_passive_damping(coeffs, g, plant, s, bounds)
+            )
+            score = effective_damping(max(b_score, 0.0), g, s.sample_time_s)  # (6.5)
+            candidates.append((score, g, res))
     if candidates:
-        eff, g, res = max(candidates, key=lambda c: (c[0], -c[1]))
-        return GammaChoice(g, 1.0, eff, res, False)
+        _, g, res = max(candidates, key=lambda c: (c[0], -c[1]))
+        return GammaChoice(g, 1.0, effective_damping(coeffs.b_m, g, s.sample_time_s), res, False)
     scales = [(max_passive_scale(coeffs, g, plant, s, bounds), g) for g in gammas]
     best_scale, g = max(scales, key=lambda c: (c[0], -c[1]))
     factor = 0.999 * min(1.0, best_scale)

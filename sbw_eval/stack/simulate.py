@@ -36,7 +36,7 @@ from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
 from sbw_eval.stack.faults import Faults, sample_index
 from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
 from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
-from sbw_eval.stack.passivity import MotionBounds
+from sbw_eval.stack.passivity import GAMMA_RULES, MotionBounds
 from sbw_eval.stack.plant import HandWheelParams
 from sbw_eval.stack.rack import RackParams, SmcParams, smc_step
 from sbw_eval.stack.sensors import SensorParams, sense_and_filter
@@ -73,10 +73,17 @@ damping on M_r, has a time constant of 2.5 ms): a motor-encoder position sensor 
 ball screw resolves about 0.02 deg of rack steer; with 0.1 deg the velocity
 quantum (1.7 rad/s) swamps the rack rates of an 80 km/h weave and the
 estimate reads 10–15 % low."""
-DEFAULT_SMC = SmcParams(switching_gain_nm=10.0, boundary_layer_rad_s=0.5)
+DEFAULT_SMC = SmcParams(
+    switching_gain_nm=10.0, boundary_layer_rad_s=0.5, friction_velocity_rad_s=0.3
+)
 """Rack position control: a 10 N·m switching gain (five times the rack
 friction) keeps tracking within 1 deg when the tyre saturates on ice; with
-2 N·m the rack lagged by 13 deg there."""
+2 N·m the rack lagged by 13 deg there.  The friction compensation's smoothed
+sign ``sat(θ̇̂/ε)`` is sized for the rack sensor: with 0.02 deg and γ = 0.85
+the filtered velocity's quantization noise is about 0.03 rad/s (one standard
+deviation), and ε = 0.3 rad/s (ten of them) keeps the ±F̂_r term from
+flipping on that noise; at ε = 0.05 rad/s it did, the rack accelerated at
+about 30 rad/s² RMS in 50–500 Hz, and the road estimate read 5 % low."""
 DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
@@ -229,6 +236,9 @@ class SbwConfig:
         c[K.C_UPD_F] = u.nominal_friction_nm
         c[K.C_UPD_MIN_KPH] = u.min_speed_kph
         c[K.C_UPD_EVERY] = max(1, round(u.period_s / s.sample_time_s))
+        c[K.C_UPD_GAMMA_RULE] = GAMMA_RULES.index(u.gamma_rule)
+        c[K.C_EST_PF_POLE] = e.prefilter_pole()
+        c[K.C_EST_LOWER : K.C_EST_LOWER + 3] = e.lower_bounds()[:3]
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
         c[K.C_VS_K] = self.spring.stiffness_nm_per_rad
@@ -269,7 +279,8 @@ class SbwConfig:
                 [p.damping_nms_per_rad, p.friction_nm, self.sensor.resolution_rad, t_s]
             )
             base_arr = np.array([base.b_m, base.f_m, base.k_f, base.k_m])
-            update_step(np.ones(3), base_arr, plant_sensor, g, ef, effd, design)
+            rule = GAMMA_RULES.index(self.update.gamma_rule)
+            update_step(np.ones(3), base_arr, plant_sensor, g, ef, effd, design, rule)
             c[K.C_FIX_RHO_D : K.C_FIX_RHO_K + 1] = design[0:3]
             c[K.C_FIX_GAMMA] = design[3]
             c[K.C_FIX_REDUCED] = design[6]
@@ -493,7 +504,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         rho_raw: tuple[float, float, float],
     ) -> tuple[np.ndarray, float, float, float, float]:
         rho_t, g, m33a, m35, red = reference_update(
-            rho_raw, base, config.plant, config.sensor, config.bounds
+            rho_raw, base, config.plant, config.sensor, config.bounds, config.update.gamma_rule
         )
         return np.array(rho_t), g, m33a, m35, float(red)
 

@@ -4,10 +4,13 @@ The road estimator gives ``b̂_r, F̂_r, Δ̂_k``; the update turns them into th
 ratios of (6.3), ``ρ_d = b̂_r/b̄_r``, ``ρ_f = F̂_r/F̄_r``, ``ρ_k = Δ̂_k``, limited
 to ``[ρ_min, 1]`` (a slippery road only lightens the feel; the floor keeps
 the weak damping/friction signals sane, SPEC 3.5).  The updated model is
-linearised at the origin at 10 km/h (6.4), and γ is chosen from (6.6) by the
-largest effective damping (6.5) among the passive candidates (5.33a and
-corrected 5.35).  If none is passive, all three ratios are scaled down by the
-largest factor that makes one passive (×0.999) and the event is flagged.
+linearised at the origin at 10 km/h (6.4), and γ is chosen from (6.6) among
+the passive candidates (5.33a and corrected 5.35) by the largest effective
+damping (6.5) of the largest damping each γ admits (Fig. 6.1; the literal
+reading with the model's own ``B_m`` is kept as ``gamma_rule = "rendered"``,
+see :func:`sbw_eval.stack.passivity.select_gamma`).  If none is passive, all
+three ratios are scaled down by the largest factor that makes one passive
+(×0.999) and the event is flagged.
 Below 10 km/h nothing is updated: the last applied set is held.
 
 :func:`update_step` is the compiled per-sample form used by the kernel; it
@@ -22,8 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sbw_eval.errors import ParameterError
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.passivity import (
+    GAMMA_RULES,
     GAMMA_SET,
     MotionBounds,
     effective_damping,
@@ -56,6 +61,9 @@ class UpdateParams:
     period_s
         Time between two updates [s]: the road estimate moves on a scale of
         seconds, so 100 Hz is ample; the estimator itself runs every sample.
+    gamma_rule
+        γ criterion (:data:`sbw_eval.stack.passivity.GAMMA_RULES`):
+        ``capacity`` (default, Fig. 6.1) or ``rendered`` (the literal (6.5)).
     """
 
     rho_floor: float = 0.3
@@ -63,8 +71,13 @@ class UpdateParams:
     nominal_friction_nm: float = 2.0
     min_speed_kph: float = UPDATE_MIN_SPEED_KPH
     period_s: float = 0.01
+    gamma_rule: str = "capacity"
 
     def __post_init__(self) -> None:
+        if self.gamma_rule not in GAMMA_RULES:
+            raise ParameterError(
+                "gamma_rule", f"must be one of {list(GAMMA_RULES)}, got {self.gamma_rule!r}"
+            )
         in_range("rho_floor", self.rho_floor, 0.0, 1.0, low_open=True)
         positive("nominal_damping_nms_per_rad", self.nominal_damping_nms_per_rad)
         positive("nominal_friction_nm", self.nominal_friction_nm)
@@ -99,6 +112,21 @@ def _margins(
 
 
 @njit
+def _max_damping(
+    f_m: float, k_f: float, k_m: float, gamma: float, ef: float,
+    f_s: float, delta: float, t_s: float,
+) -> float:  # fmt: skip
+    """Largest passive ``B_m`` at one γ, (5.35) (as :func:`max_passive_damping`, (5.33a) aside)."""
+    quant = ef + (1.0 - gamma) * delta / t_s
+    budget = f_s - 0.5 * k_m * delta
+    return max(budget / quant - f_m * k_f, (budget - f_m) / quant)  # (5.34a), (5.34b) roots
+
+
+RULE_CAPACITY, RULE_RENDERED = 0, 1
+"""Compiled codes of :data:`sbw_eval.stack.passivity.GAMMA_RULES`."""
+
+
+@njit
 def update_step(
     rho_raw: np.ndarray,
     base: np.ndarray,
@@ -107,6 +135,7 @@ def update_step(
     ef: np.ndarray,
     effd: np.ndarray,
     out: np.ndarray,
+    rule: int = RULE_CAPACITY,
 ) -> None:
     """Choose γ and the applied ρ's for one set of raw ratios.
 
@@ -122,6 +151,10 @@ def update_step(
         Candidate γ, ``E_F(γ)`` and effective-damping factors (:func:`gamma_tables`).
     out
         Written in place: ``[ρ_d, ρ_f, ρ_k, γ, margin_5_33a, margin_5_35, reduced]``.
+    rule
+        :data:`RULE_CAPACITY` (score: effective damping of the largest
+        passive ``B_m`` at each γ) or :data:`RULE_RENDERED` (of the model's
+        ``B_m``), as :func:`sbw_eval.stack.passivity.select_gamma`.
     """
     b_s, f_s, delta, t_s = plant_sensor[0], plant_sensor[1], plant_sensor[2], plant_sensor[3]
     b_m = rho_raw[0] * base[0]  # (6.4)
@@ -133,7 +166,10 @@ def update_step(
     for j in range(gammas.shape[0]):
         m33a, m35 = _margins(b_m, f_m, k_f, k_m, gammas[j], ef[j], b_s, f_s, delta, t_s)
         if m33a >= 0.0 and m35 >= 0.0:
-            eff = b_m * effd[j]  # (6.5)
+            b_score = b_m
+            if rule == RULE_CAPACITY:
+                b_score = _max_damping(f_m, k_f, k_m, gammas[j], ef[j], f_s, delta, t_s)
+            eff = max(b_score, 0.0) * effd[j]  # (6.5)
             if eff > best_eff:
                 best_eff = eff
                 best = j
@@ -227,8 +263,9 @@ def reference_update(
     plant: HandWheelParams,
     sensor: SensorParams,
     bounds: MotionBounds | None = None,
+    rule: str = "capacity",
 ) -> tuple[tuple[float, float, float], float, float, float, bool]:
-    """The update by the reference analysis (:func:`select_gamma`).
+    """The update by the reference analysis (:func:`select_gamma` with ``rule``).
 
     Returns
     -------
@@ -241,7 +278,7 @@ def reference_update(
         k_f=base.k_f,
         k_m=rho_raw[2] * base.k_m,
     )
-    choice = select_gamma(coeffs, plant, sensor, bounds)
+    choice = select_gamma(coeffs, plant, sensor, bounds, rule=rule)
     s = choice.scale
     rho = (s * rho_raw[0], s * rho_raw[1], s * rho_raw[2])
     return rho, choice.gamma, choice.result.margin_5_33a, choice.result.margin_5_35, choice.reduced

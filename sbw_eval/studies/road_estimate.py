@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.convergence import convergence_time_s, rmse
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
 from sbw_eval.stack.vehicle import VehicleParams
@@ -75,6 +76,10 @@ class EstimateResult:
         Time of the friction step [s], or ``None``.
     step_from
         Surface before the step, or ``None``.
+    controller
+        Feel controller of the run.
+    rho_floor
+        The update's ratio floor (for the floor fractions).
     """
 
     surface: str
@@ -82,6 +87,8 @@ class EstimateResult:
     history: pd.DataFrame
     step_s: float | None = None
     step_from: str | None = None
+    controller: str = "proposed"
+    rho_floor: float = 0.3
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON contract of ``sbw-eval estimate --json``."""
@@ -97,6 +104,9 @@ class EstimateResult:
             "convergence_time_s": convergence_time_s(t, est, truth, band=0.1),
             "rmse": rmse(t, est, truth, start_s=5.0),
             "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
+            "controller": self.controller,
+            "relative_error": float((est[-1] - truth[-1]) / truth[-1]),
+            **update_diagnostics(df, self.rho_floor),
         }
         if self.step_s is not None:
             before = df["time_s"] < self.step_s
@@ -121,15 +131,70 @@ class EstimateResult:
         return out
 
 
+DIAGNOSTIC_START_S = 5.0
+"""Start of the window of the floor fractions [s] (the first seconds converge)."""
+HF_BAND_HZ = (50.0, 500.0)
+"""Band of the rack-acceleration diagnostic [Hz]: the sliding-mode chatter band."""
+ESTIMATE_CONTROLLERS = ("proposed", "rack-force", "position-error")
+"""Controllers of the study."""
+
+
+def band_rms(signal: np.ndarray, sample_time_s: float, band_hz: tuple[float, float]) -> float:
+    """RMS of the part of ``signal`` inside ``band_hz`` (FFT mask, mean removed) [signal unit]."""
+    x = np.asarray(signal, dtype=np.float64)
+    if x.size < 4:
+        return float("nan")
+    spec = np.fft.rfft(x - x.mean())
+    f = np.fft.rfftfreq(x.size, sample_time_s)
+    spec[(f < band_hz[0]) | (f > band_hz[1])] = 0.0
+    return float(np.sqrt(np.mean(np.fft.irfft(spec, x.size) ** 2)))
+
+
+def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
+    """Update and rack diagnostics of a history: final ρ's and γ, floor fractions, HF rack.
+
+    ``rho_d_floor_fraction`` and ``rho_f_floor_fraction`` are the fractions of
+    the samples after :data:`DIAGNOSTIC_START_S` at the ratio floor;
+    ``gamma_changes`` counts the samples at which γ differs from the sample
+    before; ``rack_accel_hf_rms_rad_s2`` is the RMS of the true rack-steer
+    acceleration (the backward difference of its rate) in :data:`HF_BAND_HZ`
+    after :data:`DIAGNOSTIC_START_S`.
+    """
+    t = df["time_s"].to_numpy()
+    late = t >= DIAGNOSTIC_START_S
+    if not late.any():
+        late = np.ones_like(t, dtype=bool)
+    dt = float(t[1] - t[0]) if t.size > 1 else 1e-3
+    floor = rho_floor * (1.0 + 1e-9)
+    gamma = df["gamma"].to_numpy()
+    accel = np.diff(df["rack_omega_rad_s"].to_numpy()) / dt
+    return {
+        "rho_d_final": float(df["rho_d"].iloc[-1]),
+        "rho_f_final": float(df["rho_f"].iloc[-1]),
+        "rho_k_final": float(df["rho_k"].iloc[-1]),
+        "rho_d_floor_fraction": float((df["rho_d"].to_numpy()[late] <= floor).mean()),
+        "rho_f_floor_fraction": float((df["rho_f"].to_numpy()[late] <= floor).mean()),
+        "gamma_final": float(gamma[-1]),
+        "gamma_changes": int(np.count_nonzero(np.diff(gamma))),
+        "rack_accel_hf_rms_rad_s2": band_rms(accel[late[1:]], dt, HF_BAND_HZ),
+    }
+
+
 def run_estimate(
-    surface: str, speed_kph: float, duration_s: float = 30.0, step_from: str | None = None
+    surface: str,
+    speed_kph: float,
+    duration_s: float = 30.0,
+    step_from: str | None = None,
+    controller: str = "proposed",
 ) -> EstimateResult:
-    """Run the weave on one surface with the proposed controller.
+    """Run the weave on one surface.
 
     Parameters
     ----------
     surface
-        ``dry``, ``wet``, ``snow`` or ``ice``.
+        ``dry``, ``wet``, ``snow``, ``ice`` or ``gravel`` (its friction; the
+        gravel's rack noise is left out so the estimate is read on the road
+        alone).
     speed_kph
         Constant speed [km/h], 10 … 200 (no estimation below 10 km/h).
     duration_s
@@ -140,14 +205,26 @@ def run_estimate(
         the re-convergence time after the step (back within ±10 % of the
         windowed truth) and the time until the estimate has made 90 % of its
         change across the step.
+    controller
+        ``proposed``, ``rack-force`` or ``position-error``.
     """
+    if controller not in ESTIMATE_CONTROLLERS:
+        raise ParameterError(
+            "controller", f"must be one of {list(ESTIMATE_CONTROLLERS)}, got {controller!r}"
+        )
     mu = surface_mu(surface)
     v = in_range("speed_kph", speed_kph, 10.0, 200.0)
     d = in_range("duration_s", duration_s, 10.0, 600.0)
+    cfg = study_config(controller)
+    floor = cfg.update.rho_floor
     if step_from is None:
-        return EstimateResult(surface, v, simulate(study_config(), weave_inputs(v, mu, d)))
+        df = simulate(cfg, weave_inputs(v, mu, d))
+        return EstimateResult(surface, v, df, controller=controller, rho_floor=floor)
     mu0 = surface_mu(step_from)
     n = round(d * 1000)
     mu_path = np.where(np.arange(n) < n // 2, mu0, mu)
-    df = simulate(study_config(), weave_inputs(v, mu_path, d))
-    return EstimateResult(surface, v, df, step_s=(n // 2) * 1e-3, step_from=step_from)
+    df = simulate(cfg, weave_inputs(v, mu_path, d))
+    return EstimateResult(
+        surface, v, df, step_s=(n // 2) * 1e-3, step_from=step_from,
+        controller=controller, rho_floor=floor,
+    )  # fmt: skip

@@ -70,7 +70,7 @@ def test_table1_defaults_are_std_devs_squared():
     q = p.process_variances()
     np.testing.assert_allclose(q, np.array([2.7e-7, 1.9e-8, 3.5e-9, 5.2e-5]) ** 2, rtol=1e-15)
     assert p.measurement_variance_nm2 == 1.0
-    np.testing.assert_array_equal(np.diag(p.initial_covariance()), [1e-4, 1e-2, 0.25, 0.04])
+    np.testing.assert_array_equal(np.diag(p.initial_covariance()), [1e-4, 1e-6, 1e-6, 0.04])
     assert p.estimate_inertia is False
     # variance of a random walk grows with time: 10 ms samples get 10x per sample
     q10 = replace(p, sample_time_s=10 * TABLE1_SAMPLE_TIME_S).process_variances()
@@ -125,7 +125,7 @@ def test_kalman_batch_equals_step_loop_and_gate():
     x0 = np.zeros(n)
     p0 = np.eye(n)
     q = np.full(n, 1e-6)
-    xs, pdiag, xf, pf = kalman_batch(x0, p0, hs, ys, active, q, 1.0)
+    xs, pdiag, xf, pf = kalman_batch(x0, p0, hs, ys, active, q, 1.0, np.full(n, -np.inf))
     x, p = x0.copy(), p0.copy()
     for k in range(m):
         if active[k]:

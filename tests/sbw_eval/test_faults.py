@@ -20,6 +20,7 @@ from sbw_eval.stack.faults import (
     SensorFault,
 )
 from sbw_eval.stack.kernel import CONTROLLERS
+from sbw_eval.stack.passivity import MotionBounds
 from sbw_eval.stack.sensors import DEG, SensorParams
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
 from sbw_eval.stack.update import gamma_tables, update_step
@@ -28,6 +29,8 @@ from sbw_eval.studies.road_estimate import weave_inputs
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
 FINE = 1e-6  # [rad] a sensor resolution far below every effect tested
 AUX = SensorFault(resolution_rad=0.5 * DEG, period_samples=5)  # a 0.5 deg / 200 Hz sensor
+STRICT = MotionBounds(max_rate_rad_s=15.0, max_accel_rad_s2=50.0)
+"""Stricter E_F bounds under which the nominal design no longer fits the AUX sensor."""
 
 
 def run(faults=None, controller="proposed-no-update", duration_s=1.0, **inputs):
@@ -202,7 +205,9 @@ def aux_weaves():
     out = {}
     for ctrl in ("proposed", "proposed-no-update"):
         for name, hw in (("nominal", SensorFault()), ("aux", AUX)):
-            cfg = SbwConfig(controller=ctrl, faults=Faults(hand_wheel_sensor=hw), **ARM)
+            cfg = SbwConfig(
+                controller=ctrl, faults=Faults(hand_wheel_sensor=hw), bounds=STRICT, **ARM
+            )
             out[ctrl, name] = simulate(cfg, weave_inputs(35.0, 0.85, 4.0))
     return out
 
@@ -224,7 +229,7 @@ def test_degraded_sensor_scales_the_update_down_and_keeps_it_passive(aux_weaves)
     for df in (nom, aux):
         assert (df["margin_5_33a"] >= 0).all() and (df["margin_5_35"] >= 0).all()
     # the same raw ratios: scaled down on the degraded sensor only, passive on both
-    cfg = SbwConfig(**ARM)
+    cfg = SbwConfig(bounds=STRICT, **ARM)
     base = np.array(cfg.config_row(cfg.steering_table())[K.C_BASE_BM : K.C_BASE_KM + 1])
     b_s, f_s = cfg.plant.damping_nms_per_rad, cfg.plant.friction_nm
     aux_sensor = SbwConfig(faults=Faults(hand_wheel_sensor=AUX)).update_sensor()
