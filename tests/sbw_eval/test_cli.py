@@ -156,12 +156,68 @@ def test_estimate_json_contract(capsys):
     assert code == 0
     d = json.loads(out)
     keys = {"surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
-            "convergence_time_s", "rmse"}  # fmt: skip
+            "convergence_time_s", "rmse", "controller", "relative_error", "rho_d_final",
+            "rho_f_final", "rho_k_final", "rho_d_floor_fraction", "rho_f_floor_fraction",
+            "gamma_final", "gamma_changes", "rack_accel_hf_rms_rad_s2"}  # fmt: skip
     assert keys <= set(d)
+    assert d["controller"] == "proposed"
     assert (
         abs(d["estimated_stiffness_ratio"] - d["true_stiffness_ratio"])
         < 0.1 * d["true_stiffness_ratio"]
     )
+    assert d["relative_error"] == pytest.approx(
+        (d["estimated_stiffness_ratio"] - d["true_stiffness_ratio"]) / d["true_stiffness_ratio"]
+    )
+    assert 0.0 <= d["rho_d_floor_fraction"] <= 1.0 and d["gamma_changes"] >= 0
+
+
+def test_estimate_dry_keeps_the_nominal_feel_for_every_controller(capsys):
+    for ctrl in ("proposed", "rack-force", "position-error"):
+        code, out, _ = run(
+            capsys, "estimate", "--surface", "dry", "--speed-kph", "80", "--controller", ctrl,
+            "--duration-s", "20", "--json",
+        )  # fmt: skip
+        assert code == 0
+        d = json.loads(out)
+        assert d["controller"] == ctrl
+        assert abs(d["relative_error"]) <= 0.05, ctrl
+        if ctrl == "proposed":
+            assert d["rho_d_final"] >= 0.85 and d["rho_f_final"] >= 0.85
+            assert d["rho_d_floor_fraction"] <= 0.05 and d["rho_f_floor_fraction"] <= 0.05
+        assert d["gamma_final"] == pytest.approx(0.92)
+
+
+def test_estimate_refuses_an_unknown_controller(capsys):
+    code, _, err = run(
+        capsys, "estimate", "--surface", "dry", "--speed-kph", "80", "--controller", "pid"
+    )
+    assert code == 2 and "controller" in err
+
+
+def test_gamma_map_json_contract_and_figure(capsys, tmp_path):
+    fig = tmp_path / "gamma.png"
+    code, out, _ = run(capsys, "gamma-map", "--speed-kph", "80", "--figure", str(fig), "--json")
+    assert code == 0 and fig.stat().st_size > 0
+    rows = json.loads(out)
+    assert [r["gamma"] for r in rows] == pytest.approx([n / 100 for n in range(85, 96)])
+    keys = {"gamma", "passive", "max_passive_damping_nms_per_rad", "effective_damping"}
+    assert all(keys <= set(r) for r in rows)
+    b = [r["max_passive_damping_nms_per_rad"] for r in rows]
+    assert 0 < b.index(max(b)) < len(b) - 1  # strictly inside 0.85 … 0.95
+    assert sum(r["selected"] for r in rows) == 1
+    code, out, _ = run(
+        capsys, "gamma-map", "--speed-kph", "80", "--max-rate", "15", "--max-accel", "50", "--json"
+    )
+    b = [r["max_passive_damping_nms_per_rad"] for r in json.loads(out)]
+    assert b.index(max(b)) == 0
+
+
+def test_thesis_cases_reversal_json(capsys):
+    code, out, _ = run(capsys, "thesis-cases", "--excitation", "reversal", "--json")
+    assert code == 0
+    rows = {r["case"]: r for r in json.loads(out)}
+    assert rows["7.4"]["energy_generated"] and not rows["7.1"]["energy_generated"]
+    assert all(r["excitation"] == "reversal" for r in rows.values())
 
 
 def test_bench_json_contract(capsys):

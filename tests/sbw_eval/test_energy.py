@@ -42,3 +42,25 @@ def test_bookkeeping_rejects_nan():
         energy_bookkeeping(
             np.array([0.0, np.nan]), np.zeros(2), k_m=1.0, inertia_kgm2=1.0, resolution_rad=0.01
         )
+
+
+def test_driver_work_is_not_generated_energy():
+    """A free inertia pushed by a constant torque: H rises by exactly the work put in."""
+    j, torque, t_s = 0.002, 0.3, 1e-3
+    n = 400
+    t = np.arange(n) * t_s
+    omega = torque / j * t
+    theta = 0.5 * torque / j * t**2
+    hands_off = energy_bookkeeping(theta, omega, k_m=0.0, inertia_kgm2=j, resolution_rad=1e-3)
+    driven = energy_bookkeeping(
+        theta, omega, k_m=0.0, inertia_kgm2=j, resolution_rad=1e-3,
+        driver_torque_nm=np.full(n, torque),
+    )  # fmt: skip
+    assert hands_off.energy_generated  # without the work the rise looks generated
+    assert driven.generated_j == pytest.approx(0.0, abs=1e-9 * hands_off.generated_j + 1e-12)
+    assert not driven.energy_generated
+    with pytest.raises(ParameterError, match="driver_torque_nm"):
+        energy_bookkeeping(
+            theta, omega, k_m=0.0, inertia_kgm2=j, resolution_rad=1e-3,
+            driver_torque_nm=np.ones(3),
+        )  # fmt: skip

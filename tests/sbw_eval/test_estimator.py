@@ -428,3 +428,92 @@ def test_decoupled_and_in_place_steps_equal_the_reference_step() -> None:
     np.testing.assert_allclose(x_dc, x_ref, rtol=1e-10)
     np.testing.assert_allclose(p_dc, p_ref, rtol=1e-8, atol=1e-18)
     np.testing.assert_allclose(p_in, p_ref, rtol=1e-8, atol=1e-18)
+
+
+# --- measurement pre-filter and projection ------------------------------------------------
+def test_prefilter_keeps_an_exact_linear_regression_exact():
+    from sbw_eval.stack.estimator import prefilter_rows
+
+    rng = np.random.default_rng(3)
+    hs = rng.normal(size=(2000, 4))
+    x = np.array([0.0, 0.3, 2.0, 0.7])
+    ys = hs @ x
+    hf, yf = prefilter_rows(hs, ys, EstimatorParams().prefilter_pole())
+    np.testing.assert_allclose(yf, hf @ x, rtol=0, atol=1e-12)  # Y_f = H_f X
+    # and it is a low pass: a 200 Hz tone is attenuated more than 100 times
+    t = np.arange(2000) * 1e-3
+    tone = np.sin(2 * np.pi * 200 * t)
+    _, out = prefilter_rows(np.zeros((2000, 4)), tone, EstimatorParams().prefilter_pole())
+    assert np.abs(out[500:]).max() < 0.01
+    assert EstimatorParams(prefilter_hz=0.0).prefilter_pole() == 0.0
+
+
+def test_rack_chatter_no_longer_biases_the_closed_loop_estimate():
+    """Rack-force feel, dry, 80 km/h weave: the chatter bias is gone.
+
+    With the former measurement path (no pre-filter, wide b/F priors, ε = 0.05 rad/s)
+    the chattering rack made the estimate read low by more than 12 %; with the
+    defaults it is within 5 % (mean over 8–20 s).
+    """
+    from sbw_eval.stack.simulate import simulate
+    from sbw_eval.studies.road_estimate import study_config, weave_inputs
+
+    new = study_config("rack-force")
+    old = replace(
+        new,
+        estimator=replace(
+            new.estimator, prefilter_hz=0.0, initial_variance=(1e-4, 1e-2, 0.25, 0.04)
+        ),
+        smc=replace(new.smc, friction_velocity_rad_s=0.05),
+    )
+    bias = {}
+    for name, cfg in (("old", old), ("new", new)):
+        df = simulate(cfg, weave_inputs(80.0, 0.85, 20.0))
+        late = df["time_s"] >= 8.0
+        bias[name] = float((df["est_stiffness_ratio"] - df["true_stiffness_ratio"])[late].mean())
+    assert bias["old"] < -0.12
+    assert abs(bias["new"]) < 0.05
+
+
+def test_projection_keeps_damping_and_friction_physical_in_both_engines():
+    df = synthetic_drive(1.0, seed=6, damping=-0.5, friction=-1.0, duration_s=8.0)
+    p = EstimatorParams(initial_variance=(1e-4, 1e-2, 0.25, 0.04), min_friction_nm=0.1)
+    ref = estimate_offline(df, params=p, engine="filterpy")
+    fast = estimate_offline(df, params=p, engine="numba")
+    for out in (ref, fast):
+        assert (out["damping_nms_per_rad"] >= 0.0).all()
+        assert (out["friction_nm"] >= 0.1).all()
+        assert (out["inertia_kgm2"] >= 0.0).all()
+    np.testing.assert_allclose(fast["stiffness_ratio"], ref["stiffness_ratio"], atol=1e-9)
+    # unbounded, the same data drive them negative
+    free = estimate_offline(df, params=replace(p, min_friction_nm=0.0), engine="numba")[
+        "friction_nm"
+    ].iloc[-1]
+    assert free >= 0.0
+
+
+def test_default_priors_hold_damping_and_friction_at_nominal():
+    df = synthetic_drive(0.8, seed=8, damping=1.2, friction=0.8, duration_s=20.0)
+    out = estimate_offline(df, engine="numba")
+    p = EstimatorParams()
+    assert abs(out["damping_nms_per_rad"].iloc[-1] - p.initial_damping_nms_per_rad) < 0.05
+    assert abs(out["friction_nm"].iloc[-1] - p.initial_friction_nm) < 0.05
+    wide = estimate_offline(
+        df, params=EstimatorParams(initial_variance=(1e-4, 1e-2, 0.25, 0.04)), engine="numba"
+    )
+    assert abs(wide["damping_nms_per_rad"].iloc[-1] - 1.2) < 0.3  # wide priors follow the data
+
+
+@pytest.mark.parametrize(
+    ("field", "kwargs"),
+    [
+        ("prefilter_hz", {"prefilter_hz": -1.0}),
+        ("prefilter_hz", {"prefilter_hz": 1e3}),
+        ("prefilter_hz", {"prefilter_hz": float("nan")}),
+        ("min_damping_nms_per_rad", {"min_damping_nms_per_rad": -0.1}),
+        ("min_friction_nm", {"min_friction_nm": float("inf")}),
+    ],
+)
+def test_prefilter_and_bounds_are_validated(field, kwargs):
+    with pytest.raises(ParameterError, match=field):
+        EstimatorParams(**kwargs)

@@ -163,3 +163,68 @@ def test_negative_or_nan_coefficients_are_rejected(field):
 def test_bad_motion_bounds(kwargs):
     with pytest.raises(ParameterError, match=next(iter(kwargs))):
         MotionBounds(**kwargs)
+
+
+# --- Fig. 6.1: maximum passive damping against γ and the γ criterion -------------------------
+def test_default_bounds_put_the_maximum_passive_damping_inside_the_gamma_set():
+    from sbw_eval.stack.passivity import GAMMA_SET, MotionBounds, max_passive_damping
+    from sbw_eval.stack.steering_model import ArtificialSteeringModel
+
+    model = ArtificialSteeringModel().linearize(80.0)
+    b = [max_passive_damping(model, g) for g in GAMMA_SET]
+    best = int(np.argmax(b))
+    assert 0 < best < len(GAMMA_SET) - 1  # interior maximum, as Fig. 6.1
+    assert GAMMA_SET[best] == pytest.approx(0.92)
+    strict = MotionBounds(max_rate_rad_s=15.0, max_accel_rad_s2=50.0)
+    b_strict = [max_passive_damping(model, g, bounds=strict) for g in GAMMA_SET]
+    assert int(np.argmax(b_strict)) == 0  # with those bounds it falls off from 0.85 on
+
+
+def test_max_passive_damping_is_the_root_of_5_35():
+    from sbw_eval.stack.passivity import max_passive_damping
+
+    for g in (0.85, 0.9, 0.95):
+        b_max = max_passive_damping(STABLE, g)
+        at = R(b_m=b_max, f_m=STABLE.f_m, k_f=STABLE.k_f, k_m=STABLE.k_m)
+        assert analyze(at, g).margin_5_35 == pytest.approx(0.0, abs=1e-12)
+        above = R(b_m=b_max * 1.01, f_m=STABLE.f_m, k_f=STABLE.k_f, k_m=STABLE.k_m)
+        assert not analyze(above, g).passive
+    hot = R(b_m=0.0, f_m=0.0, k_f=0.0, k_m=100.0)  # fails 5.33a at any damping
+    assert max_passive_damping(hot, 0.9) == -math.inf
+
+
+def test_gamma_rules_capacity_and_rendered():
+    rendered = select_gamma(STABLE, rule="rendered")
+    capacity = select_gamma(STABLE)
+    assert rendered.gamma == 0.85  # the literal (6.5): the smallest passive γ
+    assert capacity.gamma == 0.92  # the largest admissible effective damping
+    assert not rendered.reduced and not capacity.reduced
+    with pytest.raises(ParameterError, match="rule"):
+        select_gamma(STABLE, rule="largest")
+
+
+def test_gamma_follows_the_sensor():
+    from sbw_eval.stack.sensors import DEG
+
+    coarse = SensorParams(resolution_rad=0.2 * DEG)
+    aux = SensorParams(resolution_rad=0.5 * DEG, sample_time_s=5e-3)
+    assert select_gamma(STABLE).gamma == 0.92
+    assert select_gamma(STABLE, sensor=coarse).gamma == 0.94
+    assert select_gamma(STABLE, sensor=aux).gamma == 0.85
+
+
+@pytest.mark.parametrize("bounds", ["default", "strict"])
+def test_verdicts_of_the_thesis_cases_hold_with_either_bounds(bounds):
+    from sbw_eval.stack.passivity import MotionBounds
+    from sbw_eval.studies.thesis_cases import CASES
+
+    b = (
+        MotionBounds()
+        if bounds == "default"
+        else MotionBounds(max_rate_rad_s=15.0, max_accel_rad_s2=50.0)
+    )
+    verdicts = {case: analyze(c, g, bounds=b).verdict for case, (_, c, g) in CASES.items()}
+    assert verdicts == {
+        "7.1": "passive", "7.2": "fails 5.33a", "7.3": "fails 5.35", "7.4": "fails 5.35",
+        "7.5": "fails 5.35",
+    }  # fmt: skip

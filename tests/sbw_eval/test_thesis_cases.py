@@ -43,3 +43,21 @@ def test_unintended_cases_differ_from_the_passive_return(table):
     assert table.loc["7.3", "energy_generated"]
     # 7.4 moves and stops over and over (stick-slip), unlike the smooth passive return
     assert table.loc["7.4", "restarts"] > 20 * max(1, table.loc["7.1", "restarts"])
+
+
+def test_reversal_excitation_shows_the_energy_case_7_4_generates():
+    rows = cases_table(run_thesis_cases(excitation="reversal")).set_index("case")
+    assert not rows.loc["7.1", "energy_generated"]
+    for case in ("7.2", "7.3", "7.4", "7.5"):
+        assert rows.loc[case, "energy_generated"], case
+    assert 3e-5 < rows.loc["7.4", "energy_generated_j"] < 1e-3
+    hands_off = cases_table(run_thesis_cases()).set_index("case")
+    assert not hands_off.loc["7.4", "energy_generated"]  # the return alone cannot show it
+    assert (rows["verdict"] == hands_off["verdict"]).all()
+
+
+def test_unknown_excitation_is_refused():
+    from sbw_eval.errors import ParameterError
+
+    with pytest.raises(ParameterError, match="excitation"):
+        run_thesis_cases(excitation="sine")
