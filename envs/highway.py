@@ -597,8 +597,22 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         self._lane_heading = float(lane.heading_at(s_m))
 
     def _off_road(self) -> bool:
-        lane = self.car.lane
-        return not bool(lane.on_lane(self.car.position, margin=1.0))
+        """Whether the car has left the road: on neither highway-env's lane nor the plan's.
+
+        highway-env's ``on_lane`` reads the arc length of a circular lane from the
+        polar angle, which wraps at ±π (racetrack's ``d → e`` arc); the plan's
+        arc length (:func:`_continuous_s`) does not, so a car near such a lane's
+        end is on the road if it is within the plan lane's width.
+        """
+        margin = 1.0
+        if bool(self.car.lane.on_lane(self.car.position, margin=margin)):
+            return False
+        lane = self.plan.lane(self._plan_k)
+        if lane is None:
+            return True
+        half = 0.5 * float(lane.width_at(self._s_m)) + margin
+        ahead = float(self.car.LENGTH)
+        return not (abs(self._lat) <= half and -ahead <= self._s_m <= lane.length + ahead)
 
     def _curvature(self, ds_m: float) -> float:
         """Plan curvature ``ds_m`` ahead, ISO (left +) [1/m]."""
