@@ -56,7 +56,6 @@ from sbw_eval.stack.truth import (
     DEFAULT_WINDOW_S,
     MAX_CONDITION,
 )
-from sbw_eval.stack.update import gamma_tables
 from sbw_eval.stack.vehicle import S_PSI, S_VY, S_X, S_Y
 from sbw_eval.validation import in_range, positive_int
 
@@ -235,7 +234,7 @@ class SbwEgo:
         table = self.config.steering_table()
         self._tables = model_arrays(table)
         self._row = self.config.config_row(table)[None, :]
-        self._gammas, ef, effd = gamma_tables(self.config.update_sensor(), self.config.bounds)
+        self._gammas, ef, effd = self.config.update_tables()
         self._fault_stream: FaultStream | None = None
         self._ef, self._effd = ef[None, :], effd[None, :]
         self._state = np.zeros((1, K.N_KSTATE))

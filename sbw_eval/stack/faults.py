@@ -29,6 +29,11 @@ with sample time ``T``:
 * a *dropped* update (``dropout[h] = 1`` at an update instant) is not
   received: everything stays held, and the next received update
   differentiates over the whole gap.
+* with ``from_s`` set, the resolution and period faults act from the sample
+  ``round(from_s / T)`` on; before it the sensor is the nominal one (its
+  resolution, an update every sample).  The hand-wheel update then uses
+  the nominal sensor's γ tables before that sample and the degraded one's
+  after it, so γ can change at the switch;
 * from the sample ``round(stuck_at_s / T)`` on, the sensor reports its last
   output for ever: the angle freezes, and the velocity chain, fed a
   constant angle, decays to zero at the update rate.
@@ -108,6 +113,12 @@ class SensorFault:
     stuck_at_s
         Time from which the output freezes at its last value [s]; ``None``
         for never.
+    from_s
+        Time from which ``resolution_rad`` and ``period_samples`` apply [s]:
+        the chain switches from the nominal sensor to the degraded one (a
+        fallback to an auxiliary sensor); ``None``: from the start.  The
+        other faults act from the start.  For the hand-wheel sensor the
+        update switches its γ tables and margins at the same sample.
     """
 
     resolution_rad: float | None = None
@@ -117,6 +128,7 @@ class SensorFault:
     delay_samples: int = 0
     dropout_probability: float = 0.0
     stuck_at_s: float | None = None
+    from_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.resolution_rad is not None:
@@ -127,11 +139,18 @@ class SensorFault:
         positive_int("delay_samples", self.delay_samples, 0, MAX_DELAY_SAMPLES)
         in_range("dropout_probability", self.dropout_probability, 0.0, 1.0)
         _optional_time("stuck_at_s", self.stuck_at_s)
+        _optional_time("from_s", self.from_s)
 
     @property
     def is_nominal(self) -> bool:
         """Whether no fault parameter is set."""
         return self == SensorFault()
+
+    @property
+    def switches(self) -> bool:
+        """Whether the resolution or period fault starts after the run has begun."""
+        degraded = self.resolution_rad is not None or self.period_samples != 1
+        return degraded and self.from_s is not None and self.from_s > 0.0
 
 
 @dataclass(frozen=True, kw_only=True)

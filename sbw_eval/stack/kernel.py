@@ -107,7 +107,10 @@ C_EST_LOWER = C_EST_PF_POLE + 1
 """First of the 3 lower bounds of ``M̂_r``, ``b̂_r``, ``F̂_r`` (projection after each update)."""
 C_UPD_GAMMA_RULE = C_EST_LOWER + 3
 """γ criterion of the update (:data:`sbw_eval.stack.update.GAMMA_RULES` index)."""
-N_CFG = C_UPD_GAMMA_RULE + 1
+C_HW_FROM, C_HW_DELTA0, C_RK_FROM, C_RK_DELTA0 = range(C_UPD_GAMMA_RULE + 1, C_UPD_GAMMA_RULE + 5)
+"""Sensor switch (``SensorFault.from_s``): the sample from which ``C_*_DELTA`` and
+``C_*_PERIOD`` apply (-1: from the start), and the nominal resolution before it (period 1)."""
+N_CFG = C_RK_DELTA0 + 1
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -313,6 +316,32 @@ N_KSTATE = K_PF + N_PREFILTER
 
 
 @njit
+def switched(from_sample: float, h: int) -> bool:
+    """Whether a sensor switch at ``from_sample`` (-1: from the start) has happened at ``h``."""
+    return from_sample < 0.0 or h >= from_sample
+
+
+@njit
+def phase_tables(row: np.ndarray, n_gamma: int, after: bool) -> np.ndarray:
+    """The γ table of one phase: ``row`` holds ``[before | after]`` or one table for both."""
+    if row.shape[0] == 2 * n_gamma and after:
+        return row[n_gamma : 2 * n_gamma]
+    return row[:n_gamma]
+
+
+@njit
+def hand_wheel_sensor_now(c: np.ndarray, after: bool, plant_sensor: np.ndarray) -> int:
+    """Write ``(Δ_s, N T)`` of the hand-wheel sensor in use into ``plant_sensor[2:4]``.
+
+    Returns the update period ``N`` [samples] of that sensor.
+    """
+    period = max(1, int(c[C_HW_PERIOD])) if after else 1
+    plant_sensor[2] = c[C_HW_DELTA] if after else c[C_HW_DELTA0]
+    plant_sensor[3] = c[C_T] * period  # the update sees the sensor's period
+    return period
+
+
+@njit
 def init_state(
     cfg: np.ndarray,
     theta_init: np.ndarray,
@@ -350,10 +379,15 @@ def init_state(
         st[K_THETA] = theta
         st[K_RACK] = theta
         # what the sensors showed before the run (the wheel was held at theta)
-        st[K_SEN_PREV] = c[C_HW_DELTA] * np.floor((theta + c[C_HW_BIAS]) / c[C_HW_DELTA] + 0.5)
-        st[K_RK_SEN_PREV] = c[C_RK_DELTA] * np.floor((theta + c[C_RK_BIAS]) / c[C_RK_DELTA] + 0.5)
-        st[K_HW_AGE] = max(1.0, c[C_HW_PERIOD]) - 1.0  # the first sample is an update instant
-        st[K_RK_AGE] = max(1.0, c[C_RK_PERIOD]) - 1.0
+        hw_on = switched(c[C_HW_FROM], 0)
+        rk_on = switched(c[C_RK_FROM], 0)
+        hw_d = c[C_HW_DELTA] if hw_on else c[C_HW_DELTA0]
+        rk_d = c[C_RK_DELTA] if rk_on else c[C_RK_DELTA0]
+        st[K_SEN_PREV] = hw_d * np.floor((theta + c[C_HW_BIAS]) / hw_d + 0.5)
+        st[K_RK_SEN_PREV] = rk_d * np.floor((theta + c[C_RK_BIAS]) / rk_d + 0.5)
+        # the first sample is an update instant
+        st[K_HW_AGE] = (max(1.0, c[C_HW_PERIOD]) if hw_on else 1.0) - 1.0
+        st[K_RK_AGE] = (max(1.0, c[C_RK_PERIOD]) if rk_on else 1.0) - 1.0
         for j in range(BUF_LEN):
             st[K_HW_BUF + j] = theta
             st[K_RK_BUF + j] = theta
@@ -367,16 +401,20 @@ def init_state(
             base[j] = c[C_BASE_BM + j]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
-        plant_sensor[2] = c[C_HW_DELTA]
-        plant_sensor[3] = c[C_T] * max(1.0, c[C_HW_PERIOD])  # sensor period N T
+        hand_wheel_sensor_now(c, hw_on, plant_sensor)
+        n_g = gammas.shape[0]
+        ef_now = phase_tables(ef[s], n_g, hw_on)
         # γ and ρ until the first update, and of the fixed-parameter controllers: the
         # update at ρ = 1 ...
-        update_step(ones, base, plant_sensor, gammas, ef[s], effd[s], upd, int(c[C_UPD_GAMMA_RULE]))
-        if int(c[C_MODE]) != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0:
+        update_step(
+            ones, base, plant_sensor, gammas, ef_now, phase_tables(effd[s], n_g, hw_on), upd,
+            int(c[C_UPD_GAMMA_RULE]),
+        )  # fmt: skip
+        if int(c[C_MODE]) != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0 and hw_on:
             # ... but a fixed design is made for the nominal sensor: its margins on the
             # degraded one fitted
             design = c[C_FIX_RHO_D : C_FIX_RHO_K + 1]
-            fixed_update(design, c[C_FIX_GAMMA], base, plant_sensor, gammas, ef[s], upd)
+            fixed_update(design, c[C_FIX_GAMMA], base, plant_sensor, gammas, ef_now, upd)
             upd[6] = c[C_FIX_REDUCED]
         for j in range(7):
             st[K_RHO_D + j] = upd[j]
@@ -413,7 +451,9 @@ def run_sbw(
         ``[F_sen, θ_limit, k_0]``).
     gammas, ef, effd
         γ candidates and, per scenario, ``(n, len(gammas))`` tables of
-        ``E_F(γ)`` and effective-damping factors.
+        ``E_F(γ)`` and effective-damping factors, or ``(n, 2 len(gammas))``
+        holding the tables before and after a hand-wheel sensor switch
+        (``C_HW_FROM``) side by side.
     out
         ``(n, m, N_OUT)`` outputs, written in place.  The motor torques
         (``O_TMOT``, ``O_RK_TM``) are those delivered, after the actuator
@@ -448,16 +488,14 @@ def run_sbw(
         use_inertia = c[C_EST_USE_INERTIA] > 0.5
         t_s = c[C_T]
         inv_t = 1.0 / t_s
-        delta = c[C_HW_DELTA]
-        inv_delta = 1.0 / delta
-        rk_delta = c[C_RK_DELTA]
-        inv_rk_delta = 1.0 / rk_delta
+        hw_from, rk_from = c[C_HW_FROM], c[C_RK_FROM]
+        n_g = gammas.shape[0]
         rk_gamma = c[C_RK_GAMMA]
         # faults
-        hw_period = max(1, int(c[C_HW_PERIOD]))
+        fixed_on_fitted = mode != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0
         hw_delay = int(c[C_HW_DELAY])
         hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
-        rk_period = max(1, int(c[C_RK_PERIOD]))
+
         rk_delay = int(c[C_RK_DELAY])
         rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
         tm_limit = c[C_TM_LIMIT]
@@ -465,8 +503,20 @@ def run_sbw(
         rk_lost = c[C_RK_LOST]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
-        plant_sensor[2] = delta
-        plant_sensor[3] = t_s * hw_period  # the update sees the sensor's period
+        # the sensors in use before the first sample of this call (init_state set up
+        # sample 0); a switch at any later sample, a call's first included, is made below
+        sample = int(st[K_SAMPLE])
+        before = max(sample - 1, 0)
+        hw_on = switched(hw_from, before)
+        rk_on = switched(rk_from, before)
+        hw_period = hand_wheel_sensor_now(c, hw_on, plant_sensor)
+        delta = plant_sensor[2]
+        inv_delta = 1.0 / delta
+        ef_now = phase_tables(ef[s], n_g, hw_on)
+        effd_now = phase_tables(effd[s], n_g, hw_on)
+        rk_period = max(1, int(c[C_RK_PERIOD])) if rk_on else 1
+        rk_delta = c[C_RK_DELTA] if rk_on else c[C_RK_DELTA0]
+        inv_rk_delta = 1.0 / rk_delta
         for j in range(4):
             base[j] = c[C_BASE_BM + j]
         for j in range(10):
@@ -484,7 +534,6 @@ def run_sbw(
         k_hat, t_mr_prev, rf_state, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_RF], st[K_THETA0]
         rho[0], rho[1], rho[2] = st[K_RHO_D], st[K_RHO_F], st[K_RHO_K]
         gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
-        sample = int(st[K_SAMPLE])
         hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
         veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
         x = st[K_X : K_X + 4].copy()
@@ -506,6 +555,24 @@ def run_sbw(
             v_kph = 3.6 * speed
             mu = inp[I_MU]
             h = sample + k
+            if not hw_on and switched(hw_from, h):  # switch to the degraded hand-wheel sensor
+                hw_on = True
+                hw_period = hand_wheel_sensor_now(c, True, plant_sensor)
+                delta = plant_sensor[2]
+                inv_delta = 1.0 / delta
+                ef_now = phase_tables(ef[s], n_g, True)
+                effd_now = phase_tables(effd[s], n_g, True)
+                if fixed_on_fitted:  # the fixed design's margins on the sensor now fitted
+                    fixed_update(
+                        c[C_FIX_RHO_D : C_FIX_RHO_K + 1], c[C_FIX_GAMMA], base, plant_sensor,
+                        gammas, ef_now, upd,
+                    )  # fmt: skip
+                    m33a, m35, reduced = upd[4], upd[5], c[C_FIX_REDUCED]
+            if not rk_on and switched(rk_from, h):
+                rk_on = True
+                rk_period = max(1, int(c[C_RK_PERIOD]))
+                rk_delta = c[C_RK_DELTA]
+                inv_rk_delta = 1.0 / rk_delta
             # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
             sen, w_iir, hw_age, _ = sense_with_faults(
                 theta, h, hw_period, hw_delay, hw_bias, inp[I_HW_NOISE], inp[I_HW_DROP],
@@ -551,7 +618,7 @@ def run_sbw(
             # --- parameter update (6.2)-(6.6)
             if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
                 limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
-                update_step(rho_raw, base, plant_sensor, gammas, ef[s], effd[s], upd, gamma_rule)
+                update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
                 rho[:] = upd[0:3]
                 gamma = upd[3]
                 m33a, m35, reduced = upd[4], upd[5], upd[6]

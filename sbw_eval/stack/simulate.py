@@ -201,6 +201,28 @@ class SbwConfig:
             s, resolution_rad=resolution, sample_time_s=s.sample_time_s * f.period_samples
         )
 
+    def initial_update_sensor(self) -> SensorParams:
+        """The hand-wheel sensor fitted at the first sample: nominal before a sensor switch.
+
+        :meth:`update_sensor` when the fault acts from the start; :attr:`sensor`
+        when it starts later (``SensorFault.from_s``).
+        """
+        if self.faults.hand_wheel_sensor.switches:
+            return self.sensor
+        return self.update_sensor()
+
+    def update_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """γ candidates and the update's ``E_F`` and effective-damping tables.
+
+        Each table holds the sensor fitted before a hand-wheel sensor switch
+        and the one after it side by side (``2 × len(γ)``; the same table
+        twice without a switch), as :func:`sbw_eval.stack.kernel.run_sbw`
+        takes them.
+        """
+        g, ef1, effd1 = gamma_tables(self.update_sensor(), self.bounds)
+        _, ef0, effd0 = gamma_tables(self.initial_update_sensor(), self.bounds)
+        return g, np.concatenate([ef0, ef1]), np.concatenate([effd0, effd1])
+
     def config_row(self, table: SteeringModelTable) -> np.ndarray:
         """Return this configuration as a row of :func:`sbw_eval.stack.kernel.run_sbw`."""
         c = np.zeros(K.N_CFG)
@@ -269,6 +291,13 @@ class SbwConfig:
         c[K.C_TM_LIMIT] = -1.0 if act.torque_limit_nm is None else act.torque_limit_nm
         c[K.C_TM_RATE] = -1.0 if act.rate_limit_nm_per_s is None else act.rate_limit_nm_per_s
         c[K.C_RK_LOST] = sample_index(act.rack_motor_lost_at_s, t_s)
+        # a sensor switch: the nominal resolution and period before it
+        for fault, first, nominal in (
+            (hw, K.C_HW_FROM, self.sensor.resolution_rad),
+            (rk, K.C_RK_FROM, self.rack.resolution_rad),
+        ):
+            c[first] = sample_index(fault.from_s, t_s) if fault.switches else -1.0
+            c[first + 1] = nominal
         c[K.C_FIX_GAMMA] = -1.0
         if self.controller != "proposed" and self.update_sensor() is not self.sensor:
             # a fixed design is made for the nominal sensor: the update at ρ = 1 there
@@ -429,7 +458,7 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
         raise ParameterError("duration_s", "must be the same for every scenario of a batch")
     grid, a_full, b_full, scalars = model_arrays(table)
     cfg = np.vstack([c.config_row(table) for c in configs])
-    tables = [gamma_tables(c.update_sensor(), c.bounds) for c in configs]
+    tables = [c.update_tables() for c in configs]
     gammas = tables[0][0]
     ef = np.vstack([t[1] for t in tables])
     effd = np.vstack([t[2] for t in tables])

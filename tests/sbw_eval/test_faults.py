@@ -284,7 +284,8 @@ def test_ego_feeds_the_draws_and_matches_simulate():
     torque = [1.0, -0.5, 0.8, 0.0, 0.3]
     inp = SbwInputs(duration_s=0.1, driver_torque_nm=np.repeat(torque, 20), speed_mps=10.0)
     ego = SbwEgo(SbwConfig(faults=faults), decision_hz=50)
-    np.testing.assert_array_equal(ego._ef[0], gamma_tables(ego.config.update_sensor())[1])
+    fitted = gamma_tables(ego.config.update_sensor())[1]
+    np.testing.assert_array_equal(ego._ef[0], np.concatenate([fitted, fitted]))
     runs = {}
     for seed in (None, 3):
         ego.reset(speed_mps=10.0, mu=0.85, seed=seed)
@@ -367,3 +368,54 @@ def test_reference_loop_rejects_faults():
     with pytest.raises(ParameterError, match="nominal sensors only") as err:
         run_reference(cfg, SbwInputs(duration_s=0.01))
     assert err.value.field == "faults"
+
+
+# --- a sensor switch during the run -------------------------------------------------------
+SWITCH = SensorFault(resolution_rad=0.5 * DEG, period_samples=5, from_s=2.0)
+"""The hand-wheel chain falls back to the 0.5 deg / 200 Hz auxiliary sensor at 2 s."""
+
+
+def test_switch_to_the_auxiliary_sensor_changes_gamma_at_the_switch():
+    out = {}
+    for ctrl in ("proposed", "proposed-no-update"):
+        cfg = SbwConfig(controller=ctrl, faults=Faults(hand_wheel_sensor=SWITCH), **ARM)
+        out[ctrl] = simulate(cfg, weave_inputs(35.0, 0.85, 4.0))
+    df = out["proposed"]
+    t = df["time_s"].to_numpy()
+    changes = t[np.flatnonzero(np.diff(df["gamma"].to_numpy())) + 1]
+    np.testing.assert_allclose(changes, [2.0])  # the update refits γ at the switch only
+    assert df["gamma"].iloc[0] == pytest.approx(0.92) and df["gamma"].iloc[-1] == pytest.approx(
+        0.85
+    )
+    # the sensed angle moves in 0.1 deg steps before, 0.5 deg after, held 5 samples
+    steps = np.abs(np.diff(df["theta_sen_rad"].to_numpy())) / DEG
+    before, after = steps[:1999], steps[2000:]
+    assert np.all(np.isclose(before % 0.1, 0.0, atol=1e-6) | np.isclose(before % 0.1, 0.1))
+    assert set(np.round(after[after > 0], 3)) <= {0.5, 1.0, 1.5, 2.0}
+    assert (np.diff(df["theta_sen_rad"].to_numpy()[2001:]) != 0).mean() <= 0.2 + 1e-9
+    # the fixed design keeps its γ; its margins switch to the sensor fitted
+    fixed = out["proposed-no-update"]
+    assert (fixed["gamma"] == 0.92).all()
+    m = fixed["margin_5_35"].to_numpy()
+    assert m[1999] != m[2000] and np.all(m[:2000] == m[0]) and np.all(m[2000:] == m[2000])
+    nominal = SbwConfig(controller="proposed", **ARM)
+    ref = simulate(nominal, weave_inputs(35.0, 0.85, 4.0))
+    cols = ["theta_rad", "theta_sen_rad", "gamma", "motor_torque_nm"]
+    np.testing.assert_array_equal(df[cols].to_numpy()[:2000], ref[cols].to_numpy()[:2000])
+
+
+def test_switch_is_the_same_decision_by_decision():
+    """The switch at 2 s falls on the first sample of a 20-sample decision."""
+    cfg = SbwConfig(faults=Faults(hand_wheel_sensor=SWITCH, rack_sensor=SWITCH))
+    torque = 0.6 * np.sin(2 * np.pi * 0.5 * np.arange(150) * 0.02)
+    inp = SbwInputs(duration_s=3.0, driver_torque_nm=np.repeat(torque, 20), speed_mps=10.0)
+    ego = SbwEgo(cfg, decision_hz=50)
+    ref = simulate_batch([ego.config], [inp])[0][list(K.OUT_NAMES)].to_numpy()
+    ego.reset(speed_mps=10.0, mu=0.85)
+    outs = []
+    for tq in torque:
+        ego.advance(float(tq), 10.0, 0.85)
+        outs.append(ego.out.copy())
+    got = np.vstack(outs)
+    np.testing.assert_array_equal(got, ref)
+    assert got[1999, K.O_GAMMA] != got[2000, K.O_GAMMA]
