@@ -13,7 +13,8 @@ table with the same keys::
 Sensor keys (angles in degrees at this edge, SI inside):
 ``resolution_deg``, ``sample_rate_hz`` (must divide the 1 kHz loop rate),
 ``noise_std_deg``, ``bias_deg``, ``delay_ms`` (whole milliseconds),
-``dropout_probability``, ``stuck_at_s``.  Actuator keys:
+``dropout_probability``, ``stuck_at_s``, ``from_s`` (the resolution and
+rate faults start then: a fallback to a degraded sensor).  Actuator keys:
 ``torque_limit_nm``, ``rate_limit_nm_per_s``, ``rack_motor_lost_at_s``.
 The kernel semantics are those of :mod:`sbw_eval.stack.faults`.
 """
@@ -52,6 +53,7 @@ class SensorFaultSpec(_Strict):
     delay_ms: Annotated[int, Field(ge=0, le=50)] = 0
     dropout_probability: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
     stuck_at_s: Annotated[float, Field(ge=0.0)] | None = None
+    from_s: Annotated[float, Field(ge=0.0)] | None = None
 
     @field_validator("sample_rate_hz")
     @classmethod
@@ -72,6 +74,7 @@ class SensorFaultSpec(_Strict):
             delay_samples=self.delay_ms,
             dropout_probability=self.dropout_probability,
             stuck_at_s=self.stuck_at_s,
+            from_s=self.from_s,
         )
 
 

@@ -71,7 +71,21 @@ def test_the_auxiliary_sensor_shows_in_the_segment_table():
     assert aux["faults"] == "aux_sensor" and ok["faults"] == "nominal"
     assert aux["min_margin_5_35"] < ok["min_margin_5_35"]
     assert aux["min_margin_5_35"] >= -1e-9  # the update keeps (5.35) on the passive side
-    assert fixed["min_margin_5_35"] < 0.0  # the fixed design on that sensor does not
+    # the fixed design keeps the nominal sensor's γ: less margin on the coarse sensor
+    # (negative with stricter E_F bounds: tests/sbw_eval/test_faults.py)
+    assert fixed["min_margin_5_35"] < ok["min_margin_5_35"]
+
+
+def test_the_auxiliary_fallback_moves_gamma_during_the_run():
+    f = presets()["aux_fallback"].build().hand_wheel_sensor
+    assert f.from_s == 10.0 and f.period_samples == 5 and f.switches
+    run = run_scenario(
+        scenario_from_dict({**BASE, "duration_s": 14.0, "faults": "aux_fallback"}), "d"
+    )
+    gamma = run.history.column("gamma")
+    t = run.history.time_s
+    assert gamma[t < 10.0].max() == gamma[t < 10.0].min() == pytest.approx(0.92)
+    assert gamma[t > 10.1].max() == gamma[t > 10.1].min() == pytest.approx(0.85)
 
 
 def test_inline_faults_round_trip_through_toml():
