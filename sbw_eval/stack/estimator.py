@@ -100,7 +100,7 @@ from filterpy.kalman import KalmanFilter
 
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.jit import njit
-from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
+from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness, tyre_damping_at
 from sbw_eval.stack.sensors import SensorParams, fd_velocity, iir_lowpass
 from sbw_eval.validation import finite, in_range, non_negative, positive
 
@@ -298,6 +298,7 @@ def regression(
     inertia_hold: float,
     use_inertia: bool,
     deadband: float,
+    known_damping: float = 0.0,
 ) -> tuple[FloatArray, float]:
     """Regressor row and measurement of one sample, (4.12).
 
@@ -319,6 +320,9 @@ def regression(
         Whether the acceleration column is used.
     deadband
         Sign dead band [rad/s].
+    known_damping
+        Nominal tyre damping ``b̄_t(v)`` [N·m·s/rad] whose term ``b̄_t θ̇̂_r`` is
+        subtracted from ``Y`` (:class:`LateralLoadModel`); 0 for none.
 
     Returns
     -------
@@ -327,8 +331,9 @@ def regression(
     """
     h = np.empty(4)
     y = regression_into(
-        h, rack_torque, theta_sen, omega, accel, kbar, inertia_hold, use_inertia, deadband
-    )
+        h, rack_torque, theta_sen, omega, accel, kbar, inertia_hold, use_inertia, deadband,
+        known_damping,
+    )  # fmt: skip
     return h, y
 
 
@@ -343,6 +348,7 @@ def regression_into(
     inertia_hold: float,
     use_inertia: bool,
     deadband: float,
+    known_damping: float,
 ) -> float:
     """:func:`regression` writing ``H`` into ``h`` (4,) and returning ``Y`` [N·m]."""
     sgn = 0.0
@@ -353,11 +359,12 @@ def regression_into(
     h[1] = omega  # (4.12)
     h[2] = sgn  # (4.12)
     h[3] = kbar * theta_sen  # (4.12)
+    y = rack_torque - known_damping * omega  # the nominal tyre damping's term is known
     if use_inertia:
         h[0] = accel  # (4.12)
-        return rack_torque  # (4.12)
+        return y  # (4.12)
     h[0] = 0.0
-    return rack_torque - inertia_hold * accel  # (4.12) known inertia term moved to Y
+    return y - inertia_hold * accel  # (4.12) known inertia term moved to Y
 
 
 N_PREFILTER = 2 * (N_STATE + 1)
@@ -560,6 +567,8 @@ def regression_rows(
     use_inertia: bool,
     deadband: float,
     min_speed: float,
+    tyre_speeds: FloatArray,
+    tyre_damping: FloatArray,
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_], FloatArray]:
     """Build ``H``, ``Y`` and the speed gate for many samples, (4.8), (4.12).
 
@@ -573,6 +582,8 @@ def regression_rows(
         As in :func:`regression`.
     min_speed
         Speed gate [m/s].
+    tyre_speeds, tyre_damping
+        Nominal tyre-damping table (:meth:`LateralLoadModel.tyre_damping_table`).
 
     Returns
     -------
@@ -587,6 +598,7 @@ def regression_rows(
     kbar = np.empty(m)
     for k in range(m):
         kbar[k] = lateral_stiffness(speed[k], a1, a2, a3)
+        bt = tyre_damping_at(speed[k], tyre_speeds, tyre_damping, tyre_speeds.shape[0])
         h, y = regression(
             rack_torque[k],
             theta_sen[k],
@@ -596,6 +608,7 @@ def regression_rows(
             inertia_hold,
             use_inertia,
             deadband,
+            bt,
         )
         hs[k] = h
         ys[k] = y
@@ -724,6 +737,7 @@ class RoadEstimator:
             p.initial_inertia_kgm2,
             p.estimate_inertia,
             p.sign_deadband_rad_s,
+            m.tyre_damping(speed),
         )
         y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
         if updated:
@@ -930,6 +944,7 @@ def estimate_offline(
             p.estimate_inertia,
             p.sign_deadband_rad_s,
             p.min_speed_mps,
+            *model.tyre_damping_table(),
         )
         hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
         x0 = p.initial_state()

@@ -46,7 +46,11 @@ from sbw_eval.stack.estimator import (
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit, njit_parallel, serial_twin
-from sbw_eval.stack.lateral_load import lateral_stiffness
+from sbw_eval.stack.lateral_load import (
+    MAX_TYRE_DAMPING_POINTS,
+    lateral_stiffness,
+    tyre_damping_at,
+)
 from sbw_eval.stack.plant import plant_substep_pre
 from sbw_eval.stack.rack import smc_step
 from sbw_eval.stack.sensors import iir_lowpass, sense_and_filter
@@ -110,7 +114,13 @@ C_UPD_GAMMA_RULE = C_EST_LOWER + 3
 C_HW_FROM, C_HW_DELTA0, C_RK_FROM, C_RK_DELTA0 = range(C_UPD_GAMMA_RULE + 1, C_UPD_GAMMA_RULE + 5)
 """Sensor switch (``SensorFault.from_s``): the sample from which ``C_*_DELTA`` and
 ``C_*_PERIOD`` apply (-1: from the start), and the nominal resolution before it (period 1)."""
-N_CFG = C_RK_DELTA0 + 1
+C_BT_N = C_RK_DELTA0 + 1
+"""Length of the nominal tyre-damping table (:class:`LateralLoadModel`), 0 for none."""
+C_BT_V = C_BT_N + 1
+"""First of the ``MAX_TYRE_DAMPING_POINTS`` table speeds [m/s]."""
+C_BT_B = C_BT_V + MAX_TYRE_DAMPING_POINTS
+"""First of the ``MAX_TYRE_DAMPING_POINTS`` table values [N·m·s/rad]."""
+N_CFG = C_BT_B + MAX_TYRE_DAMPING_POINTS
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -544,6 +554,11 @@ def run_sbw(
         lower[0], lower[1], lower[2] = c[C_EST_LOWER], c[C_EST_LOWER + 1], c[C_EST_LOWER + 2]
         lower[3] = -np.inf
         last_speed = -1.0
+        kbar = 0.0
+        b_tyre = 0.0
+        bt_n = int(c[C_BT_N])
+        bt_speeds = c[C_BT_V : C_BT_V + MAX_TYRE_DAMPING_POINTS].copy()
+        bt_values = c[C_BT_B : C_BT_B + MAX_TYRE_DAMPING_POINTS].copy()
         stopped = st[K_DIVERGED] >= 0.0
         for k in range(m):
             if stopped:
@@ -596,12 +611,13 @@ def run_sbw(
                 interp_coefficients(v_kph, grid_kph, a_table, a)
                 interp_coefficients(v_kph, grid_kph, b_table, b)
                 kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
+                b_tyre = tyre_damping_at(speed, bt_speeds, bt_values, bt_n)
                 last_speed = v_kph
             # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
             # Y and H pre-filtered alike at every sample
             y = regression_into(
                 h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-                use_inertia, c[C_EST_DEADBAND],
+                use_inertia, c[C_EST_DEADBAND], b_tyre,
             )  # fmt: skip
             y = prefilter_into(h_row, y, pf_state, pf_pole)
             if speed >= c[C_EST_MIN_SPEED]:

@@ -91,6 +91,35 @@ def lateral_stiffness(speed: float, a1: float, a2: float, a3: float) -> float:
     return a3 * v2 / (a1 + a2 * v2)  # (4.8)
 
 
+MAX_TYRE_DAMPING_POINTS = 16
+"""Longest speed table of the nominal tyre damping (kernel configuration columns)."""
+
+
+@njit
+def tyre_damping_at(speed: float, speeds: np.ndarray, values: np.ndarray, n: int) -> float:
+    """Nominal tyre damping at ``speed`` [N·m·s/rad]: linear in the table, held beyond it.
+
+    Parameters
+    ----------
+    speed
+        Longitudinal speed [m/s].
+    speeds, values
+        Table of speeds [m/s] (ascending) and damping [N·m·s/rad]; the first
+        ``n`` entries are used.
+    n
+        Table length; 0 gives 0 (no tyre damping in the model).
+    """
+    if n == 0:
+        return 0.0
+    if speed <= speeds[0]:
+        return values[0]
+    for j in range(1, n):
+        if speed <= speeds[j]:
+            w = (speed - speeds[j - 1]) / (speeds[j] - speeds[j - 1])
+            return values[j - 1] + w * (values[j] - values[j - 1])
+    return values[n - 1]
+
+
 @dataclass(frozen=True, kw_only=True)
 class LateralLoadModel:
     """Constants of ``K̄_r(v) = A_3 v² / (A_1 + A_2 v²)`` (4.8), rack-steer N·m/rad.
@@ -109,18 +138,58 @@ class LateralLoadModel:
     calibration_factor
         Product of all factors applied to ``A_3`` by :meth:`calibrated` [-];
         1 for the raw bicycle model.  Informational.
+    tyre_damping_speeds_mps, tyre_damping_nms_per_rad
+        Optional table of the nominal **tyre damping** ``b̄_t(v)``: speeds
+        [m/s] (strictly increasing, >= 0) and values [N·m·s/rad], at most
+        :data:`MAX_TYRE_DAMPING_POINTS`; empty (the default) for none.  The
+        steady-state model (4.8) has no rate term, but the tyre's load on the
+        rack lags or leads the steer through the yaw and sideslip dynamics:
+        during a weave it carries a component in phase with the rack rate,
+        +1 N·m·s/rad at 35 km/h and −1.4 at 80 km/h on the default car.  The
+        estimator subtracts ``b̄_t(v) θ̇̂_r`` from ``Y`` as a known term, like the
+        inertia term, so that neither the rack's damping state nor ``Δ_k``
+        has to absorb it.  Calibrated on dry runs like ``A_1..A_3``
+        (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`).
     """
 
     a1_m2: float
     a2_s2: float
     a3_kgm2: float
     calibration_factor: float = 1.0
+    tyre_damping_speeds_mps: tuple[float, ...] = ()
+    tyre_damping_nms_per_rad: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         positive("a1_m2", self.a1_m2)
         positive("a2_s2", self.a2_s2)
         positive("a3_kgm2", self.a3_kgm2)
         positive("calibration_factor", self.calibration_factor)
+        speeds = finite_array("tyre_damping_speeds_mps", np.asarray(self.tyre_damping_speeds_mps))
+        values = finite_array("tyre_damping_nms_per_rad", np.asarray(self.tyre_damping_nms_per_rad))
+        if speeds.shape != values.shape or speeds.ndim != 1:
+            raise ParameterError(
+                "tyre_damping_nms_per_rad",
+                f"must have one value per speed ({speeds.size}), got {values.size}",
+            )
+        if speeds.size > MAX_TYRE_DAMPING_POINTS:
+            raise ParameterError(
+                "tyre_damping_speeds_mps", f"at most {MAX_TYRE_DAMPING_POINTS} points"
+            )
+        if speeds.size and (speeds[0] < 0.0 or np.any(np.diff(speeds) <= 0.0)):
+            raise ParameterError("tyre_damping_speeds_mps", "must be >= 0 and strictly increasing")
+
+    def tyre_damping_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """The tyre-damping table as arrays ``(speeds [m/s], values [N·m·s/rad])``."""
+        return (
+            np.asarray(self.tyre_damping_speeds_mps, dtype=np.float64),
+            np.asarray(self.tyre_damping_nms_per_rad, dtype=np.float64),
+        )
+
+    def tyre_damping(self, speed_mps: float) -> float:
+        """Nominal tyre damping ``b̄_t(v)`` [N·m·s/rad] (0 without a table)."""
+        v = non_negative("speed_mps", speed_mps)
+        speeds, values = self.tyre_damping_table()
+        return float(tyre_damping_at(v, speeds, values, speeds.size))
 
     @classmethod
     def from_vehicle(cls, vehicle: VehicleParams | None = None) -> LateralLoadModel:
@@ -190,6 +259,8 @@ class LateralLoadModel:
             a2_s2=self.a2_s2,
             a3_kgm2=self.a3_kgm2 * f,
             calibration_factor=self.calibration_factor * f,
+            tyre_damping_speeds_mps=self.tyre_damping_speeds_mps,
+            tyre_damping_nms_per_rad=self.tyre_damping_nms_per_rad,
         )
 
     @property

@@ -88,10 +88,22 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
 
-DRY_CALIBRATED = LateralLoadModel(a1_m2=7.84, a2_s2=0.0097076, a3_kgm2=0.514965)
+TYRE_DAMPING_NMS_PER_RAD = (0.5975, 0.7997, 0.9965, 1.0399, 0.92, 0.6532, -0.2455)
+TYRE_DAMPING_NMS_PER_RAD += (-1.417, -2.6704, -3.7788, -5.1119)
+"""Nominal tyre damping of the default car at 15, 20, 28, 35, 42, 50, 65, 80, 95, 110 and
+130 km/h [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
+DRY_CALIBRATED = LateralLoadModel(
+    a1_m2=7.84,
+    a2_s2=0.0095056,
+    a3_kgm2=0.512479,
+    tyre_damping_speeds_mps=tuple(v / 3.6 for v in (15, 20, 28, 35, 42, 50, 65, 80, 95, 110, 130)),
+    tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
+)
 """``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (20–110 km/h) by
 :func:`sbw_eval.studies.calibration.calibrate` (as Fig. 4.2 of the text): 10–20 %
-below the linear bicycle model, so that dry asphalt reads ≈ 1."""
+below the linear bicycle model, so that dry asphalt reads ≈ 1; with the nominal
+tyre damping ``b̄_t(v)`` of :func:`sbw_eval.studies.calibration.calibrate_tyre_damping`
+(15–130 km/h)."""
 
 
 def default_load_model(vehicle: VehicleParams) -> LateralLoadModel:
@@ -242,6 +254,10 @@ class SbwConfig:
         c[K.C_RK_LIMIT] = r.torque_limit_nm
         lm = self.lateral_load()
         c[K.C_A1], c[K.C_A2], c[K.C_A3] = lm.a1_m2, lm.a2_s2, lm.a3_kgm2
+        bt_speeds, bt_values = lm.tyre_damping_table()
+        c[K.C_BT_N] = bt_speeds.size
+        c[K.C_BT_V : K.C_BT_V + bt_speeds.size] = bt_speeds
+        c[K.C_BT_B : K.C_BT_B + bt_values.size] = bt_values
         c[K.C_RK_KHAT0] = -1.0  # the kernel starts k̂ at K̄_r(v) of the first sample
         e = self.estimator
         c[K.C_EST_INERTIA] = e.initial_inertia_kgm2

@@ -8,8 +8,17 @@ dry weave sized for 0.3 g is simulated with the proposed controller's update
 switched off, the true rack stiffness ``K_true(v) = Δ_true · K̄_r(v)`` is
 read from the windowed ground truth, and ``1/K = (A_1/A_3)/v² + A_2/A_3`` is
 fitted by linear least squares with ``A_1 = L²`` held.  Dry then reads ≈ 1
-where drivers are.  The shipped constants (:data:`DRY_CALIBRATED`) are the
-output of :func:`calibrate`; a test reruns it.
+where drivers are.
+
+The same dry weaves, at more speeds, give the nominal **tyre damping**
+``b̄_t(v)`` of :class:`~sbw_eval.stack.lateral_load.LateralLoadModel`: the
+rate coefficient of the least-squares fit of the truth regressors
+``[θ̇_r, sgn(θ̇_r), K̄_r θ_r]`` (:mod:`sbw_eval.stack.truth`) to the
+noise-free rack load over the run after 5 s (:func:`calibrate_tyre_damping`).
+
+The shipped constants (:data:`~sbw_eval.stack.simulate.DRY_CALIBRATED`) are
+the output of :func:`calibrate` and :func:`calibrate_tyre_damping`; a test
+reruns both.
 """
 
 from __future__ import annotations
@@ -20,11 +29,14 @@ import numpy as np
 
 from sbw_eval.stack.lateral_load import LateralLoadModel
 from sbw_eval.stack.simulate import SbwConfig, simulate_batch
+from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, deadband_sign
 from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 
 CALIBRATION_SPEEDS_KPH = (20.0, 35.0, 50.0, 80.0, 110.0)
 """Speeds of the calibration runs [km/h]."""
+TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
+"""Speeds of the tyre-damping table [km/h] (it changes sign near 60 km/h)."""
 DRY_MU = 0.85
 """Friction of the calibration road (dry asphalt) [-]."""
 
@@ -57,3 +69,48 @@ def calibrate(
     a1 = p.wheelbase_m**2
     a3 = a1 / slope
     return LateralLoadModel(a1_m2=a1, a2_s2=intercept * a3, a3_kgm2=a3)
+
+
+def calibrate_tyre_damping(
+    base: LateralLoadModel,
+    speeds_kph: tuple[float, ...] = TYRE_DAMPING_SPEEDS_KPH,
+    duration_s: float = 20.0,
+) -> LateralLoadModel:
+    """Fit the nominal tyre damping ``b̄_t(v)`` of ``base`` to dry 0.3 g weaves.
+
+    Parameters
+    ----------
+    base
+        The calibrated ``K̄_r(v)`` (its stiffness column scales the fit).
+    speeds_kph
+        Table speeds [km/h], ascending.
+    duration_s
+        Length of each run [s]; the fit uses the samples after 5 s.
+
+    Returns
+    -------
+    LateralLoadModel
+        ``base`` with the table set.
+    """
+    cfg = replace(study_config("proposed-no-update"), load_model=base)
+    runs = simulate_batch(
+        [cfg] * len(speeds_kph), [weave_inputs(v, DRY_MU, duration_s) for v in speeds_kph]
+    )
+    values = []
+    for df in runs:
+        late = (df["time_s"] >= 5.0).to_numpy()
+        omega = df["rack_omega_rad_s"].to_numpy()[late]
+        cols = np.column_stack(
+            (
+                omega,
+                deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S),
+                (df["kbar_nm_per_rad"] * df["rack_steer_rad"]).to_numpy()[late],
+            )
+        )
+        coef, *_ = np.linalg.lstsq(cols, df["rack_load_nm"].to_numpy()[late], rcond=None)
+        values.append(float(coef[0]))
+    return replace(
+        base,
+        tyre_damping_speeds_mps=tuple(float(v) / 3.6 for v in speeds_kph),
+        tyre_damping_nms_per_rad=tuple(values),
+    )

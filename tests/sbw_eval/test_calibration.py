@@ -4,7 +4,7 @@ import pytest
 from sbw_eval.stack.lateral_load import LateralLoadModel
 from sbw_eval.stack.simulate import DRY_CALIBRATED, SbwConfig, default_load_model
 from sbw_eval.stack.vehicle import VehicleParams
-from sbw_eval.studies.calibration import calibrate
+from sbw_eval.studies.calibration import calibrate, calibrate_tyre_damping
 from sbw_eval.studies.road_estimate import run_estimate
 
 
@@ -13,6 +13,23 @@ def test_shipped_calibration_is_what_calibrate_produces():
     assert fitted.a1_m2 == pytest.approx(DRY_CALIBRATED.a1_m2)
     assert fitted.a2_s2 == pytest.approx(DRY_CALIBRATED.a2_s2, rel=0.01)
     assert fitted.a3_kgm2 == pytest.approx(DRY_CALIBRATED.a3_kgm2, rel=0.01)
+
+
+def test_shipped_tyre_damping_is_what_calibrate_tyre_damping_produces():
+    fitted = calibrate_tyre_damping(DRY_CALIBRATED)
+    np.testing.assert_allclose(
+        fitted.tyre_damping_speeds_mps, DRY_CALIBRATED.tyre_damping_speeds_mps, rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        fitted.tyre_damping_nms_per_rad,
+        DRY_CALIBRATED.tyre_damping_nms_per_rad,
+        rtol=0.01,
+        atol=5e-3,
+    )
+    # the tyre's rate term leads the steer at low speed and lags it at high speed
+    assert (
+        DRY_CALIBRATED.tyre_damping(35 / 3.6) > 0.5 > -0.5 > DRY_CALIBRATED.tyre_damping(80 / 3.6)
+    )
 
 
 def test_calibrated_model_lies_below_the_linear_bicycle_model():

@@ -391,15 +391,22 @@ def test_regression_rows_match_scalar_regression():
     ang = df["rack_angle_rad"].to_numpy()
     _, w, acc = rack_signals(t, ang, 0.93)
     spd = df["speed_mps"].to_numpy()
+    table = (np.array([5.0, 15.0]), np.array([0.8, -0.4]))
     hs, ys, active, kbar = regression_rows(
-        df["rack_torque_nm"].to_numpy(), ang, w, acc, spd, *MODEL.as_array(), 0.05, False, 1e-3, 2.0
-    )
+        df["rack_torque_nm"].to_numpy(), ang, w, acc, spd, *MODEL.as_array(), 0.05, False, 1e-3,
+        2.0, *table,
+    )  # fmt: skip
+    bt = 0.8 + (SPEED - 5.0) / 10.0 * (-1.2)  # the table interpolated at 35 km/h
     for k in range(0, len(t), 37):
         h, y = regression(
-            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3
+            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3, bt
         )
         np.testing.assert_array_equal(hs[k], h)
-        assert ys[k] == y
+        assert ys[k] == pytest.approx(y, rel=1e-14, abs=1e-14)
+        _, y0 = regression(
+            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3
+        )
+        assert y0 - y == pytest.approx(bt * w[k], rel=1e-12, abs=1e-15)  # the known term
     assert np.all(active)
     np.testing.assert_allclose(kbar, MODEL.stiffness_nm_per_rad(spd), rtol=1e-14)
 

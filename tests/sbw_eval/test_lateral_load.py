@@ -165,3 +165,34 @@ def test_model_constants_validated():
     with pytest.raises(ParameterError) as info:
         LateralLoadModel(a1_m2=1.0, a2_s2=-1.0, a3_kgm2=1.0)
     assert info.value.field == "a2_s2"
+
+
+def test_tyre_damping_table_interpolates_and_holds_beyond_its_ends():
+    m = LateralLoadModel(
+        a1_m2=7.84, a2_s2=0.01, a3_kgm2=0.5,
+        tyre_damping_speeds_mps=(5.0, 10.0, 20.0), tyre_damping_nms_per_rad=(1.0, 0.0, -2.0),
+    )  # fmt: skip
+    assert m.tyre_damping(0.0) == 1.0 and m.tyre_damping(5.0) == 1.0
+    assert m.tyre_damping(7.5) == pytest.approx(0.5)
+    assert m.tyre_damping(15.0) == pytest.approx(-1.0)
+    assert m.tyre_damping(50.0) == -2.0
+    assert LateralLoadModel.from_vehicle().tyre_damping(20.0) == 0.0
+    assert m.calibrated(1.1).tyre_damping_table()[1].tolist() == [1.0, 0.0, -2.0]
+
+
+@pytest.mark.parametrize(
+    ("field", "speeds", "values"),
+    [
+        ("tyre_damping_nms_per_rad", (1.0, 2.0), (0.1,)),
+        ("tyre_damping_speeds_mps", (2.0, 1.0), (0.1, 0.2)),
+        ("tyre_damping_speeds_mps", (-1.0, 1.0), (0.1, 0.2)),
+        ("tyre_damping_speeds_mps", tuple(float(i) for i in range(17)), (0.0,) * 17),
+        ("tyre_damping_nms_per_rad", (1.0, 2.0), (0.1, float("nan"))),
+    ],
+)
+def test_bad_tyre_damping_tables_are_refused(field, speeds, values):
+    with pytest.raises(ParameterError, match=field):
+        LateralLoadModel(
+            a1_m2=7.84, a2_s2=0.01, a3_kgm2=0.5,
+            tyre_damping_speeds_mps=speeds, tyre_damping_nms_per_rad=values,
+        )  # fmt: skip

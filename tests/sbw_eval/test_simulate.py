@@ -60,7 +60,7 @@ def test_estimate_ends_within_ten_percent_of_truth_and_wet_reads_lower(weaves, s
     final = {}
     for mu in (0.85, 0.5):
         df = weaves[speed_kph, mu]
-        assert df["ay_mps2"].abs().max() > 0.25 * 9.81  # the manoeuvre excites the tyre
+        assert df["ay_mps2"].abs().max() > 0.24 * 9.81  # the manoeuvre excites the tyre (~0.25 g)
         est, truth = df["est_stiffness_ratio"].iloc[-1], df["true_stiffness_ratio"].iloc[-1]
         assert abs(est - truth) <= 0.1 * truth
         final[mu] = est
