@@ -45,8 +45,15 @@ from sbw_eval.stack.steering_model import (
 
 DEFAULT_TARGETS_PATH = DATA_DIR / "steering_targets.toml"
 """The shipped target set (mid-size passenger car)."""
-DEFAULT_RIDGE = 1e-4
-"""Default ridge weight of the fit [-]."""
+DEFAULT_RIDGE = 0.1
+"""Default ridge weight of the fit [-].
+
+The weave and transition targets stop at a few hundred deg/s; a hands-off return
+runs at thousands, where only the ridge decides how the rate terms grow.  At
+1e-4 the fitted damping there overdamped the 80 km/h return (overshoot 16.1
+deg against the text's 23.44); at 0.1 it overshoots 23.2 deg with 5.5 deg
+remaining (text 6.07, −9 %), while the largest residual RMS over the weave and
+transition targets of any grid speed grows from 0.017 to 0.022 N·m."""
 REF_ANGLE_DEG = 90.0
 """Reference angle of the stiffness penalty [deg]."""
 REF_RATE_DPS = 1000.0

@@ -88,14 +88,14 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
 
-TYRE_DAMPING_NMS_PER_RAD = (0.5975, 0.7997, 0.9965, 1.0399, 0.92, 0.6532, -0.2455)
-TYRE_DAMPING_NMS_PER_RAD += (-1.417, -2.6704, -3.7788, -5.1119)
+TYRE_DAMPING_NMS_PER_RAD = (0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547, -0.2476)
+TYRE_DAMPING_NMS_PER_RAD += (-1.4192, -2.6746, -3.7804, -5.1096)
 """Nominal tyre damping of the default car at 15, 20, 28, 35, 42, 50, 65, 80, 95, 110 and
 130 km/h [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
     a1_m2=7.84,
-    a2_s2=0.0095056,
-    a3_kgm2=0.512479,
+    a2_s2=0.0095048,
+    a3_kgm2=0.512511,
     tyre_damping_speeds_mps=tuple(v / 3.6 for v in (15, 20, 28, 35, 42, 50, 65, 80, 95, 110, 130)),
     tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
 )
