@@ -109,7 +109,13 @@ def _with_gain(cfg: SbwConfig, controller: str, gain: float) -> SbwConfig:
 def tune_baseline(
     controller: str, target_gradient: float, inputs: SbwInputs, engine: Engine = simulate
 ) -> tuple[SbwConfig, float]:
-    """Tune a baseline's gain to a target on-centre gradient (secant method).
+    """Tune a baseline's gain to a target on-centre gradient (safeguarded secant method).
+
+    Each secant step is limited to a factor of 2 of the last gain and the gains to
+    ``[g_default/16, 16 g_default]``: where the gradient hardly depends on the gain
+    (the rack-force feel's gradient is mostly its damping and friction), a bare
+    secant step can leap to a gain that makes the loop diverge.  The best gain
+    tried is returned if none meets the 2 % tolerance within 8 steps.
 
     Returns
     -------
@@ -117,21 +123,28 @@ def tune_baseline(
         The tuned configuration and its gradient [N·m/deg].
     """
     base = study_config()
-    g0 = (
+    g_default = (
         BaselineParams().rack_force_gain
         if controller == "rack-force"
         else BaselineParams().position_gain_nm_per_rad
     )
-    g1 = 2.0 * g0
-    f0 = _gradient(_with_gain(base, controller, g0), inputs, engine) - target_gradient
-    f1 = _gradient(_with_gain(base, controller, g1), inputs, engine) - target_gradient
+    lo, hi = g_default / 16.0, 16.0 * g_default
+
+    def miss(gain: float) -> float:
+        return _gradient(_with_gain(base, controller, gain), inputs, engine) - target_gradient
+
+    g0, g1 = g_default, 2.0 * g_default
+    f0, f1 = miss(g0), miss(g1)
+    tried = [(abs(f0), g0, f0), (abs(f1), g1, f1)]
     for _ in range(8):
         if abs(f1) <= 0.02 * abs(target_gradient) or f1 == f0:
             break
-        g0, g1 = g1, max(1e-6, g1 - f1 * (g1 - g0) / (f1 - f0))
-        f0, f1 = f1, _gradient(_with_gain(base, controller, g1), inputs, engine) - target_gradient
-    cfg = _with_gain(base, controller, g1)
-    return cfg, f1 + target_gradient
+        step = g1 - f1 * (g1 - g0) / (f1 - f0)
+        g0, g1 = g1, min(hi, max(lo, min(2.0 * g1, max(0.5 * g1, step))))
+        f0, f1 = f1, miss(g1)
+        tried.append((abs(f1), g1, f1))
+    _, gain, f = min(tried)
+    return _with_gain(base, controller, gain), f + target_gradient
 
 
 def run_compare_feel(
