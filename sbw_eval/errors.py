@@ -56,3 +56,30 @@ class ConfigFileError(SbwError, ValueError):
 
 class SimulationError(SbwError, RuntimeError):
     """A simulation could not be carried out with the inputs given."""
+
+
+class Interrupted(SbwError):
+    """Work stopped by SIGINT or SIGTERM; what was finished is kept.
+
+    Parameters
+    ----------
+    signum
+        The signal that stopped it.
+    message
+        What was done and how to go on (e.g. rerun the same command to resume).
+
+    Attributes
+    ----------
+    exit_status
+        ``128 + signum``, the shell's status of a process ended by that signal.
+    """
+
+    def __init__(self, signum: int, message: str) -> None:
+        self.signum = signum
+        self.message = message
+        self.exit_status = 128 + signum
+        super().__init__(message)
+
+    def __reduce__(self) -> tuple[type[Interrupted], tuple[int, str]]:
+        """Pickle with both arguments."""
+        return (type(self), (self.signum, self.message))

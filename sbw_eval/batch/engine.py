@@ -2,57 +2,99 @@
 
 Guarantees:
 
-* **Validation first**: the sweep and every scenario are loaded and checked
-  before the output folder is created; a bad input writes nothing.
+* **Validation first**: the sweep and every scenario are loaded and checked,
+  and the output folder is checked, before anything is created; a bad input
+  writes nothing.
+* **The folder is the batch's own**: a batch writes into an empty (or new)
+  folder or into a batch folder of the *same* sweep (resume); a non-empty
+  folder that is not a batch folder, or one of a different sweep, is refused
+  with a message saying what to do.  The engine writes only the names of
+  the layout below and cleans only its own temporary folder.
+* **One batch per folder**: an exclusive lock (``fcntl.flock`` on
+  ``.sbw-batch/lock``) is held for the whole batch; a second batch into the
+  same folder is refused naming the holder's PID.
 * **Deterministic**: a run's result depends only on its row of the sweep
   (its scenario and seed); the final tables are assembled in sweep order, so
   1 or N workers and the local or Ray engine give identical tables.  Wall
   times and attempt counts, which are not reproducible, go to ``runs.csv``
   only.
-* **Resumable**: each finished run leaves ``runs/<run_id>.json`` (written
-  last, after its segment table and history); a rerun skips the runs marked
-  ``ok`` and retries the others.
-* **Atomic**: every file is written to a temporary name in the same folder,
-  flushed to disk and renamed (``os.replace``): never a truncated file.
+* **Resumable, checked**: each finished run leaves ``runs/<run_id>.json``
+  (written last, after its segment table and history) with the SHA-256,
+  size and row count of both files; a rerun skips a run only when its
+  record is sound and its files match it, and reruns the others (a damaged
+  record or file is rerun, never fatal).
+* **Atomic**: every file is written under a temporary name in
+  ``.sbw-batch/tmp/``, flushed to disk and renamed (``os.replace``): never a
+  truncated file.
 * **Fault tolerant**: a run that raises is retried up to ``max_attempts``
   times (bad input found only at run time, ``ParameterError`` or
   ``ConfigFileError``, is recorded at once), then recorded as failed with
   its error; a crashed worker process (segfault, SIGKILL) breaks the pool:
   the runs in flight rerun one at a time in a new pool, and only the one
   that crashes again alone is charged an attempt.
+* **Workers die with the batch**: each pool worker asks the kernel for
+  SIGKILL when its parent dies (``PR_SET_PDEATHSIG``) and watches its parent
+  too; SIGINT and SIGTERM stop the workers, remove the temporary files and
+  raise :class:`~sbw_eval.errors.Interrupted` (how many runs are done;
+  rerunning the same command resumes).
 
 Layout of the output folder::
 
     sweep.json            the expanded runs (parameters and resolved scenarios)
-    runs/<run_id>.json    per-run status, episode row, attempts, wall time
+    runs/<run_id>.json    per-run status, episode row, attempts, wall time, file checksums
     runs/<run_id>.segments.parquet
     histories/<run_id>.parquet   decimated time history (100 Hz)
     segments.parquet / .csv      all per-segment rows, sweep order
     episodes.parquet / .csv      one row per run, failed runs included
     runs.csv              bookkeeping: attempts and wall time per run
+    .sbw-batch/lock       the batch lock (holds the PID of the running batch)
+    .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
+    .sbw-batch/tmp/       temporary files while they are written
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import errno
+import fcntl
+import hashlib
 import json
 import multiprocessing
 import os
-from collections.abc import Callable, Iterable
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import pandas as pd
 
 from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
-from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
 from scenarios.sweep import Run, load_sweep
 
 ENGINES = ("local", "ray")
 """Batch engines: a local process pool, or Ray (local by default, or a cluster)."""
+
+STATE_DIR = ".sbw-batch"
+"""The engine's own sub-folder of a batch folder: lock, table checksums, temporary files."""
+
+TABLE_FILES = ("episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv")
+"""The tables a batch assembles (their checksums go to ``.sbw-batch/tables.json``)."""
+
+LEFTOVER_WORKER_WAIT_S = 10.0
+"""Longest wait for the workers of an earlier, killed batch to end before starting [s]."""
+
+WATCHDOG_PERIOD_S = 0.2
+"""How often a pool worker checks that its parent is alive [s]."""
 
 
 @dataclass(frozen=True)
@@ -75,51 +117,110 @@ class BatchSummary:
 
 
 # ------------------------------------------------------------------ atomic files
-def atomic_write(path: Path, write: Callable[[Path], Any]) -> None:
-    """Write ``path`` through ``write(tmp)`` then rename: never a truncated file."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+def tmp_dir_of(out_dir: Path) -> Path:
+    """The folder of the temporary files of the batch folder ``out_dir``."""
+    return out_dir / STATE_DIR / "tmp"
+
+
+def file_digest(path: Path) -> dict[str, Any]:
+    """SHA-256 and size of a file: ``{"sha256": hex, "bytes": n}``."""
+    h = hashlib.sha256()
+    size = 0
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            size += len(block)
+    return {"sha256": h.hexdigest(), "bytes": size}
+
+
+def atomic_write(path: Path, write: Callable[[Path], Any], tmp_dir: Path) -> dict[str, Any]:
+    """Write ``path`` through ``write(tmp)`` then rename: never a truncated file.
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    write
+        Writes the content to the path it is given.
+    tmp_dir
+        Folder of the temporary file (the batch's own, on the same file system).
+
+    Returns
+    -------
+    dict
+        :func:`file_digest` of the written file.
+    """
+    tmp = tmp_dir / f"{os.getpid()}-{threading.get_ident()}-{path.name}"
     try:
         write(tmp)
         with tmp.open("rb") as fh:
             os.fsync(fh.fileno())
+        digest = file_digest(tmp)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
+    return digest
 
 
-def _write_json(path: Path, data: Any) -> None:
+def _write_json(path: Path, data: Any, tmp_dir: Path) -> None:
     text = json.dumps(data, indent=1, sort_keys=True, allow_nan=False)
-    atomic_write(path, lambda p: p.write_text(text))
+    atomic_write(path, lambda p: p.write_text(text), tmp_dir)
 
 
-def _write_table(df: pd.DataFrame, stem: Path) -> None:
-    atomic_write(stem.with_suffix(".parquet"), lambda p: df.to_parquet(p, index=False))
-    atomic_write(stem.with_suffix(".csv"), lambda p: df.to_csv(p, index=False))
+def _write_table(df: pd.DataFrame, stem: Path, tmp_dir: Path) -> dict[str, dict[str, Any]]:
+    out = {}
+    for suffix, write in (
+        (".parquet", lambda p: df.to_parquet(p, index=False)),
+        (".csv", lambda p: df.to_csv(p, index=False)),
+    ):
+        target = stem.with_suffix(suffix)
+        out[target.name] = {**atomic_write(target, write, tmp_dir), "rows": len(df)}
+    return out
+
+
+def temporary_files(out_dir: str | Path) -> list[Path]:
+    """Temporary files left in a batch folder (none after a batch ends or is stopped)."""
+    tmp = tmp_dir_of(Path(out_dir))
+    return sorted(tmp.iterdir()) if tmp.is_dir() else []
 
 
 # ------------------------------------------------------------------ one run (in a worker)
 def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
-    """Run one sweep row and store its files; returns ``{"run_id", "wall_s"}``.
+    """Run one sweep row and store its files.
 
     Called in a worker process (or a Ray task).  Exceptions propagate to the
     engine, which retries or records them.
+
+    Returns
+    -------
+    dict
+        ``run_id``, ``episode`` (the row), ``wall_s`` and ``files``: per
+        stored file (``segments``, ``history``) its SHA-256, size and rows.
     """
     from sbw_eval.batch.runner import run_scenario
     from sbw_eval.history import stored_history
     from scenarios.schema import scenario_from_dict
 
     out = Path(payload["out_dir"])
+    tmp = tmp_dir_of(out)
     run_id = payload["run_id"]
     scenario = scenario_from_dict(payload["scenario"], f"<run {run_id}>")
     result = run_scenario(scenario, run_id, payload["surface"])
     hist = stored_history(result.history)
-    atomic_write(out / "histories" / f"{run_id}.parquet", lambda p: hist.to_parquet(p, index=False))
-    atomic_write(
-        out / "runs" / f"{run_id}.segments.parquet",
-        lambda p: result.segments.to_parquet(p, index=False),
-    )
-    return {"run_id": run_id, "episode": result.episode, "wall_s": result.wall_s}
+    files = {
+        "history": {
+            **atomic_write(out / "histories" / f"{run_id}.parquet",
+                           lambda p: hist.to_parquet(p, index=False), tmp),
+            "rows": len(hist),
+        },
+        "segments": {
+            **atomic_write(out / "runs" / f"{run_id}.segments.parquet",
+                           lambda p: result.segments.to_parquet(p, index=False), tmp),
+            "rows": len(result.segments),
+        },
+    }  # fmt: skip
+    return {"run_id": run_id, "episode": result.episode, "wall_s": result.wall_s, "files": files}
 
 
 def _payload(run: Run, out_dir: Path) -> dict[str, Any]:
@@ -133,7 +234,7 @@ def _payload(run: Run, out_dir: Path) -> dict[str, Any]:
 
 def _record(
     out_dir: Path, run: Run, episode: dict[str, Any], attempts: int | None, wall_s: float,
-    reruns: int = 0,
+    reruns: int = 0, files: dict[str, Any] | None = None,
 ) -> None:  # fmt: skip
     _write_json(
         out_dir / "runs" / f"{run.run_id}.json",
@@ -142,23 +243,143 @@ def _record(
             "attempts": attempts,
             "reruns_after_crash": reruns,
             "wall_s": wall_s,
+            "files": files or {},
         },
+        tmp_dir_of(out_dir),
     )
+
+
+RUN_FILES = {"segments": "runs/{}.segments.parquet", "history": "histories/{}.parquet"}
+"""The stored files of a finished run, relative to the batch folder."""
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def read_record(out_dir: Path, run_id: str) -> dict[str, Any] | None:
+    """The run record ``runs/<run_id>.json`` if it is present and sound, else ``None``.
+
+    Sound: a JSON object with the episode row (every column, this run's id,
+    status ``ok`` or ``failed``), counts, wall time and, for an ok run, the
+    SHA-256, size and rows of its two files.
+    """
+    path = out_dir / "runs" / f"{run_id}.json"
+    try:
+        rec = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict):
+        return None
+    ep = rec.get("episode")
+    if not isinstance(ep, dict) or any(c not in ep for c in EPISODE_COLUMNS):
+        return None
+    if ep["run_id"] != run_id or ep["status"] not in ("ok", "failed"):
+        return None
+    if not (rec.get("attempts") is None or _is_count(rec.get("attempts"))):
+        return None
+    if not _is_count(rec.get("reruns_after_crash", 0)):
+        return None
+    wall = rec.get("wall_s")
+    if isinstance(wall, bool) or not isinstance(wall, int | float):
+        return None
+    files = rec.get("files")
+    if not isinstance(files, dict):
+        return None
+    if ep["status"] == "ok":
+        for key in RUN_FILES:
+            f = files.get(key)
+            if not (
+                isinstance(f, dict)
+                and isinstance(f.get("sha256"), str)
+                and _is_count(f.get("bytes"))
+                and _is_count(f.get("rows"))
+            ):
+                return None
+        if files["segments"]["rows"] != ep["n_segments"]:
+            return None
+    return rec
+
+
+def _parquet_rows(path: Path) -> int | None:
+    import pyarrow.parquet as pq
+
+    try:
+        return int(pq.ParquetFile(path).metadata.num_rows)
+    except Exception:  # any reader failure: truncated, not parquet
+        return None
+
+
+def verify_run_files(out_dir: Path, run_id: str, rec: dict[str, Any]) -> str | None:
+    """Why the files of an ok run do not match its record (``None``: they match)."""
+    for key, pattern in RUN_FILES.items():
+        path = out_dir / pattern.format(run_id)
+        want = rec["files"][key]
+        if not path.is_file():
+            return f"{path} is missing"
+        try:
+            have = file_digest(path)
+        except OSError as err:
+            return f"{path} cannot be read ({err.strerror})"
+        if have != {"sha256": want["sha256"], "bytes": want["bytes"]}:
+            return f"{path} differs from its record (size or SHA-256)"
+        if _parquet_rows(path) != want["rows"]:
+            return f"{path} does not hold the {want['rows']} rows of its record"
+    return None
 
 
 def _done(out_dir: Path, run: Run) -> bool:
-    marker = out_dir / "runs" / f"{run.run_id}.json"
-    if not marker.is_file():
+    """Whether a run is finished: a sound ok record whose files match it."""
+    rec = read_record(out_dir, run.run_id)
+    if rec is None or rec["episode"]["status"] != "ok":
         return False
-    try:
-        status = json.loads(marker.read_text())["episode"]["status"]
-    except (ValueError, KeyError):
-        return False
-    return bool(
-        status == "ok"
-        and (out_dir / "runs" / f"{run.run_id}.segments.parquet").is_file()
-        and (out_dir / "histories" / f"{run.run_id}.parquet").is_file()
-    )
+    return verify_run_files(out_dir, run.run_id, rec) is None
+
+
+# ------------------------------------------------------------------ workers
+def _die_with_parent(parent_pid: int) -> None:
+    """End this process when ``parent_pid`` dies (kernel signal, and a watchdog thread)."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            pr_set_pdeathsig = 1
+            libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(WATCHDOG_PERIOD_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+_WORKER_LOCK: list[int] = []
+"""The worker's open descriptor of ``.sbw-batch/workers.lock`` (held until it exits)."""
+
+
+def _worker_init(parent_pid: int, workers_lock: str) -> None:
+    """Pool worker set-up: die with the parent, leave SIGINT to it, hold the workers' lock."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers itself
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent(parent_pid)
+    fd = os.open(workers_lock, os.O_RDWR | os.O_CREAT, 0o644)
+    fcntl.flock(fd, fcntl.LOCK_SH)  # a later batch waits until every worker of this one is gone
+    _WORKER_LOCK.append(fd)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Kill the pool's worker processes and wait until they are gone."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        with contextlib.suppress(OSError, ValueError):
+            proc.kill()
+    for proc in procs:
+        with contextlib.suppress(OSError, ValueError, AssertionError):
+            proc.join(timeout=5.0)
+    pool.shutdown(wait=False, cancel_futures=True)
 
 
 # ------------------------------------------------------------------ engines
@@ -195,8 +416,11 @@ def _run_local(
         failed += 1
         tick()
 
+    init_args = (os.getpid(), str(out_dir / STATE_DIR / "workers.lock"))
     while queue:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=init_args
+        )
         in_flight: dict[Future[dict[str, Any]], Run] = {}
         broken = False
         try:
@@ -217,7 +441,7 @@ def _run_local(
                         res = fut.result()
                         suspects.discard(run.run_id)
                         _record(out_dir, run, res["episode"], attempts[run.run_id],
-                                res["wall_s"], reruns[run.run_id])  # fmt: skip
+                                res["wall_s"], reruns[run.run_id], res["files"])  # fmt: skip
                         tick()
                     elif isinstance(err, BrokenProcessPool):
                         broken = True
@@ -241,8 +465,10 @@ def _run_local(
                         queue.insert(0, run)
                     else:
                         fail(run, "worker process crashed (killed or segfault) on every attempt")
-        finally:
-            pool.shutdown(wait=not broken, cancel_futures=True)
+        except BaseException:  # interrupted (signal) or the engine failed: no worker outlives it
+            _stop_pool(pool)
+            raise
+        pool.shutdown(wait=not broken, cancel_futures=True)
     return failed
 
 
@@ -274,7 +500,7 @@ def _run_ray(
                 )  # fmt: skip  (Ray does not report its retries)
                 failed += 1
             else:
-                _record(out_dir, run, res["episode"], None, res["wall_s"])
+                _record(out_dir, run, res["episode"], None, res["wall_s"], files=res["files"])
             tick()
         return failed
     finally:
@@ -284,9 +510,15 @@ def _run_ray(
 
 # ------------------------------------------------------------------ the batch
 def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
+    tmp = tmp_dir_of(out_dir)
     episodes, segments, book = [], [], []
     for run in runs:
-        rec = json.loads((out_dir / "runs" / f"{run.run_id}.json").read_text())
+        rec = read_record(out_dir, run.run_id)
+        if rec is None:
+            raise SimulationError(
+                f"{out_dir / 'runs' / (run.run_id + '.json')}: run record damaged during the "
+                "batch; run the same command again to rerun it"
+            )
         episodes.append(rec["episode"])
         book.append(
             {
@@ -308,16 +540,182 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
     ep["diverged_at_s"] = ep["diverged_at_s"].astype(float)  # null (not diverged) → NaN
     ep["duration_s"] = ep["duration_s"].astype(float)
     ep["max_abs_lateral_offset_m"] = ep["max_abs_lateral_offset_m"].astype(float)
-    _write_table(ep, out_dir / "episodes")
+    manifest = _write_table(ep, out_dir / "episodes", tmp)
     if segments:
         seg = pd.concat(segments, ignore_index=True)
     else:
         from sbw_eval.metrics.segments import SEGMENT_COLUMNS
 
         seg = pd.DataFrame(columns=list(SEGMENT_COLUMNS))
-    _write_table(seg, out_dir / "segments")
+    manifest.update(_write_table(seg, out_dir / "segments", tmp))
     bk = pd.DataFrame(book)
-    atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False))
+    manifest["runs.csv"] = {
+        **atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False), tmp),
+        "rows": len(bk),
+    }
+    _write_json(out_dir / STATE_DIR / "tables.json", manifest, tmp)
+
+
+# ------------------------------------------------------------------ the folder
+def _sweep_ids(out: Path) -> list[str] | None:
+    """Run ids of the batch folder's ``sweep.json`` (``None``: absent or not a batch's)."""
+    try:
+        data = json.loads((out / "sweep.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, list) or not all(
+        isinstance(r, dict) and isinstance(r.get("run_id"), str) for r in data
+    ):
+        return None
+    return [r["run_id"] for r in data]
+
+
+def check_output_folder(out: Path, runs: list[Run]) -> None:
+    """Refuse an output folder the batch does not own (nothing is written).
+
+    Accepted: a missing or empty folder, or a batch folder of the same
+    sweep (resumed).
+
+    Raises
+    ------
+    ConfigFileError
+        ``out`` is not a folder, is under a file, is a non-empty folder that
+        is not a batch folder, or holds a batch of a different sweep.
+    """
+    for parent in (out, *out.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                where = "is a file" if parent == out else f"is under the file {parent}"
+                raise ConfigFileError(str(out), f"output path {where}; give a folder")
+            break
+    if not out.is_dir():
+        return
+    try:
+        entries = [e.name for e in out.iterdir()]
+    except OSError as err:
+        raise ConfigFileError(str(out), f"cannot list the output folder ({err.strerror})") from None
+    if not entries:
+        return
+    ids = _sweep_ids(out)
+    if ids is None:
+        if (out / "sweep.json").exists():
+            raise ConfigFileError(
+                str(out / "sweep.json"),
+                "cannot be read as a batch's sweep; give a new --out folder (or delete this "
+                "folder to start the batch again)",
+            )
+        if (out / STATE_DIR).is_dir() and set(entries) <= {STATE_DIR, "runs", "histories"}:
+            return  # a batch of ours stopped before it wrote sweep.json
+        shown = ", ".join(sorted(entries)[:3]) + (", …" if len(entries) > 3 else "")
+        raise ConfigFileError(
+            str(out),
+            f"is not empty ({shown}) and is not a batch folder (no sweep.json); the batch "
+            "writes only into an empty folder or its own: give a new or empty --out folder",
+        )
+    new = [r.run_id for r in runs]
+    if ids != new:
+        common = len(set(ids) & set(new))
+        raise ConfigFileError(
+            str(out),
+            f"holds a batch of a different sweep ({len(ids)} runs, {common} of them in this "
+            f"sweep of {len(new)}); give a new --out folder, or delete this one to replace it",
+        )
+
+
+def _writable_folder(out: Path) -> None:
+    """Create ``out`` and the engine's folders; an OS refusal names the folder."""
+    try:
+        for sub in (STATE_DIR, f"{STATE_DIR}/tmp"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+        probe = tmp_dir_of(out) / f"{os.getpid()}-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigFileError(
+            str(out), f"cannot write the output folder ({err.strerror or err}); give a writable one"
+        ) from None
+
+
+@contextlib.contextmanager
+def batch_lock(out: Path) -> Iterator[None]:
+    """Hold the exclusive lock of a batch folder; wait for leftover workers; clean temp files.
+
+    Raises
+    ------
+    ConfigFileError
+        Another batch holds the lock (its PID is named), or workers of an
+        earlier batch are still alive after :data:`LEFTOVER_WORKER_WAIT_S`.
+    """
+    path = out / STATE_DIR / "lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            if err.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise ConfigFileError(
+                str(out),
+                f"another batch (PID {holder}) is running into this folder; wait for it to "
+                "end, or give another --out folder",
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        _wait_for_leftover_workers(out)
+        for stale in temporary_files(out):  # their writers are gone: we hold the lock
+            stale.unlink(missing_ok=True)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _wait_for_leftover_workers(out: Path) -> None:
+    fd = os.open(out / STATE_DIR / "workers.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        deadline = time.monotonic() + LEFTOVER_WORKER_WAIT_S
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                return
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise ConfigFileError(
+                        str(out),
+                        "worker processes of an earlier batch into this folder are still "
+                        "running; end them, then run the command again",
+                    ) from None
+                time.sleep(0.05)
+    finally:
+        os.close(fd)
+
+
+class _Stop(Exception):
+    """SIGTERM (or SIGINT) received by the batch."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signum)
+
+
+@contextlib.contextmanager
+def _signals_raise() -> Iterator[None]:
+    """Turn SIGINT and SIGTERM into :class:`_Stop` while the batch runs (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        for sig in (signal.SIGINT, signal.SIGTERM):  # a second signal must not cut the clean-up
+            signal.signal(sig, signal.SIG_IGN)
+        raise _Stop(signum)
+
+    old = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def run_batch(
@@ -337,7 +735,7 @@ def run_batch(
     sweep_path
         Sweep TOML file (:mod:`scenarios.sweep`).
     out_dir
-        Output folder (created; an existing one is resumed).
+        Output folder: new, empty, or a batch folder of the same sweep (resumed).
     workers
         Worker processes of the local engine, 1 … 64.
     engine
@@ -348,6 +746,15 @@ def run_batch(
         Ray cluster address (``None``: a local Ray instance).
     progress
         Show a progress bar (rich) on stderr.
+
+    Raises
+    ------
+    ParameterError, ConfigFileError
+        Bad options, sweep or scenario, or an output folder the batch does
+        not own or cannot write, or one another batch is running into.
+    Interrupted
+        SIGINT or SIGTERM: the workers are stopped, no temporary file is
+        left, and rerunning the same command resumes.
     """
     if engine not in ENGINES:
         raise ParameterError("engine", f"must be one of {list(ENGINES)}, got {engine!r}")
@@ -355,42 +762,55 @@ def run_batch(
     max_attempts = positive_int("max_attempts", max_attempts, 1, 10)
     _, runs = load_sweep(sweep_path)  # validates everything before anything is written
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigFileError(str(out), "output path exists and is not a folder")
-    for sub in ("runs", "histories"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
-    _remove_stale(out)  # left by an interrupted batch
-    _write_json(
-        out / "sweep.json",
-        [{**r.row(), "resolved": r.scenario.model_dump(mode="json")} for r in runs],
-    )
-    todo = [r for r in runs if not _done(out, r)]
-    skipped = len(runs) - len(todo)
+    check_output_folder(out, runs)
+    _writable_folder(out)
+    recorded = 0
+    skipped = 0
+    try:
+        with _signals_raise(), batch_lock(out):
+            check_output_folder(out, runs)  # again, under the lock
+            tmp = tmp_dir_of(out)
+            for sub in ("runs", "histories"):
+                (out / sub).mkdir(exist_ok=True)
+            _write_json(
+                out / "sweep.json",
+                [{**r.row(), "resolved": r.scenario.model_dump(mode="json")} for r in runs],
+                tmp,
+            )
+            todo = [r for r in runs if not _done(out, r)]
+            skipped = len(runs) - len(todo)
 
-    def no_tick() -> None:
-        return None
+            def count() -> None:
+                nonlocal recorded
+                recorded += 1
 
-    if progress and todo:
-        from rich.progress import Progress
+            if progress and todo:
+                from rich.progress import Progress
 
-        with Progress(transient=True) as bar:
-            task = bar.add_task(f"{len(todo)} runs", total=len(todo))
+                with Progress(transient=True) as bar:
+                    task = bar.add_task(f"{len(todo)} runs", total=len(todo))
 
-            def tick() -> None:
-                bar.advance(task)
+                    def tick() -> None:
+                        count()
+                        bar.advance(task)
 
-            failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, tick)
-    else:
-        failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, no_tick)
-    _assemble(out, runs)
-    _remove_stale(out)  # a worker killed mid-write leaves its temporary file
+                    failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, tick)
+            else:
+                failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, count)
+            _assemble(out, runs)
+            for stale in temporary_files(out):  # a worker killed mid-write leaves its file
+                stale.unlink(missing_ok=True)
+    except (_Stop, KeyboardInterrupt) as stop:
+        signum = stop.signum if isinstance(stop, _Stop) else int(signal.SIGINT)
+        for stale in temporary_files(out):
+            stale.unlink(missing_ok=True)
+        name = signal.Signals(signum).name
+        raise Interrupted(
+            signum,
+            f"{name}: batch stopped with {skipped + recorded} of {len(runs)} runs done; "
+            f"run the same command again to resume ({out})",
+        ) from None
     return BatchSummary(out, len(runs), len(todo), skipped, failed)
-
-
-def _remove_stale(out: Path) -> None:
-    """Delete temporary files: their writers are gone (the pool has shut down)."""
-    for stale in out.rglob(".*.tmp-*"):
-        stale.unlink(missing_ok=True)
 
 
 def _dispatch(
