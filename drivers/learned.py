@@ -154,9 +154,15 @@ class Sb3Driver:
 
         try:
             model = PPO.load(p, device="cpu")
-        except (zipfile.BadZipFile, KeyError, ValueError) as exc:
+        except (zipfile.BadZipFile, KeyError, ValueError, AssertionError, EOFError) as exc:
             raise ParameterError(
                 "path", f"{str(path)!r} is not a saved Stable-Baselines3 PPO model ({exc})"
+            ) from None
+        except Exception as exc:  # a half-copied zip fails deep inside torch or pickle
+            raise ParameterError(
+                "path",
+                f"{str(path)!r} cannot be loaded as a Stable-Baselines3 PPO model (damaged or "
+                f"incomplete: {type(exc).__name__}: {exc})",
             ) from None
         return cls(model, max_torque_nm=max_torque_nm, deterministic=deterministic)
 

@@ -71,15 +71,20 @@ def action_to_torque(action: Any, max_torque_nm: float) -> float:
     Raises
     ------
     ParameterError
-        If the action is not numeric, not of shape ``()`` or ``(1,)``, or not
-        finite (field ``action``).
+        If the action is not a real number (booleans, complex numbers and
+        text are refused), not of shape ``()`` or ``(1,)``, or not finite
+        (field ``action``).
     """
-    try:
-        arr = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):
+    if isinstance(action, bool | np.bool_):
+        raise ParameterError("action", f"must be a real number, not a boolean, got {action!r}")
+    raw = np.asarray(action)
+    if raw.dtype.kind not in "iuf":  # booleans, complex numbers, text and objects are not torques
         raise ParameterError(
-            "action", f"must be a number or a float array of shape (1,), got {action!r}"
-        ) from None
+            "action",
+            f"must be a real number or a float array of shape (1,), got dtype {raw.dtype} "
+            f"({action!r})",
+        )
+    arr = raw.astype(np.float64)
     if arr.shape not in ((), (1,)):
         raise ParameterError("action", f"must be a scalar or have shape (1,), got {arr.shape}")
     value = float(arr.reshape(-1)[0])

@@ -34,9 +34,13 @@ def parse_reset_options(
     Raises
     ------
     ParameterError
-        An unknown key, a speed outside the range or an initial hand-wheel
-        angle outside ±1 rad.
+        Options that are not a mapping, an unknown key, a speed outside the
+        range or an initial hand-wheel angle outside ±1 rad.
     """
+    if options is not None and not isinstance(options, Mapping):
+        raise ParameterError(
+            "options", f"must be a mapping (dict) or None, got {type(options).__name__}"
+        )
     opts = dict(options or {})
     keys = list(allowed)
     unknown = set(opts) - set(keys)

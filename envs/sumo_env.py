@@ -115,6 +115,7 @@ from envs.sumo_net import (
     LaneApi,
     LanePath,
     existing_file,
+    lane_frictions,
     libsumo_module,
     read_route,
     route_lane_paths,
@@ -299,6 +300,10 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         IDM parameters of the cruise controller.
     render_mode
         ``None`` or ``"rgb_array"``.
+    default_surface
+        With ``surfaces=None``: the surface of route edges whose lanes carry
+        no ``friction`` in the network (SUMO would give them 1.0);
+        :attr:`friction_source` says where the friction came from.
 
     Raises
     ------
@@ -329,6 +334,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         duration_s: float = 60.0,
         cruise: CruiseParams | None = None,
         render_mode: str | None = None,
+        default_surface: str = "dry",
     ) -> None:
         other = _running_env()
         if other is not None:
@@ -370,7 +376,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self.route_file = existing_file(route_file, "SUMO route file")
         validate_network(self.net_file, [self.route_file])
         self.route_id, self.route_edges = read_route(self.route_file, route_id)
-        self.surfaces = self._check_surfaces(surfaces)
+        self.surfaces: tuple[float | None, ...] | None = self._check_surfaces(surfaces)
+        self.friction_source = "surfaces" if surfaces is not None else "network"
+        """Where the friction comes from: ``surfaces``, the ``network``, or its default surface."""
+        if self.surfaces is None:
+            self._default_friction(default_surface)
         self._front_m = self.ego.cg_to_front_m + FRONT_OVERHANG_M
         """Centre of gravity to front bumper [m]."""
         self._length_m = self._front_m + self.config.vehicle.cg_to_rear_m + REAR_OVERHANG_M
@@ -390,6 +400,22 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._trail: list[tuple[float, float]] = []
 
     # ------------------------------------------------------------------ set-up
+    def _default_friction(self, default_surface: str) -> None:
+        """Give route edges whose lanes carry no friction the default surface (and say so)."""
+        mu = surface_mu(default_surface)
+        lanes = lane_frictions(self.net_file)
+        per_edge: list[float | None] = []
+        for edge in self.route_edges:
+            values = [v for lane, v in lanes.items() if lane.rsplit("_", 1)[0] == edge]
+            per_edge.append(mu if values and all(v is None for v in values) else None)
+        if any(v is not None for v in per_edge):
+            self.surfaces = tuple(per_edge)
+            bare = [e for e, v in zip(self.route_edges, per_edge, strict=True) if v is not None]
+            self.friction_source = (
+                f"default surface {default_surface!r} (mu {mu:g}) on route edges without "
+                f"lane friction in the network: {bare}"
+            )
+
     def _check_surfaces(self, surfaces: str | Sequence[str] | None) -> tuple[float, ...] | None:
         if surfaces is None:
             return None
@@ -506,6 +532,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         if self.surfaces is None:
             return
         for edge, mu in zip(self.route_edges, self.surfaces, strict=True):
+            if mu is None:  # keeps the network's own friction
+                continue
             for j in range(int(libsumo.edge.getLaneNumber(edge))):
                 libsumo.lane.setFriction(f"{edge}_{j}", mu)
 

@@ -95,6 +95,10 @@ JUNCTION_MU = ("entering", "sumo")
 VALIDATE_TIMEOUT_S = 120.0
 """Time allowed to the ``sumo`` subprocess that checks a network [s]."""
 
+LANE_FRICTION_RANGE = (0.0, 1.5)
+"""Accepted lane ``friction`` of a network, ``(low, high]`` [-]: the range of a
+scenario's ``mu`` (0 and below is no road, above 1.5 no tyre on a road)."""
+
 
 # --------------------------------------------------------------------------- building
 @dataclass(frozen=True, kw_only=True)
@@ -365,12 +369,53 @@ def _failure(rc: int, text: str) -> str:
     return f"SUMO cannot load it (exit {rc}): {reason[-1000:]}"
 
 
+def lane_frictions(net_file: str | Path) -> dict[str, float | None]:
+    """Friction of every lane of a network, checked (``None``: no ``friction`` attribute).
+
+    Parameters
+    ----------
+    net_file
+        The ``.net.xml`` file.
+
+    Raises
+    ------
+    ConfigFileError
+        The file is not XML, or a lane's friction is not a finite number in
+        :data:`LANE_FRICTION_RANGE` (the message names the lane).
+    """
+    low, high = LANE_FRICTION_RANGE
+    try:
+        root = ET.parse(net_file).getroot()
+    except (ET.ParseError, OSError) as err:
+        raise ConfigFileError(str(net_file), f"is not a readable XML network: {err}") from None
+    out: dict[str, float | None] = {}
+    for lane in root.iter("lane"):
+        lane_id = lane.get("id", "?")
+        text = lane.get("friction")
+        if text is None:
+            out[lane_id] = None
+            continue
+        try:
+            mu = float(text)
+        except ValueError:
+            mu = float("nan")
+        if not (np.isfinite(mu) and low < mu <= high):
+            raise ConfigFileError(
+                str(net_file),
+                f"lane {lane_id!r}: friction must be a finite number in ({low:g}, {high:g}], "
+                f"got {text!r}",
+            )
+        out[lane_id] = mu
+    return out
+
+
 def validate_network(net_file: str | Path, route_files: Sequence[str | Path] = ()) -> None:
     """Load a network (and route files) with the ``sumo`` binary in a subprocess.
 
     A malformed network crashes SUMO (segmentation fault), which in-process
     ``libsumo`` would do to the caller; in a subprocess it only fails the
-    check.  Combinations that loaded once are remembered by content.
+    check.  Every lane friction is then checked (:func:`lane_frictions`).
+    Combinations that loaded once are remembered by content.
 
     Parameters
     ----------
@@ -382,8 +427,9 @@ def validate_network(net_file: str | Path, route_files: Sequence[str | Path] = (
     Raises
     ------
     ConfigFileError
-        A file is missing, or SUMO cannot load it; the path is the network
-        when the network alone fails, else the route files.
+        A file is missing, or SUMO cannot load it, or a lane friction is
+        not finite or outside :data:`LANE_FRICTION_RANGE`; the path is the
+        network when the network alone fails, else the route files.
     """
     net = existing_file(net_file, "SUMO network file")
     routes = [existing_file(r, "SUMO route file") for r in route_files]
@@ -397,6 +443,7 @@ def validate_network(net_file: str | Path, route_files: Sequence[str | Path] = (
             raise ConfigFileError(str(net_file), _failure(net_rc, net_text))
         names = ", ".join(str(r) for r in route_files)
         raise ConfigFileError(names, _failure(rc, text))
+    lane_frictions(net)
     _VALIDATED.add(key)
 
 

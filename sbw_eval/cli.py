@@ -10,7 +10,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import signal
 import sys
+import tempfile
+import threading
+import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,7 +26,7 @@ from rich.console import Console
 from rich.table import Table
 
 import scenarios
-from sbw_eval.errors import ParameterError, SbwError
+from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SbwError
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -55,15 +61,70 @@ def _table(title: str, rows: list[dict[str, Any]], columns: Sequence[str]) -> Ta
 
 
 def _output_path(field: str, value: str | None) -> Path | None:
-    """Check an output path's folder exists before any work is done."""
+    """Check, before any work is done, that an output file can be written there.
+
+    The folder must exist and take a new file (tried with a temporary file
+    that is removed at once); an existing file must be a writable file.
+    """
     if value is None:
         return None
     p = Path(value)
     if p.exists() and p.is_dir():
         raise ParameterError(field, f"{value} is a folder; give a file name")
-    if not p.parent.exists():
-        raise ParameterError(field, f"folder {p.parent} does not exist")
+    parent = p.parent
+    for above in (parent, *parent.parents):
+        if above.exists():
+            if not above.is_dir():
+                raise ParameterError(field, f"{value} is under {above}, which is a file")
+            break
+    if not parent.is_dir():
+        raise ParameterError(field, f"folder {parent} does not exist")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ParameterError(field, f"{value} exists and is not writable")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sbw-eval-probe-", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ParameterError(
+            field, f"cannot write into folder {parent} ({err.strerror or err})"
+        ) from None
     return p
+
+
+def _finite_result(what: str, values: dict[str, Any]) -> None:
+    """Raise when a computed figure is not finite (the inputs are beyond the model's range)."""
+    for key, v in values.items():
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ParameterError(
+                what, f"these inputs give {key} = {v}: outside the range the analysis can "
+                "represent; use physically sized values",
+            )  # fmt: skip
+
+
+def _check_targets_file(path: str) -> None:
+    """A target file must be UTF-8 TOML whose numbers are all finite (checked before fitting)."""
+    p = Path(path)
+    if not p.is_file():
+        return  # the fitter names the missing file
+    try:
+        data = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ConfigFileError(str(p), f"is not a UTF-8 text (TOML) file ({err.reason})") from None
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ConfigFileError(str(p), f"malformed TOML ({err})") from None
+
+    def walk(value: Any, key: str) -> None:
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigFileError(str(p), f"key '{key}': must be finite, got {value}")
+        if isinstance(value, dict):
+            for k, v in value.items():
+                walk(v, f"{key}.{k}" if key else str(k))
+        elif isinstance(value, list):
+            for k, v in enumerate(value):
+                walk(v, f"{key}[{k}]")
+
+    walk(data, "")
 
 
 # --------------------------------------------------------------------------- passivity
@@ -78,6 +139,7 @@ def _cmd_passivity(args: argparse.Namespace) -> int:
     bounds = MotionBounds(max_rate_rad_s=args.max_rate, max_accel_rad_s2=args.max_accel)
     coeffs = RenderingCoefficients(b_m=args.B_m, f_m=args.F_m, k_f=args.k_f, k_m=args.K_m)
     res = analyze(coeffs, args.gamma, plant, sensor, bounds)
+    _finite_result("passivity", res.to_dict())
     if args.json:
         _print_json(res.to_dict())
     else:
@@ -167,6 +229,7 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     figure = _output_path("--figure", args.figure)
     if not np.isfinite(args.ridge) or args.ridge < 0:
         raise ParameterError("--ridge", f"must be finite and >= 0, got {args.ridge}")
+    _check_targets_file(args.targets)
     table = fit_file(args.targets, args.ridge)
     points = fitted_vs_target(table, load_targets(args.targets))
     assert table_out is not None and figure is not None
@@ -193,6 +256,15 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ParameterError("--out", f"{out} exists and is not a folder")
+    if out.is_dir():  # the studies' files can be written there
+        _output_path("--out", str(out / "thesis_cases.json"))
+    if args.sweep != "none":  # the sweep and its folder are checked before the studies run
+        from sbw_eval.batch.engine import check_output_folder
+        from sbw_eval.validation import positive_int
+        from scenarios.sweep import load_sweep
+
+        positive_int("--workers", args.workers, 1, 64)
+        check_output_folder(out / "batch", load_sweep(args.sweep)[1])
     from sbw_eval.studies.compare_feel import run_compare_feel
     from sbw_eval.studies.road_estimate import run_estimate
 
@@ -391,7 +463,9 @@ def _cmd_reliability(args: argparse.Namespace) -> int:
 
 def _cmd_drive(args: argparse.Namespace) -> int:
     from envs.drive import drive
+    from sbw_eval.validation import positive_int
 
+    positive_int("--seed", args.seed, 0, 2**32 - 1)
     result = drive(args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed)
     if args.json:
         _print_json(result)
@@ -554,15 +628,44 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM received by a command (handled like Ctrl-C, with its own exit status)."""
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    raise _Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``sbw-eval`` console script."""
+    """Entry point of the ``sbw-eval`` console script.
+
+    Bad input prints ``error: <field or file>: <what is allowed>`` and returns
+    2; SIGINT (Ctrl-C) and SIGTERM print one line and return 130 and 143 (a
+    batch says how many runs are done and that rerunning resumes it).
+    """
     args = build_parser().parse_args(argv)
     handler: Handler = args.func
+    in_main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
         return handler(args)
+    except Interrupted as exc:
+        print(f"interrupted: {exc.message}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt as exc:
+        name, code = ("SIGTERM", 143) if isinstance(exc, _Terminated) else ("SIGINT", 130)
+        print(f"interrupted: {name}: {args.command} stopped before it finished", file=sys.stderr)
+        return code
     except SbwError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the system refused a file the checks could not foresee
+        where = exc.filename if exc.filename is not None else args.command
+        print(f"error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sbw_eval.errors import ConfigFileError
 from sbw_eval.stack.faults import ActuatorFault, Faults, SensorFault
+from scenarios.strict import reject_loose_numbers
 
 PRESETS_PATH = Path(__file__).with_name("fault_presets.toml")
 """The shipped fault presets."""
@@ -40,6 +41,8 @@ LOOP_RATE_HZ = 1000
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
 
 class SensorFaultSpec(_Strict):

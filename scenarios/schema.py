@@ -64,6 +64,7 @@ from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
 from scenarios.faults import FaultSpec, resolve
+from scenarios.strict import reject_loose_numbers
 
 SURFACE_PLACEHOLDER = "{surface}"
 """Surface name that a sweep replaces by each surface of its axis."""
@@ -77,6 +78,8 @@ ENV_IDS = {"road": "sbw/Road-v0", "highway": "sbw/Highway-v0", "sumo": "sbw/Sumo
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+    _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
 
 def _check_surface(name: str) -> str:
@@ -266,6 +269,11 @@ class Scenario(_Strict):
                 if key in seen:
                     raise ValueError(f"segments[{k}]: duplicate segment {key}")
                 seen.add(key)
+        if self.duration_s < 1.0 / self.decision_hz:
+            raise ValueError(
+                f"duration_s: must be at least one decision step (1/decision_hz = "
+                f"{1.0 / self.decision_hz:g} s), got {self.duration_s:g}"
+            )
         if self.sections is not None and self.env != "road":
             raise ValueError("'sections' is only for env 'road'")
         if self.network is not None and self.env != "sumo":
@@ -303,8 +311,13 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise ConfigFileError(str(p), "no such file")
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigFileError(str(p), f"is not a UTF-8 text (TOML) file ({err.reason})") from None
+    except OSError as err:
+        raise ConfigFileError(str(p), f"cannot be read ({err.strerror or err})") from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigFileError(str(p), f"malformed TOML: {err}") from None
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sbw_eval.errors import ConfigFileError
 from scenarios.schema import (
@@ -44,12 +44,15 @@ from scenarios.schema import (
     read_toml,
     scenario_from_dict,
 )
+from scenarios.strict import reject_loose_numbers
 
 
 class SweepFile(BaseModel):
     """The sweep file's schema."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
     name: Annotated[str, Field(min_length=1, max_length=100)]
     description: str = ""
@@ -104,6 +107,47 @@ class Run:
             "duration_s": s.duration_s,
             "faults": s.faults_label,
         }
+
+
+SCENARIO_NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9 _.-]*")
+"""Scenario names a sweep accepts: a letter or digit, then letters, digits, ``space _ . -``."""
+
+RUN_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+"""Run ids (file names of the batch folder): a letter or digit, then letters, digits, ``_ . -``."""
+
+MAX_RUN_ID_BYTES = 200
+"""Longest run id [bytes]: ``<run_id>.segments.parquet`` must fit a 255-byte file name."""
+
+
+def check_run_names(runs: list[Run], source: str) -> None:
+    """Check scenario names and run ids (characters, length) before anything is written.
+
+    Raises
+    ------
+    ConfigFileError
+        A scenario name or run id with other characters, or a run id longer
+        than :data:`MAX_RUN_ID_BYTES` (naming ``source`` and the scenario file).
+    """
+    for run in runs:
+        name = run.scenario.name
+        if not SCENARIO_NAME_PATTERN.fullmatch(name):
+            raise ConfigFileError(
+                source,
+                f"{run.source}: name {name!r} must start with a letter or digit and hold only "
+                "letters, digits, spaces and _ . -",
+            )
+        size = len(run.run_id.encode())
+        if not RUN_ID_PATTERN.fullmatch(run.run_id):
+            raise ConfigFileError(
+                source, f"{run.source}: run id {run.run_id!r} has characters other than A-Z a-z "
+                "0-9 _ . - (from the scenario name, driver or faults)",
+            )  # fmt: skip
+        if size > MAX_RUN_ID_BYTES:
+            raise ConfigFileError(
+                source,
+                f"{run.source}: run id is {size} bytes, at most {MAX_RUN_ID_BYTES} allowed "
+                f"(shorten the scenario name or the policy path): {run.run_id[:60]}…",
+            )
 
 
 def _slug(text: str) -> str:
@@ -226,6 +270,7 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
                 raise ConfigFileError(str(p), f"{entry}: {err.message}") from None
             surface = changes.get("surface") or surface_label(resolved)
             runs.append(Run(run_id_of(resolved, surface), resolved, str(file), surface))
+    check_run_names(runs, str(p))
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})
