@@ -40,6 +40,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from reports.integrity import check_report_outputs, check_tables
 from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
@@ -255,16 +256,19 @@ def load_batch(out_dir: str | Path) -> BatchTables:
     Raises
     ------
     ConfigFileError
-        The folder, ``segments`` or ``episodes`` is missing or unreadable, or a
-        required column is absent (the error names the path).
+        The folder, ``segments`` or ``episodes`` is missing or unreadable, a
+        required column is absent, or a table is damaged (not what the batch
+        wrote, :mod:`reports.integrity`); the error names the path.
     """
     root = Path(out_dir)
     if not root.exists():
         raise ConfigFileError(str(root), "batch output folder does not exist")
     if not root.is_dir():
         raise ConfigFileError(str(root), "is not a folder (expected a batch output folder)")
-    segments = _normalise(_read_table(root, "segments", SEGMENT_REQUIRED))
+    raw_segments = _read_table(root, "segments", SEGMENT_REQUIRED)
     episodes = _read_table(root, "episodes", EPISODE_REQUIRED)
+    check_tables(root, {"episodes": episodes, "segments": raw_segments})  # damaged: refused
+    segments = _normalise(raw_segments)
     notes: list[str] = []
     _merge_bookkeeping(root, episodes, notes)
     absent = [c for c in EPISODE_DEFAULTS if c not in episodes.columns]
@@ -760,6 +764,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     """
     batch = load_batch(out_dir)
     root, seg, ep = batch.root, batch.segments, batch.episodes
+    check_report_outputs(root)
     fig_dir, tab_dir = root / "figures", root / "tables"
 
     summary, failed, incidents = run_summary(ep, seg, batch.sweep)

@@ -58,7 +58,6 @@ import contextlib
 import ctypes
 import errno
 import fcntl
-import hashlib
 import json
 import multiprocessing
 import os
@@ -76,6 +75,7 @@ from typing import Any
 
 import pandas as pd
 
+from sbw_eval.batch.layout import STATE_DIR, file_digest, manifest_path, tmp_dir_of
 from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
 from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
@@ -83,12 +83,6 @@ from scenarios.sweep import Run, load_sweep
 
 ENGINES = ("local", "ray")
 """Batch engines: a local process pool, or Ray (local by default, or a cluster)."""
-
-STATE_DIR = ".sbw-batch"
-"""The engine's own sub-folder of a batch folder: lock, table checksums, temporary files."""
-
-TABLE_FILES = ("episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv")
-"""The tables a batch assembles (their checksums go to ``.sbw-batch/tables.json``)."""
 
 LEFTOVER_WORKER_WAIT_S = 10.0
 """Longest wait for the workers of an earlier, killed batch to end before starting [s]."""
@@ -117,22 +111,6 @@ class BatchSummary:
 
 
 # ------------------------------------------------------------------ atomic files
-def tmp_dir_of(out_dir: Path) -> Path:
-    """The folder of the temporary files of the batch folder ``out_dir``."""
-    return out_dir / STATE_DIR / "tmp"
-
-
-def file_digest(path: Path) -> dict[str, Any]:
-    """SHA-256 and size of a file: ``{"sha256": hex, "bytes": n}``."""
-    h = hashlib.sha256()
-    size = 0
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-            size += len(block)
-    return {"sha256": h.hexdigest(), "bytes": size}
-
-
 def atomic_write(path: Path, write: Callable[[Path], Any], tmp_dir: Path) -> dict[str, Any]:
     """Write ``path`` through ``write(tmp)`` then rename: never a truncated file.
 
@@ -553,7 +531,7 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
         **atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False), tmp),
         "rows": len(bk),
     }
-    _write_json(out_dir / STATE_DIR / "tables.json", manifest, tmp)
+    _write_json(manifest_path(out_dir), manifest, tmp)
 
 
 # ------------------------------------------------------------------ the folder

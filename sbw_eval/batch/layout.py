@@ -1,0 +1,41 @@
+"""The names of a batch folder and the checksum both the engine and the report use.
+
+Kept free of heavy imports: :mod:`reports` checks a batch folder's tables
+with it without importing an environment or a simulator.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any
+
+STATE_DIR = ".sbw-batch"
+"""The engine's own sub-folder of a batch folder: lock, table checksums, temporary files."""
+
+TABLE_MANIFEST = "tables.json"
+"""File in :data:`STATE_DIR` with the SHA-256, size and rows of every table the batch wrote."""
+
+TABLE_FILES = ("episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv")
+"""The tables a batch assembles (their checksums go to :data:`TABLE_MANIFEST`)."""
+
+
+def tmp_dir_of(out_dir: Path) -> Path:
+    """The folder of the temporary files of the batch folder ``out_dir``."""
+    return out_dir / STATE_DIR / "tmp"
+
+
+def manifest_path(out_dir: Path) -> Path:
+    """The table manifest of the batch folder ``out_dir``."""
+    return out_dir / STATE_DIR / TABLE_MANIFEST
+
+
+def file_digest(path: Path) -> dict[str, Any]:
+    """SHA-256 and size of a file: ``{"sha256": hex, "bytes": n}``."""
+    h = hashlib.sha256()
+    size = 0
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            size += len(block)
+    return {"sha256": h.hexdigest(), "bytes": size}
