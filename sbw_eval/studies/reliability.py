@@ -1,19 +1,31 @@
-"""``sbw-eval reliability``: the batch survives crashes and gives the same tables.
+"""``sbw-eval reliability``: a batch survives crashes, signals and damage with the same tables.
 
-Runs one sweep three times and compares:
+Runs one sweep several times and compares every result with the first:
 
 1. **uninterrupted**: the batch as it should run;
 2. **worker killed**: a batch in a child process whose pool worker is sent
    SIGKILL once a few runs are done — the pool is rebuilt, the runs the worker
    carried are retried, the batch finishes by itself;
-3. **parent killed**: a batch in a child process that is sent SIGKILL itself
-   (with its workers) part-way, then resumed in this process.
+3. **parent killed**: a batch in a child process (``sbw-eval batch``) that is
+   sent SIGKILL itself part-way; its workers and the resource tracker must
+   end by themselves (the seconds until none is alive are measured), then
+   the batch is resumed in this process;
+4. **parent terminated**: the same with SIGTERM — exit status 143, one line
+   on stderr, no traceback, no temporary file; while it runs, a second batch
+   into the same folder is refused naming its PID; then resumed;
+5. **damaged files**: in a finished folder one history is truncated and one
+   run record is overwritten with ``[1, 2]``; the rerun must rerun exactly
+   those two runs and give the same tables;
+6. **folders the batch does not own**: a folder holding a user's
+   ``episodes.csv``, and the finished batch folder given a different sweep,
+   are refused and left byte for byte as they were.
 
 Figures: runs, failed runs and their errors, the runs retried after the
-worker crash, the runs the resume skipped, whether the final tables and the
-stored time histories (SHA-256 of their values) are identical, and whether
-any temporary file was left behind.  Linux only (child processes are found
-through ``/proc``).
+worker crash, the runs the resumes skipped, whether the final tables and the
+stored time histories (SHA-256 of their values) are identical, the seconds
+until no process of a SIGKILLed batch is alive, and whether any temporary
+file was left behind.  Linux only (child processes are found through
+``/proc``).
 """
 
 from __future__ import annotations
@@ -30,8 +42,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sbw_eval.batch.engine import run_batch
-from sbw_eval.errors import SimulationError
+from sbw_eval.batch.engine import run_batch, temporary_files
+from sbw_eval.errors import ConfigFileError, SimulationError
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+"""The project's root: the child batches import this code, not another install."""
+
+GONE_LIMIT_S = 30.0
+"""Longest wait for the processes of a killed batch to end [s]."""
 
 
 def history_hashes(out: Path) -> dict[str, str]:
@@ -73,14 +91,65 @@ def pool_workers(pid: int) -> list[int]:
     return kids
 
 
+def descendants(pid: int) -> list[int]:
+    """Process ids of every descendant of process ``pid`` (from ``/proc``)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        for kid in children.get(todo.pop(), []):
+            out.append(kid)
+            todo.append(kid)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+def seconds_until_gone(pids: list[int], limit_s: float = GONE_LIMIT_S) -> float | None:
+    """Seconds until none of ``pids`` is alive (``None``: some still are after ``limit_s``)."""
+    start = time.monotonic()
+    while time.monotonic() - start < limit_s:
+        if not any(_alive(p) for p in pids):
+            return round(time.monotonic() - start, 2)
+        time.sleep(0.02)
+    return None
+
+
 def _start(sweep: Path, out: Path, workers: int) -> subprocess.Popen[bytes]:
-    code = (
-        "from sbw_eval.batch.engine import run_batch; "
-        f"run_batch({str(sweep)!r}, {str(out)!r}, workers={workers})"
-    )
+    """``sbw-eval batch`` in a child process (stderr kept for its last line)."""
+    env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
     return subprocess.Popen(
-        [sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
+        [sys.executable, "-m", "sbw_eval.cli", "batch", str(sweep), "--out", str(out),
+         "--workers", str(workers), "--json"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+    )  # fmt: skip
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _refused(sweep: Path, out: Path) -> str | None:
+    """The error of a batch into ``out`` if it is refused and ``out`` is unchanged (else None)."""
+    before = _snapshot(out)
+    try:
+        run_batch(sweep, out)
+    except ConfigFileError as err:
+        return str(err) if _snapshot(out) == before else None
+    return None
 
 
 def _wait_for(out: Path, runs: int, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
@@ -111,7 +180,8 @@ def run_reliability(
     ----------
     sweep
         Sweep file (``scenarios/sweeps/reliability.toml``: 28 runs, one
-        deliberately broken SUMO scenario).
+        deliberately broken SUMO scenario; the folder-ownership figure
+        writes a variant of it with ``seeds = [7]``).
     out_root
         Folder for the three batch folders.
     workers
@@ -139,15 +209,52 @@ def run_reliability(
     resumed = root / "parent_killed"
     proc = _start(sweep, resumed, workers)
     _wait_for(resumed, max(3, summary.total // 3), proc, timeout_s)
-    orphans = pool_workers(proc.pid)
+    family = descendants(proc.pid)
     _kill(proc.pid)
     proc.wait()
-    for pid in orphans:
+    gone_s = seconds_until_gone(family)
+    for pid in family:  # only if they outlived the limit (the figure then says None)
         _kill(pid)
     truncated_before = not (resumed / "episodes.parquet").exists()
     again = run_batch(sweep, resumed, workers=workers)
 
-    leftovers = [str(p) for d in (clean, crashed, resumed) for p in d.rglob(".*.tmp-*")]
+    terminated = root / "parent_terminated"
+    proc = _start(sweep, terminated, workers)
+    _wait_for(terminated, max(3, summary.total // 3), proc, timeout_s)
+    family = descendants(proc.pid)
+    try:
+        run_batch(sweep, terminated, workers=1)
+        second = "ran"
+    except ConfigFileError as err:
+        second = str(err)
+    proc.send_signal(signal.SIGTERM)
+    _, err_bytes = proc.communicate(timeout=timeout_s)
+    stderr = err_bytes.decode(errors="replace").strip().splitlines()
+    term_gone_s = seconds_until_gone(family)
+    term_tmp = [str(p) for p in temporary_files(terminated)]
+    after_term = run_batch(sweep, terminated, workers=workers)
+
+    damaged = root / "damaged"
+    run_batch(sweep, damaged, workers=workers)
+    histories = sorted((damaged / "histories").glob("*.parquet"))
+    victim = histories[0]
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    (damaged / "runs" / f"{histories[1].stem}.json").write_text("[1, 2]")
+    repaired = run_batch(sweep, damaged, workers=workers)
+
+    users = root / "users_folder"
+    users.mkdir(parents=True, exist_ok=True)
+    (users / "episodes.csv").write_text("the user's,own table\n1,2\n")
+    other = root / "other_sweep.toml"
+    other.write_text(
+        sweep.read_text().replace("seeds = [0, 1]", "seeds = [7]")
+        .replace('"reliability/', f'"{sweep.parent}/reliability/')
+        .replace('"../catalogue/', f'"{sweep.parent.parent}/catalogue/')
+    )  # fmt: skip
+
+    folders = (clean, crashed, resumed, terminated, damaged)
+    leftovers = [str(p) for d in folders for p in temporary_files(d)]
+    leftovers += [str(p) for d in folders for p in d.rglob(".*.tmp-*")]
     return {
         "runs": summary.total,
         "failed_runs": len(failed),
@@ -156,10 +263,24 @@ def run_reliability(
         "worker_killed_batch_exit_status": int(worker_rc),
         "runs_retried_after_worker_crash": retried,
         "parent_killed_before_tables": truncated_before,
+        "parent_killed_processes": len(family),
+        "seconds_until_no_batch_process_alive": gone_s,
         "resume_skipped_runs": again.skipped,
         "resume_ran_runs": again.ran,
         "identical_after_worker_crash": same_results(clean, crashed),
         "identical_after_resume": same_results(clean, resumed),
+        "second_batch_refused": second,
+        "sigterm_exit_status": proc.returncode,
+        "sigterm_message": stderr[-1] if stderr else "",
+        "sigterm_traceback": any("Traceback" in line for line in stderr),
+        "sigterm_seconds_until_no_batch_process_alive": term_gone_s,
+        "sigterm_temporary_files": term_tmp,
+        "sigterm_resume_skipped_runs": after_term.skipped,
+        "identical_after_sigterm_resume": same_results(clean, terminated),
+        "damaged_runs_rerun": repaired.ran - repaired.failed,  # the failed runs are retried too
+        "identical_after_damage_rerun": same_results(clean, damaged),
+        "users_folder_refused": _refused(sweep, users),
+        "other_sweep_refused": _refused(other, clean),
         "histories_hashed": len(history_hashes(clean)),
         "temporary_files_left": leftovers,
     }

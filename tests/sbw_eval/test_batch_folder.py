@@ -123,13 +123,13 @@ def test_a_scenario_named_like_a_temporary_file_is_refused_before_anything_is_wr
 
 
 def test_a_run_id_over_the_file_name_limit_is_refused_before_anything_is_written(tmp_path):
-    sweep = _sweep(tmp_path, scenario_name="n" * 90)
+    _sweep(tmp_path, scenario_name="n" * 90)
     policy = tmp_path / ("p" * 200 + ".zip")  # the driver's name goes into the run id
     policy.write_bytes(b"")
     (tmp_path / "w.toml").write_text(
         f'name = "w"\nscenarios = ["road.toml"]\ndrivers = ["policy:{policy}"]\n'
     )
-    with pytest.raises(ConfigFileError, match="run id is .* bytes, at most 200"):
+    with pytest.raises(ConfigFileError, match=r"run id is .* bytes, at most 200"):
         run_batch(tmp_path / "w.toml", tmp_path / "out")
     assert not (tmp_path / "out").exists()
 
@@ -296,7 +296,7 @@ def test_report_refuses_a_truncated_episodes_csv_when_the_parquet_is_gone(refere
     (out / "episodes.parquet").unlink()
     csv = out / "episodes.csv"
     csv.write_bytes(csv.read_bytes()[: csv.stat().st_size * 2 // 3])
-    with pytest.raises(ConfigFileError, match="episodes.csv"):
+    with pytest.raises(ConfigFileError, match=r"episodes.csv"):
         write_report(out)
     assert not (out / "report.md").exists()
 
@@ -308,7 +308,7 @@ def test_report_refuses_a_truncated_segments_csv(reference, tmp_path):
     (out / "segments.parquet").unlink()
     csv = out / "segments.csv"
     csv.write_bytes(csv.read_bytes()[: csv.stat().st_size * 3 // 4])
-    with pytest.raises(ConfigFileError, match="segments.csv.*damaged"):
+    with pytest.raises(ConfigFileError, match=r"segments.csv.*damaged"):
         write_report(out)
 
 
@@ -319,7 +319,7 @@ def test_report_checks_rows_against_run_records_without_a_manifest(reference, tm
     (out / ".sbw-batch" / "tables.json").unlink()  # as in a folder of an older batch
     seg = pd.read_parquet(out / "segments.parquet")
     seg.iloc[:-1].to_parquet(out / "segments.parquet", index=False)
-    with pytest.raises(ConfigFileError, match="segments.parquet.*segment rows"):
+    with pytest.raises(ConfigFileError, match=r"segments.parquet.*segment rows"):
         write_report(out)
 
 
