@@ -5,6 +5,25 @@ error.  Pure functions on arrays: time in [s]; estimate and truth in the same
 (any) unit, e.g. the stiffness ratio [-].  The truth may be a constant or a
 per-sample array; NaN truth samples mark instants where the true value is
 unknown and are left out of every metric.
+
+The band
+--------
+The estimator's score uses the band ``|estimate − truth| <= max(REL_BAND·|truth|,
+ABS_BAND)`` (:func:`band_half_width`): 10 % of the truth, but never narrower
+than 0.02 in the ratio, so that a truth near zero (ice, 0.01–0.04) does not
+turn errors of a few thousandths into a failure.
+
+Convergence against a settled truth
+-----------------------------------
+A truth fitted over a trailing window (:mod:`sbw_eval.stack.truth`) lags a
+change of the road by up to its window; a convergence time measured against
+it cannot be shorter than the window.  :func:`settled_convergence_time_s`
+therefore measures against one constant, the *settled* truth of the scored
+interval (a value given by the caller, e.g. a fit over a whole road
+segment, or by default the last known truth sample of the interval, whose
+window lies inside the interval when the interval is longer than the
+window): the time from the interval start until the estimate enters the band
+around that value and stays in it.
 """
 
 from __future__ import annotations
@@ -16,9 +35,34 @@ import numpy as np
 import numpy.typing as npt
 
 from sbw_eval.errors import ParameterError, SimulationError
-from sbw_eval.validation import finite, finite_array, positive
+from sbw_eval.validation import finite, finite_array, non_negative, positive
 
 FloatArray = npt.NDArray[np.float64]
+
+REL_BAND = 0.1
+"""Relative half-width of the estimator's convergence band [-]."""
+ABS_BAND = 0.02
+"""Least half-width of the convergence band, in the estimate's unit (ratio) [-]."""
+
+
+def band_half_width(truth: Any, rel_band: float = REL_BAND, abs_band: float = ABS_BAND) -> Any:
+    """Half-width of the convergence band, ``max(rel_band·|truth|, abs_band)``.
+
+    Parameters
+    ----------
+    truth
+        True value(s), in the estimate's unit.
+    rel_band
+        Relative half-width [-], >= 0.
+    abs_band
+        Least half-width, in the estimate's unit, >= 0.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        The half-width per truth value (same shape as ``truth``).
+    """
+    return np.maximum(rel_band * np.abs(np.asarray(truth, dtype=np.float64)), abs_band)
 
 
 @dataclass(frozen=True)
@@ -84,6 +128,7 @@ def convergence_time_s(
     truth: Any,
     band: float = 0.1,
     start_s: float | None = None,
+    abs_band: float = 0.0,
 ) -> float | None:
     """Time from ``start_s`` until the estimate enters and stays in a band [s].
 
@@ -97,9 +142,12 @@ def convergence_time_s(
         True value, a scalar or one per sample; NaN where it is unknown.
     band
         Relative half-width of the band [-]: the estimate is inside when
-        ``|estimate − truth| <= band·|truth|``.
+        ``|estimate − truth| <= max(band·|truth|, abs_band)``.
     start_s
         Start of the scored interval [s]; ``None`` takes the first sample.
+    abs_band
+        Least half-width of the band, in the estimate's unit, >= 0; 0 (the
+        default) gives a purely relative band.
 
     Returns
     -------
@@ -121,14 +169,15 @@ def convergence_time_s(
     interpolated linearly on the margin ``|e| − band·|truth|`` between the two
     samples; otherwise it is the time of the run's first sample.  An estimate
     inside the band from the first scored sample gives that sample's time minus
-    ``start_s``.  With ``truth == 0`` the band is empty and only an exact
-    estimate is inside.  For ``estimate = x·(1 + exp(−t/τ))`` and constant
+    ``start_s``.  With ``truth == 0`` and ``abs_band == 0`` the band is empty
+    and only an exact estimate is inside.  For ``estimate = x·(1 + exp(−t/τ))`` and constant
     ``x ≠ 0`` the result is ``τ·ln(1/band)``.
     """
     width = positive("band", band)
+    floor = non_negative("abs_band", abs_band)
     s = _scored(time_s, estimate, truth, start_s)
     _require_samples(s, "convergence_time_s")
-    margin = np.abs(s.estimate - s.truth) - width * np.abs(s.truth)
+    margin = np.abs(s.estimate - s.truth) - band_half_width(s.truth, width, floor)
     inside = margin <= 0.0
     if not inside[-1]:
         return None
@@ -143,6 +192,66 @@ def convergence_time_s(
     else:
         t_enter = s.time_s[j]
     return float(t_enter - s.start_s)
+
+
+def settled_convergence_time_s(
+    time_s: Any,
+    estimate: Any,
+    truth: Any,
+    start_s: float | None = None,
+    settled_truth: float | None = None,
+) -> float | None:
+    """Time from ``start_s`` until the estimate stays in the band of the settled truth [s].
+
+    Parameters
+    ----------
+    time_s
+        Sample times, strictly increasing [s].
+    estimate
+        Estimated value per sample (finite).
+    truth
+        True value, a scalar or one per sample; NaN where it is unknown.
+        Only used to find the settled truth when ``settled_truth`` is
+        ``None``.
+    start_s
+        Start of the scored interval (a segment entry, a friction step) [s];
+        ``None`` takes the first sample.
+    settled_truth
+        The settled true value of the interval; ``None`` takes the last
+        known (finite) truth sample at or after ``start_s``.
+
+    Returns
+    -------
+    float or None
+        Time from ``start_s`` [s] at which the estimate enters the band
+        :func:`band_half_width` around the settled truth for good; ``None``
+        when it is outside at the last sample.
+
+    Raises
+    ------
+    SimulationError
+        If ``settled_truth`` is ``None`` and no sample from ``start_s`` on has
+        a known truth.
+    ParameterError
+        If ``settled_truth`` is not finite.
+
+    Notes
+    -----
+    Every sample from ``start_s`` on is scored against the one settled value,
+    so the result does not carry the delay of a windowed truth: an estimate
+    that is right from the start gives the first sample's time minus
+    ``start_s``.  For ``estimate = x·(1 + exp(−t/τ))`` and ``x >= 0.2`` the
+    result is ``τ·ln(1/REL_BAND)``.
+    """
+    if settled_truth is None:
+        s = _scored(time_s, estimate, truth, start_s)
+        _require_samples(s, "settled_convergence_time_s")
+        target = float(s.truth[-1])
+    else:
+        target = finite("settled_truth", settled_truth)
+    return convergence_time_s(
+        time_s, estimate, target, band=REL_BAND, start_s=start_s, abs_band=ABS_BAND
+    )
 
 
 def rmse(time_s: Any, estimate: Any, truth: Any, start_s: float | None = None) -> float:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sbw_eval.metrics.convergence import convergence_time_s, rmse
+from sbw_eval.metrics.convergence import convergence_time_s, rmse, settled_convergence_time_s
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
 from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.surfaces import surface_mu
@@ -94,7 +94,7 @@ class EstimateResult:
             "speed_kph": self.speed_kph,
             "true_stiffness_ratio": float(truth[-1]),
             "estimated_stiffness_ratio": float(est[-1]),
-            "convergence_time_s": convergence_time_s(t, est, truth, band=0.1),
+            "convergence_time_s": settled_convergence_time_s(t, est, truth),
             "rmse": rmse(t, est, truth, start_s=5.0),
             "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
         }
@@ -105,8 +105,8 @@ class EstimateResult:
             out["stiffness_ratio_before_step"] = float(
                 df.loc[before, "est_stiffness_ratio"].iloc[-1]
             )
-            out["reconvergence_time_s"] = convergence_time_s(
-                t, est, truth, band=0.1, start_s=self.step_s
+            out["reconvergence_time_s"] = settled_convergence_time_s(
+                t, est, truth, start_s=self.step_s
             )
             # 90 % tracked: the estimate has covered 90 % of its own change across the
             # step (pre-step value → final value) and stays there
@@ -137,8 +137,9 @@ def run_estimate(
     step_from
         If given, the first half of the run is on this surface and the
         friction steps to ``surface`` at half time; the result then reports
-        the re-convergence time after the step (back within ±10 % of the
-        windowed truth) and the time until the estimate has made 90 % of its
+        the re-convergence time after the step (back for good within the band
+        of :func:`sbw_eval.metrics.convergence.band_half_width` around the
+        truth settled at the end of the run) and the time until the estimate has made 90 % of its
         change across the step.
     """
     mu = surface_mu(surface)

@@ -4,7 +4,14 @@ import numpy as np
 import pytest
 
 from sbw_eval.errors import ParameterError, SimulationError
-from sbw_eval.metrics.convergence import bias, convergence_time_s, final_error, rmse
+from sbw_eval.metrics.convergence import (
+    band_half_width,
+    bias,
+    convergence_time_s,
+    final_error,
+    rmse,
+    settled_convergence_time_s,
+)
 
 DT = 1e-3
 TAU = 0.4  # s
@@ -137,3 +144,43 @@ def test_bad_time_band_and_start(approach):
         convergence_time_s(t, est, X, start_s=100.0)
     with pytest.raises(ParameterError, match="start_s"):
         rmse(t, est, X, start_s=float("nan"))
+
+
+# --- band floor and settled truth ------------------------------------------------------
+
+
+def test_band_half_width_has_an_absolute_floor():
+    assert band_half_width(1.0) == pytest.approx(0.1)
+    assert band_half_width(0.03) == pytest.approx(0.02)
+    assert band_half_width(np.array([-0.5, 0.0])) == pytest.approx([0.05, 0.02])
+
+
+def test_absolute_band_accepts_small_errors_on_a_near_zero_truth():
+    t = np.arange(100) * 0.01
+    est = np.full(100, 0.045)  # truth 0.03: 50 % off, but 0.015 in the ratio
+    assert convergence_time_s(t, est, 0.03, band=0.1) is None
+    assert convergence_time_s(t, est, 0.03, band=0.1, abs_band=0.02) == 0.0
+
+
+def test_settled_convergence_ignores_the_windowed_truth_delay():
+    # a windowed truth unknown for the first 3.33 s, then 0.8; estimate 0.8(1 + e^(−t/0.5))
+    t = np.arange(1, 2001) * 0.005
+    truth = np.where(t >= 10 / 3, 0.8, np.nan)
+    est = 0.8 * (1 + np.exp(-t / 0.5))
+    windowed = convergence_time_s(t, est, truth, band=0.1, start_s=0.0)
+    settled = settled_convergence_time_s(t, est, truth, start_s=0.0)
+    assert windowed == pytest.approx(t[t >= 10 / 3][0])  # the window, not the estimator
+    assert settled == pytest.approx(0.5 * math.log(10.0), abs=1e-3)
+
+
+def test_settled_convergence_from_a_step():
+    t = np.arange(1, 2001) * 0.01
+    est = np.where(t < 10.0, 1.0, 0.5 * (1 + np.exp(-(t - 10.0) / 0.3)))
+    got = settled_convergence_time_s(t, est, 0.5, start_s=10.0)
+    assert got == pytest.approx(0.3 * math.log(10.0), abs=2e-3)
+    assert settled_convergence_time_s(t, est, np.nan, start_s=10.0, settled_truth=0.5) == got
+
+
+def test_settled_truth_must_be_finite():
+    with pytest.raises(ParameterError, match="settled_truth"):
+        settled_convergence_time_s([0.0, 1.0], [1.0, 1.0], 1.0, settled_truth=math.inf)

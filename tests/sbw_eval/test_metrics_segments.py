@@ -17,6 +17,7 @@ from sbw_eval.metrics.segments import (
     score_segments,
 )
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, deadband_sign
 
 DT = 1e-3
 SPS = 20  # samples per decision
@@ -279,13 +280,31 @@ def test_return_overshoot_and_remaining_angle():
     assert not df["limit_cycle"].any()  # decays, and at 1.5 Hz
 
 
-def test_return_window_ends_with_the_segment():
-    df = score_segments(release_history())  # its last sample is 2 s − 1 ms after the release
-    tau = 2.0 - DT
-    remaining = abs(THETA0_DEG * math.exp(-SIGMA * tau) * math.cos(OMEGA_D * tau))
+def test_return_window_runs_across_segment_ends():
+    # release at 2 s in segment "a" (0–4 s): the 4 s window ends in segment "b"
+    df = score_segments(release_history())
+    remaining = abs(THETA0_DEG * math.exp(-SIGMA * 4.0) * math.cos(OMEGA_D * 4.0))
     assert df["return_remaining_deg"].iloc[0] == pytest.approx(remaining, rel=1e-3)
+    assert df["return_window_complete"].iloc[0] is True or df["return_window_complete"].iloc[0]
+    assert pd.isna(df["return_window_complete"].iloc[1])  # no release in it
+    assert df["return_window_complete"].dtype == "boolean"
     # feel torque metrics use the driven part only: the second segment has none
     assert np.isnan(df["hf_torque_rms_nm"].iloc[1])
+
+
+def test_cut_return_window_is_flagged():
+    # the episode ends 3 s after the release: the window is cut short
+    df = score_segments(release_history(duration_s=5.0, segments=[("a", 4.0), ("b", 1.0)]))
+    tau = 3.0 - DT
+    remaining = abs(THETA0_DEG * math.exp(-SIGMA * tau) * math.cos(OMEGA_D * tau))
+    assert df["return_remaining_deg"].iloc[0] == pytest.approx(remaining, rel=1e-3)
+    assert not df["return_window_complete"].iloc[0]
+
+
+def test_no_release_has_no_return_flag():
+    s, _ = zeros(1.0)
+    df = score_segments(make_history(s, [("a", 1.0)]))
+    assert df["return_window_complete"].isna().all()
 
 
 def test_growing_oscillation_generates_energy():
@@ -369,60 +388,110 @@ def test_negative_damping_generates_energy():
 
 # --- estimator ----------------------------------------------------------------------------
 
+KBAR = 50.0  # N·m/rad
+RACK_AMP_RAD = 0.1
+RACK_HZ = 0.5
 
-def steps_time(n_steps: int) -> np.ndarray:
-    return (np.arange(n_steps) + 1) * SPS * DT
+
+def rack_weave(s: np.ndarray, t: np.ndarray, ratio: np.ndarray, amp_rad: float = RACK_AMP_RAD,
+               b_nms: float = 0.3, f_nm: float = 1.0) -> None:  # fmt: skip
+    """A rack weaving under the load ``Δ K̄ θ + b ω + F sgn ω`` (the estimator's model)."""
+    w = 2 * math.pi * RACK_HZ
+    s[:, K.O_RK] = amp_rad * np.sin(w * t)
+    s[:, K.O_RK_OMEGA] = amp_rad * w * np.cos(w * t)
+    s[:, K.O_KBAR] = KBAR
+    sgn = deadband_sign(s[:, K.O_RK_OMEGA], DEFAULT_SIGN_DEADBAND_RAD_S)
+    s[:, K.O_RK_LOAD] = ratio * KBAR * s[:, K.O_RK] + b_nms * s[:, K.O_RK_OMEGA] + f_nm * sgn
 
 
-def estimator_history(est_of_t, truth_of_t, seg_s: float = 10.0) -> EpisodeHistory:
-    """Two segments; estimate and truth as functions of the time since each segment start."""
+def estimator_history(est_of_t, ratios=(1.0, 0.5), seg_s: float = 10.0,
+                      amp_rad: float = RACK_AMP_RAD) -> EpisodeHistory:  # fmt: skip
+    """Two segments of a rack weave with true ratios ``ratios``.
+
+    The estimate is a function of the time since each segment start; the
+    windowed truth of the steps is left unknown.
+    """
     s, t = zeros(2 * seg_s)
+    ratio = np.where(t < seg_s, ratios[0], ratios[1])
+    rack_weave(s, t, ratio, amp_rad)
     tau = np.mod(t + DT, seg_s)  # time at the end of each sample since the segment start
     tau[tau < DT / 2] = seg_s
-    s[:, K.O_EST_K] = est_of_t(tau)
-    ts = steps_time(s.shape[0] // SPS)
-    tau_steps = np.mod(ts, seg_s)
-    tau_steps[tau_steps < DT / 2] = seg_s
-    return make_history(s, [("a", seg_s), ("b", seg_s)], truth=truth_of_t(tau_steps))
+    s[:, K.O_EST_K] = est_of_t(tau, ratio)
+    return make_history(s, [("a", seg_s), ("b", seg_s)])
 
 
-def test_estimate_exact_once_truth_is_known():
-    truth = 1.2
-    h = estimator_history(
-        lambda tau: np.where(tau >= 3.0 - 1e-9, truth, 2.0),
-        lambda tau: np.where(tau >= 3.0 - 1e-9, truth, np.nan),
+def test_settled_truth_is_the_segment_fit():
+    df = score_segments(estimator_history(lambda tau, r: r))
+    assert df["identifiable"].all()
+    assert df["settled_true_stiffness_ratio"].to_numpy() == pytest.approx([1.0, 0.5], rel=1e-9)
+    assert df["excitation_rad"].to_numpy() == pytest.approx(
+        [RACK_AMP_RAD / math.sqrt(2)] * 2, rel=1e-3
     )
-    df = score_segments(h)
-    assert df["converged"].all()
-    assert df["convergence_time_s"].to_numpy() == pytest.approx([3.0, 3.0])
-    for col in ("est_bias", "est_rmse", "est_final_error"):
-        assert df[col].to_numpy() == pytest.approx([0.0, 0.0], abs=1e-12)
-    assert df["final_true_stiffness_ratio"].to_numpy() == pytest.approx([truth, truth])
-    assert df["final_estimated_stiffness_ratio"].to_numpy() == pytest.approx([truth, truth])
+    for col in ("est_bias", "est_rmse", "est_final_error", "estimate_error"):
+        assert df[col].to_numpy() == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert df["final_estimated_stiffness_ratio"].to_numpy() == pytest.approx([1.0, 0.5])
+    # right from the first decision: no window to wait for
+    assert df["convergence_time_s"].to_numpy() == pytest.approx([SPS * DT] * 2)
 
 
 def test_exponential_convergence_time():
     tau_s = 1.0
-    h = estimator_history(lambda tau: 0.8 * (1 + np.exp(-tau / tau_s)), lambda tau: 0.8 + 0 * tau)
-    df = score_segments(h)
+    df = score_segments(estimator_history(lambda tau, r: r * (1 + np.exp(-tau / tau_s))))
     assert df["converged"].all()
+    # band 10 % of 1.0 and of 0.5 (both above 0.02): τ·ln 10 in both segments
     assert df["convergence_time_s"].to_numpy() == pytest.approx(
         [tau_s * math.log(10.0)] * 2, abs=1e-3
     )
 
 
-def test_estimate_never_within_band():
-    h = estimator_history(lambda tau: 2.0 + 0 * tau, lambda tau: 1.0 + 0 * tau)
-    row = score_segments(h).iloc[1]
-    assert not row["converged"] and np.isnan(row["convergence_time_s"])
-    assert (row["est_bias"], row["est_rmse"], row["est_final_error"]) == pytest.approx((1, 1, 1))
+def test_convergence_times_are_not_the_window():
+    times = []
+    for tau_s in (0.2, 0.5, 0.9):
+        df = score_segments(estimator_history(lambda tau, r, c=tau_s: r * (1 + np.exp(-tau / c))))
+        times.append(float(df["convergence_time_s"].iloc[1]))
+    assert times == pytest.approx([c * math.log(10.0) for c in (0.2, 0.5, 0.9)], abs=2e-3)
+    assert len(set(times)) == 3 and min(times) < 3.3
 
 
-def test_unknown_truth_is_not_converged():
-    h = estimator_history(lambda tau: 1.0 + 0 * tau, lambda tau: np.nan + tau)
-    df = score_segments(h)
+def test_absolute_band_near_zero_truth():
+    # ice-like truth 0.03: an error of 0.015 is inside the 0.02 floor of the band
+    df = score_segments(estimator_history(lambda tau, r: r + 0.015, ratios=(0.03, 0.03)))
+    assert df["converged"].all()
+    assert df["estimate_error"].to_numpy() == pytest.approx([0.5, 0.5], rel=1e-6)
+    df = score_segments(estimator_history(lambda tau, r: r + 0.025, ratios=(0.03, 0.03)))
     assert not df["converged"].any()
-    assert df[["convergence_time_s", "est_rmse", "est_bias"]].isna().all().all()
+
+
+def test_estimate_never_within_band():
+    row = score_segments(estimator_history(lambda tau, r: 2.0 + 0 * tau)).iloc[1]
+    assert not row["converged"] and np.isnan(row["convergence_time_s"])
+    assert (row["est_bias"], row["est_rmse"], row["est_final_error"]) == pytest.approx(
+        (1.5, 1.5, 1.5)
+    )
+    assert row["estimate_error"] == pytest.approx(3.0)
+
+
+def test_unexcited_segment_is_not_identifiable():
+    # the rack moves 0.005 rad (below 0.01 rad RMS): no score, and no estimate reported
+    df = score_segments(estimator_history(lambda tau, r: -0.113 + 0 * tau, amp_rad=0.005))
+    assert not df["identifiable"].any() and not df["converged"].any()
+    cols = ["convergence_time_s", "est_rmse", "est_bias", "estimate_error",
+            "final_estimated_stiffness_ratio", "settled_true_stiffness_ratio"]  # fmt: skip
+    assert df[cols].isna().all().all()
+    assert df["excitation_rad"].to_numpy() == pytest.approx([0.005 / math.sqrt(2)] * 2, rel=1e-3)
+
+
+def test_rack_at_rest_is_not_identifiable():
+    s, _ = zeros(4.0)
+    s[:, K.O_KBAR] = KBAR
+    s[:, K.O_EST_K] = 0.7
+    df = score_segments(make_history(s, [("a", 4.0)]))
+    assert not df["identifiable"].iloc[0] and df["excitation_rad"].iloc[0] == 0.0
+
+
+def test_short_segment_is_not_identifiable():
+    df = score_segments(estimator_history(lambda tau, r: r, seg_s=0.5))
+    assert not df["identifiable"].any()
 
 
 def test_final_update_state_and_margins():
@@ -457,6 +526,7 @@ def test_sixty_second_episode_scores_fast():
     s[:, K.O_TSW] = KG * np.rad2deg(s[:, K.O_THETA]) + 0.2 * np.sign(s[:, K.O_OMEGA])
     s[:, K.O_TMOT] = 0.9 * s[:, K.O_TSW]
     s[:, K.O_EST_K] = 1.0
+    rack_weave(s, t, np.ones(t.size))
     h = make_history(s, [(f"seg{i % 4}", 6.0) for i in range(10)], truth=np.ones(3000))
     score_segments(h)  # warm up
     start = time.perf_counter()

@@ -1,0 +1,247 @@
+r"""Whether a stretch of a run identifies the stiffness ratio, and its settled truth.
+
+The road estimator (4.9–4.14) regresses the rack load on
+``H = [θ̇_r, sgn(θ̇_r), K̄_r(v) θ_r]``; the stiffness ratio ``Δ_k`` is the
+coefficient of the last column.  A stretch of road where the rack hardly
+steers — a straight with nothing to excite it — carries no information about
+``Δ_k``: the estimate there drifts wherever the other columns and the noise
+push it, and is not a score.  :func:`segment_truth` decides, from the
+noise-free truth signals of the stretch, whether it is *identifiable*, and
+fits its *settled* true ratio.
+
+Excitation criterion
+--------------------
+The information the regression has about ``Δ_k`` is the part of the
+``K̄_r θ_r`` column that the damping and friction columns cannot explain: with
+``A = HᵀH`` over the stretch, the Schur complement
+
+.. math:: S = A_{33} - A_{3,12} A_{12,12}^{+} A_{12,3},
+
+the least-squares variance of ``Δ`` being ``σ²/S`` for a measurement noise
+``σ``.  Expressed as a rack-steer angle,
+
+.. math:: θ_{exc} = \sqrt{S / n} \,/\, \sqrt{\overline{K̄_r^2}} \quad [rad],
+
+it is the RMS rack steer left once damping and friction are accounted for
+(the RMS of ``θ_r`` itself for a rack weaving at constant speed with
+negligible damping).  A stretch is identifiable when it lasts at least
+:data:`MIN_DURATION_S` (one half-cycle of the catalogue's 0.5 Hz weave) and
+``θ_exc >= MIN_EXCITATION_RAD`` = 0.01 rad.  Why that threshold:
+
+* it is the windowed truth's own rule
+  (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`): below it the
+  harness has no truth either;
+* it is 5.7 quanta of the 0.1 deg rack sensor.  The sensed angle carries a
+  rounding error of RMS ``q/√12``; as an error in the regressor it attenuates
+  ``Δ̂`` by ``(q²/12)/θ_exc²`` — 0.26 % at the threshold, but 8 % at one
+  quantum of excitation and more below, where the sensed column is mostly
+  rounding and sign;
+* a straight driven hands-on at a few tenths of a degree stays below it,
+  while the catalogue's weaves (0.2 rad and more at the hand wheel, rack
+  steer in the same coordinates) are well above it.
+
+Settled truth
+-------------
+The same regression, least squares over every sample of the stretch, of the
+noise-free rack load of the truth model (:mod:`sbw_eval.stack.truth`
+defines the load and the dead-band sign): one value per stretch, with no
+window to fill, so it does not delay the score by a window after a change of
+road.  The tyre and the car answer a friction step within a fraction of a
+second, against stretches of several seconds.
+
+Physical range
+--------------
+A stiffness ratio ``Δ = K_r / K̄_r`` is positive; the calibration of ``K̄_r``
+puts dry asphalt at about 1 where drivers are, a saturating tyre only lowers
+it, and light-load operating points raise it by a few percent.  The range
+:data:`STIFFNESS_RATIO_RANGE` = [0, 1.5] is the one a reported estimate must
+lie in; scorers report no estimate for a stretch that is not identifiable.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.truth import (
+    DEFAULT_MIN_EXCITATION_RAD,
+    DEFAULT_SIGN_DEADBAND_RAD_S,
+    MAX_CONDITION,
+    deadband_sign,
+)
+from sbw_eval.validation import finite, non_negative, positive
+
+FloatArray = npt.NDArray[np.float64]
+
+MIN_EXCITATION_RAD: float = DEFAULT_MIN_EXCITATION_RAD
+"""Least excitation ``θ_exc`` of an identifiable stretch [rad] (module notes)."""
+MIN_DURATION_S = 1.0
+"""Shortest identifiable stretch [s]: one half-cycle of a 0.5 Hz weave."""
+STIFFNESS_RATIO_RANGE = (0.0, 1.5)
+"""Physical range of the stiffness ratio ``Δ_k`` [-] (module notes)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SegmentTruth:
+    """Identifiability and settled true stiffness ratio of a stretch.
+
+    Attributes
+    ----------
+    identifiable
+        Long enough, excited enough, well conditioned and finite.
+    excitation_rad
+        ``θ_exc`` of the module notes [rad]; NaN if the data are not finite.
+    duration_s
+        Length of the stretch [s].
+    stiffness_ratio
+        Settled true ratio [-]; NaN when not identifiable.
+    """
+
+    identifiable: bool
+    excitation_rad: float
+    duration_s: float
+    stiffness_ratio: float
+
+    def __post_init__(self) -> None:
+        if self.identifiable and not math.isfinite(self.stiffness_ratio):
+            raise ParameterError("stiffness_ratio", "must be finite for an identifiable stretch")
+
+
+def _column(field: str, values: Any, n: int | None) -> FloatArray:
+    """A 1-D float array (length ``n`` when given), non-finite values allowed."""
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(field, f"must be a real array ({exc})") from None
+    if arr.ndim != 1:
+        raise ParameterError(field, f"must be 1-D, got shape {arr.shape}")
+    if n is not None and arr.size != n:
+        raise ParameterError(field, f"must have the length of rack_load_nm ({n}), got {arr.size}")
+    return arr
+
+
+def excitation_rad(
+    theta_r_rad: Any,
+    omega_r_rad_s: Any,
+    kbar_nm_per_rad: Any,
+    *,
+    sign_deadband_rad_s: float = DEFAULT_SIGN_DEADBAND_RAD_S,
+) -> float:
+    """Rack-steer excitation ``θ_exc`` of the stiffness column [rad] (module notes).
+
+    Parameters
+    ----------
+    theta_r_rad
+        Rack-steer angle [rad] (n,).
+    omega_r_rad_s
+        Rack-steer velocity [rad/s] (n,).
+    kbar_nm_per_rad
+        Nominal lateral stiffness ``K̄_r(v)`` [N·m/rad] (n,).
+    sign_deadband_rad_s
+        Dead band of the sign column [rad/s], >= 0.
+
+    Returns
+    -------
+    float
+        ``sqrt(S/n) / sqrt(mean(K̄²))``; 0 for an empty stretch or ``K̄ = 0``;
+        NaN if an input is not finite.
+    """
+    theta = _column("theta_r_rad", theta_r_rad, None)
+    n = theta.size
+    omega = _column("omega_r_rad_s", omega_r_rad_s, n)
+    kbar = _column("kbar_nm_per_rad", kbar_nm_per_rad, n)
+    deadband = non_negative("sign_deadband_rad_s", sign_deadband_rad_s)
+    if not all(np.all(np.isfinite(x)) for x in (theta, omega, kbar)):
+        return math.nan
+    k2 = float(np.mean(kbar * kbar)) if n else 0.0
+    if n == 0 or k2 <= 0.0:
+        return 0.0
+    others = np.column_stack([omega, deadband_sign(omega, deadband)])
+    col = kbar * theta
+    coef, *_ = np.linalg.lstsq(others, col, rcond=None)
+    resid = col - others @ coef
+    return float(math.sqrt(float(np.mean(resid * resid)) / k2))
+
+
+def segment_truth(
+    rack_load_nm: Any,
+    theta_r_rad: Any,
+    omega_r_rad_s: Any,
+    kbar_nm_per_rad: Any,
+    *,
+    sample_time_s: float,
+    min_excitation_rad: float = MIN_EXCITATION_RAD,
+    min_duration_s: float = MIN_DURATION_S,
+    sign_deadband_rad_s: float = DEFAULT_SIGN_DEADBAND_RAD_S,
+) -> SegmentTruth:
+    """Identifiability and settled true stiffness ratio of a stretch (module notes).
+
+    Parameters
+    ----------
+    rack_load_nm
+        Noise-free rack load of the truth model [N·m] (n,), as in
+        :func:`sbw_eval.stack.truth.windowed_stiffness_ratio`.
+    theta_r_rad
+        Rack-steer angle of the truth [rad] (n,).
+    omega_r_rad_s
+        Rack-steer velocity of the truth [rad/s] (n,).
+    kbar_nm_per_rad
+        Nominal lateral stiffness ``K̄_r(v)`` [N·m/rad] (n,).
+    sample_time_s
+        Sample time [s], > 0.
+    min_excitation_rad
+        Least ``θ_exc`` of an identifiable stretch [rad], >= 0.
+    min_duration_s
+        Shortest identifiable stretch [s], >= 0.
+    sign_deadband_rad_s
+        Dead band of the sign column [rad/s], >= 0.
+
+    Returns
+    -------
+    SegmentTruth
+        Never raises on a short, quiet or diverged stretch: it is then not
+        identifiable.
+
+    Raises
+    ------
+    ParameterError
+        Naming the argument: not 1-D, different lengths, or an option out of
+        range.
+    """
+    load = _column("rack_load_nm", rack_load_nm, None)
+    n = load.size
+    theta = _column("theta_r_rad", theta_r_rad, n)
+    omega = _column("omega_r_rad_s", omega_r_rad_s, n)
+    kbar = _column("kbar_nm_per_rad", kbar_nm_per_rad, n)
+    dt = positive("sample_time_s", sample_time_s)
+    min_exc = non_negative("min_excitation_rad", min_excitation_rad)
+    min_dur = non_negative("min_duration_s", finite("min_duration_s", min_duration_s))
+    duration = n * dt
+    exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
+    no = SegmentTruth(
+        identifiable=False, excitation_rad=exc, duration_s=duration, stiffness_ratio=math.nan
+    )
+    if not np.all(np.isfinite(load)) or not math.isfinite(exc):
+        return no
+    if duration < min_dur * (1.0 - 1e-9) or exc < min_exc or exc <= 0.0:
+        return no
+    h = np.column_stack([omega, deadband_sign(omega, sign_deadband_rad_s), kbar * theta])
+    scale = np.sqrt(np.mean(h * h, axis=0))
+    keep = scale > 0.0  # a column that vanishes (e.g. no sign change) carries nothing
+    hs = h[:, keep] / scale[keep]
+    a = hs.T @ hs
+    d = np.sqrt(np.diag(a))
+    if np.linalg.cond(a / np.outer(d, d)) > MAX_CONDITION:
+        return no
+    coef, *_ = np.linalg.lstsq(hs, load, rcond=None)
+    ratio = float(coef[-1] / scale[2])  # the K̄θ column is kept: exc > 0
+    if not math.isfinite(ratio):
+        return no
+    return SegmentTruth(
+        identifiable=True, excitation_rad=exc, duration_s=duration, stiffness_ratio=ratio
+    )

@@ -1,0 +1,93 @@
+"""Identifiability and settled truth of a stretch, on analytic rack signals."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.metrics.identifiability import (
+    MIN_EXCITATION_RAD,
+    STIFFNESS_RATIO_RANGE,
+    SegmentTruth,
+    excitation_rad,
+    segment_truth,
+)
+from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, deadband_sign
+
+DT = 1e-3
+KBAR = 40.0
+
+
+def weave(amp_rad: float, ratio: float, duration_s: float = 6.0, hz: float = 0.5,
+          offset_rad: float = 0.0):  # fmt: skip
+    t = np.arange(round(duration_s / DT)) * DT
+    w = 2 * math.pi * hz
+    theta = offset_rad + amp_rad * np.sin(w * t)
+    omega = amp_rad * w * np.cos(w * t)
+    sgn = deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S)
+    load = ratio * KBAR * theta + 0.4 * omega + 1.5 * sgn
+    return load, theta, omega, np.full(t.size, KBAR)
+
+
+def test_weave_is_identifiable_and_fits_the_ratio():
+    fit = segment_truth(*weave(0.05, 0.62), sample_time_s=DT)
+    assert fit.identifiable
+    assert fit.stiffness_ratio == pytest.approx(0.62, rel=1e-9)
+    assert fit.excitation_rad == pytest.approx(0.05 / math.sqrt(2), rel=1e-3)
+    assert fit.duration_s == pytest.approx(6.0)
+
+
+def test_excitation_threshold_decides():
+    amp = MIN_EXCITATION_RAD * math.sqrt(2)
+    assert segment_truth(*weave(1.05 * amp, 1.0), sample_time_s=DT).identifiable
+    below = segment_truth(*weave(0.95 * amp, 1.0), sample_time_s=DT)
+    assert not below.identifiable and math.isnan(below.stiffness_ratio)
+
+
+def test_constant_curve_with_a_still_rack_is_identifiable():
+    # a steady corner: the rack holds 0.03 rad, no damping or friction term acts
+    n = 3000
+    theta = np.full(n, 0.03)
+    fit = segment_truth(0.9 * KBAR * theta, theta, np.zeros(n), np.full(n, KBAR), sample_time_s=DT)
+    assert fit.identifiable and fit.stiffness_ratio == pytest.approx(0.9)
+
+
+def test_friction_explains_a_slowly_drifting_rack():
+    # the rack creeps one way: sgn(ω) is constant and so is nearly θ, the two collinear
+    n = 3000
+    theta = 0.02 + 1e-4 * np.arange(n) * DT
+    omega = np.full(n, 1.0)
+    exc = excitation_rad(theta, omega, np.full(n, KBAR))
+    assert exc < 0.1 * MIN_EXCITATION_RAD
+
+
+def test_short_and_non_finite_stretches_are_not_identifiable():
+    load, theta, omega, kbar = weave(0.05, 1.0, duration_s=0.8)
+    assert not segment_truth(load, theta, omega, kbar, sample_time_s=DT).identifiable
+    load, theta, omega, kbar = weave(0.05, 1.0)
+    theta[100] = np.nan
+    fit = segment_truth(load, theta, omega, kbar, sample_time_s=DT)
+    assert not fit.identifiable and math.isnan(fit.excitation_rad)
+
+
+def test_zero_kbar_has_no_excitation():
+    _, theta, omega, _ = weave(0.05, 1.0)
+    assert excitation_rad(theta, omega, np.zeros(theta.size)) == 0.0
+
+
+def test_bad_inputs_are_named():
+    load, theta, omega, kbar = weave(0.05, 1.0)
+    with pytest.raises(ParameterError, match="theta_r_rad"):
+        segment_truth(load, theta[:-1], omega, kbar, sample_time_s=DT)
+    with pytest.raises(ParameterError, match="sample_time_s"):
+        segment_truth(load, theta, omega, kbar, sample_time_s=0.0)
+    with pytest.raises(ParameterError, match="stiffness_ratio"):
+        SegmentTruth(
+            identifiable=True, excitation_rad=0.1, duration_s=1.0, stiffness_ratio=math.nan
+        )
+
+
+def test_physical_range_is_positive():
+    low, high = STIFFNESS_RATIO_RANGE
+    assert low == 0.0 and 1.0 < high
