@@ -1,4 +1,20 @@
-"""Drive one episode of an environment with a named driver and summarise it."""
+"""Drive one episode of an environment with a named driver and summarise it.
+
+Route ends, per environment, when the requested duration outlasts the route:
+
+* ``sbw/Road-v0``: the own road is lengthened, its plan of straights and
+  curves repeated end to end (:meth:`envs.road_geometry.RoadSpec.repeated`)
+  until it covers the requested time at the set speed plus
+  :data:`ROAD_MARGIN_S`: the episode runs the whole ``duration_s``;
+* ``sbw/Highway-v0``: highway-env's road is its own (``highway-v0``: one
+  straight of 10 km); at its end the episode ends with ``end_reason =
+  "route_end"``;
+* ``sbw/Sumo-v0``: the SUMO route is the network's (the built-in 3 km route);
+  5 m before its end the episode ends with ``"route_end"``.
+
+The result always carries ``requested_duration_s`` beside the simulated
+``duration_s`` and the ``end_reason`` (:data:`envs.ego.END_REASONS`).
+"""
 
 from __future__ import annotations
 
@@ -19,6 +35,9 @@ ENV_IDS = ("sbw/Road-v0", "sbw/Highway-v0", "sbw/Sumo-v0")
 DECISION_HZ = 50
 """Driver decisions per second of every env ``drive`` builds."""
 
+ROAD_MARGIN_S = 10.0
+"""Road ``sbw/Road-v0`` is given beyond the requested time at the set speed [s]."""
+
 
 def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> Any:
     """One of :data:`ENV_IDS` with a single surface everywhere.
@@ -32,7 +51,7 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
     speed_kph
         Speed (set speed in traffic) [km/h].
     duration_s
-        Time limit [s].
+        Time limit [s]; the own road is made long enough for it (module notes).
     """
     surface_mu(surface)
     if env_id == "sbw/Road-v0":
@@ -40,6 +59,7 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
         from envs.road_geometry import RoadSpec
 
         road = RoadSpec(segments=((RoadSpec().length_m, surface),))
+        road = road.repeated(speed_kph / 3.6 * (duration_s + ROAD_MARGIN_S))
         return SbwRoadEnv(
             road=road, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
         )
@@ -117,7 +137,9 @@ def _episode(env: Any, env_id: str, name: str, agent: Any, seed: int) -> dict[st
     return {
         "env": env_id,
         "driver": name,
+        "requested_duration_s": float(env.duration_s),
         "duration_s": float(info["time_s"]),
+        "end_reason": str(info["end_reason"]),
         "collided": bool(info.get("collided", False)),
         "left_road": bool(info.get("off_road", False)),
         "diverged": bool(info["diverged"]),

@@ -460,6 +460,36 @@ class SbwEgo:
         }
 
 
+END_REASONS = ("duration", "route_end", "left_road", "collided", "diverged", "error")
+"""Why an episode ended (``info["end_reason"]`` on its last step, the episode table).
+
+``duration``: the requested ``duration_s`` was reached; ``route_end``: the
+route (road, plan or SUMO route) ended first; ``left_road``: the car left the
+road; ``collided``: it hit another vehicle; ``diverged``: the hand wheel
+diverged; ``error``: the run failed (set by the batch, never by an env)."""
+
+
+def end_reason(
+    *, diverged: bool, collided: bool, left_road: bool, route_end: bool, time_up: bool
+) -> str | None:
+    """The :data:`END_REASONS` entry of a step, ``None`` while the episode goes on.
+
+    When several hold on the same step the first of ``diverged``,
+    ``collided``, ``left_road``, ``route_end``, ``duration`` is reported: a
+    failure outranks a limit, and the more basic failure the one it causes.
+    """
+    for flag, name in (
+        (diverged, "diverged"),
+        (collided, "collided"),
+        (left_road, "left_road"),
+        (route_end, "route_end"),
+        (time_up, "duration"),
+    ):
+        if flag:
+            return name
+    return None
+
+
 def wrap_angle(angle_rad: float) -> float:
     """Angle wrapped into [-π, π) [rad]."""
     return float((angle_rad + np.pi) % (2 * np.pi) - np.pi)

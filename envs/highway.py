@@ -58,10 +58,14 @@ The wrapped env's reward at the most recent traffic tick (its definitions
 assume its own ego: e.g. racetrack's action penalty sees the neutral action).
 
 ## Episode End
-Terminated on a collision (``crashed``), on leaving the road (more than 1 m
-outside the closest lane) or when the hand wheel diverges; truncated at
-``duration_s``, at the wrapped env's own time limit, or at the end of the
-route.
+Terminated on a collision (``crashed``; ``end_reason = "collided"``), on
+leaving the road (more than 1 m outside the closest lane; ``"left_road"``),
+when the hand wheel diverges (``"diverged"``) or when the wrapped env ends
+its scenario itself (``"route_end"``); truncated at ``duration_s`` or the
+wrapped env's own time limit, which is set to it (``"duration"``), or at the
+end of the route (``"route_end"``: highway-env's road is its own, e.g. 10 km
+of ``highway-v0``, and is not lengthened).  ``end_reason`` is in the last
+step's ``info`` (:data:`envs.ego.END_REASONS`; ``None`` before).
 
 ## Version History
 * v0: first version.
@@ -81,7 +85,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.disturbance import RackDisturbance
-from envs.ego import EgoEnvMixin, SbwEgo, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
@@ -509,13 +513,16 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         )
         if terminated or truncated:
             self._needs_reset = True
-        return (
-            self._observation(),
-            self._traffic_reward,
-            terminated,
-            truncated,
-            self._info(off_road=off_road),
+        info = self._info(off_road=off_road)
+        info["end_reason"] = end_reason(
+            diverged=diverged,
+            collided=bool(self.car.crashed),
+            left_road=off_road,
+            # the wrapped env's own end (e.g. a goal reached) is its scenario's end
+            route_end=route_end or (self._traffic_terminated and not self.car.crashed),
+            time_up=truncated,  # the duration or the wrapped env's time limit (duration_s)
         )
+        return self._observation(), self._traffic_reward, terminated, truncated, info
 
     def render(self) -> Any:
         """The wrapped env's rendering (``rgb_array``), with the SBW car in it."""

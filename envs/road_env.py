@@ -24,15 +24,24 @@ rate, speed, yaw rate, lateral offset, heading error, curvature now / 1 s /
 ``mu``, ``segment_id``, ``surface``, ``s_m`` (arc length), ``lateral_offset_m``,
 ``true_stiffness_ratio`` (windowed ground truth, ``None`` until identifiable),
 ``estimated_stiffness_ratio``, ``rho_d``, ``rho_f``, ``rho_k``, ``gamma``,
-``margin_5_33a``, ``margin_5_35``, ``diverged``.
+``margin_5_33a``, ``margin_5_35``, ``diverged`` and, from ``step``,
+``off_road`` and ``end_reason`` (:data:`envs.ego.END_REASONS`; ``None``
+until the episode ends).
 
 ## Rewards
 ``1 − (offset / half lane)²`` per step while on the road: a lane-keeping
 score in [0, 1].
 
 ## Episode End
-Terminated when the car leaves the road (``|offset| > lane/2 + 1 m``) or the
-hand wheel diverges; truncated at ``duration_s`` or the end of the road.
+Terminated when the car leaves the road (``|offset| > lane/2 + 1 m``;
+``end_reason = "left_road"``) or the hand wheel diverges (``"diverged"``);
+truncated at ``duration_s`` (``"duration"``) or at the end of the road
+(``"route_end"``).  On a test pad (``RoadSpec(test_pad=True)``) leaving the
+lane ends nothing: ``off_road`` still reports it, and the car drives on over
+the pad's open surface (the return tests of 7.2 and 7.3 let go of the wheel
+and may leave any lane before their window ends).  A road shorter than the
+wanted time can be lengthened by repeating its plan
+(:meth:`envs.road_geometry.RoadSpec.repeated`), as ``drive`` does.
 
 ## Version History
 * v0: first version.
@@ -49,7 +58,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.disturbance import RackDisturbance
-from envs.ego import EgoEnvMixin, SbwEgo, lane_keeping_reward, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from envs.road_geometry import Road, RoadSpec
@@ -161,16 +170,21 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._trail.append((x, y))
         half = 0.5 * self.road_spec.lane_width_m
         off_road = bool(abs(self._offset_m) > half + 1.0)
-        terminated = bool(off_road or is_diverged)
-        truncated = bool(
-            (not terminated)
-            and (self.ego.time_s >= self.duration_s - 1e-9 or self._s_m >= float(self.road.s[-1]))
+        reason = end_reason(
+            diverged=is_diverged,
+            collided=False,
+            left_road=off_road and not self.road_spec.test_pad,
+            route_end=self._s_m >= float(self.road.s[-1]),
+            time_up=self.ego.time_s >= self.duration_s - 1e-9,
         )
+        terminated = reason in ("diverged", "left_road")
+        truncated = reason in ("route_end", "duration")
         reward = lane_keeping_reward(self._offset_m, half, off_road)
         if terminated or truncated:
             self._needs_reset = True
         info = self._info()
         info["off_road"] = off_road
+        info["end_reason"] = reason
         return self._observation(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:

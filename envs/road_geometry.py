@@ -8,7 +8,8 @@ that partition the route; a segment's index is its id.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -34,7 +35,12 @@ class RoadSpec:
         μ with a measured value, 0 < μ ≤ 1.5); the last one extends to the
         end of the road.
     lane_width_m
-        Lane width [m]; leaving ``±(lane_width/2 + 1 m)`` ends the episode.
+        Lane width [m]; leaving ``±(lane_width/2 + 1 m)`` ends the episode
+        (unless on a test pad).
+    test_pad
+        The road is a lane marked on an open test pad: leaving the lane is
+        reported (``off_road``) but ends nothing, so a hands-off return test
+        keeps its whole window.
     """
 
     sections: tuple[tuple[float, float], ...] = (
@@ -42,6 +48,7 @@ class RoadSpec:
     )  # fmt: skip
     segments: tuple[tuple[float, str] | tuple[float, str, float], ...] = ((1600.0, "dry"),)
     lane_width_m: float = 3.5
+    test_pad: bool = False
 
     def __post_init__(self) -> None:
         if not self.sections:
@@ -61,11 +68,34 @@ class RoadSpec:
             if len(seg) == 3:
                 in_range(f"segments[{k}].mu", seg[2], 0.0, 1.5, low_open=True)
         in_range("lane_width_m", self.lane_width_m, 2.0, 10.0)
+        if not isinstance(self.test_pad, bool):
+            raise ParameterError("test_pad", f"must be true or false, got {self.test_pad!r}")
 
     @property
     def length_m(self) -> float:
         """Route length [m]."""
         return float(sum(length for length, _ in self.sections))
+
+    def repeated(self, min_length_m: float) -> RoadSpec:
+        """This road with its sections repeated until it is at least ``min_length_m`` long.
+
+        Parameters
+        ----------
+        min_length_m
+            Least length of the result [m], >= 0.
+
+        Returns
+        -------
+        RoadSpec
+            The same plan laid end to end as often as needed (itself if long
+            enough); the friction segments are kept, the last one extending
+            over the added road as it extends to the end of any road.
+        """
+        need = in_range("min_length_m", min_length_m, 0.0, 1e7)
+        laps = max(1, math.ceil(need / self.length_m - 1e-12))
+        if laps == 1:
+            return self
+        return replace(self, sections=self.sections * laps)
 
     def segment_mu(self, k: int) -> float:
         """Friction of segment ``k``: its override, else its surface's μ."""

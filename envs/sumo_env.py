@@ -72,7 +72,8 @@ the route of the edge under the front axle), ``surface`` (the name of
 SBW entries of :meth:`envs.ego.SbwEgo.info` (``true_stiffness_ratio``,
 ``estimated_stiffness_ratio``, ``rho_d``, ``rho_f``, ``rho_k``, ``gamma``,
 ``margin_5_33a``, ``margin_5_35``, ``diverged``, …) and, from ``step``,
-``off_road``.
+``off_road`` and ``end_reason`` (:data:`envs.ego.END_REASONS`; ``None``
+until the episode ends).
 
 ## Rewards
 ``1 − (offset / half lane)²`` per step while on the road and not collided: a
@@ -80,9 +81,11 @@ lane-keeping score in [0, 1].
 
 ## Episode End
 Terminated when the car collides (SUMO reports the ego among the colliding
-vehicles), leaves the road (its centre of gravity more than 1 m outside
-every lane of the route) or the hand wheel diverges; truncated at
-``duration_s`` or 5 m before the end of its lane of the route.
+vehicles; ``end_reason = "collided"``), leaves the road (its centre of
+gravity more than 1 m outside every lane of the route; ``"left_road"``) or
+the hand wheel diverges (``"diverged"``); truncated at ``duration_s``
+(``"duration"``) or 5 m before the end of its lane of the route
+(``"route_end"``: the route is the network's and is not lengthened).
 
 ## Version History
 * v0: first version.
@@ -101,7 +104,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
 from gymnasium import spaces
 
 from envs.ego import EgoEnvMixin, SbwEgo, lane_keeping_reward, wrap_angle
@@ -595,6 +598,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self._needs_reset = True
             info = self._info()
             info["off_road"] = False
+            info["end_reason"] = "diverged"
             return self._observation(), 0.0, True, False, info
         self._locate(x, y, psi)
         self._trail.append((x, y))
@@ -602,20 +606,22 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self._traffic_step(x, y, psi)
         path = self._paths[self._lane]
         off_road = self._off_road
-        terminated = bool(off_road or is_diverged or self._collided)
-        truncated = bool(
-            (not terminated)
-            and (
-                self.ego.time_s >= self.duration_s - 1e-9
-                or self._s_m >= path.length_m - self._front_m - ROUTE_END_MARGIN_M
-            )
+        reason = end_reason(
+            diverged=is_diverged,
+            collided=self._collided,
+            left_road=off_road,
+            route_end=self._s_m >= path.length_m - self._front_m - ROUTE_END_MARGIN_M,
+            time_up=self.ego.time_s >= self.duration_s - 1e-9,
         )
+        terminated = reason in ("diverged", "collided", "left_road")
+        truncated = reason in ("route_end", "duration")
         half = 0.5 * path.width_at(self._s_m)
         reward = lane_keeping_reward(self._offset_m, half, off_road or self._collided)
         if terminated or truncated:
             self._needs_reset = True
         info = self._info()
         info["off_road"] = off_road
+        info["end_reason"] = reason
         return self._observation(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:

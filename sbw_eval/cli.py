@@ -312,10 +312,11 @@ SEGMENT_SUMMARY = [
     "hysteresis_area_nm_deg",
     "hf_torque_rms_nm",
     "min_margin_5_35",
+    "identifiable",
     "converged",
     "convergence_time_s",
     "final_estimated_stiffness_ratio",
-    "final_true_stiffness_ratio",
+    "settled_true_stiffness_ratio",
     "final_gamma",
 ]
 """Per-segment columns ``sbw-eval run`` prints (the JSON has them all)."""
@@ -337,8 +338,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         ep = result.episode
         _console().print(
             f"{ep['run_id']}: {ep['env']}, {ep['controller']}, driver {ep['driver']}, "
-            f"{ep['duration_s']:.2f} s, collided {ep['collided']}, left road {ep['left_road']}, "
-            f"diverged {ep['diverged']}"
+            f"{ep['duration_s']:.2f} s of {ep['requested_duration_s']:.2f} s "
+            f"(ended: {ep['end_reason']}), collided {ep['collided']}, "
+            f"left road {ep['left_road']}, diverged {ep['diverged']}"
         )
         rows = json.loads(table[SEGMENT_SUMMARY].to_json(orient="records"))
         _console().print(_table("Per-segment scores", rows, SEGMENT_SUMMARY))
@@ -399,7 +401,9 @@ def _cmd_drive(args: argparse.Namespace) -> int:
         cols = [
             "env",
             "driver",
+            "requested_duration_s",
             "duration_s",
+            "end_reason",
             "collided",
             "left_road",
             "diverged",

@@ -42,6 +42,14 @@ Per environment, ``segments`` mean:
   for a user's own network (paths relative to the scenario file);
   ``[traffic] vehicles``.
 
+Provenance: ``reproduces = "dissertation 7.2: …"`` names the case of the
+dissertation a file reproduces, ``reproduces = "ours"`` marks one of this
+project (optional for a user's file; every file of the catalogue has it).
+
+Test pad (``road`` only): ``test_pad = true`` marks the road as a lane on an
+open pad, where leaving the lane does not end the episode (the hands-off
+return tests, whose window must be scored whole).
+
 Sensor and actuator faults: ``faults = "aux_sensor"`` (a preset of
 ``scenarios/fault_presets.toml``) or an inline ``[faults]`` table
 (:mod:`scenarios.faults`); default ``"nominal"``.
@@ -200,6 +208,17 @@ class Scenario(_Strict):
     network: Network | None = None
     decision_hz: Annotated[int, Field(ge=1, le=1000)] = 50
     faults: str | FaultSpec = "nominal"
+    reproduces: Annotated[str, Field(min_length=1, max_length=200)] | None = None
+    test_pad: bool = False
+
+    @field_validator("reproduces")
+    @classmethod
+    def _reproduces(cls, text: str | None) -> str | None:
+        if text is not None and text != "ours" and not text.startswith("dissertation "):
+            raise ValueError(
+                f"must be 'ours' or start with 'dissertation ' and name the case, got {text!r}"
+            )
+        return text
 
     @field_validator("faults", mode="before")
     @classmethod
@@ -268,6 +287,8 @@ class Scenario(_Strict):
                 seen.add(key)
         if self.sections is not None and self.env != "road":
             raise ValueError("'sections' is only for env 'road'")
+        if self.test_pad and self.env != "road":
+            raise ValueError("'test_pad' is only for env 'road'")
         if self.network is not None and self.env != "sumo":
             raise ValueError("'network' is only for env 'sumo'")
         if self.env == "road" and self.speed.profile is None and self.speed.kph is None:

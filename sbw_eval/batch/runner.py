@@ -39,6 +39,8 @@ EPISODE_COLUMNS = (
     "seed",
     "status",
     "error",
+    "end_reason",
+    "requested_duration_s",
     "duration_s",
     "collided",
     "left_road",
@@ -47,7 +49,11 @@ EPISODE_COLUMNS = (
     "max_abs_lateral_offset_m",
     "n_segments",
 )
-"""Columns of the per-episode table (one row per run, failed runs included)."""
+"""Columns of the per-episode table (one row per run, failed runs included).
+
+``end_reason`` is why the episode ended, one of :data:`envs.ego.END_REASONS`
+(``error`` for a failed run); ``requested_duration_s`` [s] the scenario's
+``duration_s``, beside the simulated ``duration_s`` [s]."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +100,7 @@ def make_env(scenario: Scenario) -> Any:
             (s.length_m, s.surface) if s.mu is None else (s.length_m, s.surface, s.mu)
             for s in scenario.segments
         )
-        kwargs: dict[str, Any] = {"segments": segs}
+        kwargs: dict[str, Any] = {"segments": segs, "test_pad": scenario.test_pad}
         if scenario.sections is not None:
             kwargs["sections"] = tuple((s.length_m, s.curvature_1pm) for s in scenario.sections)
         road = RoadSpec(**kwargs)
@@ -194,7 +200,10 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             extra={"resolution_rad": env.ego.config.sensor.resolution_rad},
         )
         diverged_at = env.ego.diverged_at_sample
+        reason = info.get("end_reason") if (term or trunc) else None
         end = {
+            "end_reason": "duration" if reason is None else str(reason),
+            "requested_duration_s": float(scenario.duration_s),
             "duration_s": float(info["time_s"]),
             "collided": bool(info.get("collided", False)),
             "left_road": bool(info.get("off_road", False)),
@@ -263,6 +272,8 @@ def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
         "seed": row["seed"],
         "status": "failed",
         "error": error,
+        "end_reason": "error",
+        "requested_duration_s": float(row.get("duration_s", math.nan)),
         "duration_s": math.nan,
         "collided": False,
         "left_road": False,
