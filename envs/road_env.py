@@ -25,7 +25,8 @@ rate, speed, yaw rate, lateral offset, heading error, curvature now / 1 s /
 ``true_stiffness_ratio`` (windowed ground truth, ``None`` until identifiable),
 ``estimated_stiffness_ratio``, ``rho_d``, ``rho_f``, ``rho_k``, ``gamma``,
 ``margin_5_33a``, ``margin_5_35``, ``diverged`` and, from ``step``,
-``off_road`` and ``end_reason`` (:data:`envs.ego.END_REASONS`; ``None``
+``off_lane`` (more than 1 m outside the lane), ``off_road`` (the same, except
+on a test pad, which has no edge to leave) and ``end_reason`` (:data:`envs.ego.END_REASONS`; ``None``
 until the episode ends).
 
 ## Rewards
@@ -37,8 +38,8 @@ Terminated when the car leaves the road (``|offset| > lane/2 + 1 m``;
 ``end_reason = "left_road"``) or the hand wheel diverges (``"diverged"``);
 truncated at ``duration_s`` (``"duration"``) or at the end of the road
 (``"route_end"``).  On a test pad (``RoadSpec(test_pad=True)``) leaving the
-lane ends nothing: ``off_road`` still reports it, and the car drives on over
-the pad's open surface (the return tests of 7.2 and 7.3 let go of the wheel
+lane ends nothing: ``off_lane`` reports it, and the car drives on over the
+pad's open surface (the return tests of 7.2 and 7.3 let go of the wheel
 and may leave any lane before their window ends).  A road shorter than the
 wanted time can be lengthened by repeating its plan
 (:meth:`envs.road_geometry.RoadSpec.repeated`), as ``drive`` does.
@@ -169,21 +170,23 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._heading_err = wrap_angle(psi - path_psi)
         self._trail.append((x, y))
         half = 0.5 * self.road_spec.lane_width_m
-        off_road = bool(abs(self._offset_m) > half + 1.0)
+        off_lane = bool(abs(self._offset_m) > half + 1.0)
+        off_road = off_lane and not self.road_spec.test_pad  # a pad has no edge to leave
         reason = end_reason(
             diverged=is_diverged,
             collided=False,
-            left_road=off_road and not self.road_spec.test_pad,
+            left_road=off_road,
             route_end=self._s_m >= float(self.road.s[-1]),
             time_up=self.ego.time_s >= self.duration_s - 1e-9,
         )
         terminated = reason in ("diverged", "left_road")
         truncated = reason in ("route_end", "duration")
-        reward = lane_keeping_reward(self._offset_m, half, off_road)
+        reward = lane_keeping_reward(self._offset_m, half, off_lane)
         if terminated or truncated:
             self._needs_reset = True
         info = self._info()
         info["off_road"] = off_road
+        info["off_lane"] = off_lane
         info["end_reason"] = reason
         return self._observation(), reward, terminated, truncated, info
 

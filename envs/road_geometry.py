@@ -39,7 +39,7 @@ class RoadSpec:
         (unless on a test pad).
     test_pad
         The road is a lane marked on an open test pad: leaving the lane is
-        reported (``off_road``) but ends nothing, so a hands-off return test
+        reported (``off_lane``) but ends nothing, so a hands-off return test
         keeps its whole window.
     """
 

@@ -202,3 +202,62 @@ def test_running_truth_agrees_with_the_offline_windowed_truth():
     known = np.isfinite(running) & np.isfinite(offline)
     assert known.sum() > 0.5 * len(running)
     np.testing.assert_allclose(running[known], offline[known], atol=1e-3)
+
+
+def test_leaving_the_road_says_so():
+    env = SbwRoadEnv(speed_kph=80.0)
+    env.reset(seed=0)
+    info: dict = {}
+    for _ in range(2000):
+        _, _, term, trunc, info = env.step(np.array([0.1], dtype=np.float32))
+        assert (info["end_reason"] is None) == (not (term or trunc))
+        if term or trunc:
+            break
+    assert info["end_reason"] == "left_road"
+
+
+def test_on_a_test_pad_leaving_the_lane_ends_nothing():
+    env = SbwRoadEnv(road=RoadSpec(test_pad=True), speed_kph=80.0, duration_s=6.0)
+    env.reset(seed=0)
+    left = False
+    n = 0
+    term = trunc = False
+    info: dict = {}
+    while not (term or trunc):
+        _, _, term, trunc, info = env.step(np.array([0.1], dtype=np.float32))
+        left |= info["off_lane"]
+        assert not info["off_road"]
+        n += 1
+    assert left and trunc and not term
+    assert info["end_reason"] == "duration" and n == 300
+
+
+def test_end_of_the_road_is_a_route_end_and_duration_a_duration():
+    short = RoadSpec(sections=((60.0, 0.0),), segments=((60.0, "dry"),))
+    env = SbwRoadEnv(road=short, speed_kph=72.0, duration_s=30.0)
+    env.reset(seed=0)
+    trunc = False
+    info: dict = {}
+    while not trunc:
+        _, _, term, trunc, info = env.step(np.zeros(1, dtype=np.float32))
+        assert not term
+    assert info["end_reason"] == "route_end" and info["time_s"] < 4.0
+    env = SbwRoadEnv(road=short.repeated(200.0), speed_kph=72.0, duration_s=2.0)
+    env.reset(seed=0)
+    trunc = False
+    while not trunc:
+        _, _, term, trunc, info = env.step(np.zeros(1, dtype=np.float32))
+    assert info["end_reason"] == "duration" and info["time_s"] == pytest.approx(2.0)
+
+
+def test_repeated_road_lays_the_plan_end_to_end():
+    spec = RoadSpec()
+    assert spec.repeated(100.0) is spec
+    long = spec.repeated(3.5 * spec.length_m)
+    assert long.length_m == pytest.approx(4 * spec.length_m)
+    assert long.sections[: len(spec.sections)] == spec.sections
+    assert long.segments == spec.segments and long.test_pad == spec.test_pad
+    with pytest.raises(ParameterError, match="min_length_m"):
+        spec.repeated(-1.0)
+    with pytest.raises(ParameterError, match="test_pad"):
+        RoadSpec(test_pad=1)  # type: ignore[arg-type]
