@@ -26,8 +26,8 @@ rate, speed, yaw rate, lateral offset, heading error, curvature now / 1 s /
 ``estimated_stiffness_ratio``, ``rho_d``, ``rho_f``, ``rho_k``, ``gamma``,
 ``margin_5_33a``, ``margin_5_35``, ``diverged`` and, from ``step``,
 ``off_lane`` (more than 1 m outside the lane), ``off_road`` (the same, except
-on a test pad, which has no edge to leave) and ``end_reason`` (:data:`envs.ego.END_REASONS`; ``None``
-until the episode ends).
+on a test pad, which has no edge to leave) and ``end_reason``
+(:data:`envs.ego.END_REASONS`; ``None`` until the episode ends).
 
 ## Rewards
 ``1 − (offset / half lane)²`` per step while on the road: a lane-keeping

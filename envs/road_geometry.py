@@ -77,7 +77,7 @@ class RoadSpec:
         return float(sum(length for length, _ in self.sections))
 
     def repeated(self, min_length_m: float) -> RoadSpec:
-        """This road with its sections repeated until it is at least ``min_length_m`` long.
+        """The road with its sections repeated until it is at least ``min_length_m`` long.
 
         Parameters
         ----------

@@ -104,10 +104,10 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
+import numpy as np
 from gymnasium import spaces
 
-from envs.ego import EgoEnvMixin, SbwEgo, lane_keeping_reward, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
