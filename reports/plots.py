@@ -50,7 +50,10 @@ HISTORY_PANELS: tuple[tuple[str, tuple[tuple[str, str], ...]], ...] = (
     ("friction μ [-]", (("mu", "μ"),)),
     (
         "stiffness ratio [-]",
-        (("true_stiffness_ratio", "true (windowed)"), ("estimated_stiffness_ratio", "estimated")),
+        (
+            ("true_stiffness_ratio", "true (3.33 s window)"),
+            ("estimated_stiffness_ratio", "estimated"),
+        ),
     ),
     ("ρ [-]", (("rho_d", "ρ_d"), ("rho_f", "ρ_f"), ("rho_k", "ρ_k"))),
     ("IIR γ [-]", (("gamma", "γ"),)),
@@ -199,16 +202,17 @@ def plot_convergence(segments: pd.DataFrame, path: str | Path) -> tuple[Path, li
 
     Left: box plot of ``convergence_time_s`` per surface with every segment as
     a jittered dot (coloured by controller) and the converged count ``k/N``
-    of the segments where the estimator was scored (finite ``est_rmse``).
-    Right: final estimated against final true stiffness ratio per segment,
-    coloured by surface, with the identity line and a ±10 % band.
+    of the segments where the estimator was scored (``identifiable``; finite
+    ``est_rmse`` in tables without it).  Right: final estimated against
+    settled true stiffness ratio per segment, coloured by surface, with the
+    identity line and the band ``max(10 %, 0.02)``.
 
     Parameters
     ----------
     segments
         Per-segment table (``surface``, ``controller``, ``convergence_time_s``,
-        ``converged``, ``est_rmse``, ``final_estimated_stiffness_ratio``,
-        ``final_true_stiffness_ratio``).
+        ``converged``, ``identifiable`` or ``est_rmse``,
+        ``final_estimated_stiffness_ratio``, ``settled_true_stiffness_ratio``).
     path
         Output PNG.
     """
@@ -242,11 +246,7 @@ def plot_convergence(segments: pd.DataFrame, path: str | Path) -> tuple[Path, li
                 continue
             x = np.array([index[s] for s in surf[m]], float) + rng.uniform(-0.18, 0.18, m.sum())
             ax_box.plot(x, conv[m], "o", ms=4, alpha=0.8, color=c_col[c], label=c)
-        scored = (
-            np.isfinite(_finite(segments["est_rmse"]))
-            if "est_rmse" in segments
-            else np.ones(len(segments), bool)
-        )
+        scored = _scored(segments)
         converged = (
             _finite(segments["converged"].astype("boolean").astype("Float64"))
             if "converged" in segments
@@ -265,15 +265,10 @@ def plot_convergence(segments: pd.DataFrame, path: str | Path) -> tuple[Path, li
         ax_box.grid(alpha=0.3, axis="y")
     ax_box.set_title("time to enter and stay in the band of the true ratio", fontsize=9)
 
-    cols = ("final_true_stiffness_ratio", "final_estimated_stiffness_ratio")
-    if all(c in segments for c in cols):
-        xt, ye = _finite(segments[cols[0]]), _finite(segments[cols[1]])
-        ok = np.isfinite(xt) & np.isfinite(ye)
-    else:
-        ok = np.zeros(len(segments), bool)
+    xt, ye, ok = _pairs(segments)
     if not ok.any():
-        note_on(ax_sc, "no segment with both a final true\nand a final estimated stiffness ratio")
-        notes.append("estimated-vs-true panel skipped: no finite final stiffness ratio pairs")
+        note_on(ax_sc, "no identifiable segment with both a\nsettled true and an estimated ratio")
+        notes.append("estimated-vs-true panel skipped: no paired stiffness ratios")
     else:
         surf = segments["surface"].astype(str).to_numpy()
         for s in surfaces:
@@ -284,17 +279,104 @@ def plot_convergence(segments: pd.DataFrame, path: str | Path) -> tuple[Path, li
         hi = float(max(xt[ok].max(), ye[ok].max()))
         pad = 0.05 * max(hi - lo, 0.1)
         line = np.array([lo - pad, hi + pad])
-        ax_sc.plot(line, line, "k-", lw=0.8, label="identity")
-        ax_sc.fill_between(line, 0.9 * line, 1.1 * line, color="0.5", alpha=0.15, label="±10 %")
+        _identity_band(ax_sc, line)
         ax_sc.set_xlim(line[0], line[1])
         ax_sc.set_ylim(line[0], line[1])
         ax_sc.set_aspect("equal", adjustable="box")
-        ax_sc.set_xlabel("final true stiffness ratio [-]")
+        ax_sc.set_xlabel("settled true stiffness ratio [-]")
         ax_sc.set_ylabel("final estimated stiffness ratio [-]")
         ax_sc.legend(fontsize=7, title="surface", title_fontsize=7)
         ax_sc.grid(alpha=0.3)
-    ax_sc.set_title("estimate against windowed truth, end of each segment", fontsize=9)
+    ax_sc.set_title("estimate at the segment end against the segment's settled truth", fontsize=9)
     fig.suptitle("Road estimator convergence per surface")
+    return save_figure(fig, path), notes
+
+
+def _scored(segments: pd.DataFrame) -> np.ndarray:
+    """Segments with an estimator score: ``identifiable`` (finite ``est_rmse`` without it)."""
+    if "identifiable" in segments:
+        return segments["identifiable"].astype("boolean").fillna(False).to_numpy(bool)
+    if "est_rmse" in segments:
+        return np.isfinite(_finite(segments["est_rmse"]))
+    return np.ones(len(segments), bool)
+
+
+def _pairs(segments: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Settled truth, final estimate and the mask of scored segments having both."""
+    cols = ("settled_true_stiffness_ratio", "final_estimated_stiffness_ratio")
+    if not all(c in segments for c in cols):
+        nan = np.full(len(segments), np.nan)
+        return nan, nan, np.zeros(len(segments), bool)
+    xt, ye = _finite(segments[cols[0]]), _finite(segments[cols[1]])
+    return xt, ye, np.isfinite(xt) & np.isfinite(ye) & _scored(segments)
+
+
+def _identity_band(ax: Axes, line: np.ndarray) -> None:
+    """The identity line and the convergence band ``max(10 %, 0.02)`` around it."""
+    x = np.linspace(float(line[0]), float(line[1]), 200)
+    half = np.maximum(0.1 * np.abs(x), 0.02)
+    ax.plot(x, x, "k-", lw=0.8, label="identity")
+    ax.fill_between(x, x - half, x + half, color="0.5", alpha=0.15, label="max(±10 %, ±0.02)")
+
+
+def plot_paired_estimates(segments: pd.DataFrame, path: str | Path) -> tuple[Path, list[str]]:
+    """Estimate against settled truth per controller (one panel each), by surface.
+
+    Every identifiable segment with both values is one dot (colour: surface);
+    the panel title gives the paired count and the mean estimate error
+    ``(est − true)/true``.  The band is the convergence band ``max(10 %, 0.02)``.
+
+    Parameters
+    ----------
+    segments
+        Per-segment table (``surface``, ``controller``, ``identifiable``,
+        ``final_estimated_stiffness_ratio``, ``settled_true_stiffness_ratio``).
+    path
+        Output PNG.
+    """
+    notes: list[str] = []
+    controllers = list(dict.fromkeys(segments["controller"].astype(str))) if len(segments) else []
+    surfaces = list(dict.fromkeys(segments["surface"].astype(str))) if len(segments) else []
+    s_col = palette(surfaces, SURFACE_COLORS)
+    n = max(1, len(controllers))
+    fig = Figure(figsize=(3.6 * n + 0.6, 4.0), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, n, squeeze=False)[0])
+    xt, ye, ok = _pairs(segments)
+    if not ok.any():
+        for ax in axes:
+            note_on(ax, "no identifiable segment with both a\nsettled true and an estimated ratio")
+        notes.append("paired estimate figure: no paired stiffness ratios")
+        fig.suptitle("Estimated against settled true stiffness ratio")
+        return save_figure(fig, path), notes
+    lo = float(min(xt[ok].min(), ye[ok].min(), 0.0))
+    hi = float(max(xt[ok].max(), ye[ok].max()))
+    pad = 0.05 * max(hi - lo, 0.1)
+    line = np.array([lo - pad, hi + pad])
+    ctrl = segments["controller"].astype(str).to_numpy()
+    surf = segments["surface"].astype(str).to_numpy()
+    err = _finite(segments["estimate_error"]) if "estimate_error" in segments else None
+    for ax, c in zip(axes, controllers, strict=False):
+        m = ok & (ctrl == c)
+        for s in surfaces:
+            ms = m & (surf == s)
+            if ms.any():
+                ax.plot(
+                    xt[ms], ye[ms], "o", ms=4, alpha=0.8, color=s_col[s], label=f"{s} ({ms.sum()})"
+                )
+        _identity_band(ax, line)
+        ax.set_xlim(line[0], line[1])
+        ax.set_ylim(line[0], line[1])
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_xlabel("settled true stiffness ratio [-]")
+        ax.grid(alpha=0.3)
+        mean_err = float(np.nanmean(err[m])) if err is not None and m.any() else np.nan
+        ax.set_title(f"{c}: n = {int(m.sum())}, mean error {mean_err:+.3f}", fontsize=9)
+        if m.any():
+            ax.legend(fontsize=6, title="surface (n)", title_fontsize=6, loc="upper left")
+        else:
+            note_on(ax, "no paired segment")
+    axes[0].set_ylabel("final estimated stiffness ratio [-]")
+    fig.suptitle("Estimated against settled true stiffness ratio, paired per segment")
     return save_figure(fig, path), notes
 
 

@@ -18,8 +18,12 @@ tidy CSV files in ``DIR/tables/``.
 Aggregates are two-stage: each run's segments in a group are averaged first,
 then the report gives mean ± standard deviation over the runs of the group
 (seeds, speeds, …) and the number of runs with a value, ``mean ± std (n)``.
-The fraction converged counts segments where the estimator was scored
-(finite ``est_rmse``).  The passivity figure is computed from the project's
+The estimator is scored only on identifiable segments
+(:mod:`sbw_eval.metrics.identifiability`): the fraction converged counts
+those, and the estimate, the truth and the estimate error are averaged over
+the same (paired) segments, so their ``n`` agree.  A return test whose window
+was cut short (``return_window_complete`` false) is left out of the return
+aggregates.  The passivity figure is computed from the project's
 own analysis (:mod:`sbw_eval.stack.passivity`) for the default plant, sensor,
 motion bounds and shipped steering model (those
 :class:`sbw_eval.stack.simulate.SbwConfig` uses); nothing is simulated.
@@ -44,6 +48,7 @@ from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
     plot_feel_comparison,
+    plot_paired_estimates,
     plot_passivity_gamma,
     plot_time_history,
 )
@@ -64,21 +69,27 @@ from sbw_eval.stack.steering_model import (
     load_table,
 )
 
+MISSING_TEXT = "—"
+"""How a missing text value is shown (the same as :data:`MISSING`)."""
 SEGMENT_REQUIRED = ("run_id", "surface", "controller", "driver", "seed", "segment_id")
 """Columns ``segments`` must have; every metric column is optional."""
 EPISODE_REQUIRED = ("run_id", "status")
 """Columns ``episodes`` must have; the others are filled in when absent."""
 TEXT_COLUMNS = (
     "run_id", "scenario", "env", "controller", "driver", "segment_id", "surface", "status",
-    "error",
+    "error", "end_reason",
 )  # fmt: skip
 """Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``)."""
-BOOL_COLUMNS = ("limit_cycle", "converged", "collided", "left_road", "diverged")
+BOOL_COLUMNS = (
+    "limit_cycle", "converged", "identifiable", "return_window_complete", "collided", "left_road",
+    "diverged",
+)  # fmt: skip
 """Columns read as nullable booleans."""
 EPISODE_DEFAULTS: dict[str, Any] = {
     "scenario": "—", "env": "—", "controller": "—", "driver": "—", "surface": "—",
     "speed_kph": math.nan, "seed": math.nan, "error": "", "attempts": math.nan,
-    "duration_s": math.nan, "collided": False, "left_road": False, "diverged": False,
+    "end_reason": MISSING_TEXT, "requested_duration_s": math.nan, "duration_s": math.nan,
+    "collided": False, "left_road": False, "diverged": False,
     "diverged_at_s": math.nan, "max_abs_lateral_offset_m": math.nan, "n_segments": math.nan,
     "wall_s": math.nan,
 }  # fmt: skip
@@ -92,11 +103,65 @@ KEY_METRICS: dict[str, str] = {
     "convergence_time_s": "convergence time [s]",
     "est_rmse": "estimator RMSE [-]",
     "final_estimated_stiffness_ratio": "final est. stiffness ratio [-]",
-    "final_true_stiffness_ratio": "final true stiffness ratio [-]",
+    "settled_true_stiffness_ratio": "settled true stiffness ratio [-]",
+    "estimate_error": "estimate error (est − true)/true [-]",
     "final_gamma": "final γ [-]",
 }
 """Metrics of the aggregate tables and their column headers (units in brackets)."""
-CONVERGED_HEADER = "converged [fraction (k/N)]"
+CONVERGED_HEADER = "converged [fraction (k/N identifiable)]"
+PAIRED_METRICS = (
+    "final_estimated_stiffness_ratio", "settled_true_stiffness_ratio", "estimate_error",
+    "est_rmse", "est_bias", "est_final_error", "convergence_time_s",
+)  # fmt: skip
+"""Estimator columns averaged only over identifiable segments with estimate and truth."""
+RETURN_METRICS = ("return_overshoot_deg", "return_remaining_deg")
+"""Return-test columns averaged only over complete return windows."""
+SEGMENT_FAMILIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    (
+        "Where and how fast",
+        "One row per road segment of a run: its scenario, surface and μ, when it starts and "
+        "ends, the speeds, and the grip demand (peak |a_y| over μ·g; above 1 the manoeuvre "
+        "asks more than the road gives).",
+        ("scenario", "env", "controller", "driver", "faults", "seed", "surface", "mu", "start_s",
+         "end_s", "duration_s", "speed_min_kph", "speed_max_kph", "grip_demand_ratio"),
+    ),
+    (
+        "Feel",
+        "Hand-wheel feel of the driven part of the segment (ISO 13674-1/-2): on-centre "
+        "torque, gradient and hysteresis need a weave (— otherwise), transition metrics a "
+        "ramp driver, the high-frequency torque 0.2 s of driving.",
+        ("torque_at_zero_deg_nm", "torque_gradient_nm_per_deg", "hysteresis_area_nm_deg",
+         "hysteresis_width_deg", "hysteresis_torque_width_nm",
+         "steering_sensitivity_g_per_100deg", "transition_torque_deadband_deg",
+         "transition_torque_at_5deg_nm", "transition_torque_at_10deg_nm",
+         "transition_gradient_5_10_nm_per_deg", "hf_torque_rms_nm"),
+    ),
+    (
+        "Return test and passivity",
+        "Overshoot and remaining angle of the 4 s after a hands-off release (only on the "
+        "segment that holds it; return_window_complete false: the run ended inside the "
+        "window and the two numbers describe a cut window), the least passivity margins, "
+        "the energy the rendering generated and the limit-cycle flag.",
+        ("return_overshoot_deg", "return_remaining_deg", "return_window_complete",
+         "min_margin_5_33a", "min_margin_5_35", "generated_energy_j", "limit_cycle"),
+    ),
+    (
+        "Road estimator",
+        "identifiable: the segment excites the stiffness ratio (rack-steer excitation of at "
+        "least 0.01 rad beyond what damping and friction explain, for 1 s or more); "
+        "otherwise every estimator column is —. The settled truth is a least-squares fit "
+        "over the whole segment; convergence time runs from the segment start until the "
+        "estimate stays within max(10 %, 0.02) of it; estimate error = (est − true)/true at "
+        "the segment end.",
+        ("identifiable", "excitation_rad", "converged", "convergence_time_s", "est_rmse",
+         "est_bias", "est_final_error", "estimate_error", "final_estimated_stiffness_ratio",
+         "settled_true_stiffness_ratio", "final_rho_d", "final_rho_f", "final_rho_k",
+         "final_gamma"),
+    ),
+)  # fmt: skip
+"""Column families of the per-segment tables: title, how to read it, columns."""
+SEGMENT_KEY = ("run_id", "segment_index", "segment_id")
+"""Columns that lead every per-segment table."""
 GROUPINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("surface", ("surface",)),
     ("controller", ("controller",)),
@@ -112,11 +177,13 @@ MISSING = "—"
 _CSS = """
 body { font-family: sans-serif; margin: 1.5em auto; max-width: 1200px; color: #222; }
 h1, h2, h3 { color: #123; }
-table { border-collapse: collapse; font-size: 12px; margin: 0.5em 0 1.2em 0; }
+table { border-collapse: separate; border-spacing: 0; font-size: 12px; margin: 0.5em 0 1.2em 0; }
 th, td { border: 1px solid #bbb; padding: 2px 6px; text-align: right; white-space: nowrap; }
-th { background: #eef2f6; }
-td:first-child, th:first-child { text-align: left; }
-.wide { overflow-x: auto; }
+th { background: #eef2f6; position: sticky; top: 0; z-index: 1; }
+td:first-child, th:first-child { text-align: left; position: sticky; left: 0; }
+td:first-child { background: #fff; }
+th:first-child { z-index: 2; }
+.wide { overflow: auto; max-height: 75vh; }
 figure { margin: 1em 0; }
 figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 13px; color: #444; }
@@ -316,6 +383,52 @@ def _formatted(df: pd.DataFrame, digits: int = 4) -> pd.DataFrame:
 
 
 # --------------------------------------------------------------------------- tables
+def _flag(segments: pd.DataFrame, name: str, default: bool) -> pd.Series:
+    """A boolean column with missing values as ``default`` (all ``default`` if absent)."""
+    if name not in segments:
+        return pd.Series(default, index=segments.index, dtype=bool)
+    return segments[name].astype("boolean").fillna(default).astype(bool)
+
+
+def identifiable_mask(segments: pd.DataFrame) -> pd.Series:
+    """Segments whose estimator score counts: identifiable, with an estimate and a truth.
+
+    Tables without ``identifiable`` (older batches) count the segments with a
+    finite ``est_rmse``.
+    """
+    if "identifiable" in segments:
+        ok = _flag(segments, "identifiable", False)
+    elif "est_rmse" in segments:
+        ok = segments["est_rmse"].notna()
+    else:
+        return pd.Series(False, index=segments.index, dtype=bool)
+    for col in ("final_estimated_stiffness_ratio", "settled_true_stiffness_ratio"):
+        if col in segments:
+            ok &= segments[col].notna()
+    return ok
+
+
+def scored_view(segments: pd.DataFrame) -> pd.DataFrame:
+    """The segments with every number the aggregates must not use set to NaN.
+
+    Estimator columns (:data:`PAIRED_METRICS`) outside
+    :func:`identifiable_mask` and return-test columns (:data:`RETURN_METRICS`)
+    of a cut window (``return_window_complete`` false) become NaN, so the
+    estimate and the truth are averaged over the same segments.
+    """
+    out = segments.copy()
+    paired = identifiable_mask(segments)
+    for col in PAIRED_METRICS:
+        if col in out:
+            out[col] = out[col].astype(np.float64).where(paired)
+    if "return_window_complete" in out:
+        cut = ~_flag(segments, "return_window_complete", True)
+        for col in RETURN_METRICS:
+            if col in out:
+                out[col] = out[col].astype(np.float64).where(~cut)
+    return out
+
+
 def aggregate(
     segments: pd.DataFrame, by: tuple[str, ...], metrics: tuple[str, ...] = tuple(KEY_METRICS)
 ) -> pd.DataFrame:
@@ -323,7 +436,9 @@ def aggregate(
 
     Each run's segments within a group are averaged first (NaN skipped), so
     ``n`` counts runs with a value and ``std`` is the spread over runs
-    (seeds, speeds, scenarios).
+    (seeds, speeds, scenarios).  The numbers are those of
+    :func:`scored_view`: estimator metrics over paired identifiable segments,
+    return metrics over complete windows.
 
     Parameters
     ----------
@@ -342,6 +457,7 @@ def aggregate(
     cols = list(by)
     if segments.empty:
         return pd.DataFrame(columns=[*cols, "metric", "mean", "std", "n"])
+    segments = scored_view(segments)
     work = segments[[*cols, "run_id"]].copy()
     for m in metrics:
         work[m] = segments[m].astype(np.float64) if m in segments else np.nan
@@ -357,13 +473,11 @@ def aggregate(
 
 
 def converged_counts(segments: pd.DataFrame, by: tuple[str, ...]) -> pd.DataFrame:
-    """Converged segments ``k`` of ``N`` scored ones (finite ``est_rmse``) per group."""
+    """Converged segments ``k`` of ``N`` scored ones (:func:`identifiable_mask`) per group."""
     cols = list(by)
     if segments.empty or "converged" not in segments:
         return pd.DataFrame(columns=[*cols, "k", "N"])
-    scored = (
-        segments["est_rmse"].notna() if "est_rmse" in segments else segments["converged"].notna()
-    )
+    scored = identifiable_mask(segments)
     work = segments.loc[scored, cols].copy()
     work["k"] = segments.loc[scored, "converged"].fillna(False).astype(int)
     out = work.groupby(cols, sort=False)["k"].agg(k="sum", N="count").reset_index()
@@ -411,6 +525,104 @@ def summary_table(segments: pd.DataFrame, by: tuple[str, ...]) -> pd.DataFrame:
     return pd.DataFrame(rows, dtype=object)
 
 
+def estimator_table(segments: pd.DataFrame) -> pd.DataFrame:
+    """Paired estimate against truth per surface and controller.
+
+    Columns: segments, identifiable ones, the paired mean estimate and mean
+    settled truth (same segments, ``n`` shown once), the mean estimate error
+    ``(est − true)/true`` with its spread over segments, the converged
+    fraction and the least and median convergence time of the converged ones.
+    """
+    cols = ["surface", "controller"]
+    header = [
+        *cols, "segments", "identifiable", "paired n", "mean estimate [-]",
+        "mean settled truth [-]", "mean estimate error [-]", "converged (k/n)",
+        "convergence time min / median [s]",
+    ]  # fmt: skip
+    if segments.empty or not all(c in segments for c in cols):
+        return pd.DataFrame(columns=header)
+    paired = identifiable_mask(segments)
+    rows = []
+    for key, g in segments.groupby(cols, sort=True):
+        m = paired.loc[g.index]
+        p = g[m]
+        n = len(p)
+        est = p.get("final_estimated_stiffness_ratio", pd.Series(dtype=float)).astype(float)
+        tru = p.get("settled_true_stiffness_ratio", pd.Series(dtype=float)).astype(float)
+        err = p.get("estimate_error", pd.Series(dtype=float)).astype(float)
+        conv = _flag(p, "converged", False)
+        k = int(conv.sum())
+        ct = (
+            p.loc[conv.to_numpy(bool), "convergence_time_s"].astype(float).dropna()
+            if "convergence_time_s" in p
+            else pd.Series(dtype=float)
+        )
+        rows.append(
+            {
+                "surface": key[0],
+                "controller": key[1],
+                "segments": str(len(g)),
+                "identifiable": str(int(_flag(g, "identifiable", False).sum())),
+                "paired n": str(n),
+                "mean estimate [-]": fmt_number(est.mean() if n else math.nan),
+                "mean settled truth [-]": fmt_number(tru.mean() if n else math.nan),
+                "mean estimate error [-]": fmt_mean_std(
+                    float(err.mean()) if n else math.nan, float(err.std()), int(err.notna().sum())
+                ),
+                "converged (k/n)": f"{k}/{n}" if n else MISSING,
+                "convergence time min / median [s]": (
+                    f"{ct.min():.3g} / {ct.median():.3g}" if len(ct) else MISSING
+                ),
+            }
+        )
+    return pd.DataFrame(rows, columns=header, dtype=object)
+
+
+def return_table(segments: pd.DataFrame) -> pd.DataFrame:
+    """Return tests per scenario and controller: complete windows and their scores.
+
+    Only segments that hold a release (``return_window_complete`` not NA);
+    overshoot and remaining angle are ``mean ± std (n)`` over the complete
+    windows alone.
+    """
+    cols = ["scenario", "controller"]
+    header = [*cols, "releases", "complete windows", *RETURN_METRICS]
+    if segments.empty or "return_window_complete" not in segments:
+        return pd.DataFrame(columns=header)
+    has = segments["return_window_complete"].astype("boolean").notna()
+    rel = segments[has]
+    if rel.empty or not all(c in rel for c in cols):
+        return pd.DataFrame(columns=header)
+    view = scored_view(rel)
+    rows = []
+    for key, g in view.groupby(cols, sort=True):
+        row = {"scenario": key[0], "controller": key[1], "releases": str(len(g))}
+        whole = _flag(rel.loc[g.index], "return_window_complete", False)
+        row["complete windows"] = str(int(whole.sum()))
+        for m in RETURN_METRICS:
+            v = g[m].astype(float) if m in g else pd.Series(dtype=float)
+            row[m] = fmt_mean_std(float(v.mean()), float(v.std()), int(v.notna().sum()))
+        rows.append(row)
+    return pd.DataFrame(rows, columns=header, dtype=object)
+
+
+def _why(row: pd.Series, grip: float) -> str:
+    """A sentence on why a run collided, left the road or diverged."""
+    reason = str(row.get("end_reason", MISSING))
+    if reason == "diverged" or bool(row.get("diverged", False)):
+        return "the hand wheel diverged (the rendering overpowered the hands or went unstable)"
+    if reason == "collided" or bool(row.get("collided", False)):
+        return "hit another vehicle"
+    if math.isfinite(grip) and grip >= 1.0:
+        return f"asked more grip than the road had (peak grip demand {grip:.2f} of μ·g)"
+    if math.isfinite(grip):
+        return (
+            f"left the lane within the grip (peak grip demand {grip:.2f} of μ·g): the driver "
+            "and the feel did not hold the path"
+        )
+    return "left the lane"
+
+
 def run_summary(
     episodes: pd.DataFrame, segments: pd.DataFrame, sweep: list[dict[str, Any]] | None = None
 ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
@@ -446,6 +658,22 @@ def run_summary(
         ("runs that diverged", str(int(flag("diverged").sum()))),
         ("segments scored", str(len(segments))),
     ]
+    if "end_reason" in episodes:
+        counts = episodes["end_reason"].value_counts()
+        for reason in sorted(counts.index):
+            rows.append((f"runs ended by {reason}", str(int(counts[reason]))))
+    if "identifiable" in segments:
+        rows.append(
+            ("segments identifiable for the estimator", str(int(identifiable_mask(segments).sum())))
+        )
+    if "return_window_complete" in segments:
+        rw = segments["return_window_complete"].astype("boolean")
+        rows.append(
+            (
+                "return windows complete / releases",
+                f"{int(rw.fillna(False).sum())}/{int(rw.notna().sum())}",
+            )
+        )
     if "limit_cycle" in segments:
         rows.append(("segments with a limit cycle", str(int(segments["limit_cycle"].sum()))))
     if "min_margin_5_35" in segments:
@@ -467,16 +695,52 @@ def run_summary(
     failed["error"] = [e if e.strip() else "(no message)" for e in failed["error"]]
     icols = [
         "run_id", "scenario", "surface", "controller", "driver", "speed_kph", "seed",
-        "collided", "left_road", "diverged", "diverged_at_s", "max_abs_lateral_offset_m",
+        "end_reason", "duration_s", "requested_duration_s", "diverged_at_s",
+        "max_abs_lateral_offset_m",
     ]  # fmt: skip
+    icols = [c for c in icols if c in episodes]
     hit = flag("collided") | flag("left_road") | flag("diverged")
-    incidents = _formatted(episodes.loc[hit, icols].reset_index(drop=True))
+    grip = (
+        segments.groupby("run_id")["grip_demand_ratio"].max()
+        if "grip_demand_ratio" in segments and len(segments)
+        else pd.Series(dtype=float)
+    )
+    rows_hit = episodes.loc[hit]
+    peak = [float(grip.get(r, math.nan)) for r in rows_hit["run_id"]]
+    incidents = _formatted(rows_hit[icols].reset_index(drop=True))
+    incidents["peak grip demand [-]"] = [fmt_number(g) for g in peak]
+    incidents["why"] = [_why(r, g) for (_, r), g in zip(rows_hit.iterrows(), peak, strict=True)]
     return summary, failed, incidents
 
 
 def segment_table(segments: pd.DataFrame) -> pd.DataFrame:
     """The full per-segment table, every number to 4 significant digits."""
     return _formatted(segments)
+
+
+def segment_tables(segments: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
+    """The per-segment table split into :data:`SEGMENT_FAMILIES`.
+
+    Returns
+    -------
+    list of tuple
+        ``(title, how to read it, table)``; each table leads with
+        :data:`SEGMENT_KEY` and holds the family's columns that the segments
+        have; columns of no family come last in an "Other columns" table.
+    """
+    key = [c for c in SEGMENT_KEY if c in segments]
+    out: list[tuple[str, str, pd.DataFrame]] = []
+    used = set(key)
+    for title, how, cols in SEGMENT_FAMILIES:
+        have = [c for c in cols if c in segments]
+        used.update(have)
+        if have:
+            out.append((title, how, _formatted(segments[[*key, *have]])))
+    rest = [c for c in segments.columns if c not in used]
+    if rest:
+        out.append(("Other columns", "Columns of the table that no family above holds.",
+                    _formatted(segments[[*key, *rest]])))  # fmt: skip
+    return out
 
 
 def select_history_runs(batch: BatchTables, max_runs: int = 16) -> tuple[list[str], list[str]]:
@@ -799,6 +1063,16 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     )
     blocks.append(_Block("h3", "Collisions, off-road and divergences"))
     blocks.append(
+        _Block(
+            "p",
+            "How to read this: one row per run that collided, left the road or diverged; "
+            "end_reason says what ended it (duration, route_end, left_road, collided, "
+            "diverged, error), duration_s how long it ran of requested_duration_s, and why "
+            "the likely cause from the run's peak grip demand (peak |a_y| over μ·g of its "
+            "segments): at 1 or more the manoeuvre asked more than the road could give.",
+        )
+    )
+    blocks.append(
         _Block("table", table=incidents, wide=True)
         if len(incidents)
         else _Block("p", "No run collided, left the road or diverged.")
@@ -818,10 +1092,30 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             "p",
             "Cells are mean ± std (n): each run's segments in the group are averaged first, "
             "then mean and standard deviation are taken over the runs (seeds, speeds, "
-            "scenarios); n counts runs with a value, — means no value. Convergence time is "
-            "over converged segments only; the converged fraction counts segments where the "
-            "estimator was scored (finite est_rmse). Tidy numbers: tables/by_*.csv.",
+            "scenarios); n counts runs with a value, — means no value. The estimator columns "
+            "use only identifiable segments, the estimate and the settled truth the same "
+            "ones (paired), so their n agree; convergence time is over converged segments "
+            "only and the converged fraction counts identifiable segments. Return-test "
+            "numbers use complete windows only. Tidy numbers: tables/by_*.csv.",
         ),
+        _Block("h3", "Road estimator, paired per surface × controller"),
+        _Block(
+            "p",
+            "How to read this: of the segments of each surface and controller, those that "
+            "excite the stiffness ratio (identifiable) are scored; the mean estimate and the "
+            "mean settled truth are over the same paired n segments, and the estimate error "
+            "is (est − true)/true per segment, mean ± std (n). Converged: the estimate ends "
+            "within max(10 % of the truth, 0.02) of it; its time runs from the segment start.",
+        ),
+        _Block("table", table=estimator_table(seg), wide=True),
+        _Block("h3", "Return tests"),
+        _Block(
+            "p",
+            "How to read this: one row per return-test scenario and controller; complete "
+            "windows counts the releases whose 4 s window the run held whole, and overshoot "
+            "and remaining angle are mean ± std (n) over those windows only.",
+        ),
+        _Block("table", table=return_table(seg), wide=True),
     ]
     titles = {
         "surface": "Per surface",
@@ -862,8 +1156,20 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     blocks.append(
         _Block(
             "figure",
-            "Estimator convergence per surface: convergence time (left) and final estimated "
-            "against final true stiffness ratio with the identity line and ±10 % band (right).",
+            "Estimator convergence per surface on identifiable segments: convergence time "
+            "against the segment's settled truth (left) and the estimate at the segment end "
+            "against that truth, with the identity line and the band max(10 %, 0.02) (right).",
+            items=tuple(notes),
+            path=p,
+        )
+    )
+    p, notes = plot_paired_estimates(seg, fig_dir / "paired_estimates.png")
+    blocks.append(
+        _Block(
+            "figure",
+            "Paired estimate against settled truth per controller, one dot per identifiable "
+            "segment coloured by surface (n per surface in the legend); title: paired n and "
+            "mean (est − true)/true.",
             items=tuple(notes),
             path=p,
         )
@@ -904,8 +1210,19 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     blocks.append(_Block("table", table=_formatted(choices), wide=True))
 
     blocks.append(_Block("h2", "5. Per-segment results"))
-    blocks.append(_Block("p", "Every scored road segment; numbers to 4 significant digits."))
-    blocks.append(_Block("table", table=segment_table(seg), wide=True))
+    blocks.append(
+        _Block(
+            "p",
+            "Every scored road segment, numbers to 4 significant digits, split into column "
+            "families; each table leads with the run, the segment's index in the run and its "
+            "id, so rows of the same segment line up across tables. The whole table is "
+            "segments.csv / segments.parquet.",
+        )
+    )
+    for title, how, table in segment_tables(seg):
+        blocks.append(_Block("h3", title))
+        blocks.append(_Block("p", "How to read this: " + how))
+        blocks.append(_Block("table", table=table, wide=True))
 
     md_path, html_path = root / "report.md", root / "report.html"
     _write_text(md_path, _render_md(blocks, root))

@@ -261,3 +261,23 @@ def test_repeated_road_lays_the_plan_end_to_end():
         spec.repeated(-1.0)
     with pytest.raises(ParameterError, match="test_pad"):
         RoadSpec(test_pad=1)  # type: ignore[arg-type]
+
+
+def test_end_reason_ranks_failures_before_limits():
+    from envs.ego import END_REASONS, end_reason
+
+    none = dict(diverged=False, collided=False, left_road=False, route_end=False, time_up=False)
+    assert end_reason(**none) is None
+    assert end_reason(**{**none, "time_up": True}) == "duration"
+    assert end_reason(**{**none, "time_up": True, "route_end": True}) == "route_end"
+    assert end_reason(**{**none, "route_end": True, "left_road": True}) == "left_road"
+    assert end_reason(**{**none, "left_road": True, "collided": True}) == "collided"
+    assert end_reason(**{**none, "collided": True, "diverged": True}) == "diverged"
+    assert set(END_REASONS) == {
+        "duration",
+        "route_end",
+        "left_road",
+        "collided",
+        "diverged",
+        "error",
+    }

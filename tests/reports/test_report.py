@@ -16,7 +16,17 @@ import pandas as pd
 import pytest
 
 from reports import write_report as reexported
-from reports.report import aggregate, fmt_mean_std, load_batch, write_report
+from reports.report import (
+    aggregate,
+    estimator_table,
+    fmt_mean_std,
+    load_batch,
+    return_table,
+    run_summary,
+    scored_view,
+    segment_tables,
+    write_report,
+)
 from sbw_eval.errors import ConfigFileError
 from sbw_eval.history import STORED_COLUMNS
 
@@ -105,9 +115,21 @@ def build_batch_dir(
                     ]
                     m["hf_torque_rms_nm"] *= 0.05 if proposed else 0.12
                     m["min_margin_5_35"] = 0.06 + rng.normal(0, 0.005)
-                    conv = bool(rng.random() < 0.75) and not nan_estimator
+                    # the last segment of each run excites nothing: no estimator score
+                    excited = k < N_SEGMENTS - 1 and not nan_estimator
+                    conv = bool(rng.random() < 0.75) and excited
                     true = 1.0 - 0.25 * (0.85 - mu)
                     est = true + rng.normal(0, 0.03)
+                    e = {
+                        "identifiable": excited,
+                        "excitation_rad": 0.05 if excited else 0.002,
+                        "est_rmse": abs(rng.normal(0.05, 0.01)) if excited else np.nan,
+                        "est_bias": rng.normal(0, 0.02) if excited else np.nan,
+                        "est_final_error": est - true if excited else np.nan,
+                        "estimate_error": (est - true) / true if excited else np.nan,
+                        "final_estimated_stiffness_ratio": est if excited else np.nan,
+                        "settled_true_stiffness_ratio": true if excited else np.nan,
+                    }
                     seg_rows.append(
                         {
                             **ident, "seed": s, "segment_index": k, "segment_id": f"s{k}",
@@ -116,11 +138,7 @@ def build_batch_dir(
                             "speed_min_kph": 59.0, "speed_max_kph": 61.0, **m,
                             "limit_cycle": False, "converged": conv,
                             "convergence_time_s": float(rng.uniform(0.5, 2.5)) if conv else np.nan,
-                            "est_rmse": np.nan if nan_estimator else abs(rng.normal(0.05, 0.01)),
-                            "est_bias": np.nan if nan_estimator else rng.normal(0, 0.02),
-                            "est_final_error": np.nan if nan_estimator else est - true,
-                            "final_estimated_stiffness_ratio": np.nan if nan_estimator else est,
-                            "final_true_stiffness_ratio": np.nan if nan_estimator else true,
+                            "grip_demand_ratio": 0.3 / mu, "return_window_complete": None, **e,
                             "final_rho_d": min(est, 1.0) if proposed else np.nan,
                             "final_rho_f": min(est, 1.0) if proposed else np.nan,
                             "final_rho_k": min(est, 1.0) if proposed else np.nan,
@@ -131,6 +149,8 @@ def build_batch_dir(
                     {
                         **ident, "surface": surface, "speed_kph": 60.0, "seed": s, "status": "ok",
                         "error": "", "attempts": 1, "duration_s": N_SEGMENTS * SEGMENT_S,
+                        "requested_duration_s": N_SEGMENTS * SEGMENT_S,
+                        "end_reason": "left_road" if surface == "wet" and s == 1 else "duration",
                         "collided": False, "left_road": surface == "wet" and s == 1,
                         "diverged": False, "diverged_at_s": np.nan,
                         "max_abs_lateral_offset_m": 0.4, "n_segments": N_SEGMENTS, "wall_s": 1.2,
@@ -143,7 +163,8 @@ def build_batch_dir(
             "run_id": FAILED_RUN, "scenario": "weave", "env": "sbw/Road-v0",
             "controller": "position-error", "driver": "weave", "surface": "wet",
             "speed_kph": 60.0, "seed": 0, "status": "failed", "error": FAILED_MSG, "attempts": 2,
-            "duration_s": np.nan, "collided": False, "left_road": False, "diverged": True,
+            "end_reason": "error", "requested_duration_s": 8.0, "duration_s": np.nan,
+            "collided": False, "left_road": False, "diverged": True,
             "diverged_at_s": 3.2, "max_abs_lateral_offset_m": np.nan, "n_segments": 0,
             "wall_s": 0.4,
         }
@@ -171,9 +192,12 @@ def _assert_image(path: Path) -> None:
     assert len(np.unique(pixels[:: max(1, len(pixels) // 20000)], axis=0)) > 10, "one colour"
 
 
-EXPECTED_FIGURES = {"convergence.png", "feel_comparison.png", "passivity_gamma.png"} | {
-    f"history_{run_id_of(s, 'proposed', 0)}.png" for s in SURFACES
-}
+EXPECTED_FIGURES = {
+    "convergence.png",
+    "feel_comparison.png",
+    "passivity_gamma.png",
+    "paired_estimates.png",
+} | {f"history_{run_id_of(s, 'proposed', 0)}.png" for s in SURFACES}
 
 
 @pytest.fixture(scope="module")
@@ -312,7 +336,81 @@ def test_all_runs_failed_and_metric_columns_absent(tmp_path: Path) -> None:
     assert [p.name for p in figures] == [
         "convergence.png",
         "feel_comparison.png",
+        "paired_estimates.png",
         "passivity_gamma.png",
     ]
     for p in figures:
         _assert_image(p)
+
+
+def test_estimator_aggregates_are_paired(report: tuple[Path, Path, Path]) -> None:
+    root, md_path, _ = report
+    batch = load_batch(root)
+    stats = aggregate(
+        batch.segments, ("surface",),
+        ("final_estimated_stiffness_ratio", "settled_true_stiffness_ratio", "estimate_error"),
+    )  # fmt: skip
+    for _, g in stats.groupby("surface"):
+        assert g["n"].nunique() == 1  # estimate, truth and error over the same runs
+    # a segment with an estimate but no identifiable excitation is left out
+    seg = batch.segments.copy()
+    last = seg["segment_index"] == seg["segment_index"].max()
+    seg.loc[last, "final_estimated_stiffness_ratio"] = -0.113  # a drifting, unscored estimate
+    view = scored_view(seg)
+    assert view.loc[last, "final_estimated_stiffness_ratio"].isna().all()
+    dry = aggregate(seg, ("surface",), ("final_estimated_stiffness_ratio",))
+    assert (dry["mean"] > 0.5).all()
+    table = estimator_table(batch.segments)
+    row = table[(table["surface"] == "dry") & (table["controller"] == "proposed")].iloc[0]
+    assert row["segments"] == "6" and row["identifiable"] == "4" and row["paired n"] == "4"
+    md = md_path.read_text(encoding="utf-8")
+    assert "Road estimator, paired per surface × controller" in md
+    assert "| segments identifiable for the estimator | 16 |" in md
+
+
+def test_cut_return_windows_are_left_out() -> None:
+    seg = pd.DataFrame(
+        {
+            "run_id": ["a", "b", "c"], "scenario": "ret", "controller": "proposed",
+            "surface": "dry", "segment_index": 0,
+            "return_overshoot_deg": [2.0, 4.0, 30.0], "return_remaining_deg": [1.0, 1.0, 20.0],
+            "return_window_complete": pd.array([True, True, False], dtype="boolean"),
+        }
+    )  # fmt: skip
+    stats = aggregate(seg, ("surface",), ("return_overshoot_deg",))
+    assert stats["mean"].iloc[0] == pytest.approx(3.0) and stats["n"].iloc[0] == 2
+    table = return_table(seg)
+    assert table.iloc[0]["releases"] == "3" and table.iloc[0]["complete windows"] == "2"
+    assert table.iloc[0]["return_overshoot_deg"].startswith("3.00")
+
+
+def test_incidents_say_why_and_end_reasons_are_counted(report: tuple[Path, Path, Path]) -> None:
+    root, _, _ = report
+    batch = load_batch(root)
+    summary, _, incidents = run_summary(batch.episodes, batch.segments, batch.sweep)
+    rows = dict(zip(summary["quantity"], summary["value"], strict=True))
+    assert rows["runs ended by duration"] == "6" and rows["runs ended by left_road"] == "2"
+    assert rows["runs ended by error"] == "1"
+    left = incidents[incidents["end_reason"] == "left_road"]
+    assert len(left) == 2 and (left["surface"] == "wet").all()
+    assert all(w.startswith("left the lane within the grip") for w in left["why"])
+    assert left["peak grip demand [-]"].tolist() == ["0.6", "0.6"]
+
+
+def test_segment_table_is_split_into_families(report: tuple[Path, Path, Path]) -> None:
+    root, md_path, html_path = report
+    batch = load_batch(root)
+    tables = segment_tables(batch.segments)
+    titles = [t for t, _, _ in tables]
+    assert titles[:4] == [
+        "Where and how fast", "Feel", "Return test and passivity", "Road estimator",
+    ]  # fmt: skip
+    for _, how, table in tables:
+        assert list(table.columns[:3]) == ["run_id", "segment_index", "segment_id"]
+        assert how and len(table.columns) <= 18
+    every = {c for _, _, t in tables for c in t.columns}
+    assert every == set(batch.segments.columns)
+    md = md_path.read_text(encoding="utf-8")
+    assert md.count("How to read this:") >= 7
+    html = html_path.read_text(encoding="utf-8")
+    assert "position: sticky" in html

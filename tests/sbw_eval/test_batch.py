@@ -85,8 +85,9 @@ def test_divergence_ends_the_episode_cleanly_with_its_time():
     scenario = load_scenario(CATALOGUE / "diverge_torque_step.toml")
     result = run_scenario(scenario, "div")
     ep = result.episode
-    assert ep["status"] == "ok" and ep["diverged"]
+    assert ep["status"] == "ok" and ep["diverged"] and ep["end_reason"] == "diverged"
     assert 0.5 < ep["diverged_at_s"] < 3.0 and ep["duration_s"] < scenario.duration_s
+    assert ep["requested_duration_s"] == scenario.duration_s
     assert np.isfinite(result.history.samples).all()
     seg = result.segments
     for col in (
@@ -199,7 +200,9 @@ def test_a_run_that_fails_is_recorded_and_the_others_complete(tmp_path):
     _, ep = tables(tmp_path / "out")
     bad = ep[ep["scenario"] == "broken_network"].iloc[0]
     assert bad["status"] == "failed" and "bad.net.xml" in bad["error"]
+    assert bad["end_reason"] == "error" and bad["requested_duration_s"] > 0.0
     assert ep[ep["scenario"] == "short_road"].iloc[0]["status"] == "ok"
+    assert ep["end_reason"].notna().all()
     attempts = pd.read_csv(tmp_path / "out" / "runs.csv").set_index("run_id")["attempts"]
     assert attempts[bad["run_id"]] == 1  # bad input found at run time is not retried
 
@@ -241,7 +244,7 @@ def test_dry_wet_dry_segments_converge_and_wet_reads_lower():
     assert seg["converged"].all()
     dry1, wet, dry2 = seg["final_estimated_stiffness_ratio"]
     assert wet < dry1 - 0.05 and wet < dry2 - 0.05
-    t1, tw, t2 = seg["final_true_stiffness_ratio"]
+    t1, tw, t2 = seg["settled_true_stiffness_ratio"]
     assert tw < t1 and tw < t2
     assert result.episode["status"] == "ok" and not result.episode["left_road"]
 
@@ -252,5 +255,23 @@ def test_run_command_prints_the_segment_table(capsys):
     d = json.loads(capsys.readouterr().out)
     assert d["episode"]["env"] == "sbw/Road-v0" and d["segments"]
     seg = d["segments"][0]
-    # the hands-off driver lets go at 1 s: the return test is scored
+    # the hands-off driver lets go at 1 s: the return test is scored, on a test pad, whole
     assert seg["return_overshoot_deg"] is not None and seg["return_remaining_deg"] is not None
+    assert seg["return_window_complete"] is True
+    ep = d["episode"]
+    assert ep["end_reason"] == "duration" and ep["requested_duration_s"] == ep["duration_s"]
+
+
+def test_return_tests_keep_their_whole_window():
+    for name in ("sim_return_80", "vt6_dry_return_25"):
+        result = run_scenario(load_scenario(CATALOGUE / f"{name}.toml"), name)
+        assert result.segments["return_window_complete"].iloc[0], name
+        assert result.episode["end_reason"] == "duration" and not result.episode["left_road"]
+
+
+def test_friction_step_stays_on_the_road_within_the_grip():
+    result = run_scenario(load_scenario(CATALOGUE / "sim_friction_step.toml"), "fs")
+    assert result.episode["end_reason"] == "duration"
+    seg = result.segments
+    assert list(seg["surface"]) == ["dry", "snow"]
+    assert (seg["grip_demand_ratio"] < 1.0).all()

@@ -225,7 +225,9 @@ def test_drive_json_contract_for_every_named_driver(capsys, driver):
     keys = {
         "env",
         "driver",
+        "requested_duration_s",
         "duration_s",
+        "end_reason",
         "collided",
         "left_road",
         "max_abs_lateral_offset_m",
@@ -233,10 +235,12 @@ def test_drive_json_contract_for_every_named_driver(capsys, driver):
     }
     assert keys <= set(d)
     assert not d["diverged"] and d["left_road"] is not STAYS_ON_ROAD[driver]
+    assert d["requested_duration_s"] == 3.0
     if STAYS_ON_ROAD[driver]:
-        assert d["duration_s"] == pytest.approx(3.0)
+        assert d["duration_s"] == pytest.approx(3.0) and d["end_reason"] == "duration"
     else:
         assert d["duration_s"] < 3.0 and d["max_abs_lateral_offset_m"] > 2.75
+        assert d["end_reason"] == "left_road"
     assert all(
         {"mu", "true_stiffness_ratio", "estimated_stiffness_ratio"} <= set(s) for s in d["segments"]
     )
@@ -249,6 +253,7 @@ def test_drive_json_in_traffic(capsys, env_id):
     assert code == 0
     d = json.loads(out)
     assert d["env"] == env_id and d["duration_s"] == pytest.approx(4.0)
+    assert d["end_reason"] == "duration" and d["requested_duration_s"] == 4.0
     assert not d["collided"] and not d["left_road"] and d["max_abs_lateral_offset_m"] < 0.75
     assert {s["mu"] for s in d["segments"]} == {0.5}
 
