@@ -150,7 +150,7 @@ SEGMENT_FAMILIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
         "identifiable: the segment excites the stiffness ratio (rack-steer excitation of at "
         "least 0.01 rad beyond what damping and friction explain, for 1 s or more); "
         "otherwise every estimator column is —. The settled truth is a least-squares fit "
-        "over the whole segment; convergence time runs from the segment start until the "
+        "over the segment's last 3.33 s; convergence time runs from the segment start until the "
         "estimate stays within max(10 %, 0.02) of it; estimate error = (est − true)/true at "
         "the segment end.",
         ("identifiable", "excitation_rad", "converged", "convergence_time_s", "est_rmse",
@@ -160,6 +160,8 @@ SEGMENT_FAMILIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ),
 )  # fmt: skip
 """Column families of the per-segment tables: title, how to read it, columns."""
+GRIP_LIMIT = 0.98
+"""Peak grip demand (|a_y| over μ·g) from which a run is said to be at the friction limit [-]."""
 SEGMENT_KEY = ("run_id", "segment_index", "segment_id")
 """Columns that lead every per-segment table."""
 GROUPINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -613,8 +615,11 @@ def _why(row: pd.Series, grip: float) -> str:
         return "the hand wheel diverged (the rendering overpowered the hands or went unstable)"
     if reason == "collided" or bool(row.get("collided", False)):
         return "hit another vehicle"
-    if math.isfinite(grip) and grip >= 1.0:
-        return f"asked more grip than the road had (peak grip demand {grip:.2f} of μ·g)"
+    if math.isfinite(grip) and grip >= GRIP_LIMIT:
+        return (
+            f"reached the friction limit (peak grip demand {grip:.2f} of μ·g): the road could "
+            "not give the car the lateral force its path asked for"
+        )
     if math.isfinite(grip):
         return (
             f"left the lane within the grip (peak grip demand {grip:.2f} of μ·g): the driver "
@@ -1069,7 +1074,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             "end_reason says what ended it (duration, route_end, left_road, collided, "
             "diverged, error), duration_s how long it ran of requested_duration_s, and why "
             "the likely cause from the run's peak grip demand (peak |a_y| over μ·g of its "
-            "segments): at 1 or more the manoeuvre asked more than the road could give.",
+            "segments): from 0.98 on the car is at the friction limit, the manoeuvre asking "
+            "more than the road can give.",
         )
     )
     blocks.append(

@@ -42,12 +42,18 @@ negligible damping).  A stretch is identifiable when it lasts at least
 
 Settled truth
 -------------
-The same regression, least squares over every sample of the stretch, of the
-noise-free rack load of the truth model (:mod:`sbw_eval.stack.truth`
-defines the load and the dead-band sign): one value per stretch, with no
-window to fill, so it does not delay the score by a window after a change of
-road.  The tyre and the car answer a friction step within a fraction of a
-second, against stretches of several seconds.
+The same regression, least squares of the noise-free rack load of the truth
+model (:mod:`sbw_eval.stack.truth` defines the load and the dead-band sign)
+over the **last** :data:`SETTLE_WINDOW_S` of the stretch (the whole stretch
+when it is shorter): the value the truth has settled to by the end of the
+stretch, taken wholly inside it.  It is one constant per stretch, so a
+convergence time measured against it from the stretch's start carries no
+window delay; and it is the operating point the estimate at the end of the
+stretch is tracking (the true ratio depends on the operating point — a curve
+within a wet stretch reads lower than the straight after it — so a fit over
+the whole stretch would compare the final estimate with an average of other
+operating points).  The final window must itself pass the excitation rule,
+or the stretch is not identifiable: its end carries no truth.
 
 Physical range
 --------------
@@ -71,6 +77,7 @@ from sbw_eval.errors import ParameterError
 from sbw_eval.stack.truth import (
     DEFAULT_MIN_EXCITATION_RAD,
     DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_WINDOW_S,
     MAX_CONDITION,
     deadband_sign,
 )
@@ -82,6 +89,8 @@ MIN_EXCITATION_RAD: float = DEFAULT_MIN_EXCITATION_RAD
 """Least excitation ``θ_exc`` of an identifiable stretch [rad] (module notes)."""
 MIN_DURATION_S = 1.0
 """Shortest identifiable stretch [s]: one half-cycle of a 0.5 Hz weave."""
+SETTLE_WINDOW_S: float = DEFAULT_WINDOW_S
+"""Final part of a stretch its settled truth is fitted over [s] (the truth window)."""
 STIFFNESS_RATIO_RANGE = (0.0, 1.5)
 """Physical range of the stiffness ratio ``Δ_k`` [-] (module notes)."""
 
@@ -93,13 +102,16 @@ class SegmentTruth:
     Attributes
     ----------
     identifiable
-        Long enough, excited enough, well conditioned and finite.
+        Long enough, excited enough (over the whole stretch and over its
+        final window), well conditioned and finite.
     excitation_rad
-        ``θ_exc`` of the module notes [rad]; NaN if the data are not finite.
+        ``θ_exc`` of the module notes over the whole stretch [rad]; NaN if
+        the data are not finite.
     duration_s
         Length of the stretch [s].
     stiffness_ratio
-        Settled true ratio [-]; NaN when not identifiable.
+        Settled true ratio, fitted over the final window [-]; NaN when not
+        identifiable.
     """
 
     identifiable: bool
@@ -177,6 +189,7 @@ def segment_truth(
     sample_time_s: float,
     min_excitation_rad: float = MIN_EXCITATION_RAD,
     min_duration_s: float = MIN_DURATION_S,
+    settle_window_s: float = SETTLE_WINDOW_S,
     sign_deadband_rad_s: float = DEFAULT_SIGN_DEADBAND_RAD_S,
 ) -> SegmentTruth:
     """Identifiability and settled true stiffness ratio of a stretch (module notes).
@@ -198,6 +211,8 @@ def segment_truth(
         Least ``θ_exc`` of an identifiable stretch [rad], >= 0.
     min_duration_s
         Shortest identifiable stretch [s], >= 0.
+    settle_window_s
+        Final part of the stretch the settled truth is fitted over [s], > 0.
     sign_deadband_rad_s
         Dead band of the sign column [rad/s], >= 0.
 
@@ -221,6 +236,7 @@ def segment_truth(
     dt = positive("sample_time_s", sample_time_s)
     min_exc = non_negative("min_excitation_rad", min_excitation_rad)
     min_dur = non_negative("min_duration_s", finite("min_duration_s", min_duration_s))
+    settle = positive("settle_window_s", settle_window_s)
     duration = n * dt
     exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
     no = SegmentTruth(
@@ -230,18 +246,30 @@ def segment_truth(
         return no
     if duration < min_dur * (1.0 - 1e-9) or exc < min_exc or exc <= 0.0:
         return no
-    h = np.column_stack([omega, deadband_sign(omega, sign_deadband_rad_s), kbar * theta])
-    scale = np.sqrt(np.mean(h * h, axis=0))
-    keep = scale > 0.0  # a column that vanishes (e.g. no sign change) carries nothing
-    hs = h[:, keep] / scale[keep]
-    a = hs.T @ hs
-    d = np.sqrt(np.diag(a))
-    if np.linalg.cond(a / np.outer(d, d)) > MAX_CONDITION:
+    tail = slice(max(0, n - round(settle / dt)), n)
+    load, theta, omega, kbar = load[tail], theta[tail], omega[tail], kbar[tail]
+    tail_exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
+    if not tail_exc >= max(min_exc, 1e-300):
         return no
-    coef, *_ = np.linalg.lstsq(hs, load, rcond=None)
-    ratio = float(coef[-1] / scale[2])  # the K̄θ column is kept: exc > 0
+    ratio = _fit_ratio(load, theta, omega, kbar, sign_deadband_rad_s)
     if not math.isfinite(ratio):
         return no
     return SegmentTruth(
         identifiable=True, excitation_rad=exc, duration_s=duration, stiffness_ratio=ratio
     )
+
+
+def _fit_ratio(
+    load: FloatArray, theta: FloatArray, omega: FloatArray, kbar: FloatArray, deadband: float
+) -> float:
+    """Least-squares ``Δ`` of ``[ω, sgn ω, K̄θ]`` against the load (NaN if ill-conditioned)."""
+    h = np.column_stack([omega, deadband_sign(omega, deadband), kbar * theta])
+    scale = np.sqrt(np.mean(h * h, axis=0))
+    keep = scale > 0.0  # a column that vanishes (e.g. no sign change) carries nothing
+    hs = h[:, keep] / scale[keep]
+    a = hs.T @ hs
+    d = np.sqrt(np.diag(a))
+    if not keep[2] or np.linalg.cond(a / np.outer(d, d)) > MAX_CONDITION:
+        return math.nan
+    coef, *_ = np.linalg.lstsq(hs, load, rcond=None)
+    return float(coef[-1] / scale[2])

@@ -59,7 +59,7 @@ est_bias                            1           mean of estimate − settled tru
 est_final_error                     1           estimate − settled truth at the segment end
 estimate_error                      1           est_final_error / settled truth
 final_estimated_stiffness_ratio     1           est_stiffness_ratio at the last sample
-settled_true_stiffness_ratio        1           least-squares truth over the whole segment
+settled_true_stiffness_ratio        1           least-squares truth over the segment's last 3.33 s
 final_rho_d                         1           ρ_d at the segment's last sample
 final_rho_f                         1           ρ_f at the segment's last sample
 final_rho_k                         1           ρ_k at the segment's last sample
@@ -150,10 +150,12 @@ no limit cycle).  False for driven segments.
 decision, time from the segment start.  The segment is ``identifiable`` when
 :func:`~sbw_eval.metrics.identifiability.segment_truth` finds it long and
 excited enough (``θ_exc >= 0.01 rad`` of rack steer left once damping and
-friction are accounted for, at least 1 s; the criterion and its reasons are
-in that module), and its *settled truth* is then the least-squares fit of the
-estimator's regressors to the noise-free rack load over the whole segment: a
-constant per segment, with no window to fill.  For an identifiable segment,
+friction are accounted for, at least 1 s, and so over its last 3.33 s; the
+criterion and its reasons are in that module), and its *settled truth* is
+then the least-squares fit of the estimator's regressors to the noise-free
+rack load over the segment's last ``SETTLE_WINDOW_S`` = 3.33 s (the whole
+segment when shorter): a constant per segment, the value the truth settles
+to inside it.  For an identifiable segment,
 ``converged`` is true when
 :func:`~sbw_eval.metrics.convergence.settled_convergence_time_s` finds the
 estimate inside the band ``max(10 % of the truth, 0.02)``

@@ -275,6 +275,8 @@ def test_the_episode_is_truncated_at_the_end_of_the_route(make_env, own_network)
     infos, term = drive(env, make_driver("model-based", env.dt_s))
     path = env.lane_paths[1]
     assert not term and infos[-1]["time_s"] < 20.0
+    assert infos[-1]["end_reason"] == "route_end"
+    assert all(i.get("end_reason") is None for i in infos[:-1])
     assert infos[-1]["s_m"] == pytest.approx(path.length_m - 2.1 - 5.0, abs=0.5)
     assert max(abs(i["lateral_offset_m"]) for i in infos) < 0.75  # through a 300 m curve
 

@@ -91,3 +91,24 @@ def test_bad_inputs_are_named():
 def test_physical_range_is_positive():
     low, high = STIFFNESS_RATIO_RANGE
     assert low == 0.0 and 1.0 < high
+
+
+def test_settled_truth_is_the_final_window():
+    # the ratio changes inside the stretch (a curve, then a straight): the end's value counts
+    load, theta, omega, kbar = weave(0.05, 0.6, duration_s=10.0)
+    t = np.arange(theta.size) * DT
+    ratio = np.where(t < 5.0, 0.6, 0.9)
+    sgn = deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S)
+    load = ratio * KBAR * theta + 0.4 * omega + 1.5 * sgn
+    fit = segment_truth(load, theta, omega, kbar, sample_time_s=DT)
+    assert fit.identifiable and fit.stiffness_ratio == pytest.approx(0.9, rel=1e-9)
+    whole = segment_truth(load, theta, omega, kbar, sample_time_s=DT, settle_window_s=20.0)
+    assert 0.6 < whole.stiffness_ratio < 0.9
+
+
+def test_a_stretch_that_ends_unexcited_has_no_settled_truth():
+    load, theta, omega, kbar = weave(0.05, 1.0, duration_s=10.0)
+    quiet = slice(6000, None)  # the last 4 s hold still at the centre
+    theta[quiet], omega[quiet], load[quiet] = 0.0, 0.0, 0.0
+    fit = segment_truth(load, theta, omega, kbar, sample_time_s=DT)
+    assert fit.excitation_rad > MIN_EXCITATION_RAD and not fit.identifiable
