@@ -152,7 +152,7 @@ SEGMENT_FAMILIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
         "otherwise every estimator column is —. The settled truth is a least-squares fit "
         "over the segment's last 3.33 s; convergence time runs from the segment start until the "
         "estimate stays within max(10 %, 0.02) of it; estimate error = (est − true)/true at "
-        "the segment end.",
+        "the segment end (— where |true| < 0.02, a truth that is zero within the band).",
         ("identifiable", "excitation_rad", "converged", "convergence_time_s", "est_rmse",
          "est_bias", "est_final_error", "estimate_error", "final_estimated_stiffness_ratio",
          "settled_true_stiffness_ratio", "final_rho_d", "final_rho_f", "final_rho_k",
@@ -1110,7 +1110,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             "How to read this: of the segments of each surface and controller, those that "
             "excite the stiffness ratio (identifiable) are scored; the mean estimate and the "
             "mean settled truth are over the same paired n segments, and the estimate error "
-            "is (est − true)/true per segment, mean ± std (n). Converged: the estimate ends "
+            "is (est − true)/true per segment, mean ± std (n; segments whose truth is below "
+            "0.02 have none). Converged: the estimate ends "
             "within max(10 % of the truth, 0.02) of it; its time runs from the segment start.",
         ),
         _Block("table", table=estimator_table(seg), wide=True),

@@ -57,7 +57,7 @@ convergence_time_s                  s           segment start to entering the ba
 est_rmse                            1           RMS of estimate − settled truth
 est_bias                            1           mean of estimate − settled truth
 est_final_error                     1           estimate − settled truth at the segment end
-estimate_error                      1           est_final_error / settled truth
+estimate_error                      1           est_final_error / settled truth (|truth| >= 0.02)
 final_estimated_stiffness_ratio     1           est_stiffness_ratio at the last sample
 settled_true_stiffness_ratio        1           least-squares truth over the segment's last 3.33 s
 final_rho_d                         1           ρ_d at the segment's last sample
@@ -163,8 +163,12 @@ estimate inside the band ``max(10 % of the truth, 0.02)``
 ``convergence_time_s`` the time from the segment start at which it entered
 for good, and RMSE, bias and final error are taken over every decision of
 the segment against the settled truth; ``estimate_error`` is the final error
-over the truth.  A segment that is not identifiable has ``converged`` false
-and NaN in every estimator column, the final estimate included: an estimate
+over the truth, NaN where ``|truth| < 0.02`` (``ABS_BAND``: a truth that
+small — a tyre sliding on ice, its aligning moment gone — is zero within the
+band, and an error relative to it would be a ratio of two roundings; the
+absolute ``est_final_error`` still says how far off the estimate is).  A
+segment that is not identifiable has ``converged`` false and NaN in every
+estimator column, the final estimate included: an estimate
 without excitation is not a score.  The windowed truth of the steps
 (``steps.true_stiffness_ratio``) stays in the stored history for the plots.
 
@@ -564,7 +568,7 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
         value = _try(fn, t, est, truth, start_s)
         if value is not None:
             out[key] = value
-    if truth != 0.0:
+    if abs(truth) >= convergence.ABS_BAND:
         out["estimate_error"] = out["est_final_error"] / truth
     return out
 

@@ -460,6 +460,10 @@ def test_absolute_band_near_zero_truth():
     assert df["estimate_error"].to_numpy() == pytest.approx([0.5, 0.5], rel=1e-6)
     df = score_segments(estimator_history(lambda tau, r: r + 0.025, ratios=(0.03, 0.03)))
     assert not df["converged"].any()
+    # a truth within the band of zero has no relative error, only the absolute one
+    df = score_segments(estimator_history(lambda tau, r: r + 0.01, ratios=(0.01, 0.01)))
+    assert df["estimate_error"].isna().all()
+    assert df["est_final_error"].to_numpy() == pytest.approx([0.01, 0.01])
 
 
 def test_estimate_never_within_band():
