@@ -147,8 +147,9 @@ SEGMENT_FAMILIES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ),
     (
         "Road estimator",
-        "identifiable: the segment excites the stiffness ratio (rack-steer excitation of at "
-        "least 0.01 rad beyond what damping and friction explain, for 1 s or more); "
+        "identifiable: the segment excites the stiffness ratio (rack-steer movement of at "
+        "least 0.01 rad RMS beyond what damping, friction and a steady offset explain, over "
+        "1 s or more and over its last 3.33 s); "
         "otherwise every estimator column is —. The settled truth is a least-squares fit "
         "over the segment's last 3.33 s; convergence time runs from the segment start until the "
         "estimate stays within max(10 %, 0.02) of it; estimate error = (est − true)/true at "

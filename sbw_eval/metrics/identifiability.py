@@ -18,13 +18,18 @@ The information the regression has about ``Δ_k`` is the part of the
 .. math:: S = A_{33} - A_{3,12} A_{12,12}^{+} A_{12,3},
 
 the least-squares variance of ``Δ`` being ``σ²/S`` for a measurement noise
-``σ``.  Expressed as a rack-steer angle,
+``σ``.  Here the columns it is taken against are ``[1, θ̇_r, sgn(θ̇_r)]``: a
+constant is added to damping and friction because a rack held still (a
+steady curve, a wheel come to rest after a release) is held by static
+friction anywhere within ``±F_r``, so its steady load does not tell the
+stiffness from the stiction; only the rack's *movement* identifies ``Δ``.
+Expressed as a rack-steer angle,
 
 .. math:: θ_{exc} = \sqrt{S / n} \,/\, \sqrt{\overline{K̄_r^2}} \quad [rad],
 
-it is the RMS rack steer left once damping and friction are accounted for
-(the RMS of ``θ_r`` itself for a rack weaving at constant speed with
-negligible damping).  A stretch is identifiable when it lasts at least
+it is the RMS rack-steer movement left once damping, friction and a steady
+offset are accounted for (the RMS of ``θ_r`` for a rack weaving about the
+centre at constant speed).  A stretch is identifiable when it lasts at least
 :data:`MIN_DURATION_S` (one half-cycle of the catalogue's 0.5 Hz weave) and
 ``θ_exc >= MIN_EXCITATION_RAD`` = 0.01 rad.  Why that threshold:
 
@@ -160,8 +165,8 @@ def excitation_rad(
     Returns
     -------
     float
-        ``sqrt(S/n) / sqrt(mean(K̄²))``; 0 for an empty stretch or ``K̄ = 0``;
-        NaN if an input is not finite.
+        ``sqrt(S/n) / sqrt(mean(K̄²))`` with ``S`` against ``[1, ω, sgn ω]``;
+        0 for an empty stretch or ``K̄ = 0``; NaN if an input is not finite.
     """
     theta = _column("theta_r_rad", theta_r_rad, None)
     n = theta.size
@@ -173,7 +178,7 @@ def excitation_rad(
     k2 = float(np.mean(kbar * kbar)) if n else 0.0
     if n == 0 or k2 <= 0.0:
         return 0.0
-    others = np.column_stack([omega, deadband_sign(omega, deadband)])
+    others = np.column_stack([np.ones(n), omega, deadband_sign(omega, deadband)])
     col = kbar * theta
     coef, *_ = np.linalg.lstsq(others, col, rcond=None)
     resid = col - others @ coef

@@ -149,8 +149,9 @@ no limit cycle).  False for driven segments.
 *Estimator*: estimate ``est_stiffness_ratio`` at the last sample of each
 decision, time from the segment start.  The segment is ``identifiable`` when
 :func:`~sbw_eval.metrics.identifiability.segment_truth` finds it long and
-excited enough (``θ_exc >= 0.01 rad`` of rack steer left once damping and
-friction are accounted for, at least 1 s, and so over its last 3.33 s; the
+excited enough (``θ_exc >= 0.01 rad`` of rack-steer movement left once
+damping, friction and a steady offset are accounted for — a rack held still
+is not identifying — over at least 1 s, and so over its last 3.33 s; the
 criterion and its reasons are in that module), and its *settled truth* is
 then the least-squares fit of the estimator's regressors to the noise-free
 rack load over the segment's last ``SETTLE_WINDOW_S`` = 3.33 s (the whole

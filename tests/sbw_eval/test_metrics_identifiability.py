@@ -45,12 +45,16 @@ def test_excitation_threshold_decides():
     assert not below.identifiable and math.isnan(below.stiffness_ratio)
 
 
-def test_constant_curve_with_a_still_rack_is_identifiable():
-    # a steady corner: the rack holds 0.03 rad, no damping or friction term acts
+def test_a_still_rack_is_not_identifiable():
+    # a steady corner or a wheel at rest: static friction holds the rack, whatever the stiffness
     n = 3000
     theta = np.full(n, 0.03)
     fit = segment_truth(0.9 * KBAR * theta, theta, np.zeros(n), np.full(n, KBAR), sample_time_s=DT)
-    assert fit.identifiable and fit.stiffness_ratio == pytest.approx(0.9)
+    assert not fit.identifiable and fit.excitation_rad == pytest.approx(0.0, abs=1e-12)
+    # the same weave about a steady offset is: only the movement counts
+    fit = segment_truth(*weave(0.05, 0.8, offset_rad=0.03), sample_time_s=DT)
+    assert fit.identifiable and fit.stiffness_ratio == pytest.approx(0.8, rel=1e-9)
+    assert fit.excitation_rad == pytest.approx(0.05 / math.sqrt(2), rel=1e-3)
 
 
 def test_friction_explains_a_slowly_drifting_rack():
