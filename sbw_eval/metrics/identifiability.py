@@ -58,7 +58,12 @@ stretch is tracking (the true ratio depends on the operating point — a curve
 within a wet stretch reads lower than the straight after it — so a fit over
 the whole stretch would compare the final estimate with an average of other
 operating points).  The final window must itself pass the excitation rule,
-or the stretch is not identifiable: its end carries no truth.
+or the stretch is not identifiable: its end carries no truth.  Nor is a
+stretch whose fitted ratio falls outside the physical range (below, by more
+than the band's floor of 0.02): there the estimator's own model does not
+describe the rack load — e.g. a rack chattering at 25 km/h, where
+``K̄_r`` is 3 N·m/rad and the tyre's lag dominates a load of ±0.9 N·m, fits
+a "ratio" of 3.3 — and there is no truth to score an estimate against.
 
 Physical range
 --------------
@@ -79,6 +84,7 @@ import numpy as np
 import numpy.typing as npt
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.metrics.convergence import ABS_BAND
 from sbw_eval.stack.truth import (
     DEFAULT_MIN_EXCITATION_RAD,
     DEFAULT_SIGN_DEADBAND_RAD_S,
@@ -257,7 +263,8 @@ def segment_truth(
     if not tail_exc >= max(min_exc, 1e-300):
         return no
     ratio = _fit_ratio(load, theta, omega, kbar, sign_deadband_rad_s)
-    if not math.isfinite(ratio):
+    low, high = STIFFNESS_RATIO_RANGE
+    if not (low - ABS_BAND <= ratio <= high):  # NaN fails too
         return no
     return SegmentTruth(
         identifiable=True, excitation_rad=exc, duration_s=duration, stiffness_ratio=ratio

@@ -116,3 +116,12 @@ def test_a_stretch_that_ends_unexcited_has_no_settled_truth():
     theta[quiet], omega[quiet], load[quiet] = 0.0, 0.0, 0.0
     fit = segment_truth(load, theta, omega, kbar, sample_time_s=DT)
     assert fit.excitation_rad > MIN_EXCITATION_RAD and not fit.identifiable
+
+
+def test_a_fit_outside_the_physical_range_is_no_truth():
+    # a load the regression does not describe (here 3.3 times the nominal stiffness)
+    fit = segment_truth(*weave(0.05, 3.3), sample_time_s=DT)
+    assert not fit.identifiable and math.isnan(fit.stiffness_ratio)
+    # a sliding tyre's ratio of zero, within the band's floor below it, still is one
+    fit = segment_truth(*weave(0.05, -0.01), sample_time_s=DT)
+    assert fit.identifiable and fit.stiffness_ratio == pytest.approx(-0.01)
