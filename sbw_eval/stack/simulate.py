@@ -88,8 +88,8 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
 
-TYRE_DAMPING_NMS_PER_RAD = (0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547, -0.2476)
-TYRE_DAMPING_NMS_PER_RAD += (-1.4192, -2.6746, -3.7804, -5.1096)
+TYRE_DAMPING_NMS_PER_RAD: tuple[float, ...] = (0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547)
+TYRE_DAMPING_NMS_PER_RAD += (-0.2476, -1.4192, -2.6746, -3.7804, -5.1096)
 """Nominal tyre damping of the default car at 15, 20, 28, 35, 42, 50, 65, 80, 95, 110 and
 130 km/h [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
