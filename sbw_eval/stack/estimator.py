@@ -75,8 +75,10 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   price: the tyre's velocity-like load is left in the residual; over whole
   weave cycles it is orthogonal to ``K̄_r θ`` (``∮ θ θ̇ dt = 0``), within a
   cycle it ripples ``Δ̂_k`` by 1–4 %.  Every update is followed by a
-  projection of ``M̂_r``, ``b̂_r``, ``F̂_r`` onto their physical ranges
-  (``≥ 0``, ``≥ min_damping_nms_per_rad``, ``≥ min_friction_nm``): the
+  projection of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` onto their physical
+  ranges (``≥ 0``, ``≥ min_damping_nms_per_rad``, ``≥ min_friction_nm``,
+  ``≥ min_stiffness_ratio``, 0 by default: a sliding tyre offers no
+  stiffness, it does not pull the rack on): the
   estimate-projection form of a constrained Kalman filter (Simon 2010,
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
@@ -163,6 +165,10 @@ class EstimatorParams:
         Lower bound of ``b̂_r`` [N·m·s/rad], >= 0 (projection after each update).
     min_friction_nm
         Lower bound of ``F̂_r`` [N·m], >= 0 (projection after each update).
+    min_stiffness_ratio
+        Lower bound of ``Δ̂_k`` [-], >= 0 (projection after each update): a
+        saturated tyre offers no lateral stiffness, it does not pull the rack
+        further; below that bound the reading is outside the physical range.
     """
 
     inertia_walk_std_kgm2: float = 2.7e-7
@@ -182,6 +188,7 @@ class EstimatorParams:
     prefilter_hz: float = 5.0
     min_damping_nms_per_rad: float = 0.0
     min_friction_nm: float = 0.0
+    min_stiffness_ratio: float = 0.0
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -210,6 +217,7 @@ class EstimatorParams:
         in_range("prefilter_hz", self.prefilter_hz, 0.0, 100.0)
         non_negative("min_damping_nms_per_rad", self.min_damping_nms_per_rad)
         non_negative("min_friction_nm", self.min_friction_nm)
+        in_range("min_stiffness_ratio", self.min_stiffness_ratio, 0.0, 1.0)
 
     def prefilter_pole(self) -> float:
         """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
@@ -218,8 +226,10 @@ class EstimatorParams:
         return float(np.exp(-2.0 * np.pi * self.prefilter_hz * self.sample_time_s))
 
     def lower_bounds(self) -> FloatArray:
-        """Physical lower bounds of ``[M_r, b_r, F_r, Δ_k]``; ``Δ_k`` is unbounded."""
-        return np.array([0.0, self.min_damping_nms_per_rad, self.min_friction_nm, -np.inf])
+        """Physical lower bounds of ``[M_r, b_r, F_r, Δ_k]``."""
+        return np.array(
+            [0.0, self.min_damping_nms_per_rad, self.min_friction_nm, self.min_stiffness_ratio]
+        )
 
     def process_variances(self) -> FloatArray:
         """Diagonal of ``R_1`` per filter sample [state units squared]."""
@@ -745,7 +755,7 @@ class RoadEstimator:
             self.kf.update(y)  # (4.14)
             innovation = float(self.kf.y[0, 0])
             x_now = self.kf.x[:, 0]
-            project_into(x_now, self._lower)  # physical range of M_r, b_r, F_r
+            project_into(x_now, self._lower)  # physical range of M_r, b_r, F_r, Δ_k
             self.kf.x = x_now.reshape(N_STATE, 1)
         self.kf.predict()  # (4.13)
         x = self.kf.x[:, 0]

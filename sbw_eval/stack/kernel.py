@@ -108,8 +108,9 @@ nominal sensor), used when the fitted hand-wheel sensor differs (``C_FIX_GAMMA``
 C_EST_PF_POLE = C_FIX_REDUCED + 1
 """Pole of the estimator's measurement pre-filter sections (0: off)."""
 C_EST_LOWER = C_EST_PF_POLE + 1
-"""First of the 3 lower bounds of ``M̂_r``, ``b̂_r``, ``F̂_r`` (projection after each update)."""
-C_UPD_GAMMA_RULE = C_EST_LOWER + 3
+"""First of the 4 lower bounds of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` (projection after each
+update)."""
+C_UPD_GAMMA_RULE = C_EST_LOWER + 4
 """γ criterion of the update (:data:`sbw_eval.stack.update.GAMMA_RULES` index)."""
 C_HW_FROM, C_HW_DELTA0, C_RK_FROM, C_RK_DELTA0 = range(C_UPD_GAMMA_RULE + 1, C_UPD_GAMMA_RULE + 5)
 """Sensor switch (``SensorFault.from_s``): the sample from which ``C_*_DELTA`` and
@@ -550,9 +551,7 @@ def run_sbw(
         p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
         pf_state = st[K_PF : K_PF + N_PREFILTER].copy()
         pf_pole = c[C_EST_PF_POLE]
-        lower = np.empty(4)
-        lower[0], lower[1], lower[2] = c[C_EST_LOWER], c[C_EST_LOWER + 1], c[C_EST_LOWER + 2]
-        lower[3] = -np.inf
+        lower = c[C_EST_LOWER : C_EST_LOWER + 4].copy()
         last_speed = -1.0
         kbar = 0.0
         b_tyre = 0.0
@@ -627,7 +626,7 @@ def run_sbw(
                     # zero inertia column: M_r stays decoupled from the rest (P0, Q
                     # diagonal), so the filter is exactly the 3-state one plus a walk
                     kalman_step_decoupled(x, p_cov, h_row, y, q, c[C_EST_R])
-                project_into(x, lower)  # physical range of M_r, b_r, F_r
+                project_into(x, lower)  # physical range of M_r, b_r, F_r, Δ_k
             else:
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only

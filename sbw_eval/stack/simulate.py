@@ -276,7 +276,7 @@ class SbwConfig:
         c[K.C_UPD_EVERY] = max(1, round(u.period_s / s.sample_time_s))
         c[K.C_UPD_GAMMA_RULE] = GAMMA_RULES.index(u.gamma_rule)
         c[K.C_EST_PF_POLE] = e.prefilter_pole()
-        c[K.C_EST_LOWER : K.C_EST_LOWER + 3] = e.lower_bounds()[:3]
+        c[K.C_EST_LOWER : K.C_EST_LOWER + 4] = e.lower_bounds()
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
         c[K.C_VS_K] = self.spring.stiffness_nm_per_rad

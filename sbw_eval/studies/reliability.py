@@ -203,6 +203,11 @@ def run_reliability(
     for pid in victims:
         _kill(pid)
     worker_rc = proc.wait(timeout=timeout_s)
+    if not (crashed / "runs.csv").exists():
+        tail = proc.stderr.read().decode(errors="replace")[-2000:] if proc.stderr else ""
+        raise RuntimeError(
+            f"the batch with a killed worker ended with status {worker_rc} and no runs.csv: {tail}"
+        )
     book = pd.read_csv(crashed / "runs.csv")
     retried = int((book["reruns_after_crash"] > 0).sum())
 

@@ -519,8 +519,19 @@ def test_default_priors_hold_damping_and_friction_at_nominal():
         ("prefilter_hz", {"prefilter_hz": float("nan")}),
         ("min_damping_nms_per_rad", {"min_damping_nms_per_rad": -0.1}),
         ("min_friction_nm", {"min_friction_nm": float("inf")}),
+        ("min_stiffness_ratio", {"min_stiffness_ratio": -0.1}),
     ],
 )
 def test_prefilter_and_bounds_are_validated(field, kwargs):
     with pytest.raises(ParameterError, match=field):
         EstimatorParams(**kwargs)
+
+
+def test_stiffness_ratio_never_leaves_its_physical_range():
+    """A rack load that falls as the rack turns (a negative ratio) reads 0, not below."""
+    df = synthetic_drive(-0.3, seed=9, duration_s=8.0)
+    for engine in ("filterpy", "numba"):
+        out = estimate_offline(df, engine=engine)  # type: ignore[arg-type]
+        assert (out["stiffness_ratio"] >= 0.0).all()
+        assert out["stiffness_ratio"].iloc[-1] < 0.05
+        assert (out["stiffness_ratio"] == 0.0).mean() > 0.5  # held at the bound
