@@ -678,6 +678,7 @@ class RoadEstimator:
         self._prefilter = np.zeros(N_PREFILTER)
         self._pole = p.prefilter_pole()
         self._lower = p.lower_bounds()
+        self._tyre = self.load_model.tyre_damping_table()
 
     @property
     def state(self) -> FloatArray:
@@ -747,7 +748,7 @@ class RoadEstimator:
             p.initial_inertia_kgm2,
             p.estimate_inertia,
             p.sign_deadband_rad_s,
-            m.tyre_damping(speed),
+            tyre_damping_at(speed, self._tyre[0], self._tyre[1], self._tyre[0].shape[0]),
         )
         y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
         if updated:
