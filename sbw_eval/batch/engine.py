@@ -450,6 +450,75 @@ def _run_local(
     return failed
 
 
+_RAY_REAPER = """
+import os, signal, sys, time
+
+def gone(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except OSError:
+        return True
+
+parent, pids = int(sys.argv[1]), [int(p) for p in sys.argv[2:]]
+while not gone(parent):
+    time.sleep(0.2)
+for pid in pids:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            if b"ray" in f.read():
+                os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
+"""
+"""Body of the reaper of a local Ray cluster: waits for the batch process, then kills the
+cluster's processes it was given (if they are still Ray's; pid reuse is checked)."""
+
+
+def _descendants(pid: int) -> list[int]:
+    """Process ids of every descendant of ``pid`` (from ``/proc``; empty where unreadable)."""
+    children: dict[int, list[int]] = {}
+    proc = Path("/proc")
+    if not proc.is_dir():
+        return []
+    for entry in proc.iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(entry.name))
+    out: list[int] = []
+    todo = [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            out.append(child)
+            todo.append(child)
+    return out
+
+
+def _start_ray_reaper() -> None:
+    """Make the local Ray cluster this process started die with it.
+
+    Ray's daemons (GCS, raylet and their agents) are children of the batch
+    process; its workers die with the raylet, but after a SIGKILL of the batch
+    the dashboard and runtime-env agents lived on.  A small process in its own
+    session waits for the batch process and kills the cluster's processes
+    then; after a normal ``ray.shutdown()`` it finds them gone.
+    """
+    import subprocess
+
+    pids = [str(p) for p in _descendants(os.getpid())]
+    if not pids:
+        return
+    subprocess.Popen(
+        [sys.executable, "-c", _RAY_REAPER, str(os.getpid()), *pids],
+        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )  # fmt: skip
+
+
 def _run_ray(
     runs: list[Run], out_dir: Path, max_attempts: int, address: str | None,
     tick: Callable[[], None],
@@ -461,6 +530,8 @@ def _run_ray(
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
         started = True
+        if address is None:  # a local cluster of our own: it must not outlive us
+            _start_ray_reaper()
     try:
         remote = ray.remote(max_retries=max_attempts - 1, retry_exceptions=True)(execute_run)
         refs = {remote.remote(_payload(run, out_dir)): run for run in runs}

@@ -212,6 +212,10 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             if diverged_at is None
             else float(diverged_at * env.ego.sample_time_s),
             "max_abs_lateral_offset_m": float(worst),
+            # in the run record and `run --json`, not a table column: where μ came from
+            "friction_source": str(
+                getattr(getattr(env, "unwrapped", env), "friction_source", "scenario segments")
+            ),
         }
         return history, end
     finally:

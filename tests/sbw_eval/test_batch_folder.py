@@ -224,6 +224,40 @@ def test_after_a_sigkill_of_the_parent_no_process_of_the_batch_lives_and_resume_
     _no_temporary_files(out)
 
 
+def _cli_ray_batch(sweep, out):
+    return subprocess.Popen(
+        [sys.executable, "-m", "sbw_eval.cli", "batch", str(sweep), "--out", str(out),
+         "--workers", "2", "--engine", "ray", "--json"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV,
+    )  # fmt: skip
+
+
+def test_after_a_sigkill_of_the_parent_the_local_ray_cluster_is_gone_too(tmp_path):
+    """Ray's agents outlived a SIGKILLed batch (they were still there 35 s later)."""
+    pytest.importorskip("ray")
+    sweep = _sweep(tmp_path, name="long", seeds=(0, 1, 2, 3, 4, 5), duration=12.0)
+    out = tmp_path / "ray_killed"
+    proc = _cli_ray_batch(sweep, out)
+    _wait_for_records(out, 1, proc, timeout_s=240.0)
+    family = _descendants(proc.pid)
+    ray_family = [p for p in family if b"ray" in _cmdline(p)]
+    assert len(ray_family) >= 2  # GCS, raylet, agents, workers
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    gone_after = seconds_until_no_process_alive(family, 5.0)
+    assert gone_after is not None, [(p, _cmdline(p)[:60]) for p in family if _alive(p)]
+    summary = run_batch(sweep, out, workers=2)
+    assert 0 < summary.skipped < summary.total
+    _no_temporary_files(out)
+
+
+def _cmdline(pid):
+    try:
+        return (Path("/proc") / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigterm_or_sigint_ends_the_batch_in_one_line_and_a_rerun_resumes(tmp_path, sig, status):
     sweep = _sweep(tmp_path, name="long", seeds=(0, 1, 2, 3, 4, 5), duration=12.0)

@@ -327,3 +327,10 @@ def test_drive_json_in_traffic(capsys, env_id):
 def test_bad_drive_input(capsys, argv, field):
     code, out, err = run(capsys, *argv)
     assert code == 2 and out == "" and field in err
+
+
+def test_run_record_says_where_the_friction_came_from(capsys):
+    scenario = Path(__file__).resolve().parents[2] / "scenarios/catalogue/sim_return_80.toml"
+    code, out, _ = run(capsys, "run", str(scenario), "--json")
+    assert code == 0
+    assert json.loads(out)["episode"]["friction_source"] == "scenario segments"
