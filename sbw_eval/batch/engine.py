@@ -475,7 +475,7 @@ for pid in pids:
 cluster's processes it was given (if they are still Ray's; pid reuse is checked)."""
 
 
-def _descendants(pid: int) -> list[int]:
+def descendants(pid: int) -> list[int]:
     """Process ids of every descendant of ``pid`` (from ``/proc``; empty where unreadable)."""
     children: dict[int, list[int]] = {}
     proc = Path("/proc")
@@ -509,7 +509,7 @@ def _start_ray_reaper() -> None:
     """
     import subprocess
 
-    pids = [str(p) for p in _descendants(os.getpid())]
+    pids = [str(p) for p in descendants(os.getpid())]
     if not pids:
         return
     subprocess.Popen(

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sbw_eval.batch.engine import run_batch, temporary_files
+from sbw_eval.batch.engine import descendants, run_batch, temporary_files
 from sbw_eval.errors import ConfigFileError, SimulationError
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -89,25 +89,6 @@ def pool_workers(pid: int) -> list[int]:
         if int(stat.rsplit(")", 1)[1].split()[1]) == pid and "spawn_main" in cmd:
             kids.append(int(entry.name))
     return kids
-
-
-def descendants(pid: int) -> list[int]:
-    """Process ids of every descendant of process ``pid`` (from ``/proc``)."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        children.setdefault(ppid, []).append(int(entry.name))
-    out, todo = [], [pid]
-    while todo:
-        for kid in children.get(todo.pop(), []):
-            out.append(kid)
-            todo.append(kid)
-    return out
 
 
 def _alive(pid: int) -> bool:

@@ -18,7 +18,7 @@ import pandas as pd
 import pytest
 
 from reports.report import write_report
-from sbw_eval.batch.engine import run_batch
+from sbw_eval.batch.engine import descendants, run_batch
 from sbw_eval.errors import ConfigFileError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -168,23 +168,6 @@ def _wait_for_records(out, count, proc, timeout_s=180.0):
     raise AssertionError("the batch made no progress")
 
 
-def _descendants(pid):
-    children = {}
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            except (OSError, ValueError, IndexError):
-                continue
-            children.setdefault(ppid, []).append(int(entry.name))
-    out, todo = [], [pid]
-    while todo:
-        for kid in children.get(todo.pop(), []):
-            out.append(kid)
-            todo.append(kid)
-    return out
-
-
 def _alive(pid):
     try:
         state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -212,7 +195,7 @@ def test_after_a_sigkill_of_the_parent_no_process_of_the_batch_lives_and_resume_
     out = tmp_path / "killed"
     proc = _cli_batch(sweep, out, workers=2)
     _wait_for_records(out, 1, proc)
-    family = _descendants(proc.pid)
+    family = descendants(proc.pid)
     assert len(family) >= 2  # the pool workers (and the resource tracker)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
@@ -239,7 +222,7 @@ def test_after_a_sigkill_of_the_parent_the_local_ray_cluster_is_gone_too(tmp_pat
     out = tmp_path / "ray_killed"
     proc = _cli_ray_batch(sweep, out)
     _wait_for_records(out, 1, proc, timeout_s=240.0)
-    family = _descendants(proc.pid)
+    family = descendants(proc.pid)
     ray_family = [p for p in family if b"ray" in _cmdline(p)]
     assert len(ray_family) >= 2  # GCS, raylet, agents, workers
     proc.send_signal(signal.SIGKILL)
@@ -264,7 +247,7 @@ def test_sigterm_or_sigint_ends_the_batch_in_one_line_and_a_rerun_resumes(tmp_pa
     out = tmp_path / "stopped"
     proc = _cli_batch(sweep, out, workers=2)
     _wait_for_records(out, 1, proc)
-    family = _descendants(proc.pid)
+    family = descendants(proc.pid)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     text = err.decode()
