@@ -137,7 +137,8 @@ def gamma_map_figure(rows: list[GammaRow], path: str | Path, speed_kph: float) -
     ax2.set_ylabel("its effective damping [N·m·s/rad]")
     ax.set_title(f"Maximum passive damping against γ, {speed_kph:g} km/h (Fig. 6.1)")
     ax.grid(True, alpha=0.3)
-    fig.legend(loc="lower center", ncol=2, fontsize=8)
+    lines = ax.get_lines()[:1] + ax2.get_lines()[:1]
+    ax.legend(lines, [str(x.get_label()) for x in lines], loc="lower center", fontsize=8)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out, dpi=120)
