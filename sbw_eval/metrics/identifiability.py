@@ -36,7 +36,8 @@ centre at constant speed).  A stretch is identifiable when it lasts at least
 * it is the windowed truth's own rule
   (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`): below it the
   harness has no truth either;
-* it is 5.7 quanta of the 0.1 deg rack sensor.  The sensed angle carries a
+* it is 29 quanta of the whole vehicle's 0.02 deg rack sensor and 5.7 of a
+  0.1 deg one (the coarse end of rack sensors).  The sensed angle carries a
   rounding error of RMS ``q/√12``; as an error in the regressor it attenuates
   ``Δ̂`` by ``(q²/12)/θ_exc²`` — 0.26 % at the threshold, but 8 % at one
   quantum of excitation and more below, where the sensed column is mostly
