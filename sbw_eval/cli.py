@@ -16,7 +16,6 @@ import signal
 import sys
 import tempfile
 import threading
-import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +25,7 @@ from rich.console import Console
 from rich.table import Table
 
 import scenarios
-from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SbwError
+from sbw_eval.errors import Interrupted, ParameterError, SbwError
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -100,31 +99,6 @@ def _finite_result(what: str, values: dict[str, Any]) -> None:
                 what, f"these inputs give {key} = {v}: outside the range the analysis can "
                 "represent; use physically sized values",
             )  # fmt: skip
-
-
-def _check_targets_file(path: str) -> None:
-    """A target file must be UTF-8 TOML whose numbers are all finite (checked before fitting)."""
-    p = Path(path)
-    if not p.is_file():
-        return  # the fitter names the missing file
-    try:
-        data = tomllib.loads(p.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as err:
-        raise ConfigFileError(str(p), f"is not a UTF-8 text (TOML) file ({err.reason})") from None
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ConfigFileError(str(p), f"malformed TOML ({err})") from None
-
-    def walk(value: Any, key: str) -> None:
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ConfigFileError(str(p), f"key '{key}': must be finite, got {value}")
-        if isinstance(value, dict):
-            for k, v in value.items():
-                walk(v, f"{key}.{k}" if key else str(k))
-        elif isinstance(value, list):
-            for k, v in enumerate(value):
-                walk(v, f"{key}[{k}]")
-
-    walk(data, "")
 
 
 # --------------------------------------------------------------------------- passivity
@@ -236,7 +210,6 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     figure = _output_path("--figure", args.figure)
     if not np.isfinite(args.ridge) or args.ridge < 0:
         raise ParameterError("--ridge", f"must be finite and >= 0, got {args.ridge}")
-    _check_targets_file(args.targets)
     table = fit_file(args.targets, args.ridge)
     points = fitted_vs_target(table, load_targets(args.targets))
     assert table_out is not None and figure is not None

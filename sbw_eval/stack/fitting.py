@@ -61,7 +61,7 @@ REF_RATE_DPS = 1000.0
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Meta(_Strict):
@@ -137,7 +137,9 @@ def load_targets(path: str | Path = DEFAULT_TARGETS_PATH) -> TargetFile:
     if not p.is_file():
         raise ConfigFileError(str(p), "target file not found")
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigFileError(str(p), f"is not a UTF-8 text (TOML) file ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigFileError(str(p), f"malformed TOML ({exc})") from None
     try:
@@ -145,7 +147,10 @@ def load_targets(path: str | Path = DEFAULT_TARGETS_PATH) -> TargetFile:
     except ValidationError as exc:
         err = exc.errors()[0]
         key = ".".join(str(x) for x in err["loc"]) or "<top level>"
-        raise ConfigFileError(str(p), f"key '{key}': {err['msg']}") from None
+        msg = (
+            f"must be finite, got {err['input']}" if err["type"] == "finite_number" else err["msg"]
+        )
+        raise ConfigFileError(str(p), f"key '{key}': {msg}") from None
 
 
 def target_points(targets: TargetFile) -> pd.DataFrame:
