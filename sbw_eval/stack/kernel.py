@@ -353,6 +353,14 @@ def hand_wheel_sensor_now(c: np.ndarray, after: bool, plant_sensor: np.ndarray) 
 
 
 @njit
+def rack_sensor_now(c: np.ndarray, after: bool) -> tuple[int, float]:
+    """Update period [samples] and resolution ``Δ_r`` [rad] of the rack sensor in use."""
+    if after:
+        return max(1, int(c[C_RK_PERIOD])), c[C_RK_DELTA]
+    return 1, c[C_RK_DELTA0]
+
+
+@njit
 def init_state(
     cfg: np.ndarray,
     theta_init: np.ndarray,
@@ -392,13 +400,15 @@ def init_state(
         # what the sensors showed before the run (the wheel was held at theta)
         hw_on = switched(c[C_HW_FROM], 0)
         rk_on = switched(c[C_RK_FROM], 0)
-        hw_d = c[C_HW_DELTA] if hw_on else c[C_HW_DELTA0]
-        rk_d = c[C_RK_DELTA] if rk_on else c[C_RK_DELTA0]
+        plant_sensor[0] = c[C_HW_B]
+        plant_sensor[1] = c[C_HW_F]
+        hw_period = hand_wheel_sensor_now(c, hw_on, plant_sensor)
+        hw_d = plant_sensor[2]
+        rk_period, rk_d = rack_sensor_now(c, rk_on)
         st[K_SEN_PREV] = hw_d * np.floor((theta + c[C_HW_BIAS]) / hw_d + 0.5)
         st[K_RK_SEN_PREV] = rk_d * np.floor((theta + c[C_RK_BIAS]) / rk_d + 0.5)
-        # the first sample is an update instant
-        st[K_HW_AGE] = (max(1.0, c[C_HW_PERIOD]) if hw_on else 1.0) - 1.0
-        st[K_RK_AGE] = (max(1.0, c[C_RK_PERIOD]) if rk_on else 1.0) - 1.0
+        st[K_HW_AGE] = hw_period - 1.0  # the first sample is an update instant
+        st[K_RK_AGE] = rk_period - 1.0
         for j in range(BUF_LEN):
             st[K_HW_BUF + j] = theta
             st[K_RK_BUF + j] = theta
@@ -410,9 +420,6 @@ def init_state(
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
             base[j] = c[C_BASE_BM + j]
-        plant_sensor[0] = c[C_HW_B]
-        plant_sensor[1] = c[C_HW_F]
-        hand_wheel_sensor_now(c, hw_on, plant_sensor)
         n_g = gammas.shape[0]
         ef_now = phase_tables(ef[s], n_g, hw_on)
         # γ and ρ until the first update, and of the fixed-parameter controllers: the
@@ -506,7 +513,6 @@ def run_sbw(
         fixed_on_fitted = mode != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0
         hw_delay = int(c[C_HW_DELAY])
         hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
-
         rk_delay = int(c[C_RK_DELAY])
         rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
         tm_limit = c[C_TM_LIMIT]
@@ -525,8 +531,7 @@ def run_sbw(
         inv_delta = 1.0 / delta
         ef_now = phase_tables(ef[s], n_g, hw_on)
         effd_now = phase_tables(effd[s], n_g, hw_on)
-        rk_period = max(1, int(c[C_RK_PERIOD])) if rk_on else 1
-        rk_delta = c[C_RK_DELTA] if rk_on else c[C_RK_DELTA0]
+        rk_period, rk_delta = rack_sensor_now(c, rk_on)
         inv_rk_delta = 1.0 / rk_delta
         for j in range(4):
             base[j] = c[C_BASE_BM + j]
@@ -549,15 +554,15 @@ def run_sbw(
         veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
         x = st[K_X : K_X + 4].copy()
         p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
-        pf_state = st[K_PF : K_PF + N_PREFILTER].copy()
+        pf_state = st[K_PF : K_PF + N_PREFILTER]  # a view: advanced in place
         pf_pole = c[C_EST_PF_POLE]
-        lower = c[C_EST_LOWER : C_EST_LOWER + 4].copy()
+        lower = c[C_EST_LOWER : C_EST_LOWER + 4]
         last_speed = -1.0
         kbar = 0.0
         b_tyre = 0.0
         bt_n = int(c[C_BT_N])
-        bt_speeds = c[C_BT_V : C_BT_V + MAX_TYRE_DAMPING_POINTS].copy()
-        bt_values = c[C_BT_B : C_BT_B + MAX_TYRE_DAMPING_POINTS].copy()
+        bt_speeds = c[C_BT_V : C_BT_V + MAX_TYRE_DAMPING_POINTS]
+        bt_values = c[C_BT_B : C_BT_B + MAX_TYRE_DAMPING_POINTS]
         stopped = st[K_DIVERGED] >= 0.0
         for k in range(m):
             if stopped:
@@ -584,8 +589,7 @@ def run_sbw(
                     m33a, m35, reduced = upd[4], upd[5], c[C_FIX_REDUCED]
             if not rk_on and switched(rk_from, h):
                 rk_on = True
-                rk_period = max(1, int(c[C_RK_PERIOD]))
-                rk_delta = c[C_RK_DELTA]
+                rk_period, rk_delta = rack_sensor_now(c, True)
                 inv_rk_delta = 1.0 / rk_delta
             # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
             sen, w_iir, hw_age, _ = sense_with_faults(
@@ -720,7 +724,6 @@ def run_sbw(
             st[K_VEH : K_VEH + N_VEH_STATE] = veh
             st[K_X : K_X + 4] = x
             st[K_P : K_P + 16] = p_cov.ravel()
-            st[K_PF : K_PF + N_PREFILTER] = pf_state
             if m > 0 and diverged_at[s] < 0:
                 for j in range(N_OUT):
                     st[K_LAST + j] = out[s, m - 1, j]
