@@ -72,9 +72,12 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   calibrated hardware values (1e-6: a standard deviation of 0.001 N·m·s/rad
   and 0.001 N·m), so the road is carried by ``Δ_k`` alone, as Table 1's
   walks intend, and the rendered damping and friction stay nominal.  The
-  price: the tyre's velocity-like load is left in the residual; over whole
-  weave cycles it is orthogonal to ``K̄_r θ`` (``∮ θ θ̇ dt = 0``), within a
-  cycle it ripples ``Δ̂_k`` by 1–4 %.  Every update is followed by a
+  tyre's velocity-like load is then no state's to absorb: its nominal part
+  ``b̄_t(v) θ̇̂_r`` is subtracted from ``Y`` as a known term
+  (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel`), and what the
+  road changes of it stays in the residual — over whole weave cycles
+  orthogonal to ``K̄_r θ`` (``∮ θ θ̇ dt = 0``), within a cycle a ripple of
+  ``Δ̂_k`` (without ``b̄_t`` it was 2–4 % at 35 km/h).  Every update is followed by a
   projection of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` onto their physical
   ranges (``≥ 0``, ``≥ min_damping_nms_per_rad``, ``≥ min_friction_nm``,
   ``≥ min_stiffness_ratio``, 0 by default: a sliding tyre offers no

@@ -82,21 +82,24 @@ friction) keeps tracking within 1 deg when the tyre saturates on ice; with
 sign ``sat(θ̇̂/ε)`` is sized for the rack sensor: with 0.02 deg and γ = 0.85
 the filtered velocity's quantization noise is about 0.03 rad/s (one standard
 deviation), and ε = 0.3 rad/s (ten of them) keeps the ±F̂_r term from
-flipping on that noise; at ε = 0.05 rad/s it did, the rack accelerated at
-about 30 rad/s² RMS in 50–500 Hz, and the road estimate read 5 % low."""
+flipping on that noise; at ε = 0.05 rad/s it did (README, "Why the estimate
+used to read low")."""
 DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 """Virtual spring: a 1 deg dead zone hides the tracking error of normal driving."""
 
 
-TYRE_DAMPING_NMS_PER_RAD: tuple[float, ...] = (0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547)
-TYRE_DAMPING_NMS_PER_RAD += (-0.2476, -1.4192, -2.6746, -3.7804, -5.1096)
-"""Nominal tyre damping of the default car at 15, 20, 28, 35, 42, 50, 65, 80, 95, 110 and
-130 km/h [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
+TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
+"""Speeds of the default car's tyre-damping table [km/h] (it changes sign near 60 km/h)."""
+TYRE_DAMPING_NMS_PER_RAD = (
+    0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547, -0.2476, -1.4192, -2.6746, -3.7804, -5.1096,
+)  # fmt: skip
+"""Nominal tyre damping of the default car at :data:`TYRE_DAMPING_SPEEDS_KPH`
+[N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
     a1_m2=7.84,
     a2_s2=0.0095048,
     a3_kgm2=0.512511,
-    tyre_damping_speeds_mps=tuple(v / 3.6 for v in (15, 20, 28, 35, 42, 50, 65, 80, 95, 110, 130)),
+    tyre_damping_speeds_mps=tuple(v / 3.6 for v in TYRE_DAMPING_SPEEDS_KPH),
     tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
 )
 """``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (20–110 km/h) by

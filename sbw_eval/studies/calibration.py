@@ -28,15 +28,13 @@ from dataclasses import replace
 import numpy as np
 
 from sbw_eval.stack.lateral_load import LateralLoadModel
-from sbw_eval.stack.simulate import SbwConfig, simulate_batch
+from sbw_eval.stack.simulate import TYRE_DAMPING_SPEEDS_KPH, SbwConfig, simulate_batch
 from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, deadband_sign
 from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 
 CALIBRATION_SPEEDS_KPH = (20.0, 35.0, 50.0, 80.0, 110.0)
 """Speeds of the calibration runs [km/h]."""
-TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
-"""Speeds of the tyre-damping table [km/h] (it changes sign near 60 km/h)."""
 DRY_MU = 0.85
 """Friction of the calibration road (dry asphalt) [-]."""
 
