@@ -137,8 +137,6 @@ def _thesis_cases(
     from sbw_eval.validation import in_range
 
     in_range("duration_s", duration_s, 2.0, 600.0)
-    if excitation == "reversal":
-        in_range("duration_s", duration_s, 6.0, 600.0)  # the reversals start at 5 s
     results = run_thesis_cases(duration_s=duration_s, excitation=excitation)
     table = cases_table(results)
     rows: list[dict[str, Any]] = [

@@ -108,6 +108,12 @@ def run_thesis_cases(
         )
     p = plant if plant is not None else HandWheelParams()
     reversal = excitation == "reversal"
+    if reversal and duration_s <= REVERSAL_START_S + 1.0 / REVERSAL_HZ:
+        raise ParameterError(
+            "duration_s",
+            f"must exceed {REVERSAL_START_S + 1.0 / REVERSAL_HZ:g} s with the reversal "
+            f"excitation (its square wave starts at {REVERSAL_START_S:g} s)",
+        )
     torque = reversal_torque(duration_s) if reversal else None
     scenarios = [
         HandWheelScenario(

@@ -61,3 +61,5 @@ def test_unknown_excitation_is_refused():
 
     with pytest.raises(ParameterError, match="excitation"):
         run_thesis_cases(excitation="sine")
+    with pytest.raises(ParameterError, match="duration_s"):  # no reversal within 5.5 s
+        run_thesis_cases(duration_s=5.5, excitation="reversal")
