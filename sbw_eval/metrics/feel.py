@@ -397,6 +397,39 @@ def band_rms(
     if not low < high:
         raise ParameterError("band_hz", f"low edge {low:g} must be below high edge {high:g}")
     sos = sps.butter(4, [low, high], btype="bandpass", fs=1.0 / dt, output="sos")
+    return _zero_phase_rms(sos, signal)
+
+
+def highpass_rms(signal: Any, sample_time_s: float, low_hz: float) -> float:
+    """RMS of a signal's content above ``low_hz`` up to the Nyquist frequency.
+
+    Parameters
+    ----------
+    signal
+        Uniformly sampled signal.
+    sample_time_s
+        Sample period [s].
+    low_hz
+        Corner frequency [Hz], ``0 < low_hz < Nyquist``.
+
+    Returns
+    -------
+    float
+        RMS of the high-passed signal, in the signal's unit.
+
+    Notes
+    -----
+    As :func:`band_rms` with a 4th-order Butterworth high pass in place of the
+    band pass (forward and backward, zero phase).
+    """
+    dt = positive("sample_time_s", sample_time_s)
+    low = in_range("low_hz", low_hz, 0.0, 0.5 / dt, low_open=True, high_open=True)
+    sos = sps.butter(4, low, btype="highpass", fs=1.0 / dt, output="sos")
+    return _zero_phase_rms(sos, signal)
+
+
+def _zero_phase_rms(sos: Any, signal: Any) -> float:
+    """``sqrt(mean(y²))`` of ``signal`` filtered forward and backward by ``sos``."""
     # sosfiltfilt's default odd-extension padding; the signal must be longer
     n_zero = min(int(np.sum(sos[:, 2] == 0)), int(np.sum(sos[:, 5] == 0)))
     padlen = 3 * (2 * len(sos) + 1 - n_zero)

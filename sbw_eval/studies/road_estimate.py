@@ -16,6 +16,7 @@ import pandas as pd
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.convergence import convergence_time_s, rmse, settled_convergence_time_s
+from sbw_eval.metrics.feel import highpass_rms
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
 from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.surfaces import surface_mu
@@ -133,21 +134,11 @@ class EstimateResult:
 
 DIAGNOSTIC_START_S = 5.0
 """Start of the window of the floor fractions [s] (the first seconds converge)."""
-HF_BAND_HZ = (50.0, 500.0)
-"""Band of the rack-acceleration diagnostic [Hz]: the sliding-mode chatter band."""
+HF_CORNER_HZ = 50.0
+"""Lower edge of the rack-acceleration diagnostic [Hz]: the sliding-mode chatter band,
+from there to the Nyquist frequency (500 Hz at 1 kHz)."""
 ESTIMATE_CONTROLLERS = ("proposed", "rack-force", "position-error")
 """Controllers of the study."""
-
-
-def band_rms(signal: np.ndarray, sample_time_s: float, band_hz: tuple[float, float]) -> float:
-    """RMS of the part of ``signal`` inside ``band_hz`` (FFT mask, mean removed) [signal unit]."""
-    x = np.asarray(signal, dtype=np.float64)
-    if x.size < 4:
-        return float("nan")
-    spec = np.fft.rfft(x - x.mean())
-    f = np.fft.rfftfreq(x.size, sample_time_s)
-    spec[(f < band_hz[0]) | (f > band_hz[1])] = 0.0
-    return float(np.sqrt(np.mean(np.fft.irfft(spec, x.size) ** 2)))
 
 
 def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
@@ -157,8 +148,8 @@ def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
     the samples after :data:`DIAGNOSTIC_START_S` at the ratio floor;
     ``gamma_changes`` counts the samples at which γ differs from the sample
     before; ``rack_accel_hf_rms_rad_s2`` is the RMS of the true rack-steer
-    acceleration (the backward difference of its rate) in :data:`HF_BAND_HZ`
-    after :data:`DIAGNOSTIC_START_S`.
+    acceleration (the backward difference of its rate) above :data:`HF_CORNER_HZ`
+    (:func:`sbw_eval.metrics.feel.highpass_rms`) after :data:`DIAGNOSTIC_START_S`.
     """
     t = df["time_s"].to_numpy()
     late = t >= DIAGNOSTIC_START_S
@@ -176,7 +167,7 @@ def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
         "rho_f_floor_fraction": float((df["rho_f"].to_numpy()[late] <= floor).mean()),
         "gamma_final": float(gamma[-1]),
         "gamma_changes": int(np.count_nonzero(np.diff(gamma))),
-        "rack_accel_hf_rms_rad_s2": band_rms(accel[late[1:]], dt, HF_BAND_HZ),
+        "rack_accel_hf_rms_rad_s2": highpass_rms(accel[late[1:]], dt, HF_CORNER_HZ),
     }
 
 

@@ -10,6 +10,7 @@ from sbw_eval.metrics.feel import (
     TransitionMetrics,
     band_rms,
     hf_torque_rms_nm,
+    highpass_rms,
     hysteresis,
     steering_sensitivity_g_per_100deg,
     torque_at_zero_angle_nm,
@@ -108,6 +109,18 @@ def test_band_rms_of_in_band_sine():
     x = a * np.sin(2 * math.pi * 20.0 * t)
     assert band_rms(x, DT) == pytest.approx(a / math.sqrt(2), rel=0.02)
     assert hf_torque_rms_nm(x, DT) == band_rms(x, DT, (5.0, 50.0))
+
+
+def test_highpass_rms_passes_above_and_rejects_below_its_corner():
+    t = np.arange(0.0, 2.0, DT)
+    a = 0.7
+    assert highpass_rms(a * np.sin(2 * math.pi * 200.0 * t), DT, 50.0) == pytest.approx(
+        a / math.sqrt(2), rel=0.02
+    )
+    assert highpass_rms(a * np.sin(2 * math.pi * 5.0 * t), DT, 50.0) < 0.01 * a
+    for bad in (0.0, 500.0, float("nan")):
+        with pytest.raises(ParameterError, match="low_hz"):
+            highpass_rms(np.zeros(1000), DT, bad)
 
 
 def test_band_rms_rejects_out_of_band_sine():
