@@ -450,31 +450,6 @@ def _run_local(
     return failed
 
 
-_RAY_REAPER = """
-import os, signal, sys, time
-
-def gone(pid):
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
-    except OSError:
-        return True
-
-parent, pids = int(sys.argv[1]), [int(p) for p in sys.argv[2:]]
-while not gone(parent):
-    time.sleep(0.2)
-for pid in pids:
-    try:
-        with open(f"/proc/{pid}/cmdline", "rb") as f:
-            if b"ray" in f.read():
-                os.kill(pid, signal.SIGKILL)
-    except OSError:
-        pass
-"""
-"""Body of the reaper of a local Ray cluster: waits for the batch process, then kills the
-cluster's processes it was given (if they are still Ray's; pid reuse is checked)."""
-
-
 def descendants(pid: int) -> list[int]:
     """Process ids of every descendant of ``pid`` (from ``/proc``; empty where unreadable)."""
     children: dict[int, list[int]] = {}
@@ -513,7 +488,7 @@ def _start_ray_reaper() -> None:
     if not pids:
         return
     subprocess.Popen(
-        [sys.executable, "-c", _RAY_REAPER, str(os.getpid()), *pids],
+        [sys.executable, "-m", "sbw_eval.batch.reaper", str(os.getpid()), *pids],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         start_new_session=True,
     )  # fmt: skip
