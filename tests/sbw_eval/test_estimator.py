@@ -14,6 +14,7 @@ from sbw_eval.stack.estimator import (
     estimate_offline,
     kalman_batch,
     kalman_step,
+    prefilter_rows,
     rack_signals,
     regression,
     regression_rows,
@@ -439,8 +440,6 @@ def test_decoupled_and_in_place_steps_equal_the_reference_step() -> None:
 
 # --- measurement pre-filter and projection ------------------------------------------------
 def test_prefilter_keeps_an_exact_linear_regression_exact():
-    from sbw_eval.stack.estimator import prefilter_rows
-
     rng = np.random.default_rng(3)
     hs = rng.normal(size=(2000, 4))
     x = np.array([0.0, 0.3, 2.0, 0.7])
@@ -492,11 +491,19 @@ def test_projection_keeps_damping_and_friction_physical_in_both_engines():
         assert (out["friction_nm"] >= 0.1).all()
         assert (out["inertia_kgm2"] >= 0.0).all()
     np.testing.assert_allclose(fast["stiffness_ratio"], ref["stiffness_ratio"], atol=1e-9)
-    # unbounded, the same data drive them negative
-    free = estimate_offline(df, params=replace(p, min_friction_nm=0.0), engine="numba")[
-        "friction_nm"
-    ].iloc[-1]
-    assert free >= 0.0
+    # without the projection the same data drive both negative
+    hs, ys, active, _ = regression_rows(
+        df["rack_torque_nm"].to_numpy(), df["rack_angle_rad"].to_numpy(),
+        *rack_signals(df["time_s"].to_numpy(), df["rack_angle_rad"].to_numpy(), 0.93)[1:],
+        df["speed_mps"].to_numpy(), *MODEL.as_array(), p.initial_inertia_kgm2, False,
+        p.sign_deadband_rad_s, p.min_speed_mps, np.zeros(0), np.zeros(0),
+    )  # fmt: skip
+    hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
+    free, _, _, _ = kalman_batch(
+        p.initial_state(), p.initial_covariance(), hs, ys, active, p.process_variances(),
+        p.measurement_variance_nm2, np.full(4, -np.inf),
+    )  # fmt: skip
+    assert free[-1, 1] < 0.0 and free[-1, 2] < 0.0
 
 
 def test_default_priors_hold_damping_and_friction_at_nominal():
