@@ -193,6 +193,23 @@ def check_coefficients(coeffs: RenderingCoefficients) -> None:
         non_negative(name, getattr(coeffs, name))
 
 
+def _setting(
+    gamma: float,
+    plant: HandWheelParams | None,
+    sensor: SensorParams | None,
+    bounds: MotionBounds | None,
+) -> tuple[HandWheelParams, SensorParams, float, float]:
+    """Plant and sensor (Table 2 defaults), ``E_F(γ)`` and the factor of (5.34a/b) [rad/s].
+
+    The factor is ``E_F(γ) + (1 − γ) Δ_s / T``, which multiplies the damping
+    (and, in 5.34a, the friction sensitivity) in both conditions.
+    """
+    p = plant if plant is not None else HandWheelParams()
+    s = sensor if sensor is not None else SensorParams()
+    e_f = filter_energy_term(gamma, s.sample_time_s, bounds)
+    return p, s, e_f, e_f + (1.0 - gamma) * s.resolution_rad / s.sample_time_s
+
+
 def analyze(
     coeffs: RenderingCoefficients,
     gamma: float,
@@ -217,11 +234,8 @@ def analyze(
         Motion bounds for ``E_F``.
     """
     check_coefficients(coeffs)
-    p = plant if plant is not None else HandWheelParams()
-    s = sensor if sensor is not None else SensorParams()
+    p, s, e_f, quant = _setting(gamma, plant, sensor, bounds)
     t, delta = s.sample_time_s, s.resolution_rad
-    e_f = filter_energy_term(gamma, t, bounds)
-    quant = e_f + (1.0 - gamma) * delta / t
     m33a = p.damping_nms_per_rad - 0.5 * t * coeffs.k_m  # (5.33a)
     m34a = (
         p.friction_nm - 0.5 * coeffs.k_m * delta - (coeffs.b_m + coeffs.f_m * coeffs.k_f) * quant
@@ -294,10 +308,8 @@ def max_passive_scale(
     sensitivity, not scaled), so the bound is the minimum of the (5.33a)
     limit and the larger of the (5.34a), (5.34b) limits.
     """
-    p = plant if plant is not None else HandWheelParams()
-    s = sensor if sensor is not None else SensorParams()
+    p, s, _, quant = _setting(gamma, plant, sensor, bounds)
     t, delta = s.sample_time_s, s.resolution_rad
-    quant = filter_energy_term(gamma, t, bounds) + (1.0 - gamma) * delta / t
     fs = p.friction_nm
 
     def limit(load: float, budget: float) -> float:
@@ -325,12 +337,10 @@ def max_passive_damping(
     against γ.
     """
     check_coefficients(coeffs)
-    p = plant if plant is not None else HandWheelParams()
-    s = sensor if sensor is not None else SensorParams()
+    p, s, _, quant = _setting(gamma, plant, sensor, bounds)
     t, delta = s.sample_time_s, s.resolution_rad
     if p.damping_nms_per_rad - 0.5 * t * coeffs.k_m < 0.0:  # (5.33a)
         return -math.inf
-    quant = filter_energy_term(gamma, t, bounds) + (1.0 - gamma) * delta / t
     budget = p.friction_nm - 0.5 * coeffs.k_m * delta
     b_a = budget / quant - coeffs.f_m * coeffs.k_f  # root of (5.34a) in B_m
     b_b = (budget - coeffs.f_m) / quant  # root of (5.34b) in B_m
