@@ -138,7 +138,7 @@ model-based storage would not.
 
 *Limit cycle*: true when a hands-off part lasts at least ``LIMIT_CYCLE_TAIL_S``
 and, over its last ``LIMIT_CYCLE_TAIL_S``,
-:func:`sbw_eval.studies.motion.summarize_motion` counts at least
+:func:`sbw_eval.metrics.motion.summarize_motion` counts at least
 ``LIMIT_CYCLE_MIN_REVERSALS`` reversals of the true rate with a peak-to-peak
 angle of at least one sensor quantum (not at rest) and below
 ``LIMIT_CYCLE_MAX_P2P_DEG`` (small: a large swing is a return still under
@@ -193,6 +193,7 @@ from scipy import signal as sps
 from sbw_eval.errors import ParameterError, SbwError
 from sbw_eval.history import EpisodeHistory
 from sbw_eval.metrics import convergence, feel, identifiability
+from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg, summarize_motion
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.energy import (
     energy_bookkeeping,
@@ -201,8 +202,6 @@ from sbw_eval.stack.energy import (
     potential_energy,
 )
 from sbw_eval.stack.sensors import SensorParams
-from sbw_eval.studies.motion import summarize_motion
-from sbw_eval.studies.return_test import overshoot_deg, remaining_angle_deg
 
 FloatArray = npt.NDArray[np.float64]
 _T = TypeVar("_T")

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg
 from sbw_eval.stack.handwheel import HandWheelScenario, simulate_handwheel
 from sbw_eval.stack.passivity import GammaChoice, MotionBounds, select_gamma
 from sbw_eval.stack.plant import HandWheelParams
@@ -40,17 +41,6 @@ from sbw_eval.validation import in_range
 
 RELEASE_ANGLES_DEG = tuple(float(a) for a in range(60, 0, -5))
 """Release angles of 7.2 [deg]: 60, 55, …, 5."""
-
-
-def overshoot_deg(theta_rad: np.ndarray, release_rad: float) -> float:
-    """Largest swing past the centre, opposite to the release side [deg]."""
-    side = np.sign(release_rad)
-    return float(max(0.0, np.rad2deg(np.max(-side * theta_rad))))
-
-
-def remaining_angle_deg(theta_rad: np.ndarray) -> float:
-    """Absolute angle at the end of the release [deg]."""
-    return float(abs(np.rad2deg(theta_rad[-1])))
 
 
 @dataclass(frozen=True)

@@ -15,13 +15,13 @@ import numpy as np
 import pandas as pd
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.metrics.motion import summarize_motion
 from sbw_eval.stack.energy import EnergyReport, energy_bookkeeping
 from sbw_eval.stack.handwheel import HandWheelRun, HandWheelScenario, simulate_handwheel
 from sbw_eval.stack.passivity import MotionBounds, PassivityResult, analyze
 from sbw_eval.stack.plant import HandWheelParams
 from sbw_eval.stack.sensors import SensorParams
 from sbw_eval.stack.steering_model import RenderingCoefficients
-from sbw_eval.studies.motion import summarize_motion
 
 THETA_INI_RAD = 0.66
 """Initial angle of the return tests of 7.1 [rad] (Table 2)."""

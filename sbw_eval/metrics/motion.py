@@ -1,6 +1,8 @@
 """Motion figures of a hand-wheel time history.
 
-Divergence, tail oscillation, limit cycles and stick-slip restarts.  Pure functions on arrays.
+Divergence, tail oscillation, limit cycles and stick-slip restarts, and the
+return-test indices of Fig. 7.6 (overshoot past the centre, remaining angle).
+Pure functions on arrays; the studies and the per-segment scores share them.
 """
 
 from __future__ import annotations
@@ -94,3 +96,14 @@ def summarize_motion(
         diverged=diverged,
         limit_cycle=bool(limit),
     )
+
+
+def overshoot_deg(theta_rad: np.ndarray, release_rad: float) -> float:
+    """Largest swing past the centre, opposite to the release side [deg]."""
+    side = np.sign(release_rad)
+    return float(max(0.0, np.rad2deg(np.max(-side * theta_rad))))
+
+
+def remaining_angle_deg(theta_rad: np.ndarray) -> float:
+    """Absolute angle at the end of the release [deg]."""
+    return float(abs(np.rad2deg(theta_rad[-1])))
