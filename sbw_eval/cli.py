@@ -470,7 +470,7 @@ def _cmd_reliability(args: argparse.Namespace) -> int:
 
 
 def _cmd_drive(args: argparse.Namespace) -> int:
-    from envs.drive import drive
+    from sbw_eval.studies.drive import drive
     from sbw_eval.validation import positive_int
 
     positive_int("--seed", args.seed, 0, 2**32 - 1)
