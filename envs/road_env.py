@@ -62,6 +62,7 @@ from envs.disturbance import RackDisturbance
 from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
 from envs.observation import observation_space
 from envs.options import parse_reset_options
+from envs.render import ego_box, lane, top_view
 from envs.road_geometry import Road, RoadSpec
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
@@ -194,11 +195,9 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """Top view of the road, the car's track and its position (``rgb_array``)."""
         if self.render_mode != "rgb_array":
             return None
-        from reports.figures import rgb_top_view
-
-        return rgb_top_view(
-            self.road.x, self.road.y, np.array(self._trail), self.road_spec.lane_width_m
-        )
+        centre = lane(np.column_stack((self.road.x, self.road.y)), self.road_spec.lane_width_m)
+        ego = ego_box(self.ego.pose, self.ego.cg_to_front_m, self.config.vehicle.cg_to_rear_m)
+        return top_view([centre], [], ego, np.array(self._trail), window_m=80.0)
 
     # ------------------------------------------------------------------ helpers
     def _speed_at(self, t_s: Any) -> Any:

@@ -111,6 +111,8 @@ from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
+from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
+from envs.render import lane as lane_to_draw
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
@@ -141,15 +143,6 @@ EGO_TYPE = "sbw_ego_type"
 
 TRAFFIC_TYPE = "sbw_traffic_type"
 """SUMO vehicle type of the generated traffic."""
-
-FRONT_OVERHANG_M = 0.9
-"""Front axle to front bumper [m] (SUMO positions a vehicle by its front bumper)."""
-
-REAR_OVERHANG_M = 1.0
-"""Rear axle to rear bumper [m]."""
-
-EGO_WIDTH_M = 1.8
-"""Ego width in SUMO [m]."""
 
 EGO_MIN_GAP_M = 2.5
 """Ego ``minGap`` in SUMO [m] (``getLeader`` measures from it)."""
@@ -526,8 +519,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
-            box = np.concatenate((pts.min(axis=0), pts.max(axis=0)))
-            self._lanes_drawn.append((pts, float(libsumo.lane.getWidth(lane)), box))
+            self._lanes_drawn.append(lane_to_draw(pts, float(libsumo.lane.getWidth(lane))))
 
     def _apply_surfaces(self) -> None:
         libsumo = _libsumo()
@@ -670,12 +662,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                 boxes.append(
                     (bx, by, heading, libsumo.vehicle.getLength(vid), libsumo.vehicle.getWidth(vid))
                 )
-        x, y, psi = self.ego.pose
-        ego_box = (
-            x + self._front_m * math.cos(psi), y + self._front_m * math.sin(psi), psi,
-            self._length_m, EGO_WIDTH_M,
-        )  # fmt: skip
-        return sumo_top_view(self._lanes_drawn, boxes, ego_box, np.array(self._trail))
+        ego = ego_box(self.ego.pose, self.ego.cg_to_front_m, self.config.vehicle.cg_to_rear_m)
+        return top_view(self._lanes_drawn, boxes, ego, np.array(self._trail))
 
     def close(self) -> None:
         """End the SUMO simulation and free the process for another env."""
@@ -813,77 +801,6 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             sumo_time_s=self._sumo_time_s,
         )
         return info
-
-
-# --------------------------------------------------------------------------- drawing
-def sumo_top_view(
-    lanes: Sequence[tuple[np.ndarray, float, np.ndarray]],
-    vehicles: Sequence[tuple[float, float, float, float, float]],
-    ego: tuple[float, float, float, float, float],
-    track_xy_m: np.ndarray,
-    size_px: int = 320,
-    window_m: float = 120.0,
-) -> np.ndarray:
-    """Top view around the ego as an ``(size, size, 3)`` uint8 image (matplotlib Agg).
-
-    Parameters
-    ----------
-    lanes
-        ``(shape (n, 2) [m], width [m], bounding box (x0, y0, x1, y1) [m])``
-        per lane; those outside the window are skipped.
-    vehicles
-        ``(front x [m], front y [m], heading [rad], length [m], width [m])``
-        per SUMO vehicle (SUMO positions vehicles by the front bumper).
-    ego
-        The ego in the same form (drawn red).
-    track_xy_m
-        ``(n, 2)`` centre-of-gravity positions of the ego so far [m].
-    size_px
-        Image side [px].
-    window_m
-        Side of the square shown, centred on the ego [m].
-    """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from matplotlib.patches import Polygon
-
-    fig = Figure(figsize=(size_px / 80, size_px / 80), dpi=80)
-    ax = fig.add_axes((0, 0, 1, 1))
-    cx, cy = float(track_xy_m[-1, 0]), float(track_xy_m[-1, 1])
-    half = window_m / 2
-    px_per_m = size_px / window_m
-    pt_per_m = px_per_m * 72.0 / 80.0  # line widths are in points
-    for pts, width, box in lanes:
-        if box[2] < cx - half or box[0] > cx + half or box[3] < cy - half or box[1] > cy + half:
-            continue
-        ax.plot(pts[:, 0], pts[:, 1], color="0.45", lw=width * pt_per_m, solid_capstyle="butt")
-        if len(pts) >= 2:  # lane borders: the centre line shifted by ± width / 2
-            tangent = np.gradient(pts, axis=0)
-            normal = np.column_stack((-tangent[:, 1], tangent[:, 0]))
-            normal /= np.maximum(np.hypot(normal[:, 0], normal[:, 1]), 1e-12)[:, None]
-            for side in (-0.5, 0.5):
-                border = pts + side * width * normal
-                ax.plot(border[:, 0], border[:, 1], color="0.9", lw=0.5, ls=(0, (4, 6)))
-    for shape, color in [(b, "tab:cyan") for b in vehicles] + [(ego, "tab:red")]:
-        fx, fy, heading, length, width = shape
-        c, s = math.cos(heading), math.sin(heading)
-        corners = np.array(
-            [[0.0, -width / 2], [0.0, width / 2], [-length, width / 2], [-length, -width / 2]]
-        )
-        xy = np.column_stack(
-            (fx + corners[:, 0] * c - corners[:, 1] * s, fy + corners[:, 0] * s + corners[:, 1] * c)
-        )
-        ax.add_patch(Polygon(xy, closed=True, color=color, zorder=3))
-    ax.plot(track_xy_m[:, 0], track_xy_m[:, 1], color="tab:orange", lw=1.0, zorder=4)
-    ax.set_xlim(cx - half, cx + half)
-    ax.set_ylim(cy - half, cy + half)
-    ax.set_aspect("equal")
-    ax.set_facecolor("#3c6e3c")
-    ax.set_axis_off()
-    fig.patch.set_facecolor("#3c6e3c")
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
 
 
 # --------------------------------------------------------------------------- benchmark

@@ -11,7 +11,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 
@@ -126,43 +125,3 @@ def plot_fit(
     axes[0, -1].legend(fontsize=7)
     fig.suptitle("Artificial steering model: NNLS fit (lines) against targets (dots)")
     return save_figure(fig, path)
-
-
-def rgb_top_view(
-    road_x_m: np.ndarray, road_y_m: np.ndarray, track_xy_m: np.ndarray, lane_width_m: float,
-    size_px: int = 320, window_m: float = 80.0,
-) -> np.ndarray:  # fmt: skip
-    """Top view around the car as an ``(size, size, 3)`` uint8 image (env ``render``).
-
-    Parameters
-    ----------
-    road_x_m, road_y_m
-        Centre line [m].
-    track_xy_m
-        ``(n, 2)`` positions of the car so far [m]; the last one is the car.
-    lane_width_m
-        Lane width [m] (drawn as the road band).
-    size_px
-        Image side [px].
-    window_m
-        Side of the square shown, centred on the car [m].
-    """
-    fig = Figure(figsize=(size_px / 80, size_px / 80), dpi=80)
-    ax = fig.add_axes((0, 0, 1, 1))
-    cx, cy = track_xy_m[-1]
-    px_per_m = size_px / window_m
-    ax.plot(
-        road_x_m, road_y_m, color="0.6", lw=lane_width_m * px_per_m * 0.9, solid_capstyle="butt"
-    )
-    ax.plot(road_x_m, road_y_m, color="w", lw=0.8, ls="--")
-    ax.plot(track_xy_m[:, 0], track_xy_m[:, 1], color="tab:blue", lw=1.2)
-    ax.plot([cx], [cy], "o", color="tab:red", ms=6)
-    ax.set_xlim(cx - window_m / 2, cx + window_m / 2)
-    ax.set_ylim(cy - window_m / 2, cy + window_m / 2)
-    ax.set_facecolor("#3c6e3c")
-    ax.set_axis_off()
-    fig.patch.set_facecolor("#3c6e3c")
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    img = np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
-    return img
