@@ -122,7 +122,8 @@ def check_tables(root: Path, tables: dict[str, pd.DataFrame]) -> None:
     root
         The batch folder.
     tables
-        ``{"episodes": df, "segments": df}`` as read from :func:`table_file`.
+        ``{stem: df}`` as read from :func:`table_file`: ``episodes``,
+        ``segments`` and the stored passivity tables.
 
     Raises
     ------
@@ -147,6 +148,8 @@ def check_tables(root: Path, tables: dict[str, pd.DataFrame]) -> None:
                     f"{str(want.get('sha256'))[:12]}…; {REBUILD}",
                 )
             continue
+        if stem not in ("episodes", "segments"):
+            continue  # only the run records' own tables can be checked without a manifest
         if records is None:
             records = _records(root) or {}
         if records:

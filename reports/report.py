@@ -8,7 +8,11 @@ A batch output folder ``DIR`` holds
 * ``histories/<run_id>.parquet``: the stored 100 Hz history of each successful
   run (:data:`sbw_eval.history.STORED_COLUMNS`), optional per run;
 * ``sweep.json``: the expanded sweep, optional (used to list planned runs that
-  have no episode row).
+  have no episode row);
+* ``passivity_gamma`` and ``gamma_choice`` (Parquet or CSV) and
+  ``passivity_setup.json``: the passivity margins and the γ choice the batch
+  computed when it assembled its tables (:mod:`sbw_eval.studies.passivity_gamma`);
+  a folder without them gets a note in their place.
 
 :func:`write_report` reads them and writes ``DIR/report.md``,
 ``DIR/report.html`` (figures embedded as base64 PNG, no external resources),
@@ -23,10 +27,8 @@ The estimator is scored only on identifiable segments
 those, and the estimate, the truth and the estimate error are averaged over
 the same (paired) segments, so their ``n`` agree.  A return test whose window
 was cut short (``return_window_complete`` false) is left out of the return
-aggregates.  The passivity figure is computed from the project's
-own analysis (:mod:`sbw_eval.stack.passivity`) for the default plant, sensor,
-motion bounds and shipped steering model (those
-:class:`sbw_eval.stack.simulate.SbwConfig` uses); nothing is simulated.
+aggregates.  The report reads tables only: it imports neither the stack nor a
+study, and computes no physics of its own.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from reports.integrity import check_report_outputs, check_tables
+from reports.integrity import REBUILD, check_report_outputs, check_tables, table_file
 from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
@@ -53,22 +55,8 @@ from reports.plots import (
     plot_passivity_gamma,
     plot_time_history,
 )
+from sbw_eval.batch.layout import PASSIVITY_CHOICES, PASSIVITY_CURVES, PASSIVITY_SETUP
 from sbw_eval.errors import ConfigFileError
-from sbw_eval.stack.passivity import (
-    GAMMA_SET,
-    MotionBounds,
-    analyze,
-    effective_damping,
-    select_gamma,
-)
-from sbw_eval.stack.plant import HandWheelParams
-from sbw_eval.stack.sensors import SensorParams
-from sbw_eval.stack.steering_model import (
-    LOW_SPEED_KPH,
-    ArtificialSteeringModel,
-    RenderingCoefficients,
-    load_table,
-)
 
 MISSING_TEXT = "—"
 """How a missing text value is shown (the same as :data:`MISSING`)."""
@@ -790,126 +778,81 @@ def select_history_runs(batch: BatchTables, max_runs: int = 16) -> tuple[list[st
 
 
 # --------------------------------------------------------------------------- passivity
-def passivity_vs_gamma(
-    segments: pd.DataFrame, gammas: np.ndarray | None = None
-) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, str]]:
-    """Passivity margins and effective damping over γ for the default configuration.
+CURVE_REQUIRED = (
+    "case", "gamma", "e_f_rad_s", "margin_5_33a", "margin_5_34a", "margin_5_34b",
+    "margin_5_35", "passive", "effective_damping_nms_per_rad", "candidate",
+)  # fmt: skip
+CHOICE_REQUIRED = ("case", "gamma", "effective_damping_nms_per_rad", "scale", "reduced")
 
-    The nominal case renders the shipped steering model linearised at
-    10 km/h (6.4, ρ = 1); one more case per surface scales it by the median
-    final ``ρ_d, ρ_f, ρ_k`` of that surface's segments (proposed controller
-    where present), as the update does (6.4).  Plant, sensor and motion
-    bounds are the defaults :class:`sbw_eval.stack.simulate.SbwConfig` uses
-    (Table 2 plant and sensor, :class:`~sbw_eval.stack.passivity.MotionBounds`),
-    taken from their own modules so that reports import no simulator.
+NO_PASSIVITY_TABLES = (
+    "This batch folder holds no passivity tables ({names}): a batch writes them when it "
+    "assembles its tables. Rerunning `sbw-eval batch` with the same sweep and --out keeps "
+    "every finished run and adds them."
+)
+"""Shown in section 4 for a folder written before the batch stored its passivity tables."""
 
-    Parameters
+
+@dataclass(frozen=True)
+class PassivityTables:
+    """The passivity-vs-γ tables a batch stored (:mod:`sbw_eval.studies.passivity_gamma`).
+
+    Attributes
     ----------
-    segments
-        Per-segment table (``surface``, ``controller``, ``final_rho_*``,
-        ``final_gamma``; all optional).
-    gammas
-        Grid of γ [-] in [0, 1); default 0.50 … 0.99 plus the candidate set.
-
-    Returns
-    -------
     curves
-        ``case, gamma, e_f_rad_s, margin_5_33a, margin_5_34a, margin_5_34b,
-        margin_5_35, passive, effective_damping_nms_per_rad, candidate``.
+        Margins and effective damping over γ, per case.
     choices
-        The γ selection (6.5, 6.6) per case: coefficients, chosen γ, its
-        effective damping and margins, the scale applied, and the median
-        final γ the runs reported.
+        The γ chosen by the update (6.5, 6.6), per case.
     setup
-        The configuration used, as display text.
+        The plant, sensor, bounds and model they were computed for (display text).
     """
-    # the defaults of sbw_eval.stack.simulate.SbwConfig (plant, sensor, bounds,
-    # shipped table), built from their own modules: reports import no simulator
-    plant, sensor, bounds = HandWheelParams(), SensorParams(), MotionBounds()
-    base = ArtificialSteeringModel(load_table()).linearize(LOW_SPEED_KPH)  # (6.4), ρ = 1
-    if gammas is None:
-        gammas = np.concatenate([np.arange(0.50, 0.99 + 1e-9, 0.005), np.asarray(GAMMA_SET)])
-    grid = np.unique(np.round(np.asarray(gammas, dtype=np.float64), 6))
 
-    cases: list[tuple[str, tuple[float, float, float], str]] = [
-        ("nominal (ρ = 1)", (1.0, 1.0, 1.0), "")
-    ]
-    rho_cols = ["final_rho_d", "final_rho_f", "final_rho_k"]
-    if all(c in segments for c in rho_cols) and len(segments):
-        src = segments
-        if (segments["controller"] == PROPOSED).any():
-            src = segments[segments["controller"] == PROPOSED]
-        src = src[np.isfinite(src[rho_cols].to_numpy(np.float64)).all(axis=1)]
-        for surface, g in src.groupby("surface", sort=True):
-            med = g[rho_cols].median()
-            rho = (float(med.iloc[0]), float(med.iloc[1]), float(med.iloc[2]))
-            cases.append((f"{surface} (median ρ of runs)", rho, str(surface)))
+    curves: pd.DataFrame
+    choices: pd.DataFrame
+    setup: dict[str, str]
 
-    curve_rows: list[dict[str, Any]] = []
-    choice_rows: list[dict[str, Any]] = []
-    candidates = set(np.round(GAMMA_SET, 6))
-    for name, (rd, rf, rk), surface in cases:
-        coeffs = RenderingCoefficients(
-            b_m=rd * base.b_m, f_m=rf * base.f_m, k_f=base.k_f, k_m=rk * base.k_m
-        )  # (6.4)
-        for g in grid:
-            res = analyze(coeffs, float(g), plant, sensor, bounds)
-            curve_rows.append(
-                {
-                    "case": name,
-                    "gamma": float(g),
-                    "e_f_rad_s": res.e_f,
-                    "margin_5_33a": res.margin_5_33a,
-                    "margin_5_34a": res.margin_5_34a,
-                    "margin_5_34b": res.margin_5_34b,
-                    "margin_5_35": res.margin_5_35,
-                    "passive": res.passive,
-                    "effective_damping_nms_per_rad": effective_damping(
-                        coeffs.b_m, float(g), sensor.sample_time_s
-                    ),  # (6.5)
-                    "candidate": float(g) in candidates,
-                }
-            )
-        choice = select_gamma(coeffs, plant, sensor, bounds)  # (6.5, 6.6)
-        observed = math.nan
-        if surface and "final_gamma" in segments:
-            og = segments.loc[segments["surface"] == surface, "final_gamma"]
-            if (segments["controller"] == PROPOSED).any():
-                og = segments.loc[
-                    (segments["surface"] == surface) & (segments["controller"] == PROPOSED),
-                    "final_gamma",
-                ]
-            observed = float(og.median()) if og.notna().any() else math.nan
-        choice_rows.append(
-            {
-                "case": name,
-                "rho_d": rd,
-                "rho_f": rf,
-                "rho_k": rk,
-                "B_m [N·m·s/rad]": coeffs.b_m,
-                "F_m [N·m]": coeffs.f_m,
-                "k_f [s/rad]": coeffs.k_f,
-                "K_m [N·m/rad]": coeffs.k_m,
-                "gamma": choice.gamma,
-                "effective_damping_nms_per_rad": choice.effective_damping,
-                "margin_5_33a": choice.result.margin_5_33a,
-                "margin_5_35": choice.result.margin_5_35,
-                "scale": choice.scale,
-                "reduced": choice.reduced,
-                "median final γ of runs": observed,
-            }
-        )
-    setup = {
-        "plant": f"B_s = {plant.damping_nms_per_rad:g} N·m·s/rad, F_s = {plant.friction_nm:g} N·m",
-        "sensor": f"Δ_s = {np.rad2deg(sensor.resolution_rad):g} deg, "
-        f"T = {sensor.sample_time_s * 1e3:g} ms",
-        "bounds": f"|θ̇| ≤ {bounds.max_rate_rad_s:g} rad/s, "
-        f"|θ̈| ≤ {bounds.max_accel_rad_s2:g} rad/s²",
-        "model": f"shipped steering model at {LOW_SPEED_KPH:g} km/h: B_m = {base.b_m:.4g} "
-        f"N·m·s/rad, F_m = {base.f_m:.4g} N·m, k_f = {base.k_f:.4g} s/rad, "
-        f"K_m = {base.k_m:.4g} N·m/rad",
+    @property
+    def candidates(self) -> tuple[float, ...]:
+        """The candidate set of γ (6.6) [-], as marked in :attr:`curves`."""
+        flag = _as_bool(self.curves["candidate"]).fillna(False).astype(bool)
+        marked = self.curves.loc[flag, "gamma"]
+        return tuple(sorted(float(g) for g in marked.unique()))
+
+
+def read_passivity_tables(root: Path) -> PassivityTables | None:
+    """Read the passivity tables a batch stored in ``root``.
+
+    Returns ``None`` for a folder with none of them (an older batch); the
+    report says so instead of computing them.
+
+    Raises
+    ------
+    ConfigFileError
+        Only some of the three files are there, one cannot be read, lacks a
+        column, or differs from the batch's manifest; the error names the file.
+    """
+    files = {
+        PASSIVITY_CURVES: table_file(root, PASSIVITY_CURVES),
+        PASSIVITY_CHOICES: table_file(root, PASSIVITY_CHOICES),
+        PASSIVITY_SETUP: root / PASSIVITY_SETUP if (root / PASSIVITY_SETUP).is_file() else None,
     }
-    return pd.DataFrame(curve_rows), pd.DataFrame(choice_rows), setup
+    if all(f is None for f in files.values()):
+        return None
+    for name, f in files.items():
+        if f is None:
+            raise ConfigFileError(
+                str(root / name), f"missing beside the other passivity tables; {REBUILD}"
+            )
+    curves = _read_table(root, PASSIVITY_CURVES, CURVE_REQUIRED)
+    choices = _read_table(root, PASSIVITY_CHOICES, CHOICE_REQUIRED)
+    check_tables(root, {PASSIVITY_CURVES: curves, PASSIVITY_CHOICES: choices})
+    setup_path = root / PASSIVITY_SETUP
+    try:
+        setup = json.loads(setup_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as err:
+        raise ConfigFileError(str(setup_path), f"cannot be read ({err}); {REBUILD}") from None
+    if not isinstance(setup, dict) or not all(isinstance(v, str) for v in setup.values()):
+        raise ConfigFileError(str(setup_path), f"is not an object of display texts; {REBUILD}")
+    return PassivityTables(curves, choices, {str(k): v for k, v in setup.items()})
 
 
 # --------------------------------------------------------------------------- documents
@@ -1039,7 +982,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
 
     summary, failed, incidents = run_summary(ep, seg, batch.sweep)
     history_runs, history_notes = select_history_runs(batch, max_history_runs)
-    curves, choices, setup = passivity_vs_gamma(seg)
+    passivity = read_passivity_tables(root)
     feel_stats = aggregate(seg, ("surface", "controller"), tuple(FEEL_METRICS))
 
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -1048,8 +991,9 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         old.unlink()
     for name, by in GROUPINGS:
         aggregate(seg, by).to_csv(tab_dir / f"by_{name}.csv", index=False)
-    curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
-    choices.to_csv(tab_dir / "gamma_choice.csv", index=False)
+    if passivity is not None:
+        passivity.curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
+        passivity.choices.to_csv(tab_dir / "gamma_choice.csv", index=False)
 
     surfaces = sorted((set(seg["surface"]) | set(ep["surface"])) - {MISSING})
     controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
@@ -1197,30 +1141,42 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             path=p,
         )
     )
-    observed = seg[["surface", "final_gamma"]] if "final_gamma" in seg else None
-    p, notes = plot_passivity_gamma(
-        curves, choices, fig_dir / "passivity_gamma.png", observed, GAMMA_SET
-    )
-    blocks.append(
-        _Block(
-            "figure",
-            "Passivity margins of (5.34a/b), corrected (5.35) and (5.33a), and effective "
-            "damping (6.5) against γ; green: nominal rendering passive; grey: candidate γ "
-            "(6.6); ★: chosen γ.",
-            items=tuple(notes),
-            path=p,
+    if passivity is not None:
+        observed = seg[["surface", "final_gamma"]] if "final_gamma" in seg else None
+        p, notes = plot_passivity_gamma(
+            passivity.curves, passivity.choices, fig_dir / "passivity_gamma.png", observed,
+            passivity.candidates,
+        )  # fmt: skip
+        blocks.append(
+            _Block(
+                "figure",
+                "Passivity margins of (5.34a/b), corrected (5.35) and (5.33a), and effective "
+                "damping (6.5) against γ; green: nominal rendering passive; grey: candidate γ "
+                "(6.6); ★: chosen γ.",
+                items=tuple(notes),
+                path=p,
+            )
         )
-    )
 
     blocks.append(_Block("h2", "4. Passivity and the γ choice"))
-    blocks.append(_Block("list", items=tuple(f"{k}: {v}" for k, v in setup.items())))
-    blocks.append(_Block("h3", "Nominal rendering per candidate γ"))
-    nominal = curves[(curves["case"] == curves["case"].iloc[0]) & curves["candidate"]]
-    blocks.append(
-        _Block("table", table=_formatted(nominal.drop(columns=["case", "candidate"])), wide=True)
-    )
-    blocks.append(_Block("h3", "γ chosen by the update (6.5, 6.6) per case"))
-    blocks.append(_Block("table", table=_formatted(choices), wide=True))
+    if passivity is None:
+        names = f"{PASSIVITY_CURVES}, {PASSIVITY_CHOICES}, {PASSIVITY_SETUP}"
+        blocks.append(_Block("p", NO_PASSIVITY_TABLES.format(names=names)))
+    else:
+        curves = passivity.curves
+        blocks.append(
+            _Block("list", items=tuple(f"{k}: {v}" for k, v in passivity.setup.items()))
+        )
+        blocks.append(_Block("h3", "Nominal rendering per candidate γ"))
+        candidate = _as_bool(curves["candidate"]).fillna(False).astype(bool)
+        nominal = curves[(curves["case"] == curves["case"].iloc[0]) & candidate]
+        blocks.append(
+            _Block(
+                "table", table=_formatted(nominal.drop(columns=["case", "candidate"])), wide=True
+            )
+        )
+        blocks.append(_Block("h3", "γ chosen by the update (6.5, 6.6) per case"))
+        blocks.append(_Block("table", table=_formatted(passivity.choices), wide=True))
 
     blocks.append(_Block("h2", "5. Per-segment results"))
     blocks.append(

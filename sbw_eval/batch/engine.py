@@ -47,6 +47,9 @@ Layout of the output folder::
     segments.parquet / .csv      all per-segment rows, sweep order
     episodes.parquet / .csv      one row per run, failed runs included
     runs.csv              bookkeeping: attempts and wall time per run
+    passivity_gamma.parquet / .csv   passivity margins and effective damping over γ
+    gamma_choice.parquet / .csv      the γ the update (6.5, 6.6) picks, per case
+    passivity_setup.json  the plant, sensor, bounds and model those two were computed for
     .sbw-batch/lock       the batch lock (holds the PID of the running batch)
     .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
     .sbw-batch/tmp/       temporary files while they are written
@@ -75,7 +78,15 @@ from typing import Any
 
 import pandas as pd
 
-from sbw_eval.batch.layout import STATE_DIR, file_digest, manifest_path, tmp_dir_of
+from sbw_eval.batch.layout import (
+    PASSIVITY_CHOICES,
+    PASSIVITY_CURVES,
+    PASSIVITY_SETUP,
+    STATE_DIR,
+    file_digest,
+    manifest_path,
+    tmp_dir_of,
+)
 from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
 from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
@@ -572,6 +583,16 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
 
         seg = pd.DataFrame(columns=list(SEGMENT_COLUMNS))
     manifest.update(_write_table(seg, out_dir / "segments", tmp))
+    from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
+
+    curves, choices, setup = passivity_vs_gamma(seg)  # stored: the report reads, never computes
+    manifest.update(_write_table(curves, out_dir / PASSIVITY_CURVES, tmp))
+    manifest.update(_write_table(choices, out_dir / PASSIVITY_CHOICES, tmp))
+    manifest[PASSIVITY_SETUP] = atomic_write(
+        out_dir / PASSIVITY_SETUP,
+        lambda p: p.write_text(json.dumps(setup, indent=2, ensure_ascii=False), encoding="utf-8"),
+        tmp,
+    )
     bk = pd.DataFrame(book)
     manifest["runs.csv"] = {
         **atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False), tmp),

@@ -16,7 +16,20 @@ STATE_DIR = ".sbw-batch"
 TABLE_MANIFEST = "tables.json"
 """File in :data:`STATE_DIR` with the SHA-256, size and rows of every table the batch wrote."""
 
-TABLE_FILES = ("episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv")
+PASSIVITY_CURVES = "passivity_gamma"
+"""Stem of the table of passivity margins and effective damping over γ, per case."""
+
+PASSIVITY_CHOICES = "gamma_choice"
+"""Stem of the table of the γ chosen by the update (6.5, 6.6), per case."""
+
+PASSIVITY_SETUP = "passivity_setup.json"
+"""The configuration the passivity tables were computed for (display text per item)."""
+
+TABLE_FILES = (
+    "episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv",
+    f"{PASSIVITY_CURVES}.parquet", f"{PASSIVITY_CURVES}.csv",
+    f"{PASSIVITY_CHOICES}.parquet", f"{PASSIVITY_CHOICES}.csv", PASSIVITY_SETUP,
+)  # fmt: skip
 """The tables a batch assembles (their checksums go to :data:`TABLE_MANIFEST`)."""
 
 

@@ -29,6 +29,7 @@ from reports.report import (
 )
 from sbw_eval.errors import ConfigFileError
 from sbw_eval.history import STORED_COLUMNS
+from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
 
 SURFACES = {"dry": 0.85, "wet": 0.5}
 CONTROLLERS = ("proposed", "rack-force")
@@ -87,13 +88,16 @@ def build_batch_dir(
     *,
     fmt: str = "parquet",
     nan_estimator: bool = False,
+    passivity: bool = True,
     runs_csv: bool = False,
     seed: int = 7,
 ) -> dict[str, object]:
     """Write a synthetic batch output folder at ``root``; return what it holds.
 
     With ``runs_csv`` the ``attempts`` and ``wall_s`` columns go to ``runs.csv``
-    instead of the episode table, as the batch engine writes them.
+    instead of the episode table, as the batch engine writes them.  With
+    ``passivity`` the passivity tables are stored beside them as the batch
+    stores them (:mod:`sbw_eval.studies.passivity_gamma`).
     """
     rng = np.random.default_rng(seed)
     (root / "histories").mkdir(parents=True)
@@ -181,6 +185,14 @@ def build_batch_dir(
         segments.to_csv(root / "segments.csv", index=False)
         episodes.to_csv(root / "episodes.csv", index=False)
     (root / "sweep.json").write_text(json.dumps(sweep), encoding="utf-8")
+    if passivity:
+        curves, choices, setup = passivity_vs_gamma(segments)
+        for stem, table in (("passivity_gamma", curves), ("gamma_choice", choices)):
+            if fmt == "parquet":
+                table.to_parquet(root / f"{stem}.parquet")
+            else:
+                table.to_csv(root / f"{stem}.csv", index=False)
+        (root / "passivity_setup.json").write_text(json.dumps(setup), encoding="utf-8")
     return {"segments": segments, "episodes": episodes}
 
 
@@ -414,3 +426,33 @@ def test_segment_table_is_split_into_families(report: tuple[Path, Path, Path]) -
     assert md.count("How to read this:") >= 7
     html = html_path.read_text(encoding="utf-8")
     assert "position: sticky" in html
+
+
+def test_report_reads_the_stored_passivity_tables(tmp_path: Path) -> None:
+    root = tmp_path / "out"
+    build_batch_dir(root)
+    curves = pd.read_parquet(root / "passivity_gamma.parquet")
+    curves.loc[curves["candidate"], "margin_5_33a"] = 123.456  # a value only the file holds
+    curves.to_parquet(root / "passivity_gamma.parquet")
+    md, _ = write_report(root)
+    assert "123.5" in md.read_text(encoding="utf-8")
+    assert pd.read_csv(root / "tables" / "passivity_gamma.csv")["margin_5_33a"].max() == 123.456
+
+
+def test_folder_without_passivity_tables_says_so(tmp_path: Path) -> None:
+    root = tmp_path / "out"
+    build_batch_dir(root, passivity=False)
+    md, _ = write_report(root)
+    text = md.read_text(encoding="utf-8")
+    assert "holds no passivity tables" in text
+    assert not (root / "figures" / "passivity_gamma.png").exists()
+    assert not (root / "tables" / "passivity_gamma.csv").exists()
+
+
+def test_partial_passivity_tables_are_refused(tmp_path: Path) -> None:
+    root = tmp_path / "out"
+    build_batch_dir(root)
+    (root / "passivity_setup.json").unlink()
+    with pytest.raises(ConfigFileError, match=r"passivity_setup\.json"):
+        write_report(root)
+    assert not (root / "report.md").exists()

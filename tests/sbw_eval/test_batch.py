@@ -11,9 +11,11 @@ import pandas as pd
 import pytest
 
 from sbw_eval.batch.engine import run_batch
+from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
 from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
 from sbw_eval.studies.reliability import history_hashes, pool_workers
 from scenarios.schema import load_scenario
 
@@ -59,6 +61,23 @@ def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
     assert (out / "segments.csv").is_file() and (out / "episodes.csv").is_file()
     assert json.loads((out / "sweep.json").read_text())[0]["run_id"] == ep["run_id"][0]
     assert not list(out.rglob(".*.tmp-*"))
+
+
+def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
+    out = smoke_one_worker
+    seg, _ = tables(out)
+    curves = pd.read_parquet(out / "passivity_gamma.parquet")
+    choices = pd.read_parquet(out / "gamma_choice.parquet")
+    want_curves, want_choices, want_setup = passivity_vs_gamma(seg)
+    pd.testing.assert_frame_equal(curves, want_curves)
+    pd.testing.assert_frame_equal(choices, want_choices)
+    assert json.loads((out / "passivity_setup.json").read_text()) == want_setup
+    # one nominal case and one per surface of the proposed runs
+    assert str(choices["case"].iloc[0]).startswith("nominal") and len(choices) == 1 + 2
+    manifest = json.loads((out / ".sbw-batch" / "tables.json").read_text())
+    for name in ("passivity_gamma.parquet", "passivity_gamma.csv", "gamma_choice.parquet",
+                 "gamma_choice.csv", "passivity_setup.json"):
+        assert manifest[name]["sha256"] == file_digest(out / name)["sha256"], name
 
 
 def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
