@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from drivers.base import Driver
-from drivers.learned import Sb3Driver
+from drivers.learned import PolicyDriver
 from drivers.preview import PreviewDriver
 from drivers.scripted import (
     HandsOffDriver,
@@ -29,16 +30,57 @@ DRIVERS: dict[str, Callable[..., Driver]] = {
 """Driver classes by name; each takes ``decision_dt_s`` and its own keyword parameters."""
 
 POLICY_PREFIX = "policy:"
-"""``policy:PATH`` names a PPO model saved by :mod:`drivers.train` (a zip file)."""
+"""``policy:PATH`` names a policy bundle, a folder of SB3 files or a bare SB3 zip."""
+
+TORCH_PREFIX = "torch:"
+"""``torch:PATH`` names a TorchScript file mapping the observation to the action."""
+
+LEARNED = "learned"
+"""The shipped learned driver: the bundle :data:`LEARNED_BUNDLE` (README: how it was trained)."""
+
+LEARNED_BUNDLE = Path(__file__).resolve().parent / "models" / "learned"
+"""Folder of the shipped bundle (package data)."""
+
+NAMES = (*DRIVERS, LEARNED)
+"""Every driver name (besides ``policy:PATH`` and ``torch:PATH``)."""
+
+
+def is_policy_name(name: str) -> bool:
+    """Whether a driver name reads a policy from disk (``learned``, ``policy:``, ``torch:``)."""
+    return name == LEARNED or name.startswith((POLICY_PREFIX, TORCH_PREFIX))
+
+
+def policy_path(name: str) -> Path | None:
+    """The file or folder a policy driver name reads (``None`` for other drivers)."""
+    if name == LEARNED:
+        return LEARNED_BUNDLE
+    for prefix in (POLICY_PREFIX, TORCH_PREFIX):
+        if name.startswith(prefix):
+            return Path(name[len(prefix) :])
+    return None
+
+
+def with_base(name: str, base: Path) -> str:
+    """The driver name with a relative policy path resolved against ``base``."""
+    for prefix in (POLICY_PREFIX, TORCH_PREFIX):
+        if name.startswith(prefix):
+            path = Path(name[len(prefix) :])
+            if name[len(prefix) :] and not path.is_absolute():
+                return prefix + str((base / path).resolve())
+    return name
 
 
 def driver_parameters(name: str) -> tuple[str, ...]:
     """Keyword parameters a named driver accepts (besides ``decision_dt_s`` and ``arm``)."""
+    if is_policy_name(name):
+        return ()
     try:
         sig = inspect.signature(DRIVERS[name])
     except KeyError:
         raise ParameterError(
-            "driver", f"must be one of {sorted(DRIVERS)} or {POLICY_PREFIX}PATH, got {name!r}"
+            "driver",
+            f"must be one of {sorted(NAMES)}, {POLICY_PREFIX}PATH or {TORCH_PREFIX}PATH, "
+            f"got {name!r}",
         ) from None
     return tuple(p for p in sig.parameters if p not in ("decision_dt_s", "arm", "vehicle"))
 
@@ -49,8 +91,10 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
     Parameters
     ----------
     name
-        A key of :data:`DRIVERS`, or ``policy:PATH`` for a saved
-        Stable-Baselines3 PPO model (:meth:`drivers.learned.Sb3Driver.load`).
+        A key of :data:`DRIVERS`; ``learned`` (the shipped bundle);
+        ``policy:PATH`` for a policy bundle, SB3 folder or bare SB3 zip
+        (:func:`drivers.bundle.load_policy`); ``torch:PATH`` for a
+        TorchScript file (:func:`drivers.bundle.load_torch_policy`).
     decision_dt_s
         Time between decisions [s]; a learned policy ignores it (it acts at
         the rate it was trained at).
@@ -61,16 +105,21 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
     Raises
     ------
     ParameterError
-        For an unknown name (field ``driver``) or a missing or unreadable
-        policy file (field ``path``).
+        For an unknown name (field ``driver``), a missing or unreadable
+        policy file (field ``path``) or a policy whose observation does not
+        match (field ``observation``).
     """
-    if name.startswith(POLICY_PREFIX):
-        path = name[len(POLICY_PREFIX) :]
-        if not path:
-            raise ParameterError("driver", f"{POLICY_PREFIX}PATH needs a path, got {name!r}")
+    path = policy_path(name)
+    if path is not None:
+        if not str(path) or str(path) == ".":
+            raise ParameterError("driver", f"{name.split(':')[0]}:PATH needs a path, got {name!r}")
         if params:
             raise ParameterError("driver.params", f"a policy takes no parameters, got {params}")
-        return Sb3Driver.load(path)
+        from drivers.bundle import load_policy, load_torch_policy
+
+        if name.startswith(TORCH_PREFIX):
+            return PolicyDriver(load_torch_policy(path))
+        return PolicyDriver(load_policy(path))
     allowed = driver_parameters(name)
     unknown = sorted(set(params) - set(allowed))
     if unknown:

@@ -8,10 +8,15 @@ drives exactly like a scripted one:
 
 * :class:`CallableDriver` — any callable ``obs -> action``;
 * :class:`Sb3Driver` — a Stable-Baselines3 model (anything with
-  ``predict(obs, deterministic=...)``), or a saved PPO zip through
-  :meth:`Sb3Driver.load`;
+  ``predict(obs, deterministic=...)``), with its VecNormalize statistics
+  when it has them; :meth:`Sb3Driver.load` reads a bundle, an SB3 folder or a
+  bare zip (:mod:`drivers.bundle`);
 * :class:`TorchDriver` — a ``torch.nn.Module`` mapping a ``(1, 11)`` float32
-  tensor to a ``(1, 1)`` action.
+  tensor to a ``(1, 1)`` action;
+* :class:`PolicyDriver` — any policy read from disk by
+  :func:`drivers.bundle.load_policy` (``policy:PATH``, ``learned``) or
+  :func:`drivers.bundle.load_torch_policy` (``torch:PATH``); its
+  :attr:`~PolicyDriver.policy_record` goes into the run record.
 
 The policies are feed-forward: no recurrent state is carried between
 decisions.  ``torch`` and ``stable_baselines3`` are imported only when an
@@ -20,13 +25,13 @@ adapter that needs them is used, so ``import drivers`` stays fast.
 
 from __future__ import annotations
 
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from drivers.bundle import LoadedPolicy, ObsNormaliser, load_policy
 from envs.observation import N_OBS, action_to_torque
 from sbw_eval.errors import ParameterError
 from sbw_eval.validation import in_range
@@ -105,10 +110,19 @@ class Sb3Driver:
     deterministic
         Use the mean action (``True``) or sample from the policy.  When
         sampling, ``reset(seed)`` seeds torch's global generator.
+    normaliser
+        The VecNormalize observation transform the model was trained with
+        (:class:`drivers.bundle.ObsNormaliser`), or ``None``.
     """
 
+    policy_record: dict[str, Any] | None = None
+
     def __init__(
-        self, model: PolicyPredictor, max_torque_nm: float = 8.0, deterministic: bool = True
+        self,
+        model: PolicyPredictor,
+        max_torque_nm: float = 8.0,
+        deterministic: bool = True,
+        normaliser: ObsNormaliser | None = None,
     ) -> None:
         if not callable(getattr(model, "predict", None)):
             raise ParameterError(
@@ -124,18 +138,21 @@ class Sb3Driver:
         self.model = model
         self.max_torque_nm = _max_torque(max_torque_nm)
         self.deterministic = bool(deterministic)
+        self.normaliser = normaliser
 
     @classmethod
     def load(
         cls, path: str | Path, max_torque_nm: float = 8.0, deterministic: bool = True
     ) -> Sb3Driver:
-        """A driver from a PPO model saved with ``model.save`` (a zip file).
+        """A driver from a saved Stable-Baselines3 model, with its statistics.
 
         Parameters
         ----------
         path
-            The saved model; as with Stable-Baselines3, ``PATH.zip`` is tried
-            when ``PATH`` itself does not exist.
+            A bundle folder, a folder of SB3 files (model zip and VecNormalize
+            pickle) or a bare model zip (:func:`drivers.bundle.load_policy`);
+            as with Stable-Baselines3, ``PATH.zip`` is tried when ``PATH``
+            itself does not exist.
         max_torque_nm
             Torque of action +1 [N·m].
         deterministic
@@ -144,27 +161,23 @@ class Sb3Driver:
         Raises
         ------
         ParameterError
-            If the file does not exist or is not a saved PPO model (field
-            ``path``; the message names the path).
+            If the path does not exist or holds no Stable-Baselines3 model
+            (field ``path``; the message names the path), or the model's
+            observation does not match (field ``observation``).
         """
-        p = Path(path)
-        if not (p.is_file() or Path(f"{p}.zip").is_file()):
-            raise ParameterError("path", f"no saved policy at {str(path)!r}")
-        from stable_baselines3 import PPO
-
-        try:
-            model = PPO.load(p, device="cpu")
-        except (zipfile.BadZipFile, KeyError, ValueError, AssertionError, EOFError) as exc:
-            raise ParameterError(
-                "path", f"{str(path)!r} is not a saved Stable-Baselines3 PPO model ({exc})"
-            ) from None
-        except Exception as exc:  # a half-copied zip fails deep inside torch or pickle
+        loaded = load_policy(path, deterministic=deterministic)
+        if loaded.algorithm not in ("PPO", "SAC", "TD3", "A2C", "DDPG"):
             raise ParameterError(
                 "path",
-                f"{str(path)!r} cannot be loaded as a Stable-Baselines3 PPO model (damaged or "
-                f"incomplete: {type(exc).__name__}: {exc})",
-            ) from None
-        return cls(model, max_torque_nm=max_torque_nm, deterministic=deterministic)
+                f"{loaded.source!r} holds a {loaded.algorithm} policy, not a Stable-Baselines3 "
+                "model: load it with make_driver('policy:PATH')",
+            )
+        driver = cls(
+            loaded.model, max_torque_nm=max_torque_nm, deterministic=deterministic,
+            normaliser=loaded.normaliser,
+        )  # fmt: skip
+        driver.policy_record = loaded.record()
+        return driver
 
     def reset(self, seed: int | None = None) -> None:
         """Start an episode; when sampling, seed torch's global generator."""
@@ -175,7 +188,10 @@ class Sb3Driver:
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> float:
         """Hand-wheel torque of the model's action [N·m]."""
-        action, _ = self.model.predict(_observation(obs), deterministic=self.deterministic)
+        x = _observation(obs)
+        if self.normaliser is not None:
+            x = self.normaliser(x)
+        action, _ = self.model.predict(x, deterministic=self.deterministic)
         return action_to_torque(action, self.max_torque_nm)
 
 
@@ -222,3 +238,41 @@ class TorchDriver:
                 "action", f"module output must have shape (1, 1), got {tuple(y.shape)}"
             )
         return action_to_torque(y.detach().cpu().double().numpy().reshape(1), self.max_torque_nm)
+
+
+class PolicyDriver:
+    """A driver from a policy read from disk (bundle, SB3 files, TorchScript).
+
+    Parameters
+    ----------
+    loaded
+        What :func:`drivers.bundle.load_policy` (or ``load_torch_policy``)
+        returned.
+    max_torque_nm
+        Torque of action +1 [N·m]; default the policy's own (from its card,
+        8 N·m otherwise).
+
+    Attributes
+    ----------
+    policy_record
+        What the run record states about the policy (source, algorithm,
+        normalisation, notes such as a missing normalisation).
+    """
+
+    def __init__(self, loaded: LoadedPolicy, max_torque_nm: float | None = None) -> None:
+        if not isinstance(loaded, LoadedPolicy):
+            raise ParameterError(
+                "loaded", f"must be a drivers.bundle.LoadedPolicy, got {type(loaded).__name__}"
+            )
+        self.loaded = loaded
+        self.max_torque_nm = _max_torque(
+            loaded.max_torque_nm if max_torque_nm is None else max_torque_nm
+        )
+        self.policy_record: dict[str, Any] = loaded.record()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start an episode (the policies are deterministic and stateless)."""
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> float:
+        """Hand-wheel torque of the policy's action [N·m]."""
+        return action_to_torque(self.loaded.predict(_observation(obs)), self.max_torque_nm)

@@ -1,106 +1,322 @@
-"""Train a learned driver: Stable-Baselines3 PPO on ``sbw/Road-v0``.
+"""Train a learned driver and save it as a policy bundle (:mod:`drivers.bundle`).
 
-The agent is the driver of :class:`envs.road_env.SbwRoadEnv` on a road of one
-surface at constant speed; the reward is the environment's lane-keeping
-score.  The trained model is saved as a zip that
-:meth:`drivers.learned.Sb3Driver.load` (and ``make_driver("policy:PATH")``)
-reads back.
+Two algorithms:
 
-Reproducibility: the same seed and settings give the same saved policy on
-the same machine and library versions.  PPO is seeded explicitly (Python,
-NumPy, torch and the environment), runs on the CPU, and torch is limited to
-one intra-op thread while training (``torch.set_num_threads(1)``, restored
-afterwards): multi-threaded reductions may add in a different order from run
-to run, and for a network this small one thread is also the fastest.
+* ``ppo`` (default) — Stable-Baselines3 PPO on ``sbw/Road-v0``.  Several
+  environments run in subprocesses (``SubprocVecEnv``; one in-process env
+  when ``--n-envs 1``), observations and rewards are normalised by
+  ``VecNormalize``, a progress bar (rich; one plain line per rollout when
+  the output is not a terminal) shows steps and the latest evaluation, and
+  every ``--eval-every`` steps the deterministic policy drives the
+  evaluation episode (60 s at 80 km/h on dry, the road's plan repeated) with
+  the current statistics.  The best evaluated policy (longest time on the
+  road, then smallest max |offset|) is the one saved.  Each training
+  episode starts at a speed drawn from ``--speed-kph`` ± ``--speed-spread-kph``
+  on a road long enough for the whole ``--duration-s``, so the agent meets
+  both curves of the default plan and a range of speeds.
+* ``bc`` — behaviour cloning from the histories of a batch folder
+  (``--from DIR``): a small MLP fitted by least squares (Adam, mini-batches)
+  to the recorded driver torque from the recorded observation, exported as
+  TorchScript with its observation statistics.
 
-Command line::
+Either way the result is a bundle folder written atomically (temporary
+folder renamed into place), whose card holds the algorithm, env id and
+kwargs, observation version, training command, seed, steps and the
+evaluation measured at the end (dry, wet and snow).
 
-    python -m drivers.train --out PATH --timesteps N --seed S [--speed-kph V] [--surface S]
+Reproducibility: the same seed and settings give the same policy on the same
+machine and library versions (PPO, torch, NumPy and each environment are
+seeded; torch runs on the CPU with one intra-op thread while training).
+
+Command line (also ``sbw-eval train``)::
+
+    python -m drivers.train --out DIR [--timesteps N] [--seed S] [--n-envs K] ...
+    python -m drivers.train --algo bc --from BATCH_DIR --out DIR
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import shlex
 import sys
+import tempfile
 import time
-import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
+import gymnasium as gym
+import numpy as np
+
+from drivers.bundle import (
+    MODEL_NAME,
+    VECNORM_NAME,
+    ObsNormaliser,
+    library_versions,
+    write_bundle,
+)
+from drivers.train_args import DEFAULT_TIMESTEPS, add_arguments
 from envs.road_env import SbwRoadEnv
 from envs.road_geometry import RoadSpec
 from sbw_eval.errors import ParameterError, SbwError
-from sbw_eval.surfaces import SURFACE_MU, surface_mu
+from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
 
 MAX_SEED = 2**32 - 1
 """Largest seed NumPy's legacy seeding (used by Stable-Baselines3) accepts."""
 
 
-def _zip_path(out_path: str | Path) -> Path:
-    """``out_path`` with ``.zip`` appended unless it already ends in ``.zip``."""
-    p = Path(out_path)
-    if p.name in ("", ".", ".."):
-        raise ParameterError("out_path", f"must name a file, got {str(out_path)!r}")
-    if p.is_dir():
-        raise ParameterError("out_path", f"{str(out_path)!r} is a folder; give a file name")
-    return p if p.suffix == ".zip" else p.with_name(p.name + ".zip")
+EVAL_SPEED_KPH = 80.0
+EVAL_DURATION_S = 60.0
+EVAL_SURFACES = ("dry", "wet", "snow")
+"""The final evaluation: 60 s at 80 km/h on each (the first, dry, also during training)."""
+
+LOG_STD_INIT = -1.0
+"""Initial log standard deviation of PPO's action noise: σ = 0.37 (3 N·m), not 1 (8 N·m),
+which throws the car off the road within about a second and leaves little to learn from."""
+
+ROAD_MARGIN_S = 10.0
+"""Road beyond the episode's time at its fastest speed [s]."""
+
+
+def road_for(surface: str, speed_kph: float, duration_s: float) -> RoadSpec:
+    """The default plan on one surface, repeated to cover ``duration_s`` at ``speed_kph``."""
+    road = RoadSpec(segments=((RoadSpec().length_m, surface),))
+    return road.repeated(speed_kph / 3.6 * (duration_s + ROAD_MARGIN_S))
+
+
+class SpeedSpread(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+    """Start each episode at a speed drawn uniformly from ``[low_kph, high_kph]``.
+
+    The draws come from a generator seeded by ``reset(seed=...)``, so a
+    seeded run draws the same speeds.
+    """
+
+    def __init__(self, env: gym.Env[np.ndarray, np.ndarray], low_kph: float, high_kph: float):
+        super().__init__(env)
+        self.low_kph = float(low_kph)
+        self.high_kph = float(high_kph)
+        self._rng = np.random.default_rng(0)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset at a drawn speed (``options`` may still set one)."""
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        opts = dict(options or {})
+        if "speed_kph" not in opts:
+            opts["speed_kph"] = float(self._rng.uniform(self.low_kph, self.high_kph))
+        return self.env.reset(seed=seed, options=opts)
+
+
+def make_train_env(
+    surface: str, speed_kph: float, spread_kph: float, duration_s: float
+) -> gym.Env[np.ndarray, np.ndarray]:
+    """One training environment (module-level, so subprocesses can build it)."""
+    low, high = max(10.0, speed_kph - spread_kph), min(200.0, speed_kph + spread_kph)
+    env = SbwRoadEnv(
+        road=road_for(surface, high, duration_s), speed_kph=speed_kph, duration_s=duration_s
+    )
+    return SpeedSpread(env, low, high) if high > low else env
+
+
+def evaluate(
+    act: Callable[[np.ndarray], np.ndarray],
+    surface: str = "dry",
+    speed_kph: float = EVAL_SPEED_KPH,
+    duration_s: float = EVAL_DURATION_S,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Drive one deterministic episode on ``sbw/Road-v0``; returns time, max |offset|, end.
+
+    Parameters
+    ----------
+    act
+        Raw observation → normalised action.
+    surface, speed_kph, duration_s, seed
+        The episode (the road's plan repeated to last it).
+    """
+    env = SbwRoadEnv(
+        road=road_for(surface, speed_kph, duration_s), speed_kph=speed_kph, duration_s=duration_s
+    )
+    try:
+        obs, info = env.reset(seed=seed)
+        worst, term, trunc = 0.0, False, False
+        while not (term or trunc):
+            a = np.clip(np.asarray(act(obs), dtype=np.float32).reshape(1), -1.0, 1.0)
+            obs, _, term, trunc, info = env.step(a)
+            worst = max(worst, abs(float(info["lateral_offset_m"])))
+        return {
+            "surface": surface,
+            "speed_kph": speed_kph,
+            "requested_s": duration_s,
+            "time_s": round(float(info["time_s"]), 3),
+            "max_abs_offset_m": round(worst, 4),
+            "end_reason": str(info["end_reason"]),
+        }
+    finally:
+        env.close()
+
+
+def _score(result: dict[str, Any]) -> tuple[float, float]:
+    """Ordering of evaluations: longer on the road, then smaller max |offset|."""
+    return (float(result["time_s"]), -float(result["max_abs_offset_m"]))
+
+
+def _normaliser(venv: Any) -> ObsNormaliser:
+    return ObsNormaliser(
+        np.array(venv.obs_rms.mean, dtype=np.float64), np.array(venv.obs_rms.var, dtype=np.float64),
+        float(venv.epsilon), float(venv.clip_obs),
+    )  # fmt: skip
+
+
+def _make_callback(total: int, eval_every: int, snapshot_dir: Path, progress: bool) -> Any:
+    """The training callback: progress display, periodic evaluation, best snapshot."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TrainProgress(BaseCallback):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__(verbose=0)
+            self.best: dict[str, Any] | None = None
+            self.best_steps = 0
+            self.evaluations: list[dict[str, Any]] = []
+            self._next_eval = eval_every
+            self._bar: Any = None
+            self._task: Any = None
+            self._t0 = time.perf_counter()
+            self._cpu0 = time.process_time()
+            self._last = "no evaluation yet"
+
+        def _on_training_start(self) -> None:
+            from rich.console import Console
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            console = Console(stderr=True)
+            self._console = console
+            if progress and console.is_terminal:
+                self._bar = Progress(
+                    TextColumn("[bold]train"), BarColumn(),
+                    TextColumn("{task.completed}/{task.total}"), TimeRemainingColumn(),
+                    TextColumn("{task.fields[note]}"), console=console,
+                )  # fmt: skip
+                self._task = self._bar.add_task("train", total=total, note=self._last)
+                self._bar.start()
+
+        def _say(self, text: str) -> None:
+            if not progress:
+                return
+            if self._bar is not None:
+                self._bar.console.print(text)
+            else:
+                print(text, file=sys.stderr, flush=True)
+
+        def _on_step(self) -> bool:
+            if self._bar is not None:
+                self._bar.update(self._task, completed=self.num_timesteps, note=self._last)
+            if self.num_timesteps >= self._next_eval:
+                self._next_eval += eval_every
+                self._evaluate()
+            return True
+
+        def _on_rollout_end(self) -> None:
+            if self._bar is None:
+                wall = time.perf_counter() - self._t0
+                buf = self.model.ep_info_buffer
+                ep = np.mean([e["l"] for e in buf]) if buf else float("nan")
+                self._say(
+                    f"train {self.num_timesteps}/{total} steps, {wall:.0f} s wall, "
+                    f"{self.num_timesteps / max(wall, 1e-9):.0f} steps/s, mean episode {ep:.0f} "
+                    f"steps; {self._last}"
+                )
+
+        def _evaluate(self) -> None:
+            norm = _normaliser(self.model.get_env())
+            model = self.model
+
+            def act(obs: np.ndarray) -> np.ndarray:
+                return model.predict(norm(obs), deterministic=True)[0]
+
+            result = evaluate(act)
+            result["steps"] = int(self.num_timesteps)
+            self.evaluations.append(result)
+            self._last = (
+                f"eval @ {self.num_timesteps}: {result['time_s']:.1f} s, "
+                f"max |offset| {result['max_abs_offset_m']:.2f} m ({result['end_reason']})"
+            )
+            self._say(self._last)
+            if self.best is None or _score(result) > _score(self.best):
+                self.best = result
+                self.best_steps = int(self.num_timesteps)
+                self.model.save(snapshot_dir / MODEL_NAME)
+                self.model.get_env().save(str(snapshot_dir / VECNORM_NAME))
+
+        def _on_training_end(self) -> None:
+            if self._bar is not None:
+                self._bar.update(self._task, completed=self.num_timesteps, note=self._last)
+                self._bar.stop()
+
+    return TrainProgress()
 
 
 def train_ppo(
     *,
-    out_path: str | Path,
-    total_timesteps: int,
-    seed: int,
+    out: str | Path,
+    total_timesteps: int = DEFAULT_TIMESTEPS,
+    seed: int = 0,
+    n_envs: int = 2,
     speed_kph: float = 80.0,
+    speed_spread_kph: float = 20.0,
     surface: str = "dry",
-    duration_s: float = 20.0,
+    duration_s: float = 60.0,
     n_steps: int = 1024,
-    batch_size: int = 64,
+    batch_size: int = 256,
     n_epochs: int = 10,
     learning_rate: float = 3e-4,
     gamma: float = 0.99,
-    verbose: int = 0,
+    eval_every: int = 32_768,
+    progress: bool = True,
+    command: str | None = None,
 ) -> Path:
-    """Train PPO (``MlpPolicy``, CPU) on the SBW road and save the model atomically.
+    """Train PPO with VecNormalize on ``sbw/Road-v0`` and save the best policy as a bundle.
 
     Parameters
     ----------
-    out_path
-        Where to save the model; ``.zip`` is appended unless the name ends in
-        it.  Missing parent folders are created.  The model is written to a
-        temporary file in the same folder and moved into place, so a reader
-        never sees a half-written file.
+    out
+        Bundle folder to write (replaced atomically if it is a bundle).
     total_timesteps
-        Environment steps (driver decisions, 50 per second of driving) to
-        train for [-]; PPO rounds up to a whole number of ``n_steps``
-        rollouts.
+        Environment steps over all envs (50 per second of driving) [-];
+        PPO rounds up to whole rollouts of ``n_envs · n_steps``.
     seed
-        Seed of PPO, torch, NumPy and the environment, 0 … 2³² − 1.
+        Seed of PPO, torch, NumPy and the environments, 0 … 2³² − 1.
+    n_envs
+        Environments, each in its own subprocess when more than one, 1 … 64.
     speed_kph
-        Constant speed [km/h], 10 … 200.
+        Centre of the training speeds [km/h], 10 … 200.
+    speed_spread_kph
+        Half-width of the uniform speed draw per episode [km/h], 0 … 100.
     surface
-        Surface of the whole road (``dry``, ``wet``, ``snow``, ``ice``).
+        Surface of the training road.
     duration_s
-        Episode time limit [s].
+        Training episode limit [s].
     n_steps
-        Steps per rollout before each policy update [-], ≥ 2.
+        Steps per env per rollout [-], ≥ 2.
     batch_size
-        Minibatch size [-]; must divide ``n_steps``.
-    n_epochs
-        Passes over each rollout [-].
-    learning_rate
-        Adam step size [-], in (0, 1].
-    gamma
-        Discount factor [-], in (0, 1].
-    verbose
-        Stable-Baselines3 verbosity (0 silent, 1 progress, 2 debug).
+        Minibatch [-]; must divide ``n_envs · n_steps``.
+    n_epochs, learning_rate, gamma
+        PPO's.
+    eval_every
+        Steps between evaluations (60 s at 80 km/h on dry) [-].
+    progress
+        Show the progress bar / per-rollout lines on stderr.
+    command
+        Training command to record in the card (default: rebuilt from the
+        arguments).
 
     Returns
     -------
     Path
-        The saved model's path.
+        The bundle folder.
 
     Raises
     ------
@@ -109,103 +325,178 @@ def train_ppo(
     """
     total = positive_int("total_timesteps", total_timesteps)
     seed_ = positive_int("seed", seed, 0, MAX_SEED)
+    envs = positive_int("n_envs", n_envs, 1, 64)
     speed = in_range("speed_kph", speed_kph, 10.0, 200.0)
+    spread = in_range("speed_spread_kph", speed_spread_kph, 0.0, 100.0)
     surface_mu(surface)
     duration = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
     rollout = positive_int("n_steps", n_steps, 2)
-    batch = positive_int("batch_size", batch_size, 2, rollout)
-    if rollout % batch:
-        raise ParameterError("batch_size", f"must divide n_steps = {rollout}, got {batch}")
+    batch = positive_int("batch_size", batch_size, 2, rollout * envs)
+    if (rollout * envs) % batch:
+        raise ParameterError(
+            "batch_size", f"must divide n_envs · n_steps = {rollout * envs}, got {batch}"
+        )
     epochs = positive_int("n_epochs", n_epochs, 1, 1000)
     lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
     discount = in_range("gamma", gamma, 0.0, 1.0, low_open=True)
-    verbosity = positive_int("verbose", verbose, 0, 2)
-    target = _zip_path(out_path)
-
-    road = RoadSpec(segments=((RoadSpec().length_m, surface),))
-    env = SbwRoadEnv(road=road, speed_kph=speed, duration_s=duration)
+    every = positive_int("eval_every", eval_every, 1)
+    target = Path(out)
+    if target.exists() and not target.is_dir():
+        raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
 
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
+    env_kwargs = {
+        "surface": surface, "speed_kph": speed, "spread_kph": spread, "duration_s": duration,
+    }  # fmt: skip
+    venv = make_vec_env(
+        make_train_env, n_envs=envs, seed=seed_, env_kwargs=env_kwargs,
+        vec_env_cls=SubprocVecEnv if envs > 1 else DummyVecEnv,
+        # spawned workers are this process's children: their CPU time is counted
+        vec_env_kwargs={"start_method": "spawn"} if envs > 1 else None,
+    )  # fmt: skip
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=discount)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    try:
-        model = PPO(
-            "MlpPolicy",
-            env,
-            n_steps=rollout,
-            batch_size=batch,
-            n_epochs=epochs,
-            learning_rate=lr,
-            gamma=discount,
-            seed=seed_,
-            device="cpu",
-            verbose=verbosity,
+    t0, cpu0, children_cpu0 = time.perf_counter(), time.process_time(), _children_cpu_s()
+    with tempfile.TemporaryDirectory(prefix=".sbw-train-") as snap:
+        snapshot = Path(snap)
+        callback = _make_callback(total, every, snapshot, progress)
+        try:
+            model = PPO(
+                "MlpPolicy", venv, n_steps=rollout, batch_size=batch, n_epochs=epochs,
+                learning_rate=lr, gamma=discount, seed=seed_, device="cpu", verbose=0,
+                policy_kwargs={"log_std_init": LOG_STD_INIT},
+            )  # fmt: skip
+            model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+            if not callback.evaluations or callback.evaluations[-1]["steps"] != model.num_timesteps:
+                callback._evaluate()  # the final policy competes with the periodic ones
+        finally:
+            torch.set_num_threads(threads)
+            venv.close()
+        children_cpu = _children_cpu_s() - children_cpu0
+        wall_s = time.perf_counter() - t0
+        cpu_s = time.process_time() - cpu0 + children_cpu
+        from drivers.bundle import load_policy
+
+        files = {MODEL_NAME: snapshot / MODEL_NAME, VECNORM_NAME: snapshot / VECNORM_NAME}
+        staged = write_bundle(
+            snapshot / "staged",
+            {"algorithm": "PPO", "normalisation": "vecnormalize", "env_id": "sbw/Road-v0"},
+            files,
         )
-        model.learn(total_timesteps=total, progress_bar=False)
-    finally:
-        torch.set_num_threads(threads)
-        env.close()
+        played = load_policy(staged)
+        final = [evaluate(played.predict, s) for s in EVAL_SURFACES]
+        card = {
+            "algorithm": "PPO",
+            "env_id": "sbw/Road-v0",
+            "env_kwargs": {
+                "road": "default plan repeated, one surface", "surface": surface,
+                "speed_kph": speed, "speed_spread_kph": spread, "duration_s": duration,
+                "decision_hz": 50, "max_torque_nm": 8.0,
+            },
+            "max_torque_nm": 8.0,
+            "normalisation": "vecnormalize",
+            "training_command": command or _command(
+                out=target, timesteps=total, seed=seed_, n_envs=envs, speed_kph=speed,
+                speed_spread_kph=spread, surface=surface, duration_s=duration,
+                n_steps=rollout, batch_size=batch, eval_every=every,
+            ),
+            "seed": seed_,
+            "timesteps": int(model.num_timesteps),
+            "selected_at_timesteps": callback.best_steps,
+            "hyperparameters": {
+                "n_envs": envs, "n_steps": rollout, "batch_size": batch, "n_epochs": epochs,
+                "learning_rate": lr, "gamma": discount, "policy": "MlpPolicy",
+                "log_std_init": LOG_STD_INIT,
+                "vecnormalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
+            },
+            "training_wall_s": round(wall_s, 1),
+            "training_cpu_s": round(cpu_s, 1),
+            "evaluation": {"during_training": callback.evaluations, "final": final},
+            "library_versions": library_versions(),
+        }  # fmt: skip
+        return write_bundle(target, card, files)
 
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
-    try:
-        model.save(tmp)
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return target
+
+def _children_cpu_s() -> float:
+    """CPU time of finished child processes (the subprocess envs) [s]."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(ru.ru_utime + ru.ru_stime)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: train PPO and print a one-line summary; returns the exit status.
+def _command(**kw: Any) -> str:
+    parts = ["sbw-eval", "train"]
+    for key, value in kw.items():
+        parts += [f"--{key.replace('_', '-')}", str(value)]
+    return shlex.join(parts)
 
-    Bad input prints ``error: <field>: <allowed range>`` on stderr and
-    returns 2, writing no file.
-    """
-    parser = argparse.ArgumentParser(
-        prog="python -m drivers.train",
-        description="Train a PPO driver on sbw/Road-v0 and save it for make_driver('policy:PATH').",
-    )
-    parser.add_argument(
-        "--out", required=True, help="model file to write (.zip appended if absent)"
-    )
-    parser.add_argument("--timesteps", type=int, required=True, help="environment steps to train")
-    parser.add_argument("--seed", type=int, required=True, help="seed of PPO and the environment")
-    parser.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h], 10 … 200")
-    parser.add_argument(
-        "--surface", default="dry", help=f"surface of the road: {', '.join(SURFACE_MU)}"
-    )
-    parser.add_argument("--duration-s", type=float, default=20.0, help="episode time limit [s]")
-    parser.add_argument("--n-steps", type=int, default=1024, help="steps per PPO rollout")
-    parser.add_argument(
-        "--batch-size", type=int, default=64, help="PPO minibatch (divides n-steps)"
-    )
-    args = parser.parse_args(argv)
+
+def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
+    """Run the parsed training command; prints a summary, returns the exit status."""
+    command = shlex.join(["sbw-eval", "train", *(argv if argv is not None else sys.argv[1:])])
     start = time.perf_counter()
     try:
-        path = train_ppo(
-            out_path=args.out,
-            total_timesteps=args.timesteps,
-            seed=args.seed,
-            speed_kph=args.speed_kph,
-            surface=args.surface,
-            duration_s=args.duration_s,
-            n_steps=args.n_steps,
-            batch_size=args.batch_size,
-        )
+        if args.algo == "bc":
+            if args.from_dir is None:
+                raise ParameterError("--from", "--algo bc needs --from BATCH_DIR")
+            from drivers.clone import train_bc
+
+            path = train_bc(
+                from_dir=args.from_dir, out=args.out, seed=args.seed, epochs=args.epochs,
+                command=command, progress=not args.quiet,
+            )  # fmt: skip
+        else:
+            if args.from_dir is not None:
+                raise ParameterError("--from", "only --algo bc reads a batch folder")
+            path = train_ppo(
+                out=args.out, total_timesteps=args.timesteps, seed=args.seed, n_envs=args.n_envs,
+                speed_kph=args.speed_kph, speed_spread_kph=args.speed_spread_kph,
+                surface=args.surface, duration_s=args.duration_s, n_steps=args.n_steps,
+                batch_size=args.batch_size, eval_every=args.eval_every,
+                progress=not args.quiet, command=command,
+            )  # fmt: skip
     except SbwError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    wall_s = time.perf_counter() - start
-    done = -(-args.timesteps // args.n_steps) * args.n_steps  # whole rollouts, one env
+    from drivers.bundle import read_card
+
+    card = read_card(path)
+    final = card.get("evaluation", {}).get("final", [])
+    evals = "; ".join(
+        f"{e['surface']}: {e['time_s']:.1f}/{e['requested_s']:.0f} s, "
+        f"max |offset| {e['max_abs_offset_m']:.2f} m"
+        for e in final
+    )
     print(
-        f"saved PPO driver to {path} ({done} timesteps, seed {args.seed}, "
-        f"{args.speed_kph:g} km/h on {args.surface}, {wall_s:.1f} s, "
-        f"{done / wall_s:.0f} timesteps/s)"
+        f"saved {card['algorithm']} bundle to {path} ({card.get('timesteps')} steps, seed "
+        f"{card.get('seed')}, {time.perf_counter() - start:.0f} s wall"
+        + (f", {card['training_cpu_s']:.0f} s CPU" if "training_cpu_s" in card else "")
+        + (f"; evaluation at 80 km/h {evals}" if evals else "")
+        + ")"
     )
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: train and save a bundle; returns the exit status.
+
+    Bad input prints ``error: <field>: <allowed range>`` on stderr and
+    returns 2, writing no bundle.
+    """
+    parser = argparse.ArgumentParser(
+        prog="python -m drivers.train",
+        description="Train a driver (PPO on sbw/Road-v0, or behaviour cloning from a batch "
+        "folder) and save a policy bundle for make_driver('policy:DIR').",
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    return run(args, argv)
 
 
 if __name__ == "__main__":

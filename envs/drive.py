@@ -94,7 +94,9 @@ def drive(
     env_id
         One of :data:`ENV_IDS`.
     driver
-        A name of :data:`drivers.catalogue.DRIVERS` or ``policy:PATH``.
+        A name of :data:`drivers.catalogue.NAMES`, ``policy:PATH`` or
+        ``torch:PATH``; a policy's record (source, normalisation, notes) is
+        returned under ``policy``.
     surface
         Surface of the whole road.
     speed_kph
@@ -114,7 +116,11 @@ def drive(
     try:
         if lets_go_of_the_wheel(agent):
             env.ego.set_hand_damping(0.0)
-        return _episode(env, env_id, driver, agent, seed)
+        result = _episode(env, env_id, driver, agent, seed)
+        record = getattr(agent, "policy_record", None)
+        if record is not None:
+            result["policy"] = record
+        return result
     finally:
         env.close()
 

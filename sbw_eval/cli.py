@@ -469,6 +469,12 @@ def _cmd_reliability(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from drivers.train import run
+
+    return run(args, sys.argv[2:] if len(sys.argv) > 2 and sys.argv[1] == "train" else None)
+
+
 def _cmd_drive(args: argparse.Namespace) -> int:
     from envs.drive import drive
     from sbw_eval.validation import positive_int
@@ -498,6 +504,8 @@ def _cmd_drive(args: argparse.Namespace) -> int:
             "estimated_stiffness_ratio",
         ]
         _console().print(_table("Segments", result["segments"], seg_cols))
+        for note in result.get("policy", {}).get("notes", []):
+            _console().print(f"note: {note}")
     return 0
 
 
@@ -598,8 +606,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--driver",
         default="model-based",
-        help="weave, transition, hands-off, step, lane-change, model-based, or policy:PATH "
-        "(a PPO model saved by python -m drivers.train)",
+        help="weave, transition, hands-off, step, lane-change, model-based, learned (the "
+        "shipped PPO bundle), policy:PATH (a policy bundle, SB3 folder or zip) or torch:PATH "
+        "(a TorchScript file)",
     )
     p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
     p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
@@ -607,6 +616,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of reset and driver")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_drive)
+
+    p = sub.add_parser(
+        "train",
+        help="train a driver (PPO on sbw/Road-v0, or --algo bc --from BATCH_DIR) into a bundle",
+    )
+    from drivers.train_args import add_arguments
+
+    add_arguments(p)
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("run", help="run one scenario file and print its per-segment table")
     p.add_argument("scenario", help="scenario TOML file")

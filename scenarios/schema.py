@@ -42,6 +42,11 @@ Per environment, ``segments`` mean:
   for a user's own network (paths relative to the scenario file);
   ``[traffic] vehicles``.
 
+Driver: a name of :data:`drivers.catalogue.NAMES` (``learned`` is the
+shipped learned driver), ``policy:PATH`` (a policy bundle, SB3 folder or
+zip) or ``torch:PATH`` (a TorchScript file); a relative ``PATH`` is relative
+to the scenario file.
+
 Provenance: ``reproduces = "dissertation 7.2: …"`` names the case of the
 dissertation a file reproduces, ``reproduces = "ours"`` marks one of this
 project (optional for a user's file; every file of the catalogue has it).
@@ -67,7 +72,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from drivers.catalogue import DRIVERS, make_driver
+from drivers.catalogue import (
+    NAMES,
+    POLICY_PREFIX,
+    TORCH_PREFIX,
+    is_policy_name,
+    make_driver,
+    policy_path,
+    with_base,
+)
 from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
@@ -164,17 +177,19 @@ class Driver(_Strict):
     @field_validator("name")
     @classmethod
     def _known(cls, name: str) -> str:
-        if name not in DRIVERS and not name.startswith("policy:"):
-            raise ValueError(f"unknown driver {name!r}; allowed {sorted(DRIVERS)} or 'policy:PATH'")
-        if name.startswith("policy:"):
-            path = Path(name.removeprefix("policy:"))
-            if not (path.is_file() or path.with_suffix(".zip").is_file()):
-                raise ValueError(f"policy file not found: {str(path)!r}")
+        if name not in NAMES and not is_policy_name(name):
+            raise ValueError(
+                f"unknown driver {name!r}; allowed {sorted(NAMES)}, '{POLICY_PREFIX}PATH' or "
+                f"'{TORCH_PREFIX}PATH'"
+            )
+        path = policy_path(name)
+        if path is not None and not (path.exists() or Path(f"{path}.zip").is_file()):
+            raise ValueError(f"policy file not found: {str(path)!r}")
         return name
 
     @model_validator(mode="after")
     def _params(self) -> Driver:
-        if self.name.startswith("policy:"):
+        if is_policy_name(self.name):
             if self.params:
                 raise ValueError("a policy driver takes no params")
             return self
@@ -352,9 +367,16 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Load and validate a scenario file; a user's network paths become absolute."""
+    """Load and validate a scenario file.
+
+    Paths in the file — a user's network, a ``policy:`` or ``torch:`` driver —
+    are relative to the file and become absolute.
+    """
     p = Path(path)
     data = read_toml(p)
+    driver = data.get("driver")
+    if isinstance(driver, dict) and isinstance(driver.get("name"), str):
+        data = {**data, "driver": {**driver, "name": with_base(driver["name"], p.resolve().parent)}}
     scenario = scenario_from_dict(data, str(p))
     if scenario.network is not None:
         net = scenario.network

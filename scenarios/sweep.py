@@ -35,6 +35,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from drivers.catalogue import with_base
 from sbw_eval.errors import ConfigFileError
 from scenarios.schema import (
     SURFACE_PLACEHOLDER,
@@ -237,7 +238,8 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         "surface": sweep.surfaces,
         "speed_kph": sweep.speeds_kph,
         "controller": sweep.controllers,
-        "driver": sweep.drivers,
+        # a policy path on the axis is relative to the sweep file
+        "driver": None if sweep.drivers is None else [with_base(d, base) for d in sweep.drivers],
         "seed": sweep.seeds,
         "faults": sweep.faults,
     }
