@@ -13,7 +13,8 @@ The card (JSON) holds ``format`` (:data:`BUNDLE_FORMAT`), ``format_version``,
 ``env_id`` and ``env_kwargs``, ``observation_version``
 (:data:`OBSERVATION_VERSION`), ``observation_names`` and
 ``observation_shape``, ``action_shape``, ``max_torque_nm``,
-``normalisation`` (``"vecnormalize"`` or ``"none"``), ``training_command``,
+``normalisation`` (``"vecnormalize"``, ``"in-model"`` — inside a TorchScript
+module — or ``"none"``), ``training_command``,
 ``seed``, ``timesteps``, ``evaluation`` (what the trainer measured) and
 ``library_versions``.
 
@@ -480,7 +481,7 @@ def _load_bundle(folder: Path, deterministic: bool) -> LoadedPolicy:
         predict = _sb3_predict(model, normaliser, deterministic)
     return LoadedPolicy(
         predict=predict, source=where, kind="bundle", algorithm=card["algorithm"],
-        normalisation="vecnormalize" if normaliser is not None else "none", card=card,
+        normalisation="vecnormalize" if normaliser is not None else str(declared), card=card,
         max_torque_nm=torque, normaliser=normaliser, model=model,
     )  # fmt: skip
 

@@ -171,7 +171,9 @@ def _normaliser(venv: Any) -> ObsNormaliser:
     )  # fmt: skip
 
 
-def _make_callback(total: int, eval_every: int, snapshot_dir: Path, progress: bool) -> Any:
+def _make_callback(
+    total: int, eval_every: int, eval_s: float, snapshot_dir: Path, progress: bool
+) -> Any:
     """The training callback: progress display, periodic evaluation, best snapshot."""
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -237,7 +239,7 @@ def _make_callback(total: int, eval_every: int, snapshot_dir: Path, progress: bo
             def act(obs: np.ndarray) -> np.ndarray:
                 return model.predict(norm(obs), deterministic=True)[0]
 
-            result = evaluate(act)
+            result = evaluate(act, duration_s=eval_s)
             result["steps"] = int(self.num_timesteps)
             self.evaluations.append(result)
             self._last = (
@@ -275,6 +277,7 @@ def train_ppo(
     learning_rate: float = 3e-4,
     gamma: float = 0.99,
     eval_every: int = 32_768,
+    eval_duration_s: float = EVAL_DURATION_S,
     progress: bool = True,
     command: str | None = None,
 ) -> Path:
@@ -306,7 +309,9 @@ def train_ppo(
     n_epochs, learning_rate, gamma
         PPO's.
     eval_every
-        Steps between evaluations (60 s at 80 km/h on dry) [-].
+        Steps between evaluations (at 80 km/h on dry) [-].
+    eval_duration_s
+        Length of each evaluation episode [s] (60 s: the lane-keeping test).
     progress
         Show the progress bar / per-rollout lines on stderr.
     command
@@ -340,6 +345,7 @@ def train_ppo(
     lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
     discount = in_range("gamma", gamma, 0.0, 1.0, low_open=True)
     every = positive_int("eval_every", eval_every, 1)
+    eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
     target = Path(out)
     if target.exists() and not target.is_dir():
         raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
@@ -364,7 +370,7 @@ def train_ppo(
     t0, cpu0, children_cpu0 = time.perf_counter(), time.process_time(), _children_cpu_s()
     with tempfile.TemporaryDirectory(prefix=".sbw-train-") as snap:
         snapshot = Path(snap)
-        callback = _make_callback(total, every, snapshot, progress)
+        callback = _make_callback(total, every, eval_s, snapshot, progress)
         try:
             model = PPO(
                 "MlpPolicy", venv, n_steps=rollout, batch_size=batch, n_epochs=epochs,
@@ -389,7 +395,7 @@ def train_ppo(
             files,
         )
         played = load_policy(staged)
-        final = [evaluate(played.predict, s) for s in EVAL_SURFACES]
+        final = [evaluate(played.predict, s, duration_s=eval_s) for s in EVAL_SURFACES]
         card = {
             "algorithm": "PPO",
             "env_id": "sbw/Road-v0",

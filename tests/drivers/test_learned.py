@@ -7,13 +7,17 @@ import torch
 
 from drivers.base import Driver, to_action
 from drivers.catalogue import make_driver
-from drivers.learned import CallableDriver, Sb3Driver, TorchDriver
+from drivers.bundle import OBSERVATION_VERSION, read_card
+from drivers.learned import CallableDriver, PolicyDriver, Sb3Driver, TorchDriver
 from drivers.train import main, train_ppo
 from envs.observation import N_OBS, OBS_SPEED, action_to_torque
 from envs.road_env import SbwRoadEnv
 from sbw_eval.errors import ParameterError
 
-TINY = {"total_timesteps": 2048, "n_steps": 512, "duration_s": 5.0}
+TINY = {
+    "total_timesteps": 1024, "n_steps": 256, "batch_size": 64, "n_envs": 1, "duration_s": 5.0,
+    "eval_every": 512, "eval_duration_s": 1.0, "progress": False,
+}  # fmt: skip
 """A few seconds of PPO on 2 cores: enough to exercise training, not to learn to drive."""
 
 
@@ -32,8 +36,8 @@ def _fixed_observations(n: int = 16) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("ppo") / "driver.zip"
-    return train_ppo(out_path=out, seed=7, **TINY)
+    out = tmp_path_factory.mktemp("ppo") / "driver"
+    return train_ppo(out=out, seed=7, **TINY)
 
 
 # ----------------------------------------------------------------- CallableDriver
@@ -143,11 +147,14 @@ def test_every_learned_driver_honours_the_interface(make, trained):
 
 # ----------------------------------------------------------------- trained PPO
 def test_trained_policy_drives_an_episode_through_the_catalogue(trained):
-    assert trained.is_file()
-    assert [p.name for p in trained.parent.iterdir()] == [trained.name]  # no temp file left
+    assert sorted(p.name for p in trained.iterdir()) == [
+        "card.json", "model.zip", "vecnormalize.pkl",
+    ]  # fmt: skip
+    assert [p.name for p in trained.parent.iterdir()] == [trained.name]  # no temp folder left
     env = SbwRoadEnv(duration_s=2.0)
     driver = make_driver("policy:" + str(trained), env.dt_s)
-    assert isinstance(driver, Sb3Driver)
+    assert isinstance(driver, PolicyDriver)
+    assert driver.policy_record["normalisation"] == "vecnormalize"
     obs, info = env.reset(seed=0)
     driver.reset(0)
     torques = []
@@ -160,18 +167,33 @@ def test_trained_policy_drives_an_episode_through_the_catalogue(trained):
     assert np.all(np.isfinite(torques)) and np.max(np.abs(torques)) <= env.max_torque_nm
 
 
+def test_the_card_describes_the_training(trained):
+    card = read_card(trained)
+    assert card["algorithm"] == "PPO" and card["env_id"] == "sbw/Road-v0"
+    assert card["seed"] == 7 and card["timesteps"] == 1024
+    assert card["observation_version"] == OBSERVATION_VERSION
+    assert card["normalisation"] == "vecnormalize"
+    assert card["training_command"].startswith("sbw-eval train --out ")
+    assert [e["steps"] for e in card["evaluation"]["during_training"]] == [512, 1024]
+    assert [e["surface"] for e in card["evaluation"]["final"]] == ["dry", "wet", "snow"]
+    assert card["env_kwargs"]["speed_kph"] == 80.0
+
+
 def test_two_loads_give_identical_actions(trained):
     a, b = Sb3Driver.load(trained), Sb3Driver.load(str(trained))
     obs = _fixed_observations()
     assert [a.act(o, {}) for o in obs] == [b.act(o, {}) for o in obs]
-    # Stable-Baselines3's convention: PATH.zip is found from PATH
-    c = Sb3Driver.load(trained.with_suffix(""))
-    assert c.act(obs[0], {}) == a.act(obs[0], {})
+    # the same policy through the catalogue, and the bundle's own model zip bare
+    c = make_driver(f"policy:{trained}")
+    assert [c.act(o, {}) for o in obs] == [a.act(o, {}) for o in obs]
+    bare = make_driver(f"policy:{trained / 'model'}")  # PATH.zip is found from PATH
+    assert bare.policy_record["normalisation"] == "none"
+    assert "without observation normalisation" in bare.policy_record["notes"][0]
 
 
 def test_same_seed_trains_the_same_policy(trained, tmp_path):
-    again = train_ppo(out_path=tmp_path / "again", seed=7, **TINY)
-    assert again == tmp_path / "again.zip"
+    again = train_ppo(out=tmp_path / "again", seed=7, **TINY)
+    assert again == tmp_path / "again"
     obs = _fixed_observations()
     a, b = Sb3Driver.load(trained), Sb3Driver.load(again)
     assert [a.act(o, {}) for o in obs] == [b.act(o, {}) for o in obs]
@@ -191,8 +213,9 @@ def test_unreadable_policy_file_is_a_parameter_error(tmp_path):
 
 
 def test_unknown_driver_mentions_policy_path():
-    with pytest.raises(ParameterError, match="policy:PATH"):
+    with pytest.raises(ParameterError, match="policy:PATH") as err:
         make_driver("no-such-driver")
+    assert "learned" in str(err.value) and "torch:PATH" in str(err.value)
     with pytest.raises(ParameterError, match="needs a path"):
         make_driver("policy:")
 
@@ -203,37 +226,42 @@ def test_unknown_driver_mentions_policy_path():
         ({"total_timesteps": 0}, "total_timesteps"),
         ({"total_timesteps": 1.5}, "total_timesteps"),
         ({"seed": -1}, "seed"),
+        ({"n_envs": 0}, "n_envs"),
         ({"speed_kph": 5.0}, "speed_kph"),
+        ({"speed_spread_kph": -1.0}, "speed_spread_kph"),
         ({"surface": "mud"}, "surface"),
         ({"duration_s": 0.0}, "duration_s"),
         ({"n_steps": 1}, "n_steps"),
         ({"n_steps": 100, "batch_size": 64}, "batch_size"),
         ({"learning_rate": 0.0}, "learning_rate"),
         ({"gamma": 1.5}, "gamma"),
+        ({"eval_every": 0}, "eval_every"),
     ],
 )
 def test_bad_training_arguments(kwargs, field, tmp_path):
-    args = {"out_path": tmp_path / "m.zip", "total_timesteps": 64, "seed": 0, **kwargs}
+    args = {"out": tmp_path / "m", "total_timesteps": 64, "seed": 0, "n_envs": 1, **kwargs}
     with pytest.raises(ParameterError, match=field):
         train_ppo(**args)
     assert not any(tmp_path.iterdir())
 
 
 def test_training_command_line(tmp_path, capsys):
-    out = tmp_path / "cli" / "model"
+    out = tmp_path / "cli" / "bundle"
     argv = ["--out", str(out), "--timesteps", "200", "--seed", "1", "--speed-kph", "60",
-            "--surface", "wet", "--duration-s", "2", "--n-steps", "128"]  # fmt: skip
+            "--surface", "wet", "--duration-s", "2", "--n-steps", "128", "--batch-size", "64",
+            "--n-envs", "1", "--eval-every", "128", "--quiet"]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
-    assert "model.zip" in printed and "256 timesteps" in printed and "timesteps/s" in printed
-    assert (tmp_path / "cli" / "model.zip").is_file()
-    assert make_driver(f"policy:{out}.zip").act(_obs(), {}) == pytest.approx(
-        make_driver(f"policy:{out}").act(_obs(), {})
-    )
+    assert "bundle" in printed and "256 steps" in printed and "evaluation at 80 km/h" in printed
+    card = read_card(out)
+    assert card["env_kwargs"]["surface"] == "wet" and card["timesteps"] == 256
+    assert "--surface wet" in card["training_command"]
 
 
 def test_training_command_line_rejects_bad_input(tmp_path, capsys):
-    out = tmp_path / "m.zip"
+    out = tmp_path / "m"
     assert main(["--out", str(out), "--timesteps", "0", "--seed", "0"]) == 2
     assert capsys.readouterr().err.startswith("error: total_timesteps:")
     assert not out.exists()
+    assert main(["--out", str(out), "--algo", "ppo", "--from", str(tmp_path)]) == 2
+    assert "--from" in capsys.readouterr().err
