@@ -41,12 +41,16 @@ following the leader SUMO reports (``vehicle.getLeader``) at the set speed
 ``speed_kph``.  Collisions are detected by SUMO (``--collision.action warn``,
 gap < 0 counts, junctions checked, no teleports) and end the episode.
 
-libsumo runs **one simulation per process**: constructing or resetting a
-second ``SbwSumoEnv`` while one is running raises
-:class:`~sbw_eval.errors.SimulationError`; ``close()`` ends the simulation
-and frees the process for another env.  Run parallel episodes in worker
-processes.  Every network is loaded once by the ``sumo`` binary in a
-subprocess before libsumo sees it (a malformed network segfaults libsumo).
+libsumo runs **one simulation per process**.  The first ``SbwSumoEnv`` that
+starts in a process takes libsumo (the fast path, in-process); any further
+env started while it runs drives its own ``sumo`` process through TraCI,
+with a connection label of its own (``connection_label``; ``backend`` says
+which an env uses).  So ``check_env`` through the spec, ``SyncVectorEnv``
+and SB3's ``DummyVecEnv`` with several copies work in one process;
+``close()`` ends an env's simulation (and frees libsumo for the next env).
+Worker processes (``AsyncVectorEnv``, ``SubprocVecEnv``) each get libsumo.
+Every network is loaded once by the ``sumo`` binary in a subprocess before
+libsumo sees it (a malformed network segfaults libsumo).
 
 ## Action Space
 ``Box(-1, 1, (1,), float32)``: hand-wheel driver torque, scaled to N·m by
@@ -93,8 +97,12 @@ the hand wheel diverges (``"diverged"``); truncated at ``duration_s``
 
 from __future__ import annotations
 
+import contextlib
+import itertools
 import math
+import os
 import shutil
+import sys
 import tempfile
 import time
 import weakref
@@ -192,14 +200,6 @@ def _running_env() -> SbwSumoEnv | None:
     return _SLOT.owner() if _SLOT.owner is not None else None
 
 
-def _one_per_process(other: SbwSumoEnv) -> SimulationError:
-    return SimulationError(
-        f"another SbwSumoEnv (id {id(other):#x}) is running a SUMO simulation in this process; "
-        "libsumo runs one simulation per process (a second start would silently replace it): "
-        "close() that env first, or run this one in another process"
-    )
-
-
 def _close_orphan(token: object) -> None:
     """Finalizer of a collected env: end its simulation if it still owns libsumo."""
     if _SLOT.token is token:
@@ -210,6 +210,34 @@ def _close_orphan(token: object) -> None:
 def _libsumo() -> Any:
     """The libsumo module (imported quietly: :func:`envs.sumo_net.libsumo_module`)."""
     return libsumo_module()
+
+
+def _traci() -> Any:
+    """The TraCI client of the ``eclipse-sumo`` wheel."""
+    import traci
+
+    return traci
+
+
+def _sumo_errors() -> tuple[type[BaseException], ...]:
+    """What libsumo and TraCI raise for a failed command."""
+    libsumo, traci = _libsumo(), _traci()
+    return (
+        libsumo.TraCIException, libsumo.FatalTraCIError,
+        traci.exceptions.TraCIException, traci.exceptions.FatalTraCIError,
+    )  # fmt: skip
+
+
+_LABELS = itertools.count()
+"""Counter of TraCI connection labels of this process."""
+
+
+def _close_traci(label: str) -> None:
+    """End a TraCI connection (and its ``sumo`` process) by label; quiet if gone."""
+    try:
+        _traci().getConnection(label).close()
+    except Exception:  # closing a dead connection must not raise
+        pass
 
 
 def _libsumo_close() -> None:
@@ -339,9 +367,6 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         default_surface: str = "dry",
     ) -> None:
-        other = _running_env()
-        if other is not None:
-            raise _one_per_process(other)
         self.ego = SbwEgo(config, decision_hz, max_torque_nm)
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
@@ -397,6 +422,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._paths: list[LanePath] = []
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._running = False
+        self._api: Any = None
+        self.backend: str | None = None
+        """``"libsumo"`` or ``"traci"`` while a simulation runs, else ``None``."""
+        self.connection_label: str | None = None
+        """TraCI connection label of this env (``None`` on libsumo)."""
         self._token = object()
         weakref.finalize(self, _close_orphan, self._token)
         self._needs_reset = True
@@ -488,41 +518,51 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         ]  # fmt: skip
 
     def _start_sumo(self, seed: int) -> None:
-        """Start (or reload) this env's simulation; enforces one per process."""
-        libsumo = _libsumo()
-
-        other = _running_env()
-        if other is not None and other is not self:
-            raise _one_per_process(other)
+        """Start (or reload) this env's simulation: libsumo if free, else its own TraCI."""
         args = self._sumo_args(seed)
         if not self.traffic_file.exists():  # the temp folder was cleaned up under us
             self._tmp.mkdir(parents=True, exist_ok=True)
             self.traffic_file = self._write_traffic()
         try:
-            if self._running and libsumo.simulation.isLoaded():
-                libsumo.load(args[1:])  # this env's own simulation: reload it
-            else:
-                if libsumo.simulation.isLoaded():
-                    raise SimulationError(
-                        "a libsumo simulation not started by SbwSumoEnv is running in this "
-                        "process; libsumo runs one per process: close it first"
-                    )
+            if self._running:
+                self._api.load(args[1:])  # this env's own simulation: reload it
+                return
+            libsumo = _libsumo()
+            if _running_env() is None and not libsumo.simulation.isLoaded():
                 libsumo.start(args)
-        except (libsumo.TraCIException, libsumo.FatalTraCIError) as err:
+                self._api, self.backend, self.connection_label = libsumo, "libsumo", None
+                _SLOT.owner, _SLOT.token = weakref.ref(self), self._token
+            else:  # libsumo is taken in this process: a sumo process of our own
+                traci = _traci()
+                label = f"sbw-{os.getpid()}-{next(_LABELS)}"
+                with contextlib.redirect_stdout(sys.stderr):  # "Retrying in 1 seconds"
+                    traci.start(args, label=label, doSwitch=False)
+                self._api, self.backend, self.connection_label = (
+                    traci.getConnection(label), "traci", label,
+                )  # fmt: skip
+                weakref.finalize(self, _close_traci, label)
+        except _sumo_errors() as err:
             self._running = False
-            _SLOT.owner = _SLOT.token = None
+            if _SLOT.token is self._token:
+                _SLOT.owner = _SLOT.token = None
             raise SimulationError(f"SUMO could not start on {self.net_file}: {err}") from None
         self._running = True
-        _SLOT.owner, _SLOT.token = weakref.ref(self), self._token
+
+    def _sim(self) -> Any:
+        """The SUMO API of this env's simulation (libsumo or its TraCI connection)."""
+        return self._api if self._api is not None else _libsumo()
 
     def _build_paths(self) -> None:
         """Lane paths of the route and the lanes to draw (once: the network is fixed)."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         counts = [int(libsumo.edge.getLaneNumber(e)) for e in self.route_edges]
-        self._paths = route_lane_paths(
-            self.route_edges, counts, LaneApi.from_libsumo(), self.junction_mu
-        )
+
+        def links(lane_id: str) -> list[tuple[str, str]]:
+            return [(str(lk[0]), str(lk[4])) for lk in libsumo.lane.getLinks(lane_id)]
+
+        api = LaneApi(shape=libsumo.lane.getShape, width=libsumo.lane.getWidth, links=links)
+        self._paths = route_lane_paths(self.route_edges, counts, api, self.junction_mu)
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
@@ -530,7 +570,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self._lanes_drawn.append((pts, float(libsumo.lane.getWidth(lane)), box))
 
     def _apply_surfaces(self) -> None:
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         if self.surfaces is None:
             return
@@ -550,7 +590,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode: SUMO (re)started, seeded from ``seed``; the ego at ``start_m``."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         super().reset(seed=seed)
         opts, speed, theta0 = parse_reset_options(options, RESET_OPTIONS, self.speed_kph)
@@ -560,6 +600,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             positive_int("options.lane_index", lane_opt, 0, 100)
         self._needs_reset = True
         self._start_sumo(int(self.np_random.integers(0, 2**31 - 1)))
+        libsumo = self._sim()  # the simulation this env now runs (libsumo or TraCI)
         if not self._paths:
             self._build_paths()
         lanes = len(self._paths)
@@ -658,7 +699,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             return None
         if not self._trail:
             raise ParameterError("reset", "call reset() before render()")
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         boxes = []
         if self._running:
@@ -681,16 +722,19 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """End the SUMO simulation and free the process for another env."""
         if self._running:
             self._running = False
-            if _SLOT.token is self._token:
+            if self.backend == "traci" and self.connection_label is not None:
+                _close_traci(self.connection_label)
+            elif _SLOT.token is self._token:
                 _SLOT.owner = _SLOT.token = None
-            _libsumo_close()
+                _libsumo_close()
+            self._api = self.backend = self.connection_label = None
         self._needs_reset = True
         super().close()
 
     # ------------------------------------------------------------------ helpers
     def _move_ego(self, x_m: float, y_m: float, psi_rad: float) -> None:
         """Place the ego in SUMO at our pose (front bumper, SUMO angle)."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         bx = x_m + self._front_m * math.cos(psi_rad)
         by = y_m + self._front_m * math.sin(psi_rad)
@@ -698,14 +742,14 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         _finite("the ego's SUMO position", bx, by, angle)
         try:
             libsumo.vehicle.moveToXY(EGO_ID, "", -1, bx, by, angle=angle, keepRoute=1)
-        except libsumo.TraCIException as err:
+        except _sumo_errors() as err:
             raise SimulationError(
                 f"SUMO cannot place the ego at ({bx:.2f}, {by:.2f}): {err}"
             ) from None
 
     def _traffic_step(self, x_m: float, y_m: float, psi_rad: float) -> None:
         """One SUMO step with the ego at our pose, then what the ego needs from it."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         self._move_ego(x_m, y_m, psi_rad)
         libsumo.simulationStep()
@@ -713,7 +757,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _read_traffic(self) -> None:
         """Collision flag, leader gap and speed, vehicle count after a SUMO step."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         self._collided = EGO_ID in libsumo.simulation.getCollidingVehiclesIDList()
         _finite("the leader search distance", self._speed_mps)
@@ -763,7 +807,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _mu_along(self, path: LanePath, s_m: np.ndarray) -> np.ndarray | float:
         """Friction read from SUMO at arc lengths ``s`` of a lane path."""
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         idx = path.piece_at(s_m)
         if idx[0] == idx[-1]:
@@ -772,7 +816,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         return np.array([values[int(i)] for i in idx])
 
     def _mu_now(self) -> float:
-        libsumo = _libsumo()
+        libsumo = self._sim()
 
         piece = self._front_path.piece_index(self._s_front)
         return float(libsumo.lane.getFriction(self._front_path.mu_lanes[piece]))
