@@ -322,22 +322,65 @@ def test_shipped_network_matches_its_spec(tmp_path):
     assert any(c != 0 for _, c in spec.sections) and any(c == 0 for _, c in spec.sections)
 
 
-# --------------------------------------------------------------------------- one per process
-def test_second_env_in_the_same_process_raises_until_the_first_is_closed(make_env):
-    first = make_env(vehicles=0)
-    waiting = make_env(vehicles=0)  # made before the first started: fails at reset
-    first.reset(seed=0)
-    with pytest.raises(SimulationError, match="one simulation per process"):
-        SbwSumoEnv(vehicles=0)
-    with pytest.raises(SimulationError, match="close"):
-        waiting.reset(seed=0)
-    first.step(np.zeros(1, dtype=np.float32))  # the first is untouched
+# --------------------------------------------------------------------------- libsumo + TraCI
+def test_second_env_in_the_same_process_runs_through_traci_with_the_same_dynamics(make_env):
+    first = make_env(vehicles=5)
+    second = make_env(vehicles=5)
+    a, _ = first.reset(seed=0)
+    b, _ = second.reset(seed=0)
+    assert (first.backend, second.backend) == ("libsumo", "traci")
+    assert second.connection_label is not None and first.connection_label is None
+    np.testing.assert_array_equal(a, b)
+    action = np.array([0.05], dtype=np.float32)
+    for _ in range(30):  # 0.6 s: three SUMO steps with traffic
+        a = first.step(action)[0]
+        b = second.step(action)[0]
+    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
     first.close()
+    third = make_env(vehicles=0)
+    third.reset(seed=0)
+    assert third.backend == "libsumo"  # freed by the first's close
+    second.step(action)  # the TraCI env is untouched by the others
+    second.close()
+    assert second.backend is None
     with pytest.raises(ParameterError, match="reset"):
-        first.step(np.zeros(1, dtype=np.float32))
-    obs, _ = waiting.reset(seed=0)
-    obs, *_ = waiting.step(np.zeros(1, dtype=np.float32))
-    assert np.isfinite(obs).all()
+        second.step(action)
+
+
+def test_check_env_through_the_spec_in_a_fresh_process():
+    code = (
+        "import warnings; warnings.filterwarnings('ignore')\n"
+        "import gymnasium as gym\n"
+        "from gymnasium.utils.env_checker import check_env\n"
+        "env = gym.make('envs:sbw/Sumo-v0')\n"
+        "check_env(env.unwrapped)\n"
+        "env.close()\n"
+        "print('passed')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().endswith("passed")
+
+
+@pytest.mark.parametrize("kind", ["gymnasium-sync", "sb3-dummy"])
+def test_vector_envs_of_four_sumo_copies_step_100_times(kind):
+    fns = [lambda: SbwSumoEnv(vehicles=3, duration_s=60.0) for _ in range(4)]
+    if kind == "gymnasium-sync":
+        vec = gym.vector.SyncVectorEnv(fns)
+        vec.reset(seed=0)
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        vec = DummyVecEnv(fns)
+        vec.seed(0)
+        vec.reset()
+    try:
+        for _ in range(100):
+            obs = vec.step(np.zeros((4, 1), dtype=np.float32))[0]
+        assert obs.shape == (4, 11) and np.isfinite(obs).all()
+    finally:
+        vec.close()
 
 
 # --------------------------------------------------------------------------- bad input
