@@ -321,7 +321,8 @@ def load_normaliser(path: Path) -> ObsNormaliser:
         raise ParameterError(
             "path", f"{str(path)!r} holds a {type(vn).__name__}, not VecNormalize statistics"
         )
-    mean = np.asarray(vn.obs_rms.mean, dtype=np.float64)
+    rms: Any = vn.obs_rms  # one RunningMeanStd for a Box observation
+    mean = np.asarray(rms.mean, dtype=np.float64)
     if mean.shape != (N_OBS,):
         raise ParameterError(
             "observation",
@@ -333,7 +334,7 @@ def load_normaliser(path: Path) -> ObsNormaliser:
         var = np.ones(N_OBS) - vn.epsilon
         return ObsNormaliser(mean, var, float(vn.epsilon), float("inf"))
     return ObsNormaliser(
-        mean, np.asarray(vn.obs_rms.var, dtype=np.float64), float(vn.epsilon), float(vn.clip_obs)
+        mean, np.asarray(rms.var, dtype=np.float64), float(vn.epsilon), float(vn.clip_obs)
     )
 
 

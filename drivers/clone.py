@@ -90,7 +90,9 @@ def replay_run(row: dict[str, Any], history: pd.DataFrame) -> tuple[np.ndarray, 
 
     scenario = scenario_from_dict(row["resolved"], f"sweep.json run {row['run_id']}")
     env = make_env(scenario)
-    obs_rows, actions, offsets = [], [], []
+    obs_rows: list[np.ndarray] = []
+    actions: list[float] = []
+    offsets: list[float] = []
     try:
         driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
         if lets_go_of_the_wheel(driver):
@@ -161,7 +163,7 @@ def _module(mean: np.ndarray, std: np.ndarray, seed: int) -> Any:
             )  # fmt: skip
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            z = torch.clamp((x - self.mean) / self.std, -10.0, 10.0)
+            z = torch.clamp((x - self.mean) / self.std, -10.0, 10.0)  # type: ignore[operator]
             return self.net(z)
 
     return Clone()

@@ -177,7 +177,7 @@ def _make_callback(
     """The training callback: progress display, periodic evaluation, best snapshot."""
     from stable_baselines3.common.callbacks import BaseCallback
 
-    class TrainProgress(BaseCallback):  # type: ignore[misc]
+    class TrainProgress(BaseCallback):
         def __init__(self) -> None:
             super().__init__(verbose=0)
             self.best: dict[str, Any] | None = None
@@ -251,7 +251,8 @@ def _make_callback(
                 self.best = result
                 self.best_steps = int(self.num_timesteps)
                 self.model.save(snapshot_dir / MODEL_NAME)
-                self.model.get_env().save(str(snapshot_dir / VECNORM_NAME))
+                venv: Any = self.model.get_env()  # the VecNormalize of the training
+                venv.save(str(snapshot_dir / VECNORM_NAME))
 
         def _on_training_end(self) -> None:
             if self._bar is not None:

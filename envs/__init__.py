@@ -12,3 +12,15 @@ from gymnasium.envs.registration import register
 register(id="sbw/Road-v0", entry_point="envs.road_env:SbwRoadEnv", max_episode_steps=None)
 register(id="sbw/Highway-v0", entry_point="envs.highway:SbwHighwayEnv", max_episode_steps=None)
 register(id="sbw/Sumo-v0", entry_point="envs.sumo_env:SbwSumoEnv", max_episode_steps=None)
+
+
+def __getattr__(name: str) -> object:
+    """``envs.SteerByWire``: the highway-env wrapper, imported on first use (highway-env is big)."""
+    if name == "SteerByWire":
+        from envs.highway import SteerByWire
+
+        return SteerByWire
+    raise AttributeError(f"module 'envs' has no attribute {name!r}")
+
+
+__all__ = ["SteerByWire"]

@@ -1,8 +1,10 @@
 """The SBW ego vehicle embedded in any highway-env environment.
 
 ## Description
-:class:`SteerByWire` wraps a highway-env environment (``highway-v0``,
-``merge-v0``, ``roundabout-v0``, ``racetrack-v0`` or a user's own) and
+:class:`SteerByWire` (also ``envs.SteerByWire``) wraps a highway-env
+environment with lanes (``highway-v0``, ``highway-fast-v0``, ``merge-v0``,
+``roundabout-v0``, ``racetrack-v0``, ``intersection-v0``, ``two-way-v0``,
+``exit-v0``, ``u-turn-v0``, ``lane-keeping-v0`` or a user's own) and
 replaces its controlled vehicle by the steer-by-wire car of this project.  The
 wrapped env keeps its road network, its IDM/MOBIL traffic, its rewards,
 collision handling and rendering; the ego's pose comes from our vehicle
@@ -27,7 +29,21 @@ How it is coupled:
   wrapped env's observation is not computed (ours replaces it), which is
   also why the embedded car is cheaper than stock highway-env.
 * Speed: drivers only steer; an IDM cruise controller
-  (:mod:`envs.longitudinal`) follows the leader in the ego's lane.
+  (:mod:`envs.longitudinal`) follows the leader in the ego's lane, slows
+  for the curves ahead (:data:`CURVE_LAT_ACC_MPS2`) and, at the end of a
+  lane that joins a ring (roundabout entries), waits for ring traffic that
+  would reach the join within :data:`YIELD_TIME_GAP_S` of the ego.
+* Reference: the ego's plan of lanes along its route.  Where two lanes of
+  the plan meet with a jump in offset or heading (roundabout entries and
+  exits meet the ring at up to 47°), the reference is blended from the old
+  lane's end tangent into the new lane over ``max(20 m, 2 s · v)``, so
+  offset, heading error and the curvature preview stay continuous.
+  ``s_m`` is the distance along the plan and stays continuous where a lane
+  does not start at the end of the previous one (``lane-keeping-v0``).
+  A plan ends where the only next lane turns back (``two-way-v0``'s
+  oncoming lane).
+* Envs without lanes to follow (``parking-v0``) are refused at
+  construction with a :class:`~sbw_eval.errors.ParameterError`.
 * Friction: a side table of :class:`FrictionPatch` (road ``(from, to)``,
   optional lane id, a longitudinal range → surface) gives μ (and the rack
   disturbance of gravel and curbs, :mod:`envs.disturbance`) under the front
@@ -97,9 +113,30 @@ from sbw_eval.validation import in_range, positive_int
 LaneIndex = tuple[str, str, int]
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad")
-_JOIN_TOLERANCE_M = 10.0
-"""Longest overrun of a lane end while the next lane has not started [m]."""
 """Keys accepted in ``reset(options=...)``."""
+
+BLEND_MIN_M = 20.0
+BLEND_TIME_S = 2.0
+"""A kinked lane join is blended over ``max(BLEND_MIN_M, BLEND_TIME_S · v)`` [m, s]."""
+
+KINK_OFFSET_M = 0.05
+KINK_HEADING_RAD = 0.02
+"""A join whose offset or heading jumps by more than these is blended [m, rad]."""
+
+CURVE_LAT_ACC_MPS2 = 3.0
+"""Lateral acceleration the cruise control allows in curves [m/s²] (speed ``√(a/|κ|)``)."""
+
+YIELD_HORIZON_M = 40.0
+"""Distance to a ring entry from which the cruise control looks for ring traffic [m]."""
+
+YIELD_TIME_GAP_S = 2.0
+"""Ring vehicles reaching the entry less than this after the ego make it wait [s]."""
+
+REVERSAL_RAD = 2.6
+"""A next lane turning back by more than this (≈150°) ends the plan: the oncoming lane."""
+
+PARKING_ENVS = ("parking",)
+"""highway-env envs without lanes to follow (refused at construction)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -213,8 +250,9 @@ class SbwVehicle(Vehicle):
     heading, speed and lateral speed come from the SBW vehicle dynamics after
     every driver decision (:meth:`set_state`).  ``step`` only applies a
     collision impact (as :meth:`Vehicle.step` marks ``crashed``) and updates
-    the lane.  ``target_speed`` and ``speed_index`` are what highway-env's
-    traffic models and rewards read from an ego.
+    the lane.  ``target_speed``, ``target_speeds``, ``speed_index`` and
+    ``target_lane_index`` are what highway-env's traffic models and rewards
+    read from an ego (``two-way-v0``'s reward reads the last two).
     """
 
     def __init__(
@@ -227,9 +265,15 @@ class SbwVehicle(Vehicle):
     ) -> None:
         super().__init__(road, position, heading, speed, predition_type)
         self.target_speed = float(speed)
+        self.target_speeds = np.array([float(speed)])
         self.speed_index = 0
         self.lateral_speed = 0.0
         self.route: list[LaneIndex] | None = None
+
+    @property
+    def target_lane_index(self) -> LaneIndex:
+        """The lane the car is in (what highway-env's rewards read from an ego)."""
+        return self.lane_index
 
     def act(self, action: Any = None) -> None:
         """Ignored: the SBW car is driven through the wrapper."""
@@ -275,6 +319,73 @@ class SbwVehicle(Vehicle):
         return Vehicle.create_from(vehicle)
 
 
+class _Blend:
+    """A blended reference across a kinked lane join: a polyline with headings and curvatures.
+
+    Use :meth:`make`; :meth:`locate` projects the car on it (hint-tracked)
+    and :meth:`curvature_ahead` reads its curvature ahead of the car.
+    """
+
+    STEP_M = 0.5
+
+    def __init__(self, k: int, pts: np.ndarray) -> None:
+        self.k = k
+        self.pts = pts
+        d = np.diff(pts, axis=0)
+        self.seg_len = np.hypot(d[:, 0], d[:, 1])
+        self.heading = np.arctan2(d[:, 1], d[:, 0])  # highway-env frame (y down)
+        turn = np.array([wrap_angle(float(t)) for t in np.diff(self.heading)])
+        # ISO curvature (left +) at the inner vertices; the ends repeat their neighbours
+        kappa = -turn / (0.5 * (self.seg_len[1:] + self.seg_len[:-1]))
+        self.kappa = np.concatenate(([kappa[0]], kappa, [kappa[-1]]))
+        self.s = np.concatenate(([0.0], np.cumsum(self.seg_len)))
+        self.hint = 0
+        self.u = 0.0
+
+    @classmethod
+    def make(
+        cls, k: int, lane: AbstractLane, s_m: float, nxt: AbstractLane, s_next: float,
+        length_m: float,
+    ) -> _Blend:  # fmt: skip
+        """The blend from ``lane`` (car at ``s_m``) into ``nxt`` (car at ``s_next``)."""
+        u = np.arange(0.0, length_m + cls.STEP_M, cls.STEP_M)
+        h_e = float(lane.heading_at(lane.length))
+        end = np.asarray(lane.position(lane.length, 0.0), dtype=float)
+        over = max(s_m - float(lane.length), 0.0)
+        old = end + np.outer(over + u, [np.cos(h_e), np.sin(h_e)])
+        new = np.array([nxt.position(max(s_next, 0.0) + x, 0.0) for x in u], dtype=float)
+        w = 0.5 * (1.0 + np.cos(np.pi * np.minimum(u / length_m, 1.0)))
+        return cls(k, w[:, None] * old + (1.0 - w[:, None]) * new)
+
+    def locate(self, position: np.ndarray) -> tuple[float, float] | None:
+        """``(lateral, heading)`` of the car to the blend (lane convention), ``None`` past it."""
+        x, y = float(position[0]), float(position[1])
+        best, best_d = self.hint, np.inf
+        for i in range(max(self.hint - 2, 0), min(self.hint + 12, len(self.seg_len))):
+            p0 = self.pts[i]
+            t = (x - p0[0]) * np.cos(self.heading[i]) + (y - p0[1]) * np.sin(self.heading[i])
+            t = min(max(t, 0.0), float(self.seg_len[i]))
+            q = p0 + t * np.array([np.cos(self.heading[i]), np.sin(self.heading[i])])
+            d = float(np.hypot(x - q[0], y - q[1]))
+            if d < best_d:
+                best, best_d, along = i, d, t
+        self.hint = best
+        self.u = float(self.s[best]) + along
+        if self.u >= float(self.s[-1]) - 1e-6:
+            return None
+        h = float(self.heading[best])
+        p0 = self.pts[best]
+        lat = -np.sin(h) * (x - p0[0]) + np.cos(h) * (y - p0[1])  # highway-env's lateral sign
+        return float(lat), h
+
+    def curvature_ahead(self, ds_m: float) -> float | None:
+        """ISO curvature ``ds_m`` ahead of the car on the blend, ``None`` past it [1/m]."""
+        u = self.u + ds_m
+        if u >= float(self.s[-1]):
+            return None
+        return float(np.interp(u, self.s, self.kappa))
+
+
 class _LanePlan:
     """The ego's reference lane followed along its route, and the lanes after it."""
 
@@ -299,6 +410,13 @@ class _LanePlan:
                     last, route=self.route, position=end, np_random=self.rng
                 )
             except (KeyError, ValueError):
+                self.ended = True
+                break
+            turn = wrap_angle(
+                float(self.network.get_lane(nxt).heading_at(0.0))
+                - float(last_lane.heading_at(last_lane.length))
+            )
+            if abs(turn) > REVERSAL_RAD:  # two-way's road end: the oncoming lane back
                 self.ended = True
                 break
             self.lanes.append(nxt)
@@ -391,6 +509,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         inner = env.unwrapped
         if not hasattr(inner, "road") or not hasattr(inner, "configure"):
             raise ParameterError("env", f"must be a highway-env environment, got {inner!r}")
+        _refuse_laneless(env)
         if isinstance(surfaces, Mapping):
             patches = [FrictionPatch(road=tuple(k), surface=v) for k, v in surfaces.items()]  # type: ignore[arg-type]
         else:
@@ -429,6 +548,11 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         set_speed = float(getattr(old, "target_speed", speed)) if speed_kph is None else speed
         car = SbwVehicle(inner.road, np.array(old.position, dtype=float), float(old.heading), speed)
         car.target_speed = max(set_speed, 0.5)
+        speeds = getattr(old, "target_speeds", None)
+        if speeds is not None and np.size(speeds) > 1:
+            car.target_speeds = np.asarray(speeds, dtype=float)
+        else:  # two entries, so that rewards dividing by size − 1 stay finite
+            car.target_speeds = np.array([0.0, car.target_speed])
         car.speed_index = int(getattr(old, "speed_index", 0))
         car.route = list(old.route) if getattr(old, "route", None) else None
         car.color = getattr(old, "color", None)
@@ -448,6 +572,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         s_m, _ = self.plan.lane(0).local_coordinates(car.position)  # type: ignore[union-attr]
         self._s_m = float(s_m)
         self._distance_m = 0.0
+        self._blend: _Blend | None = None
         mu, _, _ = self._friction_at(self._s_m + self.ego.cg_to_front_m)
         self.ego.reset(
             speed_mps=speed, mu=mu, x_m=float(car.position[0]), y_m=-float(car.position[1]),
@@ -550,9 +675,69 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         if front is not None:
             gap = float(self.car.lane_distance_to(front)) - 0.5 * (self.car.LENGTH + front.LENGTH)
             lead_speed = float(front.speed)
+        waiting = self._yield_gap()
+        if waiting is not None and (gap is None or waiting < gap):
+            gap, lead_speed = waiting, 0.0  # wait at the entry as behind a stopped car
         self._accel_mps2 = idm_acceleration(
-            self._speed_mps, self.car.target_speed, gap, lead_speed, self.cruise
+            self._speed_mps, self._curve_speed(), gap, lead_speed, self.cruise
         )
+
+    def _curve_speed(self) -> float:
+        """Set speed limited by the curves ahead to :data:`CURVE_LAT_ACC_MPS2` [m/s].
+
+        A curve ``d`` ahead with curvature ``κ`` allows ``√(v_c² + 2 b d)``,
+        ``v_c = √(a_lat / |κ|)``, ``b`` the comfortable deceleration: the
+        car slows before the curve rather than in it.
+        """
+        limit = float(self.car.target_speed)
+        v = max(self._speed_mps, 1.0)
+        for ds in (0.0, v, 2.0 * v, 3.0 * v):
+            kappa = abs(self._curvature(ds))
+            if kappa > 1e-6:
+                v_c2 = CURVE_LAT_ACC_MPS2 / kappa
+                limit = min(limit, float(np.sqrt(v_c2 + 2.0 * self.cruise.comfort_decel_mps2 * ds)))
+        return max(limit, 0.5)
+
+    def _yield_gap(self) -> float | None:
+        """Gap to the entry [m] if the ego must wait there for ring traffic, else ``None``.
+
+        At the end of a lane that joins a ring (a road of circular lanes that
+        other ring lanes also feed), vehicles on those ring lanes within
+        :data:`YIELD_HORIZON_M` of the join, or just past it, have priority:
+        if one reaches the join less than :data:`YIELD_TIME_GAP_S` after the
+        ego would, the ego waits at the join.
+        """
+        lane = self.plan.lane(self._plan_k)
+        nxt = self.plan.lane(self._plan_k + 1)
+        if lane is None or nxt is None or isinstance(lane, CircularLane):
+            return None
+        if not isinstance(nxt, CircularLane):
+            return None
+        to_go = float(lane.length) - self._s_m
+        front = 0.5 * float(self.car.LENGTH)
+        if not (front < to_go <= YIELD_HORIZON_M):
+            return None  # far away, or already in the join: go on
+        _from, node, _ = self.plan.lanes[self._plan_k]
+        _, after, _ = self.plan.lanes[self._plan_k + 1]
+        feeders = {a for a, tos in self.plan.network.graph.items() if node in tos and a != _from}
+        ego_t = to_go / max(self._speed_mps, 1.0)
+        road: Any = self.env.unwrapped.road  # type: ignore[attr-defined]
+        for v in road.vehicles:
+            if v is self.car or v.lane_index is None:
+                continue
+            a, b, _ = v.lane_index
+            s_v = float(v.lane.local_coordinates(v.position)[0])
+            if a in feeders and b == node:
+                d_v = float(v.lane.length) - s_v
+            elif (a, b) == (node, after) and s_v < float(v.LENGTH):
+                d_v = 0.0  # in the join now
+            else:
+                continue
+            if 0.0 <= d_v <= YIELD_HORIZON_M and d_v / max(float(v.speed), 1.0) < (
+                ego_t + YIELD_TIME_GAP_S
+            ):
+                return max(to_go - front, 0.1)
+        return None
 
     def _current_lane_id(self) -> int:
         """Lane of the plan's current road the car is in now (lane changes move it)."""
@@ -593,15 +778,50 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             nxt = self.plan.choose_lane(self._plan_k + 1, pos)
             s_next, lat_next = nxt.local_coordinates(pos)
             # highway-env's lanes do not always join end to start (roundabout
-            # entries, racetrack joins): keep the current lane, extrapolated,
-            # until the car has reached the start of the next one
-            if s_next < 0.0 and s_m < lane.length + _JOIN_TOLERANCE_M:
-                break
+            # entries and exits, racetrack joins): the blended reference
+            # (_start_blend) bridges the gap and the kink
             self._plan_k += 1
-            self._distance_m += float(lane.length)  # the plan lanes finished so far
+            # the distance along the plan stays continuous where the next lane
+            # does not start at the end of this one (lane-keeping's a → b)
+            self._distance_m += float(s_m) - float(s_next)
+            self._start_blend(lane, s_m, lat, nxt, s_next, lat_next)
             lane, s_m, lat = nxt, s_next, lat_next
         self._s_m, self._lat = float(s_m), float(lat)
         self._lane_heading = float(lane.heading_at(s_m))
+        self._lat_ref, self._heading_ref = self._blended(self._lat, self._lane_heading)
+
+    def _start_blend(
+        self, lane: AbstractLane, s_m: float, lat: float, nxt: AbstractLane, s_next: float,
+        lat_next: float,
+    ) -> None:  # fmt: skip
+        """Start a blended reference if the join from ``lane`` to ``nxt`` is kinked.
+
+        The reference over the blend length ``L`` is the curve
+        ``P(u) = w(u) P_old(u) + (1 − w(u)) P_new(u)``, ``w = ½(1 + cos(π u/L))``:
+        the old lane extended along its end tangent blended into the new lane
+        (highway-env's roundabout entries meet the ring at 47°).  Offset,
+        heading and curvature are read from that curve, so they stay
+        continuous and consistent with each other.
+        """
+        end_heading = float(lane.heading_at(lane.length))
+        d_hdg = wrap_angle(float(nxt.heading_at(s_next)) - end_heading)
+        if abs(float(lat_next) - float(lat)) <= KINK_OFFSET_M and abs(d_hdg) <= KINK_HEADING_RAD:
+            return  # a smooth join (a blend under way goes on to its end)
+        self._blend = _Blend.make(
+            self._plan_k, lane, float(s_m), nxt, float(s_next),
+            max(BLEND_MIN_M, BLEND_TIME_S * self._speed_mps),
+        )  # fmt: skip
+
+    def _blended(self, lat: float, heading: float) -> tuple[float, float]:
+        """Offset and heading of the car to the reference, highway-env frame [m, rad]."""
+        b = self._blend
+        if b is None:
+            return lat, heading
+        found = b.locate(self.car.position)  # across later joins too, until its end
+        if found is None:  # past the blend: the new lane itself
+            self._blend = None
+            return lat, heading
+        return found
 
     def _off_road(self) -> bool:
         """Whether the car has left the road: on neither highway-env's lane nor the plan's.
@@ -619,7 +839,9 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             return True
         half = 0.5 * float(lane.width_at(self._s_m)) + margin
         ahead = float(self.car.LENGTH)
-        return not (abs(self._lat) <= half and -ahead <= self._s_m <= lane.length + ahead)
+        # while a kinked join is blended the car may be between the two lanes
+        lat = min(abs(self._lat), abs(self._lat_ref))
+        return not (lat <= half and -ahead <= self._s_m <= lane.length + ahead)
 
     def _curvature(self, ds_m: float) -> float:
         """Plan curvature ``ds_m`` ahead, ISO (left +) [1/m]."""
@@ -628,20 +850,29 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             return 0.0
         lane = self.plan.lane(where[0])
         assert lane is not None
+        if self._blend is not None:
+            kappa = self._blend.curvature_ahead(ds_m)
+            if kappa is not None:
+                return kappa
+        return self._lane_curvature(lane, where[1])
+
+    @staticmethod
+    def _lane_curvature(lane: AbstractLane, s_m: float) -> float:
+        """Curvature of a highway-env lane at ``s_m``, ISO (left +) [1/m]."""
         if isinstance(lane, StraightLane) and not isinstance(lane, SineLane):
             return 0.0
         if isinstance(lane, CircularLane):  # heading grows by direction / radius per metre
             return -float(lane.direction) / float(lane.radius)
         h = 0.5
-        s = min(max(where[1], h), max(lane.length - h, h))
+        s = min(max(s_m, h), max(lane.length - h, h))
         dpsi = wrap_angle(float(lane.heading_at(s + h)) - float(lane.heading_at(s - h)))
         return -dpsi / (2 * h)
 
     def _observation(self) -> np.ndarray:
         v = self._speed_mps
-        heading_err = -wrap_angle(float(self.car.heading) - self._lane_heading)
+        heading_err = -wrap_angle(float(self.car.heading) - self._heading_ref)
         return self.ego.observation(
-            speed_mps=v, offset_m=-self._lat, heading_error_rad=heading_err,
+            speed_mps=v, offset_m=-self._lat_ref, heading_error_rad=heading_err,
             curvatures_1pm=(self._curvature(0.0), self._curvature(v), self._curvature(2 * v)),
         )  # fmt: skip
 
@@ -652,7 +883,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         info = self.ego.info()
         info.update(
             s_m=self._distance_m + self._s_m,
-            lateral_offset_m=-self._lat,
+            lateral_offset_m=-self._lat_ref,
             segment_id=f"{road[0]}-{road[1]}/{patch}",
             surface=surface,
             mu=mu,
@@ -665,6 +896,27 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             traffic_vehicles=len(self.env.unwrapped.road.vehicles) - 1,  # type: ignore[attr-defined]
         )
         return info
+
+
+def _refuse_laneless(env: gym.Env[Any, Any]) -> None:
+    """Refuse a highway-env env without lanes to follow (parking), naming it.
+
+    Raises
+    ------
+    ParameterError
+        For ``parking-v0`` and its variants: their ego drives to a goal
+        across an open lot, so there is no lane centre to keep and no
+        lateral offset to report.
+    """
+    spec = getattr(env.unwrapped, "spec", None) or getattr(env, "spec", None)
+    name = getattr(spec, "id", None) or type(env.unwrapped).__name__
+    if any(p in str(name).lower() for p in PARKING_ENVS):
+        raise ParameterError(
+            "env",
+            f"{name} has no lanes to follow (a goal on an open parking lot): the SBW wrapper "
+            "needs an env whose ego drives along lanes (highway, merge, roundabout, racetrack, "
+            "intersection, two-way, exit, u-turn, lane-keeping)",
+        )
 
 
 HIGHWAY_CONFIG: dict[str, Any] = {
