@@ -207,6 +207,10 @@ def _close_orphan(token: object) -> None:
         _libsumo_close()
 
 
+NETWORK_SURFACE = "network"
+"""Surface name that keeps the network's own lane friction (whole route or one edge)."""
+
+
 def _libsumo() -> Any:
     """The libsumo module (imported quietly: :func:`envs.sumo_net.libsumo_module`)."""
     return libsumo_module()
@@ -300,10 +304,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     route_id
         Id of the ego's route in ``route_file``; ``None`` takes the first.
     surfaces
-        ``None`` keeps the friction written in the network; one surface name
-        sets every lane of the route to it; a sequence of names, one per
-        route edge, sets each edge's lanes (``libsumo.lane.setFriction`` at
-        every reset).
+        ``None`` or ``"network"`` keeps the friction written in the network;
+        one surface name sets every lane of the route to it; a sequence of
+        names, one per route edge, sets each edge's lanes
+        (``lane.setFriction`` at every reset), ``"network"`` in it keeping
+        that edge's own friction.
     junction_mu
         ``"entering"`` or ``"sumo"``: friction of junction-internal lanes
         (module docstring).
@@ -405,7 +410,15 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         validate_network(self.net_file, [self.route_file])
         self.route_id, self.route_edges = read_route(self.route_file, route_id)
         self.surfaces: tuple[float | None, ...] | None = self._check_surfaces(surfaces)
-        self.friction_source = "surfaces" if surfaces is not None else "network"
+        kept = [] if self.surfaces is None else [
+            e for e, mu in zip(self.route_edges, self.surfaces, strict=True) if mu is None
+        ]  # fmt: skip
+        if self.surfaces is None:
+            self.friction_source = "network"
+        elif kept:
+            self.friction_source = f"surfaces; the network's own friction on edges {kept}"
+        else:
+            self.friction_source = "surfaces"
         """Where the friction comes from: ``surfaces``, the ``network``, or its default surface."""
         if self.surfaces is None:
             self._default_friction(default_surface)
@@ -449,8 +462,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                 f"lane friction in the network: {bare}"
             )
 
-    def _check_surfaces(self, surfaces: str | Sequence[str] | None) -> tuple[float, ...] | None:
-        if surfaces is None:
+    def _check_surfaces(
+        self, surfaces: str | Sequence[str] | None
+    ) -> tuple[float | None, ...] | None:
+        """μ per route edge; ``None`` where the network's own lane friction stays."""
+        if surfaces is None or surfaces == NETWORK_SURFACE:
             return None
         if isinstance(surfaces, str):
             return (surface_mu(surfaces),) * len(self.route_edges)
@@ -461,8 +477,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                 f"must name one surface per route edge ({len(self.route_edges)}: "
                 f"{list(self.route_edges)}), got {len(names)}",
             )
-        out = []
+        out: list[float | None] = []
         for k, name in enumerate(names):
+            if name == NETWORK_SURFACE:
+                out.append(None)  # this edge keeps the network's friction
+                continue
             try:
                 out.append(surface_mu(name))
             except ParameterError as err:

@@ -38,8 +38,10 @@ Per environment, ``segments`` mean:
 * ``highway``: friction patches ``{road = ["0", "1"], start_m, end_m,
   surface, lane?}``; ``default_surface`` elsewhere; ``[traffic] vehicles``.
 * ``sumo``: one ``{surface}`` per edge of the route, in route order (or a
-  single segment for the whole route); ``[network] net_file, route_file``
-  for a user's own network (paths relative to the scenario file);
+  single segment for the whole route); ``surface = "network"`` keeps the
+  network's own lane friction (of the whole route, or of one edge), and so
+  does leaving ``segments`` out; ``[network] net_file, route_file`` for a
+  user's own network (paths relative to the scenario file);
   ``[traffic] vehicles``.
 
 Driver: a name of :data:`drivers.catalogue.NAMES` (``learned`` is the
@@ -103,10 +105,15 @@ class _Strict(BaseModel):
     _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
 
+NETWORK_SURFACE = "network"
+"""Surface of a ``sumo`` segment that keeps the network's own lane friction."""
+
+
 def _check_surface(name: str) -> str:
-    if name != SURFACE_PLACEHOLDER and name not in SURFACES:
+    if name not in (SURFACE_PLACEHOLDER, NETWORK_SURFACE) and name not in SURFACES:
         raise ValueError(
-            f"unknown surface {name!r}; allowed {sorted(SURFACES)} or {SURFACE_PLACEHOLDER!r}"
+            f"unknown surface {name!r}; allowed {sorted(SURFACES)}, {SURFACE_PLACEHOLDER!r} or "
+            f"{NETWORK_SURFACE!r} (sumo: the network's own friction)"
         )
     return name
 
@@ -218,7 +225,7 @@ class Scenario(_Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     controller: str = "proposed"
     speed: Speed
-    segments: Annotated[list[Segment], Field(min_length=1)]
+    segments: list[Segment] = Field(default_factory=list)
     sections: list[Section] | None = None
     default_surface: str = "dry"
     traffic: Traffic = Field(default_factory=Traffic)
@@ -276,7 +283,17 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _per_env(self) -> Scenario:
+        if not self.segments and self.env != "sumo":
+            raise ValueError(
+                f"segments: at least one is required on env {self.env!r} (only 'sumo' may leave "
+                "them out to keep the network's friction)"
+            )
         for k, seg in enumerate(self.segments):
+            if seg.surface == NETWORK_SURFACE and self.env != "sumo":
+                raise ValueError(
+                    f"segments[{k}]: surface 'network' is only for env 'sumo' (the road and "
+                    "highway-env have no friction of their own)"
+                )
             if self.env == "road":
                 if seg.length_m is None:
                     raise ValueError(f"segments[{k}]: 'length_m' is required on env 'road'")

@@ -21,11 +21,9 @@ import pandas as pd
 from drivers.base import to_action
 from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.scripted import HandsOffDriver, TransitionDriver
-from sbw_eval.errors import ParameterError
 from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
 from sbw_eval.stack import kernel as K
-from sbw_eval.stack.simulate import SbwConfig
-from scenarios.schema import ENV_IDS, SURFACE_PLACEHOLDER, Scenario
+from scenarios.schema import ENV_IDS, Scenario
 
 EPISODE_COLUMNS = (
     "run_id",
@@ -79,66 +77,10 @@ class RunResult:
 
 
 def make_env(scenario: Scenario) -> Any:
-    """The environment of a scenario (surfaces, speed, traffic, controller, duration)."""
-    for seg in scenario.segments:
-        if seg.surface == SURFACE_PLACEHOLDER:
-            raise ParameterError(
-                "segments.surface",
-                f"{SURFACE_PLACEHOLDER!r} is filled in by a sweep's surfaces axis",
-            )
-    config = SbwConfig(controller=scenario.controller, faults=scenario.fault_spec.build())
-    common: dict[str, Any] = {
-        "config": config,
-        "duration_s": scenario.duration_s,
-        "decision_hz": scenario.decision_hz,
-    }
-    if scenario.env == "road":
-        from envs.road_env import SbwRoadEnv
-        from envs.road_geometry import RoadSpec
+    """The environment of a scenario (:func:`scenarios.adapters.make_env`, one adapter per env)."""
+    from scenarios.adapters import make_env as adapt
 
-        segs = tuple(
-            (s.length_m, s.surface) if s.mu is None else (s.length_m, s.surface, s.mu)
-            for s in scenario.segments
-        )
-        kwargs: dict[str, Any] = {"segments": segs, "test_pad": scenario.test_pad}
-        if scenario.sections is not None:
-            kwargs["sections"] = tuple((s.length_m, s.curvature_1pm) for s in scenario.sections)
-        road = RoadSpec(**kwargs)
-        if scenario.speed.profile is not None:
-            return SbwRoadEnv(road=road, speed_profile_kph=tuple(scenario.speed.profile), **common)
-        return SbwRoadEnv(road=road, speed_kph=scenario.speed.start_kph, **common)
-    if scenario.env == "highway":
-        from envs.highway import FrictionPatch, SbwHighwayEnv
-
-        patches = [
-            FrictionPatch(
-                road=s.road,
-                surface=s.surface,
-                start_m=s.start_m or 0.0,
-                end_m=math.inf if s.end_m is None else s.end_m,
-                lane=s.lane,
-                mu_override=s.mu,
-            )
-            for s in scenario.segments
-            if s.road is not None
-        ]
-        return SbwHighwayEnv(
-            vehicles=scenario.traffic.vehicles, surfaces=patches,
-            default_surface=scenario.default_surface, speed_kph=scenario.speed.start_kph, **common,
-        )  # fmt: skip
-    from envs.sumo_env import SbwSumoEnv
-
-    names = [s.surface for s in scenario.segments]
-    net = scenario.network
-    return SbwSumoEnv(
-        net_file=None if net is None else net.net_file,
-        route_file=None if net is None else net.route_file,  # required with a net_file
-        route_id=None if net is None else net.route_id,
-        surfaces=names[0] if len(names) == 1 else names,
-        vehicles=scenario.traffic.vehicles,
-        speed_kph=scenario.speed.start_kph,
-        **common,
-    )
+    return adapt(scenario)
 
 
 def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
@@ -155,6 +97,10 @@ def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
         meta["release_s"] = driver.release_s
     if isinstance(driver, TransitionDriver):
         meta["ramp"] = True
+    record = getattr(driver, "policy_record", None)
+    if record is not None:  # a learned policy: where it came from, its normalisation
+        meta["policy_normalisation"] = str(record.get("normalisation"))
+        meta["policy_notes"] = "; ".join(record.get("notes", []))
     return meta
 
 
@@ -200,6 +146,7 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             extra={"resolution_rad": env.ego.config.sensor.resolution_rad},
         )
         diverged_at = env.ego.diverged_at_sample
+        policy = getattr(driver, "policy_record", None)
         reason = info.get("end_reason") if (term or trunc) else None
         end = {
             "end_reason": "duration" if reason is None else str(reason),
@@ -216,6 +163,8 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             "friction_source": str(
                 getattr(getattr(env, "unwrapped", env), "friction_source", "scenario segments")
             ),
+            # a learned policy's source and normalisation (a bare zip says it has none)
+            **({"policy": policy} if policy is not None else {}),
         }
         return history, end
     finally:

@@ -1,0 +1,126 @@
+"""From a scenario to its environment: one adapter per environment.
+
+:func:`make_env` is what ``sbw-eval run`` and every batch worker call (via
+:func:`sbw_eval.batch.runner.make_env`).  Each adapter turns the validated
+scenario (:class:`scenarios.schema.Scenario`, paths already made absolute
+against the scenario file by :func:`scenarios.schema.load_scenario`) into the
+environment's own arguments:
+
+* :func:`road_env` — ``sbw/Road-v0``: segments are lengths along the road,
+  ``sections`` its geometry, a speed profile or a constant speed;
+* :func:`highway_env` — ``sbw/Highway-v0``: segments are friction patches on
+  highway-env roads, ``default_surface`` elsewhere, ``[traffic] vehicles``;
+* :func:`sumo_env` — ``sbw/Sumo-v0``: one surface per route edge (or one for
+  the route); ``surface = "network"`` on a segment, or no segments at all,
+  keeps the network's own lane friction; ``[network]`` names a user's
+  network and routes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.simulate import SbwConfig
+from scenarios.schema import NETWORK_SURFACE, SURFACE_PLACEHOLDER, Scenario
+
+
+def _common(scenario: Scenario) -> dict[str, Any]:
+    """Arguments every environment takes: controller and faults, duration, decision rate."""
+    config = SbwConfig(controller=scenario.controller, faults=scenario.fault_spec.build())
+    return {
+        "config": config,
+        "duration_s": scenario.duration_s,
+        "decision_hz": scenario.decision_hz,
+    }
+
+
+def road_env(scenario: Scenario) -> Any:
+    """``sbw/Road-v0`` of a scenario."""
+    from envs.road_env import SbwRoadEnv
+    from envs.road_geometry import RoadSpec
+
+    segs = tuple(
+        (s.length_m, s.surface) if s.mu is None else (s.length_m, s.surface, s.mu)
+        for s in scenario.segments
+    )
+    kwargs: dict[str, Any] = {"segments": segs, "test_pad": scenario.test_pad}
+    if scenario.sections is not None:
+        kwargs["sections"] = tuple((s.length_m, s.curvature_1pm) for s in scenario.sections)
+    road = RoadSpec(**kwargs)
+    common = _common(scenario)
+    if scenario.speed.profile is not None:
+        return SbwRoadEnv(road=road, speed_profile_kph=tuple(scenario.speed.profile), **common)
+    return SbwRoadEnv(road=road, speed_kph=scenario.speed.start_kph, **common)
+
+
+def highway_env(scenario: Scenario) -> Any:
+    """``sbw/Highway-v0`` of a scenario."""
+    from envs.highway import FrictionPatch, SbwHighwayEnv
+
+    patches = [
+        FrictionPatch(
+            road=s.road,
+            surface=s.surface,
+            start_m=s.start_m or 0.0,
+            end_m=math.inf if s.end_m is None else s.end_m,
+            lane=s.lane,
+            mu_override=s.mu,
+        )
+        for s in scenario.segments
+        if s.road is not None
+    ]
+    return SbwHighwayEnv(
+        vehicles=scenario.traffic.vehicles, surfaces=patches,
+        default_surface=scenario.default_surface, speed_kph=scenario.speed.start_kph,
+        **_common(scenario),
+    )  # fmt: skip
+
+
+def sumo_env(scenario: Scenario) -> Any:
+    """``sbw/Sumo-v0`` of a scenario (network friction kept where asked)."""
+    from envs.sumo_env import SbwSumoEnv
+
+    names = [s.surface for s in scenario.segments]
+    surfaces: str | list[str] | None
+    if not names or all(n == NETWORK_SURFACE for n in names):
+        surfaces = None  # the network's own lane friction everywhere
+    else:
+        surfaces = names[0] if len(names) == 1 else names
+    net = scenario.network
+    return SbwSumoEnv(
+        net_file=None if net is None else net.net_file,
+        route_file=None if net is None else net.route_file,  # required with a net_file
+        route_id=None if net is None else net.route_id,
+        surfaces=surfaces,
+        vehicles=scenario.traffic.vehicles,
+        speed_kph=scenario.speed.start_kph,
+        **_common(scenario),
+    )
+
+
+ADAPTERS: dict[str, Callable[[Scenario], Any]] = {
+    "road": road_env,
+    "highway": highway_env,
+    "sumo": sumo_env,
+}
+"""The adapter of each scenario environment."""
+
+
+def make_env(scenario: Scenario) -> Any:
+    """The environment of a scenario (surfaces, speed, traffic, controller, duration).
+
+    Raises
+    ------
+    ParameterError
+        A surface placeholder left in the scenario (a sweep fills it in).
+    """
+    for seg in scenario.segments:
+        if seg.surface == SURFACE_PLACEHOLDER:
+            raise ParameterError(
+                "segments.surface",
+                f"{SURFACE_PLACEHOLDER!r} is filled in by a sweep's surfaces axis",
+            )
+    return ADAPTERS[scenario.env](scenario)
