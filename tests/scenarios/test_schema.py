@@ -61,6 +61,10 @@ def test_default_sweep_covers_every_surface_and_controller_and_three_envs():
     assert {"proposed", "rack-force", "position-error"} <= {r.scenario.controller for r in runs}
     assert {r.scenario.controller for r in runs} <= set(CONTROLLERS)
     assert {r.scenario.env for r in runs} == {"road", "highway", "sumo"}
+    drivers = {r.scenario.driver.name for r in runs}
+    assert {"model-based", "learned", "hands-off"} <= drivers  # scripted, model-based, learned
+    learned = {r.scenario.env for r in runs if r.scenario.driver.name == "learned"}
+    assert learned == {"road", "highway", "sumo"}
 
 
 def test_run_ids_are_stable_and_change_with_the_scenario(tmp_path):
