@@ -261,7 +261,7 @@ def train_bc(
             "max_torque_nm": 8.0,
             "training_command": command or f"sbw-eval train --algo bc --from {from_dir}",
             "seed": seed_,
-            "timesteps": int(len(y)),
+            "timesteps": len(y),
             "hyperparameters": {
                 "hidden": [HIDDEN, HIDDEN],
                 "activation": "tanh",
@@ -269,7 +269,7 @@ def train_bc(
                 "learning_rate": lr,
                 "batch_size": 256,
                 "loss": "mse",
-            },  # fmt: skip
+            },
             "training_mse": loss_value,
             "training_wall_s": round(time.perf_counter() - t0, 1),
             "training_cpu_s": round(time.process_time() - cpu0, 1),

@@ -69,5 +69,5 @@ def test_edited_history_is_refused(batch, tmp_path):
 
 
 def test_folder_that_is_not_a_batch_is_refused(tmp_path):
-    with pytest.raises(ParameterError, match="sweep.json"):
+    with pytest.raises(ParameterError, match=r"sweep\.json"):
         collect(tmp_path)

@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from drivers.base import Driver, to_action
-from drivers.catalogue import make_driver
 from drivers.bundle import OBSERVATION_VERSION, read_card
+from drivers.catalogue import make_driver
 from drivers.learned import CallableDriver, PolicyDriver, Sb3Driver, TorchDriver
 from drivers.train import main, train_ppo
 from envs.observation import N_OBS, OBS_SPEED, action_to_torque
@@ -264,4 +264,18 @@ def test_training_command_line_rejects_bad_input(tmp_path, capsys):
     assert capsys.readouterr().err.startswith("error: total_timesteps:")
     assert not out.exists()
     assert main(["--out", str(out), "--algo", "ppo", "--from", str(tmp_path)]) == 2
+    assert "--from" in capsys.readouterr().err
+
+
+def test_sbw_eval_train_subcommand_writes_a_bundle(tmp_path, capsys):
+    from sbw_eval.cli import main as sbw_eval
+
+    out = tmp_path / "via-cli"
+    argv = ["train", "--out", str(out), "--timesteps", "128", "--n-steps", "128",
+            "--batch-size", "64", "--n-envs", "1", "--duration-s", "2", "--eval-every", "128",
+            "--quiet"]  # fmt: skip
+    assert sbw_eval(argv) == 0
+    assert "saved PPO bundle" in capsys.readouterr().out
+    assert make_driver(f"policy:{out}").policy_record["kind"] == "bundle"
+    assert sbw_eval(["train", "--out", str(out), "--algo", "bc"]) == 2
     assert "--from" in capsys.readouterr().err
