@@ -38,9 +38,16 @@ Per environment, ``segments`` mean:
 * ``highway``: friction patches ``{road = ["0", "1"], start_m, end_m,
   surface, lane?}``; ``default_surface`` elsewhere; ``[traffic] vehicles``.
 * ``sumo``: one ``{surface}`` per edge of the route, in route order (or a
-  single segment for the whole route); ``[network] net_file, route_file``
-  for a user's own network (paths relative to the scenario file);
+  single segment for the whole route); ``surface = "network"`` keeps the
+  network's own lane friction (of the whole route, or of one edge), and so
+  does leaving ``segments`` out; ``[network] net_file, route_file`` for a
+  user's own network (paths relative to the scenario file);
   ``[traffic] vehicles``.
+
+Driver: a name of :data:`drivers.catalogue.NAMES` (``learned`` is the
+shipped learned driver), ``policy:PATH`` (a policy bundle, SB3 folder or
+zip) or ``torch:PATH`` (a TorchScript file); a relative ``PATH`` is relative
+to the scenario file.
 
 Provenance: ``reproduces = "dissertation 7.2: …"`` names the case of the
 dissertation a file reproduces, ``reproduces = "ours"`` marks one of this
@@ -67,7 +74,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from drivers.catalogue import DRIVERS, make_driver
+from drivers.catalogue import (
+    NAMES,
+    POLICY_PREFIX,
+    TORCH_PREFIX,
+    is_policy_name,
+    make_driver,
+    policy_path,
+    with_base,
+)
 from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
@@ -90,10 +105,15 @@ class _Strict(BaseModel):
     _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
 
+NETWORK_SURFACE = "network"
+"""Surface of a ``sumo`` segment that keeps the network's own lane friction."""
+
+
 def _check_surface(name: str) -> str:
-    if name != SURFACE_PLACEHOLDER and name not in SURFACES:
+    if name not in (SURFACE_PLACEHOLDER, NETWORK_SURFACE) and name not in SURFACES:
         raise ValueError(
-            f"unknown surface {name!r}; allowed {sorted(SURFACES)} or {SURFACE_PLACEHOLDER!r}"
+            f"unknown surface {name!r}; allowed {sorted(SURFACES)}, {SURFACE_PLACEHOLDER!r} or "
+            f"{NETWORK_SURFACE!r} (sumo: the network's own friction)"
         )
     return name
 
@@ -164,17 +184,19 @@ class Driver(_Strict):
     @field_validator("name")
     @classmethod
     def _known(cls, name: str) -> str:
-        if name not in DRIVERS and not name.startswith("policy:"):
-            raise ValueError(f"unknown driver {name!r}; allowed {sorted(DRIVERS)} or 'policy:PATH'")
-        if name.startswith("policy:"):
-            path = Path(name.removeprefix("policy:"))
-            if not (path.is_file() or path.with_suffix(".zip").is_file()):
-                raise ValueError(f"policy file not found: {str(path)!r}")
+        if name not in NAMES and not is_policy_name(name):
+            raise ValueError(
+                f"unknown driver {name!r}; allowed {sorted(NAMES)}, '{POLICY_PREFIX}PATH' or "
+                f"'{TORCH_PREFIX}PATH'"
+            )
+        path = policy_path(name)
+        if path is not None and not (path.exists() or Path(f"{path}.zip").is_file()):
+            raise ValueError(f"policy file not found: {str(path)!r}")
         return name
 
     @model_validator(mode="after")
     def _params(self) -> Driver:
-        if self.name.startswith("policy:"):
+        if is_policy_name(self.name):
             if self.params:
                 raise ValueError("a policy driver takes no params")
             return self
@@ -203,7 +225,7 @@ class Scenario(_Strict):
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     controller: str = "proposed"
     speed: Speed
-    segments: Annotated[list[Segment], Field(min_length=1)]
+    segments: list[Segment] = Field(default_factory=list)
     sections: list[Section] | None = None
     default_surface: str = "dry"
     traffic: Traffic = Field(default_factory=Traffic)
@@ -261,7 +283,17 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _per_env(self) -> Scenario:
+        if not self.segments and self.env != "sumo":
+            raise ValueError(
+                f"segments: at least one is required on env {self.env!r} (only 'sumo' may leave "
+                "them out to keep the network's friction)"
+            )
         for k, seg in enumerate(self.segments):
+            if seg.surface == NETWORK_SURFACE and self.env != "sumo":
+                raise ValueError(
+                    f"segments[{k}]: surface 'network' is only for env 'sumo' (the road and "
+                    "highway-env have no friction of their own)"
+                )
             if self.env == "road":
                 if seg.length_m is None:
                     raise ValueError(f"segments[{k}]: 'length_m' is required on env 'road'")
@@ -352,9 +384,16 @@ def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Load and validate a scenario file; a user's network paths become absolute."""
+    """Load and validate a scenario file.
+
+    Paths in the file — a user's network, a ``policy:`` or ``torch:`` driver —
+    are relative to the file and become absolute.
+    """
     p = Path(path)
     data = read_toml(p)
+    driver = data.get("driver")
+    if isinstance(driver, dict) and isinstance(driver.get("name"), str):
+        data = {**data, "driver": {**driver, "name": with_base(driver["name"], p.resolve().parent)}}
     scenario = scenario_from_dict(data, str(p))
     if scenario.network is not None:
         net = scenario.network
