@@ -1,20 +1,10 @@
-"""Behaviour cloning from a batch folder: fit a driver model to recorded driving.
+"""Behaviour cloning: fit a driver model to recorded (observation, action) pairs.
 
-``sbw-eval train --algo bc --from BATCH_DIR --out BUNDLE`` fits a small MLP
-(observation → normalised hand-wheel torque) to the driving recorded in a
-batch folder and saves it as a policy bundle (:mod:`drivers.bundle`,
-``algorithm = "BC"``) that ``policy:BUNDLE`` plays.
-
-Where the pairs come from: a batch folder stores, per run, the resolved
-scenario (``sweep.json``) and a decimated 100 Hz kernel history
-(``histories/<run_id>.parquet``), which lacks part of the observation
-(heading error, path curvature ahead).  Every run is deterministic given its
-scenario, so each finished run is replayed — its environment and driver
-rebuilt from the resolved scenario and seed — and the observation and
-driver action of every decision are taken from the replay.  The replay is
-checked against the stored history (the lateral offset at every stored
-sample); a run whose replay differs (a folder from another
-version of the package, an edited file) is refused, naming the run.
+:func:`fit_bc` fits a small MLP (observation → normalised hand-wheel torque)
+to pairs and saves it as a policy bundle (:mod:`drivers.bundle`,
+``algorithm = "BC"``) that ``policy:BUNDLE`` plays.  The pairs of a batch
+folder come from :mod:`sbw_eval.studies.clone`, which replays its runs;
+``sbw-eval train --algo bc --from BATCH_DIR --out BUNDLE`` does both.
 
 The model: inputs standardised by the pairs' mean and standard deviation
 (stored inside the TorchScript module, so ``policy.pt`` is self-contained),
@@ -24,7 +14,6 @@ by mean-squared error with Adam (mini-batches of 256, seeded).
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 import tempfile
@@ -33,9 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from drivers.base import to_action
 from drivers.bundle import TORCH_NAME, library_versions, load_policy, write_bundle
 from sbw_eval.errors import ParameterError
 from sbw_eval.validation import in_range, positive_int
@@ -43,107 +30,25 @@ from sbw_eval.validation import in_range, positive_int
 HIDDEN = 64
 """Width of the two hidden layers."""
 
-REPLAY_TOLERANCE_M = 1e-3
-"""Largest accepted difference of replayed and stored lateral offset [m]."""
 
-
-def _runs(from_dir: Path) -> list[dict[str, Any]]:
-    """The finished runs of a batch folder (sweep row with its resolved scenario)."""
-    sweep = from_dir / "sweep.json"
-    if not sweep.is_file():
-        raise ParameterError("--from", f"{str(from_dir)!r} is not a batch folder (no sweep.json)")
-    try:
-        rows = json.loads(sweep.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ParameterError("--from", f"{str(sweep)!r} cannot be read ({exc})") from None
-    found = [r for r in rows if (from_dir / "histories" / f"{r['run_id']}.parquet").is_file()]
-    if not found:
-        raise ParameterError(
-            "--from", f"{str(from_dir)!r} holds no finished run (no histories/<run_id>.parquet)"
-        )
-    return found
-
-
-def replay_run(row: dict[str, Any], history: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Observations and actions of one run, replayed from its resolved scenario.
-
-    Parameters
-    ----------
-    row
-        The run's entry of ``sweep.json`` (``run_id``, ``resolved``).
-    history
-        Its stored history table.
-
-    Returns
-    -------
-    tuple of ndarray
-        ``(n, 11)`` observations (float32) and ``(n,)`` normalised actions.
+def bc_options(
+    *, out: str | Path, seed: int, epochs: int, learning_rate: float, eval_duration_s: float
+) -> tuple[Path, int, int, float, float]:
+    """Validated options of :func:`fit_bc`: ``(out, seed, epochs, learning_rate, eval_s)``.
 
     Raises
     ------
     ParameterError
-        If the replay does not reproduce the stored history (field ``--from``).
+        A value outside its range, or ``out`` is a file (a bundle is a folder).
     """
-    from drivers.catalogue import lets_go_of_the_wheel, make_driver
-    from sbw_eval.batch.runner import make_env
-    from scenarios.schema import scenario_from_dict
-
-    scenario = scenario_from_dict(row["resolved"], f"sweep.json run {row['run_id']}")
-    env = make_env(scenario)
-    obs_rows: list[np.ndarray] = []
-    actions: list[float] = []
-    offsets: list[float] = []
-    try:
-        driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
-        if lets_go_of_the_wheel(driver):
-            env.ego.set_hand_damping(0.0)
-        obs, info = env.reset(seed=scenario.seed)
-        driver.reset(scenario.seed)
-        max_steps = round(scenario.duration_s / env.dt_s) + 1
-        term = trunc = False
-        while not (term or trunc) and len(actions) < max_steps:
-            action = to_action(driver.act(obs, info), env.max_torque_nm)
-            obs_rows.append(np.asarray(obs, dtype=np.float32))
-            actions.append(float(action[0]))
-            obs, _, term, trunc, info = env.step(action)
-            offsets.append(float(info["lateral_offset_m"]))
-        dt = env.dt_s
-    finally:
-        env.close()
-    _check_replay(row["run_id"], history, np.array(offsets), dt)
-    return np.stack(obs_rows), np.array(actions)
-
-
-def _check_replay(run_id: str, history: pd.DataFrame, offsets: np.ndarray, dt: float) -> None:
-    """Refuse a replay whose lateral offset differs from the stored history's."""
-    t = history["time_s"].to_numpy()
-    step = np.minimum(np.floor(t / dt + 1e-9).astype(int), len(offsets) - 1)
-    diff = np.abs(history["lateral_offset_m"].to_numpy() - offsets[step])
-    worst = float(np.nanmax(diff)) if diff.size else 0.0
-    if len(offsets) * dt < float(t[-1]) - 1e-6 or worst > REPLAY_TOLERANCE_M:
-        raise ParameterError(
-            "--from",
-            f"run {run_id} does not replay its stored history (lateral offset differs by up to "
-            f"{worst:.3g} m over {len(offsets)} decisions): the folder comes from another "
-            "version of the package or was edited",
-        )
-
-
-def collect(from_dir: str | Path, progress: bool = False) -> tuple[np.ndarray, np.ndarray, list]:
-    """All (observation, action) pairs of a batch folder and the run ids they came from."""
-    folder = Path(from_dir)
-    xs, ys, ids = [], [], []
-    runs = _runs(folder)
-    for k, row in enumerate(runs):
-        hist = pd.read_parquet(folder / "histories" / f"{row['run_id']}.parquet")
-        x, y = replay_run(row, hist)
-        xs.append(x)
-        ys.append(y)
-        ids.append(row["run_id"])
-        if progress:
-            print(f"bc: replayed {k + 1}/{len(runs)} {row['run_id']} ({len(y)} decisions)",
-                  file=sys.stderr, flush=True)  # fmt: skip
-    return np.concatenate(xs), np.concatenate(ys), ids
+    seed_ = positive_int("seed", seed, 0, 2**32 - 1)
+    n_epochs = positive_int("epochs", epochs, 1, 100_000)
+    lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
+    eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
+    target = Path(out)
+    if target.exists() and not target.is_dir():
+        raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
+    return target, seed_, n_epochs, lr, eval_s
 
 
 def _module(mean: np.ndarray, std: np.ndarray, seed: int) -> Any:
@@ -169,10 +74,12 @@ def _module(mean: np.ndarray, std: np.ndarray, seed: int) -> Any:
     return Clone()
 
 
-def train_bc(
+def fit_bc(
+    x: np.ndarray,
+    y: np.ndarray,
     *,
-    from_dir: str | Path,
     out: str | Path,
+    source: dict[str, Any],
     seed: int = 0,
     epochs: int = 200,
     learning_rate: float = 1e-3,
@@ -180,14 +87,17 @@ def train_bc(
     progress: bool = True,
     command: str | None = None,
 ) -> Path:
-    """Fit a behaviour-cloning driver to a batch folder and save it as a bundle.
+    """Fit a behaviour-cloning driver to (observation, action) pairs and save it as a bundle.
 
     Parameters
     ----------
-    from_dir
-        Batch folder (``sbw-eval batch``) whose finished runs to clone.
+    x, y
+        ``(n, 11)`` observations (float32) and ``(n,)`` normalised actions in [-1, 1].
     out
         Bundle folder to write.
+    source
+        Where the pairs came from, recorded as the card's ``env_kwargs``
+        (e.g. the batch folder and its run ids).
     seed
         Seed of the initial weights and the mini-batch order.
     epochs
@@ -206,17 +116,15 @@ def train_bc(
     Path
         The bundle folder.
     """
-    seed_ = positive_int("seed", seed, 0, 2**32 - 1)
-    n_epochs = positive_int("epochs", epochs, 1, 100_000)
-    lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
-    eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
-    target = Path(out)
-    if target.exists() and not target.is_dir():
-        raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
+    target, seed_, n_epochs, lr, eval_s = bc_options(
+        out=out, seed=seed, epochs=epochs, learning_rate=learning_rate,
+        eval_duration_s=eval_duration_s,
+    )  # fmt: skip
+    if x.ndim != 2 or len(x) != len(y) or len(y) == 0:
+        raise ParameterError("x", f"needs (n, k) observations for n > 0 actions; got {x.shape}")
     import torch
 
     t0, cpu0 = time.perf_counter(), time.process_time()
-    x, y, ids = collect(from_dir, progress)
     mean = x.mean(axis=0).astype(np.float64)
     std = np.maximum(x.std(axis=0), 1e-6).astype(np.float64)
     module = _module(mean, std, seed_)
@@ -257,9 +165,9 @@ def train_bc(
         final = [evaluate(played.predict, s, duration_s=eval_s) for s in EVAL_SURFACES]
         card = {
             **base,
-            "env_kwargs": {"from": str(Path(from_dir).resolve()), "runs": ids},
+            "env_kwargs": source,
             "max_torque_nm": 8.0,
-            "training_command": command or f"sbw-eval train --algo bc --from {from_dir}",
+            "training_command": command or "sbw-eval train --algo bc",
             "seed": seed_,
             "timesteps": len(y),
             "hyperparameters": {

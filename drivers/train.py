@@ -31,7 +31,7 @@ seeded; torch runs on the CPU with one intra-op thread while training).
 Command line (also ``sbw-eval train``)::
 
     python -m drivers.train --out DIR [--timesteps N] [--seed S] [--n-envs K] ...
-    python -m drivers.train --algo bc --from BATCH_DIR --out DIR
+    sbw-eval train --algo bc --from BATCH_DIR --out DIR   (behaviour cloning: sbw-eval only)
 """
 
 from __future__ import annotations
@@ -444,17 +444,36 @@ def _command(**kw: Any) -> str:
     return shlex.join(parts)
 
 
-def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
-    """Run the parsed training command; prints a summary, returns the exit status."""
+def run(
+    args: argparse.Namespace,
+    argv: Sequence[str] | None = None,
+    clone: Callable[..., Path] | None = None,
+) -> int:
+    """Run the parsed training command; prints a summary, returns the exit status.
+
+    Parameters
+    ----------
+    args
+        The parsed arguments (:func:`drivers.train_args.add_arguments`).
+    argv
+        The command line to record in the card (default ``sys.argv[1:]``).
+    clone
+        Behaviour cloning from a batch folder (``--algo bc``), called with
+        ``from_dir, out, seed, epochs, command, progress``: the command line
+        passes :func:`sbw_eval.studies.clone.train_bc`; without it ``--algo bc``
+        is refused (it replays a batch, which drivers do not import).
+    """
     command = shlex.join(["sbw-eval", "train", *(argv if argv is not None else sys.argv[1:])])
     start = time.perf_counter()
     try:
         if args.algo == "bc":
             if args.from_dir is None:
                 raise ParameterError("--from", "--algo bc needs --from BATCH_DIR")
-            from drivers.clone import train_bc
-
-            path = train_bc(
+            if clone is None:
+                raise ParameterError(
+                    "--algo", "bc replays a batch folder: run `sbw-eval train --algo bc --from DIR`"
+                )
+            path = clone(
                 from_dir=args.from_dir, out=args.out, seed=args.seed, epochs=args.epochs,
                 command=command, progress=not args.quiet,
             )  # fmt: skip

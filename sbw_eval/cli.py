@@ -471,8 +471,10 @@ def _cmd_reliability(args: argparse.Namespace) -> int:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from drivers.train import run
+    from sbw_eval.studies.clone import train_bc
 
-    return run(args, sys.argv[2:] if len(sys.argv) > 2 and sys.argv[1] == "train" else None)
+    argv = sys.argv[2:] if len(sys.argv) > 2 and sys.argv[1] == "train" else None
+    return run(args, argv, clone=train_bc)
 
 
 def _cmd_drive(args: argparse.Namespace) -> int:

@@ -8,9 +8,9 @@ import pytest
 
 from drivers.bundle import read_card
 from drivers.catalogue import make_driver
-from drivers.clone import collect, train_bc
 from sbw_eval.batch.engine import run_batch
 from sbw_eval.errors import ParameterError
+from sbw_eval.studies.clone import collect, train_bc
 
 SCENARIO = """name = "bc_road"
 env = "road"
