@@ -96,7 +96,6 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-import time
 import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -884,45 +883,3 @@ def sumo_top_view(
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
     return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
-
-
-# --------------------------------------------------------------------------- benchmark
-def sumo_env_rtf(duration_s: float = 20.0, vehicles: int = 50) -> float:
-    """Simulated seconds per wall second of ``sbw/Sumo-v0`` with the model-based driver.
-
-    Drives the default network at 80 km/h among ``vehicles`` SUMO cars; the
-    first second (start-up, compiled-kernel loading) is not timed.  Needs
-    the process's libsumo free (no other ``SbwSumoEnv`` running).
-
-    Parameters
-    ----------
-    duration_s
-        Simulated time that is timed [s], 1 … 100 (the default route lasts ~125 s).
-    vehicles
-        SUMO traffic vehicles.
-    """
-    from drivers.base import to_action
-    from drivers.catalogue import make_driver
-
-    d = in_range("duration_s", duration_s, 1.0, 100.0)
-    env = SbwSumoEnv(vehicles=vehicles, duration_s=d + 2.0)
-    try:
-        driver = make_driver("model-based", env.dt_s)
-        obs, info = env.reset(seed=0)
-        driver.reset(0)
-        warm = round(1.0 / env.dt_s)
-        steps = round(d / env.dt_s)
-        t0 = 0.0
-        for k in range(warm + steps):
-            if k == warm:
-                t0 = time.perf_counter()
-            obs, _, term, trunc, info = env.step(
-                to_action(driver.act(obs, info), env.max_torque_nm)
-            )
-            if term or trunc:
-                raise SimulationError(
-                    f"the benchmark episode ended early at {info['time_s']:.2f} s"
-                )
-        return d / (time.perf_counter() - t0)
-    finally:
-        env.close()

@@ -345,7 +345,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     result = run_bench(batch=positive_int("--batch", args.batch, 1, 4096))
     if not args.kernel_only:
-        from envs.bench import env_bench
+        from sbw_eval.studies.env_bench import env_bench
 
         result.update(env_bench(sumo=not args.no_sumo))
     if args.json:

@@ -22,7 +22,7 @@ from drivers.catalogue import make_driver
 from drivers.preview import PreviewDriver
 from envs.longitudinal import CruiseParams
 from envs.observation import N_OBS
-from envs.sumo_env import EGO_ID, SbwSumoEnv, sumo_env_rtf
+from envs.sumo_env import EGO_ID, SbwSumoEnv
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
@@ -35,6 +35,7 @@ from envs.sumo_net import (
 )
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.stack import kernel as K
+from sbw_eval.studies.env_bench import sumo_env_rtf
 from sbw_eval.surfaces import SURFACE_MU
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -16,7 +16,7 @@ All measured in one run, after a warm-up episode that compiles the kernel:
   observation per simulated second: its cheapest, non-steering use), and
   ``highway_over_stock_1hz``, for the full picture;
 * ``sumo_env_rtf``: ``sbw/Sumo-v0`` with 50 SUMO vehicles (see
-  :func:`envs.sumo_env.sumo_env_rtf`).
+  :func:`sumo_env_rtf`).
 
 Episodes that end early (a stock collision) are reset and the clock goes on;
 each figure is the best of ``repeats`` runs, since the machine is shared.
@@ -35,6 +35,8 @@ from drivers.base import to_action
 from drivers.preview import PreviewDriver
 from envs.highway import HIGHWAY_CONFIG, SbwHighwayEnv
 from envs.road_env import SbwRoadEnv
+from sbw_eval.errors import SimulationError
+from sbw_eval.validation import in_range
 
 BENCH_VEHICLES = 20
 """Other vehicles in the highway benchmarks."""
@@ -140,7 +142,46 @@ def env_bench(repeats: int = 3, sumo: bool = True, sim_s: float = 20.0) -> dict[
         "highway_vehicles": BENCH_VEHICLES,
     }
     if sumo:
-        from envs.sumo_env import sumo_env_rtf
-
         result["sumo_env_rtf"] = sumo_env_rtf(duration_s=sim_s)
     return result
+
+
+def sumo_env_rtf(duration_s: float = 20.0, vehicles: int = 50) -> float:
+    """Simulated seconds per wall second of ``sbw/Sumo-v0`` with the model-based driver.
+
+    Drives the default network at 80 km/h among ``vehicles`` SUMO cars; the
+    first second (start-up, compiled-kernel loading) is not timed.  Needs
+    the process's libsumo free (no other ``SbwSumoEnv`` running).
+
+    Parameters
+    ----------
+    duration_s
+        Simulated time that is timed [s], 1 … 100 (the default route lasts ~125 s).
+    vehicles
+        SUMO traffic vehicles.
+    """
+    from drivers.catalogue import make_driver
+    from envs.sumo_env import SbwSumoEnv
+
+    d = in_range("duration_s", duration_s, 1.0, 100.0)
+    env = SbwSumoEnv(vehicles=vehicles, duration_s=d + 2.0)
+    try:
+        driver = make_driver("model-based", env.dt_s)
+        obs, info = env.reset(seed=0)
+        driver.reset(0)
+        warm = round(1.0 / env.dt_s)
+        steps = round(d / env.dt_s)
+        t0 = 0.0
+        for k in range(warm + steps):
+            if k == warm:
+                t0 = time.perf_counter()
+            obs, _, term, trunc, info = env.step(
+                to_action(driver.act(obs, info), env.max_torque_nm)
+            )
+            if term or trunc:
+                raise SimulationError(
+                    f"the benchmark episode ended early at {info['time_s']:.2f} s"
+                )
+        return d / (time.perf_counter() - t0)
+    finally:
+        env.close()

@@ -1,6 +1,6 @@
 import pytest
 
-from envs.bench import env_bench
+from sbw_eval.studies.env_bench import env_bench
 
 
 def test_env_bench_reports_every_figure():
