@@ -345,16 +345,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     result = run_bench(batch=positive_int("--batch", args.batch, 1, 4096))
     if not args.kernel_only:
-        from sbw_eval.studies.env_bench import env_bench
+        from sbw_eval.studies.env_bench import env_bench, env_cpu_bench
 
+        result.update(env_cpu_bench(sumo=not args.no_sumo))
         result.update(env_bench(sumo=not args.no_sumo))
+        if not args.no_batch:
+            from sbw_eval.studies.bench import batch_bench
+
+            result.update(batch_bench())
     if args.json:
         _print_json(result)
     else:
         rows = [{"figure": k, "value": v} for k, v in result.items()]
-        _console().print(
-            _table("Simulated seconds per wall second (one run)", rows, ["figure", "value"])
-        )
+        title = "Speed figures (one run; *_cpu_* are CPU times, *_rtf simulated s per wall s)"
+        _console().print(_table(title, rows, ["figure", "value"]))
     return 0
 
 
@@ -642,11 +646,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser(
-        "bench", help="real-time factors: reference, compiled, batched kernel and the envs"
+        "bench",
+        help="speed: CPU time and real-time factors of the kernel, the envs and the batch",
     )
     p.add_argument("--batch", type=int, default=256, help="scenarios in the batched run")
     p.add_argument("--kernel-only", action="store_true", help="skip the environment figures")
-    p.add_argument("--no-sumo", action="store_true", help="skip the SUMO figure")
+    p.add_argument("--no-sumo", action="store_true", help="skip the SUMO figures")
+    p.add_argument(
+        "--no-batch",
+        action="store_true",
+        help="skip the batch figures (two smoke sweeps, two memory runs: about a minute)",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_bench)
 

@@ -1,16 +1,43 @@
-"""``sbw-eval bench``: simulated seconds per wall-clock second, all in one run.
+"""``sbw-eval bench``: speed figures of the stack, the environments and the batch, in one run.
 
-Measured: the Python/filterpy reference loop, the compiled kernel on one
-scenario, and the compiled kernel batched over many scenarios (aggregate,
-``prange`` over scenarios on every core).  Compilation is done before timing
-and each figure is the best of ``repeats`` runs (the machine is shared and
-noisy; the best run is the least disturbed).  Ratios taken in the same run are
-the figures to compare; absolute values drift.
+Every figure that a claim rests on is a **CPU time** (thread or process CPU
+time, ``time.thread_time_ns`` / ``resource.getrusage``), which a shared,
+loaded machine disturbs far less than wall time; wall-time figures are
+given beside them.  Ratios are taken within one invocation.
+
+Kernel (this module, :func:`run_bench`):
+
+* ``kernel_cpu_ns_per_sample``, ``kernel_wall_ns_per_sample``: the
+  *serial* kernel (``run_sbw_serial``, what an environment calls) on one
+  scenario, a 10 s weave, thread CPU time and wall time per 1 kHz sample
+  (best of ``repeats``);
+* ``compiled_rtf``: simulated seconds per wall second of the same run;
+* ``batched_rtf``: the *parallel* kernel (``prange`` over scenarios on every
+  core) over ``batch`` scenarios of 2 s, aggregate simulated seconds per
+  wall second, and ``batched_cpu_ns_per_sample``: process CPU time (all
+  threads) per sample of it;
+* ``reference_rtf``: the Python/filterpy reference loop, and
+  ``compiled_over_reference``.
+
+Environments (:mod:`sbw_eval.studies.env_bench`): CPU time per driver
+decision of ``sbw/Road-v0`` and ``sbw/Sumo-v0`` (10 vehicles), SUMO's own
+share, the real-time factors and highway-env's traffic cost.
+
+Batch (:func:`batch_bench`): ``smoke_workers_2_over_1``, the wall-time
+speed-up of the smoke sweep with two workers over one, and
+``runner_rss_mb_per_sim_s``, the growth of a batch run's peak resident
+memory per simulated second.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,8 +47,14 @@ from sbw_eval.stack.simulate import SbwConfig, model_arrays, run_reference
 from sbw_eval.stack.update import gamma_tables
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 
+SMOKE_SWEEP = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "smoke.toml"
+"""The sweep that ``smoke_workers_2_over_1`` runs."""
 
-def _kernel_rtf(cfg: SbwConfig, n: int, duration_s: float, repeats: int = 3) -> float:
+RSS_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "catalogue" / "road_surface.toml"
+"""The own-road scenario whose batch run ``runner_rss_mb_per_sim_s`` measures."""
+
+
+def _kernel_arrays(cfg: SbwConfig, n: int, duration_s: float) -> tuple[Any, ...]:
     table = cfg.steering_table()
     inp = weave_inputs(35.0, 0.85, duration_s).array(cfg.sensor.sample_time_s)
     grid, a_full, b_full, scalars = model_arrays(table)
@@ -33,23 +66,45 @@ def _kernel_rtf(cfg: SbwConfig, n: int, duration_s: float, repeats: int = 3) -> 
     effd_n = np.repeat(effd[None, :], n, axis=0)
     state = np.zeros((n, K.N_KSTATE))
     out = np.ones((n, inp.shape[0], K.N_OUT))  # touched: no page faults in the timing
-    best = np.inf
+    return cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out
+
+
+def _kernel_times(
+    cfg: SbwConfig, n: int, duration_s: float, repeats: int, serial: bool
+) -> tuple[float, float]:
+    """Best ``(CPU ns, wall ns)`` per sample of one kernel call over ``n`` scenarios.
+
+    The serial kernel is timed with the calling thread's CPU time; the
+    parallel one with the process's (every OpenMP thread, spin-waits
+    included).
+    """
+    cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out = _kernel_arrays(
+        cfg, n, duration_s
+    )
+    run = K.run_sbw_serial if serial else K.run_sbw
+    clock = time.thread_time_ns if serial else time.process_time_ns
+    samples = n * inputs.shape[1]
+    best_cpu = best_wall = np.inf
     for _ in range(repeats):
         K.init_state(cfg_rows, np.zeros(n), inputs[:, 0, K.I_SPEED].copy(), g, ef_n, effd_n, state)
-        start = time.perf_counter()
-        K.run_sbw(cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out)
-        best = min(best, time.perf_counter() - start)
-    return n * duration_s / best
+        c0, w0 = clock(), time.perf_counter_ns()
+        run(cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out)
+        c1, w1 = clock(), time.perf_counter_ns()
+        best_cpu = min(best_cpu, (c1 - c0) / samples)
+        best_wall = min(best_wall, (w1 - w0) / samples)
+    return float(best_cpu), float(best_wall)
 
 
 def run_bench(
-    batch: int = 256, duration_s: float = 10.0, reference_s: float = 2.0
+    batch: int = 256, duration_s: float = 10.0, reference_s: float = 2.0, repeats: int = 5
 ) -> dict[str, Any]:
-    """Measure and return the ``bench --json`` object."""
+    """Measure the kernel entries of ``bench --json`` (see the module docstring)."""
     cfg = study_config()
-    _kernel_rtf(cfg, 1, 0.01, 1)  # compile
-    compiled = _kernel_rtf(cfg, 1, duration_s)
-    batched = _kernel_rtf(cfg, batch, 2.0)
+    _kernel_times(cfg, 1, 0.01, 1, serial=True)  # compile (or load) both kernels
+    _kernel_times(cfg, 2, 0.01, 1, serial=False)
+    cpu_ns, wall_ns = _kernel_times(cfg, 1, duration_s, repeats, serial=True)
+    batch_cpu_ns, batch_wall_ns = _kernel_times(cfg, batch, 2.0, 3, serial=False)
+    sample_s = cfg.sensor.sample_time_s
     run_reference(cfg, weave_inputs(35.0, 0.85, 0.2))  # warm the cached passivity tables
     best = np.inf
     for _ in range(2):
@@ -57,10 +112,106 @@ def run_bench(
         run_reference(cfg, weave_inputs(35.0, 0.85, reference_s))
         best = min(best, time.perf_counter() - start)
     reference = reference_s / best
+    compiled = sample_s / (wall_ns * 1e-9)
     return {
+        "kernel_cpu_ns_per_sample": cpu_ns,
+        "kernel_wall_ns_per_sample": wall_ns,
         "reference_rtf": reference,
         "compiled_rtf": compiled,
-        "batched_rtf": batched,
+        "batched_rtf": sample_s / (batch_wall_ns * 1e-9),
+        "batched_cpu_ns_per_sample": batch_cpu_ns,
         "batch": batch,
         "compiled_over_reference": compiled / reference,
+    }
+
+
+# ------------------------------------------------------------------ batch figures
+def _smoke_wall_s(workers: int, root: Path) -> float:
+    from sbw_eval.batch.engine import run_batch
+
+    out = Path(tempfile.mkdtemp(prefix=f"smoke{workers}_", dir=root))
+    start = time.perf_counter()
+    summary = run_batch(SMOKE_SWEEP, out, workers=workers)
+    wall = time.perf_counter() - start
+    if summary.failed:
+        from sbw_eval.errors import SimulationError
+
+        raise SimulationError(f"{summary.failed} smoke runs failed in the benchmark ({out})")
+    return wall
+
+
+_RSS_CHILD = """
+import json, sys
+from pathlib import Path
+from envs.road_geometry import RoadSpec
+from sbw_eval.batch.engine import execute_run
+from scenarios.schema import load_scenario, scenario_from_dict
+from scenarios.sweep import substitute
+duration_s = float(sys.argv[2])
+scenario = substitute(load_scenario(sys.argv[1]), surface="dry", duration_s=duration_s)
+data = scenario.model_dump(mode="json")
+need_m = duration_s * scenario.speed.start_kph / 3.6 + 100.0
+data["sections"] = [{"length_m": length, "curvature_1pm": curv}
+                    for length, curv in RoadSpec().repeated(need_m).sections]
+out = Path(sys.argv[3])
+for sub in ("histories", "runs", ".sbw-batch/tmp"):
+    (out / sub).mkdir(parents=True, exist_ok=True)
+payload = {"run_id": "rss", "surface": "dry", "out_dir": str(out),
+           "scenario": scenario_from_dict(data).model_dump(mode="json")}
+done = execute_run(payload)
+# VmHWM: this process's own peak (ru_maxrss would carry the forking parent's over exec)
+hwm = next(line for line in open("/proc/self/status") if line.startswith("VmHWM:"))
+print(json.dumps({"maxrss_kb": int(hwm.split()[1]), "duration_s": done["episode"]["duration_s"]}))
+"""
+
+
+def run_peak_rss_mb(duration_s: float, scenario: Path = RSS_SCENARIO) -> float:
+    """Peak resident memory [MB] of a process that runs one scenario as a batch worker does.
+
+    The process imports, drives ``scenario`` (an own-road scenario, its road
+    the default plan repeated to the length needed) for ``duration_s`` on a
+    dry road, scores it and writes its tables
+    (:func:`sbw_eval.batch.engine.execute_run`); its peak resident set
+    (``VmHWM`` of ``/proc/self/status``: ``ru_maxrss`` of a process started
+    from a big parent keeps the parent's peak) is returned.  Raises
+    :class:`~sbw_eval.errors.SimulationError` when the episode ended before
+    ``duration_s``.
+    """
+    root = Path(__file__).resolve().parents[2]
+    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": path}
+    with tempfile.TemporaryDirectory(prefix="sbw_rss_") as tmp:
+        done = subprocess.run(
+            [sys.executable, "-c", _RSS_CHILD, str(scenario), f"{duration_s:g}", tmp],
+            check=True, capture_output=True, text=True, env=env, cwd=root,
+        )  # fmt: skip
+    result = json.loads(done.stdout.strip().splitlines()[-1])
+    if result["duration_s"] < duration_s - 0.1:
+        from sbw_eval.errors import SimulationError
+
+        raise SimulationError(f"the memory run ended at {result['duration_s']:.1f} s")
+    return float(result["maxrss_kb"]) / 1024.0
+
+
+def batch_bench(short_s: float = 30.0, long_s: float = 150.0) -> dict[str, Any]:
+    """The batch entries of ``bench --json``.
+
+    Parameters
+    ----------
+    short_s, long_s
+        Simulated durations of the two runs whose peak memory gives the
+        growth per simulated second [s].
+    """
+    with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
+        root = Path(tmp)
+        one = _smoke_wall_s(1, root)
+        two = _smoke_wall_s(2, root)
+    rss_short = run_peak_rss_mb(short_s)
+    rss_long = run_peak_rss_mb(long_s)
+    return {
+        "smoke_wall_s_1_worker": one,
+        "smoke_wall_s_2_workers": two,
+        "smoke_workers_2_over_1": one / two,
+        "runner_peak_rss_mb": {f"{short_s:g}": rss_short, f"{long_s:g}": rss_long},
+        "runner_rss_mb_per_sim_s": (rss_long - rss_short) / (long_s - short_s),
     }

@@ -185,3 +185,149 @@ def sumo_env_rtf(duration_s: float = 20.0, vehicles: int = 50) -> float:
         return d / (time.perf_counter() - t0)
     finally:
         env.close()
+
+
+# --------------------------------------------------------------------------- CPU time
+def _drive_cpu(env: Any, driver: Any, steps: int, warm: int, seed: int = 0) -> tuple[float, float]:
+    """``(CPU ns, wall ns)`` per ``env.step`` over ``steps`` decisions after ``warm``.
+
+    Only the env's ``step`` is timed (thread CPU time), not the driver;
+    an episode that ends is reset and the clock goes on.
+    """
+    obs, info = env.reset(seed=seed)
+    driver.reset(seed)
+    cpu = wall = 0
+    for k in range(warm + steps):
+        action = to_action(driver.act(obs, info), env.max_torque_nm)
+        c0, w0 = time.thread_time_ns(), time.perf_counter_ns()
+        obs, _, term, trunc, info = env.step(action)
+        c1, w1 = time.thread_time_ns(), time.perf_counter_ns()
+        if k >= warm:
+            cpu += c1 - c0
+            wall += w1 - w0
+        if term or trunc:
+            obs, info = env.reset(seed=seed + k + 1)
+            driver.reset(seed + k + 1)
+    return cpu / steps, wall / steps
+
+
+def road_env_cpu_us(sim_s: float = 20.0, repeats: int = 3) -> tuple[float, float]:
+    """``sbw/Road-v0`` with the model-based driver: best ``(CPU µs, wall µs)`` per decision."""
+    from drivers.catalogue import make_driver
+
+    env = SbwRoadEnv(duration_s=3600.0)
+    driver = make_driver("model-based", env.dt_s)
+    steps = round(sim_s / env.dt_s)
+    best = (np.inf, np.inf)
+    for _ in range(repeats):
+        cpu, wall = _drive_cpu(env, driver, steps, warm=50)
+        best = (min(best[0], cpu), min(best[1], wall))
+    return best[0] / 1e3, best[1] / 1e3
+
+
+def sumo_env_cpu(vehicles: int = 10, sim_s: float = 20.0, repeats: int = 3) -> dict[str, float]:
+    """``sbw/Sumo-v0`` CPU time per decision, and libsumo alone on the same network and traffic.
+
+    The env is driven by the model-based driver on the default network
+    among ``vehicles`` SUMO cars (thread CPU time of ``step``, libsumo runs
+    in this thread).  Then, for the same seed, the ego is removed after the
+    reset and only ``libsumo.simulationStep`` runs, as many traffic steps
+    as the env made, timed the same way: SUMO's own cost for that traffic.
+    Needs the process's libsumo free.
+
+    Returns
+    -------
+    dict
+        ``cpu_us`` and ``wall_us`` per decision (best of ``repeats``),
+        ``libsumo_cpu_us`` per decision's share of SUMO steps, and their ratio
+        ``over_libsumo``.
+    """
+    from drivers.catalogue import make_driver
+    from envs.sumo_env import EGO_ID, SbwSumoEnv, _libsumo
+
+    duration = sim_s + 3.0
+    env = SbwSumoEnv(vehicles=vehicles, duration_s=duration)
+    try:
+        driver = make_driver("model-based", env.dt_s)
+        steps = round(sim_s / env.dt_s)
+        best_cpu = best_wall = best_sumo = np.inf
+        for _ in range(repeats):
+            cpu, wall = _drive_cpu(env, driver, steps, warm=50)
+            best_cpu, best_wall = min(best_cpu, cpu), min(best_wall, wall)
+        libsumo = _libsumo()
+        ticks = max(1, round(steps * env.dt_s / env.traffic_step_s))
+        for _ in range(repeats):
+            env.reset(seed=0)
+            libsumo.vehicle.remove(EGO_ID)
+            libsumo.simulationStep()
+            for _ in range(round(1.0 / env.traffic_step_s)):  # as the env's warm-up
+                libsumo.simulationStep()
+            c0 = time.thread_time_ns()
+            for _ in range(ticks):
+                libsumo.simulationStep()
+            best_sumo = min(best_sumo, (time.thread_time_ns() - c0) / steps)
+    finally:
+        env.close()
+    return {
+        "cpu_us": best_cpu / 1e3,
+        "wall_us": best_wall / 1e3,
+        "libsumo_cpu_us": best_sumo / 1e3,
+        "over_libsumo": best_cpu / best_sumo,
+    }
+
+
+def highway_traffic_cpu_ms(vehicles: int, ticks: int = 60, repeats: int = 3) -> float:
+    """Stock ``highway-v0`` CPU time per 15 Hz tick with ``vehicles`` others, IDLE actions [ms].
+
+    highway-env's own traffic and observation, with no SBW car: the cost an
+    ``sbw/Highway-v0`` run pays per traffic tick on top of the ego.
+    """
+    cfg = dict(HIGHWAY_CONFIG)
+    cfg.update(vehicles_count=vehicles, simulation_frequency=15, policy_frequency=15, duration=3600)
+    env: Any = gym.make("highway-v0", config=cfg)
+    idle = env.unwrapped.action_type.actions_indexes["IDLE"]
+    env.reset(seed=0)
+    for _ in range(10):  # warm-up (first calls, caches)
+        env.step(idle)
+    best = np.inf
+    for r in range(repeats):
+        env.reset(seed=r)
+        cpu = 0
+        done = 0
+        while done < ticks:
+            c0 = time.thread_time_ns()
+            _, _, term, trunc, _ = env.step(idle)
+            cpu += time.thread_time_ns() - c0
+            done += 1
+            if term or trunc:
+                env.reset(seed=r + done)
+        best = min(best, cpu / ticks)
+    env.close()
+    return float(best / 1e6)
+
+
+def env_cpu_bench(sumo: bool = True, repeats: int = 3) -> dict[str, Any]:
+    """The CPU-time environment entries of ``bench --json``.
+
+    ``road_env_cpu_us_per_decision`` (and ``_wall_``), ``sumo_env_cpu_us_per_decision``
+    (10 vehicles, and ``_wall_``), ``sumo_libsumo_cpu_us_per_decision``,
+    ``sumo_over_libsumo`` and ``highway_stock_cpu_ms_per_tick`` at 10, 20
+    and 50 vehicles.
+    """
+    road_cpu, road_wall = road_env_cpu_us(repeats=repeats)
+    result: dict[str, Any] = {
+        "road_env_cpu_us_per_decision": road_cpu,
+        "road_env_wall_us_per_decision": road_wall,
+        "highway_stock_cpu_ms_per_tick": {
+            str(n): highway_traffic_cpu_ms(n, repeats=repeats) for n in (10, 20, 50)
+        },
+    }
+    if sumo:
+        s = sumo_env_cpu(vehicles=10, repeats=repeats)
+        result.update(
+            sumo_env_cpu_us_per_decision=s["cpu_us"],
+            sumo_env_wall_us_per_decision=s["wall_us"],
+            sumo_libsumo_cpu_us_per_decision=s["libsumo_cpu_us"],
+            sumo_over_libsumo=s["over_libsumo"],
+        )
+    return result

@@ -224,8 +224,10 @@ def test_bench_json_contract(capsys):
     code, out, _ = run(capsys, "bench", "--batch", "2", "--kernel-only", "--json")
     assert code == 0
     d = json.loads(out)
-    assert {"reference_rtf", "compiled_rtf", "batched_rtf", "compiled_over_reference"} <= set(d)
-    assert all(d[k] > 0 for k in ("reference_rtf", "compiled_rtf", "batched_rtf"))
+    keys = {"reference_rtf", "compiled_rtf", "batched_rtf", "kernel_cpu_ns_per_sample",
+            "kernel_wall_ns_per_sample", "batched_cpu_ns_per_sample"}  # fmt: skip
+    assert keys | {"compiled_over_reference"} <= set(d)
+    assert all(d[k] > 0 for k in keys)
 
 
 @pytest.mark.parametrize(
