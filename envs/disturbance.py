@@ -49,6 +49,22 @@ class RackDisturbance:
             )  # fmt: skip
         return self._gravel[np.minimum(k, self.n - 1)]
 
+    @property
+    def striking(self) -> bool:
+        """Whether a curb strike is under way (it goes on over any surface)."""
+        return self._strike_start_s is not None
+
+    def quiet(self, last_surface: str) -> float:
+        """:meth:`torque_nm` of a decision known to be undisturbed: 0.0.
+
+        For a caller that knows that no sample of the decision is on a
+        disturbing surface and no strike is under way (:attr:`striking`);
+        only the surface of the last sample is needed (a curb strikes when
+        the front axle enters it from another surface).
+        """
+        self._last_surface = last_surface
+        return 0.0
+
     def torque_nm(self, first_sample: int, surfaces: Sequence[str]) -> float | np.ndarray:
         """Disturbance for samples ``first_sample …`` given the surface of each [N·m].
 

@@ -23,10 +23,12 @@ y points down) convert at their edge.
 
 from __future__ import annotations
 
-from collections import deque
+import math
+from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, TypeVar
 
+import numba
 import numpy as np
 
 from envs.observation import (
@@ -36,14 +38,15 @@ from envs.observation import (
     OBS_CURV_1,
     OBS_CURV_2,
     OBS_HEADING,
+    OBS_HIGH,
     OBS_LAT_ACC,
+    OBS_LOW,
     OBS_MOTOR_TORQUE,
     OBS_OFFSET,
     OBS_RATE,
     OBS_SPEED,
     OBS_YAW_RATE,
     action_to_torque,
-    clip_observation,
 )
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
@@ -61,6 +64,81 @@ from sbw_eval.validation import in_range, positive_int
 
 DEFAULT_HAND_DAMPING_NMS_PER_RAD = 0.3
 """Passive damping of hands on the wheel [N·m·s/rad] (see :class:`SbwEgo`)."""
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def exact_njit(func: _F) -> _F:
+    """Compile per-decision environment glue with numba, cached, *without* fast-math.
+
+    The glue (front-axle place, μ lookup, projection, observation) must give
+    the very numbers the NumPy code it replaced gave, so unlike the 1 kHz
+    kernel (:func:`sbw_eval.stack.jit.njit`, which lets ``a*b + c`` fuse)
+    no floating-point contraction is allowed here.  ``NUMBA_DISABLE_JIT=1``
+    runs the plain functions.
+    """
+    return numba.njit(cache=True)(func)  # type: ignore[return-value]
+
+
+@exact_njit
+def front_axle_arc_m(
+    s_front0_m: float, speeds_mps: np.ndarray, sample_time_s: float, out: np.ndarray
+) -> None:
+    """Arc length of the front axle at the start of each sample of a decision [m].
+
+    The one front-axle helper of the three environments: the axle starts
+    the decision at ``s_front0_m`` and moves along its path at the sample's
+    speed, ``s_k = s_0 + T Σ_{j<k} v_j`` (a running sum, as ``numpy.cumsum``
+    adds), written into ``out`` (the length of ``speeds_mps``).
+    """
+    travel = 0.0
+    for k in range(speeds_mps.shape[0]):
+        out[k] = s_front0_m + travel * sample_time_s
+        travel += speeds_mps[k]
+
+
+@exact_njit
+def observation_vector(
+    last: np.ndarray,
+    speed_mps: float,
+    offset_m: float,
+    heading_error_rad: float,
+    curv_0: float,
+    curv_1: float,
+    curv_2: float,
+    low: np.ndarray,
+    high: np.ndarray,
+    obs: np.ndarray,
+) -> None:
+    """The shared observation (:mod:`envs.observation`), clipped, written into ``obs``.
+
+    ``last`` is the kernel's last output row; ``low``/``high`` the bounds
+    as ``float64``; ``obs`` a ``float32`` array of ``N_OBS``.  Clipping keeps
+    NaN, as ``numpy.clip`` does.
+    """
+    vals = np.empty(N_OBS)
+    vals[OBS_ANGLE] = last[K.O_THETA]
+    vals[OBS_RATE] = last[K.O_OMEGA]
+    vals[OBS_SPEED] = speed_mps
+    vals[OBS_YAW_RATE] = last[K.O_YAW]
+    vals[OBS_OFFSET] = offset_m
+    vals[OBS_HEADING] = heading_error_rad
+    vals[OBS_CURV_0] = curv_0
+    vals[OBS_CURV_1] = curv_1
+    vals[OBS_CURV_2] = curv_2
+    vals[OBS_MOTOR_TORQUE] = last[K.O_TMOT]
+    vals[OBS_LAT_ACC] = last[K.O_AY_]
+    for i in range(N_OBS):
+        v = vals[i]
+        if v < low[i]:
+            v = low[i]
+        elif v > high[i]:
+            v = high[i]
+        obs[i] = v
+
+
+_OBS_LOW64 = OBS_LOW.astype(np.float64)
+_OBS_HIGH64 = OBS_HIGH.astype(np.float64)
 
 
 @njit
@@ -102,7 +180,9 @@ class RunningTruth:
     Same regression as :func:`sbw_eval.stack.truth.windowed_stiffness_ratio`
     (``[ω, sgn ω, K̄ θ]`` against the noise-free rack load over a trailing
     window), kept as running normal-equation sums over a ring buffer of the
-    steps' contributions (the window is a whole number of steps).
+    steps' contributions (the window is a whole number of steps).  Each
+    :meth:`add` is one compiled call (:func:`_truth_add`) that also solves
+    for the ratio once the window is full.
 
     Parameters
     ----------
@@ -117,38 +197,91 @@ class RunningTruth:
     ) -> None:
         self.window_steps = window_steps
         self.min_excitation = min_excitation_rad
-        self.parts: deque[tuple[np.ndarray, np.ndarray, float, int]] = deque()
-        self.a = np.zeros((3, 3))
-        self.c = np.zeros(3)
-        self.theta2 = 0.0
-        self.count = 0
+        # one row per step held (the newest is added before the oldest leaves):
+        # HᵀH (9), Hᵀy (3), Σθ², samples
+        self._ring = np.zeros((window_steps + 1, _T_ROW))
+        # the running sums of the same, then the ratio (NaN: not identifiable),
+        # the oldest row and the rows held
+        self._acc = np.zeros(_T_ROW + 3)
+        self._acc[_T_RATIO] = np.nan
+        self._params = np.array(
+            [float(window_steps), min_excitation_rad, MAX_CONDITION, DEFAULT_SIGN_DEADBAND_RAD_S]
+        )
 
-    def add(self, load: np.ndarray, theta: np.ndarray, omega: np.ndarray, kbar: np.ndarray) -> None:
-        """Add one decision's samples (rack load [N·m], angle [rad], rate [rad/s], K̄)."""
-        a = np.empty((3, 3))
-        c = np.empty(3)
-        theta2 = _regression_sums(load, theta, omega, kbar, DEFAULT_SIGN_DEADBAND_RAD_S, a, c)
-        part = (a, c, theta2, load.shape[0])
-        self.parts.append(part)
-        self.a += a
-        self.c += c
-        self.theta2 += theta2
-        self.count += part[3]
-        if len(self.parts) > self.window_steps:
-            a0, c0, t0, n0 = self.parts.popleft()
-            self.a -= a0
-            self.c -= c0
-            self.theta2 -= t0
-            self.count -= n0
+    @property
+    def a(self) -> np.ndarray:
+        """``HᵀH`` over the window (3×3, a copy)."""
+        return self._acc[:9].reshape(3, 3).copy()
+
+    @property
+    def c(self) -> np.ndarray:
+        """``Hᵀy`` over the window (a copy)."""
+        return self._acc[9:12].copy()
+
+    @property
+    def theta2(self) -> float:
+        """Σθ² over the window [rad²]."""
+        return float(self._acc[_T_THETA2])
+
+    @property
+    def count(self) -> int:
+        """Samples in the window."""
+        return int(self._acc[_T_COUNT])
+
+    def add(self, out: np.ndarray) -> None:
+        """Add one decision's kernel outputs ``(samples, N_OUT)`` (rack load, angle, rate, K̄)."""
+        _truth_add(out, self._ring, self._acc, self._params)
 
     def value(self) -> float | None:
         """The ratio over the window, or ``None`` while it is not identifiable."""
-        if len(self.parts) < self.window_steps:
-            return None
-        if np.sqrt(max(self.theta2, 0.0) / self.count) < self.min_excitation:
-            return None
-        ratio = _solve_ratio(self.a, self.c, MAX_CONDITION)
-        return None if np.isnan(ratio) else float(ratio)
+        ratio = self._acc[_T_RATIO]
+        return None if math.isnan(ratio) else float(ratio)
+
+
+_T_THETA2, _T_COUNT = 12, 13
+_T_ROW = 14
+_T_RATIO, _T_OLDEST, _T_HELD = 14, 15, 16
+
+
+@exact_njit
+def _truth_add(out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.ndarray) -> None:
+    """One step of :class:`RunningTruth`: add the part, drop the oldest, solve when full.
+
+    The sums are updated in the order of the former ``deque`` version (add
+    the newest, then subtract the oldest), so they are the same numbers.
+    """
+    window_steps = int(params[0])
+    slots = ring.shape[0]
+    a_new = np.empty((3, 3))
+    c_new = np.empty(3)
+    t2_new = _regression_sums(
+        out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR], params[3],
+        a_new, c_new,
+    )  # fmt: skip
+    oldest, held = int(acc[_T_OLDEST]), int(acc[_T_HELD])
+    row = ring[(oldest + held) % slots]
+    for i in range(3):
+        for j in range(3):
+            row[3 * i + j] = a_new[i, j]
+        row[9 + i] = c_new[i]
+    row[_T_THETA2] = t2_new
+    row[_T_COUNT] = out.shape[0]
+    for i in range(_T_ROW):
+        acc[i] += row[i]
+    held += 1
+    if held > window_steps:
+        first = ring[oldest]
+        for i in range(_T_ROW):
+            acc[i] -= first[i]
+        oldest = (oldest + 1) % slots
+        held -= 1
+    acc[_T_OLDEST], acc[_T_HELD] = oldest, held
+    acc[_T_RATIO] = np.nan
+    if held < window_steps:
+        return
+    if np.sqrt(max(acc[_T_THETA2], 0.0) / acc[_T_COUNT]) < params[1]:
+        return
+    acc[_T_RATIO] = _solve_ratio(acc[:9].reshape(3, 3), acc[9:12], params[2])
 
 
 @njit
@@ -240,6 +373,8 @@ class SbwEgo:
         self._state = np.zeros((1, K.N_KSTATE))
         self._inputs = np.zeros((1, self.samples_per_step, K.N_IN))
         self._out = np.zeros((1, self.samples_per_step, K.N_OUT))
+        self._mu_column = self._inputs[0, :, K.I_MU]
+        self._disturbed = False
         self.last = np.zeros(K.N_OUT)
         self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
         self.steps = 0
@@ -321,10 +456,13 @@ class SbwEgo:
         self,
         torque_nm: float,
         speed_mps: np.ndarray | float,
-        mu: np.ndarray | float,
+        mu: np.ndarray | float | None,
         disturbance_nm: np.ndarray | float = 0.0,
     ) -> bool:
         """Run one decision of the kernel; returns whether the wheel diverged.
+
+        The kernel's input, output and state arrays are allocated once, with
+        the ego, and reused by every decision.
 
         Parameters
         ----------
@@ -333,15 +471,20 @@ class SbwEgo:
         speed_mps
             Speed per sample (or one value) [m/s].
         mu
-            Friction under the front axle per sample (or one value).
+            Friction under the front axle per sample (or one value), or
+            ``None`` when the caller has written it into :attr:`mu_column`.
         disturbance_nm
             Rack disturbance torque per sample (or one value) [N·m].
         """
         inp = self._inputs[0]
         inp[:, K.I_DRIVER_TORQUE] = torque_nm
         inp[:, K.I_SPEED] = speed_mps
-        inp[:, K.I_MU] = mu
-        inp[:, K.I_RACK_DISTURBANCE] = disturbance_nm
+        if mu is not None:
+            self._mu_column[:] = mu
+        zero = type(disturbance_nm) is float and disturbance_nm == 0.0
+        if self._disturbed or not zero:  # the column holds zeros while nothing disturbs
+            inp[:, K.I_RACK_DISTURBANCE] = disturbance_nm
+            self._disturbed = not zero
         if self._fault_stream is not None:
             inp[:, K.I_HW_NOISE : K.I_RK_DROP + 1] = self._fault_stream.draw(self.samples_per_step)
         grid, a_tab, b_tab, scalars = self._tables
@@ -351,9 +494,14 @@ class SbwEgo:
         )  # fmt: skip
         out = self._out[0]
         self.last = out[-1].copy()
-        self.truth.add(out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR])
+        self.truth.add(out)
         self.steps += 1
-        return bool(diverged[0] >= 0 or self.diverged)
+        return bool(diverged[0] >= 0 or self._state[0, K.K_DIVERGED] >= 0)
+
+    @property
+    def mu_column(self) -> np.ndarray:
+        """The kernel's friction input of the next decision, one value per sample (a view)."""
+        return self._mu_column
 
     # ------------------------------------------------------------------ views
     @property
@@ -427,35 +575,30 @@ class SbwEgo:
         curvatures_1pm
             Path curvature at the car, 1 s and 2 s ahead, left + [1/m].
         """
-        o = self.last
-        obs = np.zeros(N_OBS)
-        obs[OBS_ANGLE] = o[K.O_THETA]
-        obs[OBS_RATE] = o[K.O_OMEGA]
-        obs[OBS_SPEED] = speed_mps
-        obs[OBS_YAW_RATE] = o[K.O_YAW]
-        obs[OBS_OFFSET] = offset_m
-        obs[OBS_HEADING] = heading_error_rad
-        obs[OBS_CURV_0], obs[OBS_CURV_1], obs[OBS_CURV_2] = curvatures_1pm
-        obs[OBS_MOTOR_TORQUE] = o[K.O_TMOT]
-        obs[OBS_LAT_ACC] = o[K.O_AY_]
-        return clip_observation(obs)
+        c0, c1, c2 = curvatures_1pm
+        obs = np.empty(N_OBS, dtype=np.float32)  # a new array per call: callers keep them
+        observation_vector(
+            self.last, speed_mps, offset_m, heading_error_rad, c0, c1, c2, _OBS_LOW64,
+            _OBS_HIGH64, obs,
+        )  # fmt: skip
+        return obs
 
     def info(self) -> dict[str, Any]:
         """The SBW entries of every environment's ``info``."""
-        o = self.last
+        o = self.last.tolist()
         return {
-            "time_s": self.time_s,
+            "time_s": self.steps * self.dt_s,
             "true_stiffness_ratio": self.truth.value(),
-            "estimated_stiffness_ratio": float(o[K.O_EST_K]),
-            "rho_d": float(o[K.O_RHO_D]),
-            "rho_f": float(o[K.O_RHO_F]),
-            "rho_k": float(o[K.O_RHO_K]),
-            "gamma": float(o[K.O_GAMMA]),
-            "margin_5_33a": float(o[K.O_M33A]),
-            "margin_5_35": float(o[K.O_M35]),
-            "driver_torque_nm": float(o[K.O_TSW]),
-            "hand_wheel_angle_rad": float(o[K.O_THETA]),
-            "diverged": self.diverged,
+            "estimated_stiffness_ratio": o[K.O_EST_K],
+            "rho_d": o[K.O_RHO_D],
+            "rho_f": o[K.O_RHO_F],
+            "rho_k": o[K.O_RHO_K],
+            "gamma": o[K.O_GAMMA],
+            "margin_5_33a": o[K.O_M33A],
+            "margin_5_35": o[K.O_M35],
+            "driver_torque_nm": o[K.O_TSW],
+            "hand_wheel_angle_rad": o[K.O_THETA],
+            "diverged": bool(self._state[0, K.K_DIVERGED] >= 0),
         }
 
 

@@ -20,6 +20,7 @@ drivers read it by these indices.  All values are SI.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -75,6 +76,10 @@ def action_to_torque(action: Any, max_torque_nm: float) -> float:
         text are refused), not of shape ``()`` or ``(1,)``, or not finite
         (field ``action``).
     """
+    if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
+        fast = float(action[0])  # the policies' own case, checked without conversions
+        if math.isfinite(fast):
+            return min(max(fast, -1.0), 1.0) * max_torque_nm
     if isinstance(action, bool | np.bool_):
         raise ParameterError("action", f"must be a real number, not a boolean, got {action!r}")
     raw = np.asarray(action)

@@ -140,6 +140,8 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             speed_mps=self._speed_mps, mu=float(self.road.mu_at(0.0)), theta_init_rad=theta0,
             seed=seed,
         )  # fmt: skip
+        self._speeds = np.full(self.ego.samples_per_step, self._speed_mps)
+        self._segments = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._s_m = 0.0
         self._offset_m = 0.0
         self._heading_err = 0.0
@@ -151,20 +153,26 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """Advance one driver decision (``samples_per_step`` samples at 1 kHz)."""
         if self._needs_reset:
             raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
-        torque = self.ego.torque_from_action(action)
-        t_s = self.ego.sample_time_s
+        ego = self.ego
+        torque = ego.torque_from_action(action)
         if self._profile is None:
             speed: float | np.ndarray = self._speed_mps
-            s_front = self._s_m + self.ego.cg_to_front_m + self._speed_mps * self.ego.offsets_s
+            speeds = self._speeds
         else:
-            speed = self._speed_at(self.ego.time_s + self.ego.offsets_s)
-            s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speed) * t_s - speed * t_s
-        seg = self.road.segment_at(s_front)
-        surfaces = [self.road.segment_surface[k] for k in seg]
-        dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
-        is_diverged = self.ego.advance(torque, speed, self.road.segment_mu[seg], dist)
+            speed = speeds = self._speed_at(ego.time_s + ego.offsets_s)
+        seg = self._segments
+        # μ per sample straight into the kernel's input
+        disturbed = self.road.front_axle_mu(
+            self._s_m + ego.cg_to_front_m, speeds, ego.sample_time_s, seg, ego.mu_column
+        )
+        names = self.road.segment_surface
+        if disturbed or self._disturbance.striking:
+            dist = self._disturbance.torque_nm(ego.sample_index, [names[k] for k in seg])
+        else:
+            dist = self._disturbance.quiet(names[seg[-1]])
+        is_diverged = ego.advance(torque, speed, None, dist)
         if self._profile is not None:
-            self._speed_mps = float(self._speed_at(self.ego.time_s))
+            self._speed_mps = float(self._speed_at(ego.time_s))
         x, y, psi = self.ego.pose
         self._s_m, self._offset_m, path_psi = self.road.project(x, y, self._s_m)
         self._heading_err = wrap_angle(psi - path_psi)
@@ -176,7 +184,7 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             diverged=is_diverged,
             collided=False,
             left_road=off_road,
-            route_end=self._s_m >= float(self.road.s[-1]),
+            route_end=self._s_m >= self.road.end_m,
             time_up=self.ego.time_s >= self.duration_s - 1e-9,
         )
         terminated = reason in ("diverged", "left_road")
@@ -218,15 +226,13 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         )  # fmt: skip
 
     def _info(self) -> dict[str, Any]:
-        seg = int(self.road.segment_at(self._s_m + self.ego.cg_to_front_m))
+        seg = self.road.segment_index(self._s_m + self.ego.cg_to_front_m)
         info = self.ego.info()
-        info.update(
-            s_m=self._s_m,
-            lateral_offset_m=self._offset_m,
-            segment_id=seg,
-            surface=self.road.segment_surface[seg],
-            mu=float(self.road.segment_mu[seg]),
-        )
+        info["s_m"] = self._s_m
+        info["lateral_offset_m"] = self._offset_m
+        info["segment_id"] = seg
+        info["surface"] = self.road.segment_surface[seg]
+        info["mu"] = self.road.segment_mu_of(seg)
         return info
 
 

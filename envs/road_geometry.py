@@ -8,13 +8,15 @@ that partition the route; a segment's index is its id.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from envs.ego import exact_njit, front_axle_arc_m
 from sbw_eval.errors import ParameterError
-from sbw_eval.surfaces import surface_mu
+from sbw_eval.surfaces import surface, surface_mu
 from sbw_eval.validation import in_range
 
 STEP_M = 0.25
@@ -125,6 +127,23 @@ class Road:
         self.segment_start_m = seg_bounds[:-1]
         self.segment_mu = np.array([spec.segment_mu(k) for k in range(len(spec.segments))])
         self.segment_surface = tuple(seg[1] for seg in spec.segments)
+        self.segment_disturbed = np.array(
+            [surface(name).disturbance is not None for name in self.segment_surface]
+        )
+        """Whether a segment's surface disturbs the rack (gravel, curb)."""
+        self.end_m = float(self.s[-1])
+        self._segment_start = self.segment_start_m.tolist()
+        self._segment_mu = self.segment_mu.tolist()
+        self._curvature = self.curvature.tolist()
+
+    def segment_index(self, s_m: float) -> int:
+        """:meth:`segment_at` of one arc length, as an ``int``."""
+        k = bisect.bisect_right(self._segment_start, s_m) - 1
+        return min(max(k, 0), len(self._segment_start) - 1)
+
+    def segment_mu_of(self, k: int) -> float:
+        """Friction of segment ``k`` [-]."""
+        return self._segment_mu[k]
 
     def segment_at(self, s_m: np.ndarray | float) -> np.ndarray:
         """Friction segment id at arc length ``s`` (the last segment extends to the end)."""
@@ -137,23 +156,112 @@ class Road:
 
     def curvature_at(self, s_m: float) -> float:
         """Centre-line curvature at arc length ``s`` [1/m] (0 beyond the end)."""
-        if s_m < 0.0 or s_m > self.s[-1]:
+        if s_m < 0.0 or s_m > self.end_m:
             return 0.0
-        return float(self.curvature[min(len(self.s) - 1, int(s_m / STEP_M))])
+        return self._curvature[min(len(self._curvature) - 1, int(s_m / STEP_M))]
+
+    def front_axle_mu(
+        self,
+        s_front0_m: float,
+        speeds_mps: np.ndarray,
+        sample_time_s: float,
+        segments: np.ndarray,
+        mu_out: np.ndarray,
+    ) -> bool:
+        """Segment and μ under the front axle at each sample of a decision.
+
+        Parameters
+        ----------
+        s_front0_m
+            Front axle's arc length at the decision's start [m].
+        speeds_mps
+            Speed per sample [m/s].
+        sample_time_s
+            Sample time [s].
+        segments
+            ``int64`` array written with the segment id per sample.
+        mu_out
+            Written with μ per sample (may be a strided view, e.g.
+            :attr:`envs.ego.SbwEgo.mu_column`).
+
+        Returns
+        -------
+        bool
+            Whether any sample is on a surface that disturbs the rack.
+        """
+        return bool(
+            _front_axle_mu(
+                s_front0_m, speeds_mps, sample_time_s, self.segment_start_m, self.segment_mu,
+                self.segment_disturbed, segments, mu_out,
+            )
+        )  # fmt: skip
 
     def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
         """Arc length, lateral offset (left +) [m] and path heading [rad] of a point.
 
         Searches the centre line within ±20 m of ``s_hint_m`` (the vehicle moves
-        less than that between two calls).
+        less than that between two calls); the nearest centre-line sample is
+        the first of equal distance.
         """
-        k0 = max(0, int((s_hint_m - 20.0) / STEP_M))
-        k1 = min(len(self.s), int((s_hint_m + 20.0) / STEP_M) + 2)
-        dx = x_m - self.x[k0:k1]
-        dy = y_m - self.y[k0:k1]
-        k = k0 + int(np.argmin(dx * dx + dy * dy))
-        c, s = np.cos(self.psi[k]), np.sin(self.psi[k])
-        ex, ey = x_m - self.x[k], y_m - self.y[k]
-        along = ex * c + ey * s
-        offset = -ex * s + ey * c
-        return float(self.s[k] + along), float(offset), float(self.psi[k])
+        s_m, offset_m, psi_rad = _project(x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi)
+        return s_m, offset_m, psi_rad
+
+
+@exact_njit
+def _front_axle_mu(
+    s_front0_m: float,
+    speeds_mps: np.ndarray,
+    sample_time_s: float,
+    segment_start_m: np.ndarray,
+    segment_mu: np.ndarray,
+    segment_disturbed: np.ndarray,
+    segments: np.ndarray,
+    mu_out: np.ndarray,
+) -> bool:
+    n = speeds_mps.shape[0]
+    s_front = np.empty(n)
+    front_axle_arc_m(s_front0_m, speeds_mps, sample_time_s, s_front)
+    last = segment_mu.shape[0] - 1
+    disturbed = False
+    for k in range(n):
+        j = np.searchsorted(segment_start_m, s_front[k], side="right") - 1
+        j = min(max(j, 0), last)
+        segments[k] = j
+        mu_out[k] = segment_mu[j]
+        disturbed = disturbed or segment_disturbed[j]
+    return disturbed
+
+
+@exact_njit
+def _project(
+    x_m: float,
+    y_m: float,
+    s_hint_m: float,
+    s: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    psis: np.ndarray,
+) -> tuple[float, float, float]:
+    if not np.isfinite(s_hint_m):
+        raise ValueError("the arc-length hint is not finite")
+    k0 = max(0, int((s_hint_m - 20.0) / STEP_M))
+    k1 = min(s.shape[0], int((s_hint_m + 20.0) / STEP_M) + 2)
+    if k1 <= k0:
+        raise ValueError("no centre-line sample within 20 m of the hint")
+    k = k0
+    best = np.inf
+    for i in range(k0, k1):  # numpy.argmin: the first minimum, or the first NaN
+        dx = x_m - xs[i]
+        dy = y_m - ys[i]
+        d2 = dx * dx + dy * dy
+        if d2 != d2:
+            k = i
+            break
+        if i == k0 or d2 < best:
+            best = d2
+            k = i
+    c, sn = np.cos(psis[k]), np.sin(psis[k])
+    ex, ey = x_m - xs[k], y_m - ys[k]
+    along = ex * c + ey * sn
+    offset = -ex * sn + ey * c
+    return s[k] + along, offset, psis[k]
