@@ -14,6 +14,7 @@ observations and microscopic simulations", Phys. Rev. E 62 (2000) 1805.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,11 +94,13 @@ def idm_acceleration(
         s_star = p.min_gap_m + max(
             0.0,
             speed_mps * p.time_gap_s
-            + speed_mps * dv / (2.0 * np.sqrt(p.max_accel_mps2 * p.comfort_decel_mps2)),
+            + speed_mps * dv / (2.0 * math.sqrt(p.max_accel_mps2 * p.comfort_decel_mps2)),
         )
         interaction = (s_star / max(gap_m, 0.1)) ** 2
     acc = p.max_accel_mps2 * (free - interaction)
-    return float(np.clip(acc, -p.max_decel_mps2, p.max_accel_mps2))
+    if acc != acc:  # NaN passes, as through numpy.clip
+        return float(acc)
+    return float(min(max(acc, -p.max_decel_mps2), p.max_accel_mps2))
 
 
 def speed_profile(speed_mps: float, accel_mps2: float, offsets_s: np.ndarray) -> np.ndarray:

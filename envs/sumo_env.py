@@ -394,6 +394,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
+        self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
+        self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._running = False
         self._token = object()
@@ -594,6 +596,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._move_ego(x0, y0, psi0)
         libsumo.simulationStep()  # the traffic is inserted around it; the ego holds its place
         self._hints = [self.start_m] * len(self._paths)
+        self._friction.clear()
         self._locate(x0, y0, psi0)
         self.ego.reset(
             speed_mps=self._speed_mps, mu=self._mu_now(), x_m=x0, y_m=y0, psi_rad=psi0,
@@ -614,12 +617,13 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
         )
         speeds = speed_profile(v0, acc, self.ego.offsets_s)
-        travel = np.concatenate(([0.0], np.cumsum(speeds[:-1]))) * self.ego.sample_time_s
-        mu = self._mu_along(self._front_path, self._s_front + travel)
-        is_diverged = self.ego.advance(torque, speeds, mu)
-        self._speed_mps = float(speed_profile(v0, acc, np.array([self.dt_s]))[0])
+        self._friction.clear()  # read from SUMO at most once per lane and step
+        self._mu_along(self._front_path, speeds)
+        is_diverged = self.ego.advance(torque, speeds, None)
+        speed_end = v0 + acc * self.dt_s  # speed_profile at the decision's end
+        self._speed_mps = speed_end if speed_end >= 0.0 or speed_end != speed_end else 0.0
         x, y, psi = self.ego.pose
-        if not all(math.isfinite(v) for v in (x, y, psi)):
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi)):
             if not is_diverged:
                 raise SimulationError(f"the ego's pose is not finite ({x}, {y}, {psi})")
             self._needs_reset = True
@@ -708,6 +712,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
         self._move_ego(x_m, y_m, psi_rad)
         libsumo.simulationStep()
+        self._friction.clear()  # SUMO may have changed a lane's friction
         self._read_traffic()
 
     def _read_traffic(self) -> None:
@@ -760,21 +765,33 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._s_front = s_f + a * math.cos(psi_rad - hdg_f)
         self._off_road = bool(outside > OFF_ROAD_MARGIN_M)
 
-    def _mu_along(self, path: LanePath, s_m: np.ndarray) -> np.ndarray | float:
-        """Friction read from SUMO at arc lengths ``s`` of a lane path."""
-        libsumo = _libsumo()
+    def _lane_friction(self, lane_id: str) -> float:
+        """Friction of a lane as SUMO has it now (read once per step)."""
+        mu = self._friction.get(lane_id)
+        if mu is None:
+            mu = self._friction[lane_id] = float(_libsumo().lane.getFriction(lane_id))
+        return mu
 
-        idx = path.piece_at(s_m)
-        if idx[0] == idx[-1]:
-            return float(libsumo.lane.getFriction(path.mu_lanes[int(idx[0])]))
-        values = {int(i): float(libsumo.lane.getFriction(path.mu_lanes[int(i)])) for i in set(idx)}
-        return np.array([values[int(i)] for i in idx])
+    def _mu_along(self, path: LanePath, speeds_mps: np.ndarray) -> None:
+        """Friction read from SUMO under the front axle at each sample, into the kernel input.
+
+        The axle starts the decision at ``self._s_front`` on ``path`` and
+        moves at ``speeds_mps`` (:func:`envs.ego.front_axle_arc_m`).
+        """
+        pieces = self._pieces
+        first, last = path.front_axle_pieces(
+            self._s_front, speeds_mps, self.ego.sample_time_s, pieces
+        )
+        column = self.ego.mu_column
+        if first == last:
+            column[:] = self._lane_friction(path.mu_lanes[first])
+            return
+        values = {int(i): self._lane_friction(path.mu_lanes[int(i)]) for i in set(pieces.tolist())}
+        column[:] = [values[i] for i in pieces.tolist()]
 
     def _mu_now(self) -> float:
-        libsumo = _libsumo()
-
         piece = self._front_path.piece_index(self._s_front)
-        return float(libsumo.lane.getFriction(self._front_path.mu_lanes[piece]))
+        return self._lane_friction(self._front_path.mu_lanes[piece])
 
     def _observation(self) -> np.ndarray:
         path = self._paths[self._lane]
@@ -795,22 +812,19 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         seg = int(front.route_index[piece])
         mu = self._mu_now()
         path = self._paths[self._lane]
-        lane_here = path.pieces[path.piece_index(self._s_m)]
         info = self.ego.info()
-        info.update(
-            s_m=self._s_m,
-            lateral_offset_m=self._offset_m,
-            segment_id=seg,
-            surface=surface_name(mu),
-            mu=mu,
-            lane_id=front.pieces[piece],
-            edge_id=self.route_edges[seg],
-            lane_index=int(lane_here.rsplit("_", 1)[1]),
-            speed_mps=self._speed_mps,
-            collided=bool(self._collided),
-            traffic_vehicles=self._traffic_count,
-            sumo_time_s=self._sumo_time_s,
-        )
+        info["s_m"] = self._s_m
+        info["lateral_offset_m"] = self._offset_m
+        info["segment_id"] = seg
+        info["surface"] = surface_name(mu)
+        info["mu"] = mu
+        info["lane_id"] = front.pieces[piece]
+        info["edge_id"] = self.route_edges[seg]
+        info["lane_index"] = path.lane_indices[path.piece_index(self._s_m)]
+        info["speed_mps"] = self._speed_mps
+        info["collided"] = bool(self._collided)
+        info["traffic_vehicles"] = self._traffic_count
+        info["sumo_time_s"] = self._sumo_time_s
         return info
 
 

@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.ego import exact_njit, front_axle_arc_m
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
@@ -480,15 +481,21 @@ def read_route(route_file: str | Path, route_id: str | None = None) -> tuple[str
 
 
 # --------------------------------------------------------------------------- lane paths
+_LIBSUMO: list[Any] = []
+
+
 def libsumo_module() -> Any:
     """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
 
     libsumo prints that warning on stdout, which would corrupt the JSON the
-    command line prints there.
+    command line prints there.  Imported once; later calls return it at once
+    (the environments ask for it many times per step).
     """
-    with contextlib.redirect_stdout(sys.stderr):
-        import libsumo
-    return libsumo
+    if not _LIBSUMO:
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo
+        _LIBSUMO.append(libsumo)
+    return _LIBSUMO[0]
 
 
 @dataclass(frozen=True)
@@ -600,9 +607,9 @@ class LanePath:
         # plain-float copies for the per-step scalar lookups (numpy scalars are slow)
         self._starts = [float(v) for v in self.piece_start_m]
         self._widths = [float(v) for v in self.piece_width_m]
-        self._sl, self._xl, self._yl = self.s.tolist(), self.x.tolist(), self.y.tolist()
-        self._psil = self.psi.tolist()
-        self._cos, self._sin = np.cos(self.psi).tolist(), np.sin(self.psi).tolist()
+        self._cos_a, self._sin_a = np.cos(self.psi), np.sin(self.psi)
+        self.lane_indices = tuple(_lane_index(p) for p in self.pieces)
+        """Lane index (within its edge) of every piece."""
 
     # ------------------------------------------------------------------ lookups
     def piece_at(self, s_m: np.ndarray) -> np.ndarray:
@@ -636,15 +643,77 @@ class LanePath:
 
         Searches within ±:data:`PROJECT_WINDOW_M` of ``s_hint_m``.
         """
-        n = len(self.s)
-        k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
-        k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
-        dx = x_m - self.x[k0:k1]
-        dy = y_m - self.y[k0:k1]
-        k = k0 + int(np.argmin(dx * dx + dy * dy))
-        c, sn = self._cos[k], self._sin[k]
-        ex, ey = x_m - self._xl[k], y_m - self._yl[k]
-        return self._sl[k] + ex * c + ey * sn, -ex * sn + ey * c, self._psil[k]
+        s_m, offset_m, psi_rad = _project_path(
+            x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi, self._cos_a, self._sin_a
+        )
+        return s_m, offset_m, psi_rad
+
+    def front_axle_pieces(
+        self, s_front0_m: float, speeds_mps: np.ndarray, sample_time_s: float, pieces: np.ndarray
+    ) -> tuple[int, int]:
+        """Piece under the front axle at each sample of a decision (:meth:`piece_at`).
+
+        The axle starts at ``s_front0_m`` and moves at ``speeds_mps``
+        (:func:`envs.ego.front_axle_arc_m`); ``pieces`` (``int64``) is
+        written; the first and last piece are returned.
+        """
+        first, last = _front_pieces(
+            s_front0_m, speeds_mps, sample_time_s, self.piece_start_m, pieces
+        )
+        return int(first), int(last)
+
+
+@exact_njit
+def _project_path(
+    x_m: float,
+    y_m: float,
+    s_hint_m: float,
+    s: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    psis: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+) -> tuple[float, float, float]:
+    """:meth:`LanePath.project`: the first nearest sample within the window (as ``argmin``)."""
+    if not np.isfinite(s_hint_m):
+        raise ValueError("the arc-length hint is not finite")
+    n = s.shape[0]
+    k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
+    k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
+    k = k0
+    best = np.inf
+    for i in range(k0, k1):
+        dx = x_m - xs[i]
+        dy = y_m - ys[i]
+        d2 = dx * dx + dy * dy
+        if d2 != d2:
+            k = i
+            break
+        if i == k0 or d2 < best:
+            best = d2
+            k = i
+    c, sn = cos[k], sin[k]
+    ex, ey = x_m - xs[k], y_m - ys[k]
+    return s[k] + ex * c + ey * sn, -ex * sn + ey * c, psis[k]
+
+
+@exact_njit
+def _front_pieces(
+    s_front0_m: float,
+    speeds_mps: np.ndarray,
+    sample_time_s: float,
+    piece_start_m: np.ndarray,
+    pieces: np.ndarray,
+) -> tuple[int, int]:
+    n = speeds_mps.shape[0]
+    s_front = np.empty(n)
+    front_axle_arc_m(s_front0_m, speeds_mps, sample_time_s, s_front)
+    last = piece_start_m.shape[0] - 1
+    for k in range(n):
+        j = np.searchsorted(piece_start_m, s_front[k], side="right") - 1
+        pieces[k] = min(max(j, 0), last)
+    return pieces[0], pieces[n - 1]
 
 
 def route_lane_paths(
