@@ -85,7 +85,7 @@ from highway_env.road.lane import AbstractLane, CircularLane, SineLane, Straight
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.disturbance import RackDisturbance
-from envs.ego import EgoEnvMixin, SbwEgo, end_reason, wrap_angle
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, front_axle_arc_m, wrap_angle
 from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
@@ -471,8 +471,9 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         torque = self.ego.torque_from_action(action)
         speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
         t_s = self.ego.sample_time_s
-        # front axle at the start of each sample (as sbw/Road-v0)
-        s_front = self._s_m + self.ego.cg_to_front_m + np.cumsum(speeds) * t_s - speeds * t_s
+        # front axle at the start of each sample (the helper of every env)
+        s_front = np.empty(speeds.shape[0])
+        front_axle_arc_m(self._s_m + self.ego.cg_to_front_m, speeds, t_s, s_front)
         self._lane_id = self._current_lane_id()
         mu_first, surf_first, patch_first = self._friction_at(float(s_front[0]))
         _, surf_last, patch_last = self._friction_at(float(s_front[-1]))
