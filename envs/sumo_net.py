@@ -716,6 +716,18 @@ def _front_pieces(
     return pieces[0], pieces[n - 1]
 
 
+def compile_lane_helpers() -> None:
+    """Compile (or load from numba's cache) the per-step helpers of :class:`LanePath`.
+
+    A batch calls it once before its workers start, so they load the
+    compiled code instead of compiling it at the same time.
+    """
+    s = np.arange(4) * PATH_STEP_M
+    zeros = np.zeros(4)
+    _project_path(0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros)
+    _front_pieces(0.0, np.ones(2), 1e-3, np.zeros(1), np.zeros(2, dtype=np.int64))
+
+
 def route_lane_paths(
     route_edges: Sequence[str],
     lane_counts: Sequence[int],

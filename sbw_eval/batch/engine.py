@@ -58,6 +58,7 @@ import contextlib
 import ctypes
 import errno
 import fcntl
+import hashlib
 import json
 import multiprocessing
 import os
@@ -360,6 +361,82 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
+# ------------------------------------------------------------------ compiled code
+COMPILED_SOURCE_DIRS = ("sbw_eval/stack", "envs")
+"""Packages (relative to the repository root) whose functions numba compiles and caches."""
+
+_ROOT = Path(__file__).resolve().parents[2]
+_STAMP = _ROOT / "sbw_eval" / "__pycache__" / "numba_sources.sha256"
+
+
+def compiled_sources_digest(root: Path = _ROOT) -> str:
+    """SHA-256 over the path and text of every source file of :data:`COMPILED_SOURCE_DIRS`."""
+    digest = hashlib.sha256()
+    for folder in COMPILED_SOURCE_DIRS:
+        for path in sorted((root / folder).rglob("*.py")):
+            digest.update(str(path.relative_to(root)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def refresh_numba_cache(root: Path = _ROOT, stamp: Path = _STAMP) -> bool:
+    """Drop numba's on-disk cache of the compiled packages when any of their sources changed.
+
+    numba keys a cached function on its own file only: an edit to a
+    function it calls in another file leaves the cache in use, stale.  The
+    digest of all the compiled sources (:func:`compiled_sources_digest`) is
+    kept in a stamp file; when it differs, every ``*.nbi``/``*.nbc`` file under
+    the packages' ``__pycache__`` folders is deleted and the code recompiles.
+
+    Returns
+    -------
+    bool
+        Whether the cache was dropped.
+    """
+    digest = compiled_sources_digest(root)
+    try:
+        if stamp.read_text().strip() == digest:
+            return False
+    except OSError:
+        pass
+    for folder in COMPILED_SOURCE_DIRS:
+        for pattern in ("*.nbi", "*.nbc"):
+            for path in (root / folder).rglob(f"__pycache__/{pattern}"):
+                path.unlink(missing_ok=True)
+    stamp.parent.mkdir(parents=True, exist_ok=True)
+    tmp = stamp.with_name(f"{stamp.name}.{os.getpid()}.tmp")
+    tmp.write_text(digest + "\n")
+    os.replace(tmp, stamp)  # atomic: a concurrent batch reads the old or the new stamp
+    return True
+
+
+def compile_before_fan_out() -> None:
+    """Compile (or load) every per-decision compiled function once, in this process.
+
+    Runs a 0.1 s own-road episode over gravel (the serial kernel, its state
+    set-up, the env glue, the running truth, the gravel filter) and the SUMO
+    lane helpers, so that pool workers started afterwards find numba's disk
+    cache warm and load the code instead of all compiling it at once.  numba
+    writes a cache file under a temporary name and renames it, so workers
+    that do compile something concurrently never read a torn file.
+    """
+    import numpy as np
+
+    from envs.road_env import SbwRoadEnv
+    from envs.road_geometry import RoadSpec
+    from envs.sumo_net import compile_lane_helpers
+
+    road = RoadSpec(segments=((1.0, "gravel"), (1.0, "curb"), (1600.0, "dry")))
+    env = SbwRoadEnv(road=road, duration_s=0.1)
+    env.reset(seed=0)
+    zero = np.zeros(1, dtype=np.float32)
+    done = False
+    while not done:
+        _, _, term, trunc, _ = env.step(zero)
+        done = term or trunc
+    compile_lane_helpers()
+
+
 # ------------------------------------------------------------------ engines
 def _error_text(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
@@ -381,6 +458,9 @@ def _run_local(
     charged; one that completes is cleared.
     """
     ctx = multiprocessing.get_context("spawn")
+    refresh_numba_cache()
+    if workers > 1 and len(runs) > 1:
+        compile_before_fan_out()  # the workers load it instead of compiling it all at once
     attempts = {r.run_id: 0 for r in runs}
     reruns = {r.run_id: 0 for r in runs}
     suspects: set[str] = set()

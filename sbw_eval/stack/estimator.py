@@ -101,7 +101,6 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from filterpy.kalman import KalmanFilter
 
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.jit import njit
@@ -666,6 +665,8 @@ class RoadEstimator:
     ) -> None:
         self.params = EstimatorParams() if params is None else params
         self.load_model = LateralLoadModel.from_vehicle() if load_model is None else load_model
+        from filterpy.kalman import KalmanFilter  # only the reference loop needs filterpy
+
         self.kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
         self.reset()
 
