@@ -395,6 +395,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
         self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
+        self._surface_names: dict[float, str] = {}  # surface_name of the μ values seen
         self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._running = False
@@ -809,14 +810,16 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     def _info(self) -> dict[str, Any]:
         front = self._front_path
         piece = front.piece_index(self._s_front)
-        seg = int(front.route_index[piece])
-        mu = self._mu_now()
+        seg = front.route_indices[piece]
+        mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
         path = self._paths[self._lane]
         info = self.ego.info()
         info["s_m"] = self._s_m
         info["lateral_offset_m"] = self._offset_m
         info["segment_id"] = seg
-        info["surface"] = surface_name(mu)
+        info["surface"] = self._surface_names.get(mu) or self._surface_names.setdefault(
+            mu, surface_name(mu)
+        )
         info["mu"] = mu
         info["lane_id"] = front.pieces[piece]
         info["edge_id"] = self.route_edges[seg]

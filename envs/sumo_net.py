@@ -610,6 +610,8 @@ class LanePath:
         self._cos_a, self._sin_a = np.cos(self.psi), np.sin(self.psi)
         self.lane_indices = tuple(_lane_index(p) for p in self.pieces)
         """Lane index (within its edge) of every piece."""
+        self.route_indices = tuple(int(i) for i in self.route_index)
+        """:attr:`route_index` as plain ints."""
 
     # ------------------------------------------------------------------ lookups
     def piece_at(self, s_m: np.ndarray) -> np.ndarray:
