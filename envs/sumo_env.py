@@ -116,6 +116,7 @@ from envs.sumo_net import (
     JUNCTION_MU,
     LaneApi,
     LanePath,
+    LanePathSet,
     existing_file,
     lane_frictions,
     libsumo_module,
@@ -525,6 +526,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._paths = route_lane_paths(
             self.route_edges, counts, LaneApi.from_libsumo(), self.junction_mu
         )
+        self._path_set = LanePathSet(self._paths)
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
@@ -596,7 +598,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)  # ... and no SUMO lane changes
         self._move_ego(x0, y0, psi0)
         libsumo.simulationStep()  # the traffic is inserted around it; the ego holds its place
-        self._hints = [self.start_m] * len(self._paths)
+        self._hints = np.full(len(self._paths), self.start_m)
+        self._found = np.zeros((len(self._paths), 3))
         self._friction.clear()
         self._locate(x0, y0, psi0)
         self.ego.reset(
@@ -742,26 +745,12 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         on the lane whose centre is nearest to it.
         """
         a = self.ego.cg_to_front_m
-        best = best_front = -1
-        best_off = best_front_off = outside = math.inf
-        found: list[tuple[float, float, float]] = []
-        for i, p in enumerate(self._paths):
-            s, off, hdg = p.project(x_m, y_m, self._hints[i])
-            self._hints[i] = s
-            found.append((s, off, hdg))
-            if -1.0 <= s <= p.length_m + 1.0:
-                outside = min(outside, abs(off) - 0.5 * p.width_at(s))
-                off_front = abs(off + a * math.sin(psi_rad - hdg))
-                if abs(off) < best_off:
-                    best, best_off = i, abs(off)
-                if off_front < best_front_off:
-                    best_front, best_front_off = i, off_front
-        if best < 0:  # beyond the ends of every lane path
-            best = best_front = int(np.argmin([abs(f[1]) for f in found]))
+        found = self._found
+        best, best_front, outside = self._path_set.locate(x_m, y_m, psi_rad, a, self._hints, found)
         self._lane = best
-        self._s_m, self._offset_m, path_psi = found[best]
+        self._s_m, self._offset_m, path_psi = found[best].tolist()
         self._heading_err = wrap_angle(psi_rad - path_psi)
-        s_f, _, hdg_f = found[best_front]
+        s_f, _, hdg_f = found[best_front].tolist()
         self._front_path = self._paths[best_front]
         self._s_front = s_f + a * math.cos(psi_rad - hdg_f)
         self._off_road = bool(outside > OFF_ROAD_MARGIN_M)

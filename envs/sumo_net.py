@@ -50,6 +50,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -718,6 +719,137 @@ def _front_pieces(
     return pieces[0], pieces[n - 1]
 
 
+class LanePathSet:
+    """The lane paths of a route packed side by side, located in one compiled call.
+
+    Parameters
+    ----------
+    paths
+        The lane paths (:func:`route_lane_paths`).
+    """
+
+    def __init__(self, paths: Sequence[LanePath]) -> None:
+        self.paths = tuple(paths)
+        n = max(len(p.s) for p in self.paths)
+        m = max(len(p.piece_start_m) for p in self.paths)
+
+        def packed(values: Callable[[LanePath], np.ndarray], width: int) -> np.ndarray:
+            out = np.zeros((len(self.paths), width))
+            for i, p in enumerate(self.paths):
+                v = values(p)
+                out[i, : len(v)] = v
+            return out
+
+        self.n_samples = np.array([len(p.s) for p in self.paths], dtype=np.int64)
+        self.n_pieces = np.array([len(p.piece_start_m) for p in self.paths], dtype=np.int64)
+        self.length_m = np.array([p.length_m for p in self.paths])
+        self.s = packed(lambda p: p.s, n)
+        self.x = packed(lambda p: p.x, n)
+        self.y = packed(lambda p: p.y, n)
+        self.psi = packed(lambda p: p.psi, n)
+        self.cos = packed(lambda p: p._cos_a, n)
+        self.sin = packed(lambda p: p._sin_a, n)
+        self.piece_start_m = packed(lambda p: p.piece_start_m, m)
+        self.piece_width_m = packed(lambda p: p.piece_width_m, m)
+
+    def locate(
+        self,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        front_m: float,
+        hints_m: np.ndarray,
+        found: np.ndarray,
+    ) -> tuple[int, int, float]:
+        """Project the car onto every path; the lane of its centre and of its front axle.
+
+        Parameters
+        ----------
+        x_m, y_m, psi_rad
+            Centre of gravity and heading [m, m, rad].
+        front_m
+            Centre of gravity to front axle [m].
+        hints_m
+            Arc length per path near which to search; replaced by the new ones.
+        found
+            ``(paths, 3)``: written with arc length, offset and heading per
+            path (:meth:`LanePath.project`).
+
+        Returns
+        -------
+        tuple
+            ``(lane, front lane, outside)``: the path whose centre is nearest
+            to the car, the one nearest to its front axle (``s + a cos e_ψ``,
+            offset ``e_y + a sin e_ψ``), both among the paths the car is
+            along (within 1 m of their ends; else the nearest of all), and how
+            far the car is outside the widest-reaching lane [m] (``inf`` when
+            along none).
+        """
+        best, best_front, outside = _locate_paths(
+            x_m, y_m, psi_rad, front_m, hints_m, found, self.n_samples, self.n_pieces,
+            self.length_m, self.s, self.x, self.y, self.psi, self.cos, self.sin,
+            self.piece_start_m, self.piece_width_m,
+        )  # fmt: skip
+        return int(best), int(best_front), float(outside)
+
+
+@exact_njit
+def _locate_paths(
+    x_m: float,
+    y_m: float,
+    psi_rad: float,
+    front_m: float,
+    hints_m: np.ndarray,
+    found: np.ndarray,
+    n_samples: np.ndarray,
+    n_pieces: np.ndarray,
+    length_m: np.ndarray,
+    s: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    psis: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    piece_start_m: np.ndarray,
+    piece_width_m: np.ndarray,
+) -> tuple[int, int, float]:
+    best = best_front = -1
+    best_off = best_front_off = outside = np.inf
+    for i in range(hints_m.shape[0]):
+        n = n_samples[i]
+        si, off, hdg = _project_path(
+            x_m, y_m, hints_m[i], s[i, :n], xs[i, :n], ys[i, :n], psis[i, :n], cos[i, :n],
+            sin[i, :n],
+        )  # fmt: skip
+        hints_m[i] = si
+        found[i, 0], found[i, 1], found[i, 2] = si, off, hdg
+        if -1.0 <= si <= length_m[i] + 1.0:
+            last = n_pieces[i] - 1
+            k = min(
+                max(int(np.searchsorted(piece_start_m[i, : last + 1], si, side="right")) - 1, 0),
+                last,
+            )
+            reach = abs(off) - 0.5 * piece_width_m[i, k]
+            if reach < outside:  # min(outside, reach)
+                outside = reach
+            off_front = abs(off + front_m * math.sin(psi_rad - hdg))
+            if abs(off) < best_off:
+                best, best_off = i, abs(off)
+            if off_front < best_front_off:
+                best_front, best_front_off = i, off_front
+    if best < 0:  # beyond the ends of every lane path: the nearest (as numpy.argmin)
+        best = 0
+        for i in range(hints_m.shape[0]):
+            dist = abs(found[i, 1])
+            if dist != dist:
+                best = i
+                break
+            if dist < abs(found[best, 1]):
+                best = i
+        best_front = best
+    return best, best_front, outside
+
+
 def compile_lane_helpers() -> None:
     """Compile (or load from numba's cache) the per-step helpers of :class:`LanePath`.
 
@@ -727,6 +859,12 @@ def compile_lane_helpers() -> None:
     s = np.arange(4) * PATH_STEP_M
     zeros = np.zeros(4)
     _project_path(0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros)
+    packed = np.stack((s, s))
+    _locate_paths(
+        0.1, 0.1, 0.0, 1.2, np.zeros(2), np.zeros((2, 3)), np.array([4, 4]), np.array([1, 1]),
+        np.array([1.5, 1.5]), packed, packed, packed * 0.0, packed * 0.0, packed * 0.0 + 1.0,
+        packed * 0.0, np.zeros((2, 1)), np.ones((2, 1)),
+    )  # fmt: skip
     _front_pieces(0.0, np.ones(2), 1e-3, np.zeros(1), np.zeros(2, dtype=np.int64))
 
 
