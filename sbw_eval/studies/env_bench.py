@@ -306,24 +306,34 @@ def highway_traffic_cpu_ms(vehicles: int, ticks: int = 60, repeats: int = 3) -> 
     return float(best / 1e6)
 
 
-def env_cpu_bench(sumo: bool = True, repeats: int = 3) -> dict[str, Any]:
+def env_cpu_bench(sumo: bool = True, repeats: int = 3, sim_s: float = 20.0) -> dict[str, Any]:
     """The CPU-time environment entries of ``bench --json``.
 
     ``road_env_cpu_us_per_decision`` (and ``_wall_``), ``sumo_env_cpu_us_per_decision``
     (10 vehicles, and ``_wall_``), ``sumo_libsumo_cpu_us_per_decision``,
     ``sumo_over_libsumo`` and ``highway_stock_cpu_ms_per_tick`` at 10, 20
     and 50 vehicles.
+
+    Parameters
+    ----------
+    sumo
+        Whether to measure ``sbw/Sumo-v0`` (it needs this process's libsumo).
+    repeats
+        Timed runs per figure (the best is kept).
+    sim_s
+        Simulated time per timed run [s] (highway-env: ``3 sim_s`` ticks).
     """
-    road_cpu, road_wall = road_env_cpu_us(repeats=repeats)
+    road_cpu, road_wall = road_env_cpu_us(sim_s=sim_s, repeats=repeats)
+    ticks = max(1, round(3 * sim_s))
     result: dict[str, Any] = {
         "road_env_cpu_us_per_decision": road_cpu,
         "road_env_wall_us_per_decision": road_wall,
         "highway_stock_cpu_ms_per_tick": {
-            str(n): highway_traffic_cpu_ms(n, repeats=repeats) for n in (10, 20, 50)
+            str(n): highway_traffic_cpu_ms(n, ticks=ticks, repeats=repeats) for n in (10, 20, 50)
         },
     }
     if sumo:
-        s = sumo_env_cpu(vehicles=10, repeats=repeats)
+        s = sumo_env_cpu(vehicles=10, sim_s=sim_s, repeats=repeats)
         result.update(
             sumo_env_cpu_us_per_decision=s["cpu_us"],
             sumo_env_wall_us_per_decision=s["wall_us"],

@@ -17,3 +17,20 @@ def test_env_bench_reports_every_figure():
     assert keys <= set(d)
     assert all(d[k] > 0 for k in keys)
     assert d["highway_over_stock"] == pytest.approx(d["highway_env_rtf"] / d["highway_stock_rtf"])
+
+
+def test_env_cpu_bench_reports_cpu_and_wall_time_per_decision():
+    from sbw_eval.studies.env_bench import env_cpu_bench
+
+    d = env_cpu_bench(repeats=1, sim_s=1.0)
+    keys = {
+        "road_env_cpu_us_per_decision", "road_env_wall_us_per_decision",
+        "sumo_env_cpu_us_per_decision", "sumo_env_wall_us_per_decision",
+        "sumo_libsumo_cpu_us_per_decision", "sumo_over_libsumo",
+    }  # fmt: skip
+    assert keys <= set(d)
+    assert all(d[k] > 0 for k in keys)
+    assert set(d["highway_stock_cpu_ms_per_tick"]) == {"10", "20", "50"}
+    assert d["sumo_over_libsumo"] == pytest.approx(
+        d["sumo_env_cpu_us_per_decision"] / d["sumo_libsumo_cpu_us_per_decision"]
+    )
