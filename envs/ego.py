@@ -16,6 +16,14 @@ decision from one stream per episode (:meth:`sbw_eval.stack.faults.Faults.stream
 so an episode sees the same draws as a :func:`~sbw_eval.stack.simulate.simulate`
 run with the same seeds.
 
+Per decision the ego does no allocation around the kernel call: the
+kernel's input, output and state arrays are allocated once with the ego
+and reused by every decision of every episode (an env may write the
+friction per sample straight into :attr:`SbwEgo.mu_column`).  The
+per-decision glue shared by the environments (:func:`front_axle_arc_m`,
+:func:`observation_vector`, the running truth) is compiled without
+fast-math (:func:`exact_njit`) so that it gives NumPy's numbers.
+
 Frame: the kernel's vehicle frame is ISO (x forward, y left, ψ counter-
 clockwise).  Environments whose world uses another convention (highway-env's
 y points down) convert at their edge.
