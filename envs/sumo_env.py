@@ -104,7 +104,6 @@ import os
 import shutil
 import sys
 import tempfile
-import time
 import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -127,6 +126,7 @@ from envs.sumo_net import (
     JUNCTION_MU,
     LaneApi,
     LanePath,
+    LanePathSet,
     existing_file,
     lane_frictions,
     libsumo_module,
@@ -426,6 +426,9 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
+        self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
+        self._surface_names: dict[float, str] = {}  # surface_name of the μ values seen
+        self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._running = False
         self._api: Any = None
@@ -569,12 +572,10 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         libsumo = self._sim()
 
         counts = [int(libsumo.edge.getLaneNumber(e)) for e in self.route_edges]
-
-        def links(lane_id: str) -> list[tuple[str, str]]:
-            return [(str(lk[0]), str(lk[4])) for lk in libsumo.lane.getLinks(lane_id)]
-
-        api = LaneApi(shape=libsumo.lane.getShape, width=libsumo.lane.getWidth, links=links)
-        self._paths = route_lane_paths(self.route_edges, counts, api, self.junction_mu)
+        self._paths = route_lane_paths(
+            self.route_edges, counts, LaneApi.from_api(libsumo), self.junction_mu
+        )
+        self._path_set = LanePathSet(self._paths)
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
@@ -646,7 +647,9 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         libsumo.vehicle.setLaneChangeMode(EGO_ID, 0)  # ... and no SUMO lane changes
         self._move_ego(x0, y0, psi0)
         libsumo.simulationStep()  # the traffic is inserted around it; the ego holds its place
-        self._hints = [self.start_m] * len(self._paths)
+        self._hints = np.full(len(self._paths), self.start_m)
+        self._found = np.zeros((len(self._paths), 3))
+        self._friction.clear()
         self._locate(x0, y0, psi0)
         self.ego.reset(
             speed_mps=self._speed_mps, mu=self._mu_now(), x_m=x0, y_m=y0, psi_rad=psi0,
@@ -667,12 +670,13 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
         )
         speeds = speed_profile(v0, acc, self.ego.offsets_s)
-        travel = np.concatenate(([0.0], np.cumsum(speeds[:-1]))) * self.ego.sample_time_s
-        mu = self._mu_along(self._front_path, self._s_front + travel)
-        is_diverged = self.ego.advance(torque, speeds, mu)
-        self._speed_mps = float(speed_profile(v0, acc, np.array([self.dt_s]))[0])
+        self._friction.clear()  # read from SUMO at most once per lane and step
+        self._mu_along(self._front_path, speeds)
+        is_diverged = self.ego.advance(torque, speeds, None)
+        speed_end = v0 + acc * self.dt_s  # speed_profile at the decision's end
+        self._speed_mps = speed_end if speed_end >= 0.0 or speed_end != speed_end else 0.0
         x, y, psi = self.ego.pose
-        if not all(math.isfinite(v) for v in (x, y, psi)):
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi)):
             if not is_diverged:
                 raise SimulationError(f"the ego's pose is not finite ({x}, {y}, {psi})")
             self._needs_reset = True
@@ -760,6 +764,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
         self._move_ego(x_m, y_m, psi_rad)
         libsumo.simulationStep()
+        self._friction.clear()  # SUMO may have changed a lane's friction
         self._read_traffic()
 
     def _read_traffic(self) -> None:
@@ -788,45 +793,43 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         on the lane whose centre is nearest to it.
         """
         a = self.ego.cg_to_front_m
-        best = best_front = -1
-        best_off = best_front_off = outside = math.inf
-        found: list[tuple[float, float, float]] = []
-        for i, p in enumerate(self._paths):
-            s, off, hdg = p.project(x_m, y_m, self._hints[i])
-            self._hints[i] = s
-            found.append((s, off, hdg))
-            if -1.0 <= s <= p.length_m + 1.0:
-                outside = min(outside, abs(off) - 0.5 * p.width_at(s))
-                off_front = abs(off + a * math.sin(psi_rad - hdg))
-                if abs(off) < best_off:
-                    best, best_off = i, abs(off)
-                if off_front < best_front_off:
-                    best_front, best_front_off = i, off_front
-        if best < 0:  # beyond the ends of every lane path
-            best = best_front = int(np.argmin([abs(f[1]) for f in found]))
+        found = self._found
+        best, best_front, outside = self._path_set.locate(x_m, y_m, psi_rad, a, self._hints, found)
         self._lane = best
-        self._s_m, self._offset_m, path_psi = found[best]
+        self._s_m, self._offset_m, path_psi = found[best].tolist()
         self._heading_err = wrap_angle(psi_rad - path_psi)
-        s_f, _, hdg_f = found[best_front]
+        s_f, _, hdg_f = found[best_front].tolist()
         self._front_path = self._paths[best_front]
         self._s_front = s_f + a * math.cos(psi_rad - hdg_f)
         self._off_road = bool(outside > OFF_ROAD_MARGIN_M)
 
-    def _mu_along(self, path: LanePath, s_m: np.ndarray) -> np.ndarray | float:
-        """Friction read from SUMO at arc lengths ``s`` of a lane path."""
-        libsumo = self._sim()
+    def _lane_friction(self, lane_id: str) -> float:
+        """Friction of a lane as SUMO has it now (read once per step)."""
+        mu = self._friction.get(lane_id)
+        if mu is None:
+            mu = self._friction[lane_id] = float(self._sim().lane.getFriction(lane_id))
+        return mu
 
-        idx = path.piece_at(s_m)
-        if idx[0] == idx[-1]:
-            return float(libsumo.lane.getFriction(path.mu_lanes[int(idx[0])]))
-        values = {int(i): float(libsumo.lane.getFriction(path.mu_lanes[int(i)])) for i in set(idx)}
-        return np.array([values[int(i)] for i in idx])
+    def _mu_along(self, path: LanePath, speeds_mps: np.ndarray) -> None:
+        """Friction read from SUMO under the front axle at each sample, into the kernel input.
+
+        The axle starts the decision at ``self._s_front`` on ``path`` and
+        moves at ``speeds_mps`` (:func:`envs.ego.front_axle_arc_m`).
+        """
+        pieces = self._pieces
+        first, last = path.front_axle_pieces(
+            self._s_front, speeds_mps, self.ego.sample_time_s, pieces
+        )
+        column = self.ego.mu_column
+        if first == last:
+            column[:] = self._lane_friction(path.mu_lanes[first])
+            return
+        values = {int(i): self._lane_friction(path.mu_lanes[int(i)]) for i in set(pieces.tolist())}
+        column[:] = [values[i] for i in pieces.tolist()]
 
     def _mu_now(self) -> float:
-        libsumo = self._sim()
-
         piece = self._front_path.piece_index(self._s_front)
-        return float(libsumo.lane.getFriction(self._front_path.mu_lanes[piece]))
+        return self._lane_friction(self._front_path.mu_lanes[piece])
 
     def _observation(self) -> np.ndarray:
         path = self._paths[self._lane]
@@ -844,65 +847,22 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     def _info(self) -> dict[str, Any]:
         front = self._front_path
         piece = front.piece_index(self._s_front)
-        seg = int(front.route_index[piece])
-        mu = self._mu_now()
+        seg = front.route_indices[piece]
+        mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
         path = self._paths[self._lane]
-        lane_here = path.pieces[path.piece_index(self._s_m)]
         info = self.ego.info()
-        info.update(
-            s_m=self._s_m,
-            lateral_offset_m=self._offset_m,
-            segment_id=seg,
-            surface=surface_name(mu),
-            mu=mu,
-            lane_id=front.pieces[piece],
-            edge_id=self.route_edges[seg],
-            lane_index=int(lane_here.rsplit("_", 1)[1]),
-            speed_mps=self._speed_mps,
-            collided=bool(self._collided),
-            traffic_vehicles=self._traffic_count,
-            sumo_time_s=self._sumo_time_s,
+        info["s_m"] = self._s_m
+        info["lateral_offset_m"] = self._offset_m
+        info["segment_id"] = seg
+        info["surface"] = self._surface_names.get(mu) or self._surface_names.setdefault(
+            mu, surface_name(mu)
         )
+        info["mu"] = mu
+        info["lane_id"] = front.pieces[piece]
+        info["edge_id"] = self.route_edges[seg]
+        info["lane_index"] = path.lane_indices[path.piece_index(self._s_m)]
+        info["speed_mps"] = self._speed_mps
+        info["collided"] = bool(self._collided)
+        info["traffic_vehicles"] = self._traffic_count
+        info["sumo_time_s"] = self._sumo_time_s
         return info
-
-
-# --------------------------------------------------------------------------- benchmark
-def sumo_env_rtf(duration_s: float = 20.0, vehicles: int = 50) -> float:
-    """Simulated seconds per wall second of ``sbw/Sumo-v0`` with the model-based driver.
-
-    Drives the default network at 80 km/h among ``vehicles`` SUMO cars; the
-    first second (start-up, compiled-kernel loading) is not timed.  Needs
-    the process's libsumo free (no other ``SbwSumoEnv`` running).
-
-    Parameters
-    ----------
-    duration_s
-        Simulated time that is timed [s], 1 … 100 (the default route lasts ~125 s).
-    vehicles
-        SUMO traffic vehicles.
-    """
-    from drivers.base import to_action
-    from drivers.catalogue import make_driver
-
-    d = in_range("duration_s", duration_s, 1.0, 100.0)
-    env = SbwSumoEnv(vehicles=vehicles, duration_s=d + 2.0)
-    try:
-        driver = make_driver("model-based", env.dt_s)
-        obs, info = env.reset(seed=0)
-        driver.reset(0)
-        warm = round(1.0 / env.dt_s)
-        steps = round(d / env.dt_s)
-        t0 = 0.0
-        for k in range(warm + steps):
-            if k == warm:
-                t0 = time.perf_counter()
-            obs, _, term, trunc, info = env.step(
-                to_action(driver.act(obs, info), env.max_torque_nm)
-            )
-            if term or trunc:
-                raise SimulationError(
-                    f"the benchmark episode ended early at {info['time_s']:.2f} s"
-                )
-        return d / (time.perf_counter() - t0)
-    finally:
-        env.close()

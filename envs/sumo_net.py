@@ -50,6 +50,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import hashlib
+import math
 import os
 import subprocess
 import sys
@@ -61,6 +62,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.ego import exact_njit, front_axle_arc_m
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
@@ -480,15 +482,21 @@ def read_route(route_file: str | Path, route_id: str | None = None) -> tuple[str
 
 
 # --------------------------------------------------------------------------- lane paths
+_LIBSUMO: list[Any] = []
+
+
 def libsumo_module() -> Any:
     """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
 
     libsumo prints that warning on stdout, which would corrupt the JSON the
-    command line prints there.
+    command line prints there.  Imported once; later calls return it at once
+    (the environments ask for it many times per step).
     """
-    with contextlib.redirect_stdout(sys.stderr):
-        import libsumo
-    return libsumo
+    if not _LIBSUMO:
+        with contextlib.redirect_stdout(sys.stderr):
+            import libsumo
+        _LIBSUMO.append(libsumo)
+    return _LIBSUMO[0]
 
 
 @dataclass(frozen=True)
@@ -510,14 +518,13 @@ class LaneApi:
     links: Callable[[str], Sequence[tuple[str, str]]]
 
     @classmethod
-    def from_libsumo(cls) -> LaneApi:
-        """Queries of the running libsumo simulation."""
-        libsumo = libsumo_module()
+    def from_api(cls, sim: Any) -> LaneApi:
+        """Queries of a running simulation: the ``libsumo`` module or a TraCI connection."""
 
         def links(lane_id: str) -> list[tuple[str, str]]:
-            return [(str(lk[0]), str(lk[4])) for lk in libsumo.lane.getLinks(lane_id)]
+            return [(str(lk[0]), str(lk[4])) for lk in sim.lane.getLinks(lane_id)]
 
-        return cls(shape=libsumo.lane.getShape, width=libsumo.lane.getWidth, links=links)
+        return cls(shape=sim.lane.getShape, width=sim.lane.getWidth, links=links)
 
 
 def _edge_of(lane_id: str) -> str:
@@ -600,9 +607,11 @@ class LanePath:
         # plain-float copies for the per-step scalar lookups (numpy scalars are slow)
         self._starts = [float(v) for v in self.piece_start_m]
         self._widths = [float(v) for v in self.piece_width_m]
-        self._sl, self._xl, self._yl = self.s.tolist(), self.x.tolist(), self.y.tolist()
-        self._psil = self.psi.tolist()
-        self._cos, self._sin = np.cos(self.psi).tolist(), np.sin(self.psi).tolist()
+        self._cos_a, self._sin_a = np.cos(self.psi), np.sin(self.psi)
+        self.lane_indices = tuple(_lane_index(p) for p in self.pieces)
+        """Lane index (within its edge) of every piece."""
+        self.route_indices = tuple(int(i) for i in self.route_index)
+        """:attr:`route_index` as plain ints."""
 
     # ------------------------------------------------------------------ lookups
     def piece_at(self, s_m: np.ndarray) -> np.ndarray:
@@ -636,15 +645,226 @@ class LanePath:
 
         Searches within ±:data:`PROJECT_WINDOW_M` of ``s_hint_m``.
         """
-        n = len(self.s)
-        k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
-        k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
-        dx = x_m - self.x[k0:k1]
-        dy = y_m - self.y[k0:k1]
-        k = k0 + int(np.argmin(dx * dx + dy * dy))
-        c, sn = self._cos[k], self._sin[k]
-        ex, ey = x_m - self._xl[k], y_m - self._yl[k]
-        return self._sl[k] + ex * c + ey * sn, -ex * sn + ey * c, self._psil[k]
+        s_m, offset_m, psi_rad = _project_path(
+            x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi, self._cos_a, self._sin_a
+        )
+        return s_m, offset_m, psi_rad
+
+    def front_axle_pieces(
+        self, s_front0_m: float, speeds_mps: np.ndarray, sample_time_s: float, pieces: np.ndarray
+    ) -> tuple[int, int]:
+        """Piece under the front axle at each sample of a decision (:meth:`piece_at`).
+
+        The axle starts at ``s_front0_m`` and moves at ``speeds_mps``
+        (:func:`envs.ego.front_axle_arc_m`); ``pieces`` (``int64``) is
+        written; the first and last piece are returned.
+        """
+        first, last = _front_pieces(
+            s_front0_m, speeds_mps, sample_time_s, self.piece_start_m, pieces
+        )
+        return int(first), int(last)
+
+
+@exact_njit
+def _project_path(
+    x_m: float,
+    y_m: float,
+    s_hint_m: float,
+    s: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    psis: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+) -> tuple[float, float, float]:
+    """:meth:`LanePath.project`: the first nearest sample within the window (as ``argmin``)."""
+    if not np.isfinite(s_hint_m):
+        raise ValueError("the arc-length hint is not finite")
+    n = s.shape[0]
+    k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
+    k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
+    k = k0
+    best = np.inf
+    for i in range(k0, k1):
+        dx = x_m - xs[i]
+        dy = y_m - ys[i]
+        d2 = dx * dx + dy * dy
+        if d2 != d2:
+            k = i
+            break
+        if i == k0 or d2 < best:
+            best = d2
+            k = i
+    c, sn = cos[k], sin[k]
+    ex, ey = x_m - xs[k], y_m - ys[k]
+    return s[k] + ex * c + ey * sn, -ex * sn + ey * c, psis[k]
+
+
+@exact_njit
+def _front_pieces(
+    s_front0_m: float,
+    speeds_mps: np.ndarray,
+    sample_time_s: float,
+    piece_start_m: np.ndarray,
+    pieces: np.ndarray,
+) -> tuple[int, int]:
+    n = speeds_mps.shape[0]
+    s_front = np.empty(n)
+    front_axle_arc_m(s_front0_m, speeds_mps, sample_time_s, s_front)
+    last = piece_start_m.shape[0] - 1
+    for k in range(n):
+        j = np.searchsorted(piece_start_m, s_front[k], side="right") - 1
+        pieces[k] = min(max(j, 0), last)
+    return pieces[0], pieces[n - 1]
+
+
+class LanePathSet:
+    """The lane paths of a route packed side by side, located in one compiled call.
+
+    Parameters
+    ----------
+    paths
+        The lane paths (:func:`route_lane_paths`).
+    """
+
+    def __init__(self, paths: Sequence[LanePath]) -> None:
+        self.paths = tuple(paths)
+        n = max(len(p.s) for p in self.paths)
+        m = max(len(p.piece_start_m) for p in self.paths)
+
+        def packed(values: Callable[[LanePath], np.ndarray], width: int) -> np.ndarray:
+            out = np.zeros((len(self.paths), width))
+            for i, p in enumerate(self.paths):
+                v = values(p)
+                out[i, : len(v)] = v
+            return out
+
+        self.n_samples = np.array([len(p.s) for p in self.paths], dtype=np.int64)
+        self.n_pieces = np.array([len(p.piece_start_m) for p in self.paths], dtype=np.int64)
+        self.length_m = np.array([p.length_m for p in self.paths])
+        self.s = packed(lambda p: p.s, n)
+        self.x = packed(lambda p: p.x, n)
+        self.y = packed(lambda p: p.y, n)
+        self.psi = packed(lambda p: p.psi, n)
+        self.cos = packed(lambda p: p._cos_a, n)
+        self.sin = packed(lambda p: p._sin_a, n)
+        self.piece_start_m = packed(lambda p: p.piece_start_m, m)
+        self.piece_width_m = packed(lambda p: p.piece_width_m, m)
+
+    def locate(
+        self,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        front_m: float,
+        hints_m: np.ndarray,
+        found: np.ndarray,
+    ) -> tuple[int, int, float]:
+        """Project the car onto every path; the lane of its centre and of its front axle.
+
+        Parameters
+        ----------
+        x_m, y_m, psi_rad
+            Centre of gravity and heading [m, m, rad].
+        front_m
+            Centre of gravity to front axle [m].
+        hints_m
+            Arc length per path near which to search; replaced by the new ones.
+        found
+            ``(paths, 3)``: written with arc length, offset and heading per
+            path (:meth:`LanePath.project`).
+
+        Returns
+        -------
+        tuple
+            ``(lane, front lane, outside)``: the path whose centre is nearest
+            to the car, the one nearest to its front axle (``s + a cos e_ψ``,
+            offset ``e_y + a sin e_ψ``), both among the paths the car is
+            along (within 1 m of their ends; else the nearest of all), and how
+            far the car is outside the widest-reaching lane [m] (``inf`` when
+            along none).
+        """
+        best, best_front, outside = _locate_paths(
+            x_m, y_m, psi_rad, front_m, hints_m, found, self.n_samples, self.n_pieces,
+            self.length_m, self.s, self.x, self.y, self.psi, self.cos, self.sin,
+            self.piece_start_m, self.piece_width_m,
+        )  # fmt: skip
+        return int(best), int(best_front), float(outside)
+
+
+@exact_njit
+def _locate_paths(
+    x_m: float,
+    y_m: float,
+    psi_rad: float,
+    front_m: float,
+    hints_m: np.ndarray,
+    found: np.ndarray,
+    n_samples: np.ndarray,
+    n_pieces: np.ndarray,
+    length_m: np.ndarray,
+    s: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    psis: np.ndarray,
+    cos: np.ndarray,
+    sin: np.ndarray,
+    piece_start_m: np.ndarray,
+    piece_width_m: np.ndarray,
+) -> tuple[int, int, float]:
+    best = best_front = -1
+    best_off = best_front_off = outside = np.inf
+    for i in range(hints_m.shape[0]):
+        n = n_samples[i]
+        si, off, hdg = _project_path(
+            x_m, y_m, hints_m[i], s[i, :n], xs[i, :n], ys[i, :n], psis[i, :n], cos[i, :n],
+            sin[i, :n],
+        )  # fmt: skip
+        hints_m[i] = si
+        found[i, 0], found[i, 1], found[i, 2] = si, off, hdg
+        if -1.0 <= si <= length_m[i] + 1.0:
+            last = n_pieces[i] - 1
+            k = min(
+                max(int(np.searchsorted(piece_start_m[i, : last + 1], si, side="right")) - 1, 0),
+                last,
+            )
+            reach = abs(off) - 0.5 * piece_width_m[i, k]
+            if reach < outside:  # min(outside, reach)
+                outside = reach
+            off_front = abs(off + front_m * math.sin(psi_rad - hdg))
+            if abs(off) < best_off:
+                best, best_off = i, abs(off)
+            if off_front < best_front_off:
+                best_front, best_front_off = i, off_front
+    if best < 0:  # beyond the ends of every lane path: the nearest (as numpy.argmin)
+        best = 0
+        for i in range(hints_m.shape[0]):
+            dist = abs(found[i, 1])
+            if dist != dist:
+                best = i
+                break
+            if dist < abs(found[best, 1]):
+                best = i
+        best_front = best
+    return best, best_front, outside
+
+
+def compile_lane_helpers() -> None:
+    """Compile (or load from numba's cache) the per-step helpers of :class:`LanePath`.
+
+    A batch calls it once before its workers start, so they load the
+    compiled code instead of compiling it at the same time.
+    """
+    s = np.arange(4) * PATH_STEP_M
+    zeros = np.zeros(4)
+    _project_path(0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros)
+    packed = np.stack((s, s))
+    _locate_paths(
+        0.1, 0.1, 0.0, 1.2, np.zeros(2), np.zeros((2, 3)), np.array([4, 4]), np.array([1, 1]),
+        np.array([1.5, 1.5]), packed, packed, packed * 0.0, packed * 0.0, packed * 0.0 + 1.0,
+        packed * 0.0, np.zeros((2, 1)), np.ones((2, 1)),
+    )  # fmt: skip
+    _front_pieces(0.0, np.ones(2), 1e-3, np.zeros(1), np.zeros(2, dtype=np.int64))
 
 
 def route_lane_paths(
