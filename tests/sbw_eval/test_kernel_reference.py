@@ -1,0 +1,85 @@
+"""The built-in controllers through the controller interface reproduce the pre-split kernel.
+
+``data/kernel_reference.json`` holds per-column SHA-256 digests of the time
+histories of the cases below, recorded with the kernel as it was before it was
+split into named steps and the controllers became plug-ins (the integer-mode
+loop).  Equality of the digests is bit-identity of every sample of every
+column.  Regenerate only on a deliberate change of the physics:
+``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py > tests/sbw_eval/data/kernel_reference.json``.
+"""
+
+import hashlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from sbw_eval.stack.faults import ActuatorFault, Faults, SensorFault
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate_batch
+
+REFERENCE = Path(__file__).parent / "data" / "kernel_reference.json"
+ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
+BUILT_INS = ("proposed", "proposed-no-update", "rack-force", "position-error")
+FAULTY = Faults(
+    hand_wheel_sensor=SensorFault(noise_std_rad=2e-4, delay_samples=3, from_s=0.5),
+    rack_sensor=SensorFault(dropout_probability=0.05, bias_rad=1e-3),
+    actuators=ActuatorFault(torque_limit_nm=6.0, rate_limit_nm_per_s=400.0),
+    seed=7,
+)
+
+
+def reference_inputs() -> SbwInputs:
+    """1.5 s weave with a speed ramp (the coefficients re-interpolate) and a curb pulse."""
+    t = np.arange(1500) * 1e-3
+    return SbwInputs(
+        duration_s=1.5,
+        target_angle_rad=0.6 * np.sin(2 * np.pi * 0.7 * t),
+        speed_mps=np.linspace(15.0, 25.0, 1500),
+        mu=0.85,
+        rack_disturbance_nm=np.where((t > 0.8) & (t < 0.9), 40.0, 0.0),
+    )
+
+
+def reference_cases() -> dict[str, SbwConfig]:
+    """Every built-in nominal, and every built-in with sensor and actuator faults."""
+    cases = {name: SbwConfig(controller=name, **ARM) for name in BUILT_INS}
+    cases.update(
+        {f"{name}+faults": SbwConfig(controller=name, faults=FAULTY, **ARM) for name in BUILT_INS}
+    )
+    return cases
+
+
+def digests(df: pd.DataFrame) -> dict[str, str]:
+    """SHA-256 (first 16 hex digits) of every float or bool column's bytes."""
+    return {
+        c: hashlib.sha256(np.ascontiguousarray(df[c].to_numpy()).tobytes()).hexdigest()[:16]
+        for c in df.columns
+        if df[c].dtype.kind in "fb"
+    }
+
+
+def compute() -> dict[str, dict[str, str]]:
+    cases = reference_cases()
+    inp = reference_inputs()
+    frames = simulate_batch(list(cases.values()), [inp] * len(cases))
+    return {name: digests(df) for name, df in zip(cases, frames, strict=True)}
+
+
+@pytest.fixture(scope="module")
+def now() -> dict[str, dict[str, str]]:
+    return compute()
+
+
+@pytest.mark.parametrize("case", list(reference_cases()))
+def test_built_in_histories_are_bit_identical_to_the_pre_split_kernel(now, case):
+    stored = json.loads(REFERENCE.read_text())[case]
+    differing = sorted(c for c, d in stored.items() if now[case].get(c) != d)
+    assert not differing, f"{case}: columns differ from the recorded kernel: {differing}"
+
+
+if __name__ == "__main__":
+    json.dump(compute(), sys.stdout, indent=1, sort_keys=True)
+    print()
