@@ -14,6 +14,7 @@ Example (``sbw/Road-v0`` with a wet patch)::
     duration_s = 60.0
     seed = 0
     controller = "proposed" # proposed | proposed-no-update | rack-force | position-error
+                            # | "package.module:Name" (a FeelController of your own)
 
     [speed]
     kph = 72.0              # or: profile = [[0.0, 45.0], [30.0, 49.0]]  (time s, km/h)
@@ -69,6 +70,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from drivers.catalogue import DRIVERS, make_driver
 from sbw_eval.errors import ConfigFileError, SbwError
+from sbw_eval.stack.controllers import known as known_controller
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
 from scenarios.faults import FaultSpec, resolve
@@ -255,8 +257,11 @@ class Scenario(_Strict):
     @field_validator("controller")
     @classmethod
     def _controller(cls, name: str) -> str:
-        if name not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name!r}; allowed {list(CONTROLLERS)}")
+        if name not in CONTROLLERS and not known_controller(name):
+            raise ValueError(
+                f"unknown controller {name!r}; allowed {list(CONTROLLERS)} or an importable "
+                "'package.module:Name' (run from the directory that holds the package)"
+            )
         return name
 
     @model_validator(mode="after")

@@ -12,9 +12,11 @@ import numpy as np
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.steering_model import (
     damping_torque,
+    damping_torque_sum,
     friction_torque,
     saturate,
     stiffness_torque,
+    stiffness_torque_sum,
 )
 
 
@@ -72,4 +74,22 @@ def feedforward_torque(
         rho_d * damping_torque(omega_iir, b)  # (6.2) damping
         + rho_f * friction_torque(omega_iir, b, f_sen_per_dps)  # (6.2) friction
         + rho_k * stiffness_torque(theta_sen, theta0, a)  # (6.2) stiffness
+    )
+
+
+@njit
+def feedforward_torque_sum(
+    theta_sen: float, omega_iir: float, theta0: float, a: np.ndarray, b: np.ndarray,
+    f_sen_per_dps: float, rho_d: float, rho_f: float, rho_k: float, a_sum: float, b_sum: float,
+) -> float:  # fmt: skip
+    """:func:`feedforward_torque` (6.2) with the basis-coefficient sums given [N·m].
+
+    ``a_sum`` and ``b_sum`` are :func:`sbw_eval.stack.steering_model.coefficient_sum`
+    of ``a`` (19 terms) and ``b`` (30 terms), computed when the speed changes; the
+    result is bit for bit :func:`feedforward_torque`.
+    """
+    return (
+        rho_d * damping_torque_sum(omega_iir, b, b_sum)  # (6.2) damping
+        + rho_f * friction_torque(omega_iir, b, f_sen_per_dps)  # (6.2) friction
+        + rho_k * stiffness_torque_sum(theta_sen, theta0, a, a_sum)  # (6.2) stiffness
     )

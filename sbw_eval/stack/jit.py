@@ -68,3 +68,13 @@ def serial_twin(func: F, name: str) -> F:
     twin.__doc__ = py_func.__doc__
     twin.__module__ = py_func.__module__
     return njit(twin)  # type: ignore[return-value]
+
+
+def njit_step(func: F) -> F:
+    """Like :func:`njit`, inlined into its caller by numba (``inline="always"``).
+
+    For the kernel's named per-sample steps: the loop that calls them compiles
+    to the same code as one long body would (no call overhead, no reference
+    counting of the arrays passed), so naming the steps costs nothing.
+    """
+    return numba.njit(cache=True, fastmath={"contract"}, inline="always")(func)  # type: ignore[return-value]

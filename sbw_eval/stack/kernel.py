@@ -9,11 +9,26 @@ filled by :mod:`sbw_eval.stack.simulate`), inputs per sample are
 ``(n, m, N_IN)`` (columns ``I_*``) and outputs ``(n, m, N_OUT)`` (columns
 ``O_*``, names in :data:`OUT_NAMES`).
 
-The per-sample steps shared with the Python reference loop
-(:func:`sbw_eval.stack.simulate.run_reference`) live here as small compiled
-functions: :func:`feel_command` and :func:`advance_plants`.  Only the
-estimator (filterpy there, :func:`kalman_step` here) and the update
-(:func:`select_gamma` there, :func:`update_step` here) differ.
+A sample is four named compiled steps around the estimator and the update:
+:func:`sense_step` (both angle sensors with their faults, the rack's and the
+reference's finite differences), :func:`command_step` (the feel controller's
+step, :mod:`sbw_eval.stack.controllers`, and the rack's sliding-mode control),
+:func:`actuate_step` (the hand-wheel actuator: saturation and slew, the
+rack motor's loss) and :func:`advance_step` (truth vehicle, both plants).
+The Python reference loop (:func:`sbw_eval.stack.simulate.run_reference`)
+calls the same steps and swaps only the estimator (filterpy there,
+:func:`kalman_step_inplace` here) and the update (``select_gamma`` there,
+:func:`update_step` here).
+
+Feel controllers are plug-ins (:class:`sbw_eval.stack.controllers.FeelController`).
+:func:`run_sbw` runs the built-ins (``C_MODE`` picks one); :func:`kernel_for`
+compiles a copy of the same source whose command step calls a user's
+controller, once per controller and process.  Each controller has its own
+parameter columns (``C_CTRL_P``) and state (``K_CTRL_X``).
+
+The kernel allocates nothing per call: its scratch arrays are state columns
+(``K_WS_*``) and the divergence flags it returns are a view of the state
+(``K_CALL_DIVERGED``).
 
 Sensor and actuator faults (:mod:`sbw_eval.stack.faults`, semantics there)
 are configuration columns (``C_HW_PERIOD`` … ``C_RK_LOST``), their noise and
@@ -31,10 +46,34 @@ SPEC), then integrate both plants over the sample with the commands held.
 
 from __future__ import annotations
 
+import types
+from dataclasses import dataclass
+from typing import Any
+
+import numba
 import numpy as np
 from numba import prange
 
-from sbw_eval.stack.control import feedforward_torque
+from sbw_eval.stack.controllers import (
+    MAX_PARAMS,
+    MAX_STATE,
+    N_SIG,
+    SIG_A_SUM,
+    SIG_B_SUM,
+    SIG_F_SEN,
+    SIG_OMEGA_IIR,
+    SIG_RACK_ACCEL,
+    SIG_RACK_MOTOR_PREV,
+    SIG_RACK_OMEGA,
+    SIG_RACK_SEN,
+    SIG_SAMPLE_TIME,
+    SIG_SPEED_MPS,
+    SIG_THETA0,
+    SIG_THETA_SEN,
+    SIG_TORQUE_SEN,
+    FeelController,
+)
+from sbw_eval.stack.controllers.builtin import BUILT_INS, builtin_step
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
     kalman_step_decoupled,
@@ -44,8 +83,7 @@ from sbw_eval.stack.estimator import (
     regression_into,
 )
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
-from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
-from sbw_eval.stack.jit import njit, njit_parallel, serial_twin
+from sbw_eval.stack.jit import njit, njit_parallel, njit_step, serial_twin
 from sbw_eval.stack.lateral_load import (
     MAX_TYRE_DAMPING_POINTS,
     lateral_stiffness,
@@ -57,10 +95,9 @@ from sbw_eval.stack.sensors import iir_lowpass, sense_and_filter
 from sbw_eval.stack.steering_model import (
     N_DAMP,
     N_STIFF,
-    damping_torque,
+    coefficient_sum,
     equilibrium_rate,
     equilibrium_scale,
-    friction_torque,
     interp_coefficients,
 )
 from sbw_eval.stack.update import fixed_update, limited_ratios, update_step
@@ -70,9 +107,9 @@ from sbw_eval.stack.vehicle import O_ALPHA_FRONT as VO_ALPHA
 from sbw_eval.stack.vehicle import O_AY, O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, S_R, vehicle_step_into
 from sbw_eval.stack.vehicle import P_RATIO as VP_RATIO
 
-CONTROLLERS = ("proposed", "proposed-no-update", "rack-force", "position-error")
-"""Feel controllers: (6.9) with update, (6.9) with ρ = 1, and the two baselines."""
-MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
+CONTROLLERS = tuple(BUILT_INS)
+"""Built-in feel controllers (:mod:`sbw_eval.stack.controllers.builtin`): (6.9) with
+update, (6.9) with ρ = 1, and the two baselines; ``C_MODE`` is the index here."""
 
 # configuration columns -------------------------------------------------------------
 (C_MODE,
@@ -83,11 +120,16 @@ MODE_PROPOSED, MODE_NO_UPDATE, MODE_RACK_FORCE, MODE_POSITION_ERROR = range(4)
  C_A1, C_A2, C_A3,
  C_UPD_FLOOR, C_UPD_B, C_UPD_F, C_UPD_MIN_KPH,
  C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
- C_VS_K, C_VS_Z,
- C_RF_GAIN, C_RF_POLE, C_PE_GAIN,
- C_DIVERGE, C_UPD_EVERY) = range(40)  # fmt: skip
-C_SMC = 40
-"""First of the 10 SMC gains (:meth:`SmcParams.as_array`)."""
+ C_CTRL_UPDATE, C_RK_ADAPT, C_CTRL_NX,
+ C_DIVERGE, C_UPD_EVERY) = range(38)  # fmt: skip
+"""``C_MODE``: index of a built-in controller in :data:`CONTROLLERS` (-1: a plug-in);
+``C_CTRL_UPDATE``: 1 if the controller uses the parameter update; ``C_RK_ADAPT``: 1 if
+the rack control adapts ``k̂_r`` (4.10), 0 holds it at 0; ``C_CTRL_NX``: entries of
+the controller's state."""
+C_SMC = 38
+"""First of the 10 SMC gains (:meth:`SmcParams.as_array`), named ``C_SMC_*``."""
+(C_SMC_LAMBDA, C_SMC_SWITCHING, C_SMC_BOUNDARY, C_SMC_RHO, C_SMC_K_MAX, C_SMC_EPS,
+ C_SMC_M, C_SMC_B, C_SMC_F, C_SMC_RATIO) = range(C_SMC, C_SMC + 10)  # fmt: skip
 C_Q = C_SMC + 10
 """First of the 4 process variances of the estimator."""
 C_X0 = C_Q + 4
@@ -121,7 +163,11 @@ C_BT_V = C_BT_N + 1
 """First of the ``MAX_TYRE_DAMPING_POINTS`` table speeds [m/s]."""
 C_BT_B = C_BT_V + MAX_TYRE_DAMPING_POINTS
 """First of the ``MAX_TYRE_DAMPING_POINTS`` table values [N·m·s/rad]."""
-N_CFG = C_BT_B + MAX_TYRE_DAMPING_POINTS
+C_CTRL_P = C_BT_B + MAX_TYRE_DAMPING_POINTS
+"""First of the ``MAX_PARAMS`` parameters of the feel controller (its ``p``)."""
+C_CTRL_X0 = C_CTRL_P + MAX_PARAMS
+"""First of the ``MAX_STATE`` initial values of the controller's state."""
+N_CFG = C_CTRL_X0 + MAX_STATE
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -155,38 +201,6 @@ OUT_NAMES = (
  O_EST_B, O_EST_F, O_EST_K, O_RHO_D, O_RHO_F, O_RHO_K, O_GAMMA, O_M33A, O_M35, O_REDUCED,
  O_THETA0) = range(34)  # fmt: skip
 N_OUT = 34
-
-
-@njit
-def feel_command(
-    mode: int, theta_sen: float, omega_iir: float, theta0: float,
-    a: np.ndarray, b: np.ndarray, f_sen: float, rho: np.ndarray,
-    rack_sen: float, rack_omega: float, rack_accel: float, rack_motor_prev: float,
-    cfg: np.ndarray, rf_state: float,
-) -> tuple[float, float, float, float]:  # fmt: skip
-    """Hand-wheel motor torque of one sample.
-
-    Returns
-    -------
-    tuple of float
-        Motor torque ``T_haptic`` [N·m], feedforward part ``T_f`` [N·m],
-        virtual-spring part ``T_add,d`` [N·m] and the rack-force low-pass state.
-    """
-    if mode == MODE_PROPOSED or mode == MODE_NO_UPDATE:
-        t_f = feedforward_torque(theta_sen, omega_iir, theta0, a, b, f_sen, rho[0], rho[1], rho[2])
-        t_add = virtual_spring_torque(theta_sen, rack_sen, cfg[C_VS_K], cfg[C_VS_Z])
-        return t_f + t_add, t_f, t_add, rf_state  # (6.9)
-    damp_fric = damping_torque(omega_iir, b) + friction_torque(omega_iir, b, f_sen)
-    if mode == MODE_RACK_FORCE:
-        load = rack_load_estimate(
-            rack_motor_prev, rack_accel, rack_omega,
-            cfg[C_RK_M], cfg[C_RK_B], cfg[C_RK_F], cfg[C_SMC + 5],
-        )  # fmt: skip
-        pole = cfg[C_RF_POLE]
-        rf_state = pole * rf_state + (1.0 - pole) * cfg[C_RF_GAIN] * load
-        return damp_fric + rf_state, damp_fric + rf_state, 0.0, rf_state
-    t_pe = cfg[C_PE_GAIN] * (theta_sen - rack_sen)
-    return damp_fric + t_pe, damp_fric + t_pe, 0.0, rf_state
 
 
 @njit
@@ -304,10 +318,10 @@ def sense_with_faults(
 
 # persistent state per scenario (between calls of run_sbw) ------------------------------
 (K_THETA, K_OMEGA, K_RACK, K_RACK_OMEGA, K_SEN_PREV, K_W_IIR, K_RK_SEN_PREV, K_RK_IIR,
- K_RK_ACCEL, K_REF_RATE_PREV, K_REF_ACCEL, K_KHAT, K_TMR_PREV, K_RF, K_THETA0,
+ K_RK_ACCEL, K_REF_RATE_PREV, K_REF_ACCEL, K_KHAT, K_TMR_PREV, K_THETA0,
  K_RHO_D, K_RHO_F, K_RHO_K, K_GAMMA, K_M33A, K_M35, K_REDUCED, K_SAMPLE,
- K_DIVERGED) = range(24)  # fmt: skip
-K_VEH = 24
+ K_DIVERGED) = range(23)  # fmt: skip
+K_VEH = 23
 """First of the 5 vehicle states."""
 K_X = K_VEH + N_VEH_STATE
 """First of the 4 estimator states."""
@@ -323,7 +337,36 @@ K_RK_BUF = K_HW_BUF + BUF_LEN
 """First of the ``BUF_LEN`` past rack angles."""
 K_PF = K_RK_BUF + BUF_LEN
 """First of the ``N_PREFILTER`` states of the estimator's measurement pre-filter."""
-N_KSTATE = K_PF + N_PREFILTER
+K_EST_INERTIA, K_EST_DAMPING, K_EST_FRICTION, K_EST_STIFFNESS_RATIO = range(K_X, K_X + 4)
+"""The estimator's states ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` (4.12) by name."""
+K_CTRL_X = K_PF + N_PREFILTER
+"""First of the ``MAX_STATE`` entries of the feel controller's state (its ``x``)."""
+K_LAST_SPEED = K_CTRL_X + MAX_STATE
+"""Speed [km/h] at which ``K_WS_A``/``K_WS_B`` were interpolated (-1: not yet)."""
+K_KBAR, K_B_TYRE, K_A_SUM, K_B_SUM = range(K_LAST_SPEED + 1, K_LAST_SPEED + 5)
+"""``K̄_r``, ``b̄_t`` and the basis-coefficient sums at ``K_LAST_SPEED``."""
+K_CALL_DIVERGED = K_B_SUM + 1
+"""Sample (within the last call) at which the run diverged, or -1: :func:`run_sbw` returns
+a view of this column."""
+K_WS_A = K_CALL_DIVERGED + 1
+"""Workspace: the ``N_STIFF`` stiffness coefficients at ``K_LAST_SPEED`` (3.6)."""
+K_WS_B = K_WS_A + N_STIFF
+"""Workspace: the ``N_DAMP`` damping and friction coefficients at ``K_LAST_SPEED``."""
+K_WS_RHO_RAW = K_WS_B + N_DAMP
+"""Workspace: the limited ratios (6.3) before the update's passivity check (3)."""
+K_WS_UPD = K_WS_RHO_RAW + 3
+"""Workspace: :func:`update_step`'s result ``(ρ_d, ρ_f, ρ_k, γ, m33a, m35, reduced)``."""
+K_WS_PLANT_SENSOR = K_WS_UPD + 7
+"""Workspace: ``(B, F, Δ_s, N T)`` of the hand wheel and the sensor in use (4)."""
+K_WS_H = K_WS_PLANT_SENSOR + 4
+"""Workspace: the estimator's regression row (4)."""
+K_WS_KWORK = K_WS_H + 4
+"""Workspace: the Kalman step's ``(6, 4)`` scratch, row major."""
+K_WS_VOUT = K_WS_KWORK + 24
+"""Workspace: the vehicle's outputs of a sample (8)."""
+K_WS_SIG = K_WS_VOUT + 8
+"""Workspace: the signals passed to the controller's step (``N_SIG``)."""
+N_KSTATE = K_WS_SIG + N_SIG
 
 
 @njit
@@ -386,14 +429,14 @@ def init_state(
         ``(n, N_KSTATE)``, written in place.
     """
     n = cfg.shape[0]
-    upd = np.zeros(7)
-    base = np.zeros(4)
-    plant_sensor = np.zeros(4)
     ones = np.ones(3)
     for s in range(n):
         c = cfg[s]
         st = state[s]
         st[:] = 0.0
+        upd = st[K_WS_UPD : K_WS_UPD + 7]
+        plant_sensor = st[K_WS_PLANT_SENSOR : K_WS_PLANT_SENSOR + 4]
+        base = c[C_BASE_BM : C_BASE_BM + 4]
         theta = theta_init[s]
         st[K_THETA] = theta
         st[K_RACK] = theta
@@ -412,14 +455,16 @@ def init_state(
         for j in range(BUF_LEN):
             st[K_HW_BUF + j] = theta
             st[K_RK_BUF + j] = theta
-        k_hat = c[C_RK_KHAT0]
-        if k_hat < 0.0:  # start the adaptive stiffness at the nominal load model
-            k_hat = lateral_stiffness(speed0[s], c[C_A1], c[C_A2], c[C_A3])
-        st[K_KHAT] = k_hat
+        # the adaptive stiffness starts at the nominal load model, or is held at 0
+        if c[C_RK_ADAPT] > 0.5:
+            st[K_KHAT] = lateral_stiffness(speed0[s], c[C_A1], c[C_A2], c[C_A3])
         for j in range(4):
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
-            base[j] = c[C_BASE_BM + j]
+        for j in range(MAX_STATE):
+            st[K_CTRL_X + j] = c[C_CTRL_X0 + j]
+        st[K_LAST_SPEED] = -1.0
+        st[K_CALL_DIVERGED] = -1.0
         n_g = gammas.shape[0]
         ef_now = phase_tables(ef[s], n_g, hw_on)
         # γ and ρ until the first update, and of the fixed-parameter controllers: the
@@ -428,7 +473,7 @@ def init_state(
             ones, base, plant_sensor, gammas, ef_now, phase_tables(effd[s], n_g, hw_on), upd,
             int(c[C_UPD_GAMMA_RULE]),
         )  # fmt: skip
-        if int(c[C_MODE]) != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0 and hw_on:
+        if c[C_CTRL_UPDATE] < 0.5 and c[C_FIX_GAMMA] > 0.0 and hw_on:
             # ... but a fixed design is made for the nominal sensor: its margins on the
             # degraded one fitted
             design = c[C_FIX_RHO_D : C_FIX_RHO_K + 1]
@@ -437,6 +482,188 @@ def init_state(
         for j in range(7):
             st[K_RHO_D + j] = upd[j]
         st[K_DIVERGED] = -1.0
+
+
+@njit
+def model_at_speed(
+    v_kph: float, speed: float, grid_kph: np.ndarray, a_table: np.ndarray, b_table: np.ndarray,
+    c: np.ndarray, st: np.ndarray, a: np.ndarray, b: np.ndarray,
+) -> None:  # fmt: skip
+    """Steering-model coefficients (3.6), their basis sums, ``K̄_r`` and ``b̄_t`` at a speed.
+
+    Written into ``a`` and ``b`` (views of ``K_WS_A``, ``K_WS_B``), ``K_A_SUM``,
+    ``K_B_SUM``, ``K_KBAR``,
+    ``K_B_TYRE`` and ``K_LAST_SPEED``; called only when the speed changes.
+    """
+    interp_coefficients(v_kph, grid_kph, a_table, a)
+    interp_coefficients(v_kph, grid_kph, b_table, b)
+    st[K_A_SUM] = coefficient_sum(a, N_STIFF - 1)
+    st[K_B_SUM] = coefficient_sum(b, N_DAMP - 1)
+    st[K_KBAR] = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
+    st[K_B_TYRE] = tyre_damping_at(
+        speed,
+        c[C_BT_V : C_BT_V + MAX_TYRE_DAMPING_POINTS],
+        c[C_BT_B : C_BT_B + MAX_TYRE_DAMPING_POINTS],
+        int(c[C_BT_N]),
+    )  # fmt: skip  (when the speed changes only)
+    st[K_LAST_SPEED] = v_kph
+
+
+@njit_step
+def sense_step(
+    theta: float, rack: float, h: int, inp: np.ndarray, st: np.ndarray,
+    hw_period: int, hw_delay: int, hw_bias: float, hw_stuck: float, delta: float,
+    inv_delta: float, rk_period: int, rk_delay: int, rk_bias: float, rk_stuck: float,
+    rk_delta: float, inv_rk_delta: float, t_s: float, inv_t: float, gamma: float,
+    rk_gamma: float,
+    sen_prev: float, w_iir: float, hw_age: int, rk_sen_prev: float, rk_iir: float, rk_age: int,
+    rk_accel: float, ref_rate_prev: float, ref_accel: float,
+) -> tuple[float, float, int, float, float, int, float, float, float]:  # fmt: skip
+    """Sense step: both angle sensors with their faults and the finite differences.
+
+    Hand wheel (5.1a), (5.2b), (5.3) with IIR coefficient ``gamma``; rack
+    (4.11), (4.12) with ``C_RK_GAMMA``; the rack acceleration is the finite
+    difference of its filtered velocity over the last update gap and the
+    reference acceleration (the SMC's feedforward) the low-passed finite
+    difference of the hand-wheel velocity.
+
+    Returns
+    -------
+    tuple
+        ``θ_sen, ω_IIR, hw_age, θ_r,sen, ω_r, rk_age, θ̈_r, ω_ref,prev, θ̈_ref``.
+    """
+    sen, w_iir, hw_age, _ = sense_with_faults(
+        theta, h, hw_period, hw_delay, hw_bias, inp[I_HW_NOISE], inp[I_HW_DROP],
+        hw_stuck, st, K_HW_BUF, sen_prev, w_iir, hw_age, delta, inv_delta, t_s, inv_t,
+        gamma,
+    )  # fmt: skip
+    rk_omega_prev = rk_iir
+    rk_sen, rk_iir, rk_age, inv_dt = sense_with_faults(
+        rack, h, rk_period, rk_delay, rk_bias, inp[I_RK_NOISE], inp[I_RK_DROP],
+        rk_stuck, st, K_RK_BUF, rk_sen_prev, rk_iir, rk_age, rk_delta, inv_rk_delta,
+        t_s, inv_t, rk_gamma,
+    )  # fmt: skip
+    if inv_dt > 0.0:  # a rack update arrived
+        rk_accel = (rk_iir - rk_omega_prev) * inv_dt  # FD of the filtered velocity
+    ref_accel = rk_gamma * ref_accel + (1.0 - rk_gamma) * (w_iir - ref_rate_prev) * inv_t
+    return sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, w_iir, ref_accel
+
+
+@njit_step
+def signal_constants(
+    sig: np.ndarray, f_sen: float, t_s: float, a_sum: float, b_sum: float, torque_sen: float
+) -> None:
+    """Write the signals that change with the speed at most (``SIG_F_SEN`` … ``SIG_B_SUM``)."""
+    sig[SIG_F_SEN] = f_sen
+    sig[SIG_SAMPLE_TIME] = t_s
+    sig[SIG_A_SUM] = a_sum
+    sig[SIG_B_SUM] = b_sum
+    sig[SIG_TORQUE_SEN] = torque_sen
+
+
+feel_step = builtin_step
+"""The feel controller called by :func:`command_step`: the built-ins here; a copy of the
+kernel made by :func:`kernel_for` binds a plug-in's step instead."""
+
+
+@njit_step
+def command_step(
+    mode: int, adapt: bool, rk_limit: float, t_s: float, sig: np.ndarray, a: np.ndarray,
+    b: np.ndarray, rho: np.ndarray, p: np.ndarray, xc: np.ndarray, gains: np.ndarray,
+    sen: float, w_iir: float, theta0_felt: float, rk_sen: float, rk_iir: float,
+    rk_accel: float, t_mr_prev: float, ref_accel: float, k_hat: float, speed: float,
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """Command step: the feel controller's step and the rack's sliding-mode control.
+
+    The controller sees the signals of :mod:`sbw_eval.stack.controllers`
+    (``SIG_*``, written into ``sig``, the state's ``K_WS_SIG``; those that
+    change per sample here, the rest by :func:`signal_constants`), the
+    coefficients ``a``, ``b`` at this speed, ``ρ``, its parameters ``p``
+    (``C_CTRL_P``) and its state ``xc`` (``K_CTRL_X``, advanced in place);
+    ``gains`` are the rack control's (``C_SMC``).  All arrays are views made
+    once per call.  The rack control is (4.9), (4.10) with torque limit
+    ``rk_limit``; without ``adapt`` (``C_RK_ADAPT`` = 0) it does not adapt
+    ``k̂_r``.  ``mode`` is ``C_MODE`` (which built-in; a plug-in ignores it).
+
+    Returns
+    -------
+    tuple of float
+        Hand-wheel torque command, its model and spring parts [N·m], rack
+        motor command [N·m] and ``k̂_r`` after the sample [N·m/rad].
+    """
+    sig[SIG_THETA_SEN] = sen
+    sig[SIG_OMEGA_IIR] = w_iir
+    sig[SIG_THETA0] = theta0_felt
+    sig[SIG_RACK_SEN] = rk_sen
+    sig[SIG_RACK_OMEGA] = rk_iir
+    sig[SIG_RACK_ACCEL] = rk_accel
+    sig[SIG_RACK_MOTOR_PREV] = t_mr_prev
+    sig[SIG_SPEED_MPS] = speed
+    t_cmd, t_f, t_add = feel_step(mode, sig, a, b, rho, p, xc)
+    t_mr, k_new = smc_step(
+        sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, rk_limit, t_s
+    )  # (4.9), (4.10)
+    if adapt:
+        k_hat = k_new
+    return t_cmd, t_f, t_add, t_mr, k_hat
+
+
+@njit_step
+def actuate_step(
+    tm_limit: float,
+    tm_step: float,
+    rk_lost: float,
+    h: int,
+    t_cmd: float,
+    t_hap_prev: float,
+    t_mr: float,
+) -> tuple[float, float]:
+    """Actuate step: the torques the motors deliver for the commands.
+
+    Hand wheel: the direct drive's saturation ``tm_limit`` [N·m] and largest
+    change per sample ``tm_step`` [N·m] (``C_TM_LIMIT``, ``C_TM_RATE`` · T;
+    faults, negative: none); rack: lost from sample ``rk_lost`` on
+    (``C_RK_LOST``, -1: never).
+
+    Returns
+    -------
+    tuple of float
+        Hand-wheel and rack motor torques delivered [N·m].
+    """
+    t_hap = t_cmd
+    if tm_limit >= 0.0:  # hand-wheel motor saturation
+        t_hap = min(max(t_hap, -tm_limit), tm_limit)
+    if tm_step >= 0.0:  # and slew rate
+        t_hap = min(max(t_hap, t_hap_prev - tm_step), t_hap_prev + tm_step)
+    t_mr_out = 0.0 if (rk_lost >= 0.0 and h >= rk_lost) else t_mr  # rack motor lost
+    return t_hap, t_mr_out
+
+
+@njit_step
+def advance_step(
+    c: np.ndarray, t_s: float, veh_p: np.ndarray, veh: np.ndarray, vout: np.ndarray,
+    inp: np.ndarray,
+    theta: float, omega: float, rack: float, rack_omega: float, t_hap: float, t_mr_out: float,
+    speed: float, mu: float,
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """Advance step: truth vehicle at the rack steer, then both plants over the sample.
+
+    The vehicle (``vehicle_step_into``, outputs in ``vout``) gives the rack
+    load; the plants integrate with the delivered torques held
+    (:func:`advance_plants`).
+
+    Returns
+    -------
+    tuple of float
+        Hand-wheel angle, rate, rack steer, rate after the sample and the mean
+        driver torque over it [N·m].
+    """
+    vehicle_step_into(veh, rack / veh_p[VP_RATIO], speed, mu, t_s, veh_p, vout)
+    load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
+    return advance_plants(
+        theta, omega, rack, rack_omega, t_hap, t_mr_out, load,
+        inp[I_DRIVER_TORQUE], inp[I_TARGET_ANGLE], c,
+    )  # fmt: skip
 
 
 @njit_parallel
@@ -480,27 +707,41 @@ def run_sbw(
     Returns
     -------
     numpy.ndarray
-        ``(n,)`` int64 sample index (within this call) at which a scenario
-        diverged, or -1.  A diverged scenario stays stopped in later calls and
-        repeats its last output row.
+        ``(n,)`` view of the state column ``K_CALL_DIVERGED``: the sample
+        index (within this call) at which a scenario diverged, or -1.  A
+        diverged scenario stays stopped in later calls and repeats its last
+        output row.
     """
     n, m = inputs.shape[0], inputs.shape[1]
-    diverged_at = -np.ones(n, dtype=np.int64)
     f_sen, limit, k0 = model_scalars[0], model_scalars[1], model_scalars[2]
     for s in prange(n):  # scenarios are independent: one per core
-        a = np.empty(N_STIFF)
-        b = np.empty(N_DAMP)
-        rho = np.ones(3)
-        rho_raw = np.ones(3)
-        upd = np.zeros(7)
-        plant_sensor = np.zeros(4)
-        base = np.zeros(4)
-        gains = np.zeros(10)
-        h_row = np.zeros(4)
-        kwork = np.zeros((6, 4))
         c = cfg[s]
         st = state[s]
-        mode = int(c[C_MODE])
+        st[K_CALL_DIVERGED] = -1.0
+        # views of the state: estimator, vehicle, ρ, workspace
+        rho = st[K_RHO_D : K_RHO_K + 1]
+        rho_raw = st[K_WS_RHO_RAW : K_WS_RHO_RAW + 3]
+        upd = st[K_WS_UPD : K_WS_UPD + 7]
+        plant_sensor = st[K_WS_PLANT_SENSOR : K_WS_PLANT_SENSOR + 4]
+        h_row = st[K_WS_H : K_WS_H + 4]
+        kwork = st[K_WS_KWORK : K_WS_KWORK + 24].reshape((6, 4))
+        vout = st[K_WS_VOUT : K_WS_VOUT + 8]
+        veh = st[K_VEH : K_VEH + N_VEH_STATE]
+        x = st[K_X : K_X + 4]
+        p_cov = st[K_P : K_P + 16].reshape((4, 4))
+        pf_state = st[K_PF : K_PF + N_PREFILTER]
+        a = st[K_WS_A : K_WS_A + N_STIFF]
+        b = st[K_WS_B : K_WS_B + N_DAMP]
+        sig = st[K_WS_SIG : K_WS_SIG + N_SIG]
+        signal_constants(sig, f_sen, c[C_T], st[K_A_SUM], st[K_B_SUM], 0.0)
+        xc = st[K_CTRL_X : K_CTRL_X + MAX_STATE]
+        p_ctrl = c[C_CTRL_P : C_CTRL_P + MAX_PARAMS]
+        gains = c[C_SMC : C_SMC + 10]
+        veh_p = c[C_VEH : C_VEH + N_VEH]
+        base = c[C_BASE_BM : C_BASE_BM + 4]
+        q = c[C_Q : C_Q + 4]
+        lower = c[C_EST_LOWER : C_EST_LOWER + 4]
+        uses_update = c[C_CTRL_UPDATE] > 0.5
         update_every = max(1, int(c[C_UPD_EVERY]))
         gamma_rule = int(c[C_UPD_GAMMA_RULE])
         use_inertia = c[C_EST_USE_INERTIA] > 0.5
@@ -508,16 +749,21 @@ def run_sbw(
         inv_t = 1.0 / t_s
         hw_from, rk_from = c[C_HW_FROM], c[C_RK_FROM]
         n_g = gammas.shape[0]
-        rk_gamma = c[C_RK_GAMMA]
-        # faults
-        fixed_on_fitted = mode != MODE_PROPOSED and c[C_FIX_GAMMA] > 0.0
+        fixed_on_fitted = not uses_update and c[C_FIX_GAMMA] > 0.0
+        pf_pole = c[C_EST_PF_POLE]
         hw_delay = int(c[C_HW_DELAY])
         hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
         rk_delay = int(c[C_RK_DELAY])
         rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
+        rk_gamma = c[C_RK_GAMMA]
+        mode = int(c[C_MODE])
+        adapt = c[C_RK_ADAPT] > 0.5
+        rk_limit = c[C_RK_LIMIT]
         tm_limit = c[C_TM_LIMIT]
         tm_step = c[C_TM_RATE] * t_s  # largest change of the motor torque per sample
         rk_lost = c[C_RK_LOST]
+        last_speed = st[K_LAST_SPEED]
+        kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
         # the sensors in use before the first sample of this call (init_state set up
@@ -533,36 +779,15 @@ def run_sbw(
         effd_now = phase_tables(effd[s], n_g, hw_on)
         rk_period, rk_delta = rack_sensor_now(c, rk_on)
         inv_rk_delta = 1.0 / rk_delta
-        for j in range(4):
-            base[j] = c[C_BASE_BM + j]
-        for j in range(10):
-            gains[j] = c[C_SMC + j]
-        q = c[C_Q : C_Q + 4].copy()
-        veh_p = c[C_VEH : C_VEH + N_VEH].copy()
-        ratio = veh_p[VP_RATIO]
-        vout = np.zeros(8)
-        # unpack the state
+        # unpack the scalar state
         theta, omega = st[K_THETA], st[K_OMEGA]
         rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
         sen_prev, w_iir = st[K_SEN_PREV], st[K_W_IIR]
         rk_sen_prev, rk_iir, rk_accel = st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL]
         ref_rate_prev, ref_accel = st[K_REF_RATE_PREV], st[K_REF_ACCEL]
-        k_hat, t_mr_prev, rf_state, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_RF], st[K_THETA0]
-        rho[0], rho[1], rho[2] = st[K_RHO_D], st[K_RHO_F], st[K_RHO_K]
+        k_hat, t_mr_prev, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_THETA0]
         gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
         hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
-        veh = st[K_VEH : K_VEH + N_VEH_STATE].copy()
-        x = st[K_X : K_X + 4].copy()
-        p_cov = st[K_P : K_P + 16].copy().reshape((4, 4))
-        pf_state = st[K_PF : K_PF + N_PREFILTER]  # a view: advanced in place
-        pf_pole = c[C_EST_PF_POLE]
-        lower = c[C_EST_LOWER : C_EST_LOWER + 4]
-        last_speed = -1.0
-        kbar = 0.0
-        b_tyre = 0.0
-        bt_n = int(c[C_BT_N])
-        bt_speeds = c[C_BT_V : C_BT_V + MAX_TYRE_DAMPING_POINTS]
-        bt_values = c[C_BT_B : C_BT_B + MAX_TYRE_DAMPING_POINTS]
         stopped = st[K_DIVERGED] >= 0.0
         for k in range(m):
             if stopped:
@@ -591,31 +816,23 @@ def run_sbw(
                 rk_on = True
                 rk_period, rk_delta = rack_sensor_now(c, True)
                 inv_rk_delta = 1.0 / rk_delta
-            # --- sensing (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
-            sen, w_iir, hw_age, _ = sense_with_faults(
-                theta, h, hw_period, hw_delay, hw_bias, inp[I_HW_NOISE], inp[I_HW_DROP],
-                hw_stuck, st, K_HW_BUF, sen_prev, w_iir, hw_age, delta, inv_delta, t_s, inv_t,
-                gamma,
+            # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
+            sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
+                sense_step(
+                    theta, rack, h, inp, st, hw_period, hw_delay, hw_bias, hw_stuck, delta,
+                    inv_delta, rk_period, rk_delay, rk_bias, rk_stuck, rk_delta, inv_rk_delta,
+                    t_s, inv_t, gamma, rk_gamma, sen_prev, w_iir, hw_age, rk_sen_prev,
+                    rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
+                )
             )  # fmt: skip
             sen_prev = sen
-            rk_omega_prev = rk_iir
-            rk_sen, rk_iir, rk_age, inv_dt = sense_with_faults(
-                rack, h, rk_period, rk_delay, rk_bias, inp[I_RK_NOISE], inp[I_RK_DROP],
-                rk_stuck, st, K_RK_BUF, rk_sen_prev, rk_iir, rk_age, rk_delta, inv_rk_delta,
-                t_s, inv_t, rk_gamma,
-            )  # fmt: skip
             rk_sen_prev = rk_sen
-            if inv_dt > 0.0:  # a rack update arrived
-                rk_accel = (rk_iir - rk_omega_prev) * inv_dt  # FD of the filtered velocity
-            ref_accel = rk_gamma * ref_accel + (1.0 - rk_gamma) * (w_iir - ref_rate_prev) * inv_t
-            ref_rate_prev = w_iir
-            # --- steering model and K̄_r at this speed (3.6), (4.8)
+            # --- steering model and K̄_r at this speed (3.6), (4.8): only when it changes
             if v_kph != last_speed:
-                interp_coefficients(v_kph, grid_kph, a_table, a)
-                interp_coefficients(v_kph, grid_kph, b_table, b)
-                kbar = lateral_stiffness(speed, c[C_A1], c[C_A2], c[C_A3])
-                b_tyre = tyre_damping_at(speed, bt_speeds, bt_values, bt_n)
+                model_at_speed(v_kph, speed, grid_kph, a_table, b_table, c, st, a, b)
                 last_speed = v_kph
+                kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
+                signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM], 0.0)
             # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
             # Y and H pre-filtered alike at every sample
             y = regression_into(
@@ -635,42 +852,53 @@ def run_sbw(
                 for j in range(4):
                     p_cov[j, j] += q[j]  # (4.13) prediction only
             # --- parameter update (6.2)-(6.6)
-            if mode == MODE_PROPOSED and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
-                limited_ratios(x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw)
+            if uses_update and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
+                limited_ratios(
+                    x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
+                )  # (6.3)
                 update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
-                rho[:] = upd[0:3]
+                for j in range(3):  # element-wise: both are views of the state
+                    rho[j] = upd[j]
                 gamma = upd[3]
                 m33a, m35, reduced = upd[4], upd[5], upd[6]
             # --- elastic equilibrium (3.8), (3.10)
             theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
             theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
-            # --- commands
-            t_hap, t_f, t_add, rf_state = feel_command(
-                mode, sen, w_iir, theta0_felt, a, b, f_sen, rho,
-                rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
+            # --- command: feel controller and rack control
+            t_cmd, t_f, t_add, t_mr, k_hat = command_step(
+                mode, adapt, rk_limit, t_s, sig, a, b, rho, p_ctrl, xc, gains, sen, w_iir,
+                theta0_felt, rk_sen, rk_iir, rk_accel, t_mr_prev, ref_accel, k_hat, speed,
             )  # fmt: skip
-            if tm_limit >= 0.0:  # hand-wheel motor saturation
-                t_hap = min(max(t_hap, -tm_limit), tm_limit)
-            if tm_step >= 0.0:  # and slew rate
-                t_hap = min(max(t_hap, t_hap_prev - tm_step), t_hap_prev + tm_step)
+            # --- actuate: what the motors deliver
+            t_hap, t_mr_out = actuate_step(tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr)
             t_hap_prev = t_hap
-            t_mr, k_hat = smc_step(
-                sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[C_RK_LIMIT], t_s
-            )
-            t_mr_out = 0.0 if (rk_lost >= 0.0 and h >= rk_lost) else t_mr  # rack motor lost
-            # --- truth vehicle at the current rack steer
-            vehicle_step_into(veh, rack / ratio, speed, mu, t_s, veh_p, vout)
-            load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
+            # --- advance: truth vehicle at the current rack steer, then both plants
             o = out[s, k]
             o[O_THETA] = theta
             o[O_OMEGA] = omega
+            o[O_RK] = rack
+            o[O_RK_OMEGA] = rack_omega
+            theta, omega, rack, rack_omega, t_sw = advance_step(
+                c,
+                t_s,
+                veh_p,
+                veh,
+                vout,
+                inp,
+                theta,
+                omega,
+                rack,
+                rack_omega,
+                t_hap,
+                t_mr_out,
+                speed,
+                mu,
+            )
             o[O_SEN] = sen
             o[O_IIR] = w_iir
             o[O_TMOT] = t_hap
             o[O_TF] = t_f
             o[O_TADD] = t_add
-            o[O_RK] = rack
-            o[O_RK_OMEGA] = rack_omega
             o[O_RK_SEN] = rk_sen
             o[O_RK_TM] = t_mr_out
             o[O_RK_LOAD] = vout[O_RACK_LOAD]
@@ -695,40 +923,110 @@ def run_sbw(
             o[O_M35] = m35
             o[O_REDUCED] = reduced
             o[O_THETA0] = theta0
-            # --- integrate both plants over the sample
-            theta, omega, rack, rack_omega, t_sw = advance_plants(
-                theta, omega, rack, rack_omega, t_hap, t_mr_out, load,
-                inp[I_DRIVER_TORQUE], inp[I_TARGET_ANGLE], c,
-            )  # fmt: skip
             o[O_TSW] = t_sw
             t_mr_prev = t_mr  # the controllers know their command only
             bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
             if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
-                diverged_at[s] = k
+                st[K_CALL_DIVERGED] = k
                 stopped = True
                 st[K_DIVERGED] = sample + k
                 for j in range(N_OUT):
                     st[K_LAST + j] = o[j]
-        # pack the state
-        if not stopped or diverged_at[s] >= 0:
+        # pack the scalar state
+        if not stopped or st[K_CALL_DIVERGED] >= 0:
             st[K_THETA], st[K_OMEGA] = theta, omega
             st[K_RACK], st[K_RACK_OMEGA] = rack, rack_omega
             st[K_SEN_PREV], st[K_W_IIR] = sen_prev, w_iir
             st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL] = rk_sen_prev, rk_iir, rk_accel
             st[K_REF_RATE_PREV], st[K_REF_ACCEL] = ref_rate_prev, ref_accel
-            st[K_KHAT], st[K_TMR_PREV], st[K_RF], st[K_THETA0] = k_hat, t_mr_prev, rf_state, theta0
-            st[K_RHO_D], st[K_RHO_F], st[K_RHO_K] = rho[0], rho[1], rho[2]
+            st[K_KHAT], st[K_TMR_PREV], st[K_THETA0] = k_hat, t_mr_prev, theta0
             st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
             st[K_SAMPLE] = sample + m
             st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
-            st[K_VEH : K_VEH + N_VEH_STATE] = veh
-            st[K_X : K_X + 4] = x
-            st[K_P : K_P + 16] = p_cov.ravel()
-            if m > 0 and diverged_at[s] < 0:
+            if m > 0 and st[K_CALL_DIVERGED] < 0:
                 for j in range(N_OUT):
                     st[K_LAST + j] = out[s, m - 1, j]
-    return diverged_at
+    return state[:, K_CALL_DIVERGED]
 
 
 run_sbw_serial = serial_twin(run_sbw, "run_sbw_serial")
 """:func:`run_sbw` compiled single-threaded: for one scenario per call (the environments)."""
+
+
+@dataclass(frozen=True)
+class Kernel:
+    """The kernel's entry points for one feel controller.
+
+    Attributes
+    ----------
+    run, run_serial
+        :func:`run_sbw` and :func:`run_sbw_serial` calling the controller's step.
+    command
+        :func:`command_step` calling it (the reference loop's command).
+    compiled
+        Whether the controller's step, and so the kernel, is compiled.
+    """
+
+    run: Any
+    run_serial: Any
+    command: Any
+    compiled: bool
+
+
+BUILT_IN_KERNEL = Kernel(run_sbw, run_sbw_serial, command_step, True)
+"""The kernel of the built-in controllers (cached on disk)."""
+_KERNELS: dict[int, tuple[Any, Kernel]] = {}
+
+
+def _rebind(func: Any, namespace: dict[str, Any], name: str, compile_with: Any) -> Any:
+    """A copy of a kernel function whose globals are ``namespace`` (compiled or plain)."""
+    py = getattr(func, "py_func", func)
+    copy = types.FunctionType(py.__code__, namespace, name, py.__defaults__, py.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = py.__doc__
+    copy.__module__ = py.__module__
+    return compile_with(copy) if compile_with is not None else copy
+
+
+def kernel_for(controller: FeelController) -> Kernel:
+    """The kernel of a feel controller: the built-in one, or a copy bound to a plug-in.
+
+    A compiled plug-in (``controller.step`` a numba dispatcher) gets a copy of
+    :func:`command_step` and :func:`run_sbw` whose global ``feel_step`` is an
+    adapter calling ``controller.step``; numba compiles it on first use (once
+    per controller and process: closures over a user's function are not cached
+    on disk) and inlines the step as it does the built-ins'.  A plain-Python
+    step gets the same source uncompiled (the inner steps stay compiled): the
+    same numbers, slowly.
+    """
+    if controller.name in BUILT_INS and BUILT_INS[controller.name] is controller:
+        return BUILT_IN_KERNEL
+    key = id(controller.step)
+    hit = _KERNELS.get(key)
+    if hit is not None and hit[0] is controller.step:
+        return hit[1]
+    step = controller.step
+
+    def adapter(
+        mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray,
+        p: np.ndarray, x: np.ndarray,
+    ) -> tuple[float, float, float]:  # fmt: skip
+        return step(sig, a, b, rho, p, x)  # type: ignore[no-any-return]
+
+    namespace = dict(globals())
+    tag = f"{controller.name}".replace(".", "_").replace(":", "__").replace("-", "_")
+    if controller.compiled:
+        opts = {"fastmath": {"contract"}}
+        namespace["feel_step"] = numba.njit(**opts)(adapter)
+        namespace["command_step"] = _rebind(
+            command_step, namespace, f"command_step__{tag}", numba.njit(**opts)
+        )
+        run = _rebind(run_sbw, namespace, f"run_sbw__{tag}", numba.njit(parallel=True, **opts))
+        serial = _rebind(run_sbw, namespace, f"run_sbw_serial__{tag}", numba.njit(**opts))
+    else:
+        namespace["feel_step"] = adapter
+        namespace["command_step"] = _rebind(command_step, namespace, f"command_step__{tag}", None)
+        run = serial = _rebind(run_sbw, namespace, f"run_sbw__{tag}", None)
+    kernel = Kernel(run, serial, namespace["command_step"], controller.compiled)
+    _KERNELS[key] = (step, kernel)
+    return kernel

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.stack import controllers
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
 from sbw_eval.stack.faults import Faults, sample_index
@@ -38,8 +39,8 @@ from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
 from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
 from sbw_eval.stack.passivity import GAMMA_RULES, MotionBounds
 from sbw_eval.stack.plant import HandWheelParams
-from sbw_eval.stack.rack import RackParams, SmcParams, smc_step
-from sbw_eval.stack.sensors import SensorParams, sense_and_filter
+from sbw_eval.stack.rack import RackParams, SmcParams
+from sbw_eval.stack.sensors import SensorParams
 from sbw_eval.stack.steering_model import (
     LOW_SPEED_KPH,
     N_DAMP,
@@ -49,7 +50,6 @@ from sbw_eval.stack.steering_model import (
     SteeringModelTable,
     equilibrium_rate,
     equilibrium_scale,
-    interp_coefficients,
     load_table,
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
@@ -60,7 +60,7 @@ from sbw_eval.stack.update import (
     reference_update,
     update_step,
 )
-from sbw_eval.stack.vehicle import VehicleParams, vehicle_step_into
+from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.validation import finite_array, in_range, non_negative
 
 LOG = logging.getLogger("sbw_eval")
@@ -128,7 +128,8 @@ class SbwConfig:
     Attributes
     ----------
     controller
-        One of :data:`sbw_eval.stack.kernel.CONTROLLERS`.
+        One of :data:`sbw_eval.stack.kernel.CONTROLLERS` or the import path
+        ``"package.module:Name"`` of a :class:`sbw_eval.stack.controllers.FeelController`.
     plant, sensor
         Hand-wheel plant and angle sensor (``sensor.iir_gamma`` is replaced by
         the update's choice).
@@ -180,15 +181,16 @@ class SbwConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.faults, Faults):
             raise ParameterError("faults", f"must be a Faults, got {type(self.faults).__name__}")
-        if self.controller not in K.CONTROLLERS:
-            raise ParameterError(
-                "controller", f"must be one of {list(K.CONTROLLERS)}, got {self.controller!r}"
-            )
+        controllers.resolve(self.controller)  # a built-in or an importable plug-in
         non_negative("arm_stiffness_nm_per_rad", self.arm_stiffness_nm_per_rad)
         non_negative("arm_damping_nms_per_rad", self.arm_damping_nms_per_rad)
         in_range("diverge_rad", self.diverge_rad, 0.0, 100.0, low_open=True)
         if abs(self.rack.sample_time_s - self.sensor.sample_time_s) > 1e-15:
             raise ParameterError("rack.sample_time_s", "must equal sensor.sample_time_s")
+
+    def feel_controller(self) -> controllers.FeelController:
+        """The feel controller named by :attr:`controller`."""
+        return controllers.resolve(self.controller)
 
     def steering_table(self) -> SteeringModelTable:
         """The steering-model table in use."""
@@ -241,7 +243,15 @@ class SbwConfig:
     def config_row(self, table: SteeringModelTable) -> np.ndarray:
         """Return this configuration as a row of :func:`sbw_eval.stack.kernel.run_sbw`."""
         c = np.zeros(K.N_CFG)
-        c[K.C_MODE] = K.CONTROLLERS.index(self.controller)
+        ctrl = self.feel_controller()
+        c[K.C_MODE] = K.CONTROLLERS.index(ctrl.name) if ctrl.name in K.CONTROLLERS else -1
+        c[K.C_CTRL_UPDATE] = float(ctrl.uses_update)
+        c[K.C_RK_ADAPT] = float(ctrl.adapts_rack_stiffness)
+        c[K.C_CTRL_NX] = ctrl.state_size
+        p_ctrl = ctrl.parameter_vector(self)
+        c[K.C_CTRL_P : K.C_CTRL_P + p_ctrl.size] = p_ctrl
+        x_ctrl = ctrl.state_vector()
+        c[K.C_CTRL_X0 : K.C_CTRL_X0 + x_ctrl.size] = x_ctrl
         p, s, r = self.plant, self.sensor, self.rack
         c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
         c[K.C_HW_SUB] = p.substeps
@@ -261,7 +271,6 @@ class SbwConfig:
         c[K.C_BT_N] = bt_speeds.size
         c[K.C_BT_V : K.C_BT_V + bt_speeds.size] = bt_speeds
         c[K.C_BT_B : K.C_BT_B + bt_values.size] = bt_values
-        c[K.C_RK_KHAT0] = -1.0  # the kernel starts k̂ at K̄_r(v) of the first sample
         e = self.estimator
         c[K.C_EST_INERTIA] = e.initial_inertia_kgm2
         c[K.C_EST_USE_INERTIA] = float(e.estimate_inertia)
@@ -282,18 +291,8 @@ class SbwConfig:
         c[K.C_EST_LOWER : K.C_EST_LOWER + 4] = e.lower_bounds()
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
-        c[K.C_VS_K] = self.spring.stiffness_nm_per_rad
-        c[K.C_VS_Z] = self.spring.dead_zone_rad
-        c[K.C_RF_GAIN] = self.baselines.rack_force_gain
-        c[K.C_RF_POLE] = self.baselines.lowpass_coefficient(s.sample_time_s)
-        c[K.C_PE_GAIN] = self.baselines.position_gain_nm_per_rad
         c[K.C_DIVERGE] = self.diverge_rad
         c[K.C_SMC : K.C_SMC + 10] = self.smc.as_array()
-        if self.controller == "position-error":
-            # position-position feel: the rack control must not learn the load away,
-            # or the tracking error that carries the feel vanishes (k̂ held at 0)
-            c[K.C_SMC + 3] = 1e30  # adaptation gain ρ → no adaptation (4.10)
-            c[K.C_RK_KHAT0] = 0.0
         c[K.C_VEH : K.C_HW_PERIOD] = self.vehicle.as_array()
         self._fault_columns(c, base)
         return c
@@ -318,7 +317,7 @@ class SbwConfig:
             c[first] = sample_index(fault.from_s, t_s) if fault.switches else -1.0
             c[first + 1] = nominal
         c[K.C_FIX_GAMMA] = -1.0
-        if self.controller != "proposed" and self.update_sensor() is not self.sensor:
+        if not self.feel_controller().uses_update and self.update_sensor() is not self.sensor:
             # a fixed design is made for the nominal sensor: the update at ρ = 1 there
             g, ef, effd = gamma_tables(self.sensor, self.bounds)
             design = np.zeros(7)
@@ -486,7 +485,24 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     state = np.zeros((len(configs), K.N_KSTATE))
     K.init_state(cfg, theta0, inp[:, 0, K.I_SPEED].copy(), gammas, ef, effd, state)
     out = np.zeros((len(configs), m, K.N_OUT))
-    diverged = K.run_sbw(cfg, inp, state, grid, a_full, b_full, scalars, gammas, ef, effd, out)
+    per_row = [K.kernel_for(c.feel_controller()) for c in configs]
+    kernels = {id(k): k for k in per_row}
+    if len(kernels) == 1:
+        run = per_row[0].run
+        diverged = run(cfg, inp, state, grid, a_full, b_full, scalars, gammas, ef, effd, out)
+    else:  # several kernels: one call each over its own rows (rows are independent)
+        diverged = np.full(len(configs), -1.0)
+        for key, kernel in kernels.items():
+            rows = np.array([i for i, k in enumerate(per_row) if id(k) == key])
+            sub_state = np.ascontiguousarray(state[rows])
+            sub_out = np.zeros((rows.size, m, K.N_OUT))
+            d = kernel.run(
+                np.ascontiguousarray(cfg[rows]), np.ascontiguousarray(inp[rows]), sub_state,
+                grid, a_full, b_full, scalars, gammas, np.ascontiguousarray(ef[rows]),
+                np.ascontiguousarray(effd[rows]), sub_out,
+            )  # fmt: skip
+            diverged[rows] = d
+            out[rows] = sub_out
     return [
         _frame(out[i], arrays[i], t_s, int(diverged[i]), configs[i]) for i in range(len(configs))
     ]
@@ -540,13 +556,9 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     c = config.config_row(table)
     grid, a_full, b_full, scalars = model_arrays(table)
     f_sen, limit, k0 = scalars
-    mode = K.CONTROLLERS.index(config.controller)
     est = RoadEstimator(config.estimator, config.lateral_load())
     base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
-    veh_p = config.vehicle.as_array()
     lm = config.lateral_load()
-    a = np.empty(N_STIFF)
-    b = np.empty(N_DAMP)
 
     def update(
         rho_raw: tuple[float, float, float],
@@ -557,47 +569,53 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         return np.array(rho_t), g, m33a, m35, float(red)
 
     rho, gamma, m33a, m35, reduced = update((1.0, 1.0, 1.0))
-    theta = inputs.theta_init_rad
-    omega = 0.0
-    rack = theta
-    rack_omega = 0.0
-    delta = c[K.C_HW_DELTA]
-    sen_prev = delta * np.floor(theta / delta + 0.5)
-    w_iir = 0.0
-    rk_sen_prev = c[K.C_RK_DELTA] * np.floor(rack / c[K.C_RK_DELTA] + 0.5)
-    rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
-    k_hat = c[K.C_RK_KHAT0]
-    if k_hat < 0.0:
-        k_hat = float(lateral_stiffness(float(inp[0, K.I_SPEED]), lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
-    gains = c[K.C_SMC : K.C_SMC + 10].copy()
-    t_mr_prev = rf_state = theta0 = 0.0
+    ctrl = config.feel_controller()
+    kernel = K.kernel_for(ctrl)
+    # the kernel's own state row: initial values, the controller's state and the workspace
+    # of the shared steps (the delay buffers stay unused: no faults here)
+    gammas, ef, effd = config.update_tables()
+    st2 = np.zeros((1, K.N_KSTATE))
+    K.init_state(
+        c[None, :], np.array([inputs.theta_init_rad]), inp[:1, K.I_SPEED].copy(), gammas,
+        ef[None, :], effd[None, :], st2,
+    )  # fmt: skip
+    st = st2[0]
+    a, b = st[K.K_WS_A : K.K_WS_A + N_STIFF], st[K.K_WS_B : K.K_WS_B + N_DAMP]
+    sig, xc = st[K.K_WS_SIG : K.K_WS_SIG + K.N_SIG], st[K.K_CTRL_X : K.K_CTRL_X + K.MAX_STATE]
+    p_ctrl, gains = c[K.C_CTRL_P : K.C_CTRL_P + K.MAX_PARAMS], c[K.C_SMC : K.C_SMC + 10]
+    veh_p = c[K.C_VEH : K.C_VEH + K.N_VEH]
+    theta, omega = st[K.K_THETA], 0.0
+    rack, rack_omega = st[K.K_RACK], 0.0
+    sen_prev, rk_sen_prev = st[K.K_SEN_PREV], st[K.K_RK_SEN_PREV]
+    w_iir = rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
+    hw_age = rk_age = 0
+    k_hat = st[K.K_KHAT]
+    t_mr_prev = t_hap_prev = theta0 = 0.0
     veh = np.zeros(5)
     vout = np.zeros(8)
     out = np.zeros((m, K.N_OUT))
     diverged_at = -1
     u = config.update
     update_every = int(c[K.C_UPD_EVERY])
-    g_r = c[K.C_RK_GAMMA]
+    delta, rk_delta = c[K.C_HW_DELTA], c[K.C_RK_DELTA]
     raw = np.ones(3)
+    rho_arr = np.array(rho, dtype=float)
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
         v_kph = 3.6 * speed
         mu = float(row[K.I_MU])
-        sen, w_iir = sense_and_filter(theta, sen_prev, w_iir, delta, 1.0 / delta, 1.0 / t_s, gamma)
-        sen_prev = sen
-        rk_omega_prev = rk_iir
-        rk_delta = c[K.C_RK_DELTA]
-        rk_sen, rk_iir = sense_and_filter(
-            rack, rk_sen_prev, rk_iir, rk_delta, 1.0 / rk_delta, 1.0 / t_s, g_r
-        )
-        rk_sen_prev = rk_sen
-        rk_accel = (rk_iir - rk_omega_prev) * (1.0 / t_s)  # FD of the filtered velocity
-        ref_accel = g_r * ref_accel + (1.0 - g_r) * (w_iir - ref_rate_prev) * (1.0 / t_s)
-        ref_rate_prev = w_iir
+        sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
+            K.sense_step(
+                theta, rack, k, row, st, 1, 0, 0.0, -1.0, delta, 1.0 / delta, 1, 0, 0.0, -1.0,
+                rk_delta, 1.0 / rk_delta, t_s, 1.0 / t_s, gamma, c[K.C_RK_GAMMA], sen_prev,
+                w_iir, hw_age, rk_sen_prev, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
+            )
+        )  # fmt: skip
+        sen_prev, rk_sen_prev = sen, rk_sen
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        if mode == K.MODE_PROPOSED and v_kph >= u.min_speed_kph and k % update_every == 0:
+        if ctrl.uses_update and v_kph >= u.min_speed_kph and k % update_every == 0:
             limited_ratios(
                 e.damping_nms_per_rad,
                 e.friction_nm,
@@ -608,37 +626,51 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
                 raw,
             )  # fmt: skip  (6.3)
             rho, gamma, m33a, m35, reduced = update((raw[0], raw[1], raw[2]))
-        interp_coefficients(v_kph, grid, a_full, a)
-        interp_coefficients(v_kph, grid, b_full, b)
+            rho_arr[:] = rho
+        K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
+        K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM], 0.0)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
-        t_hap, t_f, t_add, rf_state = K.feel_command(
-            mode, sen, w_iir, theta0 * equilibrium_scale(v_kph), a, b, f_sen, rho,
-            rk_sen, rk_iir, rk_accel, t_mr_prev, c, rf_state,
+        theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+        t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(
+            int(c[K.C_MODE]), ctrl.adapts_rack_stiffness, c[K.C_RK_LIMIT], t_s, sig, a, b,
+            rho_arr, p_ctrl, xc, gains, sen, w_iir, theta0_felt, rk_sen, rk_iir, rk_accel,
+            t_mr_prev, ref_accel, k_hat, speed,
         )  # fmt: skip
-        t_mr, k_hat = smc_step(
-            sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, c[K.C_RK_LIMIT], t_s
+        t_hap, t_mr_out = K.actuate_step(
+            c[K.C_TM_LIMIT], c[K.C_TM_RATE] * t_s, c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr
         )
-        vehicle_step_into(veh, rack / veh_p[K.VP_RATIO], speed, mu, t_s, veh_p, vout)
-        load = vout[K.O_RACK_LOAD] + row[K.I_RACK_DISTURBANCE]
+        t_hap_prev = t_hap
+        before = (theta, omega, rack, rack_omega)
+        theta, omega, rack, rack_omega, t_sw = K.advance_step(
+            c,
+            t_s,
+            veh_p,
+            veh,
+            vout,
+            row,
+            theta,
+            omega,
+            rack,
+            rack_omega,
+            t_hap,
+            t_mr_out,
+            speed,
+            mu,
+        )
         values: dict[int, Any] = {
-            K.O_THETA: theta, K.O_OMEGA: omega, K.O_SEN: sen, K.O_IIR: w_iir, K.O_TMOT: t_hap,
-            K.O_TF: t_f, K.O_TADD: t_add, K.O_RK: rack, K.O_RK_OMEGA: rack_omega,
-            K.O_RK_SEN: rk_sen, K.O_RK_TM: t_mr, K.O_RK_LOAD: vout[K.O_RACK_LOAD],
-            K.O_RK_DIST: row[K.I_RACK_DISTURBANCE], K.O_KHAT: k_hat,
-            K.O_FYF: vout[K.O_FY_FRONT], K.O_MZF: vout[K.O_MZ_FRONT], K.O_ALPHA: vout[K.VO_ALPHA],
-            K.O_AY_: vout[K.O_AY], K.O_YAW: veh[K.S_R], K.O_SPEED: speed, K.O_MU: mu,
-            K.O_KBAR: kbar, K.O_EST_B: e.damping_nms_per_rad, K.O_EST_F: e.friction_nm,
-            K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho[0], K.O_RHO_F: rho[1], K.O_RHO_K: rho[2],
-            K.O_GAMMA: gamma, K.O_M33A: m33a, K.O_M35: m35, K.O_REDUCED: reduced,
-            K.O_THETA0: theta0,
+            K.O_THETA: before[0], K.O_OMEGA: before[1], K.O_SEN: sen, K.O_IIR: w_iir,
+            K.O_TMOT: t_hap, K.O_TF: t_f, K.O_TADD: t_add, K.O_RK: before[2],
+            K.O_RK_OMEGA: before[3], K.O_RK_SEN: rk_sen, K.O_RK_TM: t_mr_out,
+            K.O_RK_LOAD: vout[K.O_RACK_LOAD], K.O_RK_DIST: row[K.I_RACK_DISTURBANCE],
+            K.O_KHAT: k_hat, K.O_FYF: vout[K.O_FY_FRONT], K.O_MZF: vout[K.O_MZ_FRONT],
+            K.O_ALPHA: vout[K.VO_ALPHA], K.O_AY_: vout[K.O_AY], K.O_YAW: veh[K.S_R],
+            K.O_SPEED: speed, K.O_MU: mu, K.O_KBAR: kbar, K.O_EST_B: e.damping_nms_per_rad,
+            K.O_EST_F: e.friction_nm, K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho_arr[0],
+            K.O_RHO_F: rho_arr[1], K.O_RHO_K: rho_arr[2], K.O_GAMMA: gamma, K.O_M33A: m33a,
+            K.O_M35: m35, K.O_REDUCED: reduced, K.O_THETA0: theta0, K.O_TSW: t_sw,
         }  # fmt: skip
         for j, v in values.items():
             out[k, j] = v
-        theta, omega, rack, rack_omega, t_sw = K.advance_plants(
-            theta, omega, rack, rack_omega, t_hap, t_mr, load,
-            row[K.I_DRIVER_TORQUE], row[K.I_TARGET_ANGLE], c,
-        )  # fmt: skip
-        out[k, K.O_TSW] = t_sw
         t_mr_prev = t_mr
         if not (np.isfinite(theta) and np.isfinite(rack)) or abs(theta) > config.diverge_rad:
             diverged_at = k

@@ -101,13 +101,32 @@ def interp_coefficients(
 
 
 @njit
+def coefficient_sum(coeffs: np.ndarray, n_terms: int) -> float:
+    """``Σ_{i=1..n_terms} c_i``: the constant of :func:`_basis_sum`, summed in order."""
+    total_c = 0.0
+    for i in range(n_terms):
+        total_c += coeffs[i]
+    return total_c
+
+
+@njit
 def _basis_sum(coeffs: np.ndarray, n_terms: int, x: float) -> float:
-    """``Σ_{i=1..n_terms} c_i f_i(x)`` for ``n_terms ≤ 30``.
+    """``Σ_{i=1..n_terms} c_i f_i(x)`` for ``n_terms ≤ 30``."""
+    if x == 0.0:
+        return 0.0
+    return _basis_sum_given(coeffs, n_terms, x, coefficient_sum(coeffs, n_terms))
+
+
+@njit
+def _basis_sum_given(coeffs: np.ndarray, n_terms: int, x: float, total_c: float) -> float:
+    """``Σ_{i=1..n_terms} c_i f_i(x)`` with ``total_c = Σ c_i`` computed once per speed.
 
     With ``u = (|x|+1)^(1/40)`` every term is ``u^(i+20) − 1`` (3.3), so the sum
     is ``u^21 P(u) − Σ c_i`` with the polynomial ``P(u) = Σ c_{j+1} u^j``,
     evaluated by Horner's rule in two interleaved chains (even and odd powers
-    in ``u²``) to halve the dependency latency of the hot loop.
+    in ``u²``) to halve the dependency latency of the hot loop.  The constant
+    ``Σ c_i`` changes only with the coefficients (the speed): the 1 kHz loops
+    pass it in (:func:`coefficient_sum`) instead of re-summing every sample.
     """
     if x == 0.0:
         return 0.0
@@ -125,9 +144,6 @@ def _basis_sum(coeffs: np.ndarray, n_terms: int, x: float) -> float:
         odd = odd * u2 + coeffs[j]
         even = even * u2 + coeffs[j - 1]
         j -= 2
-    total_c = 0.0
-    for i in range(n_terms):
-        total_c += coeffs[i]
     poly = even + u * odd  # even chain: powers 0, 2, 4, …; odd chain: 1, 3, 5, … (in u²)
     u21 = math.sqrt(ax) * u  # u^20 · u
     return (u21 * poly - total_c) * np.sign(x)
@@ -148,6 +164,20 @@ def stiffness_torque(theta: float, theta0: float, a: np.ndarray) -> float:
 def damping_torque(rate: float, b: np.ndarray) -> float:
     """Damping torque ``Σ_{i=1..30} b_i f_i(θ̇)`` (3.4) [N·m] at rate [rad/s]."""
     return _basis_sum(b, N_DAMP - 1, rate * RAD2DEG)  # (3.4)
+
+
+@njit
+def stiffness_torque_sum(theta: float, theta0: float, a: np.ndarray, a_sum: float) -> float:
+    """:func:`stiffness_torque` with ``a_sum = coefficient_sum(a, N_STIFF - 1)`` given."""
+    x = theta * RAD2DEG
+    linear = a[N_STIFF - 1] * (x - theta0 * RAD2DEG)  # (3.11) moving equilibrium
+    return linear + _basis_sum_given(a, N_STIFF - 1, x, a_sum)  # (3.2)
+
+
+@njit
+def damping_torque_sum(rate: float, b: np.ndarray, b_sum: float) -> float:
+    """:func:`damping_torque` with ``b_sum = coefficient_sum(b, N_DAMP - 1)`` given."""
+    return _basis_sum_given(b, N_DAMP - 1, rate * RAD2DEG, b_sum)  # (3.4)
 
 
 @njit

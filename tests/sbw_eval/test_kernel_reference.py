@@ -4,8 +4,17 @@
 histories of the cases below, recorded with the kernel as it was before it was
 split into named steps and the controllers became plug-ins (the integer-mode
 loop).  Equality of the digests is bit-identity of every sample of every
-column.  Regenerate only on a deliberate change of the physics:
-``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py > tests/sbw_eval/data/kernel_reference.json``.
+column.
+
+One explained difference: ``position-error`` used to switch the rack's
+stiffness adaptation off with an adaptation gain ``ρ = 1e30`` and ``k̂_r(0) = 0``;
+(4.10) then still moved ``k̂_r`` by crumbs (at most 3.2e-28 N·m/rad on the case
+below, 1292 samples non-zero), which never changed a rounded torque.  The
+controller now declares ``adapts_rack_stiffness = False`` and ``k̂_r`` is exactly
+0: its column ``smc_stiffness_nm_per_rad`` differs, every other column is
+identical.  Regenerate only on a deliberate change of the physics:
+``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py > REFERENCE`` (the
+path below).
 """
 
 import hashlib
@@ -22,6 +31,7 @@ from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate_batch
 
 REFERENCE = Path(__file__).parent / "data" / "kernel_reference.json"
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
+KHAT = "smc_stiffness_nm_per_rad"
 BUILT_INS = ("proposed", "proposed-no-update", "rack-force", "position-error")
 FAULTY = Faults(
     hand_wheel_sensor=SensorFault(noise_std_rad=2e-4, delay_samples=3, from_s=0.5),
@@ -77,7 +87,18 @@ def now() -> dict[str, dict[str, str]]:
 def test_built_in_histories_are_bit_identical_to_the_pre_split_kernel(now, case):
     stored = json.loads(REFERENCE.read_text())[case]
     differing = sorted(c for c, d in stored.items() if now[case].get(c) != d)
+    if case.startswith("position-error"):
+        assert differing == [KHAT], differing  # k̂_r: 0 instead of crumbs below 1e-27
+        return
     assert not differing, f"{case}: columns differ from the recorded kernel: {differing}"
+
+
+def test_position_error_holds_the_rack_stiffness_at_exactly_zero():
+    cfg = reference_cases()["position-error"]
+    (df,) = simulate_batch([cfg], [reference_inputs()])
+    assert (df[KHAT] == 0.0).all()
+    (adapting,) = simulate_batch([reference_cases()["rack-force"]], [reference_inputs()])
+    assert adapting[KHAT].abs().max() > 1.0  # the others adapt k̂_r
 
 
 if __name__ == "__main__":
