@@ -234,6 +234,7 @@ class SbwEgo:
         table = self.config.steering_table()
         self._tables = model_arrays(table)
         self._row = self.config.config_row(table)[None, :]
+        self._run = K.kernel_for(self.config.feel_controller()).run_serial
         self._gammas, ef, effd = self.config.update_tables()
         self._fault_stream: FaultStream | None = None
         self._ef, self._effd = ef[None, :], effd[None, :]
@@ -301,7 +302,7 @@ class SbwEgo:
         self.last[K.O_THETA] = theta_init_rad
         self.last[K.O_SPEED] = speed_mps
         self.last[K.O_MU] = mu
-        self.last[K.O_EST_K] = st[K.K_X + 3]
+        self.last[K.O_EST_K] = st[K.K_EST_STIFFNESS_RATIO]
         for o_col, k_col in _STATE_TO_OUT:
             self.last[o_col] = st[k_col]
         self.truth = RunningTruth(self.truth.window_steps)
@@ -345,7 +346,7 @@ class SbwEgo:
         if self._fault_stream is not None:
             inp[:, K.I_HW_NOISE : K.I_RK_DROP + 1] = self._fault_stream.draw(self.samples_per_step)
         grid, a_tab, b_tab, scalars = self._tables
-        diverged = K.run_sbw_serial(
+        diverged = self._run(
             self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
             self._ef, self._effd, self._out,
         )  # fmt: skip

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -94,6 +95,10 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         Time limit [s].
     render_mode
         ``None`` or ``"rgb_array"``.
+    controller
+        Feel controller replacing ``config.controller``: a built-in name or
+        the import path ``"package.module:Name"`` of a
+        :class:`sbw_eval.stack.controllers.FeelController`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium API)
@@ -108,7 +113,10 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         duration_s: float = 60.0,
         render_mode: str | None = None,
         speed_profile_kph: Sequence[tuple[float, float]] | None = None,
+        controller: str | None = None,
     ) -> None:
+        if controller is not None:  # a built-in name or "package.module:Name"
+            config = replace(config if config is not None else SbwConfig(), controller=controller)
         self.road_spec = road if road is not None else RoadSpec()
         self.speed_profile = _profile(speed_profile_kph)
         self.road = Road(self.road_spec)

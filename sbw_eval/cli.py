@@ -188,6 +188,8 @@ def _print_return(result: Any) -> None:
 def _cmd_return_test(args: argparse.Namespace) -> int:
     from reports.figures import plot_return_test
 
+    if args.controller is not None:
+        return _vehicle_return_test(args)
     figure = _output_path("--figure", args.figure)
     result = _return_test(args.speed_kph, args.table)
     if figure is not None:
@@ -196,6 +198,26 @@ def _cmd_return_test(args: argparse.Namespace) -> int:
         _print_json(result.to_dict())
     else:
         _print_return(result)
+    return 0
+
+
+def _vehicle_return_test(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.return_test import run_vehicle_return_test
+
+    if args.figure is not None or args.table is not None:
+        raise ParameterError("--controller", "runs the whole vehicle: no --figure or --table")
+    result = run_vehicle_return_test(args.controller, args.speed_kph)
+    if args.json:
+        _print_json(result.to_dict())
+    else:
+        rows = json.loads(result.releases.to_json(orient="records"))
+        cols = ["release_deg", "overshoot_deg", "remaining_angle_deg", "final_rate_dps",
+                "converged"]  # fmt: skip
+        title = (
+            f"Hands-off return of {args.controller} in the vehicle at {args.speed_kph:g} km/h: "
+            f"converged {result.converged}"
+        )
+        _console().print(_table(title, rows, cols))
     return 0
 
 
@@ -361,7 +383,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_compare_feel(args: argparse.Namespace) -> int:
     from sbw_eval.studies.compare_feel import run_compare_feel
 
-    result = run_compare_feel(args.scenario, args.speed_kph)
+    names = tuple(n.strip() for n in args.controllers.split(",") if n.strip())
+    result = run_compare_feel(args.scenario, args.speed_kph, controllers=names)
     if args.json:
         _print_json(result)
     else:
@@ -559,6 +582,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed-kph", type=float, default=80.0, help="vehicle speed [km/h], >= 10")
     p.add_argument("--table", help="steering-model table (JSON from `sbw-eval fit`)")
     p.add_argument("--figure", help="write a PNG of the releases here")
+    p.add_argument(
+        "--controller",
+        help="hands-off releases of this feel controller in the whole vehicle (a built-in "
+        "or package.module:Name) instead of target vs rendered; adds 'converged'",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_return_test)
 
@@ -588,6 +616,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--scenario", default="gravel", help="gravel (with a curb strike) or smooth")
     p.add_argument("--speed-kph", type=float, default=40.0, help="speed [km/h], 20 … 150")
+    p.add_argument(
+        "--controllers",
+        default="proposed,rack-force,position-error",
+        help="comma-separated controllers: built-ins or package.module:Name",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_compare_feel)
 

@@ -488,7 +488,13 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     per_row = [K.kernel_for(c.feel_controller()) for c in configs]
     kernels = {id(k): k for k in per_row}
     if len(kernels) == 1:
-        run = per_row[0].run
+        # one scenario of a plug-in: the serial kernel (a plug-in's kernels compile on first
+        # use, and one scenario gains nothing from threads)
+        run = (
+            per_row[0].run_serial
+            if len(configs) == 1 and per_row[0] is not K.BUILT_IN_KERNEL
+            else per_row[0].run
+        )
         diverged = run(cfg, inp, state, grid, a_full, b_full, scalars, gammas, ef, effd, out)
     else:  # several kernels: one call each over its own rows (rows are independent)
         diverged = np.full(len(configs), -1.0)

@@ -153,8 +153,15 @@ def run_compare_feel(
     duration_s: float = 20.0,
     seed: int = 7,
     engine: str = "compiled",
+    controllers: tuple[str, ...] = COMPARED,
 ) -> dict[str, Any]:
-    """Compare the three controllers; returns the ``compare-feel --json`` object.
+    """Compare feel controllers; returns the ``compare-feel --json`` object.
+
+    ``rack-force`` and ``position-error`` are tuned to the proposed
+    controller's low-frequency gradient (:func:`tune_baseline`); any other
+    controller (a plug-in by import path included) runs with its own
+    parameters (``gain`` is ``None``).  Keyed by controller, in the order
+    given.
 
     Parameters
     ----------
@@ -168,7 +175,11 @@ def run_compare_feel(
         Seed of the gravel sequence.
     engine
         ``compiled`` (the kernel) or ``reference`` (the Python/filterpy loop).
+    controllers
+        Controllers to score (built-in names or ``package.module:Name``).
     """
+    if not controllers:
+        raise ParameterError("controllers", "must name at least one controller")
     if scenario not in SCENARIOS:
         raise ParameterError("scenario", f"must be one of {list(SCENARIOS)}, got {scenario!r}")
     if engine not in ENGINES:
@@ -184,15 +195,23 @@ def run_compare_feel(
     else:
         dist = np.zeros(n)
     road = _inputs(v, d, dist)
-    proposed = study_config()
-    out: dict[str, Any] = {"proposed": {**_scored(proposed, road, run), "gain": None}}
-    target = out["proposed"]["torque_gradient_nm_per_deg"]
-    for name in COMPARED[1:]:
-        cfg, _ = tune_baseline(name, target, road, run)
-        gain = (
-            cfg.baselines.rack_force_gain
-            if name == "rack-force"
-            else cfg.baselines.position_gain_nm_per_rad
-        )
-        out[name] = {**_scored(cfg, road, run), "gain": gain}
+    proposed = {**_scored(study_config(), road, run), "gain": None}
+    target = proposed["torque_gradient_nm_per_deg"]
+    out: dict[str, Any] = {}
+    for name in controllers:
+        if name == "proposed":
+            out[name] = proposed
+        elif name in COMPARED[1:]:
+            cfg, _ = tune_baseline(name, target, road, run)
+            gain = (
+                cfg.baselines.rack_force_gain
+                if name == "rack-force"
+                else cfg.baselines.position_gain_nm_per_rad
+            )
+            out[name] = {**_scored(cfg, road, run), "gain": gain}
+        else:
+            out[name] = {
+                **_scored(replace(study_config(), controller=name), road, run),
+                "gain": None,
+            }
     return out

@@ -185,3 +185,160 @@ def run_return_test(
     return ReturnTestResult(
         v, choice.gamma, choice, pd.DataFrame(rows), pd.concat(frames, ignore_index=True)
     )
+
+
+CONVERGED_TOLERANCE_DEG = 1.0
+"""A release has converged if the wheel comes to rest within the target model's friction
+band (the largest remaining angle of the target over the same releases, where the plant's
+Coulomb friction holds the model's restoring torque) plus this tolerance [deg] ..."""
+CONVERGED_RATE_DPS = 2.0
+"""... moving slower than this over the last 0.5 s [deg/s], without diverging."""
+
+
+@dataclass(frozen=True)
+class VehicleReturnResult:
+    """Hands-off releases of one feel controller in the whole vehicle.
+
+    Attributes
+    ----------
+    controller
+        Controller name or import path.
+    speed_kph
+        Test speed [km/h].
+    target
+        The same test on the target model (:func:`run_return_test`).
+    releases
+        One row per release: ``release_deg``, ``overshoot_deg``,
+        ``remaining_angle_deg``, ``final_rate_dps``, ``converged``,
+        ``diverged``.
+    histories
+        Long table (``release_deg``, ``time_s``, ``angle_deg``,
+        ``motor_torque_nm``).
+    gamma
+        IIR coefficient at the end of the last release.
+    """
+
+    controller: str
+    speed_kph: float
+    target: ReturnTestResult
+    releases: pd.DataFrame
+    histories: pd.DataFrame
+    gamma: float
+
+    @property
+    def converged(self) -> bool:
+        """Whether every release came back to centre and settled."""
+        return bool(self.releases["converged"].all())
+
+    def to_dict(self) -> dict[str, Any]:
+        """``return-test --controller C --json``: today's keys, ``rendered`` being ``C``."""
+        target = self.target.summary("target")
+        rendered = {
+            "overshoot_deg": float(self.releases["overshoot_deg"].max()),
+            "remaining_angle_deg": float(self.releases["remaining_angle_deg"].max()),
+        }
+
+        def ratio(key: str) -> float | None:
+            return rendered[key] / target[key] if target[key] > 0 else None
+
+        return {
+            "speed_kph": self.speed_kph,
+            "gamma": self.gamma,
+            "target": target,
+            "rendered": rendered,
+            "overshoot_ratio": ratio("overshoot_deg"),
+            "remaining_angle_ratio": ratio("remaining_angle_deg"),
+            "controller": self.controller,
+            "converged": self.converged,
+            "converged_releases": int(self.releases["converged"].sum()),
+            "releases": len(self.releases),
+        }
+
+
+def run_vehicle_return_test(
+    controller: str = "proposed",
+    speed_kph: float = 80.0,
+    *,
+    release_angles_deg: tuple[float, ...] = RELEASE_ANGLES_DEG,
+    duration_s: float = 4.0,
+    config: Any = None,
+) -> VehicleReturnResult:
+    """Hands-off return test of a feel controller in the whole SBW vehicle.
+
+    The wheel is held at each release angle with the rack aligned and
+    released with no hand on it (no driver torque, no arm) at constant speed
+    on dry asphalt; the vehicle, rack, sensors and the controller run as in
+    every other study (:func:`sbw_eval.stack.simulate.simulate_batch`).
+    Overshoot and remaining angle are those of 7.2.  A release *converged* if
+    the wheel comes to rest (slower than :data:`CONVERGED_RATE_DPS` over its
+    last 0.5 s, not diverged) within the target model's friction band — the
+    largest remaining angle of the target model over the same releases
+    (:func:`run_return_test`: where the plant's Coulomb friction holds the
+    model's restoring torque, 5.5 deg at 80 km/h) — plus
+    :data:`CONVERGED_TOLERANCE_DEG`.  A wheel that keeps moving (a limit
+    cycle, a spin) or stays parked away from centre has not converged.
+
+    Parameters
+    ----------
+    controller
+        Built-in name or import path ``package.module:Name``.
+    speed_kph
+        Vehicle speed [km/h], ≥ 10.
+    release_angles_deg
+        Release angles [deg], each in (0, 180].
+    duration_s
+        Time after each release [s], ≥ 1.
+    config
+        Base :class:`sbw_eval.stack.simulate.SbwConfig` (its controller and
+        arm are replaced); the defaults when ``None``.
+    """
+    from dataclasses import replace
+
+    from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate_batch
+
+    v = in_range("speed_kph", speed_kph, LOW_SPEED_KPH, 250.0)
+    in_range("duration_s", duration_s, 1.0, 60.0)
+    if not release_angles_deg:
+        raise ParameterError("release_angles_deg", "must hold at least one angle")
+    for ang in release_angles_deg:
+        in_range("release_angles_deg", ang, 0.0, 180.0, low_open=True)
+    base = config if config is not None else SbwConfig()
+    cfg = replace(
+        base, controller=controller, arm_stiffness_nm_per_rad=0.0, arm_damping_nms_per_rad=0.0
+    )
+    inputs = [
+        SbwInputs(duration_s=duration_s, speed_mps=v / 3.6, theta_init_rad=float(np.deg2rad(a)))
+        for a in release_angles_deg
+    ]
+    runs = simulate_batch([cfg] * len(inputs), inputs)
+    target = run_return_test(v, release_angles_deg=release_angles_deg, duration_s=duration_s)
+    band = target.summary("target")["remaining_angle_deg"] + CONVERGED_TOLERANCE_DEG
+    rows = []
+    frames = []
+    tail = max(1, round(0.5 / cfg.sensor.sample_time_s))
+    for ang, df in zip(release_angles_deg, runs, strict=True):
+        theta = df["theta_rad"].to_numpy()
+        rate = float(np.rad2deg(np.max(np.abs(df["omega_rad_s"].to_numpy()[-tail:]))))
+        remaining = remaining_angle_deg(theta)
+        diverged = df.attrs["diverged_at_s"] is not None
+        rows.append(
+            {"release_deg": ang, "overshoot_deg": overshoot_deg(theta, np.deg2rad(ang)),
+             "remaining_angle_deg": remaining, "final_rate_dps": rate,
+             "converged": bool(not diverged and remaining <= band
+                               and rate <= CONVERGED_RATE_DPS),
+             "diverged": diverged}
+        )  # fmt: skip
+        frames.append(
+            pd.DataFrame(
+                {
+                    "release_deg": ang,
+                    "time_s": df["time_s"],
+                    "angle_deg": df["angle_deg"],
+                    "motor_torque_nm": df["motor_torque_nm"],
+                }
+            )
+        )
+    return VehicleReturnResult(
+        controller, v, target, pd.DataFrame(rows), pd.concat(frames, ignore_index=True),
+        float(runs[-1]["gamma"].iloc[-1]),
+    )  # fmt: skip

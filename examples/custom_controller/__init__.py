@@ -1,0 +1,1 @@
+"""A feel controller of a user's own, outside the library: see ``README.md`` here."""
