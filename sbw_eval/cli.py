@@ -221,6 +221,19 @@ def _vehicle_return_test(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_flip_test(args: argparse.Namespace) -> int:
+    from sbw_eval.studies.flip_test import run_flip_test
+
+    result = run_flip_test(args.controller, args.speed_kph, torque_nm=args.torque_nm)
+    if args.json:
+        _print_json(result)
+    else:
+        rows = [{"figure": k, "value": v} for k, v in result.items()]
+        title = f"Flip test of {args.controller} at {args.speed_kph:g} km/h"
+        _console().print(_table(title, rows, ["figure", "value"]))
+    return 0
+
+
 # --------------------------------------------------------------------------- fit
 def _cmd_fit(args: argparse.Namespace) -> int:
     from reports.figures import plot_fit
@@ -589,6 +602,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_return_test)
+
+    p = sub.add_parser("flip-test", help="torque step then hands off (Fig. 1.2)")
+    p.add_argument("--speed-kph", type=float, default=70.0, help="vehicle speed [km/h]")
+    p.add_argument("--controller", default="proposed", help="built-in or package.module:Name")
+    p.add_argument("--torque-nm", type=float, default=1.0, help="driver torque of the step [N·m]")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_flip_test)
 
     p = sub.add_parser("fit", help="refit the steering-model table from a target file")
     p.add_argument("--targets", default=str(DEFAULT_TARGETS_PATH), help="target TOML file")

@@ -167,7 +167,10 @@ C_CTRL_P = C_BT_B + MAX_TYRE_DAMPING_POINTS
 """First of the ``MAX_PARAMS`` parameters of the feel controller (its ``p``)."""
 C_CTRL_X0 = C_CTRL_P + MAX_PARAMS
 """First of the ``MAX_STATE`` initial values of the controller's state."""
-N_CFG = C_CTRL_X0 + MAX_STATE
+C_TS_RES, C_TS_PERIOD = C_CTRL_X0 + MAX_STATE, C_CTRL_X0 + MAX_STATE + 1
+"""Column-torque sensor: resolution [N·m] and update period [samples]
+(:class:`sbw_eval.stack.controllers.TorqueSensorParams`)."""
+N_CFG = C_TS_PERIOD + 1
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -348,7 +351,10 @@ K_KBAR, K_B_TYRE, K_A_SUM, K_B_SUM = range(K_LAST_SPEED + 1, K_LAST_SPEED + 5)
 K_CALL_DIVERGED = K_B_SUM + 1
 """Sample (within the last call) at which the run diverged, or -1: :func:`run_sbw` returns
 a view of this column."""
-K_WS_A = K_CALL_DIVERGED + 1
+K_TS_HELD, K_TSW_PREV = K_CALL_DIVERGED + 1, K_CALL_DIVERGED + 2
+"""Column-torque sensor: the torque it holds [N·m] and the driver torque of the last
+sample [N·m] (what it measures next)."""
+K_WS_A = K_TSW_PREV + 1
 """Workspace: the ``N_STIFF`` stiffness coefficients at ``K_LAST_SPEED`` (3.6)."""
 K_WS_B = K_WS_A + N_STIFF
 """Workspace: the ``N_DAMP`` damping and friction coefficients at ``K_LAST_SPEED``."""
@@ -550,15 +556,27 @@ def sense_step(
 
 
 @njit_step
-def signal_constants(
-    sig: np.ndarray, f_sen: float, t_s: float, a_sum: float, b_sum: float, torque_sen: float
-) -> None:
+def torque_sensor_step(
+    h: int, period: int, resolution: float, inv_resolution: float, torque: float, held: float
+) -> float:
+    """Column-torque sensor: ``Δ_T round(T_sw / Δ_T)`` every ``period`` samples, held between.
+
+    Measures the driver torque of the previous sample (the torsion bar's
+    torque between the hand and the wheel) with resolution ``Δ_T`` [N·m], as
+    the angle sensor (5.1a) does the angle.
+    """
+    if period > 1 and h % period != 0:
+        return held
+    return resolution * np.floor(torque * inv_resolution + 0.5)
+
+
+@njit_step
+def signal_constants(sig: np.ndarray, f_sen: float, t_s: float, a_sum: float, b_sum: float) -> None:
     """Write the signals that change with the speed at most (``SIG_F_SEN`` … ``SIG_B_SUM``)."""
     sig[SIG_F_SEN] = f_sen
     sig[SIG_SAMPLE_TIME] = t_s
     sig[SIG_A_SUM] = a_sum
     sig[SIG_B_SUM] = b_sum
-    sig[SIG_TORQUE_SEN] = torque_sen
 
 
 feel_step = builtin_step
@@ -572,6 +590,7 @@ def command_step(
     b: np.ndarray, rho: np.ndarray, p: np.ndarray, xc: np.ndarray, gains: np.ndarray,
     sen: float, w_iir: float, theta0_felt: float, rk_sen: float, rk_iir: float,
     rk_accel: float, t_mr_prev: float, ref_accel: float, k_hat: float, speed: float,
+    torque_sen: float,
 ) -> tuple[float, float, float, float, float]:  # fmt: skip
     """Command step: the feel controller's step and the rack's sliding-mode control.
 
@@ -599,6 +618,7 @@ def command_step(
     sig[SIG_RACK_ACCEL] = rk_accel
     sig[SIG_RACK_MOTOR_PREV] = t_mr_prev
     sig[SIG_SPEED_MPS] = speed
+    sig[SIG_TORQUE_SEN] = torque_sen
     t_cmd, t_f, t_add = feel_step(mode, sig, a, b, rho, p, xc)
     t_mr, k_new = smc_step(
         sen, w_iir, ref_accel, rk_sen, rk_iir, k_hat, gains, rk_limit, t_s
@@ -733,7 +753,7 @@ def run_sbw(
         a = st[K_WS_A : K_WS_A + N_STIFF]
         b = st[K_WS_B : K_WS_B + N_DAMP]
         sig = st[K_WS_SIG : K_WS_SIG + N_SIG]
-        signal_constants(sig, f_sen, c[C_T], st[K_A_SUM], st[K_B_SUM], 0.0)
+        signal_constants(sig, f_sen, c[C_T], st[K_A_SUM], st[K_B_SUM])
         xc = st[K_CTRL_X : K_CTRL_X + MAX_STATE]
         p_ctrl = c[C_CTRL_P : C_CTRL_P + MAX_PARAMS]
         gains = c[C_SMC : C_SMC + 10]
@@ -763,6 +783,10 @@ def run_sbw(
         tm_step = c[C_TM_RATE] * t_s  # largest change of the motor torque per sample
         rk_lost = c[C_RK_LOST]
         last_speed = st[K_LAST_SPEED]
+        ts_res = c[C_TS_RES]
+        inv_ts_res = 1.0 / ts_res
+        ts_period = max(1, int(c[C_TS_PERIOD]))
+        ts_held, tsw_prev = st[K_TS_HELD], st[K_TSW_PREV]
         kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
         plant_sensor[0] = c[C_HW_B]
         plant_sensor[1] = c[C_HW_F]
@@ -832,7 +856,7 @@ def run_sbw(
                 model_at_speed(v_kph, speed, grid_kph, a_table, b_table, c, st, a, b)
                 last_speed = v_kph
                 kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
-                signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM], 0.0)
+                signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
             # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
             # Y and H pre-filtered alike at every sample
             y = regression_into(
@@ -864,10 +888,12 @@ def run_sbw(
             # --- elastic equilibrium (3.8), (3.10)
             theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
             theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
-            # --- command: feel controller and rack control
+            # --- command: column-torque sensor, feel controller and rack control
+            ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
             t_cmd, t_f, t_add, t_mr, k_hat = command_step(
                 mode, adapt, rk_limit, t_s, sig, a, b, rho, p_ctrl, xc, gains, sen, w_iir,
                 theta0_felt, rk_sen, rk_iir, rk_accel, t_mr_prev, ref_accel, k_hat, speed,
+                ts_held,
             )  # fmt: skip
             # --- actuate: what the motors deliver
             t_hap, t_mr_out = actuate_step(tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr)
@@ -924,6 +950,7 @@ def run_sbw(
             o[O_REDUCED] = reduced
             o[O_THETA0] = theta0
             o[O_TSW] = t_sw
+            tsw_prev = t_sw
             t_mr_prev = t_mr  # the controllers know their command only
             bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
             if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
@@ -942,6 +969,7 @@ def run_sbw(
             st[K_KHAT], st[K_TMR_PREV], st[K_THETA0] = k_hat, t_mr_prev, theta0
             st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
             st[K_SAMPLE] = sample + m
+            st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
             st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
             if m > 0 and st[K_CALL_DIVERGED] < 0:
                 for j in range(N_OUT):

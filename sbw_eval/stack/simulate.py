@@ -158,6 +158,9 @@ class SbwConfig:
     faults
         Sensor and actuator faults (:mod:`sbw_eval.stack.faults`); nominal
         by default.
+    torque_sensor
+        Column-torque sensor (``SIG_TORQUE_SEN`` of the controllers; read by
+        ``torque-feedback-smc`` and ``admittance`` only).
     """
 
     controller: str = "proposed"
@@ -177,6 +180,9 @@ class SbwConfig:
     diverge_rad: float = 3.0 * np.pi
     table: SteeringModelTable | None = None
     faults: Faults = field(default_factory=Faults)
+    torque_sensor: controllers.TorqueSensorParams = field(
+        default_factory=controllers.TorqueSensorParams
+    )
 
     def __post_init__(self) -> None:
         if not isinstance(self.faults, Faults):
@@ -252,6 +258,8 @@ class SbwConfig:
         c[K.C_CTRL_P : K.C_CTRL_P + p_ctrl.size] = p_ctrl
         x_ctrl = ctrl.state_vector()
         c[K.C_CTRL_X0 : K.C_CTRL_X0 + x_ctrl.size] = x_ctrl
+        c[K.C_TS_RES] = self.torque_sensor.resolution_nm
+        c[K.C_TS_PERIOD] = self.torque_sensor.period_samples
         p, s, r = self.plant, self.sensor, self.rack
         c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
         c[K.C_HW_SUB] = p.substeps
@@ -606,6 +614,8 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     delta, rk_delta = c[K.C_HW_DELTA], c[K.C_RK_DELTA]
     raw = np.ones(3)
     rho_arr = np.array(rho, dtype=float)
+    ts_res, ts_period = c[K.C_TS_RES], max(1, int(c[K.C_TS_PERIOD]))
+    ts_held = tsw_prev = 0.0
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
@@ -634,13 +644,14 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             rho, gamma, m33a, m35, reduced = update((raw[0], raw[1], raw[2]))
             rho_arr[:] = rho
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
-        K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM], 0.0)
+        K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
+        ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
         theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
         t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(
             int(c[K.C_MODE]), ctrl.adapts_rack_stiffness, c[K.C_RK_LIMIT], t_s, sig, a, b,
             rho_arr, p_ctrl, xc, gains, sen, w_iir, theta0_felt, rk_sen, rk_iir, rk_accel,
-            t_mr_prev, ref_accel, k_hat, speed,
+            t_mr_prev, ref_accel, k_hat, speed, ts_held,
         )  # fmt: skip
         t_hap, t_mr_out = K.actuate_step(
             c[K.C_TM_LIMIT], c[K.C_TM_RATE] * t_s, c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr
@@ -678,6 +689,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         for j, v in values.items():
             out[k, j] = v
         t_mr_prev = t_mr
+        tsw_prev = t_sw
         if not (np.isfinite(theta) and np.isfinite(rack)) or abs(theta) > config.diverge_rad:
             diverged_at = k
             out[k + 1 :] = out[k]

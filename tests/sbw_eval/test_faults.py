@@ -75,8 +75,8 @@ def test_nominal_and_transparent_faults_are_bit_identical_single_and_batch(make_
     nominal = [SbwConfig(controller=c, **ARM) for c in CONTROLLERS]
     faulty = [SbwConfig(controller=c, faults=TRANSPARENT, **ARM) for c in CONTROLLERS]
     assert all(c.faults.is_nominal for c in nominal) and not TRANSPARENT.is_nominal
-    batch_nom = simulate_batch(nominal, [inp] * 4)
-    batch_flt = simulate_batch(faulty, [inp] * 4)
+    batch_nom = simulate_batch(nominal, [inp] * len(CONTROLLERS))
+    batch_flt = simulate_batch(faulty, [inp] * len(CONTROLLERS))
     for cfg_n, df_n, df_f in zip(nominal, batch_nom, batch_flt, strict=True):
         single = simulate(cfg_n, inp)
         pd.testing.assert_frame_equal(df_n, single, check_exact=True)

@@ -83,6 +83,30 @@ coefficients ``Σ a_1..19`` and ``Σ b_1..30`` at this speed (for
 sensor (:class:`TorqueSensorParams`; 0 without one)."""
 
 
+@dataclass(frozen=True, kw_only=True)
+class TorqueSensorParams:
+    """Column-torque (torsion-bar) sensor, modelled like the angle sensor (5.1a).
+
+    Attributes
+    ----------
+    resolution_nm
+        Quantization ``Δ_T`` [N·m], > 0 (a 12-bit reading of ±10 N·m: 0.005).
+    period_samples
+        Update period [samples of the 1 kHz loop], ≥ 1; held in between.
+    """
+
+    resolution_nm: float = 0.005
+    period_samples: int = 1
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.resolution_nm <= 1.0:
+            raise ParameterError("resolution_nm", f"must be in (0, 1], got {self.resolution_nm}")
+        if not 1 <= int(self.period_samples) <= 100 or self.period_samples != int(
+            self.period_samples
+        ):
+            raise ParameterError("period_samples", "must be an integer in [1, 100]")
+
+
 def _default_parameters(params: Any, config: SbwConfig) -> np.ndarray:
     as_array = getattr(params, "as_array", None)
     if callable(as_array):

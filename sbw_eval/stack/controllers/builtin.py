@@ -8,6 +8,8 @@
 * ``rack-force`` — model damping and friction plus a low-passed, scaled
   estimate of the rack load (after Fankem & Müller, 7.3):
   ``y ← a y + (1 − a) g (T_m,r − M_r θ̈̂_r − b_r θ̇̂_r − F_r sat(θ̇̂_r/ε))``.
+* ``torque-feedback-smc`` and ``admittance`` — chapter 1's controllers
+  (:mod:`sbw_eval.stack.controllers.chapter1`).
 * ``position-error`` — model damping and friction plus ``K_pe (θ_sen − θ_r,sen)``
   (position-position bilateral control, 7.3); the rack control does not adapt
   ``k̂_r`` (``adapts_rack_stiffness = False``), or it would learn the load away and
@@ -33,6 +35,12 @@ from sbw_eval.stack.controllers import (
     SIG_THETA0,
     SIG_THETA_SEN,
     FeelController,
+)
+from sbw_eval.stack.controllers.chapter1 import (
+    ADMITTANCE,
+    TORQUE_FEEDBACK_SMC,
+    admittance_step,
+    torque_feedback_smc_step,
 )
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit_step
@@ -143,8 +151,11 @@ POSITION_ERROR = FeelController(
     description="model damping/friction + gain on the tracking error (7.3)",
 )
 BUILT_INS: dict[str, FeelController] = {
-    c.name: c for c in (PROPOSED, PROPOSED_NO_UPDATE, RACK_FORCE, POSITION_ERROR)
-}
+    c.name: c
+    for c in (
+        PROPOSED, PROPOSED_NO_UPDATE, RACK_FORCE, POSITION_ERROR, TORQUE_FEEDBACK_SMC, ADMITTANCE
+    )
+}  # fmt: skip
 """The built-in controllers by name; their index is the kernel's ``C_MODE``."""
 
 
@@ -158,4 +169,8 @@ def builtin_step(
         return proposed_step(sig, a, b, rho, p, x)
     if mode == 2:
         return rack_force_step(sig, a, b, rho, p, x)
-    return position_error_step(sig, a, b, rho, p, x)
+    if mode == 3:
+        return position_error_step(sig, a, b, rho, p, x)
+    if mode == 4:
+        return torque_feedback_smc_step(sig, a, b, rho, p, x)
+    return admittance_step(sig, a, b, rho, p, x)
