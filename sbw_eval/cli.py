@@ -190,6 +190,8 @@ def _cmd_return_test(args: argparse.Namespace) -> int:
 
     if args.controller is not None:
         return _vehicle_return_test(args)
+    if args.actuator is not None:
+        raise ParameterError("--actuator", "needs --controller (the whole-vehicle test)")
     figure = _output_path("--figure", args.figure)
     result = _return_test(args.speed_kph, args.table)
     if figure is not None:
@@ -206,7 +208,7 @@ def _vehicle_return_test(args: argparse.Namespace) -> int:
 
     if args.figure is not None or args.table is not None:
         raise ParameterError("--controller", "runs the whole vehicle: no --figure or --table")
-    result = run_vehicle_return_test(args.controller, args.speed_kph)
+    result = run_vehicle_return_test(args.controller, args.speed_kph, actuator=args.actuator)
     if args.json:
         _print_json(result.to_dict())
     else:
@@ -397,7 +399,9 @@ def _cmd_compare_feel(args: argparse.Namespace) -> int:
     from sbw_eval.studies.compare_feel import run_compare_feel
 
     names = tuple(n.strip() for n in args.controllers.split(",") if n.strip())
-    result = run_compare_feel(args.scenario, args.speed_kph, controllers=names)
+    result = run_compare_feel(
+        args.scenario, args.speed_kph, controllers=names, actuator=args.actuator
+    )
     if args.json:
         _print_json(result)
     else:
@@ -600,6 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="hands-off releases of this feel controller in the whole vehicle (a built-in "
         "or package.module:Name) instead of target vs rendered; adds 'converged'",
     )
+    p.add_argument("--actuator", help="with --controller: direct, geared or mr-damper")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_return_test)
 
@@ -641,6 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
         default="proposed,rack-force,position-error",
         help="comma-separated controllers: built-ins or package.module:Name",
     )
+    p.add_argument("--actuator", default="direct", help="direct, geared or mr-damper")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_compare_feel)
 

@@ -54,6 +54,7 @@ import numba
 import numpy as np
 from numba import prange
 
+from sbw_eval.stack.actuators import N_ACT_PARAMS, N_ACT_STATE, actuator_torque
 from sbw_eval.stack.controllers import (
     MAX_PARAMS,
     MAX_STATE,
@@ -170,7 +171,11 @@ C_CTRL_X0 = C_CTRL_P + MAX_PARAMS
 C_TS_RES, C_TS_PERIOD = C_CTRL_X0 + MAX_STATE, C_CTRL_X0 + MAX_STATE + 1
 """Column-torque sensor: resolution [N·m] and update period [samples]
 (:class:`sbw_eval.stack.controllers.TorqueSensorParams`)."""
-N_CFG = C_TS_PERIOD + 1
+C_ACT_KIND = C_TS_PERIOD + 1
+"""Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS` index)."""
+C_ACT_P = C_ACT_KIND + 1
+"""First of the ``N_ACT_PARAMS`` actuator parameters (``as_array`` of its dataclass)."""
+N_CFG = C_ACT_P + N_ACT_PARAMS
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -354,7 +359,9 @@ a view of this column."""
 K_TS_HELD, K_TSW_PREV = K_CALL_DIVERGED + 1, K_CALL_DIVERGED + 2
 """Column-torque sensor: the torque it holds [N·m] and the driver torque of the last
 sample [N·m] (what it measures next)."""
-K_WS_A = K_TSW_PREV + 1
+K_ACT = K_TSW_PREV + 1
+"""First of the ``N_ACT_STATE`` actuator states (backlash gap, Bouc–Wen ``z``)."""
+K_WS_A = K_ACT + N_ACT_STATE
 """Workspace: the ``N_STIFF`` stiffness coefficients at ``K_LAST_SPEED`` (3.6)."""
 K_WS_B = K_WS_A + N_STIFF
 """Workspace: the ``N_DAMP`` damping and friction coefficients at ``K_LAST_SPEED``."""
@@ -630,33 +637,33 @@ def command_step(
 
 @njit_step
 def actuate_step(
-    tm_limit: float,
-    tm_step: float,
-    rk_lost: float,
-    h: int,
-    t_cmd: float,
-    t_hap_prev: float,
-    t_mr: float,
-) -> tuple[float, float]:
+    kind: int, act_p: np.ndarray, act_x: np.ndarray, tm_limit: float, tm_step: float,
+    rk_lost: float, h: int, t_cmd: float, t_hap_prev: float, t_mr: float, theta: float,
+    omega: float, t_s: float,
+) -> tuple[float, float, float]:  # fmt: skip
     """Actuate step: the torques the motors deliver for the commands.
 
-    Hand wheel: the direct drive's saturation ``tm_limit`` [N·m] and largest
-    change per sample ``tm_step`` [N·m] (``C_TM_LIMIT``, ``C_TM_RATE`` · T;
-    faults, negative: none); rack: lost from sample ``rk_lost`` on
-    (``C_RK_LOST``, -1: never).
+    Hand wheel: the command limited by the saturation ``tm_limit`` [N·m] and
+    largest change per sample ``tm_step`` [N·m] (``C_TM_LIMIT``,
+    ``C_TM_RATE`` · T; faults, negative: none), then the actuator ``kind``
+    (:mod:`sbw_eval.stack.actuators`; parameters ``act_p``, state ``act_x``
+    advanced in place) at the true angle ``theta`` and rate ``omega``; rack:
+    lost from sample ``rk_lost`` on (``C_RK_LOST``, -1: never).
 
     Returns
     -------
     tuple of float
-        Hand-wheel and rack motor torques delivered [N·m].
+        Hand-wheel torque delivered, rack motor torque delivered and the
+        limited hand-wheel command (the slew's memory) [N·m].
     """
     t_hap = t_cmd
     if tm_limit >= 0.0:  # hand-wheel motor saturation
         t_hap = min(max(t_hap, -tm_limit), tm_limit)
     if tm_step >= 0.0:  # and slew rate
         t_hap = min(max(t_hap, t_hap_prev - tm_step), t_hap_prev + tm_step)
+    delivered = actuator_torque(kind, act_p, act_x, t_hap, theta, omega, t_s)
     t_mr_out = 0.0 if (rk_lost >= 0.0 and h >= rk_lost) else t_mr  # rack motor lost
-    return t_hap, t_mr_out
+    return delivered, t_mr_out, t_hap
 
 
 @njit_step
@@ -758,6 +765,9 @@ def run_sbw(
         p_ctrl = c[C_CTRL_P : C_CTRL_P + MAX_PARAMS]
         gains = c[C_SMC : C_SMC + 10]
         veh_p = c[C_VEH : C_VEH + N_VEH]
+        act_p = c[C_ACT_P : C_ACT_P + N_ACT_PARAMS]
+        act_x = st[K_ACT : K_ACT + N_ACT_STATE]
+        act_kind = int(c[C_ACT_KIND])
         base = c[C_BASE_BM : C_BASE_BM + 4]
         q = c[C_Q : C_Q + 4]
         lower = c[C_EST_LOWER : C_EST_LOWER + 4]
@@ -896,8 +906,10 @@ def run_sbw(
                 ts_held,
             )  # fmt: skip
             # --- actuate: what the motors deliver
-            t_hap, t_mr_out = actuate_step(tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr)
-            t_hap_prev = t_hap
+            t_hap, t_mr_out, t_hap_prev = actuate_step(
+                act_kind, act_p, act_x, tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr,
+                theta, omega, t_s,
+            )  # fmt: skip
             # --- advance: truth vehicle at the current rack steer, then both plants
             o = out[s, k]
             o[O_THETA] = theta

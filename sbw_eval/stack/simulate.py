@@ -32,6 +32,13 @@ import pandas as pd
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import controllers
+from sbw_eval.stack.actuators import (
+    ACTUATORS,
+    N_ACT_PARAMS,
+    N_ACT_STATE,
+    GearedMotorParams,
+    MrDamperParams,
+)
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
 from sbw_eval.stack.faults import Faults, sample_index
@@ -158,6 +165,10 @@ class SbwConfig:
     faults
         Sensor and actuator faults (:mod:`sbw_eval.stack.faults`); nominal
         by default.
+    actuator
+        Hand-wheel actuator, one of :data:`sbw_eval.stack.actuators.ACTUATORS`.
+    geared, mr_damper
+        Parameters of the ``geared`` and ``mr-damper`` actuators.
     torque_sensor
         Column-torque sensor (``SIG_TORQUE_SEN`` of the controllers; read by
         ``torque-feedback-smc`` and ``admittance`` only).
@@ -183,11 +194,18 @@ class SbwConfig:
     torque_sensor: controllers.TorqueSensorParams = field(
         default_factory=controllers.TorqueSensorParams
     )
+    actuator: str = "direct"
+    geared: GearedMotorParams = field(default_factory=GearedMotorParams)
+    mr_damper: MrDamperParams = field(default_factory=MrDamperParams)
 
     def __post_init__(self) -> None:
         if not isinstance(self.faults, Faults):
             raise ParameterError("faults", f"must be a Faults, got {type(self.faults).__name__}")
         controllers.resolve(self.controller)  # a built-in or an importable plug-in
+        if self.actuator not in ACTUATORS:
+            raise ParameterError(
+                "actuator", f"must be one of {list(ACTUATORS)}, got {self.actuator!r}"
+            )
         non_negative("arm_stiffness_nm_per_rad", self.arm_stiffness_nm_per_rad)
         non_negative("arm_damping_nms_per_rad", self.arm_damping_nms_per_rad)
         in_range("diverge_rad", self.diverge_rad, 0.0, 100.0, low_open=True)
@@ -260,6 +278,11 @@ class SbwConfig:
         c[K.C_CTRL_X0 : K.C_CTRL_X0 + x_ctrl.size] = x_ctrl
         c[K.C_TS_RES] = self.torque_sensor.resolution_nm
         c[K.C_TS_PERIOD] = self.torque_sensor.period_samples
+        c[K.C_ACT_KIND] = ACTUATORS.index(self.actuator)
+        act = {"geared": self.geared, "mr-damper": self.mr_damper}.get(self.actuator)
+        if act is not None:
+            p_act = act.as_array()
+            c[K.C_ACT_P : K.C_ACT_P + p_act.size] = p_act
         p, s, r = self.plant, self.sensor, self.rack
         c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
         c[K.C_HW_SUB] = p.substeps
@@ -598,6 +621,8 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     sig, xc = st[K.K_WS_SIG : K.K_WS_SIG + K.N_SIG], st[K.K_CTRL_X : K.K_CTRL_X + K.MAX_STATE]
     p_ctrl, gains = c[K.C_CTRL_P : K.C_CTRL_P + K.MAX_PARAMS], c[K.C_SMC : K.C_SMC + 10]
     veh_p = c[K.C_VEH : K.C_VEH + K.N_VEH]
+    act_p = c[K.C_ACT_P : K.C_ACT_P + N_ACT_PARAMS]
+    act_x = st[K.K_ACT : K.K_ACT + N_ACT_STATE]
     theta, omega = st[K.K_THETA], 0.0
     rack, rack_omega = st[K.K_RACK], 0.0
     sen_prev, rk_sen_prev = st[K.K_SEN_PREV], st[K.K_RK_SEN_PREV]
@@ -653,10 +678,10 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             rho_arr, p_ctrl, xc, gains, sen, w_iir, theta0_felt, rk_sen, rk_iir, rk_accel,
             t_mr_prev, ref_accel, k_hat, speed, ts_held,
         )  # fmt: skip
-        t_hap, t_mr_out = K.actuate_step(
-            c[K.C_TM_LIMIT], c[K.C_TM_RATE] * t_s, c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr
-        )
-        t_hap_prev = t_hap
+        t_hap, t_mr_out, t_hap_prev = K.actuate_step(
+            int(c[K.C_ACT_KIND]), act_p, act_x, c[K.C_TM_LIMIT], c[K.C_TM_RATE] * t_s,
+            c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr, theta, omega, t_s,
+        )  # fmt: skip
         before = (theta, omega, rack, rack_omega)
         theta, omega, rack, rack_omega, t_sw = K.advance_step(
             c,

@@ -26,6 +26,7 @@ from scipy import signal
 from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.feel import (
     hf_torque_rms_nm,
+    hysteresis,
     torque_at_zero_angle_nm,
     torque_gradient_nm_per_deg,
 )
@@ -94,6 +95,8 @@ def _scored(cfg: SbwConfig, inputs: SbwInputs, engine: Engine = simulate) -> dic
         # torque width of the loop at 0 deg: twice the mean |torque| at the angle's zero
         # crossings (robust where the low-passed torque crosses zero off the branches)
         "hysteresis_nm": 2.0 * torque_at_zero_angle_nm(late["theta_rad"], lf),
+        # the loop's area per cycle (Fig. 2.3: torque ripple widens the loop)
+        "hysteresis_area_nm_deg": hysteresis(late["theta_rad"], lf).loop_area_nm_deg,
         "hf_torque_rms_nm": hf_torque_rms_nm(late["motor_torque_nm"], 1e-3),
     }
 
@@ -107,7 +110,11 @@ def _with_gain(cfg: SbwConfig, controller: str, gain: float) -> SbwConfig:
 
 
 def tune_baseline(
-    controller: str, target_gradient: float, inputs: SbwInputs, engine: Engine = simulate
+    controller: str,
+    target_gradient: float,
+    inputs: SbwInputs,
+    engine: Engine = simulate,
+    actuator: str = "direct",
 ) -> tuple[SbwConfig, float]:
     """Tune a baseline's gain to a target on-centre gradient (safeguarded secant method).
 
@@ -122,7 +129,7 @@ def tune_baseline(
     tuple
         The tuned configuration and its gradient [N·m/deg].
     """
-    base = study_config()
+    base = replace(study_config(), actuator=actuator)
     g_default = (
         BaselineParams().rack_force_gain
         if controller == "rack-force"
@@ -154,6 +161,7 @@ def run_compare_feel(
     seed: int = 7,
     engine: str = "compiled",
     controllers: tuple[str, ...] = COMPARED,
+    actuator: str = "direct",
 ) -> dict[str, Any]:
     """Compare feel controllers; returns the ``compare-feel --json`` object.
 
@@ -177,6 +185,9 @@ def run_compare_feel(
         ``compiled`` (the kernel) or ``reference`` (the Python/filterpy loop).
     controllers
         Controllers to score (built-in names or ``package.module:Name``).
+    actuator
+        Hand-wheel actuator of every run (:data:`sbw_eval.stack.actuators.ACTUATORS`);
+        the baselines are tuned to the proposed controller on the same actuator.
     """
     if not controllers:
         raise ParameterError("controllers", "must name at least one controller")
@@ -195,14 +206,15 @@ def run_compare_feel(
     else:
         dist = np.zeros(n)
     road = _inputs(v, d, dist)
-    proposed = {**_scored(study_config(), road, run), "gain": None}
+    base = replace(study_config(), actuator=actuator)
+    proposed = {**_scored(base, road, run), "gain": None}
     target = proposed["torque_gradient_nm_per_deg"]
     out: dict[str, Any] = {}
     for name in controllers:
         if name == "proposed":
             out[name] = proposed
         elif name in COMPARED[1:]:
-            cfg, _ = tune_baseline(name, target, road, run)
+            cfg, _ = tune_baseline(name, target, road, run, actuator)
             gain = (
                 cfg.baselines.rack_force_gain
                 if name == "rack-force"

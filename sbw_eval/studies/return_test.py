@@ -216,6 +216,8 @@ class VehicleReturnResult:
         ``motor_torque_nm``).
     gamma
         IIR coefficient at the end of the last release.
+    actuator
+        Hand-wheel actuator.
     """
 
     controller: str
@@ -224,6 +226,7 @@ class VehicleReturnResult:
     releases: pd.DataFrame
     histories: pd.DataFrame
     gamma: float
+    actuator: str = "direct"
 
     @property
     def converged(self) -> bool:
@@ -249,6 +252,7 @@ class VehicleReturnResult:
             "overshoot_ratio": ratio("overshoot_deg"),
             "remaining_angle_ratio": ratio("remaining_angle_deg"),
             "controller": self.controller,
+            "actuator": self.actuator,
             "converged": self.converged,
             "converged_releases": int(self.releases["converged"].sum()),
             "releases": len(self.releases),
@@ -262,6 +266,7 @@ def run_vehicle_return_test(
     release_angles_deg: tuple[float, ...] = RELEASE_ANGLES_DEG,
     duration_s: float = 4.0,
     config: Any = None,
+    actuator: str | None = None,
 ) -> VehicleReturnResult:
     """Hands-off return test of a feel controller in the whole SBW vehicle.
 
@@ -291,6 +296,8 @@ def run_vehicle_return_test(
     config
         Base :class:`sbw_eval.stack.simulate.SbwConfig` (its controller and
         arm are replaced); the defaults when ``None``.
+    actuator
+        Hand-wheel actuator replacing the configuration's (``None``: keep it).
     """
     from dataclasses import replace
 
@@ -306,6 +313,8 @@ def run_vehicle_return_test(
     cfg = replace(
         base, controller=controller, arm_stiffness_nm_per_rad=0.0, arm_damping_nms_per_rad=0.0
     )
+    if actuator is not None:
+        cfg = replace(cfg, actuator=actuator)
     inputs = [
         SbwInputs(duration_s=duration_s, speed_mps=v / 3.6, theta_init_rad=float(np.deg2rad(a)))
         for a in release_angles_deg
@@ -340,5 +349,5 @@ def run_vehicle_return_test(
         )
     return VehicleReturnResult(
         controller, v, target, pd.DataFrame(rows), pd.concat(frames, ignore_index=True),
-        float(runs[-1]["gamma"].iloc[-1]),
+        float(runs[-1]["gamma"].iloc[-1]), cfg.actuator,
     )  # fmt: skip
