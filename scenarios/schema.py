@@ -15,6 +15,7 @@ Example (``sbw/Road-v0`` with a wet patch)::
     seed = 0
     controller = "proposed" # proposed | proposed-no-update | rack-force | position-error
                             # | "package.module:Name" (a FeelController of your own)
+    actuator = "direct"     # direct | geared | mr-damper (hand-wheel actuator, chapter 2)
 
     [speed]
     kph = 72.0              # or: profile = [[0.0, 45.0], [30.0, 49.0]]  (time s, km/h)
@@ -70,6 +71,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from drivers.catalogue import DRIVERS, make_driver
 from sbw_eval.errors import ConfigFileError, SbwError
+from sbw_eval.stack.actuators import ACTUATORS
 from sbw_eval.stack.controllers import known as known_controller
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
@@ -204,6 +206,7 @@ class Scenario(_Strict):
     duration_s: Annotated[float, Field(gt=0.0, le=3600.0)]
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     controller: str = "proposed"
+    actuator: str = "direct"
     speed: Speed
     segments: Annotated[list[Segment], Field(min_length=1)]
     sections: list[Section] | None = None
@@ -253,6 +256,13 @@ class Scenario(_Strict):
                 f"must divide the 1000 Hz loop rate (e.g. 10, 20, 25, 50, 100), got {hz}"
             )
         return hz
+
+    @field_validator("actuator")
+    @classmethod
+    def _actuator(cls, name: str) -> str:
+        if name not in ACTUATORS:
+            raise ValueError(f"unknown actuator {name!r}; allowed {list(ACTUATORS)}")
+        return name
 
     @field_validator("controller")
     @classmethod

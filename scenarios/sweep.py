@@ -6,7 +6,8 @@ Example::
     scenarios = ["../catalogue/road_weave.toml"]   # relative to this file
     surfaces = ["dry", "wet"]          # replaces the "{surface}" placeholder
     speeds_kph = [50.0, 80.0]          # replaces a constant speed.kph
-    controllers = ["proposed", "rack-force"]
+    controllers = ["proposed", "rack-force"]   # or "package.module:Name"
+    actuators = ["direct", "geared"]   # hand-wheel actuator (direct | geared | mr-damper)
     drivers = ["model-based"]          # replaces driver.name (params kept for the same name)
     seeds = [0, 1]
     faults = ["nominal", "aux_sensor"] # fault presets (scenarios/fault_presets.toml)
@@ -62,6 +63,7 @@ class SweepFile(BaseModel):
         Annotated[list[Annotated[float, Field(ge=10.0, le=200.0)]], Field(min_length=1)] | None
     ) = None
     controllers: Annotated[list[str], Field(min_length=1)] | None = None
+    actuators: Annotated[list[str], Field(min_length=1)] | None = None
     drivers: Annotated[list[str], Field(min_length=1)] | None = None
     seeds: (
         Annotated[list[Annotated[int, Field(ge=0, le=2**32 - 1)]], Field(min_length=1)] | None
@@ -106,6 +108,7 @@ class Run:
             "seed": s.seed,
             "duration_s": s.duration_s,
             "faults": s.faults_label,
+            "actuator": s.actuator,
         }
 
 
@@ -156,9 +159,10 @@ def _slug(text: str) -> str:
 
 def run_id_of(scenario: Scenario, surface: str) -> str:
     """Readable, stable id of a resolved scenario."""
-    digest = hashlib.sha1(
-        json.dumps(scenario.model_dump(mode="json"), sort_keys=True).encode()
-    ).hexdigest()[:8]
+    dump = scenario.model_dump(mode="json")
+    if dump.get("actuator") == "direct":
+        del dump["actuator"]  # the default: ids as before the actuator key existed
+    digest = hashlib.sha1(json.dumps(dump, sort_keys=True).encode()).hexdigest()[:8]
     speed = f"{scenario.speed.start_kph:g}kph"
     parts: tuple[str, ...] = (
         scenario.name,
@@ -169,6 +173,8 @@ def run_id_of(scenario: Scenario, surface: str) -> str:
     )
     if scenario.faults_label != "nominal":
         parts = (*parts, scenario.faults_label)
+    if scenario.actuator != "direct":
+        parts = (*parts, scenario.actuator)
     return _slug("-".join(parts)) + f"-s{scenario.seed}-{digest}"
 
 
@@ -193,7 +199,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         The scenario.
     **changes
         ``surface``, ``speed_kph``, ``controller``, ``driver``, ``seed``,
-        ``duration_s``, ``faults`` (each optional).
+        ``duration_s``, ``faults``, ``actuator`` (each optional).
     """
     data = scenario.model_dump(mode="python")
     if "surface" in changes:
@@ -209,7 +215,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         data["controller"] = changes["controller"]
     if "driver" in changes and changes["driver"] != data["driver"]["name"]:
         data["driver"] = {"name": changes["driver"], "params": {}}
-    for key in ("seed", "duration_s", "faults"):
+    for key in ("seed", "duration_s", "faults", "actuator"):
         if key in changes:
             data[key] = changes[key]
     return scenario_from_dict(data, f"<{scenario.name}>")
@@ -237,6 +243,7 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         "surface": sweep.surfaces,
         "speed_kph": sweep.speeds_kph,
         "controller": sweep.controllers,
+        "actuator": sweep.actuators,
         "driver": sweep.drivers,
         "seed": sweep.seeds,
         "faults": sweep.faults,

@@ -86,7 +86,11 @@ def make_env(scenario: Scenario) -> Any:
                 "segments.surface",
                 f"{SURFACE_PLACEHOLDER!r} is filled in by a sweep's surfaces axis",
             )
-    config = SbwConfig(controller=scenario.controller, faults=scenario.fault_spec.build())
+    config = SbwConfig(
+        controller=scenario.controller,
+        actuator=scenario.actuator,
+        faults=scenario.fault_spec.build(),
+    )
     common: dict[str, Any] = {
         "config": config,
         "duration_s": scenario.duration_s,

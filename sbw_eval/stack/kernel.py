@@ -54,7 +54,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from sbw_eval.stack.actuators import N_ACT_PARAMS, N_ACT_STATE, actuator_torque
+from sbw_eval.stack.actuators import ACT_DIRECT, N_ACT_PARAMS, N_ACT_STATE, actuator_torque
 from sbw_eval.stack.controllers import (
     MAX_PARAMS,
     MAX_STATE,
@@ -171,7 +171,9 @@ C_CTRL_X0 = C_CTRL_P + MAX_PARAMS
 C_TS_RES, C_TS_PERIOD = C_CTRL_X0 + MAX_STATE, C_CTRL_X0 + MAX_STATE + 1
 """Column-torque sensor: resolution [N·m] and update period [samples]
 (:class:`sbw_eval.stack.controllers.TorqueSensorParams`)."""
-C_ACT_KIND = C_TS_PERIOD + 1
+C_TS_USED = C_TS_PERIOD + 1
+"""1 if the controller reads the column-torque sensor (otherwise it is not evaluated)."""
+C_ACT_KIND = C_TS_USED + 1
 """Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS` index)."""
 C_ACT_P = C_ACT_KIND + 1
 """First of the ``N_ACT_PARAMS`` actuator parameters (``as_array`` of its dataclass)."""
@@ -661,7 +663,9 @@ def actuate_step(
         t_hap = min(max(t_hap, -tm_limit), tm_limit)
     if tm_step >= 0.0:  # and slew rate
         t_hap = min(max(t_hap, t_hap_prev - tm_step), t_hap_prev + tm_step)
-    delivered = actuator_torque(kind, act_p, act_x, t_hap, theta, omega, t_s)
+    delivered = t_hap
+    if kind != ACT_DIRECT:
+        delivered = actuator_torque(kind, act_p, act_x, t_hap, theta, omega, t_s)
     t_mr_out = 0.0 if (rk_lost >= 0.0 and h >= rk_lost) else t_mr  # rack motor lost
     return delivered, t_mr_out, t_hap
 
@@ -796,6 +800,7 @@ def run_sbw(
         ts_res = c[C_TS_RES]
         inv_ts_res = 1.0 / ts_res
         ts_period = max(1, int(c[C_TS_PERIOD]))
+        ts_used = c[C_TS_USED] > 0.5
         ts_held, tsw_prev = st[K_TS_HELD], st[K_TSW_PREV]
         kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
         plant_sensor[0] = c[C_HW_B]
@@ -899,7 +904,8 @@ def run_sbw(
             theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
             theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
             # --- command: column-torque sensor, feel controller and rack control
-            ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
+            if ts_used:
+                ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
             t_cmd, t_f, t_add, t_mr, k_hat = command_step(
                 mode, adapt, rk_limit, t_s, sig, a, b, rho, p_ctrl, xc, gains, sen, w_iir,
                 theta0_felt, rk_sen, rk_iir, rk_accel, t_mr_prev, ref_accel, k_hat, speed,
@@ -1028,6 +1034,16 @@ def _rebind(func: Any, namespace: dict[str, Any], name: str, compile_with: Any) 
     return compile_with(copy) if compile_with is not None else copy
 
 
+def njit_nocache(func: Any) -> Any:
+    """Numba's ``njit`` as :func:`sbw_eval.stack.jit.njit`, without the disk cache."""
+    return numba.njit(fastmath={"contract"})(func)
+
+
+def njit_parallel_nocache(func: Any) -> Any:
+    """:func:`njit_nocache` with ``parallel=True``."""
+    return numba.njit(parallel=True, fastmath={"contract"})(func)
+
+
 def kernel_for(controller: FeelController) -> Kernel:
     """The kernel of a feel controller: the built-in one, or a copy bound to a plug-in.
 
@@ -1051,18 +1067,17 @@ def kernel_for(controller: FeelController) -> Kernel:
         mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray,
         p: np.ndarray, x: np.ndarray,
     ) -> tuple[float, float, float]:  # fmt: skip
-        return step(sig, a, b, rho, p, x)  # type: ignore[no-any-return]
+        return step(sig, a, b, rho, p, x)
 
     namespace = dict(globals())
     tag = f"{controller.name}".replace(".", "_").replace(":", "__").replace("-", "_")
     if controller.compiled:
-        opts = {"fastmath": {"contract"}}
-        namespace["feel_step"] = numba.njit(**opts)(adapter)
+        namespace["feel_step"] = njit_nocache(adapter)
         namespace["command_step"] = _rebind(
-            command_step, namespace, f"command_step__{tag}", numba.njit(**opts)
+            command_step, namespace, f"command_step__{tag}", njit_nocache
         )
-        run = _rebind(run_sbw, namespace, f"run_sbw__{tag}", numba.njit(parallel=True, **opts))
-        serial = _rebind(run_sbw, namespace, f"run_sbw_serial__{tag}", numba.njit(**opts))
+        run = _rebind(run_sbw, namespace, f"run_sbw__{tag}", njit_parallel_nocache)
+        serial = _rebind(run_sbw, namespace, f"run_sbw_serial__{tag}", njit_nocache)
     else:
         namespace["feel_step"] = adapter
         namespace["command_step"] = _rebind(command_step, namespace, f"command_step__{tag}", None)

@@ -32,6 +32,7 @@ import pandas as pd
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import controllers
+from sbw_eval.stack import kernel as K
 from sbw_eval.stack.actuators import (
     ACTUATORS,
     N_ACT_PARAMS,
@@ -39,7 +40,6 @@ from sbw_eval.stack.actuators import (
     GearedMotorParams,
     MrDamperParams,
 )
-from sbw_eval.stack import kernel as K
 from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
 from sbw_eval.stack.faults import Faults, sample_index
 from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
@@ -278,11 +278,14 @@ class SbwConfig:
         c[K.C_CTRL_X0 : K.C_CTRL_X0 + x_ctrl.size] = x_ctrl
         c[K.C_TS_RES] = self.torque_sensor.resolution_nm
         c[K.C_TS_PERIOD] = self.torque_sensor.period_samples
+        c[K.C_TS_USED] = float(ctrl.uses_torque_sensor)
         c[K.C_ACT_KIND] = ACTUATORS.index(self.actuator)
-        act = {"geared": self.geared, "mr-damper": self.mr_damper}.get(self.actuator)
-        if act is not None:
-            p_act = act.as_array()
-            c[K.C_ACT_P : K.C_ACT_P + p_act.size] = p_act
+        p_act = np.zeros(0)
+        if self.actuator == "geared":
+            p_act = self.geared.as_array()
+        elif self.actuator == "mr-damper":
+            p_act = self.mr_damper.as_array()
+        c[K.C_ACT_P : K.C_ACT_P + p_act.size] = p_act
         p, s, r = self.plant, self.sensor, self.rack
         c[K.C_HW_J], c[K.C_HW_B], c[K.C_HW_F] = p.as_array()
         c[K.C_HW_SUB] = p.substeps
@@ -670,7 +673,8 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             rho_arr[:] = rho
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
         K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
-        ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
+        if ctrl.uses_torque_sensor:
+            ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
         theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
         t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(

@@ -207,8 +207,9 @@ def run_compare_feel(
         dist = np.zeros(n)
     road = _inputs(v, d, dist)
     base = replace(study_config(), actuator=actuator)
-    proposed = {**_scored(base, road, run), "gain": None}
-    target = proposed["torque_gradient_nm_per_deg"]
+    scored = _scored(base, road, run)
+    target = scored["torque_gradient_nm_per_deg"]
+    proposed: dict[str, float | None] = {**scored, "gain": None}
     out: dict[str, Any] = {}
     for name in controllers:
         if name == "proposed":

@@ -14,7 +14,8 @@ sample into the hand-wheel motor torque command.  It is described by a
 * flags: ``uses_update`` (the passivity-based parameter update (6.2)–(6.6)
   runs and its ρ reach the step; otherwise ρ stays at the fixed design),
   ``adapts_rack_stiffness`` (the rack position control adapts ``k̂_r`` by
-  (4.10); ``False`` holds it at 0 so a tracking error carries the feel);
+  (4.10); ``False`` holds it at 0 so a tracking error carries the feel),
+  ``uses_torque_sensor`` (the column-torque sensor is evaluated);
 * ``step`` — the per-sample law::
 
       step(sig, a, b, rho, p, x) -> (torque_nm, model_part_nm, spring_part_nm)
@@ -138,6 +139,9 @@ class FeelController:
         Whether the passivity-based parameter update runs.
     adapts_rack_stiffness
         Whether the rack control adapts ``k̂_r`` (4.10).
+    uses_torque_sensor
+        Whether the step reads ``SIG_TORQUE_SEN`` (the column-torque sensor is
+        evaluated only then; 0 otherwise).
     parameters
         ``parameters(params, config) -> array`` of at most ``MAX_PARAMS``
         floats; the dataclass fields by default.
@@ -152,6 +156,7 @@ class FeelController:
     initial_state: Sequence[float] = ()
     uses_update: bool = False
     adapts_rack_stiffness: bool = True
+    uses_torque_sensor: bool = False
     parameters: Callable[[Any, SbwConfig], np.ndarray] = field(default=_default_parameters)
     description: str = ""
 

@@ -170,6 +170,7 @@ TORQUE_FEEDBACK_SMC = FeelController(
     step=torque_feedback_smc_step,
     params=TorqueFeedbackSmcParams(),
     state_size=2,
+    uses_torque_sensor=True,
     description="torque-error adaptive sliding mode with a torque sensor (ch. 1; Lee 2017/18)",
 )
 ADMITTANCE = FeelController(
@@ -177,5 +178,6 @@ ADMITTANCE = FeelController(
     step=admittance_step,
     params=AdmittanceParams(),
     state_size=3,
+    uses_torque_sensor=True,
     description="target model -> desired angle, PD angle tracking (ch. 1, Fig. 1.1; Lee 2020)",
 )
