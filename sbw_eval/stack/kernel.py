@@ -340,7 +340,9 @@ K_P = K_X + 4
 K_LAST = K_P + 16
 """First of the ``N_OUT`` entries of the last output row (held after divergence)."""
 K_HW_AGE, K_RK_AGE, K_TMOT_PREV = range(K_LAST + N_OUT, K_LAST + N_OUT + 3)
-"""Samples since each sensor's last received update; delivered hand-wheel motor torque."""
+"""Samples since each sensor's last received update; the hand-wheel command after the
+saturation and slew of the previous sample (the slew's memory; the delivered torque with
+the ``direct`` actuator)."""
 K_HW_BUF = K_TMOT_PREV + 1
 """First of the ``BUF_LEN`` past hand-wheel angles (delay ring buffer, slot ``h % BUF_LEN``)."""
 K_RK_BUF = K_HW_BUF + BUF_LEN

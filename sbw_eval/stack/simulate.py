@@ -9,8 +9,11 @@ the same scenario through a Python loop with the filterpy estimator and the
 reference passivity analysis: it is the reference the kernel is tested
 against.
 
-Controllers: ``proposed`` (6.9 with the update), ``proposed-no-update``
-(ρ = 1), ``rack-force`` and ``position-error`` (the baselines of 7.3).
+Controllers (:mod:`sbw_eval.stack.controllers`): ``proposed`` (6.9 with the
+update), ``proposed-no-update`` (ρ = 1), ``rack-force`` and ``position-error``
+(the baselines of 7.3), ``torque-feedback-smc`` and ``admittance`` (chapter 1),
+or a user's plug-in by import path.  Hand-wheel actuators
+(:mod:`sbw_eval.stack.actuators`): ``direct``, ``geared``, ``mr-damper``.
 
 Sensor and actuator faults (:mod:`sbw_eval.stack.faults`) are part of the
 configuration (:attr:`SbwConfig.faults`); their noise and dropout draws are
