@@ -334,3 +334,27 @@ def test_run_record_says_where_the_friction_came_from(capsys):
     code, out, _ = run(capsys, "run", str(scenario), "--json")
     assert code == 0
     assert json.loads(out)["episode"]["friction_source"] == "scenario segments"
+
+
+def test_return_test_for_a_controller_and_actuator_adds_converged(capsys):
+    code, out, _ = run(
+        capsys, "return-test", "--speed-kph", "80", "--controller", "proposed",
+        "--actuator", "mr-damper", "--json",
+    )  # fmt: skip
+    assert code == 0
+    d = json.loads(out)
+    assert {"speed_kph", "gamma", "target", "rendered", "overshoot_ratio"} <= set(d)
+    assert d["controller"] == "proposed" and d["actuator"] == "mr-damper"
+    assert d["converged"] is False  # the damper cannot bring the wheel back
+    code, _, err = run(capsys, "return-test", "--actuator", "geared")
+    assert code == 2 and "--controller" in err
+
+
+def test_flip_test_json_contract(capsys):
+    code, out, _ = run(capsys, "flip-test", "--speed-kph", "70", "--controller", "admittance",
+                       "--json")  # fmt: skip
+    assert code == 0
+    d = json.loads(out)
+    assert {"overshoot_deg", "settling_time_s", "peak_torque_nm", "converged"} <= set(d)
+    code, _, err = run(capsys, "flip-test", "--controller", "nonsense:X")
+    assert code == 2 and "controller" in err
