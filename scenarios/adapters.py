@@ -29,7 +29,11 @@ from scenarios.schema import NETWORK_SURFACE, SURFACE_PLACEHOLDER, Scenario
 
 def _common(scenario: Scenario) -> dict[str, Any]:
     """Arguments every environment takes: controller and faults, duration, decision rate."""
-    config = SbwConfig(controller=scenario.controller, faults=scenario.fault_spec.build())
+    config = SbwConfig(
+        controller=scenario.controller,
+        actuator=scenario.actuator,
+        faults=scenario.fault_spec.build(),
+    )
     return {
         "config": config,
         "duration_s": scenario.duration_s,

@@ -14,6 +14,8 @@ Example (``sbw/Road-v0`` with a wet patch)::
     duration_s = 60.0
     seed = 0
     controller = "proposed" # proposed | proposed-no-update | rack-force | position-error
+                            # | "package.module:Name" (a FeelController of your own)
+    actuator = "direct"     # direct | geared | mr-damper (hand-wheel actuator, chapter 2)
 
     [speed]
     kph = 72.0              # or: profile = [[0.0, 45.0], [30.0, 49.0]]  (time s, km/h)
@@ -84,6 +86,8 @@ from drivers.catalogue import (
     with_base,
 )
 from sbw_eval.errors import ConfigFileError, SbwError
+from sbw_eval.stack.actuators import ACTUATORS
+from sbw_eval.stack.controllers import known as known_controller
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import SURFACES
 from scenarios.faults import FaultSpec, resolve
@@ -224,6 +228,7 @@ class Scenario(_Strict):
     duration_s: Annotated[float, Field(gt=0.0, le=3600.0)]
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
     controller: str = "proposed"
+    actuator: str = "direct"
     speed: Speed
     segments: list[Segment] = Field(default_factory=list)
     sections: list[Section] | None = None
@@ -274,11 +279,21 @@ class Scenario(_Strict):
             )
         return hz
 
+    @field_validator("actuator")
+    @classmethod
+    def _actuator(cls, name: str) -> str:
+        if name not in ACTUATORS:
+            raise ValueError(f"unknown actuator {name!r}; allowed {list(ACTUATORS)}")
+        return name
+
     @field_validator("controller")
     @classmethod
     def _controller(cls, name: str) -> str:
-        if name not in CONTROLLERS:
-            raise ValueError(f"unknown controller {name!r}; allowed {list(CONTROLLERS)}")
+        if name not in CONTROLLERS and not known_controller(name):
+            raise ValueError(
+                f"unknown controller {name!r}; allowed {list(CONTROLLERS)} or an importable "
+                "'package.module:Name' (run from the directory that holds the package)"
+            )
         return name
 
     @model_validator(mode="after")

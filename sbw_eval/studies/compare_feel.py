@@ -26,6 +26,7 @@ from scipy import signal
 from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.feel import (
     hf_torque_rms_nm,
+    hysteresis,
     torque_at_zero_angle_nm,
     torque_gradient_nm_per_deg,
 )
@@ -94,6 +95,8 @@ def _scored(cfg: SbwConfig, inputs: SbwInputs, engine: Engine = simulate) -> dic
         # torque width of the loop at 0 deg: twice the mean |torque| at the angle's zero
         # crossings (robust where the low-passed torque crosses zero off the branches)
         "hysteresis_nm": 2.0 * torque_at_zero_angle_nm(late["theta_rad"], lf),
+        # the loop's area per cycle (Fig. 2.3: torque ripple widens the loop)
+        "hysteresis_area_nm_deg": hysteresis(late["theta_rad"], lf).loop_area_nm_deg,
         "hf_torque_rms_nm": hf_torque_rms_nm(late["motor_torque_nm"], 1e-3),
     }
 
@@ -107,7 +110,11 @@ def _with_gain(cfg: SbwConfig, controller: str, gain: float) -> SbwConfig:
 
 
 def tune_baseline(
-    controller: str, target_gradient: float, inputs: SbwInputs, engine: Engine = simulate
+    controller: str,
+    target_gradient: float,
+    inputs: SbwInputs,
+    engine: Engine = simulate,
+    actuator: str = "direct",
 ) -> tuple[SbwConfig, float]:
     """Tune a baseline's gain to a target on-centre gradient (safeguarded secant method).
 
@@ -122,7 +129,7 @@ def tune_baseline(
     tuple
         The tuned configuration and its gradient [N·m/deg].
     """
-    base = study_config()
+    base = replace(study_config(), actuator=actuator)
     g_default = (
         BaselineParams().rack_force_gain
         if controller == "rack-force"
@@ -153,8 +160,16 @@ def run_compare_feel(
     duration_s: float = 20.0,
     seed: int = 7,
     engine: str = "compiled",
+    controllers: tuple[str, ...] = COMPARED,
+    actuator: str = "direct",
 ) -> dict[str, Any]:
-    """Compare the three controllers; returns the ``compare-feel --json`` object.
+    """Compare feel controllers; returns the ``compare-feel --json`` object.
+
+    ``rack-force`` and ``position-error`` are tuned to the proposed
+    controller's low-frequency gradient (:func:`tune_baseline`); any other
+    controller (a plug-in by import path included) runs with its own
+    parameters (``gain`` is ``None``).  Keyed by controller, in the order
+    given.
 
     Parameters
     ----------
@@ -168,7 +183,14 @@ def run_compare_feel(
         Seed of the gravel sequence.
     engine
         ``compiled`` (the kernel) or ``reference`` (the Python/filterpy loop).
+    controllers
+        Controllers to score (built-in names or ``package.module:Name``).
+    actuator
+        Hand-wheel actuator of every run (:data:`sbw_eval.stack.actuators.ACTUATORS`);
+        the baselines are tuned to the proposed controller on the same actuator.
     """
+    if not controllers:
+        raise ParameterError("controllers", "must name at least one controller")
     if scenario not in SCENARIOS:
         raise ParameterError("scenario", f"must be one of {list(SCENARIOS)}, got {scenario!r}")
     if engine not in ENGINES:
@@ -184,15 +206,25 @@ def run_compare_feel(
     else:
         dist = np.zeros(n)
     road = _inputs(v, d, dist)
-    proposed = study_config()
-    out: dict[str, Any] = {"proposed": {**_scored(proposed, road, run), "gain": None}}
-    target = out["proposed"]["torque_gradient_nm_per_deg"]
-    for name in COMPARED[1:]:
-        cfg, _ = tune_baseline(name, target, road, run)
-        gain = (
-            cfg.baselines.rack_force_gain
-            if name == "rack-force"
-            else cfg.baselines.position_gain_nm_per_rad
-        )
-        out[name] = {**_scored(cfg, road, run), "gain": gain}
+    base = replace(study_config(), actuator=actuator)
+    scored = _scored(base, road, run)
+    target = scored["torque_gradient_nm_per_deg"]
+    proposed: dict[str, float | None] = {**scored, "gain": None}
+    out: dict[str, Any] = {}
+    for name in controllers:
+        if name == "proposed":
+            out[name] = proposed
+        elif name in COMPARED[1:]:
+            cfg, _ = tune_baseline(name, target, road, run, actuator)
+            gain = (
+                cfg.baselines.rack_force_gain
+                if name == "rack-force"
+                else cfg.baselines.position_gain_nm_per_rad
+            )
+            out[name] = {**_scored(cfg, road, run), "gain": gain}
+        else:
+            out[name] = {
+                **_scored(replace(study_config(), controller=name), road, run),
+                "gain": None,
+            }
     return out
