@@ -334,6 +334,13 @@ class SbwEgo:
     hand_damping_nms_per_rad
         Passive damping of the driver's hands on the wheel [N·m·s/rad], 0 … 5,
         applied at every 1 ms sub-step (``T_sw = T_action − B_hand θ̇``).
+    controller
+        Feel controller replacing ``config.controller``: a built-in name or the
+        import path ``"package.module:Name"`` of a
+        :class:`sbw_eval.stack.controllers.FeelController`; ``None`` keeps it.
+    actuator
+        Hand-wheel actuator replacing ``config.actuator`` (``"direct"``,
+        ``"geared"``, ``"mr-damper"``); ``None`` keeps it.
 
     Notes
     -----
@@ -355,8 +362,14 @@ class SbwEgo:
         decision_hz: int = 50,
         max_torque_nm: float = 8.0,
         hand_damping_nms_per_rad: float = DEFAULT_HAND_DAMPING_NMS_PER_RAD,
+        controller: str | None = None,
+        actuator: str | None = None,
     ) -> None:
         base = config if config is not None else SbwConfig()
+        if controller is not None:  # a built-in name or "package.module:Name"
+            base = replace(base, controller=controller)
+        if actuator is not None:
+            base = replace(base, actuator=actuator)
         self.hand_damping_nms_per_rad = in_range(
             "hand_damping_nms_per_rad", hand_damping_nms_per_rad, 0.0, 5.0
         )

@@ -490,6 +490,13 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         Time limit [s] (also the wrapped env's ``duration``).
     cruise
         IDM parameters of the cruise controller.
+    controller
+        Feel controller replacing ``config.controller``: a built-in name or
+        the import path ``"package.module:Name"`` of a
+        :class:`sbw_eval.stack.controllers.FeelController`.
+    actuator
+        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
+        ``"geared"`` or ``"mr-damper"``.
     """
 
     def __init__(
@@ -504,6 +511,8 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         max_torque_nm: float = 8.0,
         duration_s: float = 60.0,
         cruise: CruiseParams | None = None,
+        controller: str | None = None,
+        actuator: str | None = None,
     ) -> None:
         super().__init__(env)
         inner = env.unwrapped
@@ -515,7 +524,9 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         else:
             patches = list(surfaces)
         self.friction = LaneFriction(patches, default_surface)
-        self.ego = SbwEgo(config, decision_hz, max_torque_nm)
+        self.ego = SbwEgo(
+            config, decision_hz, max_torque_nm, controller=controller, actuator=actuator
+        )
         self.speed_kph = None if speed_kph is None else in_range("speed_kph", speed_kph, 5.0, 200.0)
         self.traffic_hz = positive_int("traffic_hz", traffic_hz, 1, 100)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
@@ -951,7 +962,9 @@ class SbwHighwayEnv(SteerByWire):
     render_mode
         ``None`` or ``"rgb_array"``.
     **kwargs
-        Passed to :class:`SteerByWire` (``speed_kph`` defaults to 80 km/h).
+        Passed to :class:`SteerByWire` (``speed_kph`` defaults to 80 km/h;
+        ``controller=`` and ``actuator=`` choose the feel controller and the
+        hand-wheel actuator).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 15}  # noqa: RUF012 (gymnasium API)

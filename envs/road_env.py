@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -100,6 +99,9 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         Feel controller replacing ``config.controller``: a built-in name or
         the import path ``"package.module:Name"`` of a
         :class:`sbw_eval.stack.controllers.FeelController`.
+    actuator
+        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
+        ``"geared"`` or ``"mr-damper"``.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium API)
@@ -115,13 +117,14 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         render_mode: str | None = None,
         speed_profile_kph: Sequence[tuple[float, float]] | None = None,
         controller: str | None = None,
+        actuator: str | None = None,
     ) -> None:
-        if controller is not None:  # a built-in name or "package.module:Name"
-            config = replace(config if config is not None else SbwConfig(), controller=controller)
         self.road_spec = road if road is not None else RoadSpec()
         self.speed_profile = _profile(speed_profile_kph)
         self.road = Road(self.road_spec)
-        self.ego = SbwEgo(config, decision_hz, max_torque_nm)
+        self.ego = SbwEgo(
+            config, decision_hz, max_torque_nm, controller=controller, actuator=actuator
+        )
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         if render_mode not in (None, "rgb_array"):

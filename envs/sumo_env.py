@@ -333,6 +333,13 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         With ``surfaces=None``: the surface of route edges whose lanes carry
         no ``friction`` in the network (SUMO would give them 1.0);
         :attr:`friction_source` says where the friction came from.
+    controller
+        Feel controller replacing ``config.controller``: a built-in name or
+        the import path ``"package.module:Name"`` of a
+        :class:`sbw_eval.stack.controllers.FeelController`.
+    actuator
+        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
+        ``"geared"`` or ``"mr-damper"``.
 
     Raises
     ------
@@ -364,8 +371,12 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         cruise: CruiseParams | None = None,
         render_mode: str | None = None,
         default_surface: str = "dry",
+        controller: str | None = None,
+        actuator: str | None = None,
     ) -> None:
-        self.ego = SbwEgo(config, decision_hz, max_torque_nm)
+        self.ego = SbwEgo(
+            config, decision_hz, max_torque_nm, controller=controller, actuator=actuator
+        )
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         self.start_m = in_range("start_m", start_m, 0.0, 1e5)
