@@ -281,6 +281,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         positive_int("--workers", args.workers, 1, 64)
         check_output_folder(out / "batch", load_sweep(args.sweep)[1])
     from sbw_eval.studies.compare_feel import run_compare_feel
+    from sbw_eval.studies.controller_comparison import CONTROLLERS, run_controller_comparison
     from sbw_eval.studies.road_estimate import run_estimate
 
     console = _console()
@@ -289,7 +290,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     estimates = [
         run_estimate(surface, v).to_dict() for surface in ("dry", "wet") for v in (35.0, 80.0)
     ]
-    feel = run_compare_feel("gravel")
+    feel = run_compare_feel("gravel", controllers=CONTROLLERS)
+    comparison = run_controller_comparison()
     out.mkdir(parents=True, exist_ok=True)
     console.print(_table("Passivity cases of 7.1 (hands-off from 0.66 rad)", rows, _CASE_COLUMNS))
     _print_return(result)
@@ -299,6 +301,29 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     feel_rows = [{"controller": k, **v} for k, v in feel.items()]
     feel_cols = ["controller", "torque_gradient_nm_per_deg", "hysteresis_nm", "hf_torque_rms_nm"]
     console.print(_table("Feel on gravel with a curb strike, equal gradient", feel_rows, feel_cols))
+    console.print(
+        _table(
+            f"Hands-off return test at {comparison['return_speed_kph']:g} km/h, every controller",
+            comparison["return_test"],
+            ["controller", "actuator", "converged", "converged_releases", "overshoot_deg",
+             "remaining_angle_deg"],
+        )
+    )  # fmt: skip
+    console.print(
+        _table(
+            f"Flip test at {comparison['flip_speed_kph']:g} km/h (1 N·m for 1.5 s, then hands off)",
+            comparison["flip_test"],
+            ["controller", "angle_at_release_deg", "overshoot_deg", "settling_time_s",
+             "peak_torque_nm", "converged"],
+        )
+    )  # fmt: skip
+    console.print(
+        _table(
+            "Torque hysteresis of the proposed controller, direct drive and geared motor",
+            comparison["hysteresis"],
+            ["actuator", "hysteresis_nm", "hysteresis_area_nm_deg", "torque_gradient_nm_per_deg"],
+        )
+    )
     files = [
         plot_thesis_cases(histories, out / "thesis_cases.png"),
         plot_return_test(result.histories, out / "return_test.png"),
@@ -308,6 +333,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         ("return_test.json", result.to_dict()),
         ("estimate.json", estimates),
         ("compare_feel.json", feel),
+        ("controllers.json", comparison),
     ):
         tmp = out / (name + ".tmp")
         tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")
