@@ -65,8 +65,8 @@ SEGMENT_REQUIRED = ("run_id", "surface", "controller", "driver", "seed", "segmen
 EPISODE_REQUIRED = ("run_id", "status")
 """Columns ``episodes`` must have; the others are filled in when absent."""
 TEXT_COLUMNS = (
-    "run_id", "scenario", "env", "controller", "driver", "segment_id", "surface", "status",
-    "error", "end_reason",
+    "run_id", "scenario", "env", "controller", "actuator", "driver", "faults", "segment_id",
+    "surface", "status", "error", "end_reason",
 )  # fmt: skip
 """Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``)."""
 BOOL_COLUMNS = (
@@ -260,6 +260,24 @@ def _normalise(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def _label_actuators(df: pd.DataFrame) -> pd.DataFrame:
+    """Controller labels that name a hand-wheel actuator other than ``direct``.
+
+    A batch with an actuators axis runs one controller on several actuators;
+    ``proposed (geared)`` keeps them apart in every table grouped by
+    controller.  A table without an ``actuator`` column (a batch of a version
+    before actuators existed) is all ``direct``.
+    """
+    if "actuator" not in df.columns:
+        return df
+    act = df["actuator"].astype(str)
+    other = ~act.isin(("direct", MISSING))
+    if other.any():
+        df = df.copy()
+        df.loc[other, "controller"] = df.loc[other, "controller"] + " (" + act[other] + ")"
+    return df
+
+
 def _read_sweep(root: Path, notes: list[str]) -> list[dict[str, Any]] | None:
     """The runs of ``sweep.json`` (a list, or an object with ``runs``); ``None`` if absent."""
     path = root / "sweep.json"
@@ -326,7 +344,7 @@ def load_batch(out_dir: str | Path) -> BatchTables:
     raw_segments = _read_table(root, "segments", SEGMENT_REQUIRED)
     episodes = _read_table(root, "episodes", EPISODE_REQUIRED)
     check_tables(root, {"episodes": episodes, "segments": raw_segments})  # damaged: refused
-    segments = _normalise(raw_segments)
+    segments = _label_actuators(_normalise(raw_segments))
     notes: list[str] = []
     _merge_bookkeeping(root, episodes, notes)
     absent = [c for c in EPISODE_DEFAULTS if c not in episodes.columns]
@@ -334,7 +352,7 @@ def load_batch(out_dir: str | Path) -> BatchTables:
         episodes[col] = EPISODE_DEFAULTS[col]
     if absent:
         notes.append(f"episodes table lacks {absent}; shown as defaults")
-    episodes = _normalise(episodes)
+    episodes = _label_actuators(_normalise(episodes))
     episodes["status"] = episodes["status"].str.strip().str.lower()
     sort = [c for c in ("run_id", "segment_index", "start_s") if c in segments.columns]
     segments = segments.sort_values(sort, kind="stable").reset_index(drop=True)

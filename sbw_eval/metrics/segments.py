@@ -19,6 +19,7 @@ run_id                              str         meta['run_id']
 scenario                            str         meta['scenario']
 env                                 str         meta['env']
 controller                          str         meta['controller']
+actuator                            str         meta['actuator'] (hand-wheel actuator, "direct")
 driver                              str         meta['driver']
 faults                              str         meta['faults'] (fault preset, default "nominal")
 seed                                int or <NA> meta['seed'] (<NA> when None)
@@ -214,6 +215,7 @@ SEGMENT_COLUMNS = (
     "scenario",
     "env",
     "controller",
+    "actuator",
     "driver",
     "faults",
     "seed",
@@ -265,7 +267,8 @@ SEGMENT_COLUMNS = (
 """Columns of :func:`score_segments`, in order (see the module docstring)."""
 
 _STR_COLUMNS = (
-    "run_id", "scenario", "env", "controller", "driver", "faults", "segment_id", "surface",
+    "run_id", "scenario", "env", "controller", "actuator", "driver", "faults", "segment_id",
+    "surface",
 )  # fmt: skip
 _BOOL_COLUMNS = ("limit_cycle", "converged", "identifiable")
 _NULLABLE_BOOL_COLUMNS = ("return_window_complete",)
@@ -584,6 +587,7 @@ def _meta(history: EpisodeHistory) -> dict[str, Any]:
         raise ParameterError("meta", f"seed must be an integer or None, got {seed!r}")
     ids["seed"] = None if seed is None else int(seed)
     ids["faults"] = str(history.meta.get("faults", "nominal"))
+    ids["actuator"] = str(history.meta.get("actuator", "direct"))
     return ids
 
 

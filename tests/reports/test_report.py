@@ -456,3 +456,18 @@ def test_partial_passivity_tables_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigFileError, match=r"passivity_setup\.json"):
         write_report(root)
     assert not (root / "report.md").exists()
+
+
+def test_a_non_direct_actuator_is_kept_apart_in_the_controller_tables(tmp_path: Path) -> None:
+    root = tmp_path / "out"
+    build_batch_dir(root)
+    for stem in ("segments", "episodes"):
+        df = pd.read_parquet(root / f"{stem}.parquet")
+        df["actuator"] = np.where(df["run_id"].str.endswith("-s1"), "geared", "direct")
+        df.to_parquet(root / f"{stem}.parquet")
+    batch = load_batch(root)
+    labels = set(batch.segments["controller"])
+    assert {"proposed", "proposed (geared)", "rack-force (geared)"} <= labels
+    write_report(root)
+    by = pd.read_csv(root / "tables" / "by_controller.csv")
+    assert {"proposed", "proposed (geared)"} <= set(by["controller"])
