@@ -79,20 +79,26 @@ class ReturnTestResult:
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON contract of ``sbw-eval return-test --json``."""
-        target = self.summary("target")
-        rendered = self.summary("rendered")
+        target, rendered = self.summary("target"), self.summary("rendered")
+        return _summary(self.speed_kph, self.gamma, target, rendered)
 
-        def ratio(key: str) -> float | None:
-            return rendered[key] / target[key] if target[key] > 0 else None
 
-        return {
-            "speed_kph": self.speed_kph,
-            "gamma": self.gamma,
-            "target": target,
-            "rendered": rendered,
-            "overshoot_ratio": ratio("overshoot_deg"),
-            "remaining_angle_ratio": ratio("remaining_angle_deg"),
-        }
+def _summary(
+    speed_kph: float, gamma: float, target: dict[str, float], rendered: dict[str, float]
+) -> dict[str, Any]:
+    """Worst overshoot and remaining angle of target and rendering, and their ratios."""
+
+    def ratio(key: str) -> float | None:
+        return rendered[key] / target[key] if target[key] > 0 else None
+
+    return {
+        "speed_kph": speed_kph,
+        "gamma": gamma,
+        "target": target,
+        "rendered": rendered,
+        "overshoot_ratio": ratio("overshoot_deg"),
+        "remaining_angle_ratio": ratio("remaining_angle_deg"),
+    }
 
 
 def run_return_test(
@@ -225,22 +231,12 @@ class VehicleReturnResult:
 
     def to_dict(self) -> dict[str, Any]:
         """``return-test --controller C --json``: today's keys, ``rendered`` being ``C``."""
-        target = self.target.summary("target")
         rendered = {
             "overshoot_deg": float(self.releases["overshoot_deg"].max()),
             "remaining_angle_deg": float(self.releases["remaining_angle_deg"].max()),
         }
-
-        def ratio(key: str) -> float | None:
-            return rendered[key] / target[key] if target[key] > 0 else None
-
         return {
-            "speed_kph": self.speed_kph,
-            "gamma": self.gamma,
-            "target": target,
-            "rendered": rendered,
-            "overshoot_ratio": ratio("overshoot_deg"),
-            "remaining_angle_ratio": ratio("remaining_angle_deg"),
+            **_summary(self.speed_kph, self.gamma, self.target.summary("target"), rendered),
             "controller": self.controller,
             "actuator": self.actuator,
             "converged": self.converged,
