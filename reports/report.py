@@ -623,6 +623,12 @@ def _why(row: pd.Series, grip: float) -> str:
     """A sentence on why a run collided, left the road or diverged."""
     reason = str(row.get("end_reason", MISSING))
     if reason == "diverged" or bool(row.get("diverged", False)):
+        if math.isfinite(grip) and grip >= GRIP_LIMIT:
+            return (
+                f"the hand wheel ran to its divergence bound with the car at the friction limit "
+                f"(peak grip demand {grip:.2f} of μ·g): the driver kept turning as the tyres "
+                "slid, against a feel the road estimate had lightened"
+            )
         return "the hand wheel diverged (the rendering overpowered the hands or went unstable)"
     if reason == "collided" or bool(row.get("collided", False)):
         return "hit another vehicle"

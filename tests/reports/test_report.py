@@ -471,3 +471,18 @@ def test_a_non_direct_actuator_is_kept_apart_in_the_controller_tables(tmp_path: 
     write_report(root)
     by = pd.read_csv(root / "tables" / "by_controller.csv")
     assert {"proposed", "proposed (geared)"} <= set(by["controller"])
+
+
+@pytest.mark.parametrize(
+    ("grip", "start"),
+    [
+        (1.0, "the hand wheel ran to its divergence bound with the car at the friction limit"),
+        (0.4, "the hand wheel diverged (the rendering"),
+        (float("nan"), "the hand wheel diverged (the rendering"),
+    ],
+)
+def test_a_divergence_at_the_friction_limit_is_told_apart(grip: float, start: str) -> None:
+    from reports.report import _why
+
+    row = pd.Series({"end_reason": "diverged", "diverged": True})
+    assert _why(row, grip).startswith(start)
