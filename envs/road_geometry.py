@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from envs.ego import exact_njit, front_axle_arc_m
+from envs.ego import exact_njit, front_axle_arc_m, nearest_sample
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import surface, surface_mu
 from sbw_eval.validation import in_range
@@ -248,18 +248,7 @@ def _project(
     k1 = min(s.shape[0], int((s_hint_m + 20.0) / STEP_M) + 2)
     if k1 <= k0:
         raise ValueError("no centre-line sample within 20 m of the hint")
-    k = k0
-    best = np.inf
-    for i in range(k0, k1):  # numpy.argmin: the first minimum, or the first NaN
-        dx = x_m - xs[i]
-        dy = y_m - ys[i]
-        d2 = dx * dx + dy * dy
-        if d2 != d2:
-            k = i
-            break
-        if i == k0 or d2 < best:
-            best = d2
-            k = i
+    k = nearest_sample(x_m, y_m, xs, ys, k0, k1)
     c, sn = np.cos(psis[k]), np.sin(psis[k])
     ex, ey = x_m - xs[k], y_m - ys[k]
     along = ex * c + ey * sn

@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from envs.ego import exact_njit, front_axle_arc_m
+from envs.ego import exact_njit, front_axle_arc_m, nearest_sample
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
@@ -683,18 +683,7 @@ def _project_path(
     n = s.shape[0]
     k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
     k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
-    k = k0
-    best = np.inf
-    for i in range(k0, k1):
-        dx = x_m - xs[i]
-        dy = y_m - ys[i]
-        d2 = dx * dx + dy * dy
-        if d2 != d2:
-            k = i
-            break
-        if i == k0 or d2 < best:
-            best = d2
-            k = i
+    k = nearest_sample(x_m, y_m, xs, ys, k0, k1)
     c, sn = cos[k], sin[k]
     ex, ey = x_m - xs[k], y_m - ys[k]
     return s[k] + ex * c + ey * sn, -ex * sn + ey * c, psis[k]
