@@ -224,7 +224,7 @@ def run_compare_feel(
             out[name] = {**_scored(cfg, road, run), "gain": gain}
         else:
             out[name] = {
-                **_scored(replace(study_config(), controller=name), road, run),
+                **_scored(replace(base, controller=name), road, run),  # the actuator kept
                 "gain": None,
             }
     return out

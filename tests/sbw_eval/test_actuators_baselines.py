@@ -81,3 +81,13 @@ def test_torque_sensor_quantizes_and_holds():
     assert torque_sensor_step(0, 1, 0.01, 100.0, 0.123456, 0.0) == pytest.approx(0.12)
     assert torque_sensor_step(3, 4, 0.01, 100.0, 0.5, 0.12) == 0.12  # held between updates
     assert torque_sensor_step(4, 4, 0.01, 100.0, 0.5, 0.12) == pytest.approx(0.5)
+
+
+def test_compare_feel_runs_every_controller_on_the_chosen_actuator():
+    from sbw_eval.studies.compare_feel import run_compare_feel
+
+    names = ("proposed", "admittance")
+    direct = run_compare_feel("smooth", duration_s=12.0, controllers=names, actuator="direct")
+    geared = run_compare_feel("smooth", duration_s=12.0, controllers=names, actuator="geared")
+    for name in names:  # the gear's ripple reaches the hands of every controller, plug-ins too
+        assert geared[name]["hf_torque_rms_nm"] > 1.5 * direct[name]["hf_torque_rms_nm"], name
