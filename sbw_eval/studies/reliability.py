@@ -195,11 +195,11 @@ def run_reliability(
     resumed = root / "parent_killed"
     proc = _start(sweep, resumed, workers)
     _wait_for(resumed, max(3, summary.total // 3), proc, timeout_s)
-    family = descendants(proc.pid)
+    killed_family = descendants(proc.pid)
     _kill(proc.pid)
     proc.wait()
-    gone_s = seconds_until_gone(family)
-    for pid in family:  # only if they outlived the limit (the figure then says None)
+    gone_s = seconds_until_gone(killed_family)
+    for pid in killed_family:  # only if they outlived the limit (the figure then says None)
         _kill(pid)
     truncated_before = not (resumed / "episodes.parquet").exists()
     again = run_batch(sweep, resumed, workers=workers)
@@ -249,7 +249,7 @@ def run_reliability(
         "worker_killed_batch_exit_status": int(worker_rc),
         "runs_retried_after_worker_crash": retried,
         "parent_killed_before_tables": truncated_before,
-        "parent_killed_processes": len(family),
+        "parent_killed_processes": len(killed_family),
         "seconds_until_no_batch_process_alive": gone_s,
         "resume_skipped_runs": again.skipped,
         "resume_ran_runs": again.ran,
