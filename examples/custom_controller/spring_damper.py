@@ -32,6 +32,7 @@ from sbw_eval.stack.controllers import (
     SIG_THETA_SEN,
     FeelController,
 )
+from sbw_eval.stack.feel import virtual_spring_torque
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,12 +80,7 @@ def spring_damper_step(
     s = omega / p[3]
     s = min(1.0, max(-1.0, s))
     t_imp = p[0] * theta + p[1] * omega + p[2] * s
-    err = theta - sig[SIG_RACK_SEN]
-    t_road = 0.0
-    if err > p[5]:
-        t_road = p[4] * (err - p[5])
-    elif err < -p[5]:
-        t_road = p[4] * (err + p[5])
+    t_road = virtual_spring_torque(theta, sig[SIG_RACK_SEN], p[4], p[5])  # the library's (6.8)
     return t_imp + t_road, t_imp, t_road
 
 

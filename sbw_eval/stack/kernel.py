@@ -1053,7 +1053,8 @@ def kernel_for(controller: FeelController) -> Kernel:
     :func:`command_step` and :func:`run_sbw` whose global ``feel_step`` is an
     adapter calling ``controller.step``; numba compiles it on first use (once
     per controller and process: closures over a user's function are not cached
-    on disk) and inlines the step as it does the built-ins'.  A plain-Python
+    on disk) and calls the step as a compiled function (the built-ins' steps
+    are inlined by numba; the plug-in's call is left to LLVM).  A plain-Python
     step gets the same source uncompiled (the inner steps stay compiled): the
     same numbers, slowly.
     """

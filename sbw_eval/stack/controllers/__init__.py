@@ -30,11 +30,12 @@ sample into the hand-wheel motor torque command.  It is described by a
 
 A ``step`` compiled with :func:`sbw_eval.stack.jit.njit` (or ``numba.njit``)
 runs inside the compiled kernel: :func:`sbw_eval.stack.kernel.kernel_for`
-compiles a copy of the kernel whose command step calls it directly (numba
-inlines it), once per controller and process (a user's kernel is not cached
+compiles a copy of the kernel whose command step calls it directly (a
+compiled call), once per controller and process (a user's kernel is not cached
 on disk: the first run of a process pays its compilation).  A plain-Python
 ``step`` runs the same kernel source uncompiled around it — the same
-numbers, roughly a hundred times slower, for prototyping.
+numbers, about 94× slower per sample (the README's plug-in measurement), for
+prototyping.
 
 A user's controller is referred to by import path ``"package.module:Name"``
 where ``Name`` is a :class:`FeelController` or a function of no argument
