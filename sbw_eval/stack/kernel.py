@@ -116,18 +116,17 @@ update, (6.9) with ρ = 1, and the two baselines; ``C_MODE`` is the index here."
 (C_MODE,
  C_HW_J, C_HW_B, C_HW_F, C_HW_SUB, C_HW_DELTA, C_T,
  C_ARM_K, C_ARM_B,
- C_RK_M, C_RK_B, C_RK_F, C_RK_SUB, C_RK_DELTA, C_RK_GAMMA, C_RK_LIMIT, C_RK_KHAT0,
+ C_RK_M, C_RK_B, C_RK_F, C_RK_SUB, C_RK_DELTA, C_RK_GAMMA, C_RK_LIMIT,
  C_EST_INERTIA, C_EST_USE_INERTIA, C_EST_DEADBAND, C_EST_MIN_SPEED, C_EST_R,
  C_A1, C_A2, C_A3,
  C_UPD_FLOOR, C_UPD_B, C_UPD_F, C_UPD_MIN_KPH,
  C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
- C_CTRL_UPDATE, C_RK_ADAPT, C_CTRL_NX,
- C_DIVERGE, C_UPD_EVERY) = range(38)  # fmt: skip
+ C_CTRL_UPDATE, C_RK_ADAPT,
+ C_DIVERGE, C_UPD_EVERY) = range(36)  # fmt: skip
 """``C_MODE``: index of a built-in controller in :data:`CONTROLLERS` (-1: a plug-in);
 ``C_CTRL_UPDATE``: 1 if the controller uses the parameter update; ``C_RK_ADAPT``: 1 if
-the rack control adapts ``k̂_r`` (4.10), 0 holds it at 0; ``C_CTRL_NX``: entries of
-the controller's state."""
-C_SMC = 38
+the rack control adapts ``k̂_r`` (4.10), 0 holds it at 0."""
+C_SMC = C_UPD_EVERY + 1
 """First of the 10 SMC gains (:meth:`SmcParams.as_array`), named ``C_SMC_*``."""
 (C_SMC_LAMBDA, C_SMC_SWITCHING, C_SMC_BOUNDARY, C_SMC_RHO, C_SMC_K_MAX, C_SMC_EPS,
  C_SMC_M, C_SMC_B, C_SMC_F, C_SMC_RATIO) = range(C_SMC, C_SMC + 10)  # fmt: skip

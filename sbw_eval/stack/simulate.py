@@ -274,7 +274,6 @@ class SbwConfig:
         c[K.C_MODE] = K.CONTROLLERS.index(ctrl.name) if ctrl.name in K.CONTROLLERS else -1
         c[K.C_CTRL_UPDATE] = float(ctrl.uses_update)
         c[K.C_RK_ADAPT] = float(ctrl.adapts_rack_stiffness)
-        c[K.C_CTRL_NX] = ctrl.state_size
         p_ctrl = ctrl.parameter_vector(self)
         c[K.C_CTRL_P : K.C_CTRL_P + p_ctrl.size] = p_ctrl
         x_ctrl = ctrl.state_vector()

@@ -95,19 +95,23 @@ class TorqueFeedbackSmcParams:
         in_range("gain_max_nm", self.gain_max_nm, self.switching_gain_nm, 50.0)
 
 
+X_TF_GAIN, X_TF_STARTED = 0, 1
+"""The torque-feedback controller's state: the adaptive gain ``K̂``, and 1 once it started."""
+
+
 @njit_step
 def torque_feedback_smc_step(
     sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray, p: np.ndarray, x: np.ndarray
 ) -> tuple[float, float, float]:
     """One sample: ``T_mot = T_d − k_p e − K̂ sat(e/Φ)``, ``K̂ += T η |e|`` [N·m]."""
-    if x[1] < 0.5:  # K̂ starts at the initial switching gain
-        x[0] = p[1]
-        x[1] = 1.0
+    if x[X_TF_STARTED] < 0.5:  # K̂ starts at the initial switching gain
+        x[X_TF_GAIN] = p[1]
+        x[X_TF_STARTED] = 1.0
     t_d = target_torque(sig[SIG_THETA_SEN], sig[SIG_OMEGA_IIR], sig[SIG_THETA0], a, b, sig)
     e = sig[SIG_TORQUE_SEN] - t_d  # torque error
     s = min(1.0, max(-1.0, e / p[2]))
-    u = p[0] * e + x[0] * s
-    x[0] = min(max(x[0] + sig[SIG_SAMPLE_TIME] * p[3] * abs(e), 0.0), p[4])  # adaptation
+    u = p[0] * e + x[X_TF_GAIN] * s
+    x[X_TF_GAIN] = min(max(x[X_TF_GAIN] + sig[SIG_SAMPLE_TIME] * p[3] * abs(e), 0.0), p[4])
     return t_d - u, t_d, -u
 
 
@@ -139,7 +143,6 @@ class AdmittanceParams:
         non_negative("damping_gain_nms_per_rad", self.damping_gain_nms_per_rad)
 
 
-X_TF_GAIN, X_TF_STARTED = 0, 1
 """``torque-feedback-smc`` state: ``K̂`` [N·m], 1 once started at ``K̂(0)``."""
 X_AD_ANGLE, X_AD_RATE, X_AD_STARTED = 0, 1, 2
 """``admittance`` state: ``θ_d`` [rad], ``θ̇_d`` [rad/s], 1 once started at ``θ_sen``."""
