@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
-from sbw_eval.studies.return_test import CONVERGED_TOLERANCE_DEG, run_return_test
+from sbw_eval.studies.return_test import settling_band_deg
 from sbw_eval.validation import in_range
 
 SETTLE_RATE_DPS = 5.0
@@ -75,11 +76,12 @@ def run_flip_test(
     torque = np.zeros(n)
     torque[:n_hold] = tq
     df = simulate(cfg, SbwInputs(duration_s=n * t_s, driver_torque_nm=torque, speed_mps=v / 3.6))
-    theta = np.rad2deg(df["theta_rad"].to_numpy())
+    theta_rad = df["theta_rad"].to_numpy()
+    theta = np.rad2deg(theta_rad)
     rate = np.rad2deg(df["omega_rad_s"].to_numpy())
     released = theta[n_hold:]
     side = np.sign(theta[n_hold - 1]) or 1.0
-    band = run_return_test(v).summary("target")["remaining_angle_deg"] + CONVERGED_TOLERANCE_DEG
+    band = settling_band_deg(v)
     outside = (np.abs(released) > band) | (np.abs(rate[n_hold:]) > SETTLE_RATE_DPS)
     idx = np.flatnonzero(outside)
     settled_at = 0 if idx.size == 0 else int(idx[-1]) + 1
@@ -89,9 +91,9 @@ def run_flip_test(
         "speed_kph": v,
         "torque_nm": tq,
         "angle_at_release_deg": float(theta[n_hold - 1]),
-        "overshoot_deg": float(max(0.0, np.max(-side * released))),
+        "overshoot_deg": overshoot_deg(theta_rad[n_hold:], side),
         "settling_band_deg": band,
-        "remaining_angle_deg": float(abs(released[-1])),
+        "remaining_angle_deg": remaining_angle_deg(theta_rad),
         "settling_time_s": float(settled_at * t_s) if converged else None,
         "peak_torque_nm": float(df["motor_torque_nm"].abs().max()),
         "converged": converged,

@@ -19,6 +19,7 @@ reports the largest of each over all releases, as the text does.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -191,6 +192,36 @@ CONVERGED_RATE_DPS = 2.0
 """... moving slower than this over the last 0.5 s [deg/s], without diverging."""
 
 
+@functools.lru_cache(maxsize=16)
+def target_return_test(
+    speed_kph: float,
+    release_angles_deg: tuple[float, ...] = RELEASE_ANGLES_DEG,
+    duration_s: float = 4.0,
+) -> ReturnTestResult:
+    """:func:`run_return_test` with the shipped table, computed once per arguments.
+
+    The vehicle return test and the flip test take their settling band from
+    it, and a comparison of several controllers asks for the same one each
+    time; the result is shared, so it must not be modified.
+    """
+    return run_return_test(speed_kph, release_angles_deg=release_angles_deg, duration_s=duration_s)
+
+
+def settling_band_deg(
+    speed_kph: float,
+    release_angles_deg: tuple[float, ...] = RELEASE_ANGLES_DEG,
+    duration_s: float = 4.0,
+) -> float:
+    """The target model's friction band plus :data:`CONVERGED_TOLERANCE_DEG` [deg].
+
+    Where a wheel that renders the target may come to rest: the largest
+    remaining angle of the target model over the releases (7.2), plus the
+    tolerance.
+    """
+    target = target_return_test(speed_kph, tuple(release_angles_deg), duration_s)
+    return target.summary("target")["remaining_angle_deg"] + CONVERGED_TOLERANCE_DEG
+
+
 @dataclass(frozen=True)
 class VehicleReturnResult:
     """Hands-off releases of one feel controller in the whole vehicle.
@@ -306,8 +337,9 @@ def run_vehicle_return_test(
         for a in release_angles_deg
     ]
     runs = simulate_batch([cfg] * len(inputs), inputs)
-    target = run_return_test(v, release_angles_deg=release_angles_deg, duration_s=duration_s)
-    band = target.summary("target")["remaining_angle_deg"] + CONVERGED_TOLERANCE_DEG
+    angles = tuple(float(a) for a in release_angles_deg)
+    target = target_return_test(v, angles, duration_s)
+    band = settling_band_deg(v, angles, duration_s)
     rows = []
     frames = []
     tail = max(1, round(0.5 / cfg.sensor.sample_time_s))
