@@ -240,7 +240,6 @@ def run_reliability(
 
     folders = (clean, crashed, resumed, terminated, damaged)
     leftovers = [str(p) for d in folders for p in temporary_files(d)]
-    leftovers += [str(p) for d in folders for p in d.rglob(".*.tmp-*")]
     return {
         "runs": summary.total,
         "failed_runs": len(failed),

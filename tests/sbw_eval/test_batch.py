@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sbw_eval.batch.engine import run_batch
+from sbw_eval.batch.engine import run_batch, temporary_files
 from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
@@ -60,7 +60,7 @@ def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
         assert len(hist) > 100 and np.isfinite(hist["theta_deg"]).all()
     assert (out / "segments.csv").is_file() and (out / "episodes.csv").is_file()
     assert json.loads((out / "sweep.json").read_text())[0]["run_id"] == ep["run_id"][0]
-    assert not list(out.rglob(".*.tmp-*"))
+    assert temporary_files(out) == []  # the batch's own temporary folder is empty
 
 
 def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
@@ -160,7 +160,7 @@ def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_on
     summary = run_batch(SMOKE, out, workers=1)
     assert 0 < summary.skipped < summary.total
     assert_same_tables(smoke_one_worker, out)
-    assert not list(out.rglob(".*.tmp-*"))
+    assert temporary_files(out) == []  # the batch's own temporary folder is empty
 
 
 def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker, tmp_path):

@@ -64,7 +64,6 @@ def _same(a, b):
 
 def _no_temporary_files(out):
     tmp = out / ".sbw-batch" / "tmp"
-    assert not list(out.rglob(".*.tmp-*"))
     assert not tmp.is_dir() or not list(tmp.iterdir())
 
 

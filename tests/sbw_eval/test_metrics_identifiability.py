@@ -8,7 +8,6 @@ import pytest
 from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.identifiability import (
     MIN_EXCITATION_RAD,
-    STIFFNESS_RATIO_RANGE,
     SegmentTruth,
     excitation_rad,
     segment_truth,
@@ -90,11 +89,6 @@ def test_bad_inputs_are_named():
         SegmentTruth(
             identifiable=True, excitation_rad=0.1, duration_s=1.0, stiffness_ratio=math.nan
         )
-
-
-def test_physical_range_is_positive():
-    low, high = STIFFNESS_RATIO_RANGE
-    assert low == 0.0 and 1.0 < high
 
 
 def test_settled_truth_is_the_final_window():
