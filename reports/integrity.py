@@ -137,16 +137,7 @@ def check_tables(root: Path, tables: dict[str, pd.DataFrame]) -> None:
         path = table_file(root, stem)
         if path is None:
             continue
-        want = manifest.get(path.name) if manifest is not None else None
-        if isinstance(want, dict):
-            have = file_digest(path)
-            if have != {"sha256": want.get("sha256"), "bytes": want.get("bytes")}:
-                raise ConfigFileError(
-                    str(path),
-                    f"damaged: {have['bytes']} bytes, SHA-256 {have['sha256'][:12]}…, but the "
-                    f"batch wrote {want.get('bytes')} bytes, SHA-256 "
-                    f"{str(want.get('sha256'))[:12]}…; {REBUILD}",
-                )
+        if _check_digest(path, manifest):
             continue
         if stem not in ("episodes", "segments"):
             continue  # only the run records' own tables can be checked without a manifest
@@ -154,6 +145,33 @@ def check_tables(root: Path, tables: dict[str, pd.DataFrame]) -> None:
             records = _records(root) or {}
         if records:
             _check_against_records(path, table, stem, records)
+
+
+def _check_digest(path: Path, manifest: dict[str, Any] | None) -> bool:
+    """Refuse ``path`` if the manifest lists it with another SHA-256 or size; ``True`` if listed."""
+    want = manifest.get(path.name) if manifest is not None else None
+    if not isinstance(want, dict):
+        return False
+    have = file_digest(path)
+    if have != {"sha256": want.get("sha256"), "bytes": want.get("bytes")}:
+        raise ConfigFileError(
+            str(path),
+            f"damaged: {have['bytes']} bytes, SHA-256 {have['sha256'][:12]}…, but the "
+            f"batch wrote {want.get('bytes')} bytes, SHA-256 "
+            f"{str(want.get('sha256'))[:12]}…; {REBUILD}",
+        )
+    return True
+
+
+def check_file(root: Path, path: Path) -> None:
+    """Refuse a file of the batch folder ``root`` that differs from the batch's manifest.
+
+    Raises
+    ------
+    ConfigFileError
+        The manifest lists the file with another SHA-256 or size.
+    """
+    _check_digest(path, _manifest(root))
 
 
 def check_report_outputs(root: Path) -> None:

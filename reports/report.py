@@ -46,7 +46,7 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from reports.integrity import REBUILD, check_report_outputs, check_tables, table_file
+from reports.integrity import REBUILD, check_file, check_report_outputs, check_tables, table_file
 from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
@@ -870,6 +870,7 @@ def read_passivity_tables(root: Path) -> PassivityTables | None:
     choices = _read_table(root, PASSIVITY_CHOICES, CHOICE_REQUIRED)
     check_tables(root, {PASSIVITY_CURVES: curves, PASSIVITY_CHOICES: choices})
     setup_path = root / PASSIVITY_SETUP
+    check_file(root, setup_path)
     try:
         setup = json.loads(setup_path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as err:

@@ -25,13 +25,6 @@ PASSIVITY_CHOICES = "gamma_choice"
 PASSIVITY_SETUP = "passivity_setup.json"
 """The configuration the passivity tables were computed for (display text per item)."""
 
-TABLE_FILES = (
-    "episodes.parquet", "episodes.csv", "segments.parquet", "segments.csv", "runs.csv",
-    f"{PASSIVITY_CURVES}.parquet", f"{PASSIVITY_CURVES}.csv",
-    f"{PASSIVITY_CHOICES}.parquet", f"{PASSIVITY_CHOICES}.csv", PASSIVITY_SETUP,
-)  # fmt: skip
-"""The tables a batch assembles (their checksums go to :data:`TABLE_MANIFEST`)."""
-
 
 def tmp_dir_of(out_dir: Path) -> Path:
     """The folder of the temporary files of the batch folder ``out_dir``."""

@@ -80,6 +80,20 @@ def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
         assert manifest[name]["sha256"] == file_digest(out / name)["sha256"], name
 
 
+def test_an_edited_passivity_setup_is_refused_by_the_report(smoke_one_worker, tmp_path):
+    import shutil
+
+    from reports.report import write_report
+
+    out = tmp_path / "copy"
+    shutil.copytree(smoke_one_worker, out)
+    setup = json.loads((out / "passivity_setup.json").read_text())
+    setup["plant"] = "B_s = 0 N·m·s/rad"
+    (out / "passivity_setup.json").write_text(json.dumps(setup))
+    with pytest.raises(ConfigFileError, match=r"passivity_setup\.json"):
+        write_report(out)
+
+
 def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
     run_batch(SMOKE, tmp_path / "w2", workers=2)
     assert_same_tables(smoke_one_worker, tmp_path / "w2")
