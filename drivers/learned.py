@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from drivers.bundle import LoadedPolicy, ObsNormaliser, load_policy
+from drivers.bundle import SB3_ALGORITHMS, LoadedPolicy, ObsNormaliser, load_policy
 from envs.observation import N_OBS, action_to_torque
 from sbw_eval.errors import ParameterError
 from sbw_eval.validation import in_range
@@ -166,7 +166,7 @@ class Sb3Driver:
             observation does not match (field ``observation``).
         """
         loaded = load_policy(path, deterministic=deterministic)
-        if loaded.algorithm not in ("PPO", "SAC", "TD3", "A2C", "DDPG"):
+        if loaded.algorithm not in SB3_ALGORITHMS:
             raise ParameterError(
                 "path",
                 f"{loaded.source!r} holds a {loaded.algorithm} policy, not a Stable-Baselines3 "

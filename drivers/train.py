@@ -57,7 +57,7 @@ from drivers.bundle import (
 )
 from drivers.train_args import DEFAULT_TIMESTEPS, add_arguments
 from envs.road_env import SbwRoadEnv
-from envs.road_geometry import RoadSpec
+from envs.road_geometry import road_for
 from sbw_eval.errors import ParameterError, SbwError
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
@@ -74,16 +74,6 @@ EVAL_SURFACES = ("dry", "wet", "snow")
 LOG_STD_INIT = -1.0
 """Initial log standard deviation of PPO's action noise: σ = 0.37 (3 N·m), not 1 (8 N·m),
 which throws the car off the road within about a second and leaves little to learn from."""
-
-ROAD_MARGIN_S = 10.0
-"""Road beyond the episode's time at its fastest speed [s]."""
-
-
-def road_for(surface: str, speed_kph: float, duration_s: float) -> RoadSpec:
-    """The default plan on one surface, repeated to cover ``duration_s`` at ``speed_kph``."""
-    road = RoadSpec(segments=((RoadSpec().length_m, surface),))
-    return road.repeated(speed_kph / 3.6 * (duration_s + ROAD_MARGIN_S))
-
 
 class SpeedSpread(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
     """Start each episode at a speed drawn uniformly from ``[low_kph, high_kph]``.

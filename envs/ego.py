@@ -16,9 +16,10 @@ decision from one stream per episode (:meth:`sbw_eval.stack.faults.Faults.stream
 so an episode sees the same draws as a :func:`~sbw_eval.stack.simulate.simulate`
 run with the same seeds.
 
-Per decision the ego does no allocation around the kernel call: the
-kernel's input, output and state arrays are allocated once with the ego
-and reused by every decision of every episode (an env may write the
+The kernel's input, output and state arrays are allocated once with the
+ego and reused by every decision of every episode; what a decision still
+allocates is small (the observation and the copy of the last output row it
+hands out, a few scratch vectors of the compiled glue) (an env may write the
 friction per sample straight into :attr:`SbwEgo.mu_column`).  The
 per-decision glue shared by the environments (:func:`front_axle_arc_m`,
 :func:`observation_vector`, the running truth) is compiled without

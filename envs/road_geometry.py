@@ -254,3 +254,17 @@ def _project(
     along = ex * c + ey * sn
     offset = -ex * sn + ey * c
     return s[k] + along, offset, psis[k]
+
+
+ROAD_MARGIN_S = 10.0
+"""Road beyond the episode's time at its speed [s] (:func:`road_for`)."""
+
+
+def road_for(surface: str, speed_kph: float, duration_s: float) -> RoadSpec:
+    """The default plan on one surface, repeated to cover ``duration_s`` at ``speed_kph``.
+
+    With :data:`ROAD_MARGIN_S` to spare, so that an episode of ``duration_s``
+    never reaches the road's end (the drive study and the trainer's episodes).
+    """
+    road = RoadSpec(segments=((RoadSpec().length_m, surface),))
+    return road.repeated(speed_kph / 3.6 * (duration_s + ROAD_MARGIN_S))

@@ -137,7 +137,7 @@ from envs.sumo_net import (
 )
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.stack.simulate import SbwConfig
-from sbw_eval.surfaces import SURFACE_MU, surface_mu
+from sbw_eval.surfaces import NETWORK_SURFACE, SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range, positive_int
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
@@ -198,10 +198,6 @@ def _close_orphan(token: object) -> None:
     if _SLOT.token is token:
         _SLOT.owner = _SLOT.token = None
         _libsumo_close()
-
-
-NETWORK_SURFACE = "network"
-"""Surface name that keeps the network's own lane friction (whole route or one edge)."""
 
 
 def _libsumo() -> Any:

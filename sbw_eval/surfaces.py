@@ -78,6 +78,9 @@ SURFACES: dict[str, Surface] = {
 SURFACE_MU: dict[str, float] = {name: s.mu for name, s in SURFACES.items()}
 """Friction coefficient per surface name [-]."""
 
+NETWORK_SURFACE = "network"
+"""Surface name that keeps a SUMO network's own lane friction (whole route or one edge)."""
+
 
 def surface(name: str) -> Surface:
     """A surface by name; unknown names raise naming the choices."""

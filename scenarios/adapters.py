@@ -24,7 +24,8 @@ from typing import Any
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
-from scenarios.schema import NETWORK_SURFACE, SURFACE_PLACEHOLDER, Scenario
+from sbw_eval.surfaces import NETWORK_SURFACE
+from scenarios.schema import SURFACE_PLACEHOLDER, Scenario
 
 
 def _common(scenario: Scenario) -> dict[str, Any]:

@@ -89,7 +89,7 @@ from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.actuators import ACTUATORS
 from sbw_eval.stack.controllers import known as known_controller
 from sbw_eval.stack.kernel import CONTROLLERS
-from sbw_eval.surfaces import SURFACES
+from sbw_eval.surfaces import NETWORK_SURFACE, SURFACES
 from scenarios.faults import FaultSpec, resolve
 from scenarios.strict import reject_loose_numbers
 
@@ -108,9 +108,6 @@ class _Strict(BaseModel):
 
     _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
-
-NETWORK_SURFACE = "network"
-"""Surface of a ``sumo`` segment that keeps the network's own lane friction."""
 
 
 def _check_surface(name: str) -> str:

@@ -5,7 +5,7 @@ Route ends, per environment, when the requested duration outlasts the route:
 * ``sbw/Road-v0``: the own road is lengthened, its plan of straights and
   curves repeated end to end (:meth:`envs.road_geometry.RoadSpec.repeated`)
   until it covers the requested time at the set speed plus
-  :data:`ROAD_MARGIN_S`: the episode runs the whole ``duration_s``;
+  :data:`envs.road_geometry.ROAD_MARGIN_S`: the episode runs the whole ``duration_s``;
 * ``sbw/Highway-v0``: highway-env's road is its own (``highway-v0``: one
   straight of 10 km); at its end the episode ends with ``end_reason =
   "route_end"``;
@@ -35,9 +35,6 @@ ENV_IDS = ("sbw/Road-v0", "sbw/Highway-v0", "sbw/Sumo-v0")
 DECISION_HZ = 50
 """Driver decisions per second of every env ``drive`` builds."""
 
-ROAD_MARGIN_S = 10.0
-"""Road ``sbw/Road-v0`` is given beyond the requested time at the set speed [s]."""
-
 
 def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> Any:
     """One of :data:`ENV_IDS` with a single surface everywhere.
@@ -56,10 +53,9 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
     surface_mu(surface)
     if env_id == "sbw/Road-v0":
         from envs.road_env import SbwRoadEnv
-        from envs.road_geometry import RoadSpec
+        from envs.road_geometry import road_for
 
-        road = RoadSpec(segments=((RoadSpec().length_m, surface),))
-        road = road.repeated(speed_kph / 3.6 * (duration_s + ROAD_MARGIN_S))
+        road = road_for(surface, speed_kph, duration_s)
         return SbwRoadEnv(
             road=road, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
         )
