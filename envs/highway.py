@@ -490,13 +490,9 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         Time limit [s] (also the wrapped env's ``duration``).
     cruise
         IDM parameters of the cruise controller.
-    controller
-        Feel controller replacing ``config.controller``: a built-in name or
-        the import path ``"package.module:Name"`` of a
-        :class:`sbw_eval.stack.controllers.FeelController`.
-    actuator
-        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
-        ``"geared"`` or ``"mr-damper"``.
+    controller, actuator
+        Replace ``config.controller`` and ``config.actuator``
+        (:class:`envs.ego.SbwEgo`).
     """
 
     def __init__(

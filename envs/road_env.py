@@ -95,13 +95,9 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         Time limit [s].
     render_mode
         ``None`` or ``"rgb_array"``.
-    controller
-        Feel controller replacing ``config.controller``: a built-in name or
-        the import path ``"package.module:Name"`` of a
-        :class:`sbw_eval.stack.controllers.FeelController`.
-    actuator
-        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
-        ``"geared"`` or ``"mr-damper"``.
+    controller, actuator
+        Replace ``config.controller`` and ``config.actuator``
+        (:class:`envs.ego.SbwEgo`).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}  # noqa: RUF012 (gymnasium API)

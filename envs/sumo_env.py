@@ -329,13 +329,9 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         With ``surfaces=None``: the surface of route edges whose lanes carry
         no ``friction`` in the network (SUMO would give them 1.0);
         :attr:`friction_source` says where the friction came from.
-    controller
-        Feel controller replacing ``config.controller``: a built-in name or
-        the import path ``"package.module:Name"`` of a
-        :class:`sbw_eval.stack.controllers.FeelController`.
-    actuator
-        Hand-wheel actuator replacing ``config.actuator``: ``"direct"``,
-        ``"geared"`` or ``"mr-damper"``.
+    controller, actuator
+        Replace ``config.controller`` and ``config.actuator``
+        (:class:`envs.ego.SbwEgo`).
 
     Raises
     ------
