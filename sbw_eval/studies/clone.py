@@ -29,6 +29,7 @@ import pandas as pd
 from drivers.base import to_action
 from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.clone import bc_options, fit_bc
+from sbw_eval.batch.engine import read_record, verify_run_files
 from sbw_eval.errors import ParameterError
 from scenarios.adapters import make_env
 from scenarios.schema import scenario_from_dict
@@ -46,10 +47,21 @@ def _runs(from_dir: Path) -> list[dict[str, Any]]:
         rows = json.loads(sweep.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ParameterError("--from", f"{str(sweep)!r} cannot be read ({exc})") from None
-    found = [r for r in rows if (from_dir / "histories" / f"{r['run_id']}.parquet").is_file()]
+    found = []
+    for r in rows:  # an ok run record, as the batch wrote it; its files must match it
+        run_id = str(r["run_id"])
+        rec = read_record(from_dir, run_id)
+        if rec is None or rec["episode"]["status"] != "ok":
+            continue  # failed, or not run yet
+        problem = verify_run_files(from_dir, run_id, rec)
+        if problem is not None:  # e.g. a history edited or cut short
+            raise ParameterError("--from", f"run {run_id} is damaged: {problem}")
+        found.append(r)
     if not found:
         raise ParameterError(
-            "--from", f"{str(from_dir)!r} holds no finished run (no histories/<run_id>.parquet)"
+            "--from",
+            f"{str(from_dir)!r} holds no finished run (an ok run record whose history and "
+            "segment files match it)",
         )
     return found
 

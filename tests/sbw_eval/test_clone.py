@@ -1,5 +1,6 @@
 """Behaviour cloning from a batch folder: the replayed pairs, the fit, the bundle."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from drivers.bundle import read_card
 from drivers.catalogue import make_driver
 from sbw_eval.batch.engine import run_batch
+from sbw_eval.batch.layout import file_digest
 from sbw_eval.errors import ParameterError
 from sbw_eval.studies.clone import collect, train_bc
 
@@ -64,6 +66,13 @@ def test_edited_history_is_refused(batch, tmp_path):
     df = pd.read_parquet(hist)
     df["lateral_offset_m"] += 0.05
     df.to_parquet(hist, index=False)
+    with pytest.raises(ParameterError, match="differs from its record"):
+        collect(copy)  # the file is not what the batch wrote
+    # recorded as if the batch had written it (a folder of another version): the replay refuses
+    rec_path = copy / "runs" / f"{hist.stem}.json"
+    rec = json.loads(rec_path.read_text())
+    rec["files"]["history"].update(file_digest(hist))
+    rec_path.write_text(json.dumps(rec))
     with pytest.raises(ParameterError, match="does not replay"):
         collect(copy)
 
