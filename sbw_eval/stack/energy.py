@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from sbw_eval.errors import ParameterError
@@ -47,6 +48,55 @@ def largest_rise(values: np.ndarray) -> float:
     if v.size == 0:
         return 0.0
     return float(np.max(v - np.minimum.accumulate(v)))
+
+
+@numba.njit(cache=True)  # no contraction (fastmath): the bits of NumPy's separate * and +
+def _shifted_rises(base: np.ndarray, q: np.ndarray, ks: np.ndarray, out: np.ndarray) -> None:
+    m = np.empty(ks.size)
+    for i in range(ks.size):
+        m[i] = base[0] + ks[i] * q[0]
+        out[i] = 0.0
+    for t in range(base.size):
+        for i in range(ks.size):
+            e = base[t] + ks[i] * q[t]
+            if e < m[i]:
+                m[i] = e
+            d = e - m[i]
+            if d > out[i]:
+                out[i] = d
+
+
+def shifted_rises(base: np.ndarray, q: np.ndarray, ks: np.ndarray) -> np.ndarray:
+    """``largest_rise(base + k·q)`` for every ``k`` of ``ks``, in one pass, no temporaries.
+
+    Parameters
+    ----------
+    base, q
+        Finite sequences of one length ``n >= 1`` (e.g. work [J] and ``½θ²`` [rad²]).
+    ks
+        Coefficients ``k`` (e.g. storage stiffnesses [N·m/rad]).
+
+    Returns
+    -------
+    numpy.ndarray
+        One rise per ``k`` [units of ``base``], equal bit for bit to
+        ``largest_rise(base + k * q)`` (the same products and sums, the running
+        minimum and maximum exact), without the ``len(ks) × n`` arrays that
+        computing them at once would allocate.
+
+    Raises
+    ------
+    ParameterError
+        If ``base`` and ``q`` differ in length or are empty (field ``q``).
+    """
+    b = np.ascontiguousarray(base, dtype=np.float64)
+    qq = np.ascontiguousarray(q, dtype=np.float64)
+    if b.ndim != 1 or qq.shape != b.shape or b.size == 0:
+        raise ParameterError("q", f"must match base's non-empty 1-D {b.shape}, got {qq.shape}")
+    k = np.ascontiguousarray(ks, dtype=np.float64).ravel()
+    out = np.empty(k.size)
+    _shifted_rises(b, qq, k, out)
+    return out
 
 
 @dataclass(frozen=True)

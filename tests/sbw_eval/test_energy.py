@@ -3,7 +3,12 @@ import pytest
 from scipy.integrate import trapezoid
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.stack.energy import energy_bookkeeping, largest_rise, potential_energy
+from sbw_eval.stack.energy import (
+    energy_bookkeeping,
+    largest_rise,
+    potential_energy,
+    shifted_rises,
+)
 
 
 @pytest.mark.parametrize("theta", [0.0, 0.00123, 0.0174, -0.0091, 0.3])
@@ -64,3 +69,25 @@ def test_driver_work_is_not_generated_energy():
             theta, omega, k_m=0.0, inertia_kgm2=j, resolution_rad=1e-3,
             driver_torque_nm=np.ones(3),
         )  # fmt: skip
+
+
+def test_shifted_rises_equal_largest_rise_bit_for_bit():
+    rng = np.random.default_rng(3)
+    base = np.cumsum(rng.normal(size=5000))
+    q = 0.5 * np.cumsum(rng.normal(size=5000)) ** 2
+    ks = np.concatenate(([0.0], np.linspace(0.0, 3.0, 17), [1e-9, 250.0]))
+    got = shifted_rises(base, q, ks)
+    want = [largest_rise(base + k * q) for k in ks]
+    assert got.tolist() == want  # exact: the same products, sums and running extrema
+
+
+def test_shifted_rises_of_a_falling_sequence_are_zero():
+    t = np.linspace(0.0, 1.0, 50)
+    assert shifted_rises(-t, t * t, np.array([0.0, 0.5])).tolist() == [0.0, 0.0]
+
+
+def test_shifted_rises_bad_shapes_are_named():
+    with pytest.raises(ParameterError, match="q"):
+        shifted_rises(np.zeros(4), np.zeros(3), np.zeros(1))
+    with pytest.raises(ParameterError, match="q"):
+        shifted_rises(np.zeros(0), np.zeros(0), np.zeros(1))
