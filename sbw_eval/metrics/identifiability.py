@@ -103,6 +103,9 @@ MIN_DURATION_S = 1.0
 """Shortest identifiable stretch [s]: one half-cycle of a 0.5 Hz weave."""
 SETTLE_WINDOW_S: float = DEFAULT_WINDOW_S
 """Final part of a stretch its settled truth is fitted over [s] (the truth window)."""
+EXCITATION_CHUNK = 1 << 13
+"""Samples per piece in which :func:`excitation_rad` accumulates its regression [-]."""
+
 STIFFNESS_RATIO_RANGE = (0.0, 1.5)
 """Physical range of the stiffness ratio ``Δ_k`` [-] (module notes)."""
 
@@ -174,6 +177,16 @@ def excitation_rad(
     float
         ``sqrt(S/n) / sqrt(mean(K̄²))`` with ``S`` against ``[1, ω, sgn ω]``;
         0 for an empty stretch or ``K̄ = 0``; NaN if an input is not finite.
+
+    Notes
+    -----
+    The regression is accumulated over pieces of :data:`EXCITATION_CHUNK`
+    samples: the 3×3 normal equations first, then the residual sum ``S``
+    with the solved coefficients, so that an hour-long stretch needs no
+    ``n × 3`` matrix.  ``S`` is stationary in the coefficients, so the
+    solution's rounding enters it only to second order; against a
+    least-squares solve of the whole ``n × 3`` matrix the result agrees to
+    about 1e-13 relative (tested), not bit for bit.
     """
     theta = _column("theta_r_rad", theta_r_rad, None)
     n = theta.size
@@ -182,14 +195,33 @@ def excitation_rad(
     deadband = non_negative("sign_deadband_rad_s", sign_deadband_rad_s)
     if not all(np.all(np.isfinite(x)) for x in (theta, omega, kbar)):
         return math.nan
-    k2 = float(np.mean(kbar * kbar)) if n else 0.0
-    if n == 0 or k2 <= 0.0:
+    if n == 0:
         return 0.0
-    others = np.column_stack([np.ones(n), omega, deadband_sign(omega, deadband)])
-    col = kbar * theta
-    coef, *_ = np.linalg.lstsq(others, col, rcond=None)
-    resid = col - others @ coef
-    return float(math.sqrt(float(np.mean(resid * resid)) / k2))
+    pieces = range(0, n, EXCITATION_CHUNK)
+    k2 = math.fsum(float(np.dot(kbar[a : a + EXCITATION_CHUNK], kbar[a : a + EXCITATION_CHUNK]))
+                   for a in pieces) / n  # fmt: skip
+    if k2 <= 0.0:
+        return 0.0
+
+    def piece(a: int) -> tuple[FloatArray, FloatArray]:  # regressors [1, ω, sgn ω] and K̄θ
+        w = slice(a, a + EXCITATION_CHUNK)
+        om = omega[w]
+        x = np.column_stack([np.ones(om.size), om, deadband_sign(om, deadband)])
+        return x, kbar[w] * theta[w]
+
+    gram = np.zeros((3, 3))
+    rhs = np.zeros(3)
+    for a in pieces:
+        x, col = piece(a)
+        gram += x.T @ x
+        rhs += x.T @ col
+    coef, *_ = np.linalg.lstsq(gram, rhs, rcond=None)
+    rss = 0.0
+    for a in pieces:
+        x, col = piece(a)
+        resid = col - x @ coef
+        rss += float(np.dot(resid, resid))
+    return float(math.sqrt(rss / n / k2))
 
 
 def segment_truth(

@@ -7,6 +7,7 @@ import pytest
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.identifiability import (
+    EXCITATION_CHUNK,
     MIN_EXCITATION_RAD,
     SegmentTruth,
     excitation_rad,
@@ -119,3 +120,32 @@ def test_a_fit_outside_the_physical_range_is_no_truth():
     # a sliding tyre's ratio of zero, within the band's floor below it, still is one
     fit = segment_truth(*weave(0.05, -0.01), sample_time_s=DT)
     assert fit.identifiable and fit.stiffness_ratio == pytest.approx(-0.01)
+
+
+def _excitation_whole(theta, omega, kbar, deadband=DEFAULT_SIGN_DEADBAND_RAD_S):
+    """The excitation from one least-squares solve of the whole ``n × 3`` matrix."""
+    others = np.column_stack([np.ones(theta.size), omega, deadband_sign(omega, deadband)])
+    col = kbar * theta
+    coef, *_ = np.linalg.lstsq(others, col, rcond=None)
+    resid = col - others @ coef
+    return math.sqrt(float(np.mean(resid * resid)) / float(np.mean(kbar * kbar)))
+
+
+@pytest.mark.parametrize("offset_rad", [0.0, 0.05])
+def test_piecewise_excitation_equals_the_whole_solve(offset_rad):
+    n = 3 * EXCITATION_CHUNK + 1234  # several pieces and a ragged last one
+    t = np.arange(n) * DT
+    rng = np.random.default_rng(5)
+    theta = offset_rad + 0.01 * np.sin(2 * math.pi * 0.4 * t) + 1e-4 * rng.normal(size=n)
+    omega = np.gradient(theta, DT)
+    kbar = KBAR * (1.0 + 0.1 * np.sin(2 * math.pi * 0.01 * t))
+    got = excitation_rad(theta, omega, kbar)
+    assert got == pytest.approx(_excitation_whole(theta, omega, kbar), rel=1e-12)
+
+
+def test_piecewise_excitation_of_a_still_rack_with_an_offset():
+    n = 2 * EXCITATION_CHUNK + 10  # ω ≡ 0: a rank-deficient regression
+    theta = np.full(n, 0.02)
+    theta[::7] += 1e-3
+    got = excitation_rad(theta, np.zeros(n), np.full(n, KBAR))
+    assert got == pytest.approx(_excitation_whole(theta, np.zeros(n), np.full(n, KBAR)), rel=1e-12)
