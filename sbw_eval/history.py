@@ -20,12 +20,14 @@ the sample belongs to.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
 
 STEP_COLUMNS = (
@@ -77,7 +79,9 @@ class EpisodeHistory:
         (time the hands-off driver lets go [s]) and ``ramp`` (``True`` for a
         constant-rate transition driver).
     samples
-        ``(n, N_OUT)`` kernel outputs at 1 kHz.
+        ``(n, N_OUT)`` kernel outputs at 1 kHz: an array, or the
+        :class:`~sbw_eval.spool.SampleSpool` an episode run streamed them to
+        (same values; indexed the same way, a column at a time).
     steps
         One row per decision, columns :data:`STEP_COLUMNS`.
     samples_per_step
@@ -89,7 +93,7 @@ class EpisodeHistory:
     """
 
     meta: dict[str, Any]
-    samples: np.ndarray
+    samples: np.ndarray | SampleSpool
     steps: pd.DataFrame
     samples_per_step: int
     sample_time_s: float
@@ -126,6 +130,51 @@ class EpisodeHistory:
         return np.repeat(self.steps[step_column].to_numpy(), self.samples_per_step)
 
 
+def _decimation(history: EpisodeHistory, rate_hz: float) -> int:
+    """Samples per stored row at ``rate_hz`` (which must divide the sample rate)."""
+    every = round(1.0 / (rate_hz * history.sample_time_s))
+    if every < 1 or abs(every * rate_hz * history.sample_time_s - 1.0) > 1e-9:
+        raise ParameterError("rate_hz", f"must divide {1 / history.sample_time_s:g} Hz")
+    return every
+
+
+def _stored_rows(history: EpisodeHistory, every: int, start: int, stop: int) -> pd.DataFrame:
+    """The stored rows of the samples ``k`` in ``[start, stop)`` with ``k % every == every − 1``."""
+    samples = history.samples
+    first = start + (every - 1 - start) % every
+    idx = np.arange(first, stop, every)
+    step_of = idx // history.samples_per_step
+    steps = history.steps
+
+    def col(j: int) -> np.ndarray:  # one decimated column (a spool reads only that column)
+        return samples[first:stop:every, j]
+
+    return pd.DataFrame(
+        {
+            "time_s": idx * history.sample_time_s,
+            "theta_deg": np.rad2deg(col(K.O_THETA)),
+            "omega_dps": np.rad2deg(col(K.O_OMEGA)),
+            "driver_torque_nm": col(K.O_TSW),
+            "motor_torque_nm": col(K.O_TMOT),
+            "rack_load_nm": col(K.O_RK_LOAD),
+            "mu": col(K.O_MU),
+            "estimated_stiffness_ratio": col(K.O_EST_K),
+            "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
+            "rho_d": col(K.O_RHO_D),
+            "rho_f": col(K.O_RHO_F),
+            "rho_k": col(K.O_RHO_K),
+            "gamma": col(K.O_GAMMA),
+            "margin_5_33a": col(K.O_M33A),
+            "margin_5_35": col(K.O_M35),
+            "speed_kph": 3.6 * col(K.O_SPEED),
+            "lateral_acc_mps2": col(K.O_AY_),
+            "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
+            "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
+        },
+        columns=list(STORED_COLUMNS),
+    )
+
+
 def stored_history(history: EpisodeHistory, rate_hz: float = 100.0) -> pd.DataFrame:
     """The decimated table stored per run (:data:`STORED_COLUMNS`).
 
@@ -136,34 +185,54 @@ def stored_history(history: EpisodeHistory, rate_hz: float = 100.0) -> pd.DataFr
     rate_hz
         Output rate [Hz]; must divide the sample rate.
     """
-    every = round(1.0 / (rate_hz * history.sample_time_s))
-    if every < 1 or abs(every * rate_hz * history.sample_time_s - 1.0) > 1e-9:
-        raise ParameterError("rate_hz", f"must divide {1 / history.sample_time_s:g} Hz")
-    s = history.samples[every - 1 :: every]
-    idx = np.arange(every - 1, history.samples.shape[0], every)
-    step_of = idx // history.samples_per_step
-    steps = history.steps
-    return pd.DataFrame(
-        {
-            "time_s": idx * history.sample_time_s,
-            "theta_deg": np.rad2deg(s[:, K.O_THETA]),
-            "omega_dps": np.rad2deg(s[:, K.O_OMEGA]),
-            "driver_torque_nm": s[:, K.O_TSW],
-            "motor_torque_nm": s[:, K.O_TMOT],
-            "rack_load_nm": s[:, K.O_RK_LOAD],
-            "mu": s[:, K.O_MU],
-            "estimated_stiffness_ratio": s[:, K.O_EST_K],
-            "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
-            "rho_d": s[:, K.O_RHO_D],
-            "rho_f": s[:, K.O_RHO_F],
-            "rho_k": s[:, K.O_RHO_K],
-            "gamma": s[:, K.O_GAMMA],
-            "margin_5_33a": s[:, K.O_M33A],
-            "margin_5_35": s[:, K.O_M35],
-            "speed_kph": 3.6 * s[:, K.O_SPEED],
-            "lateral_acc_mps2": s[:, K.O_AY_],
-            "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
-            "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
-        },
-        columns=list(STORED_COLUMNS),
-    )
+    return _stored_rows(history, _decimation(history, rate_hz), 0, history.samples.shape[0])
+
+
+STORED_ROWS_PER_GROUP = 2_000
+"""Rows per parquet row group of :func:`write_stored_history` (20 s at 100 Hz) [-]."""
+
+
+def write_stored_history(history: EpisodeHistory, path: Path, rate_hz: float = 100.0) -> int:
+    """Write :func:`stored_history` to a parquet file a row group at a time.
+
+    Parameters
+    ----------
+    history
+        The episode.
+    path
+        The file written [parquet].
+    rate_hz
+        Output rate [Hz]; must divide the sample rate.
+
+    Returns
+    -------
+    int
+        Rows written.
+
+    Notes
+    -----
+    The file reads back (:func:`pandas.read_parquet`) as the frame of
+    :func:`stored_history`, value for value and dtype for dtype, but only
+    :data:`STORED_ROWS_PER_GROUP` rows are in memory at a time, so that an
+    hour-long episode is written in the memory of a minute's.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    every = _decimation(history, rate_hz)
+    n = history.samples.shape[0]
+    span = every * STORED_ROWS_PER_GROUP
+    rows = 0
+    writer: Any = None
+    try:
+        for start in range(0, max(n, 1), span):
+            piece = _stored_rows(history, every, start, min(start + span, n))
+            table = pa.Table.from_pandas(piece, preserve_index=False)
+            if writer is None:
+                writer = pq.ParquetWriter(path, table.schema)
+            writer.write_table(table)
+            rows += len(piece)
+    finally:
+        if writer is not None:
+            writer.close()
+    return rows

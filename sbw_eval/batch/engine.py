@@ -189,7 +189,7 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
         stored file (``segments``, ``history``) its SHA-256, size and rows.
     """
     from sbw_eval.batch.runner import run_scenario
-    from sbw_eval.history import stored_history
+    from sbw_eval.history import write_stored_history
     from scenarios.schema import scenario_from_dict
 
     out = Path(payload["out_dir"])
@@ -197,12 +197,12 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     run_id = payload["run_id"]
     scenario = scenario_from_dict(payload["scenario"], f"<run {run_id}>")
     result = run_scenario(scenario, run_id, payload["surface"])
-    hist = stored_history(result.history)
+    rows: list[int] = []  # the stored history is written a row group at a time
     files = {
         "history": {
             **atomic_write(out / "histories" / f"{run_id}.parquet",
-                           lambda p: hist.to_parquet(p, index=False), tmp),
-            "rows": len(hist),
+                           lambda p: rows.append(write_stored_history(result.history, p)), tmp),
+            "rows": rows[-1],
         },
         "segments": {
             **atomic_write(out / "runs" / f"{run_id}.segments.parquet",

@@ -3,9 +3,11 @@
 :func:`run_scenario` is what ``sbw-eval run`` and every batch worker call.
 It depends only on the scenario (seeded env and driver), so the same
 scenario gives the same tables in any process, worker count or engine.  The
-1 kHz kernel output of every decision is kept in a preallocated array (no
-Python objects in the loop beyond the env's own step) and scored after the
-episode (:mod:`sbw_eval.metrics.segments`).
+1 kHz kernel output of every decision is streamed to a
+:class:`~sbw_eval.spool.SampleSpool` on disk (memory stays flat in the
+episode's length), the per-decision values into one preallocated array, and
+the episode is scored after it ends (:mod:`sbw_eval.metrics.segments`, a
+column at a time).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from drivers.base import to_action
 from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.scripted import HandsOffDriver, TransitionDriver
 from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
+from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
 from scenarios.schema import ENV_IDS, Scenario
 
@@ -53,6 +56,13 @@ EPISODE_COLUMNS = (
 ``end_reason`` is why the episode ended, one of :data:`envs.ego.END_REASONS`
 (``error`` for a failed run); ``requested_duration_s`` [s] the scenario's
 ``duration_s``, beside the simulated ``duration_s`` [s]."""
+
+
+SPOOL_BLOCK_STEPS = 1000
+"""Decisions per block the 1 kHz output is written to disk in (20 s at 50 Hz) [-]."""
+
+_NUMBER_COLUMNS = tuple(c for c in STEP_COLUMNS if c not in ("segment_id", "surface"))
+"""The float columns of the step table, kept in one preallocated array during the run."""
 
 
 @dataclass(frozen=True)
@@ -117,8 +127,10 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
         driver.reset(scenario.seed)
         n = env.ego.samples_per_step
         max_steps = round(scenario.duration_s / env.dt_s) + 1
-        samples = np.empty((max_steps, n, K.N_OUT))
-        rows: dict[str, list[Any]] = {c: [] for c in STEP_COLUMNS}
+        spool = SampleSpool(K.N_OUT, block_rows=n * SPOOL_BLOCK_STEPS)
+        numbers = np.empty((len(_NUMBER_COLUMNS), max_steps))  # filled a decision at a time
+        segment_ids: list[str] = []
+        surfaces: list[str] = []
         k = 0
         term = trunc = False
         worst = 0.0
@@ -126,22 +138,32 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             obs, _, term, trunc, info = env.step(
                 to_action(driver.act(obs, info), env.max_torque_nm)
             )
-            samples[k] = env.ego.out
+            spool.append(env.ego.out)
             truth = info["true_stiffness_ratio"]
-            rows["time_s"].append(info["time_s"])
-            rows["s_m"].append(info["s_m"])
-            rows["lateral_offset_m"].append(info["lateral_offset_m"])
-            rows["mu"].append(info["mu"])
-            rows["segment_id"].append(str(info["segment_id"]))
-            rows["surface"].append(info["surface"])
-            rows["true_stiffness_ratio"].append(np.nan if truth is None else truth)
-            rows["speed_mps"].append(float(obs[2]))
+            numbers[:, k] = (
+                info["time_s"],
+                info["s_m"],
+                info["lateral_offset_m"],
+                info["mu"],
+                np.nan if truth is None else truth,
+                obs[2],
+            )
+            segment_ids.append(str(info["segment_id"]))
+            surfaces.append(info["surface"])
             worst = max(worst, abs(info["lateral_offset_m"]))
             k += 1
+        steps = pd.DataFrame(
+            {
+                **{c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)},
+                "segment_id": segment_ids,
+                "surface": surfaces,
+            },
+            columns=list(STEP_COLUMNS),
+        )
         history = EpisodeHistory(
             meta=_meta(scenario, run_id, driver),
-            samples=samples[:k].reshape(k * n, K.N_OUT),
-            steps=pd.DataFrame(rows, columns=list(STEP_COLUMNS)),
+            samples=spool,
+            steps=steps,
             samples_per_step=n,
             sample_time_s=env.ego.sample_time_s,
             hand_wheel_inertia_kgm2=env.ego.config.plant.inertia_kgm2,

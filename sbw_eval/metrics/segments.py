@@ -182,7 +182,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from functools import lru_cache
 from typing import Any, TypeVar
 
@@ -199,8 +199,8 @@ from sbw_eval.stack import kernel as K
 from sbw_eval.stack.energy import (
     energy_bookkeeping,
     kinetic_energy,
-    largest_rise,
     potential_energy,
+    shifted_rises,
 )
 from sbw_eval.stack.sensors import SensorParams
 
@@ -307,6 +307,8 @@ ENERGY_REL_TOL = 1e-4
 """Relative tolerance of the generated energy [-] (as in ``energy_bookkeeping``)."""
 ENERGY_ABS_TOL_J = 1e-7
 """Absolute tolerance of the generated energy [J]."""
+_SCAN_ROWS = 1 << 16
+"""Samples per piece in which the extrema of a long column are taken [-]."""
 _STORAGE_GRID_POINTS = 17
 _STORAGE_GRID_LEVELS = 7
 
@@ -451,8 +453,7 @@ def _min_quadratic_storage(base: FloatArray, q: FloatArray, k_high: float) -> fl
     best = 0.0
     for _ in range(_STORAGE_GRID_LEVELS):
         ks = np.linspace(lo, hi, _STORAGE_GRID_POINTS)
-        e = base[None, :] + ks[:, None] * q[None, :]
-        rise = np.max(e - np.minimum.accumulate(e, axis=1), axis=1)
+        rise = shifted_rises(base, q, ks)
         i = int(np.argmin(rise))
         best = float(ks[i])
         lo = float(ks[max(i - 1, 0)])
@@ -475,7 +476,7 @@ def _generated_driven(theta: FloatArray, motor_nm: FloatArray) -> float:
     work = np.concatenate(([0.0], np.cumsum(-motor_nm[:-1] * np.diff(theta))))
     q = 0.5 * theta * theta
     k = _min_quadratic_storage(work, q, _stiffness_bound(theta, motor_nm))
-    generated = largest_rise(work + k * q)
+    generated = float(shifted_rises(work, q, np.array([k]))[0])  # largest_rise(work + k·q)
     e_ref = 0.5 * float(np.max(np.abs(motor_nm))) * float(np.max(np.abs(theta)))
     return generated if generated > max(ENERGY_ABS_TOL_J, ENERGY_REL_TOL * e_ref) else 0.0
 
@@ -527,11 +528,11 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
     """Identifiability and convergence of the ratio estimate over decisions ``first:end``."""
     sps = history.samples_per_step
     k0, k1 = first * sps, end * sps
-    s = history.samples[k0:k1]
+    samples = history.samples
     fit = _try(
         lambda: identifiability.segment_truth(
-            s[:, K.O_RK_LOAD], s[:, K.O_RK], s[:, K.O_RK_OMEGA], s[:, K.O_KBAR],
-            sample_time_s=history.sample_time_s,
+            samples[k0:k1, K.O_RK_LOAD], samples[k0:k1, K.O_RK], samples[k0:k1, K.O_RK_OMEGA],
+            samples[k0:k1, K.O_KBAR], sample_time_s=history.sample_time_s,
         )
     )  # fmt: skip
     out: dict[str, Any] = {
@@ -548,7 +549,7 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
     }
     steps = np.arange(first, end)
     t = (steps + 1) * sps * history.sample_time_s
-    est = history.samples[(steps + 1) * sps - 1, K.O_EST_K]
+    est = samples[k0 + sps - 1 : k1 : sps, K.O_EST_K]  # the last sample of each decision
     if fit is None or not fit.identifiable or steps.size < MIN_SCORED_STEPS:
         return out
     if not np.all(np.isfinite(est)):
@@ -614,6 +615,22 @@ def _grip_demand_ratio(ay_mps2: FloatArray, mu: FloatArray) -> float:
     return float(np.max(np.abs(ay_mps2[ok]) / (mu[ok] * feel.STANDARD_GRAVITY_MPS2)))
 
 
+def _scan(history: EpisodeHistory, j: int, k0: int, k1: int) -> Iterator[FloatArray]:
+    """Column ``j`` of samples ``k0:k1`` in pieces of at most ``_SCAN_ROWS`` samples."""
+    for a in range(k0, k1, _SCAN_ROWS):
+        yield history.samples[a : min(a + _SCAN_ROWS, k1), j]
+
+
+def _least(values: Iterable[float]) -> float:
+    """Least non-NaN value, NaN if there is none."""
+    return _nanmin(np.fromiter(values, dtype=np.float64))
+
+
+def _largest(values: Iterable[float]) -> float:
+    """Largest non-NaN value, NaN if there is none."""
+    return _nanmax(np.fromiter(values, dtype=np.float64))
+
+
 def _score_one(
     history: EpisodeHistory,
     ids: dict[str, Any],
@@ -622,17 +639,21 @@ def _score_one(
     release: int | None,
     resolution_rad: float,
 ) -> dict[str, Any]:
-    """One row of :func:`score_segments`."""
+    """One row of :func:`score_segments`.
+
+    The columns are taken one or two at a time and let go as soon as their
+    metrics are done, the extrema piece by piece, so that scoring a long
+    segment streamed to disk (:class:`~sbw_eval.spool.SampleSpool`) holds a
+    few copies of one column at most; on an in-memory history every column
+    is a view.
+    """
     seg_id, first, end = segment
     sps, dt = history.samples_per_step, history.sample_time_s
     k0, k1 = first * sps, end * sps
-    s = history.samples[k0:k1]
-    time_s = np.arange(k0, k1, dtype=np.float64) * dt
-    theta, omega = s[:, K.O_THETA], s[:, K.O_OMEGA]
+    samples = history.samples
     steps = history.steps
     row = _empty_row()
     row.update(ids)
-    speed_kph = 3.6 * s[:, K.O_SPEED]
     row.update(
         segment_index=index,
         segment_id=seg_id,
@@ -641,27 +662,33 @@ def _score_one(
         start_s=k0 * dt,
         end_s=k1 * dt,
         duration_s=(k1 - k0) * dt,
-        speed_min_kph=_nanmin(speed_kph),
-        speed_max_kph=_nanmax(speed_kph),
-        grip_demand_ratio=_grip_demand_ratio(s[:, K.O_AY_], s[:, K.O_MU]),
-        min_margin_5_33a=_nanmin(s[:, K.O_M33A]),
-        min_margin_5_35=_nanmin(s[:, K.O_M35]),
+        speed_min_kph=_least(_nanmin(3.6 * v) for v in _scan(history, K.O_SPEED, k0, k1)),
+        speed_max_kph=_largest(_nanmax(3.6 * v) for v in _scan(history, K.O_SPEED, k0, k1)),
+        grip_demand_ratio=_largest(
+            _grip_demand_ratio(ay, mu)
+            for ay, mu in zip(
+                _scan(history, K.O_AY_, k0, k1), _scan(history, K.O_MU, k0, k1), strict=True
+            )
+        ),
+        min_margin_5_33a=_least(_nanmin(v) for v in _scan(history, K.O_M33A, k0, k1)),
+        min_margin_5_35=_least(_nanmin(v) for v in _scan(history, K.O_M35, k0, k1)),
     )
     # driven part [0, kd) and hands-off part [kd, n) of the segment
     n = k1 - k0
     kd = n if release is None else min(max(release - k0, 0), n)
-    tsw = s[:kd, K.O_TSW]
+    theta = samples[k0:k1, K.O_THETA]
+    tsw = samples[k0 : k0 + kd, K.O_TSW]
+    if kd * dt >= HF_MIN_DURATION_S * (1.0 - 1e-9):
+        hf = _try(feel.hf_torque_rms_nm, tsw, dt, HF_BAND_HZ)
+        if hf is not None:
+            row["hf_torque_rms_nm"] = hf
     lp = _low_passed(tsw, dt)
+    del tsw
     if lp is not None and _weave_excited(theta[:kd]):
-        row.update(_on_centre(theta[:kd], omega[:kd], lp))
-    if _weave_excited(theta):
-        sens = _try(
-            feel.steering_sensitivity_g_per_100deg, theta, s[:, K.O_AY_], ON_CENTRE_WINDOW_DEG
-        )
-        if sens is not None:
-            row["steering_sensitivity_g_per_100deg"] = sens
+        row.update(_on_centre(theta[:kd], samples[k0 : k0 + kd, K.O_OMEGA], lp))
     if history.meta.get("ramp") and lp is not None:
-        tm = _transition(time_s[:kd], theta[:kd], lp)
+        time_s = np.arange(k0, k0 + kd, dtype=np.float64) * dt
+        tm = _transition(time_s, theta[:kd], lp)
         if tm is not None:
             row.update(
                 transition_torque_deadband_deg=tm.torque_deadband_deg,
@@ -669,36 +696,45 @@ def _score_one(
                 transition_torque_at_10deg_nm=tm.torque_at_10deg_nm,
                 transition_gradient_5_10_nm_per_deg=tm.gradient_5_to_10deg_nm_per_deg,
             )
-    if kd * dt >= HF_MIN_DURATION_S * (1.0 - 1e-9):
-        hf = _try(feel.hf_torque_rms_nm, tsw, dt, HF_BAND_HZ)
-        if hf is not None:
-            row["hf_torque_rms_nm"] = hf
+    del lp
+    if _weave_excited(theta):
+        sens = _try(
+            feel.steering_sensitivity_g_per_100deg,
+            theta,
+            samples[k0:k1, K.O_AY_],
+            ON_CENTRE_WINDOW_DEG,
+        )
+        if sens is not None:
+            row["steering_sensitivity_g_per_100deg"] = sens
     # return test: the segment that holds the release instant
     if release is not None and k0 <= release < k1:
         window = round(RETURN_WINDOW_S / dt) + 1
-        stop = min(history.samples.shape[0], release + window)
-        after = history.samples[release:stop, K.O_THETA]
+        stop = min(samples.shape[0], release + window)
+        after = samples[release:stop, K.O_THETA]
         row["return_window_complete"] = bool(stop - release >= window)
         if after.size >= 2 and np.all(np.isfinite(after)):
             row["return_overshoot_deg"] = overshoot_deg(after, float(after[0]))
             row["return_remaining_deg"] = remaining_angle_deg(after)
     # energy: port energy while driven, stored energy hands off
-    motor = s[:, K.O_TMOT]
+    motor = samples[k0:k1, K.O_TMOT]
     parts = []
     if kd >= 2:
         parts.append(_generated_driven(theta[:kd], motor[:kd]))
     if n - kd >= 2:
+        omega_off = samples[k0 + kd : k1, K.O_OMEGA]
         parts.append(
             _generated_hands_off(
-                theta[kd:], omega[kd:], motor[kd:], history.hand_wheel_inertia_kgm2, resolution_rad
+                theta[kd:], omega_off, motor[kd:], history.hand_wheel_inertia_kgm2, resolution_rad
             )
         )
-        row["limit_cycle"] = _limit_cycle(theta[kd:], omega[kd:], dt, resolution_rad)
+        row["limit_cycle"] = _limit_cycle(theta[kd:], omega_off, dt, resolution_rad)
+        del omega_off
     if parts:
         row["generated_energy_j"] = float(sum(parts))
+    del motor, theta
     # estimator
     row.update(_estimator(history, first, end, k0 * dt))
-    last = s[-1]
+    last = samples[k1 - 1]
     row.update(
         final_rho_d=float(last[K.O_RHO_D]),
         final_rho_f=float(last[K.O_RHO_F]),

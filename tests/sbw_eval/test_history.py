@@ -1,0 +1,51 @@
+"""The stored history table: written a row group at a time, read back as the whole frame."""
+
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+
+from sbw_eval import history as H
+from sbw_eval.batch.runner import drive_episode
+from sbw_eval.errors import ParameterError
+from sbw_eval.spool import SampleSpool
+from scenarios.schema import scenario_from_dict
+
+SCENARIO = {
+    "name": "h", "env": "road", "duration_s": 3.0, "seed": 2, "controller": "proposed",
+    "speed": {"kph": 60.0}, "segments": [{"length_m": 20.0, "surface": "dry"},
+                                         {"length_m": 400.0, "surface": "wet"}],
+    "driver": {"name": "model-based", "params": {"weave_amplitude_rad": 0.3}},
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def episode():
+    history, _ = drive_episode(scenario_from_dict(SCENARIO), "h")
+    return history
+
+
+def test_a_run_streams_its_samples_to_a_spool(episode):
+    assert isinstance(episode.samples, SampleSpool)
+    assert episode.samples.shape == (len(episode.steps) * episode.samples_per_step, 34)
+    assert list(episode.steps["segment_id"].unique()) == ["0", "1"]
+
+
+def test_written_groups_read_back_as_the_whole_frame(episode, tmp_path, monkeypatch):
+    monkeypatch.setattr(H, "STORED_ROWS_PER_GROUP", 70)  # several groups, a ragged last one
+    path = tmp_path / "h.parquet"
+    rows = H.write_stored_history(episode, path)
+    whole = H.stored_history(episode)
+    assert rows == len(whole) == 300
+    assert pq.ParquetFile(path).num_row_groups == 5
+    back = pd.read_parquet(path)
+    pd.testing.assert_frame_equal(back, whole, check_exact=True)
+    # the same table as writing the whole frame at once
+    whole.to_parquet(tmp_path / "w.parquet", index=False)
+    pd.testing.assert_frame_equal(back, pd.read_parquet(tmp_path / "w.parquet"), check_exact=True)
+
+
+def test_a_rate_that_does_not_divide_is_named(episode, tmp_path):
+    with pytest.raises(ParameterError, match="rate_hz"):
+        H.write_stored_history(episode, tmp_path / "x.parquet", rate_hz=300.0)
+    with pytest.raises(ParameterError, match="rate_hz"):
+        H.stored_history(episode, rate_hz=3000.0)
