@@ -176,6 +176,17 @@ without excitation is not a score.  The windowed truth of the steps
 
 The sensor quantum is ``history.extra["resolution_rad"]`` when given, else
 the default sensor's (0.1 deg).
+
+Memory
+------
+A run's samples live on disk (:class:`~sbw_eval.spool.SampleSpool`); the
+scorer reads a segment's columns one or two at a time and lets each go when
+its metrics are done, takes the extrema piece by piece and searches the
+storage stiffness without a grid × samples array
+(:func:`~sbw_eval.stack.energy.shifted_rises`), so scoring an hour-long
+segment holds about six copies of one of its columns.  An in-memory history
+scores the same, bit for bit (the spool returns the float64 values the
+kernel wrote).
 """
 
 from __future__ import annotations
