@@ -168,8 +168,10 @@ def observation_vector(
         obs[i] = v
 
 
-_OBS_LOW64 = OBS_LOW.astype(np.float64)
-_OBS_HIGH64 = OBS_HIGH.astype(np.float64)
+OBS_LOW64 = OBS_LOW.astype(np.float64)
+"""The observation's lower bounds as ``float64`` (for :func:`observation_vector`)."""
+OBS_HIGH64 = OBS_HIGH.astype(np.float64)
+"""The observation's upper bounds as ``float64``."""
 
 
 @njit
@@ -418,7 +420,12 @@ class SbwEgo:
         self._state = np.zeros((1, K.N_KSTATE))
         self._inputs = np.zeros((1, self.samples_per_step, K.N_IN))
         self._out = np.zeros((1, self.samples_per_step, K.N_OUT))
+        self._out0, self._last_row = self._out[0], self._out[0, -1]  # views, made once
+        self._state0 = self._state[0]
+        self._torque_column = self._inputs[0, :, K.I_DRIVER_TORQUE]
         self._mu_column = self._inputs[0, :, K.I_MU]
+        self._speed_column = self._inputs[0, :, K.I_SPEED]
+        self._vehicle_state = self._state[0, K.K_VEH : K.K_VEH + K.N_VEH_STATE]
         self._disturbed = False
         self.last = np.zeros(K.N_OUT)
         self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
@@ -500,7 +507,7 @@ class SbwEgo:
     def advance(
         self,
         torque_nm: float,
-        speed_mps: np.ndarray | float,
+        speed_mps: np.ndarray | float | None,
         mu: np.ndarray | float | None,
         disturbance_nm: np.ndarray | float = 0.0,
     ) -> bool:
@@ -514,7 +521,8 @@ class SbwEgo:
         torque_nm
             Driver torque held over the decision [N·m].
         speed_mps
-            Speed per sample (or one value) [m/s].
+            Speed per sample (or one value) [m/s], or ``None`` when the
+            caller has written it into :attr:`speed_column`.
         mu
             Friction under the front axle per sample (or one value), or
             ``None`` when the caller has written it into :attr:`mu_column`.
@@ -522,8 +530,9 @@ class SbwEgo:
             Rack disturbance torque per sample (or one value) [N·m].
         """
         inp = self._inputs[0]
-        inp[:, K.I_DRIVER_TORQUE] = torque_nm
-        inp[:, K.I_SPEED] = speed_mps
+        self._torque_column[:] = torque_nm
+        if speed_mps is not None:
+            self._speed_column[:] = speed_mps
         if mu is not None:
             self._mu_column[:] = mu
         zero = type(disturbance_nm) is float and disturbance_nm == 0.0
@@ -537,16 +546,28 @@ class SbwEgo:
             self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
             self._ef, self._effd, self._out,
         )  # fmt: skip
-        out = self._out[0]
-        self.last = out[-1].copy()
-        self.truth.add(out)
+        self.last = self._last_row.copy()
+        self.truth.add(self._out0)
         self.steps += 1
-        return bool(diverged[0] >= 0 or self._state[0, K.K_DIVERGED] >= 0)
+        return bool(diverged[0] >= 0 or self._state0[K.K_DIVERGED] >= 0)
 
     @property
     def mu_column(self) -> np.ndarray:
         """The kernel's friction input of the next decision, one value per sample (a view)."""
         return self._mu_column
+
+    @property
+    def speed_column(self) -> np.ndarray:
+        """The kernel's speed input of the next decision, one value per sample [m/s] (a view)."""
+        return self._speed_column
+
+    @property
+    def vehicle_state(self) -> np.ndarray:
+        """The truth vehicle's state now, columns ``S_*`` of :mod:`sbw_eval.stack.vehicle` (a view).
+
+        ``[S_X]``, ``[S_Y]``, ``[S_PSI]`` are :attr:`pose`; read-only for callers.
+        """
+        return self._vehicle_state
 
     # ------------------------------------------------------------------ views
     @property
@@ -623,8 +644,8 @@ class SbwEgo:
         c0, c1, c2 = curvatures_1pm
         obs = np.empty(N_OBS, dtype=np.float32)  # a new array per call: callers keep them
         observation_vector(
-            self.last, speed_mps, offset_m, heading_error_rad, c0, c1, c2, _OBS_LOW64,
-            _OBS_HIGH64, obs,
+            self.last, speed_mps, offset_m, heading_error_rad, c0, c1, c2, OBS_LOW64,
+            OBS_HIGH64, obs,
         )  # fmt: skip
         return obs
 

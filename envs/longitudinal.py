@@ -86,7 +86,10 @@ def idm_acceleration(
     ``s* = s_0 + v T + v Δv / (2 √(a b))`` and ``Δv = v − v_lead``.
     """
     p = params if params is not None else CruiseParams()
-    v0 = positive("set_speed_mps", set_speed_mps)
+    if type(set_speed_mps) is float and 0.0 < set_speed_mps < math.inf:
+        v0 = set_speed_mps  # the environments' own case, checked without conversions
+    else:
+        v0 = positive("set_speed_mps", set_speed_mps)
     free = 1.0 - (max(speed_mps, 0.0) / v0) ** p.delta
     interaction = 0.0
     if gap_m is not None and leader_speed_mps is not None:

@@ -114,9 +114,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
-from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
-from envs.observation import observation_space
+from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward
+from envs.longitudinal import CruiseParams, idm_acceleration
+from envs.observation import N_OBS, observation_space
 from envs.options import parse_reset_options
 from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
 from envs.render import lane as lane_to_draw
@@ -124,12 +124,22 @@ from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
     JUNCTION_MU,
+    N_PLACE,
+    NO_CURVATURE,
+    OBS_BOUNDS,
+    PL_CURV_0,
+    PL_CURV_1,
+    PL_CURV_2,
+    POSE_NOT_FINITE,
     LaneApi,
     LanePath,
     LanePathSet,
     existing_file,
+    front_axle_inputs,
+    lane_curvatures,
     lane_frictions,
     libsumo_module,
+    place_and_observe,
     read_route,
     route_lane_paths,
     sumo_binary,
@@ -432,6 +442,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
         self._surface_names: dict[float, str] = {}  # surface_name of the μ values seen
         self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
+        self._place = np.zeros(N_PLACE)  # where the car is (envs.sumo_net.place_car)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
         self._running = False
         self._api: Any = None
@@ -667,19 +678,33 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """Advance one driver decision (``samples_per_step`` samples at 1 kHz)."""
         if self._needs_reset:
             raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
-        torque = self.ego.torque_from_action(action)
+        ego = self.ego
+        torque = ego.torque_from_action(action)
         v0 = self._speed_mps
         acc = idm_acceleration(
             v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
         )
-        speeds = speed_profile(v0, acc, self.ego.offsets_s)
         self._friction.clear()  # read from SUMO at most once per lane and step
-        self._mu_along(self._front_path, speeds)
-        is_diverged = self.ego.advance(torque, speeds, None)
+        front = self._front_path
+        piece = self._front_piece
+        if not front_axle_inputs(
+            v0, acc, ego.offsets_s, self._s_front, ego.sample_time_s, front.piece_start_m, piece,
+            self._lane_friction(front.mu_lanes[piece]), ego.speed_column, ego.mu_column,
+            self._pieces,
+        ):  # fmt: skip
+            self._mu_along(front)  # the axle reaches another piece in this decision
+        is_diverged = ego.advance(torque, None, None)
         speed_end = v0 + acc * self.dt_s  # speed_profile at the decision's end
-        self._speed_mps = speed_end if speed_end >= 0.0 or speed_end != speed_end else 0.0
-        x, y, psi = self.ego.pose
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi)):
+        self._speed_mps = v = speed_end if speed_end >= 0.0 or speed_end != speed_end else 0.0
+        obs = np.empty(N_OBS, dtype=np.float32)  # a new array per step: callers keep them
+        paths = self._path_set
+        done = place_and_observe(
+            ego.vehicle_state, ego.last, v, ego.cg_to_front_m, self._hints, self._found,
+            paths.sizes, paths.length_m, paths.geometry, paths.piece_table, self._place,
+            OBS_BOUNDS, obs,
+        )  # fmt: skip
+        if done == POSE_NOT_FINITE:
+            x, y, psi = ego.pose
             if not is_diverged:
                 raise SimulationError(f"the ego's pose is not finite ({x}, {y}, {psi})")
             self._needs_reset = True
@@ -687,29 +712,31 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             info["off_road"] = False
             info["end_reason"] = "diverged"
             return self._observation(), 0.0, True, False, info
-        self._locate(x, y, psi)
+        x, y, psi = self._placed()
         self._trail.append((x, y))
-        if self.ego.steps % self._steps_per_tick == 0:
+        if ego.steps % self._steps_per_tick == 0:
             self._traffic_step(x, y, psi)
-        path = self._paths[self._lane]
         off_road = self._off_road
-        reason = end_reason(
-            diverged=is_diverged,
-            collided=self._collided,
-            left_road=off_road,
-            route_end=self._s_m >= path.length_m - self._front_m - ROUTE_END_MARGIN_M,
-            time_up=self.ego.time_s >= self.duration_s - 1e-9,
-        )
-        terminated = reason in ("diverged", "collided", "left_road")
-        truncated = reason in ("route_end", "duration")
-        half = 0.5 * path.width_at(self._s_m)
-        reward = lane_keeping_reward(self._offset_m, half, off_road or self._collided)
-        if terminated or truncated:
+        collided = self._collided
+        route_end = self._s_m >= self._lane_path.length_m - self._front_m - ROUTE_END_MARGIN_M
+        time_up = ego.steps * ego.dt_s >= self.duration_s - 1e-9
+        if is_diverged or collided or off_road or route_end or time_up:
+            reason = end_reason(
+                diverged=is_diverged, collided=collided, left_road=off_road,
+                route_end=route_end, time_up=time_up,
+            )  # fmt: skip
+            terminated = reason in ("diverged", "collided", "left_road")
+            truncated = not terminated
             self._needs_reset = True
+        else:
+            reason, terminated, truncated = None, False, False
+        reward = lane_keeping_reward(self._offset_m, self._half_width_m, off_road or collided)
         info = self._info()
         info["off_road"] = off_road
         info["end_reason"] = reason
-        return self._observation(), reward, terminated, truncated, info
+        if done == NO_CURVATURE:  # no curvature ahead: the lookup refuses the NaN arc length
+            obs = self._observation()
+        return obs, reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         """Top view around the ego: lanes, SUMO vehicles, the ego and its track (``rgb_array``)."""
@@ -793,18 +820,26 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         the car is in the lane whose centre is nearest.  The front axle, a
         distance ``a`` ahead, sits at ``s + a cos e_ψ`` with offset
         ``e_y + a sin e_ψ`` on each path (curvature over ``a`` neglected) and is
-        on the lane whose centre is nearest to it.
+        on the lane whose centre is nearest to it (:meth:`LanePathSet.place`).
         """
-        a = self.ego.cg_to_front_m
-        found = self._found
-        best, best_front, outside = self._path_set.locate(x_m, y_m, psi_rad, a, self._hints, found)
-        self._lane = best
-        self._s_m, self._offset_m, path_psi = found[best].tolist()
-        self._heading_err = wrap_angle(psi_rad - path_psi)
-        s_f, _, hdg_f = found[best_front].tolist()
-        self._front_path = self._paths[best_front]
-        self._s_front = s_f + a * math.cos(psi_rad - hdg_f)
-        self._off_road = bool(outside > OFF_ROAD_MARGIN_M)
+        self._path_set.place(
+            x_m, y_m, psi_rad, self.ego.cg_to_front_m, self._speed_mps, self._hints,
+            self._found, self._place,
+        )  # fmt: skip
+        self._placed()
+
+    def _placed(self) -> tuple[float, float, float]:
+        """Take the car's place on the route from :attr:`_place` (``PL_*``); its pose."""
+        (
+            x, y, psi, lane, front, self._s_m, self._offset_m, self._heading_err, self._s_front,
+            outside, lane_piece, front_piece, self._half_width_m, _, _, _,
+        ) = self._place.tolist()  # fmt: skip
+        self._lane, self._lane_piece = int(lane), int(lane_piece)
+        self._front_piece = int(front_piece)
+        self._lane_path = self._paths[self._lane]
+        self._front_path = self._paths[int(front)]
+        self._off_road = outside > OFF_ROAD_MARGIN_M
+        return x, y, psi
 
     def _lane_friction(self, lane_id: str) -> float:
         """Friction of a lane as SUMO has it now (read once per step)."""
@@ -813,35 +848,34 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             mu = self._friction[lane_id] = float(self._sim().lane.getFriction(lane_id))
         return mu
 
-    def _mu_along(self, path: LanePath, speeds_mps: np.ndarray) -> None:
+    def _mu_along(self, path: LanePath) -> None:
         """Friction read from SUMO under the front axle at each sample, into the kernel input.
 
-        The axle starts the decision at ``self._s_front`` on ``path`` and
-        moves at ``speeds_mps`` (:func:`envs.ego.front_axle_arc_m`).
+        :attr:`_pieces` holds the piece of ``path`` under the axle at each
+        sample (:func:`envs.sumo_net.front_axle_inputs`).
         """
-        pieces = self._pieces
-        first, last = path.front_axle_pieces(
-            self._s_front, speeds_mps, self.ego.sample_time_s, pieces
-        )
-        column = self.ego.mu_column
-        if first == last:
-            column[:] = self._lane_friction(path.mu_lanes[first])
-            return
-        values = {int(i): self._lane_friction(path.mu_lanes[int(i)]) for i in set(pieces.tolist())}
-        column[:] = [values[i] for i in pieces.tolist()]
+        pieces = self._pieces.tolist()
+        values = {i: self._lane_friction(path.mu_lanes[i]) for i in set(pieces)}
+        self.ego.mu_column[:] = [values[i] for i in pieces]
 
     def _mu_now(self) -> float:
-        piece = self._front_path.piece_index(self._s_front)
-        return self._lane_friction(self._front_path.mu_lanes[piece])
+        return self._lane_friction(self._front_path.mu_lanes[self._front_piece])
 
     def _observation(self) -> np.ndarray:
-        path = self._paths[self._lane]
+        path = self._lane_path
         v = self._speed_mps
-        curv = (
-            path.curvature_at(self._s_m),
-            path.curvature_at(self._s_m + v),
-            path.curvature_at(self._s_m + 2 * v),
-        )
+        place = self._place
+        paths = self._path_set
+        if lane_curvatures(
+            paths.geometry, paths.sizes, paths.length_m, self._lane, self._s_m, v, place
+        ):
+            curv = (place[PL_CURV_0], place[PL_CURV_1], place[PL_CURV_2])
+        else:  # a NaN arc length, which LanePath.curvature_at refuses
+            curv = (
+                path.curvature_at(self._s_m),
+                path.curvature_at(self._s_m + v),
+                path.curvature_at(self._s_m + 2 * v),
+            )
         return self.ego.observation(
             speed_mps=v, offset_m=self._offset_m, heading_error_rad=self._heading_err,
             curvatures_1pm=curv,
@@ -849,21 +883,21 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     def _info(self) -> dict[str, Any]:
         front = self._front_path
-        piece = front.piece_index(self._s_front)
+        piece = self._front_piece
         seg = front.route_indices[piece]
         mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
-        path = self._paths[self._lane]
+        surface = self._surface_names.get(mu) or self._surface_names.setdefault(
+            mu, surface_name(mu)
+        )
         info = self.ego.info()
         info["s_m"] = self._s_m
         info["lateral_offset_m"] = self._offset_m
         info["segment_id"] = seg
-        info["surface"] = self._surface_names.get(mu) or self._surface_names.setdefault(
-            mu, surface_name(mu)
-        )
+        info["surface"] = surface
         info["mu"] = mu
         info["lane_id"] = front.pieces[piece]
         info["edge_id"] = self.route_edges[seg]
-        info["lane_index"] = path.lane_indices[path.piece_index(self._s_m)]
+        info["lane_index"] = self._lane_path.lane_indices[self._lane_piece]
         info["speed_mps"] = self._speed_mps
         info["collided"] = bool(self._collided)
         info["traffic_vehicles"] = self._traffic_count

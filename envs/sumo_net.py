@@ -62,8 +62,16 @@ from typing import Any
 
 import numpy as np
 
-from envs.ego import exact_njit, front_axle_arc_m, nearest_sample
+from envs.ego import (
+    OBS_HIGH64,
+    OBS_LOW64,
+    exact_njit,
+    front_axle_arc_m,
+    nearest_sample,
+    observation_vector,
+)
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from sbw_eval.stack.vehicle import S_PSI, S_X, S_Y
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range, positive_int
 
@@ -659,7 +667,7 @@ class LanePath:
         (:func:`envs.ego.front_axle_arc_m`); ``pieces`` (``int64``) is
         written; the first and last piece are returned.
         """
-        first, last = _front_pieces(
+        first, last = front_pieces(
             s_front0_m, speeds_mps, sample_time_s, self.piece_start_m, pieces
         )
         return int(first), int(last)
@@ -690,13 +698,14 @@ def _project_path(
 
 
 @exact_njit
-def _front_pieces(
+def front_pieces(
     s_front0_m: float,
     speeds_mps: np.ndarray,
     sample_time_s: float,
     piece_start_m: np.ndarray,
     pieces: np.ndarray,
 ) -> tuple[int, int]:
+    """:meth:`LanePath.front_axle_pieces` on a path's piece starts: ``(first, last)``."""
     n = speeds_mps.shape[0]
     s_front = np.empty(n)
     front_axle_arc_m(s_front0_m, speeds_mps, sample_time_s, s_front)
@@ -705,6 +714,23 @@ def _front_pieces(
         j = np.searchsorted(piece_start_m, s_front[k], side="right") - 1
         pieces[k] = min(max(j, 0), last)
     return pieces[0], pieces[n - 1]
+
+
+G_S, G_X, G_Y, G_PSI, G_COS, G_SIN, G_CURV = range(7)
+"""Rows of :attr:`LanePathSet.geometry`: arc length, position, heading, its cosine and
+sine, curvature (:class:`LanePath`)."""
+N_GEOMETRY = 7
+
+PT_START, PT_WIDTH = range(2)
+"""Rows of :attr:`LanePathSet.piece_table`: arc length at which a piece begins, its width."""
+N_PIECE_TABLE = 2
+
+(
+    PL_X, PL_Y, PL_PSI, PL_LANE, PL_FRONT_LANE, PL_S, PL_OFFSET, PL_HEADING_ERR, PL_S_FRONT,
+    PL_OUTSIDE, PL_LANE_PIECE, PL_FRONT_PIECE, PL_HALF_WIDTH, PL_CURV_0, PL_CURV_1, PL_CURV_2,
+) = range(16)  # fmt: skip
+"""Entries of a placement (:meth:`LanePathSet.place`)."""
+N_PLACE = 16
 
 
 class LanePathSet:
@@ -720,25 +746,32 @@ class LanePathSet:
         self.paths = tuple(paths)
         n = max(len(p.s) for p in self.paths)
         m = max(len(p.piece_start_m) for p in self.paths)
-
-        def packed(values: Callable[[LanePath], np.ndarray], width: int) -> np.ndarray:
-            out = np.zeros((len(self.paths), width))
-            for i, p in enumerate(self.paths):
-                v = values(p)
-                out[i, : len(v)] = v
-            return out
-
         self.n_samples = np.array([len(p.s) for p in self.paths], dtype=np.int64)
         self.n_pieces = np.array([len(p.piece_start_m) for p in self.paths], dtype=np.int64)
         self.length_m = np.array([p.length_m for p in self.paths])
-        self.s = packed(lambda p: p.s, n)
-        self.x = packed(lambda p: p.x, n)
-        self.y = packed(lambda p: p.y, n)
-        self.psi = packed(lambda p: p.psi, n)
-        self.cos = packed(lambda p: p._cos_a, n)
-        self.sin = packed(lambda p: p._sin_a, n)
-        self.piece_start_m = packed(lambda p: p.piece_start_m, m)
-        self.piece_width_m = packed(lambda p: p.piece_width_m, m)
+        self.geometry = np.zeros((N_GEOMETRY, len(self.paths), n))
+        """Centre lines side by side, ``(N_GEOMETRY, paths, samples)``, rows ``G_*``."""
+        self.piece_table = np.zeros((N_PIECE_TABLE, len(self.paths), m))
+        """Pieces side by side, ``(N_PIECE_TABLE, paths, pieces)``, rows ``PT_*``."""
+        for i, p in enumerate(self.paths):
+            k = len(p.s)
+            for row, values in (
+                (G_S, p.s), (G_X, p.x), (G_Y, p.y), (G_PSI, p.psi), (G_COS, p._cos_a),
+                (G_SIN, p._sin_a), (G_CURV, p.curvature),
+            ):  # fmt: skip
+                self.geometry[row, i, :k] = values
+            self.piece_table[PT_START, i, : len(p.piece_start_m)] = p.piece_start_m
+            self.piece_table[PT_WIDTH, i, : len(p.piece_start_m)] = p.piece_width_m
+        # views of the packed rows, one (paths, samples) array per quantity
+        self.s, self.x, self.y = self.geometry[G_S], self.geometry[G_X], self.geometry[G_Y]
+        self.psi, self.cos, self.sin = (
+            self.geometry[G_PSI], self.geometry[G_COS], self.geometry[G_SIN],
+        )  # fmt: skip
+        self.curvature = self.geometry[G_CURV]
+        self.piece_start_m = self.piece_table[PT_START]
+        self.piece_width_m = self.piece_table[PT_WIDTH]
+        self.sizes = np.stack((self.n_samples, self.n_pieces), axis=1)
+        """``(paths, 2)``: samples and pieces of each path."""
 
     def locate(
         self,
@@ -779,6 +812,51 @@ class LanePathSet:
             self.piece_start_m, self.piece_width_m,
         )  # fmt: skip
         return int(best), int(best_front), float(outside)
+
+    def place(
+        self,
+        x_m: float,
+        y_m: float,
+        psi_rad: float,
+        front_m: float,
+        speed_mps: float,
+        hints_m: np.ndarray,
+        found: np.ndarray,
+        out: np.ndarray,
+    ) -> bool:
+        """Where the car is: :meth:`locate` and what follows from it, in one compiled call.
+
+        Parameters
+        ----------
+        x_m, y_m, psi_rad, front_m, hints_m, found
+            As in :meth:`locate`.
+        speed_mps
+            Speed of the car [m/s], for the curvature ahead.
+        out
+            :data:`N_PLACE` entries, written: the pose ``PL_X``, ``PL_Y``,
+            ``PL_PSI`` (as given); ``PL_LANE`` and ``PL_FRONT_LANE``
+            (the lanes of :meth:`locate`); arc length ``PL_S``, offset
+            ``PL_OFFSET`` and heading error ``PL_HEADING_ERR`` (wrapped into
+            [-π, π)) on the car's lane [m, m, rad]; ``PL_S_FRONT``, the front
+            axle's arc length on its lane, ``s + a cos e_ψ`` [m];
+            ``PL_OUTSIDE`` (as :meth:`locate`) [m]; ``PL_LANE_PIECE`` and
+            ``PL_FRONT_PIECE``, the pieces under the centre of gravity and
+            the front axle (:meth:`LanePath.piece_index`); ``PL_HALF_WIDTH``,
+            half the width of the car's lane there [m]; ``PL_CURV_0`` …
+            ``PL_CURV_2``, its curvature at the car, 1 s and 2 s ahead
+            (:func:`lane_curvatures`) [1/m].
+
+        Returns
+        -------
+        bool
+            ``False`` when the curvature could not be looked up (a NaN
+            speed); everything else is written.
+        """
+        done = place_car(
+            x_m, y_m, psi_rad, front_m, speed_mps, hints_m, found, self.sizes, self.length_m,
+            self.geometry, self.piece_table, out,
+        )  # fmt: skip
+        return bool(done)
 
 
 @exact_njit
@@ -838,12 +916,184 @@ def _locate_paths(
     return best, best_front, outside
 
 
-def compile_lane_helpers() -> None:
-    """Compile (or load from numba's cache) the per-step helpers of :class:`LanePath`.
+@exact_njit
+def _wrap_angle(angle_rad: float) -> float:
+    """:func:`envs.ego.wrap_angle`, compiled (the same floored modulo) [rad]."""
+    return (angle_rad + np.pi) % (2 * np.pi) - np.pi
 
-    A batch calls it once before its workers start, so they load the
-    compiled code instead of compiling it at the same time.
+
+@exact_njit
+def _piece_of(piece_start_m: np.ndarray, s_m: float) -> int:
+    """:meth:`LanePath.piece_index` on a path's piece starts."""
+    j = int(np.searchsorted(piece_start_m, s_m, side="right")) - 1
+    return min(max(j, 0), piece_start_m.shape[0] - 1)
+
+
+@exact_njit
+def _curvature_of(curvature: np.ndarray, length_m: float, s_m: float) -> float:
+    """:meth:`LanePath.curvature_at` on a path's curvature samples (``s`` not NaN)."""
+    if s_m < 0.0 or s_m > length_m:
+        return 0.0
+    return curvature[min(curvature.shape[0] - 1, int(s_m / PATH_STEP_M))]
+
+
+@exact_njit
+def lane_curvatures(
+    geometry: np.ndarray,
+    sizes: np.ndarray,
+    length_m: np.ndarray,
+    lane: int,
+    s_m: float,
+    speed_mps: float,
+    out: np.ndarray,
+) -> bool:
+    """Curvature of lane path ``lane`` at ``s``, 1 s and 2 s ahead at ``speed_mps`` [1/m].
+
+    Written into ``out[PL_CURV_0:PL_CURV_2 + 1]`` (:meth:`LanePath.curvature_at`
+    at ``s``, ``s + v``, ``s + 2 v``); ``False``, and nothing written, when one
+    of those arc lengths is NaN (which :meth:`LanePath.curvature_at` refuses).
     """
+    s1 = s_m + speed_mps
+    s2 = s_m + 2 * speed_mps
+    if s_m != s_m or s1 != s1 or s2 != s2:
+        return False
+    curv = geometry[G_CURV, lane, : sizes[lane, 0]]
+    out[PL_CURV_0] = _curvature_of(curv, length_m[lane], s_m)
+    out[PL_CURV_1] = _curvature_of(curv, length_m[lane], s1)
+    out[PL_CURV_2] = _curvature_of(curv, length_m[lane], s2)
+    return True
+
+
+@exact_njit
+def place_car(
+    x_m: float,
+    y_m: float,
+    psi_rad: float,
+    front_m: float,
+    speed_mps: float,
+    hints_m: np.ndarray,
+    found: np.ndarray,
+    sizes: np.ndarray,
+    length_m: np.ndarray,
+    geometry: np.ndarray,
+    piece_table: np.ndarray,
+    out: np.ndarray,
+) -> bool:
+    """:meth:`LanePathSet.place` on the packed arrays; ``out`` has :data:`N_PLACE` entries."""
+    best, best_front, outside = _locate_paths(
+        x_m, y_m, psi_rad, front_m, hints_m, found, sizes[:, 0], sizes[:, 1], length_m,
+        geometry[G_S], geometry[G_X], geometry[G_Y], geometry[G_PSI], geometry[G_COS],
+        geometry[G_SIN], piece_table[PT_START], piece_table[PT_WIDTH],
+    )  # fmt: skip
+    out[PL_X], out[PL_Y], out[PL_PSI] = x_m, y_m, psi_rad
+    s_m, offset_m = found[best, 0], found[best, 1]
+    s_f, hdg_f = found[best_front, 0], found[best_front, 2]
+    s_front = s_f + front_m * math.cos(psi_rad - hdg_f)
+    lane_piece = _piece_of(piece_table[PT_START, best, : sizes[best, 1]], s_m)
+    out[PL_LANE], out[PL_FRONT_LANE] = best, best_front
+    out[PL_S], out[PL_OFFSET] = s_m, offset_m
+    out[PL_HEADING_ERR] = _wrap_angle(psi_rad - found[best, 2])
+    out[PL_S_FRONT], out[PL_OUTSIDE] = s_front, outside
+    out[PL_LANE_PIECE] = lane_piece
+    front_starts = piece_table[PT_START, best_front, : sizes[best_front, 1]]
+    out[PL_FRONT_PIECE] = _piece_of(front_starts, s_front)
+    out[PL_HALF_WIDTH] = 0.5 * piece_table[PT_WIDTH, best, lane_piece]
+    return lane_curvatures(geometry, sizes, length_m, best, s_m, speed_mps, out)
+
+
+# --------------------------------------------------------------------------- a decision
+OBSERVED, POSE_NOT_FINITE, NO_CURVATURE = range(3)
+"""Outcomes of :func:`place_and_observe`."""
+
+OBS_BOUNDS = np.stack((OBS_LOW64, OBS_HIGH64))
+"""The observation's bounds as ``float64``, ``(low, high)`` (:mod:`envs.observation`)."""
+
+
+@exact_njit
+def front_axle_inputs(
+    speed_mps: float,
+    accel_mps2: float,
+    offsets_s: np.ndarray,
+    s_front0_m: float,
+    sample_time_s: float,
+    piece_start_m: np.ndarray,
+    piece: int,
+    mu: float,
+    speed_column: np.ndarray,
+    mu_column: np.ndarray,
+    pieces: np.ndarray,
+) -> bool:
+    """Speed and front-axle piece per sample of a decision; the friction where it is known.
+
+    The speed is :func:`envs.longitudinal.speed_profile` (``max(v + a t, 0)``,
+    NaN kept), written into ``speed_column`` [m/s]; the piece of a path under
+    the front axle (:func:`front_pieces`, from ``s_front0_m``) into
+    ``pieces``.  When every sample is on ``piece``, whose friction is ``mu``,
+    ``mu_column`` is filled with it and ``True`` returned; else nothing is
+    written there.
+    """
+    for k in range(offsets_s.shape[0]):
+        v = speed_mps + accel_mps2 * offsets_s[k]
+        speed_column[k] = v if (v > 0.0 or v != v) else 0.0
+    first, last = front_pieces(s_front0_m, speed_column, sample_time_s, piece_start_m, pieces)
+    if first != piece or last != piece:
+        return False
+    mu_column[:] = mu
+    return True
+
+
+@exact_njit
+def place_and_observe(
+    vehicle_state: np.ndarray,
+    last: np.ndarray,
+    speed_mps: float,
+    front_m: float,
+    hints_m: np.ndarray,
+    found: np.ndarray,
+    sizes: np.ndarray,
+    length_m: np.ndarray,
+    geometry: np.ndarray,
+    piece_table: np.ndarray,
+    place: np.ndarray,
+    bounds: np.ndarray,
+    obs: np.ndarray,
+) -> int:
+    """The car placed on the route (:func:`place_car`) and its observation, after a decision.
+
+    ``vehicle_state`` is :attr:`envs.ego.SbwEgo.vehicle_state`, ``last`` the
+    kernel's last output row, ``bounds`` :data:`OBS_BOUNDS` and ``obs`` the
+    ``float32`` observation, written (:func:`envs.ego.observation_vector`,
+    with the lane's offset, heading error and curvatures of ``place``).
+    Returns :data:`OBSERVED`; :data:`POSE_NOT_FINITE` (nothing done) when the
+    pose is not finite; :data:`NO_CURVATURE` when the car is placed but its
+    curvature ahead could not be looked up (``obs`` not written).
+    """
+    x, y, psi = vehicle_state[S_X], vehicle_state[S_Y], vehicle_state[S_PSI]
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(psi)):
+        return POSE_NOT_FINITE
+    if not place_car(
+        x, y, psi, front_m, speed_mps, hints_m, found, sizes, length_m, geometry, piece_table,
+        place,
+    ):  # fmt: skip
+        return NO_CURVATURE
+    observation_vector(
+        last, speed_mps, place[PL_OFFSET], place[PL_HEADING_ERR], place[PL_CURV_0],
+        place[PL_CURV_1], place[PL_CURV_2], bounds[0], bounds[1], obs,
+    )  # fmt: skip
+    return OBSERVED
+
+
+def compile_lane_helpers() -> None:
+    """Compile (or load from numba's cache) the per-step helpers of the lane paths.
+
+    Those of :class:`LanePath` and :class:`LanePathSet` and the per-decision
+    glue of ``sbw/Sumo-v0`` (:func:`front_axle_inputs`,
+    :func:`place_and_observe`), called with the argument types the
+    environment uses.  A batch calls it once before its workers start, so
+    they load the compiled code instead of compiling it at the same time.
+    """
+    from sbw_eval.stack import kernel as K
+
     s = np.arange(4) * PATH_STEP_M
     zeros = np.zeros(4)
     _project_path(0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros)
@@ -853,7 +1103,30 @@ def compile_lane_helpers() -> None:
         np.array([1.5, 1.5]), packed, packed, packed * 0.0, packed * 0.0, packed * 0.0 + 1.0,
         packed * 0.0, np.zeros((2, 1)), np.ones((2, 1)),
     )  # fmt: skip
-    _front_pieces(0.0, np.ones(2), 1e-3, np.zeros(1), np.zeros(2, dtype=np.int64))
+    pieces = np.zeros(2, dtype=np.int64)
+    front_pieces(0.0, np.ones(2), 1e-3, np.zeros(1), pieces)
+    inputs = np.zeros((1, 2, K.N_IN))  # the kernel's input columns are strided views
+    front_axle_inputs(
+        1.0, 0.0, np.zeros(2), 0.0, 1e-3, np.zeros(1), 0, 0.85, inputs[0, :, K.I_SPEED],
+        inputs[0, :, K.I_MU], pieces,
+    )  # fmt: skip
+    geometry = np.zeros((N_GEOMETRY, 2, 4))
+    geometry[G_S], geometry[G_X], geometry[G_COS] = packed, packed, 1.0
+    table = np.zeros((N_PIECE_TABLE, 2, 1))
+    table[PT_WIDTH] = 1.0
+    sizes, length = np.array([[4, 1], [4, 1]]), np.array([1.5, 1.5])
+    place = np.zeros(N_PLACE)
+    place_car(
+        0.1, 0.1, 0.0, 1.2, 1.0, np.zeros(2), np.zeros((2, 3)), sizes, length, geometry, table,
+        place,
+    )  # fmt: skip
+    lane_curvatures(geometry, sizes, length, 0, 0.1, 1.0, place)
+    state = np.zeros((1, K.N_KSTATE))
+    place_and_observe(
+        state[0, K.K_VEH : K.K_VEH + K.N_VEH_STATE], np.zeros(K.N_OUT), 1.0, 1.2, np.zeros(2),
+        np.zeros((2, 3)), sizes, length, geometry, table, place, OBS_BOUNDS,
+        np.zeros(len(OBS_LOW64), dtype=np.float32),
+    )  # fmt: skip
 
 
 def route_lane_paths(
