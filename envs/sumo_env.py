@@ -428,7 +428,9 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         """Where the friction comes from: ``surfaces``, the ``network``, or its default surface."""
         if self.surfaces is None:
             self._default_friction(default_surface)
-        self._front_m = self.ego.cg_to_front_m + FRONT_OVERHANG_M
+        self._axle_m = self.ego.cg_to_front_m
+        """Centre of gravity to front axle [m]."""
+        self._front_m = self._axle_m + FRONT_OVERHANG_M
         """Centre of gravity to front bumper [m]."""
         self._length_m = self._front_m + self.config.vehicle.cg_to_rear_m + REAR_OVERHANG_M
         self._tmp = Path(tempfile.mkdtemp(prefix="sbw-sumo-"))
@@ -699,7 +701,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         obs = np.empty(N_OBS, dtype=np.float32)  # a new array per step: callers keep them
         paths = self._path_set
         done = place_and_observe(
-            ego.vehicle_state, ego.last, v, ego.cg_to_front_m, self._hints, self._found,
+            ego.vehicle_state, ego.last, v, self._axle_m, self._hints, self._found,
             paths.sizes, paths.length_m, paths.geometry, paths.piece_table, self._place,
             OBS_BOUNDS, obs,
         )  # fmt: skip
@@ -823,7 +825,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         on the lane whose centre is nearest to it (:meth:`LanePathSet.place`).
         """
         self._path_set.place(
-            x_m, y_m, psi_rad, self.ego.cg_to_front_m, self._speed_mps, self._hints,
+            x_m, y_m, psi_rad, self._axle_m, self._speed_mps, self._hints,
             self._found, self._place,
         )  # fmt: skip
         self._placed()

@@ -17,7 +17,9 @@ Three jobs, each for the environment of :mod:`envs.sumo_env`:
   through the network, edge lanes and the junction-internal lanes between
   them, as a resampled centre line with heading and curvature, and tells
   which SUMO lane lies at each arc length (to read its friction back from
-  SUMO).
+  SUMO); :class:`LanePathSet` packs the route's paths side by side for the
+  compiled lookups of a decision (:func:`front_axle_inputs` before the
+  kernel runs, :func:`place_and_observe` after it).
 
 Frames: SUMO's network coordinates are x east, y north, the ISO world frame
 of :class:`envs.ego.SbwEgo`; headings here are counter-clockwise from +x.
