@@ -182,3 +182,44 @@ def test_the_compiled_wrap_is_the_python_one_bit_for_bit():
     for v in values:
         assert math.copysign(1.0, _wrap_angle(v)) == math.copysign(1.0, wrap_angle(v))
         assert _wrap_angle(v) == wrap_angle(v), v
+
+
+@pytest.fixture
+def sumo_env():
+    from envs.sumo_env import SbwSumoEnv
+
+    env = SbwSumoEnv(vehicles=10, duration_s=30.0, start_m=570.0)  # 30 m before a junction
+    try:
+        yield env
+    finally:
+        env.close()
+
+
+def test_a_step_gives_what_the_reset_path_computes_from_the_same_place(sumo_env):
+    """The fused observation and info of ``step`` are those of the methods ``reset`` uses."""
+    env = sumo_env
+    env.reset(seed=2)
+    action = np.array([0.02], dtype=np.float32)
+    lanes = set()
+    for _ in range(150):  # across traffic ticks and the junction
+        obs, _, term, trunc, info = env.step(action)
+        assert not (term or trunc)
+        assert obs.tobytes() == env._observation().tobytes()
+        again = env._info()
+        assert list(info)[: len(again)] == list(again)
+        assert {k: info[k] for k in again} == again
+        lanes.add(info["lane_id"].split("_")[0])
+    assert lanes == {"e0", ":n1", "e1"}
+
+
+def test_a_pose_that_is_not_finite_is_an_error_and_never_reaches_sumo(sumo_env):
+    from envs.sumo_env import EGO_ID, _libsumo
+    from sbw_eval.errors import SimulationError
+
+    env = sumo_env
+    env.reset(seed=0)
+    env.ego._state[0, K.K_VEH + S_X] = np.nan
+    with pytest.raises(SimulationError, match="pose is not finite"):
+        for _ in range(env._steps_per_tick):
+            env.step(np.zeros(1, dtype=np.float32))
+    assert np.isfinite(_libsumo().vehicle.getPosition(EGO_ID)).all()
