@@ -527,8 +527,8 @@ def model_at_speed(
 
 @njit_step
 def sense_step(
-    theta: float, rack: float, h: int, inp: np.ndarray, st: np.ndarray,
-    hw_period: int, hw_delay: int, hw_bias: float, hw_stuck: float, delta: float,
+    theta: float, rack: float, h: int, draws: tuple[float, float, float, float],
+    st: np.ndarray, hw_period: int, hw_delay: int, hw_bias: float, hw_stuck: float, delta: float,
     inv_delta: float, rk_period: int, rk_delay: int, rk_bias: float, rk_stuck: float,
     rk_delta: float, inv_rk_delta: float, t_s: float, inv_t: float, gamma: float,
     rk_gamma: float,
@@ -548,14 +548,15 @@ def sense_step(
     tuple
         ``θ_sen, ω_IIR, hw_age, θ_r,sen, ω_r, rk_age, θ̈_r, ω_ref,prev, θ̈_ref``.
     """
+    hw_noise, hw_drop, rk_noise, rk_drop = draws
     sen, w_iir, hw_age, _ = sense_with_faults(
-        theta, h, hw_period, hw_delay, hw_bias, inp[I_HW_NOISE], inp[I_HW_DROP],
+        theta, h, hw_period, hw_delay, hw_bias, hw_noise, hw_drop,
         hw_stuck, st, K_HW_BUF, sen_prev, w_iir, hw_age, delta, inv_delta, t_s, inv_t,
         gamma,
     )  # fmt: skip
     rk_omega_prev = rk_iir
     rk_sen, rk_iir, rk_age, inv_dt = sense_with_faults(
-        rack, h, rk_period, rk_delay, rk_bias, inp[I_RK_NOISE], inp[I_RK_DROP],
+        rack, h, rk_period, rk_delay, rk_bias, rk_noise, rk_drop,
         rk_stuck, st, K_RK_BUF, rk_sen_prev, rk_iir, rk_age, rk_delta, inv_rk_delta,
         t_s, inv_t, rk_gamma,
     )  # fmt: skip
@@ -674,7 +675,7 @@ def actuate_step(
 @njit_step
 def advance_step(
     c: np.ndarray, t_s: float, veh_p: np.ndarray, veh: np.ndarray, vout: np.ndarray,
-    inp: np.ndarray,
+    driver_torque: float, target_angle: float, disturbance: float,
     theta: float, omega: float, rack: float, rack_omega: float, t_hap: float, t_mr_out: float,
     speed: float, mu: float,
 ) -> tuple[float, float, float, float, float]:  # fmt: skip
@@ -691,11 +692,10 @@ def advance_step(
         driver torque over it [N·m].
     """
     vehicle_step_into(veh, rack / veh_p[VP_RATIO], speed, mu, t_s, veh_p, vout)
-    load = vout[O_RACK_LOAD] + inp[I_RACK_DISTURBANCE]
+    load = vout[O_RACK_LOAD] + disturbance
     return advance_plants(
-        theta, omega, rack, rack_omega, t_hap, t_mr_out, load,
-        inp[I_DRIVER_TORQUE], inp[I_TARGET_ANGLE], c,
-    )  # fmt: skip
+        theta, omega, rack, rack_omega, t_hap, t_mr_out, load, driver_torque, target_angle, c
+    )
 
 
 @njit_parallel
@@ -834,10 +834,13 @@ def run_sbw(
                 for j in range(N_OUT):
                     out[s, k, j] = st[K_LAST + j]
                 continue
-            inp = inputs[s, k]
-            speed = inp[I_SPEED]
+            speed = inputs[s, k, I_SPEED]
             v_kph = 3.6 * speed
-            mu = inp[I_MU]
+            mu = inputs[s, k, I_MU]
+            draws = (
+                inputs[s, k, I_HW_NOISE], inputs[s, k, I_HW_DROP], inputs[s, k, I_RK_NOISE],
+                inputs[s, k, I_RK_DROP],
+            )  # fmt: skip
             h = sample + k
             if not hw_on and switched(hw_from, h):  # switch to the degraded hand-wheel sensor
                 hw_on = True
@@ -859,7 +862,7 @@ def run_sbw(
             # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
             sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
                 sense_step(
-                    theta, rack, h, inp, st, hw_period, hw_delay, hw_bias, hw_stuck, delta,
+                    theta, rack, h, draws, st, hw_period, hw_delay, hw_bias, hw_stuck, delta,
                     inv_delta, rk_period, rk_delay, rk_bias, rk_stuck, rk_delta, inv_rk_delta,
                     t_s, inv_t, gamma, rk_gamma, sen_prev, w_iir, hw_age, rk_sen_prev,
                     rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
@@ -918,18 +921,20 @@ def run_sbw(
                 theta, omega, t_s,
             )  # fmt: skip
             # --- advance: truth vehicle at the current rack steer, then both plants
-            o = out[s, k]
-            o[O_THETA] = theta
-            o[O_OMEGA] = omega
-            o[O_RK] = rack
-            o[O_RK_OMEGA] = rack_omega
+            out[s, k, O_THETA] = theta
+            out[s, k, O_OMEGA] = omega
+            out[s, k, O_RK] = rack
+            out[s, k, O_RK_OMEGA] = rack_omega
+            disturbance = inputs[s, k, I_RACK_DISTURBANCE]
             theta, omega, rack, rack_omega, t_sw = advance_step(
                 c,
                 t_s,
                 veh_p,
                 veh,
                 vout,
-                inp,
+                inputs[s, k, I_DRIVER_TORQUE],
+                inputs[s, k, I_TARGET_ANGLE],
+                disturbance,
                 theta,
                 omega,
                 rack,
@@ -939,36 +944,36 @@ def run_sbw(
                 speed,
                 mu,
             )
-            o[O_SEN] = sen
-            o[O_IIR] = w_iir
-            o[O_TMOT] = t_hap
-            o[O_TF] = t_f
-            o[O_TADD] = t_add
-            o[O_RK_SEN] = rk_sen
-            o[O_RK_TM] = t_mr_out
-            o[O_RK_LOAD] = vout[O_RACK_LOAD]
-            o[O_RK_DIST] = inp[I_RACK_DISTURBANCE]
-            o[O_KHAT] = k_hat
-            o[O_FYF] = vout[O_FY_FRONT]
-            o[O_MZF] = vout[O_MZ_FRONT]
-            o[O_ALPHA] = vout[VO_ALPHA]
-            o[O_AY_] = vout[O_AY]
-            o[O_YAW] = veh[S_R]
-            o[O_SPEED] = speed
-            o[O_MU] = mu
-            o[O_KBAR] = kbar
-            o[O_EST_B] = x[1]
-            o[O_EST_F] = x[2]
-            o[O_EST_K] = x[3]
-            o[O_RHO_D] = rho[0]
-            o[O_RHO_F] = rho[1]
-            o[O_RHO_K] = rho[2]
-            o[O_GAMMA] = gamma
-            o[O_M33A] = m33a
-            o[O_M35] = m35
-            o[O_REDUCED] = reduced
-            o[O_THETA0] = theta0
-            o[O_TSW] = t_sw
+            out[s, k, O_SEN] = sen
+            out[s, k, O_IIR] = w_iir
+            out[s, k, O_TMOT] = t_hap
+            out[s, k, O_TF] = t_f
+            out[s, k, O_TADD] = t_add
+            out[s, k, O_RK_SEN] = rk_sen
+            out[s, k, O_RK_TM] = t_mr_out
+            out[s, k, O_RK_LOAD] = vout[O_RACK_LOAD]
+            out[s, k, O_RK_DIST] = disturbance
+            out[s, k, O_KHAT] = k_hat
+            out[s, k, O_FYF] = vout[O_FY_FRONT]
+            out[s, k, O_MZF] = vout[O_MZ_FRONT]
+            out[s, k, O_ALPHA] = vout[VO_ALPHA]
+            out[s, k, O_AY_] = vout[O_AY]
+            out[s, k, O_YAW] = veh[S_R]
+            out[s, k, O_SPEED] = speed
+            out[s, k, O_MU] = mu
+            out[s, k, O_KBAR] = kbar
+            out[s, k, O_EST_B] = x[1]
+            out[s, k, O_EST_F] = x[2]
+            out[s, k, O_EST_K] = x[3]
+            out[s, k, O_RHO_D] = rho[0]
+            out[s, k, O_RHO_F] = rho[1]
+            out[s, k, O_RHO_K] = rho[2]
+            out[s, k, O_GAMMA] = gamma
+            out[s, k, O_M33A] = m33a
+            out[s, k, O_M35] = m35
+            out[s, k, O_REDUCED] = reduced
+            out[s, k, O_THETA0] = theta0
+            out[s, k, O_TSW] = t_sw
             tsw_prev = t_sw
             t_mr_prev = t_mr  # the controllers know their command only
             bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
@@ -977,7 +982,7 @@ def run_sbw(
                 stopped = True
                 st[K_DIVERGED] = sample + k
                 for j in range(N_OUT):
-                    st[K_LAST + j] = o[j]
+                    st[K_LAST + j] = out[s, k, j]
         # pack the scalar state
         if not stopped or st[K_CALL_DIVERGED] >= 0:
             st[K_THETA], st[K_OMEGA] = theta, omega

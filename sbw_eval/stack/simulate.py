@@ -653,7 +653,8 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         mu = float(row[K.I_MU])
         sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
             K.sense_step(
-                theta, rack, k, row, st, 1, 0, 0.0, -1.0, delta, 1.0 / delta, 1, 0, 0.0, -1.0,
+                theta, rack, k, tuple(row[list(K.FAULT_INPUTS)]), st, 1, 0, 0.0, -1.0, delta,
+                1.0 / delta, 1, 0, 0.0, -1.0,
                 rk_delta, 1.0 / rk_delta, t_s, 1.0 / t_s, gamma, c[K.C_RK_GAMMA], sen_prev,
                 w_iir, hw_age, rk_sen_prev, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
             )
@@ -695,7 +696,9 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             veh_p,
             veh,
             vout,
-            row,
+            row[K.I_DRIVER_TORQUE],
+            row[K.I_TARGET_ANGLE],
+            row[K.I_RACK_DISTURBANCE],
             theta,
             omega,
             rack,
