@@ -19,6 +19,13 @@ import numba
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+NO_NRT: dict[str, Any] = {"_nrt": False}
+"""numba's option compiling a function without reference counting (``_nrt``, not in
+numba's typed signature of ``njit``)."""
+WITH_NRT: dict[str, Any] = {"_nrt": True}
+"""numba's option compiling a function with reference counting even where its
+caller has none (a caller's setting is inherited otherwise)."""
+
 
 def njit(func: F) -> F:
     """Compile ``func`` with numba in nopython mode (FMA contraction), caching the code.
@@ -39,6 +46,20 @@ def njit(func: F) -> F:
 def njit_parallel(func: F) -> F:
     """Like :func:`njit`, with ``parallel=True`` so ``numba.prange`` loops run on all cores."""
     return numba.njit(cache=True, parallel=True, fastmath={"contract"})(func)  # type: ignore[return-value]
+
+
+def njit_borrowed(func: F) -> F:
+    """Like :func:`njit`, compiled without NRT reference counting (``_nrt=False``).
+
+    For a loop over views of arrays that its caller holds for the whole call:
+    numba otherwise increments and decrements the owner's reference count
+    (an atomic operation behind an opaque call) for every view a step binds,
+    many times per sample.  Such a function may not allocate or return an
+    array; the functions it calls inherit the setting unless they set it
+    (numba compiles each signature once, with the settings of its first
+    caller, so they must not allocate either).  The arithmetic is unchanged.
+    """
+    return numba.njit(cache=True, fastmath={"contract"}, **NO_NRT)(func)
 
 
 def serial_twin(func: F, name: str) -> F:
@@ -71,10 +92,14 @@ def serial_twin(func: F, name: str) -> F:
 
 
 def njit_step(func: F) -> F:
-    """Like :func:`njit`, inlined into its caller by numba (``inline="always"``).
+    """Like :func:`njit_borrowed`, inlined into its caller by numba (``inline="always"``).
 
     For the kernel's named per-sample steps: the loop that calls them compiles
-    to the same code as one long body would (no call overhead, no reference
-    counting of the arrays passed), so naming the steps costs nothing.
+    to the same code as one long body would (no call overhead).  Inlined, a
+    step binds its array arguments to new variables, which numba reference
+    counts; in the kernel's loop (:func:`njit_borrowed`) that costs nothing.
+    Called on their own (the Python reference loop calls them) the steps are
+    compiled without reference counting too, so the functions they call are
+    compiled without it whichever caller comes first.
     """
-    return numba.njit(cache=True, fastmath={"contract"}, inline="always")(func)  # type: ignore[return-value]
+    return numba.njit(cache=True, fastmath={"contract"}, inline="always", **NO_NRT)(func)

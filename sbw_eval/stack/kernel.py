@@ -28,7 +28,13 @@ parameter columns (``C_CTRL_P``) and state (``K_CTRL_X``).
 
 The kernel allocates nothing per call: its scratch arrays are state columns
 (``K_WS_*``) and the divergence flags it returns are a view of the state
-(``K_CALL_DIVERGED``).
+(``K_CALL_DIVERGED``).  The samples of one scenario are advanced by
+:func:`run_scenario`, compiled without reference counting
+(:func:`sbw_eval.stack.jit.njit_borrowed`): numba otherwise increments and
+decrements the state's reference count, an atomic operation behind an opaque
+call, for every view a step binds (about 60 times a sample, more than half of
+the sample's time).  :func:`run_sbw` and :func:`run_sbw_serial` call the same
+compiled loop, so they agree bit for bit.
 
 Sensor and actuator faults (:mod:`sbw_eval.stack.faults`, semantics there)
 are configuration columns (``C_HW_PERIOD`` … ``C_RK_LOST``), their noise and
@@ -84,7 +90,15 @@ from sbw_eval.stack.estimator import (
     regression_into,
 )
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
-from sbw_eval.stack.jit import njit, njit_parallel, njit_step, serial_twin
+from sbw_eval.stack.jit import (
+    NO_NRT,
+    WITH_NRT,
+    njit,
+    njit_borrowed,
+    njit_parallel,
+    njit_step,
+    serial_twin,
+)
 from sbw_eval.stack.lateral_load import (
     MAX_TYRE_DAMPING_POINTS,
     lateral_stiffness,
@@ -212,7 +226,7 @@ OUT_NAMES = (
 N_OUT = 34
 
 
-@njit
+@njit_borrowed
 def advance_plants(
     theta: float, omega: float, rack: float, rack_omega: float,
     motor_torque: float, rack_motor_torque: float, rack_load: float,
@@ -262,7 +276,7 @@ BUF_LEN = MAX_DELAY_SAMPLES + 1
 """Length of each sensor's delay ring buffer [samples]: the current angle and 50 past."""
 
 
-@njit
+@njit_borrowed
 def sense_with_faults(
     value: float, h: int, period: int, delay: int, bias: float, noise: float, dropped: float,
     stuck_from: float, buf: np.ndarray, buf_start: int, sensed_prev: float,
@@ -392,6 +406,15 @@ def switched(from_sample: float, h: int) -> bool:
 
 
 @njit
+def phase_start(row_length: int, n_gamma: int, after: bool) -> int:
+    """First column of the γ table of one phase in a row of ``row_length`` columns.
+
+    A row holds ``[before | after]`` (``2 n_gamma`` columns) or one table for both.
+    """
+    return n_gamma if row_length == 2 * n_gamma and after else 0
+
+
+@njit
 def phase_tables(row: np.ndarray, n_gamma: int, after: bool) -> np.ndarray:
     """The γ table of one phase: ``row`` holds ``[before | after]`` or one table for both."""
     if row.shape[0] == 2 * n_gamma and after:
@@ -500,7 +523,7 @@ def init_state(
         st[K_DIVERGED] = -1.0
 
 
-@njit
+@njit_borrowed
 def model_at_speed(
     v_kph: float, speed: float, grid_kph: np.ndarray, a_table: np.ndarray, b_table: np.ndarray,
     c: np.ndarray, st: np.ndarray, a: np.ndarray, b: np.ndarray,
@@ -744,261 +767,292 @@ def run_sbw(
         diverged scenario stays stopped in later calls and repeats its last
         output row.
     """
-    n, m = inputs.shape[0], inputs.shape[1]
-    f_sen, limit, k0 = model_scalars[0], model_scalars[1], model_scalars[2]
+    n = inputs.shape[0]
     for s in prange(n):  # scenarios are independent: one per core
-        c = cfg[s]
-        st = state[s]
-        st[K_CALL_DIVERGED] = -1.0
-        # views of the state: estimator, vehicle, ρ, workspace
-        rho = st[K_RHO_D : K_RHO_K + 1]
-        rho_raw = st[K_WS_RHO_RAW : K_WS_RHO_RAW + 3]
-        upd = st[K_WS_UPD : K_WS_UPD + 7]
-        plant_sensor = st[K_WS_PLANT_SENSOR : K_WS_PLANT_SENSOR + 4]
-        h_row = st[K_WS_H : K_WS_H + 4]
-        kwork = st[K_WS_KWORK : K_WS_KWORK + 24].reshape((6, 4))
-        vout = st[K_WS_VOUT : K_WS_VOUT + 8]
-        veh = st[K_VEH : K_VEH + N_VEH_STATE]
-        x = st[K_X : K_X + 4]
-        p_cov = st[K_P : K_P + 16].reshape((4, 4))
-        pf_state = st[K_PF : K_PF + N_PREFILTER]
-        a = st[K_WS_A : K_WS_A + N_STIFF]
-        b = st[K_WS_B : K_WS_B + N_DAMP]
-        sig = st[K_WS_SIG : K_WS_SIG + N_SIG]
-        signal_constants(sig, f_sen, c[C_T], st[K_A_SUM], st[K_B_SUM])
-        xc = st[K_CTRL_X : K_CTRL_X + MAX_STATE]
-        p_ctrl = c[C_CTRL_P : C_CTRL_P + MAX_PARAMS]
-        gains = c[C_SMC : C_SMC + 10]
-        veh_p = c[C_VEH : C_VEH + N_VEH]
-        act_p = c[C_ACT_P : C_ACT_P + N_ACT_PARAMS]
-        act_x = st[K_ACT : K_ACT + N_ACT_STATE]
-        act_kind = int(c[C_ACT_KIND])
-        base = c[C_BASE_BM : C_BASE_BM + 4]
-        q = c[C_Q : C_Q + 4]
-        lower = c[C_EST_LOWER : C_EST_LOWER + 4]
-        uses_update = c[C_CTRL_UPDATE] > 0.5
-        update_every = max(1, int(c[C_UPD_EVERY]))
-        gamma_rule = int(c[C_UPD_GAMMA_RULE])
-        use_inertia = c[C_EST_USE_INERTIA] > 0.5
-        t_s = c[C_T]
-        inv_t = 1.0 / t_s
-        hw_from, rk_from = c[C_HW_FROM], c[C_RK_FROM]
-        n_g = gammas.shape[0]
-        fixed_on_fitted = not uses_update and c[C_FIX_GAMMA] > 0.0
-        pf_pole = c[C_EST_PF_POLE]
-        hw_delay = int(c[C_HW_DELAY])
-        hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
-        rk_delay = int(c[C_RK_DELAY])
-        rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
-        rk_gamma = c[C_RK_GAMMA]
-        mode = int(c[C_MODE])
-        adapt = c[C_RK_ADAPT] > 0.5
-        rk_limit = c[C_RK_LIMIT]
-        tm_limit = c[C_TM_LIMIT]
-        tm_step = c[C_TM_RATE] * t_s  # largest change of the motor torque per sample
-        rk_lost = c[C_RK_LOST]
-        last_speed = st[K_LAST_SPEED]
-        ts_res = c[C_TS_RES]
-        inv_ts_res = 1.0 / ts_res
-        ts_period = max(1, int(c[C_TS_PERIOD]))
-        ts_used = c[C_TS_USED] > 0.5
-        ts_held, tsw_prev = st[K_TS_HELD], st[K_TSW_PREV]
-        kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
-        plant_sensor[0] = c[C_HW_B]
-        plant_sensor[1] = c[C_HW_F]
-        # the sensors in use before the first sample of this call (init_state set up
-        # sample 0); a switch at any later sample, a call's first included, is made below
-        sample = int(st[K_SAMPLE])
-        before = max(sample - 1, 0)
-        hw_on = switched(hw_from, before)
-        rk_on = switched(rk_from, before)
-        hw_period = hand_wheel_sensor_now(c, hw_on, plant_sensor)
-        delta = plant_sensor[2]
-        inv_delta = 1.0 / delta
-        ef_now = phase_tables(ef[s], n_g, hw_on)
-        effd_now = phase_tables(effd[s], n_g, hw_on)
-        rk_period, rk_delta = rack_sensor_now(c, rk_on)
-        inv_rk_delta = 1.0 / rk_delta
-        # unpack the scalar state
-        theta, omega = st[K_THETA], st[K_OMEGA]
-        rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
-        sen_prev, w_iir = st[K_SEN_PREV], st[K_W_IIR]
-        rk_sen_prev, rk_iir, rk_accel = st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL]
-        ref_rate_prev, ref_accel = st[K_REF_RATE_PREV], st[K_REF_ACCEL]
-        k_hat, t_mr_prev, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_THETA0]
-        gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
-        hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
-        stopped = st[K_DIVERGED] >= 0.0
-        for k in range(m):
-            if stopped:
-                for j in range(N_OUT):
-                    out[s, k, j] = st[K_LAST + j]
-                continue
-            speed = inputs[s, k, I_SPEED]
-            v_kph = 3.6 * speed
-            mu = inputs[s, k, I_MU]
-            draws = (
-                inputs[s, k, I_HW_NOISE], inputs[s, k, I_HW_DROP], inputs[s, k, I_RK_NOISE],
-                inputs[s, k, I_RK_DROP],
-            )  # fmt: skip
-            h = sample + k
-            if not hw_on and switched(hw_from, h):  # switch to the degraded hand-wheel sensor
-                hw_on = True
-                hw_period = hand_wheel_sensor_now(c, True, plant_sensor)
-                delta = plant_sensor[2]
-                inv_delta = 1.0 / delta
-                ef_now = phase_tables(ef[s], n_g, True)
-                effd_now = phase_tables(effd[s], n_g, True)
-                if fixed_on_fitted:  # the fixed design's margins on the sensor now fitted
-                    fixed_update(
-                        c[C_FIX_RHO_D : C_FIX_RHO_K + 1], c[C_FIX_GAMMA], base, plant_sensor,
-                        gammas, ef_now, upd,
-                    )  # fmt: skip
-                    m33a, m35, reduced = upd[4], upd[5], c[C_FIX_REDUCED]
-            if not rk_on and switched(rk_from, h):
-                rk_on = True
-                rk_period, rk_delta = rack_sensor_now(c, True)
-                inv_rk_delta = 1.0 / rk_delta
-            # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
-            sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
-                sense_step(
-                    theta, rack, h, draws, st, hw_period, hw_delay, hw_bias, hw_stuck, delta,
-                    inv_delta, rk_period, rk_delay, rk_bias, rk_stuck, rk_delta, inv_rk_delta,
-                    t_s, inv_t, gamma, rk_gamma, sen_prev, w_iir, hw_age, rk_sen_prev,
-                    rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
-                )
-            )  # fmt: skip
-            sen_prev = sen
-            rk_sen_prev = rk_sen
-            # --- steering model and K̄_r at this speed (3.6), (4.8): only when it changes
-            if v_kph != last_speed:
-                model_at_speed(v_kph, speed, grid_kph, a_table, b_table, c, st, a, b)
-                last_speed = v_kph
-                kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
-                signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
-            # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
-            # Y and H pre-filtered alike at every sample
-            y = regression_into(
-                h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-                use_inertia, c[C_EST_DEADBAND], b_tyre,
-            )  # fmt: skip
-            y = prefilter_into(h_row, y, pf_state, pf_pole)
-            if speed >= c[C_EST_MIN_SPEED]:
-                if use_inertia:
-                    kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
-                else:
-                    # zero inertia column: M_r stays decoupled from the rest (P0, Q
-                    # diagonal), so the filter is exactly the 3-state one plus a walk
-                    kalman_step_decoupled(x, p_cov, h_row, y, q, c[C_EST_R])
-                project_into(x, lower)  # physical range of M_r, b_r, F_r, Δ_k
-            else:
-                for j in range(4):
-                    p_cov[j, j] += q[j]  # (4.13) prediction only
-            # --- parameter update (6.2)-(6.6)
-            if uses_update and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
-                limited_ratios(
-                    x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
-                )  # (6.3)
-                update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
-                for j in range(3):  # element-wise: both are views of the state
-                    rho[j] = upd[j]
-                gamma = upd[3]
-                m33a, m35, reduced = upd[4], upd[5], upd[6]
-            # --- elastic equilibrium (3.8), (3.10)
-            theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
-            theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
-            # --- command: column-torque sensor, feel controller and rack control
-            if ts_used:
-                ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
-            t_cmd, t_f, t_add, t_mr, k_hat = command_step(
-                mode, adapt, rk_limit, t_s, sig, a, b, rho, p_ctrl, xc, gains, sen, w_iir,
-                theta0_felt, rk_sen, rk_iir, rk_accel, t_mr_prev, ref_accel, k_hat, speed,
-                ts_held,
-            )  # fmt: skip
-            # --- actuate: what the motors deliver
-            t_hap, t_mr_out, t_hap_prev = actuate_step(
-                act_kind, act_p, act_x, tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr,
-                theta, omega, t_s,
-            )  # fmt: skip
-            # --- advance: truth vehicle at the current rack steer, then both plants
-            out[s, k, O_THETA] = theta
-            out[s, k, O_OMEGA] = omega
-            out[s, k, O_RK] = rack
-            out[s, k, O_RK_OMEGA] = rack_omega
-            disturbance = inputs[s, k, I_RACK_DISTURBANCE]
-            theta, omega, rack, rack_omega, t_sw = advance_step(
-                c,
-                t_s,
-                veh_p,
-                veh,
-                vout,
-                inputs[s, k, I_DRIVER_TORQUE],
-                inputs[s, k, I_TARGET_ANGLE],
-                disturbance,
-                theta,
-                omega,
-                rack,
-                rack_omega,
-                t_hap,
-                t_mr_out,
-                speed,
-                mu,
-            )
-            out[s, k, O_SEN] = sen
-            out[s, k, O_IIR] = w_iir
-            out[s, k, O_TMOT] = t_hap
-            out[s, k, O_TF] = t_f
-            out[s, k, O_TADD] = t_add
-            out[s, k, O_RK_SEN] = rk_sen
-            out[s, k, O_RK_TM] = t_mr_out
-            out[s, k, O_RK_LOAD] = vout[O_RACK_LOAD]
-            out[s, k, O_RK_DIST] = disturbance
-            out[s, k, O_KHAT] = k_hat
-            out[s, k, O_FYF] = vout[O_FY_FRONT]
-            out[s, k, O_MZF] = vout[O_MZ_FRONT]
-            out[s, k, O_ALPHA] = vout[VO_ALPHA]
-            out[s, k, O_AY_] = vout[O_AY]
-            out[s, k, O_YAW] = veh[S_R]
-            out[s, k, O_SPEED] = speed
-            out[s, k, O_MU] = mu
-            out[s, k, O_KBAR] = kbar
-            out[s, k, O_EST_B] = x[1]
-            out[s, k, O_EST_F] = x[2]
-            out[s, k, O_EST_K] = x[3]
-            out[s, k, O_RHO_D] = rho[0]
-            out[s, k, O_RHO_F] = rho[1]
-            out[s, k, O_RHO_K] = rho[2]
-            out[s, k, O_GAMMA] = gamma
-            out[s, k, O_M33A] = m33a
-            out[s, k, O_M35] = m35
-            out[s, k, O_REDUCED] = reduced
-            out[s, k, O_THETA0] = theta0
-            out[s, k, O_TSW] = t_sw
-            tsw_prev = t_sw
-            t_mr_prev = t_mr  # the controllers know their command only
-            bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
-            if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
-                st[K_CALL_DIVERGED] = k
-                stopped = True
-                st[K_DIVERGED] = sample + k
-                for j in range(N_OUT):
-                    st[K_LAST + j] = out[s, k, j]
-        # pack the scalar state
-        if not stopped or st[K_CALL_DIVERGED] >= 0:
-            st[K_THETA], st[K_OMEGA] = theta, omega
-            st[K_RACK], st[K_RACK_OMEGA] = rack, rack_omega
-            st[K_SEN_PREV], st[K_W_IIR] = sen_prev, w_iir
-            st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL] = rk_sen_prev, rk_iir, rk_accel
-            st[K_REF_RATE_PREV], st[K_REF_ACCEL] = ref_rate_prev, ref_accel
-            st[K_KHAT], st[K_TMR_PREV], st[K_THETA0] = k_hat, t_mr_prev, theta0
-            st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
-            st[K_SAMPLE] = sample + m
-            st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
-            st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
-            if m > 0 and st[K_CALL_DIVERGED] < 0:
-                for j in range(N_OUT):
-                    st[K_LAST + j] = out[s, m - 1, j]
+        run_scenario(
+            s, cfg, inputs, state, grid_kph, a_table, b_table, model_scalars, gammas, ef, effd,
+            out,
+        )  # fmt: skip
     return state[:, K_CALL_DIVERGED]
+
+
+@njit_borrowed
+def run_scenario(
+    s: int,
+    cfg: np.ndarray,
+    inputs: np.ndarray,
+    state: np.ndarray,
+    grid_kph: np.ndarray,
+    a_table: np.ndarray,
+    b_table: np.ndarray,
+    model_scalars: np.ndarray,
+    gammas: np.ndarray,
+    ef: np.ndarray,
+    effd: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Advance scenario ``s`` of :func:`run_sbw` over the call's samples (arguments there).
+
+    Compiled without reference counting (:func:`sbw_eval.stack.jit.njit_borrowed`):
+    every array here is a view of an argument that the caller holds for the
+    whole call, so the 1 kHz loop makes no atomic reference-count updates (each
+    is an opaque call that spills the live floating-point registers).
+    """
+    m = inputs.shape[1]
+    f_sen, limit, k0 = model_scalars[0], model_scalars[1], model_scalars[2]
+    c = cfg[s]
+    st = state[s]
+    st[K_CALL_DIVERGED] = -1.0
+    # views of the state: estimator, vehicle, ρ, workspace
+    rho = st[K_RHO_D : K_RHO_K + 1]
+    rho_raw = st[K_WS_RHO_RAW : K_WS_RHO_RAW + 3]
+    upd = st[K_WS_UPD : K_WS_UPD + 7]
+    plant_sensor = st[K_WS_PLANT_SENSOR : K_WS_PLANT_SENSOR + 4]
+    h_row = st[K_WS_H : K_WS_H + 4]
+    kwork = st[K_WS_KWORK : K_WS_KWORK + 24].reshape((6, 4))
+    vout = st[K_WS_VOUT : K_WS_VOUT + 8]
+    veh = st[K_VEH : K_VEH + N_VEH_STATE]
+    x = st[K_X : K_X + 4]
+    p_cov = st[K_P : K_P + 16].reshape((4, 4))
+    pf_state = st[K_PF : K_PF + N_PREFILTER]
+    a = st[K_WS_A : K_WS_A + N_STIFF]
+    b = st[K_WS_B : K_WS_B + N_DAMP]
+    sig = st[K_WS_SIG : K_WS_SIG + N_SIG]
+    signal_constants(sig, f_sen, c[C_T], st[K_A_SUM], st[K_B_SUM])
+    xc = st[K_CTRL_X : K_CTRL_X + MAX_STATE]
+    p_ctrl = c[C_CTRL_P : C_CTRL_P + MAX_PARAMS]
+    gains = c[C_SMC : C_SMC + 10]
+    veh_p = c[C_VEH : C_VEH + N_VEH]
+    act_p = c[C_ACT_P : C_ACT_P + N_ACT_PARAMS]
+    act_x = st[K_ACT : K_ACT + N_ACT_STATE]
+    act_kind = int(c[C_ACT_KIND])
+    base = c[C_BASE_BM : C_BASE_BM + 4]
+    q = c[C_Q : C_Q + 4]
+    lower = c[C_EST_LOWER : C_EST_LOWER + 4]
+    uses_update = c[C_CTRL_UPDATE] > 0.5
+    update_every = max(1, int(c[C_UPD_EVERY]))
+    gamma_rule = int(c[C_UPD_GAMMA_RULE])
+    use_inertia = c[C_EST_USE_INERTIA] > 0.5
+    t_s = c[C_T]
+    inv_t = 1.0 / t_s
+    hw_from, rk_from = c[C_HW_FROM], c[C_RK_FROM]
+    n_g = gammas.shape[0]
+    fixed_on_fitted = not uses_update and c[C_FIX_GAMMA] > 0.0
+    pf_pole = c[C_EST_PF_POLE]
+    hw_delay = int(c[C_HW_DELAY])
+    hw_bias, hw_stuck = c[C_HW_BIAS], c[C_HW_STUCK]
+    rk_delay = int(c[C_RK_DELAY])
+    rk_bias, rk_stuck = c[C_RK_BIAS], c[C_RK_STUCK]
+    rk_gamma = c[C_RK_GAMMA]
+    mode = int(c[C_MODE])
+    adapt = c[C_RK_ADAPT] > 0.5
+    rk_limit = c[C_RK_LIMIT]
+    tm_limit = c[C_TM_LIMIT]
+    tm_step = c[C_TM_RATE] * t_s  # largest change of the motor torque per sample
+    rk_lost = c[C_RK_LOST]
+    last_speed = st[K_LAST_SPEED]
+    ts_res = c[C_TS_RES]
+    inv_ts_res = 1.0 / ts_res
+    ts_period = max(1, int(c[C_TS_PERIOD]))
+    ts_used = c[C_TS_USED] > 0.5
+    ts_held, tsw_prev = st[K_TS_HELD], st[K_TSW_PREV]
+    kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
+    plant_sensor[0] = c[C_HW_B]
+    plant_sensor[1] = c[C_HW_F]
+    # the sensors in use before the first sample of this call (init_state set up
+    # sample 0); a switch at any later sample, a call's first included, is made below
+    sample = int(st[K_SAMPLE])
+    before = max(sample - 1, 0)
+    hw_on = switched(hw_from, before)
+    rk_on = switched(rk_from, before)
+    hw_period = hand_wheel_sensor_now(c, hw_on, plant_sensor)
+    delta = plant_sensor[2]
+    inv_delta = 1.0 / delta
+    ph = phase_start(ef.shape[1], n_g, hw_on)
+    ef_now = ef[s, ph : ph + n_g]
+    effd_now = effd[s, ph : ph + n_g]
+    rk_period, rk_delta = rack_sensor_now(c, rk_on)
+    inv_rk_delta = 1.0 / rk_delta
+    # unpack the scalar state
+    theta, omega = st[K_THETA], st[K_OMEGA]
+    rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
+    sen_prev, w_iir = st[K_SEN_PREV], st[K_W_IIR]
+    rk_sen_prev, rk_iir, rk_accel = st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL]
+    ref_rate_prev, ref_accel = st[K_REF_RATE_PREV], st[K_REF_ACCEL]
+    k_hat, t_mr_prev, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_THETA0]
+    gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
+    hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
+    stopped = st[K_DIVERGED] >= 0.0
+    for k in range(m):
+        if stopped:
+            for j in range(N_OUT):
+                out[s, k, j] = st[K_LAST + j]
+            continue
+        speed = inputs[s, k, I_SPEED]
+        v_kph = 3.6 * speed
+        mu = inputs[s, k, I_MU]
+        draws = (
+            inputs[s, k, I_HW_NOISE], inputs[s, k, I_HW_DROP], inputs[s, k, I_RK_NOISE],
+            inputs[s, k, I_RK_DROP],
+        )  # fmt: skip
+        h = sample + k
+        if not hw_on and switched(hw_from, h):  # switch to the degraded hand-wheel sensor
+            hw_on = True
+            hw_period = hand_wheel_sensor_now(c, True, plant_sensor)
+            delta = plant_sensor[2]
+            inv_delta = 1.0 / delta
+            ph = phase_start(ef.shape[1], n_g, True)
+            ef_now = ef[s, ph : ph + n_g]
+            effd_now = effd[s, ph : ph + n_g]
+            if fixed_on_fitted:  # the fixed design's margins on the sensor now fitted
+                fixed_update(
+                    c[C_FIX_RHO_D : C_FIX_RHO_K + 1], c[C_FIX_GAMMA], base, plant_sensor,
+                    gammas, ef_now, upd,
+                )  # fmt: skip
+                m33a, m35, reduced = upd[4], upd[5], c[C_FIX_REDUCED]
+        if not rk_on and switched(rk_from, h):
+            rk_on = True
+            rk_period, rk_delta = rack_sensor_now(c, True)
+            inv_rk_delta = 1.0 / rk_delta
+        # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
+        sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
+            sense_step(
+                theta, rack, h, draws, st, hw_period, hw_delay, hw_bias, hw_stuck, delta,
+                inv_delta, rk_period, rk_delay, rk_bias, rk_stuck, rk_delta, inv_rk_delta,
+                t_s, inv_t, gamma, rk_gamma, sen_prev, w_iir, hw_age, rk_sen_prev,
+                rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel,
+            )
+        )  # fmt: skip
+        sen_prev = sen
+        rk_sen_prev = rk_sen
+        # --- steering model and K̄_r at this speed (3.6), (4.8): only when it changes
+        if v_kph != last_speed:
+            model_at_speed(v_kph, speed, grid_kph, a_table, b_table, c, st, a, b)
+            last_speed = v_kph
+            kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
+            signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
+        # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
+        # Y and H pre-filtered alike at every sample
+        y = regression_into(
+            h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+            use_inertia, c[C_EST_DEADBAND], b_tyre,
+        )  # fmt: skip
+        y = prefilter_into(h_row, y, pf_state, pf_pole)
+        if speed >= c[C_EST_MIN_SPEED]:
+            if use_inertia:
+                kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
+            else:
+                # zero inertia column: M_r stays decoupled from the rest (P0, Q
+                # diagonal), so the filter is exactly the 3-state one plus a walk
+                kalman_step_decoupled(x, p_cov, h_row, y, q, c[C_EST_R])
+            project_into(x, lower)  # physical range of M_r, b_r, F_r, Δ_k
+        else:
+            for j in range(4):
+                p_cov[j, j] += q[j]  # (4.13) prediction only
+        # --- parameter update (6.2)-(6.6)
+        if uses_update and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
+            limited_ratios(
+                x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
+            )  # (6.3)
+            update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
+            for j in range(3):  # element-wise: both are views of the state
+                rho[j] = upd[j]
+            gamma = upd[3]
+            m33a, m35, reduced = upd[4], upd[5], upd[6]
+        # --- elastic equilibrium (3.8), (3.10)
+        theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
+        theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+        # --- command: column-torque sensor, feel controller and rack control
+        if ts_used:
+            ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
+        t_cmd, t_f, t_add, t_mr, k_hat = command_step(
+            mode, adapt, rk_limit, t_s, sig, a, b, rho, p_ctrl, xc, gains, sen, w_iir,
+            theta0_felt, rk_sen, rk_iir, rk_accel, t_mr_prev, ref_accel, k_hat, speed,
+            ts_held,
+        )  # fmt: skip
+        # --- actuate: what the motors deliver
+        t_hap, t_mr_out, t_hap_prev = actuate_step(
+            act_kind, act_p, act_x, tm_limit, tm_step, rk_lost, h, t_cmd, t_hap_prev, t_mr,
+            theta, omega, t_s,
+        )  # fmt: skip
+        # --- advance: truth vehicle at the current rack steer, then both plants
+        out[s, k, O_THETA] = theta
+        out[s, k, O_OMEGA] = omega
+        out[s, k, O_RK] = rack
+        out[s, k, O_RK_OMEGA] = rack_omega
+        disturbance = inputs[s, k, I_RACK_DISTURBANCE]
+        theta, omega, rack, rack_omega, t_sw = advance_step(
+            c,
+            t_s,
+            veh_p,
+            veh,
+            vout,
+            inputs[s, k, I_DRIVER_TORQUE],
+            inputs[s, k, I_TARGET_ANGLE],
+            disturbance,
+            theta,
+            omega,
+            rack,
+            rack_omega,
+            t_hap,
+            t_mr_out,
+            speed,
+            mu,
+        )
+        out[s, k, O_SEN] = sen
+        out[s, k, O_IIR] = w_iir
+        out[s, k, O_TMOT] = t_hap
+        out[s, k, O_TF] = t_f
+        out[s, k, O_TADD] = t_add
+        out[s, k, O_RK_SEN] = rk_sen
+        out[s, k, O_RK_TM] = t_mr_out
+        out[s, k, O_RK_LOAD] = vout[O_RACK_LOAD]
+        out[s, k, O_RK_DIST] = disturbance
+        out[s, k, O_KHAT] = k_hat
+        out[s, k, O_FYF] = vout[O_FY_FRONT]
+        out[s, k, O_MZF] = vout[O_MZ_FRONT]
+        out[s, k, O_ALPHA] = vout[VO_ALPHA]
+        out[s, k, O_AY_] = vout[O_AY]
+        out[s, k, O_YAW] = veh[S_R]
+        out[s, k, O_SPEED] = speed
+        out[s, k, O_MU] = mu
+        out[s, k, O_KBAR] = kbar
+        out[s, k, O_EST_B] = x[1]
+        out[s, k, O_EST_F] = x[2]
+        out[s, k, O_EST_K] = x[3]
+        out[s, k, O_RHO_D] = rho[0]
+        out[s, k, O_RHO_F] = rho[1]
+        out[s, k, O_RHO_K] = rho[2]
+        out[s, k, O_GAMMA] = gamma
+        out[s, k, O_M33A] = m33a
+        out[s, k, O_M35] = m35
+        out[s, k, O_REDUCED] = reduced
+        out[s, k, O_THETA0] = theta0
+        out[s, k, O_TSW] = t_sw
+        tsw_prev = t_sw
+        t_mr_prev = t_mr  # the controllers know their command only
+        bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
+        if bad or abs(theta) > c[C_DIVERGE] or not np.isfinite(x[3]):
+            st[K_CALL_DIVERGED] = k
+            stopped = True
+            st[K_DIVERGED] = sample + k
+            for j in range(N_OUT):
+                st[K_LAST + j] = out[s, k, j]
+    # pack the scalar state
+    if not stopped or st[K_CALL_DIVERGED] >= 0:
+        st[K_THETA], st[K_OMEGA] = theta, omega
+        st[K_RACK], st[K_RACK_OMEGA] = rack, rack_omega
+        st[K_SEN_PREV], st[K_W_IIR] = sen_prev, w_iir
+        st[K_RK_SEN_PREV], st[K_RK_IIR], st[K_RK_ACCEL] = rk_sen_prev, rk_iir, rk_accel
+        st[K_REF_RATE_PREV], st[K_REF_ACCEL] = ref_rate_prev, ref_accel
+        st[K_KHAT], st[K_TMR_PREV], st[K_THETA0] = k_hat, t_mr_prev, theta0
+        st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED] = gamma, m33a, m35, reduced
+        st[K_SAMPLE] = sample + m
+        st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
+        st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
+        if m > 0 and st[K_CALL_DIVERGED] < 0:
+            for j in range(N_OUT):
+                st[K_LAST + j] = out[s, m - 1, j]
 
 
 run_sbw_serial = serial_twin(run_sbw, "run_sbw_serial")
@@ -1045,6 +1099,20 @@ def njit_nocache(func: Any) -> Any:
     return numba.njit(fastmath={"contract"})(func)
 
 
+def njit_counted_nocache(func: Any) -> Any:
+    """:func:`njit_nocache` with reference counting on even when its caller has it off.
+
+    A plug-in's step may allocate: the adapter calling it sets NRT explicitly,
+    so the step (which inherits its caller's setting) is compiled with it.
+    """
+    return numba.njit(fastmath={"contract"}, **WITH_NRT)(func)
+
+
+def njit_borrowed_nocache(func: Any) -> Any:
+    """:func:`sbw_eval.stack.jit.njit_borrowed` without the disk cache."""
+    return numba.njit(fastmath={"contract"}, **NO_NRT)(func)
+
+
 def njit_parallel_nocache(func: Any) -> Any:
     """:func:`njit_nocache` with ``parallel=True``."""
     return numba.njit(parallel=True, fastmath={"contract"})(func)
@@ -1058,7 +1126,10 @@ def kernel_for(controller: FeelController) -> Kernel:
     adapter calling ``controller.step``; numba compiles it on first use (once
     per controller and process: closures over a user's function are not cached
     on disk) and calls the step as a compiled function (the built-ins' steps
-    are inlined by numba; the plug-in's call is left to LLVM).  A plain-Python
+    are inlined by numba; the plug-in's call is left to LLVM).  The copy of
+    :func:`run_scenario` runs without reference counting as the built-in one
+    does; the adapter turns it on again, so a step that allocates still compiles.
+    A plain-Python
     step gets the same source uncompiled (the inner steps stay compiled): the
     same numbers, slowly.
     """
@@ -1079,15 +1150,19 @@ def kernel_for(controller: FeelController) -> Kernel:
     namespace = dict(globals())
     tag = f"{controller.name}".replace(".", "_").replace(":", "__").replace("-", "_")
     if controller.compiled:
-        namespace["feel_step"] = njit_nocache(adapter)
+        namespace["feel_step"] = njit_counted_nocache(adapter)
         namespace["command_step"] = _rebind(
             command_step, namespace, f"command_step__{tag}", njit_nocache
+        )
+        namespace["run_scenario"] = _rebind(
+            run_scenario, namespace, f"run_scenario__{tag}", njit_borrowed_nocache
         )
         run = _rebind(run_sbw, namespace, f"run_sbw__{tag}", njit_parallel_nocache)
         serial = _rebind(run_sbw, namespace, f"run_sbw_serial__{tag}", njit_nocache)
     else:
         namespace["feel_step"] = adapter
         namespace["command_step"] = _rebind(command_step, namespace, f"command_step__{tag}", None)
+        namespace["run_scenario"] = _rebind(run_scenario, namespace, f"run_scenario__{tag}", None)
         run = serial = _rebind(run_sbw, namespace, f"run_sbw__{tag}", None)
     kernel = Kernel(run, serial, namespace["command_step"], controller.compiled)
     _KERNELS[key] = (step, kernel)

@@ -89,7 +89,7 @@ import pandas as pd
 from scipy import signal
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.stack.jit import njit
+from sbw_eval.stack.jit import njit, njit_borrowed
 from sbw_eval.stack.tyre import TyreFn, tyre_forces_tan
 from sbw_eval.validation import finite_array, in_range, non_negative, positive, positive_int
 
@@ -289,12 +289,14 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
     -------
     tuple
         ``(vehicle_step, run_vehicle, vehicle_step_into)`` compiled with
-        :func:`sbw_eval.stack.jit.njit`; see the module-level
+        :func:`sbw_eval.stack.jit.njit` (``vehicle_step_into`` and its helpers,
+        the 1 kHz kernel's, with :func:`sbw_eval.stack.jit.njit_borrowed`:
+        they allocate nothing); see the module-level
         :func:`vehicle_step` and :func:`run_vehicle` (built from the brush
         tyre) for their documentation.
     """
 
-    @njit
+    @njit_borrowed
     def axle_forces(
         vy: float, r: float, tan_delta: float, speed: float, mu: float, p: np.ndarray,
         fz_f: float, fz_r: float, inv_speed: float,
@@ -318,7 +320,7 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         fyr, _ = tyre(tan_r, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
         return fyf, mzf, fyr, tan_f, tan_r
 
-    @njit
+    @njit_borrowed
     def derivative(
         psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
         fyf: float, fyr: float, p: np.ndarray, inv_mass: float, inv_iz: float,
@@ -334,7 +336,7 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
             dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) * inv_iz  # Iz ṙ = a Fyf - b Fyr
         return dx, dy, r, dvy, dr
 
-    @njit
+    @njit_borrowed
     def vehicle_step_into(
         state_array: np.ndarray,
         delta_rad: float,

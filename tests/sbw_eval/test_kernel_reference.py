@@ -18,6 +18,7 @@ path below).
 """
 
 import hashlib
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -26,8 +27,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from sbw_eval.stack import kernel as K
 from sbw_eval.stack.faults import ActuatorFault, Faults, SensorFault
-from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate_batch
+from sbw_eval.stack.kernel import CONTROLLERS
+from sbw_eval.stack.simulate import SbwConfig, SbwInputs, model_arrays, simulate_batch
 
 REFERENCE = Path(__file__).parent / "data" / "kernel_reference.json"
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
@@ -99,6 +102,48 @@ def test_position_error_holds_the_rack_stiffness_at_exactly_zero():
     assert (df[KHAT] == 0.0).all()
     (adapting,) = simulate_batch([reference_cases()["rack-force"]], [reference_inputs()])
     assert adapting[KHAT].abs().max() > 1.0  # the others adapt k̂_r
+
+
+def kernel_run(config: SbwConfig, inputs: SbwInputs, serial: bool, calls: int) -> np.ndarray:
+    """Outputs of one scenario through the serial or parallel kernel, in ``calls`` calls."""
+    table = config.steering_table()
+    t_s = config.sensor.sample_time_s
+    inp = np.ascontiguousarray(inputs.array(t_s, config.faults)[None])
+    grid, a_full, b_full, scalars = model_arrays(table)
+    cfg = config.config_row(table)[None, :].copy()
+    gammas, ef, effd = config.update_tables()
+    ef, effd = ef[None, :].copy(), effd[None, :].copy()
+    state = np.zeros((1, K.N_KSTATE))
+    K.init_state(cfg, np.zeros(1), inp[:, 0, K.I_SPEED].copy(), gammas, ef, effd, state)
+    kernel = K.kernel_for(config.feel_controller())
+    run = kernel.run_serial if serial else kernel.run
+    out = np.zeros((1, inp.shape[1], K.N_OUT))
+    edges = np.linspace(0, inp.shape[1], calls + 1).astype(int)
+    for start, stop in itertools.pairwise(edges):
+        part = np.zeros((1, stop - start, K.N_OUT))
+        run(
+            cfg, np.ascontiguousarray(inp[:, start:stop]), state, grid, a_full, b_full, scalars,
+            gammas, ef, effd, part,
+        )  # fmt: skip
+        out[:, start:stop] = part
+    return out
+
+
+@pytest.mark.parametrize("faults", [Faults(), FAULTY], ids=["nominal", "faults"])
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_serial_and_parallel_kernels_agree_bit_for_bit(controller, faults):
+    # both compile the same per-scenario loop (run_scenario): one call of the serial
+    # kernel equals three consecutive calls of the parallel one exactly
+    cfg = SbwConfig(controller=controller, faults=faults, **ARM)
+    serial = kernel_run(cfg, reference_inputs(), serial=True, calls=1)
+    parallel = kernel_run(cfg, reference_inputs(), serial=False, calls=3)
+    assert np.abs(serial).max() > 0.0
+    differing = [
+        K.OUT_NAMES[j]
+        for j in range(K.N_OUT)
+        if serial[0, :, j].tobytes() != parallel[0, :, j].tobytes()
+    ]
+    assert not differing, f"{controller}: serial and parallel kernels differ in {differing}"
 
 
 if __name__ == "__main__":
