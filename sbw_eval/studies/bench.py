@@ -24,7 +24,8 @@ decision of ``sbw/Road-v0`` and ``sbw/Sumo-v0`` (10 vehicles), SUMO's own
 share, the real-time factors and highway-env's traffic cost.
 
 Batch (:func:`batch_bench`): ``smoke_workers_2_over_1``, the wall-time
-speed-up of the smoke sweep with two workers over one, and
+speed-up of the smoke sweep with two workers over one (medians of batches
+alternated in one process, :func:`smoke_walls_s`), and
 ``runner_rss_mb_per_sim_s``, the growth of a batch run's peak resident
 memory per simulated second.
 """
@@ -193,7 +194,29 @@ def run_peak_rss_mb(duration_s: float, scenario: Path = RSS_SCENARIO) -> float:
     return float(result["maxrss_kb"]) / 1024.0
 
 
-def batch_bench(short_s: float = 30.0, long_s: float = 150.0) -> dict[str, Any]:
+def smoke_walls_s(root: Path, repeats: int = 3) -> dict[int, list[float]]:
+    """Wall times [s] of the smoke sweep with one and with two workers, alternated.
+
+    The batches run in this process in the order 1, 2, 2, 1, 1, 2, … (each
+    pair the reverse of the one before), so that a slow spell of a shared
+    machine, or what the first batch of a process loads once, weighs on both
+    worker counts alike.
+
+    Parameters
+    ----------
+    root
+        Folder for the batch folders (one per batch).
+    repeats
+        Batches per worker count.
+    """
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    for i in range(repeats):
+        for workers in (1, 2) if i % 2 == 0 else (2, 1):
+            walls[workers].append(_smoke_wall_s(workers, root))
+    return walls
+
+
+def batch_bench(short_s: float = 30.0, long_s: float = 150.0, repeats: int = 3) -> dict[str, Any]:
     """The batch entries of ``bench --json``.
 
     Parameters
@@ -201,17 +224,20 @@ def batch_bench(short_s: float = 30.0, long_s: float = 150.0) -> dict[str, Any]:
     short_s, long_s
         Simulated durations of the two runs whose peak memory gives the
         growth per simulated second [s].
+    repeats
+        Smoke batches per worker count (:func:`smoke_walls_s`); the figures
+        are the medians.
     """
     with tempfile.TemporaryDirectory(prefix="sbw_bench_") as tmp:
-        root = Path(tmp)
-        one = _smoke_wall_s(1, root)
-        two = _smoke_wall_s(2, root)
+        walls = smoke_walls_s(Path(tmp), repeats)
+    one, two = float(np.median(walls[1])), float(np.median(walls[2]))
     rss_short = run_peak_rss_mb(short_s)
     rss_long = run_peak_rss_mb(long_s)
     return {
         "smoke_wall_s_1_worker": one,
         "smoke_wall_s_2_workers": two,
         "smoke_workers_2_over_1": one / two,
+        "smoke_walls_s": {f"{n}_worker{'s' if n > 1 else ''}": w for n, w in walls.items()},
         "runner_peak_rss_mb": {f"{short_s:g}": rss_short, f"{long_s:g}": rss_long},
         "runner_rss_mb_per_sim_s": (rss_long - rss_short) / (long_s - short_s),
     }

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sbw_eval.batch.engine import descendants, run_batch, temporary_files
+from sbw_eval.batch.engine import descendants, pool_workers, run_batch, temporary_files
 from sbw_eval.errors import ConfigFileError, SimulationError
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
@@ -73,22 +73,6 @@ def same_results(a: Path, b: Path) -> bool:
         if not x.equals(y):
             return False
     return history_hashes(a) == history_hashes(b)
-
-
-def pool_workers(pid: int) -> list[int]:
-    """Process ids of the spawned pool workers of process ``pid`` (from ``/proc``)."""
-    kids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-            cmd = (entry / "cmdline").read_bytes().decode(errors="replace")
-        except OSError:
-            continue
-        if int(stat.rsplit(")", 1)[1].split()[1]) == pid and "spawn_main" in cmd:
-            kids.append(int(entry.name))
-    return kids
 
 
 def _alive(pid: int) -> bool:

@@ -10,13 +10,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sbw_eval.batch.engine import run_batch, temporary_files
+from sbw_eval.batch.engine import descendants, pool_workers, run_batch, temporary_files
 from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
-from sbw_eval.studies.reliability import history_hashes, pool_workers
+from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -190,6 +190,98 @@ def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker,
     book = pd.read_csv(out / "runs.csv")
     assert book["reruns_after_crash"].max() >= 1  # the runs in flight ran again, one at a time
     assert book["attempts"].max() == 1  # and none was charged: none crashed on its own
+
+
+def _alive(pid):
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _forked_batch(out, workers):
+    """A batch in a fresh interpreter that prints its workers' start method first."""
+    code = (
+        "import sbw_eval.batch.engine as e; "
+        "print(e.start_method(), flush=True); "
+        f"e.run_batch({str(SMOKE)!r}, {str(out)!r}, workers={workers})"
+    )
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
+    )
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork and /proc: Linux")
+def test_sigkill_of_a_batch_leaves_no_forked_worker_behind(tmp_path):
+    out = tmp_path / "killed"
+    proc = _forked_batch(out, workers=2)
+    assert proc.stdout.readline().decode().strip() == "fork"
+    _wait_for_runs(out, 1, proc)
+    workers = pool_workers(proc.pid)
+    assert len(workers) == 2
+    parent_cmd = Path(f"/proc/{proc.pid}/cmdline").read_bytes()
+    for pid in workers:  # forked, not spawned: no exec, the parent's command line
+        assert Path(f"/proc/{pid}/cmdline").read_bytes() == parent_cmd
+    family = [proc.pid, *descendants(proc.pid)]
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 5.0
+    while any(_alive(p) for p in family) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    left = [p for p in family if _alive(p)]
+    for pid in left:  # only if the test fails: leave nothing running
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
+    assert not (out / "episodes.parquet").exists()
+
+
+def _digests(out):
+    """SHA-256 of every table in the batch's manifest but the bookkeeping (wall times)."""
+    manifest = json.loads((out / ".sbw-batch" / "tables.json").read_text())
+    return {name: d["sha256"] for name, d in manifest.items() if name != "runs.csv"}
+
+
+def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_path, monkeypatch):
+    import sbw_eval.batch.engine as engine
+
+    forked = tmp_path / "forked"
+    proc = _forked_batch(forked, workers=2)
+    assert proc.stdout.readline().decode().strip() == "fork"
+    assert proc.wait(timeout=240) == 0
+    used = []
+
+    def spawn_only():
+        used.append("spawn")
+        return "spawn"
+
+    monkeypatch.setattr(engine, "start_method", spawn_only)
+    spawned = tmp_path / "spawned"
+    run_batch(SMOKE, spawned, workers=2)
+    assert used == ["spawn"]
+    for out in (forked, spawned):
+        assert_same_tables(smoke_one_worker, out)
+        assert _digests(out) == _digests(smoke_one_worker)  # byte for byte
+    tables_compared = {"episodes.parquet", "segments.parquet", "passivity_gamma.parquet",
+                       "gamma_choice.parquet", "passivity_setup.json"}  # fmt: skip
+    assert tables_compared <= set(_digests(forked))
+
+
+def test_workers_are_spawned_while_another_thread_runs():
+    import threading
+
+    from sbw_eval.batch.engine import start_method
+
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert start_method() == "spawn"  # a thread could hold a lock a forked worker needs
+    finally:
+        release.set()
+        other.join()
+    if sys.platform.startswith("linux") and threading.active_count() == 1:
+        assert start_method() == "fork"
 
 
 BROKEN_SUMO = """
