@@ -32,18 +32,18 @@ Guarantees:
   its error; a crashed worker process (segfault, SIGKILL) breaks the pool:
   the runs in flight rerun one at a time in a new pool, and only the one
   that crashes again alone is charged an attempt.
-* **Workers start at once**: on Linux the pool workers are forked from the
-  batch process after it has imported and compiled what the runs need
-  (:func:`prepare_workers`), so they inherit it instead of each importing
-  it; while any other Python thread is alive in the batch process (a lock
-  it holds would stay held in a forked worker) they are spawned instead
-  (:func:`start_method`).  The results are the same either way.
-* **Workers die with the batch**: each pool worker (a direct child of the
-  batch process, named :data:`WORKER_NAME`) asks the kernel for SIGKILL
-  when its parent dies (``PR_SET_PDEATHSIG``) and watches its parent too;
-  SIGINT and SIGTERM stop the workers, remove the temporary files and
-  raise :class:`~sbw_eval.errors.Interrupted` (how many runs are done;
-  rerunning the same command resumes).
+* **Workers start at once**: on Linux the pool workers are forked from a
+  fork server that has imported what the runs need, instead of each
+  importing it (:func:`start_method`); elsewhere they are spawned.  A
+  worker never inherits the batch process's own state: results are the
+  same either way.
+* **Workers die with the batch**: each pool worker (named
+  :data:`WORKER_NAME`) asks the kernel for SIGKILL when its parent (the
+  fork server, or the batch process) dies (``PR_SET_PDEATHSIG``) and
+  watches the batch process too; the fork server ends with the batch
+  process.  SIGINT and SIGTERM stop the workers, remove the temporary
+  files and raise :class:`~sbw_eval.errors.Interrupted` (how many runs
+  are done; rerunning the same command resumes).
 
 Layout of the output folder::
 
@@ -348,78 +348,73 @@ def _prctl(option: int, arg: int | bytes) -> None:
             ctypes.CDLL(None, use_errno=True).prctl(option, arg, 0, 0, 0)
 
 
-def _die_with_parent(parent_pid: int) -> None:
-    """End this process when ``parent_pid`` dies (kernel signal, and a watchdog thread)."""
+def _die_with_batch(batch_pid: int) -> None:
+    """End this process when the batch process ``batch_pid`` ends.
+
+    A worker is a child of the fork server (:func:`start_method`) or, spawned,
+    of the batch process itself.  It asks the kernel for SIGKILL when its
+    parent dies (``PR_SET_PDEATHSIG``: the fork server ends as soon as the
+    batch process does), and a watchdog thread looks at the batch process
+    itself (gone, or a zombie) and at the parent.
+    """
+    from sbw_eval.batch.reaper import gone
+
+    parent = os.getppid()
     _prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
-    if os.getppid() != parent_pid:  # the parent died before the request took effect
+    if os.getppid() != parent or gone(batch_pid):  # died before the request took effect
         os._exit(1)
 
     def watch() -> None:
         while True:
             time.sleep(WATCHDOG_PERIOD_S)
-            if os.getppid() != parent_pid:
+            if os.getppid() != parent or gone(batch_pid):
                 os._exit(1)
 
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    threading.Thread(target=watch, name="batch-watchdog", daemon=True).start()
 
 
 _WORKER_LOCK: list[int] = []
 """The worker's open descriptor of ``.sbw-batch/workers.lock`` (held until it exits)."""
 
-_BATCH_LOCK_FDS: set[int] = set()
-"""Descriptors of the batch locks this process holds (a forked worker closes its copies)."""
 
-
-def _worker_init(parent_pid: int, workers_lock: str) -> None:
-    """Pool worker set-up: die with the parent, leave SIGINT to it, hold the workers' lock.
-
-    A forked worker also closes its copies of the parent's batch-lock
-    descriptors: the lock names the batch process, and a worker must not keep
-    the folder locked.
-    """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers itself
+def _worker_init(batch_pid: int, workers_lock: str) -> None:
+    """Pool worker set-up: die with the batch, leave SIGINT to it, hold the workers' lock."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the batch process stops the workers itself
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent(parent_pid)
+    _die_with_batch(batch_pid)
     _prctl(_PR_SET_NAME, WORKER_NAME.encode())
-    for inherited in _BATCH_LOCK_FDS:
-        with contextlib.suppress(OSError):
-            os.close(inherited)
-    _BATCH_LOCK_FDS.clear()
     fd = os.open(workers_lock, os.O_RDWR | os.O_CREAT, 0o644)
     fcntl.flock(fd, fcntl.LOCK_SH)  # a later batch waits until every worker of this one is gone
     _WORKER_LOCK.append(fd)
 
 
 def pool_workers(pid: int) -> list[int]:
-    """Process ids of the local engine's pool workers of process ``pid`` (from ``/proc``)."""
+    """Process ids of the local engine's pool workers of the batch process ``pid`` (``/proc``)."""
     kids = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            name = (entry / "comm").read_text().strip()
-        except (OSError, ValueError, IndexError):
-            continue
-        if parent == pid and name == WORKER_NAME:
-            kids.append(int(entry.name))
+    for child in descendants(pid):
+        with contextlib.suppress(OSError):
+            if Path(f"/proc/{child}/comm").read_text().strip() == WORKER_NAME:
+                kids.append(child)
     return kids
 
 
 def start_method() -> str:
-    """How the local engine starts its workers now: ``"fork"`` where it is safe, else ``"spawn"``.
+    """How the local engine starts its workers: ``"forkserver"`` (Linux), else ``"spawn"``.
 
-    ``fork`` (Linux, and no Python thread but the calling one alive): the
-    workers inherit the modules and the compiled functions this process has
-    loaded (:func:`prepare_workers`), at no cost.  A thread alive at the fork
-    could hold a lock (of a stream, a queue, a console) that the worker would
-    then wait for forever, so any other Python thread means ``spawn``: fresh
-    interpreters that import what they need.  Native threads (BLAS, numba's
-    parallel layer) do not count: the workers run only single-threaded
-    compiled code, and those libraries guard their own state across a fork.
+    The fork server is a fresh interpreter, started by the first batch of a
+    process and kept for the later ones, that imports what the runs need
+    (:data:`PRELOAD_MODULES`) and forks each worker from itself: a worker
+    starts its first run at once instead of importing (about 1.5 s of CPU).
+    Unlike a worker forked from the batch process, it inherits neither that
+    process's threads (a lock one of them holds would stay held) nor module
+    state the process changed (highway-env's intersection scenario sets its
+    traffic model's parameters on the class, for one), so every worker
+    starts from the same state whatever ran before.  The server ends when
+    the process that started it does (it reads a pipe only that process
+    holds open), its workers then at once (``PR_SET_PDEATHSIG``).
     """
-    if sys.platform.startswith("linux") and threading.active_count() == 1:
-        return "fork"
+    if sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods():
+        return "forkserver"
     return "spawn"
 
 
@@ -489,10 +484,10 @@ def compile_before_fan_out() -> None:
 
     Runs a 0.1 s own-road episode over gravel (the serial kernel, its state
     set-up, the env glue, the running truth, the gravel filter) and the SUMO
-    lane helpers: forked workers inherit the compiled code, and spawned ones
-    find numba's disk cache warm and load it instead of all compiling it at
-    once.  numba writes a cache file under a temporary name and renames it,
-    so workers that do compile something concurrently never read a torn file.
+    lane helpers, so that pool workers started afterwards find numba's disk
+    cache warm and load the code instead of all compiling it at once.  numba
+    writes a cache file under a temporary name and renames it, so workers
+    that do compile something concurrently never read a torn file.
     """
     import numpy as np
 
@@ -511,32 +506,18 @@ def compile_before_fan_out() -> None:
     compile_lane_helpers()
 
 
-ENV_MODULES = {"road": "envs.road_env", "highway": "envs.highway", "sumo": "envs.sumo_env"}
-"""The module of each scenario environment (``Scenario.env``)."""
-
-RUN_MODULES = (
+PRELOAD_MODULES = (
+    "sbw_eval.batch.engine",
     "sbw_eval.batch.runner",
     "sbw_eval.history",
     "sbw_eval.metrics.segments",
     "scenarios.adapters",
     "scenarios.schema",
+    "envs.road_env",
+    "envs.highway",
+    "envs.sumo_env",
 )
-"""Modules a run imports as it starts (:func:`execute_run` and the runner import them late)."""
-
-
-def prepare_workers(runs: Iterable[Run]) -> None:
-    """Load, in this process, what the runs need, for forked workers to inherit.
-
-    Imports the run's modules and the environments of ``runs``, and compiles
-    (or loads) the compiled functions (:func:`compile_before_fan_out`): a
-    worker forked afterwards starts its first run at once, instead of each
-    worker importing (about 1.5 s of CPU) and loading the code itself.
-    """
-    import importlib
-
-    for name in (*RUN_MODULES, *(ENV_MODULES[k] for k in sorted({r.scenario.env for r in runs}))):
-        importlib.import_module(name)
-    compile_before_fan_out()
+"""Modules the fork server imports before it forks workers: what a run imports, every env."""
 
 
 # ------------------------------------------------------------------ engines
@@ -559,8 +540,13 @@ def _run_local(
     suspect that crashes the pool while running alone is the culprit and is
     charged; one that completes is cleared.
     """
-    refresh_numba_cache()
-    imported = compiled = False
+    dropped = refresh_numba_cache()
+    if dropped and workers > 1 and len(runs) > 1:
+        compile_before_fan_out()  # the workers load it instead of all compiling it at once
+    method = start_method()
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(PRELOAD_MODULES))  # read when the server starts
     attempts = {r.run_id: 0 for r in runs}
     reruns = {r.run_id: 0 for r in runs}
     suspects: set[str] = set()
@@ -576,18 +562,10 @@ def _run_local(
 
     init_args = (os.getpid(), str(out_dir / STATE_DIR / "workers.lock"))
     while queue:
-        method = start_method()  # decided per pool: a thread may have started meanwhile
-        if method == "fork" and not imported:
-            prepare_workers(queue)  # the forked workers inherit it
-            imported = compiled = True
-        elif not compiled and workers > 1 and len(queue) > 1:
-            compile_before_fan_out()  # spawned workers load it instead of all compiling it
-            compiled = True
         size = min(workers, len(queue))
         pool = ProcessPoolExecutor(
-            max_workers=size, mp_context=multiprocessing.get_context(method),
-            initializer=_worker_init, initargs=init_args,
-        )  # fmt: skip
+            max_workers=size, mp_context=ctx, initializer=_worker_init, initargs=init_args
+        )
         in_flight: dict[Future[dict[str, Any]], Run] = {}
         broken = False
         try:
@@ -871,7 +849,6 @@ def batch_lock(out: Path) -> Iterator[None]:
     """
     path = out / STATE_DIR / "lock"
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    _BATCH_LOCK_FDS.add(fd)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -891,7 +868,6 @@ def batch_lock(out: Path) -> Iterator[None]:
             stale.unlink(missing_ok=True)
         yield
     finally:
-        _BATCH_LOCK_FDS.discard(fd)
         os.close(fd)  # releases the lock
 
 
@@ -1012,15 +988,12 @@ def run_batch(
             if progress and todo:
                 from rich.progress import Progress
 
-                # redrawn on each finished run, not by rich's refresh thread: a thread
-                # alive would make the workers spawned instead of forked (start_method)
-                with Progress(transient=True, auto_refresh=False) as bar:
+                with Progress(transient=True) as bar:
                     task = bar.add_task(f"{len(todo)} runs", total=len(todo))
 
                     def tick() -> None:
                         count()
                         bar.advance(task)
-                        bar.refresh()
 
                     failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, tick)
             else:

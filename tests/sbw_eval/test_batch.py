@@ -18,6 +18,7 @@ from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
 from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
+from scenarios.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
@@ -212,18 +213,24 @@ def _forked_batch(out, workers):
     )
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork and /proc: Linux")
-def test_sigkill_of_a_batch_leaves_no_forked_worker_behind(tmp_path):
+def _parent(pid):
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork server and /proc: Linux")
+def test_sigkill_of_a_batch_leaves_no_fork_server_or_worker_behind(tmp_path):
     out = tmp_path / "killed"
     proc = _forked_batch(out, workers=2)
-    assert proc.stdout.readline().decode().strip() == "fork"
+    assert proc.stdout.readline().decode().strip() == "forkserver"
     _wait_for_runs(out, 1, proc)
     workers = pool_workers(proc.pid)
     assert len(workers) == 2
-    parent_cmd = Path(f"/proc/{proc.pid}/cmdline").read_bytes()
-    for pid in workers:  # forked, not spawned: no exec, the parent's command line
-        assert Path(f"/proc/{pid}/cmdline").read_bytes() == parent_cmd
+    servers = {_parent(pid) for pid in workers}  # forked by one server, a child of the batch
+    assert len(servers) == 1 and _parent(next(iter(servers))) == proc.pid
+    server = next(iter(servers))
+    assert b"forkserver" in Path(f"/proc/{server}/cmdline").read_bytes()
     family = [proc.pid, *descendants(proc.pid)]
+    assert server in family and set(workers) <= set(family)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     deadline = time.monotonic() + 5.0
@@ -247,18 +254,11 @@ def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_
 
     forked = tmp_path / "forked"
     proc = _forked_batch(forked, workers=2)
-    assert proc.stdout.readline().decode().strip() == "fork"
+    assert proc.stdout.readline().decode().strip() == "forkserver"
     assert proc.wait(timeout=240) == 0
-    used = []
-
-    def spawn_only():
-        used.append("spawn")
-        return "spawn"
-
-    monkeypatch.setattr(engine, "start_method", spawn_only)
+    monkeypatch.setattr(engine, "start_method", lambda: "spawn")
     spawned = tmp_path / "spawned"
     run_batch(SMOKE, spawned, workers=2)
-    assert used == ["spawn"]
     for out in (forked, spawned):
         assert_same_tables(smoke_one_worker, out)
         assert _digests(out) == _digests(smoke_one_worker)  # byte for byte
@@ -267,21 +267,34 @@ def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_
     assert tables_compared <= set(_digests(forked))
 
 
-def test_workers_are_spawned_while_another_thread_runs():
-    import threading
+def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(tmp_path):
+    """A class-level setting changed in the batch process does not reach the workers."""
+    from highway_env.vehicle.behavior import IDMVehicle
 
-    from sbw_eval.batch.engine import start_method
-
-    release = threading.Event()
-    other = threading.Thread(target=release.wait)
-    other.start()
+    _, runs = load_sweep(SMOKE)
+    run = next(r for r in runs if r.scenario.env == "highway")
+    here = run_scenario(run.scenario, run.run_id, run.surface).segments
+    sweep = tmp_path / "one.toml"
+    sweep.write_text(
+        SMOKE.read_text()
+        .replace('"../catalogue/road_surface.toml", ', "")
+        .replace('"../catalogue/', f'"{CATALOGUE}/')
+        .replace('surfaces = ["dry", "wet"]', f'surfaces = ["{run.surface}"]')
+    )
+    old = IDMVehicle.COMFORT_ACC_MAX
+    IDMVehicle.COMFORT_ACC_MAX = 6.0  # as highway-env's intersection scenario leaves it
     try:
-        assert start_method() == "spawn"  # a thread could hold a lock a forked worker needs
+        changed = run_scenario(run.scenario, run.run_id, run.surface).segments
+        run_batch(sweep, tmp_path / "out", workers=1)
     finally:
-        release.set()
-        other.join()
-    if sys.platform.startswith("linux") and threading.active_count() == 1:
-        assert start_method() == "fork"
+        IDMVehicle.COMFORT_ACC_MAX = old
+    assert not changed.equals(here)  # the setting matters to this run
+    here.to_parquet(tmp_path / "here.parquet", index=False)  # the same column types
+    seg = pd.read_parquet(tmp_path / "out" / "segments.parquet")
+    pd.testing.assert_frame_equal(
+        seg[seg["run_id"] == run.run_id].reset_index(drop=True),
+        pd.read_parquet(tmp_path / "here.parquet"),
+    )
 
 
 BROKEN_SUMO = """
