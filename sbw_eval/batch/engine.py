@@ -484,8 +484,10 @@ def compile_before_fan_out() -> None:
 
     Runs a 0.1 s own-road episode over gravel (the serial kernel, its state
     set-up, the env glue, the running truth, the gravel filter) and the SUMO
-    lane helpers, so that pool workers started afterwards find numba's disk
-    cache warm and load the code instead of all compiling it at once.  numba
+    lane helpers.  Run by the fork server (:mod:`sbw_eval.batch.warm`), whose
+    workers inherit the code; before spawned workers, so that they find
+    numba's disk cache warm and load the code instead of all compiling it at
+    once.  numba
     writes a cache file under a temporary name and renames it, so workers
     that do compile something concurrently never read a torn file.
     """
@@ -516,8 +518,10 @@ PRELOAD_MODULES = (
     "envs.road_env",
     "envs.highway",
     "envs.sumo_env",
+    "sbw_eval.batch.warm",
 )
-"""Modules the fork server imports before it forks workers: what a run imports, every env."""
+"""Modules the fork server imports before it forks workers: what a run imports, every env,
+and :mod:`sbw_eval.batch.warm` (the compiled code)."""
 
 
 # ------------------------------------------------------------------ engines
@@ -540,13 +544,13 @@ def _run_local(
     suspect that crashes the pool while running alone is the culprit and is
     charged; one that completes is cleared.
     """
-    dropped = refresh_numba_cache()
-    if dropped and workers > 1 and len(runs) > 1:
-        compile_before_fan_out()  # the workers load it instead of all compiling it at once
+    refresh_numba_cache()
     method = start_method()
     ctx = multiprocessing.get_context(method)
-    if method == "forkserver":
+    if method == "forkserver":  # the server compiles (or loads) the code for its workers
         ctx.set_forkserver_preload(list(PRELOAD_MODULES))  # read when the server starts
+    elif workers > 1 and len(runs) > 1:
+        compile_before_fan_out()  # spawned workers load it instead of all compiling it at once
     attempts = {r.run_id: 0 for r in runs}
     reruns = {r.run_id: 0 for r in runs}
     suspects: set[str] = set()
