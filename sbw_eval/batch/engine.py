@@ -487,9 +487,8 @@ def compile_before_fan_out() -> None:
     lane helpers.  Run by the fork server (:mod:`sbw_eval.batch.warm`), whose
     workers inherit the code; before spawned workers, so that they find
     numba's disk cache warm and load the code instead of all compiling it at
-    once.  numba
-    writes a cache file under a temporary name and renames it, so workers
-    that do compile something concurrently never read a torn file.
+    once.  numba writes a cache file under a temporary name and renames it,
+    so workers that do compile something concurrently never read a torn file.
     """
     import numpy as np
 
@@ -566,22 +565,29 @@ def _run_local(
 
     init_args = (os.getpid(), str(out_dir / STATE_DIR / "workers.lock"))
     while queue:
-        size = min(workers, len(queue))
         pool = ProcessPoolExecutor(
-            max_workers=size, mp_context=ctx, initializer=_worker_init, initargs=init_args
+            max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=init_args
         )
         in_flight: dict[Future[dict[str, Any]], Run] = {}
         broken = False
         try:
             while (queue or in_flight) and not broken:
-                while queue and len(in_flight) < size:
+                while queue and len(in_flight) < workers:
                     if queue[0].run_id in suspects and in_flight:
                         break  # a suspect runs alone
                     run = queue.pop(0)
+                    try:
+                        fut = pool.submit(execute_run, _payload(run, out_dir))
+                    except BrokenProcessPool:  # a worker died since the last result came in
+                        queue.insert(0, run)  # not submitted: no attempt
+                        broken = True
+                        break
                     attempts[run.run_id] += 1
-                    in_flight[pool.submit(execute_run, _payload(run, out_dir))] = run
+                    in_flight[fut] = run
                     if run.run_id in suspects:
                         break
+                if broken and not in_flight:
+                    break
                 done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     run = in_flight.pop(fut)
@@ -617,7 +623,7 @@ def _run_local(
         except BaseException:  # interrupted (signal) or the engine failed: no worker outlives it
             _stop_pool(pool)
             raise
-        pool.shutdown(wait=True, cancel_futures=True)  # no thread of it outlives it
+        pool.shutdown(wait=not broken, cancel_futures=True)
     return failed
 
 

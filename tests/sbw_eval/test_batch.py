@@ -267,13 +267,14 @@ def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_
     assert tables_compared <= set(_digests(forked))
 
 
-def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(tmp_path):
-    """A class-level setting changed in the batch process does not reach the workers."""
+def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(
+    smoke_one_worker, tmp_path, monkeypatch
+):
+    """Class-level settings changed in the batch process do not reach the workers."""
     from highway_env.vehicle.behavior import IDMVehicle
 
     _, runs = load_sweep(SMOKE)
     run = next(r for r in runs if r.scenario.env == "highway")
-    here = run_scenario(run.scenario, run.run_id, run.surface).segments
     sweep = tmp_path / "one.toml"
     sweep.write_text(
         SMOKE.read_text()
@@ -281,20 +282,18 @@ def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(tm
         .replace('"../catalogue/', f'"{CATALOGUE}/')
         .replace('surfaces = ["dry", "wet"]', f'surfaces = ["{run.surface}"]')
     )
-    old = IDMVehicle.COMFORT_ACC_MAX
-    IDMVehicle.COMFORT_ACC_MAX = 6.0  # as highway-env's intersection scenario leaves it
-    try:
-        changed = run_scenario(run.scenario, run.run_id, run.surface).segments
-        run_batch(sweep, tmp_path / "out", workers=1)
-    finally:
-        IDMVehicle.COMFORT_ACC_MAX = old
-    assert not changed.equals(here)  # the setting matters to this run
-    here.to_parquet(tmp_path / "here.parquet", index=False)  # the same column types
-    seg = pd.read_parquet(tmp_path / "out" / "segments.parquet")
-    pd.testing.assert_frame_equal(
-        seg[seg["run_id"] == run.run_id].reset_index(drop=True),
-        pd.read_parquet(tmp_path / "here.parquet"),
-    )
+    # what highway-env's intersection scenario leaves on the class, in any process it ran in
+    monkeypatch.setattr(IDMVehicle, "DISTANCE_WANTED", 7.0)
+    monkeypatch.setattr(IDMVehicle, "COMFORT_ACC_MAX", 6.0)
+    monkeypatch.setattr(IDMVehicle, "COMFORT_ACC_MIN", -3.0)
+    changed = run_scenario(run.scenario, run.run_id, run.surface).segments
+    run_batch(sweep, tmp_path / "out", workers=1)
+    seg, _ = tables(tmp_path / "out")
+    want, _ = tables(smoke_one_worker)
+    mine = seg[seg["run_id"] == run.run_id].reset_index(drop=True)
+    pd.testing.assert_frame_equal(mine, want[want["run_id"] == run.run_id].reset_index(drop=True))
+    # the settings matter to this run: in this process it drives differently
+    assert not np.allclose(changed["speed_min_kph"], mine["speed_min_kph"])
 
 
 BROKEN_SUMO = """
