@@ -32,11 +32,18 @@ Guarantees:
   its error; a crashed worker process (segfault, SIGKILL) breaks the pool:
   the runs in flight rerun one at a time in a new pool, and only the one
   that crashes again alone is charged an attempt.
-* **Workers die with the batch**: each pool worker asks the kernel for
-  SIGKILL when its parent dies (``PR_SET_PDEATHSIG``) and watches its parent
-  too; SIGINT and SIGTERM stop the workers, remove the temporary files and
-  raise :class:`~sbw_eval.errors.Interrupted` (how many runs are done;
-  rerunning the same command resumes).
+* **Workers start at once**: on Linux the pool workers are forked from a
+  fork server that has imported what the runs need, instead of each
+  importing it (:func:`start_method`); elsewhere they are spawned.  A
+  worker never inherits the batch process's own state: results are the
+  same either way.
+* **Workers die with the batch**: each pool worker (named
+  :data:`WORKER_NAME`) asks the kernel for SIGKILL when its parent (the
+  fork server, or the batch process) dies (``PR_SET_PDEATHSIG``) and
+  watches the batch process too; the fork server ends with the batch
+  process.  SIGINT and SIGTERM stop the workers, remove the temporary
+  files and raise :class:`~sbw_eval.errors.Interrupted` (how many runs
+  are done; rerunning the same command resumes).
 
 Layout of the output folder::
 
@@ -327,37 +334,88 @@ def _done(out_dir: Path, run: Run) -> bool:
 
 
 # ------------------------------------------------------------------ workers
-def _die_with_parent(parent_pid: int) -> None:
-    """End this process when ``parent_pid`` dies (kernel signal, and a watchdog thread)."""
+WORKER_NAME = "sbw-batch-work"
+"""Process name (``/proc/<pid>/comm``, 15 bytes at most) of a local engine's pool worker."""
+
+_PR_SET_PDEATHSIG = 1
+_PR_SET_NAME = 15
+
+
+def _prctl(option: int, arg: int | bytes) -> None:
+    """``prctl(2)`` on Linux (a no-op elsewhere or where libc cannot be loaded)."""
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
-            libc = ctypes.CDLL(None, use_errno=True)
-            pr_set_pdeathsig = 1
-            libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-    if os.getppid() != parent_pid:  # the parent died before the request took effect
+            ctypes.CDLL(None, use_errno=True).prctl(option, arg, 0, 0, 0)
+
+
+def _die_with_batch(batch_pid: int) -> None:
+    """End this process when the batch process ``batch_pid`` ends.
+
+    A worker is a child of the fork server (:func:`start_method`) or, spawned,
+    of the batch process itself.  It asks the kernel for SIGKILL when its
+    parent dies (``PR_SET_PDEATHSIG``: the fork server ends as soon as the
+    batch process does), and a watchdog thread looks at the batch process
+    itself (gone, or a zombie) and at the parent.
+    """
+    from sbw_eval.batch.reaper import gone
+
+    parent = os.getppid()
+    _prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
+    if os.getppid() != parent or gone(batch_pid):  # died before the request took effect
         os._exit(1)
 
     def watch() -> None:
         while True:
             time.sleep(WATCHDOG_PERIOD_S)
-            if os.getppid() != parent_pid:
+            if os.getppid() != parent or gone(batch_pid):
                 os._exit(1)
 
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    threading.Thread(target=watch, name="batch-watchdog", daemon=True).start()
 
 
 _WORKER_LOCK: list[int] = []
 """The worker's open descriptor of ``.sbw-batch/workers.lock`` (held until it exits)."""
 
 
-def _worker_init(parent_pid: int, workers_lock: str) -> None:
-    """Pool worker set-up: die with the parent, leave SIGINT to it, hold the workers' lock."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops the workers itself
+def _worker_init(batch_pid: int, workers_lock: str) -> None:
+    """Pool worker set-up: die with the batch, leave SIGINT to it, hold the workers' lock."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the batch process stops the workers itself
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent(parent_pid)
+    _die_with_batch(batch_pid)
+    _prctl(_PR_SET_NAME, WORKER_NAME.encode())
     fd = os.open(workers_lock, os.O_RDWR | os.O_CREAT, 0o644)
     fcntl.flock(fd, fcntl.LOCK_SH)  # a later batch waits until every worker of this one is gone
     _WORKER_LOCK.append(fd)
+
+
+def pool_workers(pid: int) -> list[int]:
+    """Process ids of the local engine's pool workers of the batch process ``pid`` (``/proc``)."""
+    kids = []
+    for child in descendants(pid):
+        with contextlib.suppress(OSError):
+            if Path(f"/proc/{child}/comm").read_text().strip() == WORKER_NAME:
+                kids.append(child)
+    return kids
+
+
+def start_method() -> str:
+    """How the local engine starts its workers: ``"forkserver"`` (Linux), else ``"spawn"``.
+
+    The fork server is a fresh interpreter, started by the first batch of a
+    process and kept for the later ones, that imports what the runs need
+    (:data:`PRELOAD_MODULES`) and forks each worker from itself: a worker
+    starts its first run at once instead of importing (about 1.5 s of CPU).
+    Unlike a worker forked from the batch process, it inherits neither that
+    process's threads (a lock one of them holds would stay held) nor module
+    state the process changed (highway-env's intersection scenario sets its
+    traffic model's parameters on the class, for one), so every worker
+    starts from the same state whatever ran before.  The server ends when
+    the process that started it does (it reads a pipe only that process
+    holds open), its workers then at once (``PR_SET_PDEATHSIG``).
+    """
+    if sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods():
+        return "forkserver"
+    return "spawn"
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
@@ -426,10 +484,11 @@ def compile_before_fan_out() -> None:
 
     Runs a 0.1 s own-road episode over gravel (the serial kernel, its state
     set-up, the env glue, the running truth, the gravel filter) and the SUMO
-    lane helpers, so that pool workers started afterwards find numba's disk
-    cache warm and load the code instead of all compiling it at once.  numba
-    writes a cache file under a temporary name and renames it, so workers
-    that do compile something concurrently never read a torn file.
+    lane helpers.  Run by the fork server (:mod:`sbw_eval.batch.warm`), whose
+    workers inherit the code; before spawned workers, so that they find
+    numba's disk cache warm and load the code instead of all compiling it at
+    once.  numba writes a cache file under a temporary name and renames it,
+    so workers that do compile something concurrently never read a torn file.
     """
     import numpy as np
 
@@ -446,6 +505,22 @@ def compile_before_fan_out() -> None:
         _, _, term, trunc, _ = env.step(zero)
         done = term or trunc
     compile_lane_helpers()
+
+
+PRELOAD_MODULES = (
+    "sbw_eval.batch.engine",
+    "sbw_eval.batch.runner",
+    "sbw_eval.history",
+    "sbw_eval.metrics.segments",
+    "scenarios.adapters",
+    "scenarios.schema",
+    "envs.road_env",
+    "envs.highway",
+    "envs.sumo_env",
+    "sbw_eval.batch.warm",
+)
+"""Modules the fork server imports before it forks workers: what a run imports, every env,
+and :mod:`sbw_eval.batch.warm` (the compiled code)."""
 
 
 # ------------------------------------------------------------------ engines
@@ -468,10 +543,13 @@ def _run_local(
     suspect that crashes the pool while running alone is the culprit and is
     charged; one that completes is cleared.
     """
-    ctx = multiprocessing.get_context("spawn")
     refresh_numba_cache()
-    if workers > 1 and len(runs) > 1:
-        compile_before_fan_out()  # the workers load it instead of compiling it all at once
+    method = start_method()
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":  # the server compiles (or loads) the code for its workers
+        ctx.set_forkserver_preload(list(PRELOAD_MODULES))  # read when the server starts
+    elif workers > 1 and len(runs) > 1:
+        compile_before_fan_out()  # spawned workers load it instead of all compiling it at once
     attempts = {r.run_id: 0 for r in runs}
     reruns = {r.run_id: 0 for r in runs}
     suspects: set[str] = set()
@@ -498,10 +576,18 @@ def _run_local(
                     if queue[0].run_id in suspects and in_flight:
                         break  # a suspect runs alone
                     run = queue.pop(0)
+                    try:
+                        fut = pool.submit(execute_run, _payload(run, out_dir))
+                    except BrokenProcessPool:  # a worker died since the last result came in
+                        queue.insert(0, run)  # not submitted: no attempt
+                        broken = True
+                        break
                     attempts[run.run_id] += 1
-                    in_flight[pool.submit(execute_run, _payload(run, out_dir))] = run
+                    in_flight[fut] = run
                     if run.run_id in suspects:
                         break
+                if broken and not in_flight:
+                    break
                 done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
                 for fut in done:
                     run = in_flight.pop(fut)

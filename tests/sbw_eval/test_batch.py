@@ -10,14 +10,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sbw_eval.batch.engine import run_batch, temporary_files
+from sbw_eval.batch.engine import descendants, pool_workers, run_batch, temporary_files
 from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
-from sbw_eval.studies.reliability import history_hashes, pool_workers
+from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
+from scenarios.sweep import load_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
@@ -190,6 +191,109 @@ def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker,
     book = pd.read_csv(out / "runs.csv")
     assert book["reruns_after_crash"].max() >= 1  # the runs in flight ran again, one at a time
     assert book["attempts"].max() == 1  # and none was charged: none crashed on its own
+
+
+def _alive(pid):
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _forked_batch(out, workers):
+    """A batch in a fresh interpreter that prints its workers' start method first."""
+    code = (
+        "import sbw_eval.batch.engine as e; "
+        "print(e.start_method(), flush=True); "
+        f"e.run_batch({str(SMOKE)!r}, {str(out)!r}, workers={workers})"
+    )
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL
+    )
+
+
+def _parent(pid):
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork server and /proc: Linux")
+def test_sigkill_of_a_batch_leaves_no_fork_server_or_worker_behind(tmp_path):
+    out = tmp_path / "killed"
+    proc = _forked_batch(out, workers=2)
+    assert proc.stdout.readline().decode().strip() == "forkserver"
+    _wait_for_runs(out, 1, proc)
+    workers = pool_workers(proc.pid)
+    assert len(workers) == 2
+    servers = {_parent(pid) for pid in workers}  # forked by one server, a child of the batch
+    assert len(servers) == 1 and _parent(next(iter(servers))) == proc.pid
+    server = next(iter(servers))
+    assert b"forkserver" in Path(f"/proc/{server}/cmdline").read_bytes()
+    family = [proc.pid, *descendants(proc.pid)]
+    assert server in family and set(workers) <= set(family)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 5.0
+    while any(_alive(p) for p in family) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    left = [p for p in family if _alive(p)]
+    for pid in left:  # only if the test fails: leave nothing running
+        os.kill(pid, signal.SIGKILL)
+    assert left == []
+    assert not (out / "episodes.parquet").exists()
+
+
+def _digests(out):
+    """SHA-256 of every table in the batch's manifest but the bookkeeping (wall times)."""
+    manifest = json.loads((out / ".sbw-batch" / "tables.json").read_text())
+    return {name: d["sha256"] for name, d in manifest.items() if name != "runs.csv"}
+
+
+def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_path, monkeypatch):
+    import sbw_eval.batch.engine as engine
+
+    forked = tmp_path / "forked"
+    proc = _forked_batch(forked, workers=2)
+    assert proc.stdout.readline().decode().strip() == "forkserver"
+    assert proc.wait(timeout=240) == 0
+    monkeypatch.setattr(engine, "start_method", lambda: "spawn")
+    spawned = tmp_path / "spawned"
+    run_batch(SMOKE, spawned, workers=2)
+    for out in (forked, spawned):
+        assert_same_tables(smoke_one_worker, out)
+        assert _digests(out) == _digests(smoke_one_worker)  # byte for byte
+    tables_compared = {"episodes.parquet", "segments.parquet", "passivity_gamma.parquet",
+                       "gamma_choice.parquet", "passivity_setup.json"}  # fmt: skip
+    assert tables_compared <= set(_digests(forked))
+
+
+def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(
+    smoke_one_worker, tmp_path, monkeypatch
+):
+    """Class-level settings changed in the batch process do not reach the workers."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    _, runs = load_sweep(SMOKE)
+    run = next(r for r in runs if r.scenario.env == "highway")
+    sweep = tmp_path / "one.toml"
+    sweep.write_text(
+        SMOKE.read_text()
+        .replace('"../catalogue/road_surface.toml", ', "")
+        .replace('"../catalogue/', f'"{CATALOGUE}/')
+        .replace('surfaces = ["dry", "wet"]', f'surfaces = ["{run.surface}"]')
+    )
+    # what highway-env's intersection scenario leaves on the class, in any process it ran in
+    monkeypatch.setattr(IDMVehicle, "DISTANCE_WANTED", 7.0)
+    monkeypatch.setattr(IDMVehicle, "COMFORT_ACC_MAX", 6.0)
+    monkeypatch.setattr(IDMVehicle, "COMFORT_ACC_MIN", -3.0)
+    changed = run_scenario(run.scenario, run.run_id, run.surface).segments
+    run_batch(sweep, tmp_path / "out", workers=1)
+    seg, _ = tables(tmp_path / "out")
+    want, _ = tables(smoke_one_worker)
+    mine = seg[seg["run_id"] == run.run_id].reset_index(drop=True)
+    pd.testing.assert_frame_equal(mine, want[want["run_id"] == run.run_id].reset_index(drop=True))
+    # the settings matter to this run: in this process it drives differently
+    assert not np.allclose(changed["speed_min_kph"], mine["speed_min_kph"])
 
 
 BROKEN_SUMO = """
