@@ -27,7 +27,8 @@ Batch (:func:`batch_bench`): ``smoke_workers_2_over_1``, the wall-time
 speed-up of the smoke sweep with two workers over one (medians of batches
 alternated in one process, :func:`smoke_walls_s`), and
 ``runner_rss_mb_per_sim_s``, the growth of a batch run's peak resident
-memory per simulated second.
+memory per simulated second (30 s against 150 s runs), with the peak of a
+3,600 s run (the longest a scenario may ask for) in ``runner_peak_rss_mb``.
 """
 
 from __future__ import annotations
@@ -216,7 +217,9 @@ def smoke_walls_s(root: Path, repeats: int = 3) -> dict[int, list[float]]:
     return walls
 
 
-def batch_bench(short_s: float = 30.0, long_s: float = 150.0, repeats: int = 3) -> dict[str, Any]:
+def batch_bench(
+    short_s: float = 30.0, long_s: float = 150.0, hour_s: float = 3600.0, repeats: int = 3
+) -> dict[str, Any]:
     """The batch entries of ``bench --json``.
 
     Parameters
@@ -224,6 +227,9 @@ def batch_bench(short_s: float = 30.0, long_s: float = 150.0, repeats: int = 3) 
     short_s, long_s
         Simulated durations of the two runs whose peak memory gives the
         growth per simulated second [s].
+    hour_s
+        Simulated duration of the long run whose peak memory is reported
+        beside them [s] (the runner's longest allowed episode by default).
     repeats
         Smoke batches per worker count (:func:`smoke_walls_s`); the figures
         are the medians.
@@ -233,11 +239,16 @@ def batch_bench(short_s: float = 30.0, long_s: float = 150.0, repeats: int = 3) 
     one, two = float(np.median(walls[1])), float(np.median(walls[2]))
     rss_short = run_peak_rss_mb(short_s)
     rss_long = run_peak_rss_mb(long_s)
+    rss_hour = run_peak_rss_mb(hour_s)
     return {
         "smoke_wall_s_1_worker": one,
         "smoke_wall_s_2_workers": two,
         "smoke_workers_2_over_1": one / two,
         "smoke_walls_s": {f"{n}_worker{'s' if n > 1 else ''}": w for n, w in walls.items()},
-        "runner_peak_rss_mb": {f"{short_s:g}": rss_short, f"{long_s:g}": rss_long},
+        "runner_peak_rss_mb": {
+            f"{short_s:g}": rss_short,
+            f"{long_s:g}": rss_long,
+            f"{hour_s:g}": rss_hour,
+        },
         "runner_rss_mb_per_sim_s": (rss_long - rss_short) / (long_s - short_s),
     }
