@@ -9,8 +9,10 @@ Kernel (this module, :func:`run_bench`):
 
 * ``kernel_cpu_ns_per_sample``, ``kernel_wall_ns_per_sample``: the
   *serial* kernel (``run_sbw_serial``, what an environment calls) on one
-  scenario, a 10 s weave, thread CPU time and wall time per 1 kHz sample
-  (best of ``repeats``);
+  scenario, a 10 s weave, thread CPU time and wall time per 1 kHz sample:
+  the best of ``repeats`` runs in each of ``processes`` fresh processes, the
+  median over the processes (:func:`serial_kernel_by_process`; every
+  process's figure in ``kernel_cpu_ns_per_sample_by_process``);
 * ``compiled_rtf``: simulated seconds per wall second of the same run;
 * ``batched_rtf``: the *parallel* kernel (``prange`` over scenarios on every
   core) over ``batch`` scenarios of 2 s, aggregate simulated seconds per
@@ -97,14 +99,57 @@ def _kernel_times(
     return float(best_cpu), float(best_wall)
 
 
+_KERNEL_CHILD = """
+import json, sys
+from sbw_eval.studies.bench import _kernel_times, study_config
+cfg = study_config()
+_kernel_times(cfg, 1, 0.01, 1, serial=True)
+print(json.dumps(_kernel_times(cfg, 1, float(sys.argv[1]), int(sys.argv[2]), serial=True)))
+"""
+
+
+def serial_kernel_by_process(
+    processes: int, duration_s: float, repeats: int
+) -> list[tuple[float, float]]:
+    """``(CPU ns, wall ns)`` per sample of the serial kernel, one pair per fresh process.
+
+    Each process loads the compiled kernel and times ``repeats`` runs of
+    one scenario (best of them, :func:`_kernel_times`).  The same machine
+    code runs at two speeds from one process to the next: on this 2-core
+    machine about one process in six ran all its repeats at 1.5× the usual
+    time, and none of eight did with address-space randomisation off and a
+    fixed hash seed, so the layout a process draws decides, not the code.
+    A figure from one process is a draw from that spread; the median over
+    several is the kernel's figure.
+    """
+    root = Path(__file__).resolve().parents[2]
+    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": path}
+    pairs = []
+    for _ in range(processes):
+        done = subprocess.run(
+            [sys.executable, "-c", _KERNEL_CHILD, f"{duration_s:g}", str(repeats)],
+            check=True, capture_output=True, text=True, env=env, cwd=root,
+        )  # fmt: skip
+        cpu, wall = json.loads(done.stdout.strip().splitlines()[-1])
+        pairs.append((float(cpu), float(wall)))
+    return pairs
+
+
 def run_bench(
-    batch: int = 256, duration_s: float = 10.0, reference_s: float = 2.0, repeats: int = 5
+    batch: int = 256,
+    duration_s: float = 10.0,
+    reference_s: float = 2.0,
+    repeats: int = 5,
+    processes: int = 5,
 ) -> dict[str, Any]:
     """Measure the kernel entries of ``bench --json`` (see the module docstring)."""
     cfg = study_config()
     _kernel_times(cfg, 1, 0.01, 1, serial=True)  # compile (or load) both kernels
     _kernel_times(cfg, 2, 0.01, 1, serial=False)
-    cpu_ns, wall_ns = _kernel_times(cfg, 1, duration_s, repeats, serial=True)
+    by_process = serial_kernel_by_process(processes, duration_s, repeats)
+    cpu_ns = float(np.median([c for c, _ in by_process]))
+    wall_ns = float(np.median([w for _, w in by_process]))
     batch_cpu_ns, batch_wall_ns = _kernel_times(cfg, batch, 2.0, 3, serial=False)
     sample_s = cfg.sensor.sample_time_s
     run_reference(cfg, weave_inputs(35.0, 0.85, 0.2))  # warm the cached passivity tables
@@ -118,6 +163,7 @@ def run_bench(
     return {
         "kernel_cpu_ns_per_sample": cpu_ns,
         "kernel_wall_ns_per_sample": wall_ns,
+        "kernel_cpu_ns_per_sample_by_process": [c for c, _ in by_process],
         "reference_rtf": reference,
         "compiled_rtf": compiled,
         "batched_rtf": sample_s / (batch_wall_ns * 1e-9),

@@ -228,6 +228,8 @@ def test_bench_json_contract(capsys):
             "kernel_wall_ns_per_sample", "batched_cpu_ns_per_sample"}  # fmt: skip
     assert keys | {"compiled_over_reference"} <= set(d)
     assert all(d[k] > 0 for k in keys)
+    by_process = d["kernel_cpu_ns_per_sample_by_process"]  # one figure per fresh process
+    assert len(by_process) == 5 and d["kernel_cpu_ns_per_sample"] == sorted(by_process)[2]
 
 
 @pytest.mark.parametrize(
