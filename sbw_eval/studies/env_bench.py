@@ -24,8 +24,13 @@ each figure is the best of ``repeats`` runs, since the machine is shared.
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -306,32 +311,17 @@ def highway_traffic_cpu_ms(vehicles: int, ticks: int = 60, repeats: int = 3) -> 
     return float(best / 1e6)
 
 
-def env_cpu_bench(sumo: bool = True, repeats: int = 3, sim_s: float = 20.0) -> dict[str, Any]:
-    """The CPU-time environment entries of ``bench --json``.
+_DECISION_CHILD = """
+import json, sys
+from sbw_eval.studies.env_bench import decision_cpu_figures
+print(json.dumps(decision_cpu_figures(sys.argv[1] == "1", int(sys.argv[2]), float(sys.argv[3]))))
+"""
 
-    ``road_env_cpu_us_per_decision`` (and ``_wall_``), ``sumo_env_cpu_us_per_decision``
-    (10 vehicles, and ``_wall_``), ``sumo_libsumo_cpu_us_per_decision``,
-    ``sumo_over_libsumo`` and ``highway_stock_cpu_ms_per_tick`` at 10, 20
-    and 50 vehicles.
 
-    Parameters
-    ----------
-    sumo
-        Whether to measure ``sbw/Sumo-v0`` (it needs this process's libsumo).
-    repeats
-        Timed runs per figure (the best is kept).
-    sim_s
-        Simulated time per timed run [s] (highway-env: ``3 sim_s`` ticks).
-    """
+def decision_cpu_figures(sumo: bool, repeats: int, sim_s: float) -> dict[str, float]:
+    """CPU and wall µs per decision of ``sbw/Road-v0`` and (``sumo``) ``sbw/Sumo-v0`` here."""
     road_cpu, road_wall = road_env_cpu_us(sim_s=sim_s, repeats=repeats)
-    ticks = max(1, round(3 * sim_s))
-    result: dict[str, Any] = {
-        "road_env_cpu_us_per_decision": road_cpu,
-        "road_env_wall_us_per_decision": road_wall,
-        "highway_stock_cpu_ms_per_tick": {
-            str(n): highway_traffic_cpu_ms(n, ticks=ticks, repeats=repeats) for n in (10, 20, 50)
-        },
-    }
+    result = {"road_env_cpu_us_per_decision": road_cpu, "road_env_wall_us_per_decision": road_wall}
     if sumo:
         s = sumo_env_cpu(vehicles=10, sim_s=sim_s, repeats=repeats)
         result.update(
@@ -340,4 +330,63 @@ def env_cpu_bench(sumo: bool = True, repeats: int = 3, sim_s: float = 20.0) -> d
             sumo_libsumo_cpu_us_per_decision=s["libsumo_cpu_us"],
             sumo_over_libsumo=s["over_libsumo"],
         )
+    return result
+
+
+def decision_cpu_by_process(
+    processes: int, sumo: bool, repeats: int, sim_s: float
+) -> list[dict[str, float]]:
+    """:func:`decision_cpu_figures` in ``processes`` fresh processes, one dict each.
+
+    Like the serial kernel (:func:`sbw_eval.studies.bench.serial_kernel_by_process`),
+    the envs run at one of two speeds depending on the layout a process
+    draws; the bench reports the median over processes.
+    """
+    root = Path(__file__).resolve().parents[2]
+    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+    env = {**os.environ, "PYTHONPATH": path}
+    args = ["1" if sumo else "0", str(repeats), f"{sim_s:g}"]
+    runs = []
+    for _ in range(processes):
+        done = subprocess.run(
+            [sys.executable, "-c", _DECISION_CHILD, *args],
+            check=True, capture_output=True, text=True, env=env, cwd=root,
+        )  # fmt: skip
+        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    return runs
+
+
+def env_cpu_bench(
+    sumo: bool = True, repeats: int = 3, sim_s: float = 20.0, processes: int = 5
+) -> dict[str, Any]:
+    """The CPU-time environment entries of ``bench --json``.
+
+    ``road_env_cpu_us_per_decision`` (and ``_wall_``), ``sumo_env_cpu_us_per_decision``
+    (10 vehicles, and ``_wall_``), ``sumo_libsumo_cpu_us_per_decision`` and
+    ``sumo_over_libsumo``: each the median over ``processes`` fresh processes
+    (:func:`decision_cpu_by_process`; the per-process CPU figures in
+    ``road_env_cpu_us_by_process`` and ``sumo_env_cpu_us_by_process``), each
+    process's figure the best of ``repeats`` runs; and
+    ``highway_stock_cpu_ms_per_tick`` at 10, 20 and 50 vehicles, in this process.
+
+    Parameters
+    ----------
+    sumo
+        Whether to measure ``sbw/Sumo-v0`` (it needs libsumo).
+    repeats
+        Timed runs per figure and process (the best is kept).
+    sim_s
+        Simulated time per timed run [s] (highway-env: ``3 sim_s`` ticks).
+    processes
+        Fresh processes the per-decision figures are measured in, >= 1.
+    """
+    runs = decision_cpu_by_process(processes, sumo, repeats, sim_s)
+    result: dict[str, Any] = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
+    result["road_env_cpu_us_by_process"] = [r["road_env_cpu_us_per_decision"] for r in runs]
+    if sumo:
+        result["sumo_env_cpu_us_by_process"] = [r["sumo_env_cpu_us_per_decision"] for r in runs]
+    ticks = max(1, round(3 * sim_s))
+    result["highway_stock_cpu_ms_per_tick"] = {
+        str(n): highway_traffic_cpu_ms(n, ticks=ticks, repeats=repeats) for n in (10, 20, 50)
+    }
     return result

@@ -22,7 +22,7 @@ def test_env_bench_reports_every_figure():
 def test_env_cpu_bench_reports_cpu_and_wall_time_per_decision():
     from sbw_eval.studies.env_bench import env_cpu_bench
 
-    d = env_cpu_bench(repeats=1, sim_s=1.0)
+    d = env_cpu_bench(repeats=1, sim_s=1.0, processes=3)
     keys = {
         "road_env_cpu_us_per_decision", "road_env_wall_us_per_decision",
         "sumo_env_cpu_us_per_decision", "sumo_env_wall_us_per_decision",
@@ -31,6 +31,8 @@ def test_env_cpu_bench_reports_cpu_and_wall_time_per_decision():
     assert keys <= set(d)
     assert all(d[k] > 0 for k in keys)
     assert set(d["highway_stock_cpu_ms_per_tick"]) == {"10", "20", "50"}
-    assert d["sumo_over_libsumo"] == pytest.approx(
-        d["sumo_env_cpu_us_per_decision"] / d["sumo_libsumo_cpu_us_per_decision"]
-    )
+    for env in ("road", "sumo"):  # the median over three fresh processes
+        by_process = d[f"{env}_env_cpu_us_by_process"]
+        assert len(by_process) == 3
+        assert d[f"{env}_env_cpu_us_per_decision"] == sorted(by_process)[1]
+    assert d["sumo_over_libsumo"] > 1.0  # the env does more than SUMO's own step
