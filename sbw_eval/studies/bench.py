@@ -116,11 +116,10 @@ def serial_kernel_by_process(
     Each process loads the compiled kernel and times ``repeats`` runs of
     one scenario (best of them, :func:`_kernel_times`).  The same machine
     code runs at two speeds from one process to the next: on this 2-core
-    machine about one process in six ran all its repeats at 1.5× the usual
-    time, and none of eight did with address-space randomisation off and a
-    fixed hash seed, so the layout a process draws decides, not the code.
-    A figure from one process is a draw from that spread; the median over
-    several is the kernel's figure.
+    machine about one fresh process in six ran all its repeats (and its env
+    steps) at 1.5–2× the usual time, on either core when pinned to one; the
+    cause is per process and was not found.  A figure from one process is a
+    draw from that spread; the median over several is the kernel's figure.
     """
     root = Path(__file__).resolve().parents[2]
     path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])

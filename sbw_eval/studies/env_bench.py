@@ -339,8 +339,8 @@ def decision_cpu_by_process(
     """:func:`decision_cpu_figures` in ``processes`` fresh processes, one dict each.
 
     Like the serial kernel (:func:`sbw_eval.studies.bench.serial_kernel_by_process`),
-    the envs run at one of two speeds depending on the layout a process
-    draws; the bench reports the median over processes.
+    the envs run at one of two speeds depending on the process they run in;
+    the bench reports the median over processes.
     """
     root = Path(__file__).resolve().parents[2]
     path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
