@@ -99,6 +99,22 @@ def _kernel_times(
     return float(best_cpu), float(best_wall)
 
 
+def run_child_json(script: str, *args: str) -> Any:
+    """Run ``python -c script args`` in a fresh process of this project; its last line as JSON.
+
+    The child runs from the repository root with the project on its
+    ``PYTHONPATH`` (whatever the caller's working folder), so it times the
+    same code as the caller.
+    """
+    root = Path(__file__).resolve().parents[2]
+    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
+    done = subprocess.run(
+        [sys.executable, "-c", script, *args], check=True, capture_output=True, text=True,
+        env={**os.environ, "PYTHONPATH": path}, cwd=root,
+    )  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 _KERNEL_CHILD = """
 import json, sys
 from sbw_eval.studies.bench import _kernel_times, study_config
@@ -121,16 +137,9 @@ def serial_kernel_by_process(
     cause is per process and was not found.  A figure from one process is a
     draw from that spread; the median over several is the kernel's figure.
     """
-    root = Path(__file__).resolve().parents[2]
-    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "PYTHONPATH": path}
     pairs = []
     for _ in range(processes):
-        done = subprocess.run(
-            [sys.executable, "-c", _KERNEL_CHILD, f"{duration_s:g}", str(repeats)],
-            check=True, capture_output=True, text=True, env=env, cwd=root,
-        )  # fmt: skip
-        cpu, wall = json.loads(done.stdout.strip().splitlines()[-1])
+        cpu, wall = run_child_json(_KERNEL_CHILD, f"{duration_s:g}", str(repeats))
         pairs.append((float(cpu), float(wall)))
     return pairs
 
@@ -224,15 +233,8 @@ def run_peak_rss_mb(duration_s: float, scenario: Path = RSS_SCENARIO) -> float:
     :class:`~sbw_eval.errors.SimulationError` when the episode ended before
     ``duration_s``.
     """
-    root = Path(__file__).resolve().parents[2]
-    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "PYTHONPATH": path}
     with tempfile.TemporaryDirectory(prefix="sbw_rss_") as tmp:
-        done = subprocess.run(
-            [sys.executable, "-c", _RSS_CHILD, str(scenario), f"{duration_s:g}", tmp],
-            check=True, capture_output=True, text=True, env=env, cwd=root,
-        )  # fmt: skip
-    result = json.loads(done.stdout.strip().splitlines()[-1])
+        result = run_child_json(_RSS_CHILD, str(scenario), f"{duration_s:g}", tmp)
     if result["duration_s"] < duration_s - 0.1:
         from sbw_eval.errors import SimulationError
 

@@ -24,13 +24,8 @@ each figure is the best of ``repeats`` runs, since the machine is shared.
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -342,18 +337,10 @@ def decision_cpu_by_process(
     the envs run at one of two speeds depending on the process they run in;
     the bench reports the median over processes.
     """
-    root = Path(__file__).resolve().parents[2]
-    path = os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])
-    env = {**os.environ, "PYTHONPATH": path}
+    from sbw_eval.studies.bench import run_child_json
+
     args = ["1" if sumo else "0", str(repeats), f"{sim_s:g}"]
-    runs = []
-    for _ in range(processes):
-        done = subprocess.run(
-            [sys.executable, "-c", _DECISION_CHILD, *args],
-            check=True, capture_output=True, text=True, env=env, cwd=root,
-        )  # fmt: skip
-        runs.append(json.loads(done.stdout.strip().splitlines()[-1]))
-    return runs
+    return [run_child_json(_DECISION_CHILD, *args) for _ in range(processes)]
 
 
 def env_cpu_bench(
