@@ -263,8 +263,12 @@ class SbwConfig:
         twice without a switch), as :func:`sbw_eval.stack.kernel.run_sbw`
         takes them.
         """
-        g, ef1, effd1 = gamma_tables(self.update_sensor(), self.bounds)
-        _, ef0, effd0 = gamma_tables(self.initial_update_sensor(), self.bounds)
+        after, before = self.update_sensor(), self.initial_update_sensor()
+        g, ef1, effd1 = gamma_tables(after, self.bounds)
+        if before == after:  # no switch: the same table twice, computed once
+            ef0, effd0 = ef1, effd1
+        else:
+            _, ef0, effd0 = gamma_tables(before, self.bounds)
         return g, np.concatenate([ef0, ef1]), np.concatenate([effd0, effd1])
 
     def config_row(self, table: SteeringModelTable) -> np.ndarray:
