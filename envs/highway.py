@@ -523,6 +523,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         self.ego = SbwEgo(
             config, decision_hz, max_torque_nm, controller=controller, actuator=actuator
         )
+        self._s_front = np.empty(self.ego.samples_per_step)  # front axle per sample, reused
         self.speed_kph = None if speed_kph is None else in_range("speed_kph", speed_kph, 5.0, 200.0)
         self.traffic_hz = positive_int("traffic_hz", traffic_hz, 1, 100)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
@@ -604,7 +605,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
         t_s = self.ego.sample_time_s
         # front axle at the start of each sample (the helper of every env)
-        s_front = np.empty(speeds.shape[0])
+        s_front = self._s_front
         front_axle_arc_m(self._s_m + self.ego.cg_to_front_m, speeds, t_s, s_front)
         self._lane_id = self._current_lane_id()
         mu_first, surf_first, patch_first = self._friction_at(float(s_front[0]))
