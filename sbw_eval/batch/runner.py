@@ -61,8 +61,12 @@ EPISODE_COLUMNS = (
 SPOOL_BLOCK_STEPS = 1000
 """Decisions per block the 1 kHz output is written to disk in (20 s at 50 Hz) [-]."""
 
-_NUMBER_COLUMNS = tuple(c for c in STEP_COLUMNS if c not in ("segment_id", "surface"))
-"""The float columns of the step table, kept in one preallocated array during the run."""
+_NUMBER_COLUMNS = ("time_s", "s_m", "lateral_offset_m", "mu", "true_stiffness_ratio", "speed_mps")
+"""The float columns of the step table, in the order :func:`drive_episode` fills
+them, kept in one preallocated array during the run (the text columns in lists)."""
+_TEXT_COLUMNS = ("segment_id", "surface")
+if sorted(_NUMBER_COLUMNS + _TEXT_COLUMNS) != sorted(STEP_COLUMNS):  # a column added there
+    raise ImportError("drive_episode does not fill every column of STEP_COLUMNS")
 
 
 @dataclass(frozen=True)
