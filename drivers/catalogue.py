@@ -30,10 +30,10 @@ DRIVERS: dict[str, Callable[..., Driver]] = {
 """Driver classes by name; each takes ``decision_dt_s`` and its own keyword parameters."""
 
 POLICY_PREFIX = "policy:"
-"""``policy:PATH`` names a policy bundle, a folder of SB3 files or a bare SB3 zip."""
+"""``policy:PATH`` names a policy bundle (:mod:`drivers.bundle`: data, never pickles)."""
 
 TORCH_PREFIX = "torch:"
-"""``torch:PATH`` names a TorchScript file mapping the observation to the action."""
+"""``torch:PATH`` names a TorchScript file: a program, so refused, naming the import command."""
 
 LEARNED = "learned"
 """The shipped learned driver: the bundle :data:`LEARNED_BUNDLE` (README: how it was trained)."""
@@ -92,9 +92,10 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
     ----------
     name
         A key of :data:`DRIVERS`; ``learned`` (the shipped bundle);
-        ``policy:PATH`` for a policy bundle, SB3 folder or bare SB3 zip
-        (:func:`drivers.bundle.load_policy`); ``torch:PATH`` for a
-        TorchScript file (:func:`drivers.bundle.load_torch_policy`).
+        ``policy:PATH`` for a policy bundle
+        (:func:`drivers.bundle.load_policy`).  ``torch:PATH`` (a TorchScript
+        file) is refused: TorchScript is a program; ``sbw-eval bundle import
+        PATH --out DIR --trust-pickle`` converts a plain one into a bundle.
     decision_dt_s
         Time between decisions [s]; a learned policy ignores it (it acts at
         the rate it was trained at).
@@ -106,8 +107,11 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
     ------
     ParameterError
         For an unknown name (field ``driver``), a missing or unreadable
-        policy file (field ``path``) or a policy whose observation does not
-        match (field ``observation``).
+        policy file (field ``path``), a pickle-bearing path or TorchScript
+        file (field ``policy``) or a policy whose observation does not match
+        (field ``observation``).
+    ConfigFileError
+        A bundle file with bad content (names the file and key).
     """
     path = policy_path(name)
     if path is not None:
@@ -118,7 +122,7 @@ def make_driver(name: str, decision_dt_s: float = 0.02, **params: Any) -> Driver
         from drivers.bundle import load_policy, load_torch_policy
 
         if name.startswith(TORCH_PREFIX):
-            return PolicyDriver(load_torch_policy(path))
+            return PolicyDriver(load_torch_policy(path))  # refused: no trust from a name
         return PolicyDriver(load_policy(path))
     allowed = driver_parameters(name)
     unknown = sorted(set(params) - set(allowed))

@@ -9,13 +9,14 @@ drives exactly like a scripted one:
 * :class:`CallableDriver` — any callable ``obs -> action``;
 * :class:`Sb3Driver` — a Stable-Baselines3 model (anything with
   ``predict(obs, deterministic=...)``), with its VecNormalize statistics
-  when it has them; :meth:`Sb3Driver.load` reads a bundle, an SB3 folder or a
-  bare zip (:mod:`drivers.bundle`);
+  when it has them; :meth:`Sb3Driver.load` reads a policy bundle
+  (:mod:`drivers.bundle`: data only, the network rebuilt from its card);
 * :class:`TorchDriver` — a ``torch.nn.Module`` mapping a ``(1, 11)`` float32
   tensor to a ``(1, 1)`` action;
 * :class:`PolicyDriver` — any policy read from disk by
-  :func:`drivers.bundle.load_policy` (``policy:PATH``, ``learned``) or
-  :func:`drivers.bundle.load_torch_policy` (``torch:PATH``); its
+  :func:`drivers.bundle.load_policy` (``policy:PATH``, ``learned``) or, for a
+  caller who trusts a TorchScript program,
+  :func:`drivers.bundle.load_torch_policy`; its
   :attr:`~PolicyDriver.policy_record` goes into the run record.
 
 The policies are feed-forward: no recurrent state is carried between
@@ -144,26 +145,26 @@ class Sb3Driver:
     def load(
         cls, path: str | Path, max_torque_nm: float = 8.0, deterministic: bool = True
     ) -> Sb3Driver:
-        """A driver from a saved Stable-Baselines3 model, with its statistics.
+        """A driver from a policy bundle of a Stable-Baselines3 algorithm, with its statistics.
 
         Parameters
         ----------
         path
-            A bundle folder, a folder of SB3 files (model zip and VecNormalize
-            pickle) or a bare model zip (:func:`drivers.bundle.load_policy`);
-            as with Stable-Baselines3, ``PATH.zip`` is tried when ``PATH``
-            itself does not exist.
+            A bundle folder (:func:`drivers.bundle.load_policy`); SB3's own
+            pickled files are refused, naming ``sbw-eval bundle import``.
         max_torque_nm
             Torque of action +1 [N·m].
         deterministic
-            Use the mean action (``True``) or sample from the policy.
+            Must be ``True``: a bundle holds the deterministic policy.
 
         Raises
         ------
         ParameterError
-            If the path does not exist or holds no Stable-Baselines3 model
-            (field ``path``; the message names the path), or the model's
-            observation does not match (field ``observation``).
+            If the path does not exist, is not a bundle or holds pickled
+            objects (fields ``path``, ``policy``; the message names the path),
+            or the model's observation does not match (field ``observation``).
+        ConfigFileError
+            A bundle file with bad content.
         """
         loaded = load_policy(path, deterministic=deterministic)
         if loaded.algorithm not in SB3_ALGORITHMS:
@@ -241,7 +242,7 @@ class TorchDriver:
 
 
 class PolicyDriver:
-    """A driver from a policy read from disk (bundle, SB3 files, TorchScript).
+    """A driver from a policy read from disk (a bundle, or trusted TorchScript).
 
     Parameters
     ----------

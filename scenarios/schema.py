@@ -76,6 +76,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from drivers.bundle import check_policy_path
 from drivers.catalogue import (
     NAMES,
     POLICY_PREFIX,
@@ -193,6 +194,11 @@ class Driver(_Strict):
         path = policy_path(name)
         if path is not None and not (path.exists() or Path(f"{path}.zip").is_file()):
             raise ValueError(f"policy file not found: {str(path)!r}")
+        if path is not None:
+            try:  # bundles are data: a pickle-bearing or malformed one is refused before a run
+                check_policy_path(path, torchscript=name.startswith(TORCH_PREFIX))
+            except SbwError as err:
+                raise ValueError(str(err)) from None
         return name
 
     @model_validator(mode="after")
