@@ -581,6 +581,27 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bundle(args: argparse.Namespace) -> int:
+    import shlex
+
+    from drivers.bundle_import import import_bundle
+
+    argv = sys.argv[1:] if len(sys.argv) > 1 and sys.argv[1] == "bundle" else None
+    command = shlex.join(["sbw-eval", *argv]) if argv else None
+    result = import_bundle(args.src, args.out, trust_pickle=args.trust_pickle, command=command)
+    if args.json:
+        _print_json(result)
+    else:
+        net = result["network"]
+        print(
+            f"wrote bundle {result['out']} ({result['algorithm']}, normalisation "
+            f"{result['normalisation']}, hidden {net['hidden_sizes']} {net['activation']}) from "
+            f"{result['kind']} {result['source']}; max |action difference| on "
+            f"{result['probes']} probes {result['max_abs_action_diff']:.3g}"
+        )
+    return 0
+
+
 # --------------------------------------------------------------------------- parser
 def _bounds_arguments(p: argparse.ArgumentParser) -> None:
     """The ``E_F`` motion-bound options, defaulting to :class:`MotionBounds`."""
@@ -698,8 +719,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--driver",
         default="model-based",
         help="weave, transition, hands-off, step, lane-change, model-based, learned (the "
-        "shipped PPO bundle), policy:PATH (a policy bundle, SB3 folder or zip) or torch:PATH "
-        "(a TorchScript file)",
+        "shipped PPO bundle) or policy:DIR (a policy bundle; SB3's pickled files: convert them "
+        "with `sbw-eval bundle import`)",
     )
     p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
     p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
@@ -716,6 +737,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_arguments(p)
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("bundle", help="policy bundles (data, never pickles): import a model")
+    bundle_sub = p.add_subparsers(dest="bundle_command", required=True)
+    q = bundle_sub.add_parser(
+        "import",
+        help="convert a trusted SB3 folder/zip, format-1 bundle or TorchScript Sequential into "
+        "a safe bundle (reads pickles: only with --trust-pickle)",
+    )
+    q.add_argument("src", help="SB3 folder (model zip + VecNormalize .pkl), zip, bundle or .pt")
+    q.add_argument("--out", required=True, help="bundle folder to write (new or empty)")
+    q.add_argument(
+        "--trust-pickle", action="store_true", help="I trust SRC: unpickling it may run its code"
+    )
+    q.add_argument("--json", action="store_true", help="print a JSON object")
+    q.set_defaults(func=_cmd_bundle)
 
     p = sub.add_parser("run", help="run one scenario file and print its per-segment table")
     p.add_argument("scenario", help="scenario TOML file")
