@@ -7,9 +7,12 @@ folder come from :mod:`sbw_eval.studies.clone`, which replays its runs;
 ``sbw-eval train --algo bc --from BATCH_DIR --out BUNDLE`` does both.
 
 The model: inputs standardised by the pairs' mean and standard deviation
-(stored inside the TorchScript module, so ``policy.pt`` is self-contained),
-two hidden layers of 64 ``tanh`` units, a ``tanh`` output in [-1, 1]; fitted
-by mean-squared error with Adam (mini-batches of 256, seeded).
+(clipped at ±10; saved as the bundle's statistics, ``normalisation =
+"standardise"``), two hidden layers of 64 ``tanh`` units, a ``tanh`` output
+in [-1, 1]; fitted by mean-squared error with Adam (mini-batches of 256,
+seeded).  The bundle holds the weights and statistics as data
+(:mod:`drivers.bundle`), the same computation the fit used: no TorchScript
+program is written.
 """
 
 from __future__ import annotations
@@ -23,12 +26,22 @@ from typing import Any
 
 import numpy as np
 
-from drivers.bundle import TORCH_NAME, library_versions, load_policy, write_bundle
+from drivers.bundle import (
+    ObsNormaliser,
+    check_out_folder,
+    library_versions,
+    load_policy,
+    write_bundle,
+)
+from drivers.bundle_import import network_from_modules
 from sbw_eval.errors import ParameterError
 from sbw_eval.validation import in_range, positive_int
 
 HIDDEN = 64
 """Width of the two hidden layers."""
+
+CLIP = 10.0
+"""Clip of the standardised inputs [-]."""
 
 
 def bc_options(
@@ -39,39 +52,27 @@ def bc_options(
     Raises
     ------
     ParameterError
-        A value outside its range, or ``out`` is a file (a bundle is a folder).
+        A value outside its range, or ``out`` is a file or a folder that is
+        not empty.
     """
     seed_ = positive_int("seed", seed, 0, 2**32 - 1)
     n_epochs = positive_int("epochs", epochs, 1, 100_000)
     lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
     eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
-    target = Path(out)
-    if target.exists() and not target.is_dir():
-        raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
+    target = check_out_folder(out)
     return target, seed_, n_epochs, lr, eval_s
 
 
-def _module(mean: np.ndarray, std: np.ndarray, seed: int) -> Any:
+def _module(n_in: int, seed: int) -> Any:
+    """The MLP on standardised inputs (what the bundle's card declares)."""
     import torch
 
     torch.manual_seed(seed)
-
-    class Clone(torch.nn.Module):
-        def __init__(self) -> None:
-            super().__init__()
-            self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
-            self.register_buffer("std", torch.tensor(std, dtype=torch.float32))
-            self.net = torch.nn.Sequential(
-                torch.nn.Linear(mean.size, HIDDEN), torch.nn.Tanh(),
-                torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.Tanh(),
-                torch.nn.Linear(HIDDEN, 1), torch.nn.Tanh(),
-            )  # fmt: skip
-
-        def forward(self, x: torch.Tensor) -> torch.Tensor:
-            z = torch.clamp((x - self.mean) / self.std, -10.0, 10.0)  # type: ignore[operator]
-            return self.net(z)
-
-    return Clone()
+    return torch.nn.Sequential(
+        torch.nn.Linear(n_in, HIDDEN), torch.nn.Tanh(),
+        torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.Tanh(),
+        torch.nn.Linear(HIDDEN, 1), torch.nn.Tanh(),
+    )  # fmt: skip
 
 
 def fit_bc(
@@ -127,8 +128,9 @@ def fit_bc(
     t0, cpu0 = time.perf_counter(), time.process_time()
     mean = x.mean(axis=0).astype(np.float64)
     std = np.maximum(x.std(axis=0), 1e-6).astype(np.float64)
-    module = _module(mean, std, seed_)
-    xt = torch.from_numpy(x)
+    normaliser = ObsNormaliser(mean, std**2, 0.0, CLIP)
+    module = _module(x.shape[1], seed_)
+    xt = torch.from_numpy(normaliser(x))
     yt = torch.from_numpy(y.astype(np.float32)).reshape(-1, 1)
     opt = torch.optim.Adam(module.parameters(), lr=lr)
     gen = torch.Generator().manual_seed(seed_)
@@ -155,12 +157,10 @@ def fit_bc(
     module.eval()
     from drivers.train import EVAL_SURFACES, evaluate
 
+    network = network_from_modules(list(module), "the behaviour-cloning fit")
     with tempfile.TemporaryDirectory(prefix=".sbw-bc-") as tmp:
-        pt = Path(tmp) / TORCH_NAME
-        torch.jit.save(torch.jit.script(module), str(pt))
-        files = {TORCH_NAME: pt}
-        base = {"algorithm": "BC", "normalisation": "in-model", "env_id": "sbw/Road-v0"}
-        staged = write_bundle(Path(tmp) / "staged", base, files)
+        base = {"algorithm": "BC", "normalisation": "standardise", "env_id": "sbw/Road-v0"}
+        staged = write_bundle(Path(tmp) / "staged", base, network, normaliser)
         played = load_policy(staged)
         final = [evaluate(played.predict, s, duration_s=eval_s) for s in EVAL_SURFACES]
         card = {
@@ -184,4 +184,4 @@ def fit_bc(
             "evaluation": {"final": final},
             "library_versions": library_versions(),
         }
-        return write_bundle(target, card, files)
+        return write_bundle(target, card, network, normaliser)

@@ -10,17 +10,20 @@ Two algorithms:
   every ``--eval-every`` steps the deterministic policy drives the
   evaluation episode (60 s at 80 km/h on dry, the road's plan repeated) with
   the current statistics.  The best evaluated policy (longest time on the
-  road, then smallest max |offset|) is the one saved.  Each training
+  road, then smallest max |offset|) is the one saved: its network's weights
+  and statistics are taken from memory (nothing is pickled on the way).  Each training
   episode starts at a speed drawn from ``--speed-kph`` ± ``--speed-spread-kph``
   on a road long enough for the whole ``--duration-s``, so the agent meets
   both curves of the default plan and a range of speeds.
 * ``bc`` — behaviour cloning from the histories of a batch folder
   (``--from DIR``): a small MLP fitted by least squares (Adam, mini-batches)
-  to the recorded driver torque from the recorded observation, exported as
-  TorchScript with its observation statistics.
+  to the recorded driver torque from the recorded observation, saved with
+  its observation statistics.
 
-Either way the result is a bundle folder written atomically (temporary
-folder renamed into place), whose card holds the algorithm, env id and
+Either way the output folder must be new or empty (checked before any
+training) and the result is a safe bundle (:mod:`drivers.bundle`: card,
+weights, statistics; no pickle) written atomically (temporary folder renamed
+into place), whose card holds the algorithm, env id and
 kwargs, observation version, training command, seed, steps and the
 evaluation measured at the end (dry, wet and snow).
 
@@ -49,10 +52,10 @@ import gymnasium as gym
 import numpy as np
 
 from drivers.bundle import (
-    MODEL_NAME,
-    VECNORM_NAME,
     ObsNormaliser,
+    check_out_folder,
     library_versions,
+    load_policy,
     write_bundle,
 )
 from drivers.train_args import DEFAULT_TIMESTEPS, add_arguments
@@ -161,9 +164,7 @@ def _normaliser(venv: Any) -> ObsNormaliser:
     )  # fmt: skip
 
 
-def _make_callback(
-    total: int, eval_every: int, eval_s: float, snapshot_dir: Path, progress: bool
-) -> Any:
+def _make_callback(total: int, eval_every: int, eval_s: float, progress: bool) -> Any:
     """The training callback: progress display, periodic evaluation, best snapshot."""
     from stable_baselines3.common.callbacks import BaseCallback
 
@@ -172,6 +173,7 @@ def _make_callback(
             super().__init__(verbose=0)
             self.best: dict[str, Any] | None = None
             self.best_steps = 0
+            self.best_policy: tuple[Any, ObsNormaliser] | None = None
             self.evaluations: list[dict[str, Any]] = []
             self._next_eval = eval_every
             self._bar: Any = None
@@ -240,9 +242,10 @@ def _make_callback(
             if self.best is None or _score(result) > _score(self.best):
                 self.best = result
                 self.best_steps = int(self.num_timesteps)
-                self.model.save(snapshot_dir / MODEL_NAME)
-                venv: Any = self.model.get_env()  # the VecNormalize of the training
-                venv.save(str(snapshot_dir / VECNORM_NAME))
+                from drivers.bundle_import import sb3_network
+
+                # the weights and statistics copied out of memory: nothing pickled
+                self.best_policy = (sb3_network(self.model, "the trained PPO"), norm)
 
         def _on_training_end(self) -> None:
             if self._bar is not None:
@@ -277,7 +280,7 @@ def train_ppo(
     Parameters
     ----------
     out
-        Bundle folder to write (replaced atomically if it is a bundle).
+        Bundle folder to write: new or empty (checked before training).
     total_timesteps
         Environment steps over all envs (50 per second of driving) [-];
         PPO rounds up to whole rollouts of ``n_envs · n_steps``.
@@ -317,7 +320,8 @@ def train_ppo(
     Raises
     ------
     ParameterError
-        For an out-of-range or mistyped argument (before any training).
+        For an out-of-range or mistyped argument or an ``out`` folder that is
+        not empty (before any training).
     """
     total = positive_int("total_timesteps", total_timesteps)
     seed_ = positive_int("seed", seed, 0, MAX_SEED)
@@ -337,9 +341,7 @@ def train_ppo(
     discount = in_range("gamma", gamma, 0.0, 1.0, low_open=True)
     every = positive_int("eval_every", eval_every, 1)
     eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
-    target = Path(out)
-    if target.exists() and not target.is_dir():
-        raise ParameterError("out", f"{str(out)!r} is a file; a bundle is a folder")
+    target = check_out_folder(out)
 
     import torch
     from stable_baselines3 import PPO
@@ -361,7 +363,7 @@ def train_ppo(
     t0, cpu0, children_cpu0 = time.perf_counter(), time.process_time(), _children_cpu_s()
     with tempfile.TemporaryDirectory(prefix=".sbw-train-") as snap:
         snapshot = Path(snap)
-        callback = _make_callback(total, every, eval_s, snapshot, progress)
+        callback = _make_callback(total, every, eval_s, progress)
         try:
             model = PPO(
                 "MlpPolicy", venv, n_steps=rollout, batch_size=batch, n_epochs=epochs,
@@ -377,14 +379,10 @@ def train_ppo(
         children_cpu = _children_cpu_s() - children_cpu0
         wall_s = time.perf_counter() - t0
         cpu_s = time.process_time() - cpu0 + children_cpu
-        from drivers.bundle import load_policy
-
-        files = {MODEL_NAME: snapshot / MODEL_NAME, VECNORM_NAME: snapshot / VECNORM_NAME}
-        staged = write_bundle(
-            snapshot / "staged",
-            {"algorithm": "PPO", "normalisation": "vecnormalize", "env_id": "sbw/Road-v0"},
-            files,
-        )
+        assert callback.best_policy is not None  # evaluated at least once above
+        network, normaliser = callback.best_policy
+        base = {"algorithm": "PPO", "normalisation": "vecnormalize", "env_id": "sbw/Road-v0"}
+        staged = write_bundle(snapshot / "staged", base, network, normaliser)
         played = load_policy(staged)
         final = [evaluate(played.predict, s, duration_s=eval_s) for s in EVAL_SURFACES]
         card = {
@@ -416,7 +414,7 @@ def train_ppo(
             "evaluation": {"during_training": callback.evaluations, "final": final},
             "library_versions": library_versions(),
         }  # fmt: skip
-        return write_bundle(target, card, files)
+        return write_bundle(target, card, network, normaliser)
 
 
 def _children_cpu_s() -> float:
