@@ -12,6 +12,7 @@ import fcntl
 import io
 import json
 import os
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -129,10 +130,11 @@ def _binary_sweep(tmp, out):
 
 
 def _long_run_id(tmp, out):
+    from drivers.catalogue import LEARNED_BUNDLE
     from sbw_eval.batch.engine import run_batch
 
-    policy = tmp / ("p" * 200 + ".zip")  # the driver's name goes into the run id
-    policy.write_bytes(b"")
+    policy = tmp / ("p" * 200)  # the driver's name goes into the run id
+    shutil.copytree(LEARNED_BUNDLE, policy)
     (tmp / "s.toml").write_text(ROAD)
     (tmp / "w.toml").write_text(
         f'name = "w"\nscenarios = ["s.toml"]\ndrivers = ["policy:{policy}"]\n'

@@ -148,7 +148,7 @@ def test_every_learned_driver_honours_the_interface(make, trained):
 # ----------------------------------------------------------------- trained PPO
 def test_trained_policy_drives_an_episode_through_the_catalogue(trained):
     assert sorted(p.name for p in trained.iterdir()) == [
-        "card.json", "model.zip", "vecnormalize.pkl",
+        "card.json", "normalisation.json", "policy.safetensors",
     ]  # fmt: skip
     assert [p.name for p in trained.parent.iterdir()] == [trained.name]  # no temp folder left
     env = SbwRoadEnv(duration_s=2.0)
@@ -186,9 +186,8 @@ def test_two_loads_give_identical_actions(trained):
     # the same policy through the catalogue, and the bundle's own model zip bare
     c = make_driver(f"policy:{trained}")
     assert [c.act(o, {}) for o in obs] == [a.act(o, {}) for o in obs]
-    bare = make_driver(f"policy:{trained / 'model'}")  # PATH.zip is found from PATH
-    assert bare.policy_record["normalisation"] == "none"
-    assert "without observation normalisation" in bare.policy_record["notes"][0]
+    with pytest.raises(ParameterError, match="deterministic"):
+        Sb3Driver.load(trained, deterministic=False)  # a bundle holds the mean action only
 
 
 def test_same_seed_trains_the_same_policy(trained, tmp_path):
@@ -210,6 +209,34 @@ def test_unreadable_policy_file_is_a_parameter_error(tmp_path):
     bad.write_bytes(b"not a zip file")
     with pytest.raises(ParameterError, match=re.escape("junk.zip")):
         Sb3Driver.load(bad)
+
+
+def test_training_refuses_a_folder_that_is_not_empty_before_training(tmp_path, monkeypatch, capsys):
+    import stable_baselines3
+
+    from sbw_eval.cli import main as sbw_eval
+
+    def no_training(*args, **kwargs):
+        raise AssertionError("training started")
+
+    monkeypatch.setattr(stable_baselines3, "PPO", no_training)
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ParameterError, match="not empty") as err:
+        train_ppo(out=out, seed=0, **TINY)
+    assert err.value.field == "out"
+    assert main(["--out", str(out), "--timesteps", "64", "--quiet"]) == 2
+    assert capsys.readouterr().err.startswith("error: out: ")
+    # behaviour cloning: refused before the batch folder is even looked at
+    assert (
+        sbw_eval(["train", "--algo", "bc", "--from", str(tmp_path / "none"), "--out", str(out)])
+        == 2
+    )
+    err_text = capsys.readouterr().err
+    assert err_text.startswith("error: out: ") and "not empty" in err_text
+    assert err_text.count("\n") == 1
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
 
 
 def test_unknown_driver_mentions_policy_path():

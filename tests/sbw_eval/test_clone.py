@@ -48,7 +48,7 @@ def test_bc_bundle_plugs_in_and_follows_the_recorded_driver(batch, tmp_path):
     out = train_bc(from_dir=batch, out=tmp_path / "bc", epochs=40, eval_duration_s=1.0,
                    progress=False)  # fmt: skip
     card = read_card(out)
-    assert card["algorithm"] == "BC" and card["normalisation"] == "in-model"
+    assert card["algorithm"] == "BC" and card["normalisation"] == "standardise"
     assert card["timesteps"] == 300 and len(card["env_kwargs"]["runs"]) == 2
     x, y, _ = collect(batch)
     driver = make_driver(f"policy:{out}")
