@@ -47,9 +47,10 @@ Per environment, ``segments`` mean:
   ``[traffic] vehicles``.
 
 Driver: a name of :data:`drivers.catalogue.NAMES` (``learned`` is the
-shipped learned driver), ``policy:PATH`` (a policy bundle, SB3 folder or
-zip) or ``torch:PATH`` (a TorchScript file); a relative ``PATH`` is relative
-to the scenario file.
+shipped learned driver) or ``policy:PATH`` (a policy bundle, checked when the
+file is loaded: data only, :mod:`drivers.bundle`; SB3's pickled files and
+``torch:PATH`` are refused, naming ``sbw-eval bundle import``); a relative
+``PATH`` is relative to the scenario file.
 
 Provenance: ``reproduces = "dissertation 7.2: …"`` names the case of the
 dissertation a file reproduces, ``reproduces = "ours"`` marks one of this

@@ -90,9 +90,10 @@ def drive(
     env_id
         One of :data:`ENV_IDS`.
     driver
-        A name of :data:`drivers.catalogue.NAMES`, ``policy:PATH`` or
-        ``torch:PATH``; a policy's record (source, normalisation, notes) is
-        returned under ``policy``.
+        A name of :data:`drivers.catalogue.NAMES` or ``policy:PATH`` (a
+        bundle; pickle-bearing paths and ``torch:PATH`` are refused); a
+        policy's record (source, normalisation, notes) is returned under
+        ``policy``.
     surface
         Surface of the whole road.
     speed_kph

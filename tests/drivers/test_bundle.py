@@ -15,6 +15,7 @@ from drivers.bundle import (
     OBSERVATION_VERSION,
     STATS_NAME,
     WEIGHTS_NAME,
+    current_observation,
     load_policy,
     load_torch_policy,
     mlp_network,
@@ -261,6 +262,39 @@ def test_torchscript_that_is_not_a_sequential_is_not_converted(tmp_path):
     with pytest.raises(ParameterError, match="Sequential"):
         import_bundle(path, tmp_path / "b", trust_pickle=True)
     assert not (tmp_path / "b").exists()
+
+
+def test_format_1_bc_bundle_imports_with_its_standardisation(tmp_path):
+    class Clone(torch.nn.Module):  # what behaviour cloning exported before bundles were data
+        def __init__(self) -> None:
+            super().__init__()
+            self.register_buffer("mean", torch.linspace(-0.5, 0.5, N_OBS))
+            self.register_buffer("std", torch.linspace(0.5, 2.0, N_OBS))
+            self.net = torch.nn.Sequential(
+                torch.nn.Linear(N_OBS, 8), torch.nn.Tanh(), torch.nn.Linear(8, 1), torch.nn.Tanh()
+            )
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return self.net(torch.clamp((x - self.mean) / self.std, -10.0, 10.0))
+
+    old = tmp_path / "v1"
+    old.mkdir()
+    module = Clone()
+    torch.jit.save(torch.jit.script(module), str(old / "policy.pt"))
+    card = {"format": "sbw-policy-bundle", "format_version": 1, "algorithm": "BC",
+            "normalisation": "in-model", "env_id": "sbw/Road-v0", "seed": 3,
+            **current_observation()}  # fmt: skip
+    (old / CARD_NAME).write_text(json.dumps(card))
+    with pytest.raises(ParameterError, match="bundle import"):
+        make_driver(f"policy:{old}")
+    result = import_bundle(old, tmp_path / "new", trust_pickle=True)
+    assert result["normalisation"] == "standardise" and result["kind"] == "bundle-v1"
+    assert read_card(tmp_path / "new")["seed"] == 3
+    policy = load_policy(tmp_path / "new")
+    for o in np.random.default_rng(0).normal(0.0, 3.0, (16, N_OBS)).astype(np.float32):
+        with torch.no_grad():
+            want = module(torch.from_numpy(o.reshape(1, N_OBS))).numpy().reshape(1)
+        np.testing.assert_allclose(policy.predict(o), want, atol=1e-6)
 
 
 # ----------------------------------------------------------------- the shipped driver
