@@ -8,6 +8,7 @@ folder, damaged run files and tables.
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from drivers.catalogue import LEARNED_BUNDLE
 from reports.report import write_report
 from sbw_eval.batch.engine import descendants, run_batch
 from sbw_eval.errors import ConfigFileError
@@ -123,8 +125,8 @@ def test_a_scenario_named_like_a_temporary_file_is_refused_before_anything_is_wr
 
 def test_a_run_id_over_the_file_name_limit_is_refused_before_anything_is_written(tmp_path):
     _sweep(tmp_path, scenario_name="n" * 90)
-    policy = tmp_path / ("p" * 200 + ".zip")  # the driver's name goes into the run id
-    policy.write_bytes(b"")
+    policy = tmp_path / ("p" * 200)  # the driver's name goes into the run id
+    shutil.copytree(LEARNED_BUNDLE, policy)
     (tmp_path / "w.toml").write_text(
         f'name = "w"\nscenarios = ["road.toml"]\ndrivers = ["policy:{policy}"]\n'
     )
