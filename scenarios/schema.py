@@ -47,9 +47,10 @@ Per environment, ``segments`` mean:
   ``[traffic] vehicles``.
 
 Driver: a name of :data:`drivers.catalogue.NAMES` (``learned`` is the
-shipped learned driver), ``policy:PATH`` (a policy bundle, SB3 folder or
-zip) or ``torch:PATH`` (a TorchScript file); a relative ``PATH`` is relative
-to the scenario file.
+shipped learned driver) or ``policy:PATH`` (a policy bundle, checked when the
+file is loaded: data only, :mod:`drivers.bundle`; SB3's pickled files and
+``torch:PATH`` are refused, naming ``sbw-eval bundle import``); a relative
+``PATH`` is relative to the scenario file.
 
 Provenance: ``reproduces = "dissertation 7.2: …"`` names the case of the
 dissertation a file reproduces, ``reproduces = "ours"`` marks one of this
@@ -76,6 +77,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from drivers.bundle import check_policy_path
 from drivers.catalogue import (
     NAMES,
     POLICY_PREFIX,
@@ -193,6 +195,11 @@ class Driver(_Strict):
         path = policy_path(name)
         if path is not None and not (path.exists() or Path(f"{path}.zip").is_file()):
             raise ValueError(f"policy file not found: {str(path)!r}")
+        if path is not None:
+            try:  # bundles are data: a pickle-bearing or malformed one is refused before a run
+                check_policy_path(path, torchscript=name.startswith(TORCH_PREFIX))
+            except SbwError as err:
+                raise ValueError(str(err)) from None
         return name
 
     @model_validator(mode="after")
