@@ -81,6 +81,12 @@ from sbw_eval.stack.controllers import (
     FeelController,
 )
 from sbw_eval.stack.controllers.builtin import BUILT_INS, builtin_step
+from sbw_eval.stack.controllers.plugin import (
+    StepOutputError,
+    check_step_output,
+    checked_compiled_step,
+    guard_kernel_entry,
+)
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
     kalman_step_decoupled,
@@ -1081,7 +1087,7 @@ class Kernel:
 
 BUILT_IN_KERNEL = Kernel(run_sbw, run_sbw_serial, command_step, True)
 """The kernel of the built-in controllers (cached on disk)."""
-_KERNELS: dict[int, tuple[Any, Kernel]] = {}
+_KERNELS: dict[tuple[int, int, str], tuple[Any, Kernel]] = {}
 
 
 def _rebind(func: Any, namespace: dict[str, Any], name: str, compile_with: Any) -> Any:
@@ -1113,39 +1119,64 @@ def njit_borrowed_nocache(func: Any) -> Any:
     return numba.njit(fastmath={"contract"}, **NO_NRT)(func)
 
 
-def njit_parallel_nocache(func: Any) -> Any:
-    """:func:`njit_nocache` with ``parallel=True``."""
-    return numba.njit(parallel=True, fastmath={"contract"})(func)
-
-
 def kernel_for(controller: FeelController) -> Kernel:
     """The kernel of a feel controller: the built-in one, or a copy bound to a plug-in.
 
     A compiled plug-in (``controller.step`` a numba dispatcher) gets a copy of
     :func:`command_step` and :func:`run_sbw` whose global ``feel_step`` is an
-    adapter calling ``controller.step``; numba compiles it on first use (once
-    per controller and process: closures over a user's function are not cached
+    adapter calling the step; numba compiles it on first use (once per
+    controller and process: closures over a user's function are not cached
     on disk) and calls the step as a compiled function (the built-ins' steps
     are inlined by numba; the plug-in's call is left to LLVM).  The copy of
     :func:`run_scenario` runs without reference counting as the built-in one
     does; the adapter turns it on again, so a step that allocates still compiles.
-    A plain-Python
-    step gets the same source uncompiled (the inner steps stay compiled): the
-    same numbers, slowly.
+    A plain-Python step gets the same source uncompiled (the inner steps stay
+    compiled): the same numbers, slowly.
+
+    A plug-in is contained (:mod:`sbw_eval.stack.controllers.plugin`): a
+    compiled step is recompiled with bounds checking and its return type
+    checked before the kernel is built; the adapter hands it ``x`` as a view
+    of exactly ``state_size`` entries and rejects a non-finite output; every
+    entry point turns what the step raises into one line naming the plug-in
+    and checks that the state cells after ``x`` stayed untouched.  Both
+    ``run`` and ``run_serial`` are the single-threaded compilation: numba
+    drops an exception raised inside a ``prange`` loop, so a plug-in's
+    failure would pass unseen in the threaded one.
+
+    Raises
+    ------
+    ParameterError
+        The compiled step does not compile for the kernel's arrays or does
+        not return three numbers.
     """
     if controller.name in BUILT_INS and BUILT_INS[controller.name] is controller:
         return BUILT_IN_KERNEL
-    key = id(controller.step)
+    key = (id(controller.step), controller.state_size, controller.name)
     hit = _KERNELS.get(key)
     if hit is not None and hit[0] is controller.step:
         return hit[1]
-    step = controller.step
+    n_x = controller.state_size
+    if controller.compiled:
+        step = checked_compiled_step(controller.name, controller.step)
 
-    def adapter(
-        mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray,
-        p: np.ndarray, x: np.ndarray,
-    ) -> tuple[float, float, float]:  # fmt: skip
-        return step(sig, a, b, rho, p, x)
+        def adapter(
+            mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray,
+            p: np.ndarray, x: np.ndarray,
+        ) -> tuple[float, float, float]:  # fmt: skip
+            t, t_model, t_spring = step(sig, a, b, rho, p, x[:n_x])
+            t, t_model, t_spring = float(t), float(t_model), float(t_spring)
+            if not (np.isfinite(t) and np.isfinite(t_model) and np.isfinite(t_spring)):
+                raise StepOutputError("returned a non-finite value (NaN or inf)")
+            return t, t_model, t_spring
+
+    else:
+        py_step = controller.step
+
+        def adapter(
+            mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray,
+            p: np.ndarray, x: np.ndarray,
+        ) -> tuple[float, float, float]:  # fmt: skip
+            return check_step_output(py_step(sig, a, b, rho, p, x[:n_x]))
 
     namespace = dict(globals())
     tag = f"{controller.name}".replace(".", "_").replace(":", "__").replace("-", "_")
@@ -1157,13 +1188,17 @@ def kernel_for(controller: FeelController) -> Kernel:
         namespace["run_scenario"] = _rebind(
             run_scenario, namespace, f"run_scenario__{tag}", njit_borrowed_nocache
         )
-        run = _rebind(run_sbw, namespace, f"run_sbw__{tag}", njit_parallel_nocache)
         serial = _rebind(run_sbw, namespace, f"run_sbw_serial__{tag}", njit_nocache)
     else:
         namespace["feel_step"] = adapter
         namespace["command_step"] = _rebind(command_step, namespace, f"command_step__{tag}", None)
         namespace["run_scenario"] = _rebind(run_scenario, namespace, f"run_scenario__{tag}", None)
-        run = serial = _rebind(run_sbw, namespace, f"run_sbw__{tag}", None)
-    kernel = Kernel(run, serial, namespace["command_step"], controller.compiled)
-    _KERNELS[key] = (step, kernel)
+        serial = _rebind(run_sbw, namespace, f"run_sbw__{tag}", None)
+    name = controller.name
+    run = guard_kernel_entry(name, serial, n_x, MAX_STATE, lambda args: args[2][:, K_CTRL_X:])
+    command = guard_kernel_entry(
+        name, namespace["command_step"], n_x, MAX_STATE, lambda args: args[9]
+    )
+    kernel = Kernel(run, run, command, controller.compiled)
+    _KERNELS[key] = (controller.step, kernel)
     return kernel

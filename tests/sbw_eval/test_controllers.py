@@ -35,7 +35,7 @@ def floats(df: pd.DataFrame) -> pd.DataFrame:
     "name, message",
     [
         ("nonsense", "import path"),
-        ("no_such_package.mod:X", "cannot import"),
+        ("no_such_package.mod:X", "no module named 'no_such_package'"),
         ("tests.sbw_eval.plugin_fixture:MISSING", "no attribute"),
         ("tests.sbw_eval.plugin_fixture:NOT_A_CONTROLLER", "not a FeelController"),
     ],
@@ -123,8 +123,8 @@ def test_scenarios_and_the_road_env_take_an_import_path(tmp_path):
     path.write_text(text)
     assert load_scenario(path).controller == EXAMPLE
     path.write_text(text.replace(EXAMPLE, "examples.nothing_here:X"))
-    with pytest.raises(Exception, match="unknown controller"):
-        load_scenario(path)
+    with pytest.raises(Exception, match=r"no module named 'examples\.nothing_here'"):
+        load_scenario(path)  # the cause, not "unknown controller"
     env = gym.make("sbw/Road-v0", controller=EXAMPLE, duration_s=1.0)
     env.reset(seed=0)
     for _ in range(5):

@@ -38,15 +38,18 @@ numbers, about 94× slower per sample (the README's plug-in measurement), for
 prototyping.
 
 A user's controller is referred to by import path ``"package.module:Name"``
-where ``Name`` is a :class:`FeelController` or a function of no argument
-returning one; the module is imported with the working directory on the
-path (run from the project root).
+where ``Name`` is a :class:`FeelController` or a factory: a function defined
+in that module, taking no argument and annotated ``-> FeelController``
+(nothing else is called: :mod:`sbw_eval.stack.controllers.plugin`); the
+module is imported with the working directory on the path (run from the
+project root).  A plug-in that fails — at import, in its factory, its fields,
+``parameters()`` or a step — fails with one line naming it and the cause
+(``docs/plugins.md``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -162,16 +165,37 @@ class FeelController:
     description: str = ""
 
     def __post_init__(self) -> None:
-        if not self.name:
-            raise ParameterError("name", "must be non-empty")
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError("name", f"must be a non-empty string, got {self.name!r}")
         if not callable(self.step):
-            raise ParameterError("step", "must be callable")
-        if not 0 <= self.state_size <= MAX_STATE:
+            raise ParameterError("step", f"must be callable, got {type(self.step).__name__}")
+        if not callable(self.parameters):
             raise ParameterError(
-                "state_size", f"must be in [0, {MAX_STATE}], got {self.state_size}"
+                "parameters", f"must be callable, got {type(self.parameters).__name__}"
             )
-        if len(self.initial_state) not in (0, self.state_size):
-            raise ParameterError("initial_state", f"must have {self.state_size} entries or none")
+        size = self.state_size
+        if isinstance(size, bool) or not isinstance(size, int | np.integer):
+            raise ParameterError(
+                "state_size", f"must be an integer in [0, {MAX_STATE}], got {size!r}"
+            )
+        if not 0 <= size <= MAX_STATE:
+            raise ParameterError("state_size", f"must be in [0, {MAX_STATE}], got {size}")
+        for flag in ("uses_update", "adapts_rack_stiffness", "uses_torque_sensor"):
+            value = getattr(self, flag)
+            if not isinstance(value, bool | np.bool_):
+                raise ParameterError(flag, f"must be true or false (a bool), got {value!r}")
+        if not isinstance(self.description, str):
+            raise ParameterError("description", f"must be a string, got {self.description!r}")
+        try:
+            initial = np.asarray(self.initial_state, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise ParameterError(
+                "initial_state", f"must be numbers, got {self.initial_state!r}"
+            ) from None
+        if initial.size not in (0, size):
+            raise ParameterError("initial_state", f"must have {size} entries or none")
+        if not np.all(np.isfinite(initial)):
+            raise ParameterError("initial_state", "must be finite")
         if self.params is not None and not dataclasses.is_dataclass(self.params):
             raise ParameterError("params", "must be a (frozen) dataclass instance or None")
 
@@ -182,7 +206,18 @@ class FeelController:
 
     def parameter_vector(self, config: SbwConfig) -> np.ndarray:
         """The ``p`` of the step for ``config``; rejects too many or non-finite values."""
-        p = np.asarray(self.parameters(self.params, config), dtype=float).ravel()
+        from sbw_eval.stack.controllers.plugin import describe, plugin_error
+
+        try:
+            raw = self.parameters(self.params, config)
+        except (Exception, SystemExit) as exc:
+            raise plugin_error(self.name, f"parameters() raised {describe(exc)}") from None
+        try:
+            p = np.asarray(raw, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise plugin_error(
+                self.name, f"parameters() must return numbers, got {type(raw).__name__}"
+            ) from None
         if p.size > MAX_PARAMS:
             raise ParameterError(
                 "params", f"{self.name}: at most {MAX_PARAMS} values, got {p.size}"
@@ -194,8 +229,9 @@ class FeelController:
     def state_vector(self) -> np.ndarray:
         """``x`` at the start of a run."""
         x = np.zeros(self.state_size)
-        if self.initial_state:
-            x[:] = np.asarray(self.initial_state, dtype=float)
+        initial = np.asarray(self.initial_state, dtype=float).ravel()
+        if initial.size:
+            x[:] = initial
         return x
 
 
@@ -216,11 +252,19 @@ def resolve(name: str) -> FeelController:
     Raises
     ------
     ParameterError
-        Unknown built-in, malformed path, module or attribute not found, or
-        the attribute is not a :class:`FeelController` (nor a function
-        returning one).
+        Unknown built-in or malformed path; a module that cannot be imported
+        (no such module, a syntax error, an exception at import: named); an
+        attribute that is missing, or neither a :class:`FeelController` nor
+        the factory form (refused before anything is called); a factory that
+        raises or returns something else; fields of the wrong type or range.
     """
     from sbw_eval.stack.controllers.builtin import BUILT_INS
+    from sbw_eval.stack.controllers.plugin import (
+        call_factory,
+        check_factory,
+        import_plugin_module,
+        plugin_error,
+    )
 
     if name in BUILT_INS:
         return BUILT_INS[name]
@@ -236,20 +280,21 @@ def resolve(name: str) -> FeelController:
     cwd = str(Path.cwd())
     if cwd not in sys.path:
         sys.path.append(cwd)  # a user's package next to the scenario, run from its root
-    try:
-        module = importlib.import_module(mod_name)
-    except ImportError as exc:
-        raise ParameterError("controller", f"cannot import {mod_name!r}: {exc}") from exc
-    obj = getattr(module, attr, None)
-    if obj is None:
-        raise ParameterError("controller", f"{mod_name!r} has no attribute {attr!r}")
-    if not isinstance(obj, FeelController) and callable(obj):
-        obj = obj()
+    module = import_plugin_module(name, mod_name)
+    if not hasattr(module, attr):
+        raise plugin_error(name, f"module {mod_name!r} has no attribute {attr!r}")
+    obj = getattr(module, attr)
     if not isinstance(obj, FeelController):
-        raise ParameterError(
-            "controller", f"{name!r} is not a FeelController (got {type(obj).__name__})"
-        )
-    obj = dataclasses.replace(obj, name=name)
+        check_factory(name, module, obj, FeelController)  # the type, before any call
+        obj = call_factory(name, obj)
+        if not isinstance(obj, FeelController):
+            raise plugin_error(
+                name, f"the factory returned a {type(obj).__name__}, not a FeelController"
+            )
+    try:
+        obj = dataclasses.replace(obj, name=name)  # validates the fields again
+    except ParameterError as exc:
+        raise plugin_error(name, str(exc)) from None
     _RESOLVED[name] = obj
     return obj
 
