@@ -65,6 +65,13 @@ Sensor and actuator faults: ``faults = "aux_sensor"`` (a preset of
 
 A surface may be the placeholder ``"{surface}"``: sweeps substitute it
 (:mod:`scenarios.sweep`).
+
+Wall-time limit: ``max_wall_s = 600.0`` (the default, in (0, 86400]) is the
+longest a run may take on the clock; a run that takes longer stops between
+two driver decisions and is recorded as failed with ``end_reason =
+"timeout"`` (a batch also stops a worker that does not come back within the
+limit plus a grace, ``docs/plugins.md``).  It does not change the results,
+so it is not part of the run id.
 """
 
 from __future__ import annotations
@@ -87,7 +94,8 @@ from drivers.catalogue import (
 )
 from sbw_eval.errors import ConfigFileError, SbwError
 from sbw_eval.stack.actuators import ACTUATORS
-from sbw_eval.stack.controllers import known as known_controller
+from sbw_eval.stack.controllers import is_import_path
+from sbw_eval.stack.controllers import resolve as resolve_controller
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.surfaces import NETWORK_SURFACE, SURFACES
 from scenarios.faults import FaultSpec, resolve
@@ -95,6 +103,11 @@ from scenarios.strict import reject_loose_numbers
 
 SURFACE_PLACEHOLDER = "{surface}"
 """Surface name that a sweep replaces by each surface of its axis."""
+
+DEFAULT_MAX_WALL_S = 600.0
+"""Default wall-time limit of a run [s] (``max_wall_s``)."""
+MAX_WALL_LIMIT_S = 86400.0
+"""Largest ``max_wall_s`` a scenario or sweep may give [s]."""
 
 ENVS = ("road", "highway", "sumo")
 """Scenario environments: ``sbw/Road-v0``, ``sbw/Highway-v0``, ``sbw/Sumo-v0``."""
@@ -237,6 +250,7 @@ class Scenario(_Strict):
     faults: str | FaultSpec = "nominal"
     reproduces: Annotated[str, Field(min_length=1, max_length=200)] | None = None
     test_pad: bool = False
+    max_wall_s: Annotated[float, Field(gt=0.0, le=MAX_WALL_LIMIT_S)] = DEFAULT_MAX_WALL_S
 
     @field_validator("reproduces")
     @classmethod
@@ -286,11 +300,17 @@ class Scenario(_Strict):
     @field_validator("controller")
     @classmethod
     def _controller(cls, name: str) -> str:
-        if name not in CONTROLLERS and not known_controller(name):
+        if name in CONTROLLERS:
+            return name
+        if not is_import_path(name):
             raise ValueError(
                 f"unknown controller {name!r}; allowed {list(CONTROLLERS)} or an importable "
                 "'package.module:Name' (run from the directory that holds the package)"
             )
+        try:
+            resolve_controller(name)  # the plug-in's own failure, named (not "unknown")
+        except SbwError as err:
+            raise ValueError(str(err).removeprefix("controller: ")) from None
         return name
 
     @model_validator(mode="after")
@@ -385,6 +405,12 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigFileError(str(p), f"malformed TOML: {err}") from None
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise ConfigFileError(
+            str(p),
+            "nested too deeply (tables or arrays inside each other hundreds of levels "
+            "deep); a scenario or sweep needs a few levels",
+        ) from None
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:

@@ -12,11 +12,15 @@ Example::
     seeds = [0, 1]
     faults = ["nominal", "aux_sensor"] # fault presets (scenarios/fault_presets.toml)
     duration_s = 10.0                  # optional: overrides every scenario's duration
+    max_wall_s = 600.0                 # optional: every run's wall-time limit [s]
 
 Every axis is optional (a missing axis keeps the scenario's own value); an
 axis that is given must not be empty.  A scenario without the surface
 placeholder keeps its own surfaces (it is not multiplied by the surface
-axis), and a scenario with a speed profile keeps its profile.
+axis), and a scenario with a speed profile keeps its profile; an axis that
+no scenario of the sweep takes (``surfaces`` where none has the
+placeholder, ``speeds_kph`` where every one has a profile) is an error
+naming the scenarios, not a sweep that silently runs each once.
 
 Each expanded run gets a ``run_id`` built from its readable parameters and
 a hash of its fully resolved scenario: the same run always has the same id
@@ -39,6 +43,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from drivers.catalogue import with_base
 from sbw_eval.errors import ConfigFileError
 from scenarios.schema import (
+    MAX_WALL_LIMIT_S,
     SURFACE_PLACEHOLDER,
     Scenario,
     _format_error,
@@ -71,6 +76,11 @@ class SweepFile(BaseModel):
     ) = None
     faults: Annotated[list[str], Field(min_length=1)] | None = None
     duration_s: Annotated[float, Field(gt=0.0, le=3600.0)] | None = None
+    max_wall_s: Annotated[float, Field(gt=0.0, le=MAX_WALL_LIMIT_S)] | None = None
+
+
+AXIS_KEYS = {"surface": "surfaces", "speed_kph": "speeds_kph"}
+"""The axes a scenario may not take (its surfaces fixed, a speed profile), by file key."""
 
 
 @dataclass(frozen=True)
@@ -161,6 +171,7 @@ def _slug(text: str) -> str:
 def run_id_of(scenario: Scenario, surface: str) -> str:
     """Readable, stable id of a resolved scenario."""
     dump = scenario.model_dump(mode="json")
+    dump.pop("max_wall_s", None)  # a limit on the clock, not part of what the run computes
     if dump.get("actuator") == "direct":
         del dump["actuator"]  # the default: ids as before the actuator key existed
     digest = hashlib.sha1(json.dumps(dump, sort_keys=True).encode()).hexdigest()[:8]
@@ -200,7 +211,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         The scenario.
     **changes
         ``surface``, ``speed_kph``, ``controller``, ``driver``, ``seed``,
-        ``duration_s``, ``faults``, ``actuator`` (each optional).
+        ``duration_s``, ``faults``, ``actuator``, ``max_wall_s`` (each optional).
     """
     data = scenario.model_dump(mode="python")
     if "surface" in changes:
@@ -216,7 +227,7 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
         data["controller"] = changes["controller"]
     if "driver" in changes and changes["driver"] != data["driver"]["name"]:
         data["driver"] = {"name": changes["driver"], "params": {}}
-    for key in ("seed", "duration_s", "faults", "actuator"):
+    for key in ("seed", "duration_s", "faults", "actuator", "max_wall_s"):
         if key in changes:
             data[key] = changes[key]
     return scenario_from_dict(data, f"<{scenario.name}>")
@@ -230,7 +241,7 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
     ConfigFileError
         A malformed or invalid sweep or scenario file (naming the file and
         the key), a missing scenario file, an unknown surface, controller or
-        driver on an axis, or an empty expansion.
+        driver on an axis, an axis no scenario takes, or an empty expansion.
     """
     p = Path(path)
     data = read_toml(p)
@@ -250,6 +261,7 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         "seed": sweep.seeds,
         "faults": sweep.faults,
     }
+    refused: dict[str, list[str]] = {key: [] for key in AXIS_KEYS}  # who cannot take an axis
     for entry in sweep.scenarios:
         file = (base / entry).resolve()
         if not file.is_file():
@@ -258,10 +270,13 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
         has_placeholder = SURFACE_PLACEHOLDER in _surfaces(scenario)
         values: dict[str, list[Any]] = {}
         for key, axis in axes.items():
-            if axis is None or (key == "surface" and not has_placeholder):
+            if axis is None:
                 continue
-            if key == "speed_kph" and scenario.speed.profile is not None:
-                continue  # a speed profile is kept
+            if (key == "surface" and not has_placeholder) or (
+                key == "speed_kph" and scenario.speed.profile is not None
+            ):
+                refused[key].append(entry)  # its own surfaces, its speed profile: kept
+                continue
             values[key] = list(axis)
         if has_placeholder and "surface" not in values:
             raise ConfigFileError(
@@ -273,12 +288,26 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
             changes = dict(zip(keys, combo, strict=True))
             if sweep.duration_s is not None:
                 changes["duration_s"] = sweep.duration_s
+            if sweep.max_wall_s is not None:
+                changes["max_wall_s"] = sweep.max_wall_s
             try:
                 resolved = substitute(scenario, **changes)
             except ConfigFileError as err:
                 raise ConfigFileError(str(p), f"{entry}: {err.message}") from None
             surface = changes.get("surface") or surface_label(resolved)
             runs.append(Run(run_id_of(resolved, surface), resolved, str(file), surface))
+    for key, field in AXIS_KEYS.items():
+        if refused[key] and len(refused[key]) == len(sweep.scenarios):
+            why = (
+                f"has no {SURFACE_PLACEHOLDER!r} surface"
+                if key == "surface"
+                else "has a speed profile"
+            )
+            raise ConfigFileError(
+                str(p),
+                f"{field}: no scenario of the sweep takes this axis ({', '.join(refused[key])} "
+                f"{why}); remove the axis or change the scenario",
+            )
     check_run_names(runs, str(p))
     ids = [r.run_id for r in runs]
     if len(set(ids)) != len(ids):

@@ -160,9 +160,44 @@ def test_surface_placeholder_needs_a_surfaces_axis(tmp_path):
 
 def test_a_speeds_axis_keeps_a_speed_profile(tmp_path):
     write(tmp_path, GOOD.replace("kph = 50.0", "profile = [[0.0, 40.0], [4.0, 50.0]]"))
-    p = write(tmp_path, sweep_text(extra="speeds_kph = [30.0, 60.0]\n"), "w.toml")
-    _, runs = load_sweep(p)
-    assert len(runs) == 1 and runs[0].scenario.speed.profile is not None
+    write(tmp_path, GOOD.replace('name = "t"', 'name = "c"'), "c.toml")
+    text = 'name = "w"\nscenarios = ["s.toml", "c.toml"]\nspeeds_kph = [30.0, 60.0]\n'
+    _, runs = load_sweep(write(tmp_path, text, "w.toml"))
+    profiled = [r for r in runs if r.scenario.name == "t"]
+    assert len(profiled) == 1 and profiled[0].scenario.speed.profile is not None
+    assert sorted(r.scenario.speed.kph for r in runs if r.scenario.name == "c") == [30.0, 60.0]
+    # an axis that no scenario of the sweep takes is an error naming them
+    alone = write(tmp_path, sweep_text(extra="speeds_kph = [30.0, 60.0]\n"), "alone.toml")
+    with pytest.raises(ConfigFileError, match=r"speeds_kph: no scenario .*s\.toml has a speed"):
+        load_sweep(alone)
+
+
+def test_a_surfaces_axis_is_taken_by_the_scenarios_with_the_placeholder(tmp_path):
+    write(tmp_path, GOOD)  # its own surface: one run
+    placeholder = GOOD.replace('name = "t"', 'name = "u"').replace('"dry"', '"{surface}"')
+    write(tmp_path, placeholder, "u.toml")
+    text = 'name = "w"\nscenarios = ["s.toml", "u.toml"]\nsurfaces = ["ice", "snow"]\n'
+    _, runs = load_sweep(write(tmp_path, text, "w.toml"))
+    assert sorted(r.surface for r in runs) == ["dry", "ice", "snow"]
+    fixed = write(tmp_path, sweep_text(extra='surfaces = ["ice", "snow"]\n'), "fixed.toml")
+    with pytest.raises(ConfigFileError, match=r"surfaces: no scenario .*s\.toml has no"):
+        load_sweep(fixed)  # not one silent dry run
+
+
+def test_a_sweep_wall_time_limit_reaches_every_run_and_leaves_the_ids(tmp_path):
+    write(tmp_path, GOOD)
+    plain = load_sweep(write(tmp_path, sweep_text(), "a.toml"))[1]
+    limited = load_sweep(write(tmp_path, sweep_text(extra="max_wall_s = 30.0\n"), "b.toml"))[1]
+    assert plain[0].scenario.max_wall_s == 600.0 and limited[0].scenario.max_wall_s == 30.0
+    assert plain[0].run_id == limited[0].run_id  # a clock limit does not change the results
+
+
+def test_a_file_nested_too_deeply_is_one_error_not_a_recursion_error(tmp_path):
+    p = write(tmp_path, "x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ConfigFileError, match="nested too deeply"):
+        load_scenario(p)
+    with pytest.raises(ConfigFileError, match="nested too deeply"):
+        load_sweep(p)
 
 
 def test_axes_multiply_and_substitute(tmp_path):
