@@ -668,13 +668,16 @@ class SbwEgo:
         }
 
 
-END_REASONS = ("duration", "route_end", "left_road", "collided", "diverged", "error")
+END_REASONS = (
+    "duration", "route_end", "left_road", "collided", "diverged", "error", "timeout",
+)  # fmt: skip
 """Why an episode ended (``info["end_reason"]`` on its last step, the episode table).
 
 ``duration``: the requested ``duration_s`` was reached; ``route_end``: the
 route (road, plan or SUMO route) ended first; ``left_road``: the car left the
 road; ``collided``: it hit another vehicle; ``diverged``: the hand wheel
-diverged; ``error``: the run failed (set by the batch, never by an env)."""
+diverged; ``error``: the run failed; ``timeout``: the run took longer than its
+wall-time limit ``max_wall_s`` (these two are set by the batch, never by an env)."""
 
 
 def end_reason(

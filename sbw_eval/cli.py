@@ -38,8 +38,14 @@ def _console() -> Console:
     return console
 
 
+_JSON_OUT: list[Any] = []
+"""The real standard output while a ``--json`` command runs with stdout sent to stderr."""
+
+
 def _print_json(obj: Any) -> None:
-    sys.stdout.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    out = _JSON_OUT[-1] if _JSON_OUT else sys.stdout
+    out.write(json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    out.flush()
 
 
 def _fmt(value: Any) -> str:
@@ -803,7 +809,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     in_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main else None
     try:
-        return handler(args)
+        if not getattr(args, "json", False):
+            return handler(args)
+        # --json: whatever else prints (a plug-in controller) goes to stderr, the JSON to stdout
+        from sbw_eval.stack.controllers.plugin import stdout_to_stderr
+
+        with stdout_to_stderr() as real_stdout:
+            _JSON_OUT.append(real_stdout)
+            try:
+                return handler(args)
+            finally:
+                _JSON_OUT.pop()
     except Interrupted as exc:
         print(f"interrupted: {exc.message}", file=sys.stderr)
         return exc.exit_status

@@ -54,6 +54,14 @@ class ConfigFileError(SbwError, ValueError):
         return (type(self), (self.path, self.message))
 
 
+class RunTimeout(ParameterError):
+    """A run took longer than its wall-time limit (``max_wall_s`` of its scenario or sweep).
+
+    A :class:`ParameterError` on the field ``max_wall_s``: a retry cannot cure
+    it, and the batch records the run as failed with ``end_reason`` ``timeout``.
+    """
+
+
 class SimulationError(SbwError, RuntimeError):
     """A simulation could not be carried out with the inputs given."""
 

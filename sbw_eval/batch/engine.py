@@ -95,7 +95,13 @@ from sbw_eval.batch.layout import (
     manifest_path,
     tmp_dir_of,
 )
-from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
+from sbw_eval.batch.runner import (
+    EPISODE_COLUMNS,
+    failed_episode,
+    hard_limit_s,
+    json_safe,
+    timeout_error,
+)
 from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SimulationError
 from sbw_eval.validation import positive_int
 from scenarios.sweep import Run, load_sweep
@@ -569,6 +575,7 @@ def _run_local(
             max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=init_args
         )
         in_flight: dict[Future[dict[str, Any]], Run] = {}
+        deadline: dict[Future[dict[str, Any]], float] = {}  # a hung run's worker is killed
         broken = False
         try:
             while (queue or in_flight) and not broken:
@@ -584,11 +591,26 @@ def _run_local(
                         break
                     attempts[run.run_id] += 1
                     in_flight[fut] = run
+                    deadline[fut] = time.monotonic() + hard_limit_s(run.scenario)
                     if run.run_id in suspects:
                         break
                 if broken and not in_flight:
                     break
-                done, _ = wait(in_flight, return_when=FIRST_COMPLETED)
+                left_s = min(deadline[f] for f in in_flight) - time.monotonic()
+                done, _ = wait(in_flight, timeout=max(left_s, 0.0), return_when=FIRST_COMPLETED)
+                if not done:  # a run past its limit and grace: stop its worker (and the pool's)
+                    if all(time.monotonic() < deadline[f] for f in in_flight):
+                        continue
+                    _stop_pool(pool)
+                    for fut, run in list(in_flight.items()):
+                        if time.monotonic() >= deadline[fut]:
+                            fail(run, timeout_error(hard_limit_s(run.scenario)))
+                        else:  # not the one that hung: back in the queue, no attempt charged
+                            attempts[run.run_id] -= 1
+                            queue.insert(0, run)
+                    in_flight.clear()
+                    broken = True
+                    break
                 for fut in done:
                     run = in_flight.pop(fut)
                     err = fut.exception()

@@ -8,6 +8,13 @@ scenario gives the same tables in any process, worker count or engine.  The
 episode's length), the per-decision values into one preallocated array, and
 the episode is scored after it ends (:mod:`sbw_eval.metrics.segments`, a
 column at a time).
+
+Containment of a plug-in controller: what the run prints goes to standard
+error (:func:`sbw_eval.stack.controllers.plugin.stdout_to_stderr`), and the
+run's wall time is checked after every driver decision against the
+scenario's ``max_wall_s``: a run that takes longer raises
+:class:`~sbw_eval.errors.RunTimeout`, which the batch records as a failed
+run with ``end_reason = "timeout"`` (:func:`failed_episode`).
 """
 
 from __future__ import annotations
@@ -23,9 +30,11 @@ import pandas as pd
 from drivers.base import to_action
 from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.scripted import HandsOffDriver, TransitionDriver
+from sbw_eval.errors import RunTimeout
 from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.controllers.plugin import stdout_to_stderr
 from scenarios.schema import ENV_IDS, Scenario
 
 EPISODE_COLUMNS = (
@@ -54,7 +63,8 @@ EPISODE_COLUMNS = (
 """Columns of the per-episode table (one row per run, failed runs included).
 
 ``end_reason`` is why the episode ended, one of :data:`envs.ego.END_REASONS`
-(``error`` for a failed run); ``requested_duration_s`` [s] the scenario's
+(``error`` for a failed run, ``timeout`` for one stopped at its wall-time
+limit); ``requested_duration_s`` [s] the scenario's
 ``duration_s``, beside the simulated ``duration_s`` [s]."""
 
 
@@ -120,8 +130,33 @@ def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
     return meta
 
 
-def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict[str, Any]]:
-    """Drive one episode of a scenario; returns its history and the env's end state."""
+def _check_wall_time(scenario: Scenario, started_s: float, simulated_s: float) -> None:
+    """Raise :class:`RunTimeout` once the run has taken longer than ``max_wall_s``."""
+    took = time.perf_counter() - started_s
+    if took > scenario.max_wall_s:
+        raise RunTimeout(
+            "max_wall_s",
+            f"the run took longer than {scenario.max_wall_s:g} s of wall time (stopped after "
+            f"{took:.3g} s at {simulated_s:.3g} of {scenario.duration_s:g} s simulated); raise "
+            "max_wall_s in the scenario or sweep, or speed up the controller",
+        )
+
+
+def drive_episode(
+    scenario: Scenario, run_id: str, started_s: float | None = None
+) -> tuple[EpisodeHistory, dict[str, Any]]:
+    """Drive one episode of a scenario; returns its history and the env's end state.
+
+    ``started_s`` (:func:`time.perf_counter`, default: now) is when the run
+    began: its wall time is checked against ``scenario.max_wall_s`` after
+    every decision.
+
+    Raises
+    ------
+    RunTimeout
+        The run took longer than ``scenario.max_wall_s``.
+    """
+    started = time.perf_counter() if started_s is None else started_s
     env = make_env(scenario)
     try:
         driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
@@ -156,6 +191,7 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             surfaces.append(info["surface"])
             worst = max(worst, abs(info["lateral_offset_m"]))
             k += 1
+            _check_wall_time(scenario, started, float(info["time_s"]))
         steps = pd.DataFrame(
             {
                 **{c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)},
@@ -214,7 +250,8 @@ def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResul
     from sbw_eval.metrics.segments import score_segments
 
     start = time.perf_counter()
-    history, end = drive_episode(scenario, run_id)
+    with stdout_to_stderr():  # a plug-in's prints never reach a --json output
+        history, end = drive_episode(scenario, run_id, start)
     segments = score_segments(history)
     episode = {
         "run_id": run_id,
@@ -240,8 +277,17 @@ def json_safe(row: dict[str, Any]) -> dict[str, Any]:
     return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
 
 
+TIMEOUT_ERROR_PREFIX = f"{RunTimeout.__name__}: "
+"""How the error text of a run stopped at its wall-time limit begins (the engines write
+``Type: message``)."""
+
+
 def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
-    """The episode row of a run that failed (its parameters, the error, NaN results)."""
+    """The episode row of a run that failed (its parameters, the error, NaN results).
+
+    ``end_reason`` is ``timeout`` when the error is a :class:`RunTimeout`
+    (its text begins with :data:`TIMEOUT_ERROR_PREFIX`), ``error`` otherwise.
+    """
     return {
         "run_id": row["run_id"],
         "scenario": row["scenario"],
@@ -255,7 +301,7 @@ def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
         "seed": row["seed"],
         "status": "failed",
         "error": error,
-        "end_reason": "error",
+        "end_reason": "timeout" if error.startswith(TIMEOUT_ERROR_PREFIX) else "error",
         "requested_duration_s": float(row.get("duration_s", math.nan)),
         "duration_s": math.nan,
         "collided": False,
@@ -265,3 +311,21 @@ def failed_episode(row: dict[str, Any], error: str) -> dict[str, Any]:
         "max_abs_lateral_offset_m": math.nan,
         "n_segments": 0,
     }
+
+
+HARD_STOP_GRACE_S = 10.0
+"""How much longer than its ``max_wall_s`` the local batch engine waits for a run before it
+kills the worker (a step that never returns cannot be stopped between decisions) [s]."""
+
+
+def hard_limit_s(scenario: Scenario) -> float:
+    """Wall time after which the batch engine stops a run's worker [s]."""
+    return float(scenario.max_wall_s) + HARD_STOP_GRACE_S
+
+
+def timeout_error(limit_s: float) -> str:
+    """The error text of a run whose worker the batch stopped after ``limit_s`` [s]."""
+    return (
+        f"{TIMEOUT_ERROR_PREFIX}max_wall_s: the run did not come back within {limit_s:g} s of "
+        f"wall time (its worker was stopped); raise max_wall_s or fix the controller"
+    )

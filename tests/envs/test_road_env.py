@@ -280,4 +280,5 @@ def test_end_reason_ranks_failures_before_limits():
         "collided",
         "diverged",
         "error",
+        "timeout",
     }
