@@ -386,6 +386,14 @@ def test_a_file_nested_100000_deep_is_one_line(tmp_path, kind, text, command):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_target_file_nested_100000_deep_is_one_line(tmp_path):
+    (tmp_path / "deep.toml").write_text("x = " + "[" * DEPTH + "]" * DEPTH + "\n")
+    out = tmp_path / "t.json"
+    code, _, err = _cli(["fit", "--targets", str(tmp_path / "deep.toml"), "--table-out", str(out)])
+    _assert_one_line_error(code, err, "deep.toml", "nested too deeply")
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------ in a batch
 RAISING = """
 def step(sig, a, b, rho, p, x):

@@ -142,6 +142,10 @@ def load_targets(path: str | Path = DEFAULT_TARGETS_PATH) -> TargetFile:
         raise ConfigFileError(str(p), f"is not a UTF-8 text (TOML) file ({exc.reason})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigFileError(str(p), f"malformed TOML ({exc})") from None
+    except RecursionError:  # tomllib recurses once per level of nesting
+        raise ConfigFileError(
+            str(p), "nested too deeply (a target file needs a few levels)"
+        ) from None
     try:
         return TargetFile.model_validate(raw)
     except ValidationError as exc:
