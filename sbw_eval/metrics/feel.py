@@ -283,7 +283,8 @@ def hysteresis(angle_rad: Any, torque_nm: Any) -> Hysteresis:
         inner = np.arange(math.floor(a) + 1, math.floor(b) + 1)
         x = np.concatenate(([0.0], angle_deg[inner], [0.0]))
         y = np.concatenate(([torque_cross[j]], torque[inner], [torque_cross[j + 2]]))
-        areas.append(0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))))
+        # shoelace sum, rounded once (math.fsum): not through BLAS, whose kernel varies per CPU
+        areas.append(0.5 * abs(math.fsum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
 
     rising = cross.direction > 0
     torque_width = float(np.mean(torque_cross[rising]) - np.mean(torque_cross[~rising]))

@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -198,8 +199,9 @@ def excitation_rad(
     if n == 0:
         return 0.0
     pieces = range(0, n, EXCITATION_CHUNK)
-    k2 = math.fsum(float(np.dot(kbar[a : a + EXCITATION_CHUNK], kbar[a : a + EXCITATION_CHUNK]))
-                   for a in pieces) / n  # fmt: skip
+    # sums of squares rounded once (math.fsum), not through BLAS, whose kernel varies per CPU
+    k2 = math.fsum(chain.from_iterable(np.square(kbar[a : a + EXCITATION_CHUNK])
+                                       for a in pieces)) / n  # fmt: skip
     if k2 <= 0.0:
         return 0.0
 
@@ -216,11 +218,12 @@ def excitation_rad(
         gram += x.T @ x
         rhs += x.T @ col
     coef, *_ = np.linalg.lstsq(gram, rhs, rcond=None)
-    rss = 0.0
+    squares = []
     for a in pieces:
         x, col = piece(a)
         resid = col - x @ coef
-        rss += float(np.dot(resid, resid))
+        squares.append(np.square(resid))
+    rss = math.fsum(chain.from_iterable(squares))
     return float(math.sqrt(rss / n / k2))
 
 

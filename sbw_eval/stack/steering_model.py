@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +36,22 @@ N_DAMP = 31
 """Number of damping coefficients ``b_1 … b_31`` (3.4); ``b_31`` is friction."""
 LOW_SPEED_KPH = 10.0
 """Upper end of the low-speed blend [km/h] (3.8–3.10)."""
+
+
+
+def exact_dot(u: Iterable[float], v: Iterable[float]) -> float:
+    """Σ u_i v_i rounded once, to the float nearest the exact sum.
+
+    The margins of chapter 5 are taken from (6.4)'s sums; ``numpy.dot`` goes
+    through BLAS, whose kernel (chosen per CPU, or by ``OPENBLAS_CORETYPE``)
+    orders, blocks and fuses the products differently, so the last bit of a
+    margin depended on the machine.  The sum is formed in exact rational
+    arithmetic and rounded once: the same float on every machine, whatever
+    the order.  For short vectors only (tens of terms).
+    """
+    pairs = list(zip(u, v, strict=True))
+    return float(sum((Fraction(float(x)) * Fraction(float(y)) for x, y in pairs), Fraction(0)))
+
 
 DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_TABLE_PATH = DATA_DIR / "steering_table.json"
@@ -483,10 +501,10 @@ class ArtificialSteeringModel:
         (5.24).
         """
         a, b = self.table.coefficients(speed_kph)
-        slopes_a = np.array([basis_slope_at_zero(i) for i in range(1, N_STIFF)] + [1.0])
-        slopes_b = np.array([basis_slope_at_zero(i) for i in range(1, N_DAMP)])
-        k_m = float(np.dot(a, slopes_a) * RAD2DEG)  # (6.4)
-        b_m = float(np.dot(b[: N_DAMP - 1], slopes_b) * RAD2DEG)  # (6.4)
+        slopes_a = [basis_slope_at_zero(i) for i in range(1, N_STIFF)] + [1.0]
+        slopes_b = [basis_slope_at_zero(i) for i in range(1, N_DAMP)]
+        k_m = exact_dot(a.tolist(), slopes_a) * RAD2DEG  # (6.4)
+        b_m = exact_dot(b[: N_DAMP - 1].tolist(), slopes_b) * RAD2DEG  # (6.4)
         return RenderingCoefficients(
             b_m=b_m, f_m=float(b[N_DAMP - 1]), k_f=self.table.f_sen_per_dps * RAD2DEG, k_m=k_m
         )
