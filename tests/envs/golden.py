@@ -2,11 +2,14 @@
 
 ``record_*`` drive an env with a fixed action sequence and return every
 observation, reward, flag and ``info`` entry of every step.  The JSON file
-``data/env_golden.json`` holds what the code gave before the per-decision
-work moved into compiled code; ``test_env_golden.py`` checks that the
-episodes are still bit for bit the same (floats are stored with ``repr``,
-which round-trips exactly).  Regenerate it only for a deliberate change of
-the numbers: ``python -m tests.envs.golden`` from the repository root.
+``data/env_golden.json`` holds what the code gave when the per-decision work
+moved into compiled code (regenerated once since, when the margins' (6.4)
+sums stopped going through BLAS: one ulp of ``margin_5_35``); floats are
+stored with ``repr``, which round-trips exactly.  ``test_env_golden.py``
+compares the episodes with it within the tolerance of :mod:`tests.recorded`
+and checks that two runs on one machine are bit for bit the same.
+Regenerate it only for a deliberate change of the numbers:
+``python -m tests.envs.golden`` from the repository root.
 """
 
 from __future__ import annotations

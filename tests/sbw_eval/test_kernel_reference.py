@@ -1,25 +1,42 @@
-"""The built-in controllers through the controller interface reproduce the pre-split kernel.
+"""The built-in controllers through the controller interface reproduce the recorded kernel.
 
-``data/kernel_reference.json`` holds per-column SHA-256 digests of the time
-histories of the cases below, recorded with the kernel as it was before it was
-split into named steps and the controllers became plug-ins (the integer-mode
-loop).  Equality of the digests is bit-identity of every sample of every
-column.
+``data/kernel_reference.npz`` holds, per case below and per float or bool
+column of the time history, every 10th sample (100 Hz, the rate of the
+batch's stored histories).  It was first recorded as per-column SHA-256
+digests of the kernel as it was before it was split into named steps and the
+controllers became plug-ins (the integer-mode loop); the values were written
+from today's kernel on a machine where every column matched those digests
+bit for bit, except two explained ones:
 
-One explained difference: ``position-error`` used to switch the rack's
-stiffness adaptation off with an adaptation gain ``ρ = 1e30`` and ``k̂_r(0) = 0``;
-(4.10) then still moved ``k̂_r`` by crumbs (at most 3.2e-28 N·m/rad on the case
-below, 1292 samples non-zero), which never changed a rounded torque.  The
-controller now declares ``adapts_rack_stiffness = False`` and ``k̂_r`` is exactly
-0: its column ``smc_stiffness_nm_per_rad`` differs, every other column is
-identical.  Regenerate only on a deliberate change of the physics:
-``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py > REFERENCE`` (the
+* ``position-error`` used to switch the rack's stiffness adaptation off with
+  an adaptation gain ``ρ = 1e30`` and ``k̂_r(0) = 0``; (4.10) then still moved
+  ``k̂_r`` by crumbs (at most 3.2e-28 N·m/rad, 1292 samples non-zero), which
+  never changed a rounded torque.  The controller now declares
+  ``adapts_rack_stiffness = False`` and ``k̂_r`` is exactly 0;
+* ``margin_5_35`` of the ``proposed`` cases: the linearisation (6.4) behind
+  the margins is now a correctly rounded sum (``exact_dot``) instead of
+  ``numpy.dot`` through BLAS, whose result depended on the BLAS kernel (one
+  ulp of ``B_m``).
+
+Two checks, kept apart:
+
+* **against the recording** (made on another machine): every sample within
+  the tolerance of :mod:`tests.recorded` — ``|got − want| ≤ 1e-12 · (|want| +
+  max |want| of the column)``, relative 1e-12 with an absolute floor of 1e-12
+  of the column's scale for values near 0; bool columns equal.  numba's
+  target CPU moves the last bits (docs/testing.md: 5.5e-14 of a column's
+  scale with ``NUMBA_CPU_NAME=generic``), never more;
+* **on this machine**: two runs in one session give identical bytes in every
+  sample of every column, and the serial and parallel kernels agree bit for
+  bit.
+
+Regenerate only on a deliberate change of the physics:
+``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py`` (writes the
 path below).
 """
 
 import hashlib
 import itertools
-import json
 import sys
 from pathlib import Path
 
@@ -31,8 +48,11 @@ from sbw_eval.stack import kernel as K
 from sbw_eval.stack.faults import ActuatorFault, Faults, SensorFault
 from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, model_arrays, simulate_batch
+from tests.recorded import column_mismatch
 
-REFERENCE = Path(__file__).parent / "data" / "kernel_reference.json"
+REFERENCE = Path(__file__).parent / "data" / "kernel_reference.npz"
+DECIMATION = 10
+"""Every 10th sample of the 1 kHz history is recorded (100 Hz)."""
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
 KHAT = "smc_stiffness_nm_per_rad"
 BUILT_INS = ("proposed", "proposed-no-update", "rack-force", "position-error")
@@ -65,35 +85,57 @@ def reference_cases() -> dict[str, SbwConfig]:
     return cases
 
 
-def digests(df: pd.DataFrame) -> dict[str, str]:
-    """SHA-256 (first 16 hex digits) of every float or bool column's bytes."""
+def histories() -> dict[str, pd.DataFrame]:
+    """The time history of every case, at 1 kHz."""
+    cases = reference_cases()
+    inp = reference_inputs()
+    frames = simulate_batch(list(cases.values()), [inp] * len(cases))
+    return dict(zip(cases, frames, strict=True))
+
+
+def recorded_columns(df: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The float and bool columns of a history, every :data:`DECIMATION`-th sample."""
     return {
-        c: hashlib.sha256(np.ascontiguousarray(df[c].to_numpy()).tobytes()).hexdigest()[:16]
+        c: np.ascontiguousarray(df[c].to_numpy()[::DECIMATION])
         for c in df.columns
         if df[c].dtype.kind in "fb"
     }
 
 
-def compute() -> dict[str, dict[str, str]]:
-    cases = reference_cases()
-    inp = reference_inputs()
-    frames = simulate_batch(list(cases.values()), [inp] * len(cases))
-    return {name: digests(df) for name, df in zip(cases, frames, strict=True)}
+def digests(df: pd.DataFrame) -> dict[str, str]:
+    """SHA-256 of every float or bool column's bytes, all samples."""
+    return {
+        c: hashlib.sha256(np.ascontiguousarray(df[c].to_numpy()).tobytes()).hexdigest()
+        for c in df.columns
+        if df[c].dtype.kind in "fb"
+    }
 
 
 @pytest.fixture(scope="module")
-def now() -> dict[str, dict[str, str]]:
-    return compute()
+def now() -> dict[str, pd.DataFrame]:
+    return histories()
+
+
+@pytest.fixture(scope="module")
+def stored() -> dict[str, np.ndarray]:
+    with np.load(REFERENCE) as data:
+        return {k: data[k] for k in data.files}
 
 
 @pytest.mark.parametrize("case", list(reference_cases()))
-def test_built_in_histories_are_bit_identical_to_the_pre_split_kernel(now, case):
-    stored = json.loads(REFERENCE.read_text())[case]
-    differing = sorted(c for c, d in stored.items() if now[case].get(c) != d)
-    if case.startswith("position-error"):
-        assert differing == [KHAT], differing  # k̂_r: 0 instead of crumbs below 1e-27
-        return
+def test_built_in_histories_match_the_recorded_kernel(now, stored, case):
+    got = recorded_columns(now[case])
+    want = {k.split("/", 1)[1]: v for k, v in stored.items() if k.split("/", 1)[0] == case}
+    assert sorted(got) == sorted(want), case
+    differing = {c: why for c in want if (why := column_mismatch(got[c], want[c])) is not None}
     assert not differing, f"{case}: columns differ from the recorded kernel: {differing}"
+
+
+def test_the_kernel_twice_in_one_session_gives_identical_bytes(now):
+    again = histories()
+    for case, df in now.items():
+        first, second = digests(df), digests(again[case])
+        assert first == second, (case, sorted(c for c in first if first[c] != second[c]))
 
 
 def test_position_error_holds_the_rack_stiffness_at_exactly_zero():
@@ -147,5 +189,10 @@ def test_serial_and_parallel_kernels_agree_bit_for_bit(controller, faults):
 
 
 if __name__ == "__main__":
-    json.dump(compute(), sys.stdout, indent=1, sort_keys=True)
-    print()
+    columns = {
+        f"{case}/{c}": v
+        for case, df in histories().items()
+        for c, v in recorded_columns(df).items()
+    }
+    np.savez_compressed(REFERENCE, **columns)
+    print(f"wrote {REFERENCE} ({len(columns)} columns)", file=sys.stderr)
