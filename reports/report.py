@@ -37,7 +37,6 @@ import base64
 import html
 import json
 import math
-import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from reports.integrity import REBUILD, check_file, check_report_outputs, check_tables, table_file
+from reports.outputs import ReportOutputs
 from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
@@ -55,6 +55,7 @@ from reports.plots import (
     plot_passivity_gamma,
     plot_time_history,
 )
+from reports.provenance import provenance_table, read_batch_provenance, runs_by_provenance
 from sbw_eval.batch.layout import PASSIVITY_CHOICES, PASSIVITY_CURVES, PASSIVITY_SETUP
 from sbw_eval.errors import ConfigFileError
 
@@ -904,7 +905,7 @@ def _md_table(df: pd.DataFrame) -> str:
     return "\n".join([header, rule, *body])
 
 
-def _render_md(blocks: list[_Block], root: Path) -> str:
+def _render_md(blocks: list[_Block], root: Path, links: dict[Path, str] | None = None) -> str:
     out: list[str] = []
     for b in blocks:
         if b.kind in ("h1", "h2", "h3"):
@@ -916,7 +917,7 @@ def _render_md(blocks: list[_Block], root: Path) -> str:
         elif b.kind == "table" and b.table is not None:
             out.append(_md_table(b.table) if len(b.table) else "*(no rows)*")
         elif b.kind == "figure" and b.path is not None:
-            rel = b.path.relative_to(root).as_posix()
+            rel = (links or {}).get(b.path) or b.path.relative_to(root).as_posix()
             out.append(f"![{b.text}]({rel})\n\n*{b.text}*")
             if b.items:
                 out.append("\n".join(f"- note: {i}" for i in b.items))
@@ -955,11 +956,32 @@ def _render_html(blocks: list[_Block], title: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` atomically (temp file, then rename)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+def provenance_blocks(root: Path) -> list[_Block]:
+    """The batch's provenance: a small self-contained block (heading, table, runs per provenance).
+
+    One column per provenance the runs came from (:mod:`reports.provenance`);
+    a folder resumed with ``--allow-mixed-provenance`` lists the runs of each.
+    """
+    prov = read_batch_provenance(root)
+    blocks = [_Block("h3", "Provenance")]
+    if prov.note:
+        return [*blocks, _Block("p", f"Provenance: {prov.note}.")]
+    mixed = len(prov.provenances) > 1
+    blocks.append(
+        _Block(
+            "p",
+            f"Results of {len(prov.provenances)} provenances: the runs below came from "
+            "different code, libraries, CPU or BLAS (resumed with --allow-mixed-provenance); "
+            "compare them with care."
+            if mixed
+            else "Where these results come from: code (source digest), libraries, CPU and "
+            "BLAS kernel; per-run input files are in runs/<run_id>.json.",
+        )
+    )
+    blocks.append(_Block("table", table=provenance_table(prov), wide=True))
+    if mixed:
+        blocks.append(_Block("list", items=tuple(runs_by_provenance(prov))))
+    return blocks
 
 
 def _safe_name(run_id: str) -> str:
@@ -1001,24 +1023,41 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         is written then.
     """
     batch = load_batch(out_dir)
-    root, seg, ep = batch.root, batch.segments, batch.episodes
-    check_report_outputs(root)
-    fig_dir, tab_dir = root / "figures", root / "tables"
+    check_report_outputs(batch.root)
+    out = ReportOutputs(batch.root)  # its files only: staged in .sbw-batch/tmp, then renamed
+    try:
+        return _write_report(batch, out, max_history_runs)
+    finally:
+        out.discard()
 
+
+def _write_report(
+    batch: BatchTables, out: ReportOutputs, max_history_runs: int
+) -> tuple[Path, Path]:
+    root, seg, ep = batch.root, batch.segments, batch.episodes
     summary, failed, incidents = run_summary(ep, seg, batch.sweep)
     history_runs, history_notes = select_history_runs(batch, max_history_runs)
     passivity = read_passivity_tables(root)
     feel_stats = aggregate(seg, ("surface", "controller"), tuple(FEEL_METRICS))
 
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    tab_dir.mkdir(parents=True, exist_ok=True)
-    for old in fig_dir.glob("history_*.png"):  # from an earlier report of a changed batch
-        old.unlink()
+    figures = [f"history_{_safe_name(r)}.png" for r in history_runs] + [
+        "convergence.png", "paired_estimates.png", "feel_comparison.png", "passivity_gamma.png",
+    ]  # fmt: skip
+    tables = [f"by_{name}.csv" for name, _ in GROUPINGS] + ["passivity_gamma.csv",
+                                                             "gamma_choice.csv"]  # fmt: skip
+    out.check(["report.md", "report.html", *(f"figures/{f}" for f in figures),
+               *(f"tables/{t}" for t in tables)])  # fmt: skip  (before any figure is made)
+    links: dict[Path, str] = {}
+
+    def figure(name: str) -> Path:
+        links[path := out.stage(f"figures/{name}")] = f"figures/{name}"
+        return path
+
     for name, by in GROUPINGS:
-        aggregate(seg, by).to_csv(tab_dir / f"by_{name}.csv", index=False)
+        aggregate(seg, by).to_csv(out.stage(f"tables/by_{name}.csv"), index=False)
     if passivity is not None:
-        passivity.curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
-        passivity.choices.to_csv(tab_dir / "gamma_choice.csv", index=False)
+        passivity.curves.to_csv(out.stage("tables/passivity_gamma.csv"), index=False)
+        passivity.choices.to_csv(out.stage("tables/gamma_choice.csv"), index=False)
 
     surfaces = sorted((set(seg["surface"]) | set(ep["surface"])) - {MISSING})
     controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
@@ -1035,6 +1074,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     ]
     if batch.notes:
         blocks.append(_Block("list", items=tuple(batch.notes)))
+    blocks += provenance_blocks(root)
 
     blocks += [_Block("h2", "1. Run summary"), _Block("table", table=summary)]
     blocks.append(_Block("h3", "Failed runs"))
@@ -1110,9 +1150,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         blocks.append(_Block("table", table=summary_table(seg, by), wide=True))
 
     blocks.append(_Block("h2", "3. Figures"))
-    produced: set[Path] = set()
     for run_id in history_runs:
-        path = fig_dir / f"history_{_safe_name(run_id)}.png"
+        path = figure(f"history_{_safe_name(run_id)}.png")
         try:
             hist = pd.read_parquet(batch.history_path(run_id))
         except Exception as exc:  # an optional file: report it, do not fail the report
@@ -1120,7 +1159,6 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             continue
         title = _history_title(ep, run_id)
         p, notes = plot_time_history(hist, path, title)
-        produced.add(p)
         blocks.append(
             _Block(
                 "figure",
@@ -1131,10 +1169,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         )
     if history_notes:
         blocks.append(_Block("list", items=tuple(f"note: {n}" for n in history_notes)))
-    for old in fig_dir.glob("history_*.png"):
-        if old not in produced:
-            old.unlink()
-    p, notes = plot_convergence(seg, fig_dir / "convergence.png")
+    p, notes = plot_convergence(seg, figure("convergence.png"))
     blocks.append(
         _Block(
             "figure",
@@ -1145,7 +1180,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             path=p,
         )
     )
-    p, notes = plot_paired_estimates(seg, fig_dir / "paired_estimates.png")
+    p, notes = plot_paired_estimates(seg, figure("paired_estimates.png"))
     blocks.append(
         _Block(
             "figure",
@@ -1156,7 +1191,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             path=p,
         )
     )
-    p, notes = plot_feel_comparison(feel_stats, fig_dir / "feel_comparison.png")
+    p, notes = plot_feel_comparison(feel_stats, figure("feel_comparison.png"))
     blocks.append(
         _Block(
             "figure",
@@ -1169,7 +1204,7 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     if passivity is not None:
         observed = seg[["surface", "final_gamma"]] if "final_gamma" in seg else None
         p, notes = plot_passivity_gamma(
-            passivity.curves, passivity.choices, fig_dir / "passivity_gamma.png", observed,
+            passivity.curves, passivity.choices, figure("passivity_gamma.png"), observed,
             passivity.candidates,
         )  # fmt: skip
         blocks.append(
@@ -1219,6 +1254,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         blocks.append(_Block("table", table=table, wide=True))
 
     md_path, html_path = root / "report.md", root / "report.html"
-    _write_text(md_path, _render_md(blocks, root))
-    _write_text(html_path, _render_html(blocks, f"SBW batch report: {root.name}"))
+    out.stage("report.md").write_text(_render_md(blocks, root, links), encoding="utf-8")
+    html_text = _render_html(blocks, f"SBW batch report: {root.name}")
+    out.stage("report.html").write_text(html_text, encoding="utf-8")
+    out.publish()  # every file into place at once, over the last report's files only
     return md_path, html_path

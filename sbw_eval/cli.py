@@ -501,8 +501,9 @@ def _cmd_batch(args: argparse.Namespace) -> int:
     summary = run_batch(
         args.sweep, args.out, workers=args.workers, engine=args.engine,
         max_attempts=args.max_attempts, ray_address=args.ray_address, progress=not args.json,
+        allow_mixed_provenance=args.allow_mixed_provenance,
     )  # fmt: skip
-    result = {
+    result: dict[str, Any] = {
         "out": str(summary.out_dir),
         "runs": summary.total,
         "ran": summary.ran,
@@ -510,7 +511,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         "failed": summary.failed,
     }
     if args.json:
-        _print_json(result)
+        _print_json({**result, **(summary.provenance or {})})
     else:
         _console().print(_table("Batch", [result], list(result)))
     return 0
@@ -729,6 +730,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", default="local", help="local or ray")
     p.add_argument("--max-attempts", type=int, default=2, help="attempts per run")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    p.add_argument(
+        "--allow-mixed-provenance", action="store_true",
+        help="resume a folder begun with other code, libraries, CPU or BLAS (runs say which)",
+    )  # fmt: skip
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_batch)
 

@@ -59,6 +59,7 @@ Layout of the output folder::
     passivity_setup.json  the plant, sensor, bounds and model those two were computed for
     .sbw-batch/lock       the batch lock (holds the PID of the running batch)
     .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
+    .sbw-batch/manifest.json provenance: code, libraries, CPU, BLAS (docs/provenance.md)
     .sbw-batch/tmp/       temporary files while they are written
 """
 
@@ -86,6 +87,8 @@ from typing import Any
 
 import pandas as pd
 
+from sbw_eval.batch import provenance
+from sbw_eval.batch.folder_guard import open_lock_file, refuse_symlinked_state
 from sbw_eval.batch.layout import (
     PASSIVITY_CHOICES,
     PASSIVITY_CURVES,
@@ -120,6 +123,9 @@ class BatchSummary:
         Output folder.
     total, ran, skipped, failed
         Runs in the sweep, runs executed now, runs already done, runs failed.
+    provenance
+        The batch manifest's ``provenance`` (this process's) and ``provenances``
+        (every one its runs came from), :mod:`sbw_eval.batch.provenance`.
     """
 
     out_dir: Path
@@ -127,6 +133,7 @@ class BatchSummary:
     ran: int
     skipped: int
     failed: int
+    provenance: dict[str, Any] | None = None
 
 
 # ------------------------------------------------------------------ atomic files
@@ -235,13 +242,16 @@ def _record(
 ) -> None:  # fmt: skip
     _write_json(
         out_dir / "runs" / f"{run.run_id}.json",
-        {
-            "episode": json_safe(episode),
-            "attempts": attempts,
-            "reruns_after_crash": reruns,
-            "wall_s": wall_s,
-            "files": files or {},
-        },
+        provenance.seal(
+            {
+                "episode": json_safe(episode),
+                "attempts": attempts,
+                "reruns_after_crash": reruns,
+                "wall_s": wall_s,
+                "files": files or {},
+                **provenance.record_fields(run),  # where it comes from
+            }
+        ),
         tmp_dir_of(out_dir),
     )
 
@@ -266,7 +276,7 @@ def read_record(out_dir: Path, run_id: str) -> dict[str, Any] | None:
         rec = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if not isinstance(rec, dict):
+    if not isinstance(rec, dict) or not provenance.is_sealed(rec):  # edited: not trusted
         return None
     ep = rec.get("episode")
     if not isinstance(ep, dict) or any(c not in ep for c in EPISODE_COLUMNS):
@@ -329,6 +339,8 @@ def _done(out_dir: Path, run: Run) -> bool:
     """Whether a run is finished: a sound ok record whose files match it."""
     rec = read_record(out_dir, run.run_id)
     if rec is None or rec["episode"]["status"] != "ok":
+        return False
+    if rec.get("inputs") != provenance.run_inputs(run.scenario):  # a file it read changed
         return False
     return verify_run_files(out_dir, run.run_id, rec) is None
 
@@ -835,6 +847,7 @@ def check_output_folder(out: Path, runs: list[Run]) -> None:
 
 def _writable_folder(out: Path) -> None:
     """Create ``out`` and the engine's folders; an OS refusal names the folder."""
+    refuse_symlinked_state(out)
     try:
         for sub in (STATE_DIR, f"{STATE_DIR}/tmp"):
             (out / sub).mkdir(parents=True, exist_ok=True)
@@ -858,7 +871,7 @@ def batch_lock(out: Path) -> Iterator[None]:
         earlier batch are still alive after :data:`LEFTOVER_WORKER_WAIT_S`.
     """
     path = out / STATE_DIR / "lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = open_lock_file(path)  # a symbolic link is refused, its target untouched
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -882,7 +895,7 @@ def batch_lock(out: Path) -> Iterator[None]:
 
 
 def _wait_for_leftover_workers(out: Path) -> None:
-    fd = os.open(out / STATE_DIR / "workers.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    fd = open_lock_file(out / STATE_DIR / "workers.lock")
     try:
         deadline = time.monotonic() + LEFTOVER_WORKER_WAIT_S
         while True:
@@ -938,6 +951,7 @@ def run_batch(
     max_attempts: int = 2,
     ray_address: str | None = None,
     progress: bool = False,
+    allow_mixed_provenance: bool = False,
 ) -> BatchSummary:
     """Run (or resume) a sweep into ``out_dir``.
 
@@ -957,6 +971,9 @@ def run_batch(
         Ray cluster address (``None``: a local Ray instance).
     progress
         Show a progress bar (rich) on stderr.
+    allow_mixed_provenance
+        Resume a folder begun with another provenance (code, libraries, CPU,
+        BLAS); each run record names the provenance it came from.
 
     Raises
     ------
@@ -981,6 +998,9 @@ def run_batch(
         with _signals_raise(), batch_lock(out):
             check_output_folder(out, runs)  # again, under the lock
             tmp = tmp_dir_of(out)
+            manifest = provenance.begin(
+                out, allow_mixed_provenance, lambda path, data: _write_json(path, data, tmp)
+            )  # a resume with another provenance is refused here, before anything is written
             for sub in ("runs", "histories"):
                 (out / sub).mkdir(exist_ok=True)
             _write_json(
@@ -1021,7 +1041,9 @@ def run_batch(
             f"{name}: batch stopped with {skipped + recorded} of {len(runs)} runs done; "
             f"run the same command again to resume ({out})",
         ) from None
-    return BatchSummary(out, len(runs), len(todo), skipped, failed)
+    here = provenance.current_provenance()
+    mixed = {"provenances": manifest["provenances"]} if len(manifest["provenances"]) > 1 else {}
+    return BatchSummary(out, len(runs), len(todo), skipped, failed, {"provenance": here, **mixed})
 
 
 def _dispatch(

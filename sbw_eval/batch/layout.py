@@ -16,6 +16,12 @@ STATE_DIR = ".sbw-batch"
 TABLE_MANIFEST = "tables.json"
 """File in :data:`STATE_DIR` with the SHA-256, size and rows of every table the batch wrote."""
 
+BATCH_MANIFEST = "manifest.json"
+"""File in :data:`STATE_DIR` with the batch's provenance (:mod:`sbw_eval.batch.provenance`)."""
+
+REPORT_MANIFEST = "report.json"
+"""File in :data:`STATE_DIR` listing the files the report wrote, with their SHA-256."""
+
 PASSIVITY_CURVES = "passivity_gamma"
 """Stem of the table of passivity margins and effective damping over γ, per case."""
 
@@ -34,6 +40,16 @@ def tmp_dir_of(out_dir: Path) -> Path:
 def manifest_path(out_dir: Path) -> Path:
     """The table manifest of the batch folder ``out_dir``."""
     return out_dir / STATE_DIR / TABLE_MANIFEST
+
+
+def batch_manifest_path(out_dir: Path) -> Path:
+    """The batch manifest (provenance) of the batch folder ``out_dir``."""
+    return out_dir / STATE_DIR / BATCH_MANIFEST
+
+
+def report_manifest_path(out_dir: Path) -> Path:
+    """The list of the report's own files in the batch folder ``out_dir``."""
+    return out_dir / STATE_DIR / REPORT_MANIFEST
 
 
 def file_digest(path: Path) -> dict[str, Any]:
