@@ -88,13 +88,18 @@ def provenance_table(prov: BatchProvenance) -> pd.DataFrame:
     columns: dict[str, list[str]] = {"": list(SHOWN_KEYS)}
     for pid, p in prov.provenances.items():
         n = len(prov.runs.get(pid, []))
-        columns[f"{pid} ({n} runs)"] = [_value(p.get(k)) for k in SHOWN_KEYS]
+        columns[f"{pid} ({n} run{'' if n == 1 else 's'})"] = [_value(p.get(k)) for k in SHOWN_KEYS]
     df = pd.DataFrame(columns)
     if len(prov.provenances) > 1:  # mark the keys that differ
         values = df.iloc[:, 1:]
         differs = values.nunique(axis=1) > 1
         df[""] = [f"{k} (differs)" if d else k for k, d in zip(df[""], differs, strict=True)]
     return df
+
+
+def provenance_line(pid: str, p: dict[str, Any]) -> str:
+    """One provenance as one line of text: ``key value, …`` in :data:`SHOWN_KEYS` order."""
+    return f"{pid}: " + ", ".join(f"{k} {_value(p.get(k))}" for k in SHOWN_KEYS)
 
 
 def runs_by_provenance(prov: BatchProvenance) -> list[str]:

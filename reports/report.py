@@ -55,7 +55,12 @@ from reports.plots import (
     plot_passivity_gamma,
     plot_time_history,
 )
-from reports.provenance import provenance_table, read_batch_provenance, runs_by_provenance
+from reports.provenance import (
+    provenance_line,
+    provenance_table,
+    read_batch_provenance,
+    runs_by_provenance,
+)
 from sbw_eval.batch.layout import PASSIVITY_CHOICES, PASSIVITY_CURVES, PASSIVITY_SETUP
 from sbw_eval.errors import ConfigFileError
 
@@ -966,21 +971,21 @@ def provenance_blocks(root: Path) -> list[_Block]:
     blocks = [_Block("h3", "Provenance")]
     if prov.note:
         return [*blocks, _Block("p", f"Provenance: {prov.note}.")]
-    mixed = len(prov.provenances) > 1
+    if len(prov.provenances) == 1:
+        ((pid, p),) = prov.provenances.items()
+        text = "Where these results come from (code, libraries, CPU, BLAS kernel; the input "
+        text += "files of each run are in runs/<run_id>.json): " + provenance_line(pid, p) + "."
+        return [*blocks, _Block("p", text)]
     blocks.append(
         _Block(
             "p",
-            f"Results of {len(prov.provenances)} provenances: the runs below came from "
-            "different code, libraries, CPU or BLAS (resumed with --allow-mixed-provenance); "
-            "compare them with care."
-            if mixed
-            else "Where these results come from: code (source digest), libraries, CPU and "
-            "BLAS kernel; per-run input files are in runs/<run_id>.json.",
+            f"Results of {len(prov.provenances)} provenances: the runs came from different "
+            "code, libraries, CPU or BLAS (resumed with --allow-mixed-provenance); compare "
+            "them with care.",
         )
     )
     blocks.append(_Block("table", table=provenance_table(prov), wide=True))
-    if mixed:
-        blocks.append(_Block("list", items=tuple(runs_by_provenance(prov))))
+    blocks.append(_Block("list", items=tuple(runs_by_provenance(prov))))
     return blocks
 
 

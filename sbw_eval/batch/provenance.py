@@ -401,4 +401,3 @@ def begin(out: Path, allow_mixed: bool, write: Any) -> dict[str, Any]:
     manifest = {**manifest, "provenances": {**manifest["provenances"], pid: here}}
     write(batch_manifest_path(out), manifest)
     return manifest
-

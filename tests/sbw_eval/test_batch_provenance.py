@@ -100,9 +100,10 @@ def test_the_inputs_of_a_run_are_hashed_shipped_and_users_files_alike(tmp_path):
 
     assert inputs[str(net.resolve())] == hashlib.sha256(b"<net/>").hexdigest()
     route.write_text("<routes><!-- changed --></routes>")
-    assert provenance.run_inputs(load_scenario(scenario))[str(route.resolve())] != inputs[
-        str(route.resolve())
-    ]
+    assert (
+        provenance.run_inputs(load_scenario(scenario))[str(route.resolve())]
+        != inputs[str(route.resolve())]
+    )
 
 
 def test_a_sealed_record_detects_any_edit():
@@ -218,7 +219,8 @@ def test_with_the_flag_a_mixed_resume_goes_on_and_the_report_lists_both(
     summary = run_batch(sweep, out, allow_mixed_provenance=True)
     assert summary.ran == 1 and summary.skipped == 1
     assert summary.provenance is not None and set(summary.provenance["provenances"]) == {
-        first, second
+        first,
+        second,
     }
     records = _records(out)
     assert records[rerun]["provenance"] == second
@@ -226,7 +228,7 @@ def test_with_the_flag_a_mixed_resume_goes_on_and_the_report_lists_both(
     assert set(_manifest(out)["provenances"]) == {first, second}
     md, _ = write_report(out)
     text = md.read_text()
-    assert f"{first} (1 runs)" in text and f"{second} (1 runs)" in text
+    assert f"{first} (1 run)" in text and f"{second} (1 run)" in text
     assert f"{second}: {rerun}" in text and "cpu (differs)" in text
 
 
