@@ -83,6 +83,18 @@ def test_the_source_digest_ignores_caches_and_follows_the_sources(tmp_path):
     assert provenance.source_digest(tmp_path, ["sbw_eval"]) != first
 
 
+def test_the_source_digest_is_the_same_for_a_copy_of_the_checkout_elsewhere(tmp_path):
+    import shutil
+
+    for package in provenance.PACKAGES:
+        shutil.copytree(
+            provenance.PROJECT_ROOT / package,
+            tmp_path / package,
+            ignore=shutil.ignore_patterns("*.nbi", "*.nbc"),  # another machine's caches differ
+        )
+    assert provenance.source_digest(tmp_path) == provenance.source_digest()
+
+
 def test_the_inputs_of_a_run_are_hashed_shipped_and_users_files_alike(tmp_path):
     from scenarios.schema import load_scenario
 
