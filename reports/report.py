@@ -12,12 +12,15 @@ A batch output folder ``DIR`` holds
 * ``passivity_gamma`` and ``gamma_choice`` (Parquet or CSV) and
   ``passivity_setup.json``: the passivity margins and the γ choice the batch
   computed when it assembled its tables (:mod:`sbw_eval.studies.passivity_gamma`);
-  a folder without them gets a note in their place.
+  a folder without them gets a note in their place;
+* ``.sbw-batch/manifest.json`` and the run records: the batch's provenance
+  (:mod:`reports.provenance`), shown near the top (:func:`provenance_blocks`).
 
 :func:`write_report` reads them and writes ``DIR/report.md``,
 ``DIR/report.html`` (figures embedded as base64 PNG, no external resources),
 the figures as PNG files in ``DIR/figures/`` and the aggregate tables as
-tidy CSV files in ``DIR/tables/``.
+tidy CSV files in ``DIR/tables/`` — each first under ``.sbw-batch/tmp``, and
+over no file but its own (:mod:`reports.outputs`).
 
 Aggregates are two-stage: each run's segments in a group are averaged first,
 then the report gives mean ± standard deviation over the runs of the group
