@@ -280,6 +280,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
         positive_int("--workers", args.workers, 1, 64)
         check_output_folder(out / "batch", load_sweep(args.sweep)[1])
+        from sbw_eval.batch.provenance import check_resume
+
+        check_resume(out / "batch", allow_mixed=False)  # another code version: refused now
     from sbw_eval.studies.compare_feel import run_compare_feel
     from sbw_eval.studies.controller_comparison import CONTROLLERS, run_controller_comparison
     from sbw_eval.studies.road_estimate import run_estimate

@@ -352,6 +352,48 @@ def _has_records(out: Path) -> bool:
     return runs.is_dir() and any(p.suffix == ".json" for p in runs.iterdir())
 
 
+def check_resume(out: Path, allow_mixed: bool) -> dict[str, Any] | None:
+    """Refuse to resume a folder begun with another provenance; writes nothing.
+
+    Parameters
+    ----------
+    out
+        The batch folder (it may not exist yet).
+    allow_mixed
+        Resume a folder begun with another provenance (``--allow-mixed-provenance``).
+
+    Returns
+    -------
+    dict or None
+        The folder's manifest, ``None`` when it has none yet.
+
+    Raises
+    ------
+    ConfigFileError
+        The folder was begun with another provenance (or with none recorded,
+        by an older version) and ``allow_mixed`` is false; the message names
+        every key that differs.
+    """
+    here = current_provenance()
+    manifest = read_manifest(out) if out.is_dir() else None
+    if manifest is None:
+        if out.is_dir() and _has_records(out) and not allow_mixed:
+            raise ConfigFileError(
+                str(out),
+                f"its runs have no provenance ({NO_PROVENANCE}); give a new --out folder, or "
+                "pass --allow-mixed-provenance to resume it anyway",
+            )
+        return None
+    if provenance_id(here) not in manifest["provenances"] and not allow_mixed:
+        diff = differences(here, manifest["provenance"])
+        raise ConfigFileError(
+            str(batch_manifest_path(out)),
+            "the batch was begun with another provenance (" + "; ".join(diff) + "); resume it "
+            "where it was begun, give a new --out folder, or pass --allow-mixed-provenance",
+        )
+    return manifest
+
+
 def begin(out: Path, allow_mixed: bool, write: Any) -> dict[str, Any]:
     """Record this process's provenance in the batch manifest, or refuse a mixed resume.
 
@@ -372,32 +414,16 @@ def begin(out: Path, allow_mixed: bool, write: Any) -> dict[str, Any]:
     Raises
     ------
     ConfigFileError
-        The folder was begun with another provenance (or with none recorded,
-        by an older version) and ``allow_mixed`` is false; the message names
-        every key that differs.  Nothing is written then.
+        As :func:`check_resume`; nothing is written then.
     """
     here = current_provenance()
     pid = provenance_id(here)
-    manifest = read_manifest(out)
+    manifest = check_resume(out, allow_mixed)
     if manifest is None:
-        if _has_records(out) and not allow_mixed:
-            raise ConfigFileError(
-                str(out),
-                f"its runs have no provenance ({NO_PROVENANCE}); give a new --out folder, or "
-                "pass --allow-mixed-provenance to resume it anyway",
-            )
         manifest = {"format": MANIFEST_FORMAT, "provenance": here, "provenances": {pid: here}}
-        write(batch_manifest_path(out), manifest)
+    elif pid in manifest["provenances"]:
         return manifest
-    if pid in manifest["provenances"]:
-        return manifest
-    if not allow_mixed:
-        diff = differences(here, manifest["provenance"])
-        raise ConfigFileError(
-            str(batch_manifest_path(out)),
-            "the batch was begun with another provenance (" + "; ".join(diff) + "); resume it "
-            "where it was begun, give a new --out folder, or pass --allow-mixed-provenance",
-        )
-    manifest = {**manifest, "provenances": {**manifest["provenances"], pid: here}}
+    else:
+        manifest = {**manifest, "provenances": {**manifest["provenances"], pid: here}}
     write(batch_manifest_path(out), manifest)
     return manifest
