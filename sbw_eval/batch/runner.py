@@ -26,6 +26,7 @@ from drivers.scripted import HandsOffDriver, TransitionDriver
 from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.rack_loop import rack_loop_verdict
 from scenarios.schema import ENV_IDS, Scenario
 
 EPISODE_COLUMNS = (
@@ -124,6 +125,7 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
     """Drive one episode of a scenario; returns its history and the env's end state."""
     env = make_env(scenario)
     try:
+        rack_loop = rack_loop_verdict(env.ego.config, scenario.speed.start_kph / 3.6, scenario.name)
         driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
         if lets_go_of_the_wheel(driver):
             env.ego.set_hand_damping(0.0)  # a driver who lets go has no hands on the wheel
@@ -171,7 +173,7 @@ def drive_episode(scenario: Scenario, run_id: str) -> tuple[EpisodeHistory, dict
             samples_per_step=n,
             sample_time_s=env.ego.sample_time_s,
             hand_wheel_inertia_kgm2=env.ego.config.plant.inertia_kgm2,
-            extra={"resolution_rad": env.ego.config.sensor.resolution_rad},
+            extra={"resolution_rad": env.ego.config.sensor.resolution_rad, "rack_loop": rack_loop},
         )
         diverged_at = env.ego.diverged_at_sample
         policy = getattr(driver, "policy_record", None)
