@@ -114,11 +114,18 @@ def _cmd_passivity(args: argparse.Namespace) -> int:
     coeffs = RenderingCoefficients(b_m=args.B_m, f_m=args.F_m, k_f=args.k_f, k_m=args.K_m)
     res = analyze(coeffs, args.gamma, plant, sensor, bounds)
     _finite_result("passivity", res.to_dict())
+    from sbw_eval.stack.rack_loop import cli_rack_loop
+
+    loop = cli_rack_loop(
+        args.rack_sensor_period_s, args.rack_resolution_deg, args.speed_kph, args.controller
+    ).to_dict()
     if args.json:
-        _print_json(res.to_dict())
+        _print_json({**res.to_dict(), **loop})
     else:
         cols = ["margin_5_33a", "margin_5_34a", "margin_5_34b", "margin_5_35", "e_f", "verdict"]
         _console().print(_table("Passivity of the rendering model (5.5)", [res.to_dict()], cols))
+        title = f"Rack loop at {args.speed_kph:g} km/h, {args.controller} (docs/rack-loop.md)"
+        _console().print(_table(title, [loop], list(loop)))
     return 0
 
 
@@ -613,6 +620,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resolution-deg", type=float, default=0.1, help="angle sensor Δ_s [deg]")
     p.add_argument("--T-s", type=float, default=1e-3, help="sample time T [s]")
     _bounds_arguments(p)
+    p.add_argument("--rack-sensor-period-s", type=float, default=1e-3, help="rack sensor [s]")
+    p.add_argument("--rack-resolution-deg", type=float, default=0.02, help="rack sensor [deg]")
+    p.add_argument("--speed-kph", type=float, default=35.0, help="rack-loop speed [km/h]")
+    p.add_argument("--controller", default="proposed", help="rack loop of this controller")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_passivity)
 

@@ -419,3 +419,45 @@ def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") ->
             math.degrees(design.resolution_rad), res.margin_per_s,
         )  # fmt: skip
     return design
+
+
+def cli_rack_loop(
+    period_s: float, resolution_deg: float, speed_kph: float, controller: str = "proposed"
+) -> RackLoopResult:
+    """The rack loop of the default configuration with a given rack sensor (``sbw-eval passivity``).
+
+    Parameters
+    ----------
+    period_s
+        Rack-sensor period [s]: a whole number (1 … 100) of the 1 ms kernel sample.
+    resolution_deg
+        Rack-sensor resolution [deg], in (0, 10].
+    speed_kph
+        Speed [km/h], in [0, 250].
+    controller
+        Built-in controller or plug-in path (whether it adapts ``k̂_r``).
+
+    Raises
+    ------
+    ParameterError
+        On a non-finite, non-positive or off-grid value (the field is named
+        by its option).
+    """
+    from dataclasses import replace
+
+    from sbw_eval.stack.faults import Faults, SensorFault
+    from sbw_eval.stack.simulate import SbwConfig
+
+    in_range("--rack-sensor-period-s", period_s, 0.0, 0.1, low_open=True)
+    in_range("--rack-resolution-deg", resolution_deg, 0.0, 10.0, low_open=True)
+    in_range("--speed-kph", speed_kph, 0.0, 250.0)
+    config = SbwConfig(controller=controller)
+    t = config.sensor.sample_time_s
+    n = round(period_s / t)
+    if n < 1 or abs(n * t - period_s) > 1e-9 * max(1.0, period_s):
+        raise ParameterError(
+            "--rack-sensor-period-s", f"must be a whole number (1 … 100) of {t:g} s, got {period_s}"
+        )
+    fault = SensorFault(period_samples=n, resolution_rad=math.radians(resolution_deg))
+    config = replace(config, faults=Faults(rack_sensor=fault))
+    return analyze_rack_loop(RackLoopDesign.from_config(config), speed_kph / 3.6)
