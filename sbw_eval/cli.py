@@ -289,6 +289,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         check_output_folder(out / "batch", load_sweep(args.sweep)[1])
     from sbw_eval.studies.compare_feel import run_compare_feel
     from sbw_eval.studies.controller_comparison import CONTROLLERS, run_controller_comparison
+    from sbw_eval.studies.gamma_map import gamma_sensitivity
     from sbw_eval.studies.road_estimate import run_estimate
 
     console = _console()
@@ -341,6 +342,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         ("estimate.json", estimates),
         ("compare_feel.json", feel),
         ("controllers.json", comparison),
+        ("gamma_sensitivity.json", gamma_sensitivity()),  # docs/gamma-bounds.md
     ):
         tmp = out / (name + ".tmp")
         tmp.write_text(json.dumps(obj, indent=2, allow_nan=False) + "\n")

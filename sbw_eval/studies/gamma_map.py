@@ -144,3 +144,78 @@ def gamma_map_figure(rows: list[GammaRow], path: str | Path, speed_kph: float) -
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+SENSITIVITY_ACCELS_RAD_S2 = (5.0, 10.0, 20.0, 50.0)
+"""Acceleration bounds of ``E_F`` the sensitivity table tries [rad/s²] (10: the default)."""
+
+
+def gamma_sensitivity(
+    speed_kph: float = 80.0,
+    accels_rad_s2: tuple[float, ...] = SENSITIVITY_ACCELS_RAD_S2,
+    max_rate_rad_s: float | None = None,
+) -> list[dict[str, Any]]:
+    """The γ the update picks against the ``E_F`` acceleration bound (docs/gamma-bounds.md).
+
+    Parameters
+    ----------
+    speed_kph
+        Speed of the map (:func:`gamma_map`) [km/h].
+    accels_rad_s2
+        Acceleration bounds [rad/s²], each > 0.
+    max_rate_rad_s
+        Rate bound [rad/s]; :class:`MotionBounds`'s default when ``None``.
+
+    Returns
+    -------
+    list of dict
+        Per bound: ``max_accel_rad_s2``, ``max_rate_rad_s``, the selected
+        ``gamma``, its ``max_passive_damping_nms_per_rad`` and
+        ``effective_damping`` [N·m·s/rad], and ``e_f_rad_s`` (5.28) at it.
+    """
+    from sbw_eval.stack.passivity import filter_energy_term
+
+    rate = MotionBounds().max_rate_rad_s if max_rate_rad_s is None else max_rate_rad_s
+    out = []
+    for acc in accels_rad_s2:
+        bounds = MotionBounds(max_rate_rad_s=rate, max_accel_rad_s2=acc)
+        rows = gamma_map(speed_kph, bounds)
+        sel = next(r for r in rows if r.selected)
+        out.append(
+            {
+                "speed_kph": float(speed_kph),
+                "max_accel_rad_s2": float(acc),
+                "max_rate_rad_s": float(rate),
+                "gamma": sel.gamma,
+                "max_passive_damping_nms_per_rad": sel.max_passive_damping_nms_per_rad,
+                "effective_damping": sel.effective_damping,
+                "e_f_rad_s": filter_energy_term(sel.gamma, 1e-3, bounds),
+            }
+        )
+    return out
+
+
+def weave_envelope(speeds_kph: tuple[float, ...], frequency_hz: float) -> list[dict[str, float]]:
+    """Peak hand-wheel rate and acceleration of the studies' weave (0.3 g on dry).
+
+    ``A ω`` and ``A ω²`` of the sinusoid ``A sin ωt`` with the amplitude of
+    :func:`sbw_eval.studies.road_estimate.weave_amplitude_rad` [rad/s], [rad/s²].
+    """
+    import math
+
+    from sbw_eval.studies.road_estimate import weave_amplitude_rad
+
+    w = 2.0 * math.pi * in_range("frequency_hz", frequency_hz, 0.0, 10.0, low_open=True)
+    rows = []
+    for v in speeds_kph:
+        amp = weave_amplitude_rad(in_range("speed_kph", v, 1.0, 250.0) / 3.6)
+        rows.append(
+            {
+                "speed_kph": float(v),
+                "frequency_hz": float(frequency_hz),
+                "amplitude_rad": amp,
+                "peak_rate_rad_s": amp * w,
+                "peak_accel_rad_s2": amp * w * w,
+            }
+        )
+    return rows

@@ -1,0 +1,164 @@
+"""The sampled rack-loop margin (sbw_eval.stack.rack_loop, docs/rack-loop.md)."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from sbw_eval.cli import main
+from sbw_eval.errors import ParameterError
+from sbw_eval.stack.faults import Faults, SensorFault
+from sbw_eval.stack.rack_loop import (
+    RackLoopBounds,
+    RackLoopDesign,
+    analyze_rack_loop,
+    cli_rack_loop,
+    decay_rate_per_s,
+    min_margin_over_speeds,
+    period_map,
+    plant_zoh,
+    spectral_radius,
+)
+from sbw_eval.studies.rack_loop_grid import confusion, grid, run_grid
+from sbw_eval.studies.road_estimate import study_config
+
+PASSIVITY = ["passivity", "--B-m", "0.012", "--K-m", "1.4", "--F-m", "0.35", "--k-f", "0.15",
+             "--gamma", "0.93"]  # fmt: skip
+
+
+def design(period: int = 1, controller: str = "proposed", **smc: float) -> RackLoopDesign:
+    cfg = study_config(controller)
+    cfg = replace(cfg, smc=replace(cfg.smc, **smc), faults=Faults(rack_sensor=SensorFault(
+        period_samples=period)))  # fmt: skip
+    return RackLoopDesign.from_config(cfg)
+
+
+def test_zoh_of_a_free_inertia_is_the_closed_form():
+    # M θ̈ = T: θ⁺ = θ + T ω + T² u / (2M), ω⁺ = ω + T u / M  (R.4)
+    phi, gam = plant_zoh(0.05, 0.0, 0.0, 1e-3)
+    np.testing.assert_allclose(phi, [[1.0, 1e-3], [0.0, 1.0]], atol=1e-15)
+    np.testing.assert_allclose(gam, [1e-6 / 0.1, 1e-3 / 0.05], rtol=1e-12)
+
+
+def test_zoh_of_a_damped_inertia_is_the_closed_form():
+    # M θ̈ + b θ̇ = T: ω⁺ = e^{-bT/M} ω + (1 − e^{-bT/M}) u / b
+    m, b, t = 0.05, 0.3, 1e-3
+    phi, gam = plant_zoh(m, b, 0.0, t)
+    a = math.exp(-b * t / m)
+    assert phi[1, 1] == pytest.approx(a, rel=1e-12)
+    assert gam[1] == pytest.approx((1 - a) / b, rel=1e-12)
+
+
+def test_decay_rate_is_the_log_of_the_radius_per_period():
+    assert decay_rate_per_s(math.exp(-0.004), 0.004) == pytest.approx(1.0)
+    assert decay_rate_per_s(1.0, 1e-3) == 0.0
+    assert decay_rate_per_s(0.0, 1e-3) == math.inf
+
+
+def test_the_adaptive_mode_scales_with_theta0_squared_over_rho():
+    # k̃ enters the torque with θ0 and is driven with θ0/ρ: (θ0, ρ) and (2θ0, 4ρ) are similar
+    a = spectral_radius(period_map(design(4, adaptation_rho=0.5), 10.0, 0.8))
+    b = spectral_radius(period_map(design(4, adaptation_rho=2.0), 10.0, 1.6))
+    assert a == pytest.approx(b, rel=1e-9)
+
+
+def test_without_adaptation_gain_the_k_mode_is_left_out():
+    assert period_map(design(), 10.0, 0.0).shape == (4, 4)
+    assert period_map(design(), 10.0, 0.5).shape == (5, 5)
+    assert period_map(design(controller="position-error"), 10.0, 0.5).shape == (4, 4)
+
+
+def test_a_slower_sensor_has_less_margin_and_turns_unstable():
+    v = 35.0 / 3.6
+    margins = [analyze_rack_loop(design(n), v).margin_per_s for n in (1, 2, 4)]
+    assert margins[0] > margins[1] > margins[2]
+    assert margins[0] > 0.0 > margins[2]
+    assert analyze_rack_loop(design(4), v).verdict == "unstable"
+    assert analyze_rack_loop(design(1), v).verdict == "stable"
+
+
+def test_slower_adaptation_stabilises_the_250_hz_loop():
+    v = 35.0 / 3.6
+    assert analyze_rack_loop(design(4, adaptation_rho=50.0), v).verdict == "stable"
+
+
+def test_operating_steer_follows_the_bicycle_model_and_its_cap():
+    d = design()
+    assert d.operating_steer_rad(20 / 3.6) > d.operating_steer_rad(50 / 3.6) > 0.0
+    capped = replace(d, bounds=RackLoopBounds(max_rack_steer_rad=1.0))
+    assert capped.operating_steer_rad(5.0) == 1.0
+
+
+def test_speed_range_takes_the_least_margin():
+    d = design(4)
+    lo, hi = 20 / 3.6, 80 / 3.6
+    worst = min(analyze_rack_loop(d, v).margin_per_s for v in np.linspace(lo, hi, 9))
+    assert min_margin_over_speeds(d, lo, hi).margin_per_s == worst
+    with pytest.raises(ParameterError, match="speed_max_mps"):
+        min_margin_over_speeds(d, hi, lo)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("period_samples", 0), ("resolution_rad", 0.0), ("resolution_rad", math.nan)],
+)
+def test_design_rejects_bad_sensors(field, value):
+    with pytest.raises(ParameterError, match=field):
+        replace(design(), **{field: value})
+
+
+def test_cli_rack_loop_matches_the_design():
+    res = cli_rack_loop(0.004, 0.1, 20.0)
+    assert res.verdict == "unstable" and res.margin_per_s < 0.0
+
+
+def test_passivity_prints_the_rack_loop(capsys):
+    code = main([*PASSIVITY, "--rack-sensor-period-s", "0.004", "--rack-resolution-deg", "0.1",
+                 "--speed-kph", "20", "--json"])  # fmt: skip
+    out, _ = capsys.readouterr()
+    assert code == 0
+    d = json.loads(out)
+    assert d["passive"] is True  # the hand-wheel chain alone says passive ...
+    assert d["loop_verdict"] == "unstable"  # ... the rack loop does not
+    assert d["min_rack_loop_margin"] < 0.0
+    assert main(PASSIVITY) == 0
+    out, _ = capsys.readouterr()
+    assert "min_rack_loop_margin" in out
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [("--rack-sensor-period-s", "0"), ("--rack-sensor-period-s", "-0.001"),
+     ("--rack-sensor-period-s", "0.0025"), ("--rack-sensor-period-s", "inf"),
+     ("--rack-resolution-deg", "0"), ("--rack-resolution-deg", "-0.1"),
+     ("--rack-resolution-deg", "nan"), ("--speed-kph", "nan")],
+)  # fmt: skip
+def test_passivity_rejects_bad_rack_sensors(capsys, option, value):
+    code = main([*PASSIVITY, option, value])
+    _, err = capsys.readouterr()
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith(f"error: {option}:")
+
+
+def test_fast_subset_has_no_false_stable():
+    points = [
+        p for p in grid(controllers=("proposed",), rates_hz=(1000, 250), resolutions_deg=(0.1,),
+                        speeds_kph=(20.0, 50.0), surfaces=("dry",))
+        if (p.rate_hz, p.speed_kph) in ((250, 20.0), (1000, 50.0))
+    ]  # fmt: skip
+    table = run_grid(points, duration_s=4.0)
+    bad = table[table.rate_hz == 250].iloc[0]
+    good = table[table.rate_hz == 1000].iloc[0]
+    assert bad.loop_verdict == "unstable" and bad.rack_lost and bad.broke
+    assert good.loop_verdict == "stable" and not good.rack_lost and not good.broke
+    assert (table.segment_loop_verdict == table.loop_verdict).all()
+
+
+@pytest.mark.slow
+def test_grid_has_no_false_stable_for_the_adaptive_controllers():
+    table = run_grid(grid(controllers=("proposed", "rack-force")), duration_s=8.0)
+    c = confusion(table, "rack_lost")
+    assert c["stable_broke"] == 0, table[(table.loop_verdict == "stable") & table.rack_lost]
+    assert c["unstable_broke"] > 0 and c["stable_held"] > 0
