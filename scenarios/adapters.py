@@ -23,18 +23,26 @@ from collections.abc import Callable
 from typing import Any
 
 from sbw_eval.errors import ParameterError
+from sbw_eval.stack.rack_loop import schedule_rack_gains
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.surfaces import NETWORK_SURFACE
 from scenarios.schema import SURFACE_PLACEHOLDER, Scenario
 
 
 def _common(scenario: Scenario) -> dict[str, Any]:
-    """Arguments every environment takes: controller and faults, duration, decision rate."""
+    """Arguments every environment takes: controller and faults, duration, decision rate.
+
+    The rack gains are scheduled for a slow rack sensor at the scenario's lowest
+    speed (:func:`sbw_eval.stack.rack_loop.schedule_rack_gains`; nominal sensors
+    unchanged).
+    """
     config = SbwConfig(
         controller=scenario.controller,
         actuator=scenario.actuator,
         faults=scenario.fault_spec.build(),
     )
+    speeds = [scenario.speed.start_kph, *(v for _, v in scenario.speed.profile or ())]
+    config = schedule_rack_gains(config, min(speeds) / 3.6)
     return {
         "config": config,
         "duration_s": scenario.duration_s,

@@ -42,13 +42,18 @@ filtered velocity estimate, adaptive-stiffness deviation.
 * (R.3) adaptation (4.10), explicit Euler as in the kernel, linearised at
   ``s_0 = 0``: ``k̃⁺ = k̃ − T λ θ_0 s / (M̂_r ρ)`` (0 for a controller that
   does not adapt ``k̂_r``).
-* (R.4) rack plant (4.8) under the linearised tyre load
-  ``T_load = K̄_r(v) θ + b̄_t(v) ω`` (the stack's own lateral-load model,
-  :class:`sbw_eval.stack.lateral_load.LateralLoadModel`), Coulomb friction
+* (R.4) rack plant (4.8) under the linearised tyre load ``T_load = K̄_r(v) θ``
+  (the stack's own lateral-load model,
+  :class:`sbw_eval.stack.lateral_load.LateralLoadModel`; its tyre damping
+  ``b̄_t(v)`` is left out: it is a fit at the 0.3 Hz weave of the vehicle's
+  lateral-dynamics lag, not a damping at the loop's 10–30 Hz modes, and with
+  it the analysis called every 250 Hz run at 80 km/h unstable, where
+  ``b̄_t < 0``, and the position-error baseline's broken 250 Hz runs at
+  20 km/h stable, where ``b̄_t > 0``), Coulomb friction
   removed (its incremental gain is 0 while sliding), the motor torque held
   over the sample (zero-order hold), discretised exactly:
   ``[θ, ω]⁺ = e^{A T} [θ, ω] + ∫₀ᵀ e^{A τ} dτ B T_m`` with
-  ``A = [[0, 1], [−K̄_r/M_r, −(b_r + b̄_t)/M_r]]``, ``B = [0, 1/M_r]``.
+  ``A = [[0, 1], [−K̄_r/M_r, −b_r/M_r]]``, ``B = [0, 1/M_r]``.
   ``k_0`` is the steady adapted value ``K̄_r(v)`` (0 without adaptation).
 * (R.5) one sensor period maps ``z`` by ``P = H^{N−1} U`` with ``U`` the
   sample with an update and ``H`` one without.  The loop is stable when the
@@ -66,6 +71,17 @@ filtered velocity estimate, adaptive-stiffness deviation.
   through the damping gain bounds the torque ripple it injects, reported as
   :attr:`RackLoopResult.quantization_torque_nm`; it does not move the
   verdict.
+
+* (R.8) gain schedule (:func:`schedule_rack_gains`, stable by design).  For a
+  rack sensor slower than the loop (``N > 1``) the IIR coefficient becomes
+  ``γ_N = γ^N`` — the same filter time constant in seconds, ``T/(1 − γ)``
+  per kernel sample, instead of one ``N`` times longer — and the adaptation
+  design value ``ρ`` is raised for the run's lowest speed until (R.6) holds:
+  since ``k̃`` enters (R.2) with ``θ_0`` and (R.3) with ``θ_0/ρ``, the loop
+  depends on ``θ_0²/ρ`` only, so a larger ``ρ`` is exactly a smaller
+  operating steer for the adaptive mode.  At ``N = 1`` nothing changes (the
+  default configurations keep their numbers bit for bit); a loop that is
+  unstable at ``θ_0 = 0`` cannot be mended by ``ρ`` and stays flagged.
 
 Sign convention of every margin here: positive is stable.
 """
@@ -140,7 +156,7 @@ class RackLoopDesign:
     adapts
         Whether the controller adapts ``k̂_r`` (4.10).
     load_model
-        ``K̄_r(v)`` and ``b̄_t(v)`` of the linearised tyre load (R.4).
+        ``K̄_r(v)`` of the linearised tyre load (R.4).
     vehicle
         Car whose bicycle model gives ``θ_op(v)`` (R.6).
     bounds
@@ -272,7 +288,7 @@ def period_map(
     design
         The rack loop.
     speed_mps
-        Speed of the linearisation [m/s] (``K̄_r``, ``b̄_t``).
+        Speed of the linearisation [m/s] (``K̄_r``).
     theta0_rad
         Operating rack steer ``θ_0`` [rad].
     friction_slope
@@ -285,8 +301,7 @@ def period_map(
     n = design.period_samples
     gamma = r.iir_gamma
     k_load = float(design.load_model.stiffness_nm_per_rad(speed_mps))
-    b_load = float(design.load_model.tyre_damping(speed_mps))
-    phi, gam = plant_zoh(r.inertia_kgm2, r.damping_nms_per_rad + b_load, k_load, t)
+    phi, gam = plant_zoh(r.inertia_kgm2, r.damping_nms_per_rad, k_load, t)  # (R.4)
     lam = g.lambda_per_s
     k0 = k_load if design.adapts else 0.0
     k_lin = sat_gain * g.switching_gain_nm / g.boundary_layer_rad_s
@@ -461,3 +476,55 @@ def cli_rack_loop(
     fault = SensorFault(period_samples=n, resolution_rad=math.radians(resolution_deg))
     config = replace(config, faults=Faults(rack_sensor=fault))
     return analyze_rack_loop(RackLoopDesign.from_config(config), speed_kph / 3.6)
+
+
+RHO_SCHEDULE_MAX = 1e4
+"""Largest factor (R.8) raises the adaptation design value ``ρ`` by [-]."""
+
+
+def schedule_rack_gains(config: SbwConfig, speed_min_mps: float) -> SbwConfig:
+    """The configuration with its rack gains scheduled on the rack-sensor rate and speed (R.8).
+
+    Parameters
+    ----------
+    config
+        Whole-vehicle configuration (its rack-sensor fault sets ``N``).
+    speed_min_mps
+        Lowest speed of the run [m/s] (the largest operating steer).
+
+    Returns
+    -------
+    SbwConfig
+        ``config`` itself when ``N = 1`` or the controller does not adapt
+        ``k̂_r`` and the loop is already stable; else a copy with
+        ``rack.iir_gamma = γ^N`` and ``smc.adaptation_rho`` raised (by at
+        most :data:`RHO_SCHEDULE_MAX`) until :func:`analyze_rack_loop` is
+        stable at ``speed_min_mps``, when any such ``ρ`` exists.
+    """
+    from dataclasses import replace
+
+    v = min(max(float(finite("speed_min_mps", speed_min_mps)), 0.0), 100.0)
+    n = config.faults.rack_sensor.period_samples
+    if n == 1:
+        return config
+    scheduled = replace(config, rack=replace(config.rack, iir_gamma=config.rack.iir_gamma**n))
+    design = RackLoopDesign.from_config(scheduled)
+    if not design.adapts or analyze_rack_loop(design, v).verdict == STABLE:
+        return scheduled
+    rho0 = config.smc.adaptation_rho
+
+    def stable(factor: float) -> bool:
+        d = replace(design, smc=replace(design.smc, adaptation_rho=rho0 * factor))
+        return analyze_rack_loop(d, v).verdict == STABLE
+
+    hi = 2.0
+    while hi < RHO_SCHEDULE_MAX and not stable(hi):
+        hi *= 2.0
+    if not stable(hi):
+        return scheduled  # no ρ mends it: the verdict stays unstable
+    lo = hi / 2.0
+    for _ in range(8):  # bisection to 0.3 % of the factor
+        mid = math.sqrt(lo * hi)
+        lo, hi = (lo, mid) if stable(mid) else (mid, hi)
+    factor = 1.25 * hi  # a quarter more than the limit: margin for θ beyond θ_op's instant
+    return replace(scheduled, smc=replace(scheduled.smc, adaptation_rho=rho0 * factor))

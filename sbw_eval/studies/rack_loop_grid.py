@@ -24,7 +24,7 @@ from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
 from sbw_eval.metrics.segments import score_segments
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.faults import Faults, SensorFault
-from sbw_eval.stack.rack_loop import RackLoopDesign, analyze_rack_loop
+from sbw_eval.stack.rack_loop import RackLoopDesign, analyze_rack_loop, schedule_rack_gains
 from sbw_eval.stack.simulate import SbwConfig, simulate_batch
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 from sbw_eval.surfaces import surface_mu
@@ -57,15 +57,17 @@ class GridPoint:
     resolution_deg: float
     speed_kph: float
     surface: str
+    scheduled: bool = False
 
     def config(self) -> SbwConfig:
-        """The study configuration with this rack sensor."""
+        """The study configuration with this rack sensor (its gains scheduled, (R.8), if asked)."""
         if 1000 % self.rate_hz:
             raise ParameterError("rate_hz", f"must divide 1000, got {self.rate_hz}")
         fault = SensorFault(
             period_samples=1000 // self.rate_hz, resolution_rad=np.deg2rad(self.resolution_deg)
         )
-        return replace(study_config(self.controller), faults=Faults(rack_sensor=fault))
+        config = replace(study_config(self.controller), faults=Faults(rack_sensor=fault))
+        return schedule_rack_gains(config, self.speed_kph / 3.6) if self.scheduled else config
 
 
 def grid(
@@ -74,10 +76,13 @@ def grid(
     resolutions_deg: tuple[float, ...] = RESOLUTIONS_DEG,
     speeds_kph: tuple[float, ...] = SPEEDS_KPH,
     surfaces: tuple[str, ...] = SURFACES,
+    scheduled: bool = False,
 ) -> list[GridPoint]:
-    """The full factorial grid."""
+    """The full factorial grid (as configured, or with the gains scheduled by (R.8))."""
     return [
-        GridPoint(controller=c, rate_hz=r, resolution_deg=d, speed_kph=v, surface=s)
+        GridPoint(
+            controller=c, rate_hz=r, resolution_deg=d, speed_kph=v, surface=s, scheduled=scheduled
+        )
         for c, r, d, v, s in itertools.product(
             controllers, rates_hz, resolutions_deg, speeds_kph, surfaces
         )
@@ -156,7 +161,7 @@ def run_grid(points: list[GridPoint], duration_s: float = 8.0) -> pd.DataFrame:
                 {
                     "controller": p.controller, "rate_hz": p.rate_hz,
                     "resolution_deg": p.resolution_deg, "speed_kph": p.speed_kph,
-                    "surface": p.surface, "loop_verdict": v.verdict,
+                    "surface": p.surface, "scheduled": p.scheduled, "loop_verdict": v.verdict,
                     "min_rack_loop_margin": v.margin_per_s,
                     "segment_loop_verdict": str(seg["loop_verdict"]),
                     "max_tracking_error_deg": float(np.nanmax(np.abs(err))),

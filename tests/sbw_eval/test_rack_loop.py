@@ -19,9 +19,10 @@ from sbw_eval.stack.rack_loop import (
     min_margin_over_speeds,
     period_map,
     plant_zoh,
+    schedule_rack_gains,
     spectral_radius,
 )
-from sbw_eval.studies.rack_loop_grid import confusion, grid, run_grid
+from sbw_eval.studies.rack_loop_grid import GridPoint, confusion, grid, run_grid
 from sbw_eval.studies.road_estimate import study_config
 
 PASSIVITY = ["passivity", "--B-m", "0.012", "--K-m", "1.4", "--F-m", "0.35", "--k-f", "0.15",
@@ -79,9 +80,37 @@ def test_a_slower_sensor_has_less_margin_and_turns_unstable():
     assert analyze_rack_loop(design(1), v).verdict == "stable"
 
 
-def test_slower_adaptation_stabilises_the_250_hz_loop():
+def test_slower_adaptation_stabilises_the_500_hz_loop_but_not_the_250_hz_one():
     v = 35.0 / 3.6
-    assert analyze_rack_loop(design(4, adaptation_rho=50.0), v).verdict == "stable"
+    assert analyze_rack_loop(design(2, adaptation_rho=5.0), v).verdict == "stable"
+    # at 250 Hz the filter's lag alone (γ = 0.85 per update) is too much: (R.8) shortens it
+    assert analyze_rack_loop(design(4, adaptation_rho=50.0), v).verdict == "unstable"
+
+
+def test_schedule_leaves_the_nominal_sensor_alone():
+    cfg = study_config("proposed")
+    assert schedule_rack_gains(cfg, 20 / 3.6) is cfg
+
+
+@pytest.mark.parametrize("speed_kph", [20.0, 35.0, 80.0])
+def test_schedule_makes_the_250_hz_loop_stable_by_design(speed_kph):
+    cfg = GridPoint(controller="proposed", rate_hz=250, resolution_deg=0.1, speed_kph=speed_kph,
+                    surface="dry").config()  # fmt: skip
+    before = analyze_rack_loop(RackLoopDesign.from_config(cfg), speed_kph / 3.6)
+    sched = schedule_rack_gains(cfg, speed_kph / 3.6)
+    after = analyze_rack_loop(RackLoopDesign.from_config(sched), speed_kph / 3.6)
+    assert after.verdict == "stable"
+    assert sched.rack.iir_gamma == pytest.approx(cfg.rack.iir_gamma**4)  # (R.8)
+    assert sched.smc.adaptation_rho >= cfg.smc.adaptation_rho
+    if before.verdict == "unstable" and speed_kph < 50.0:
+        assert sched.smc.adaptation_rho > cfg.smc.adaptation_rho
+
+
+def test_schedule_keeps_a_loop_it_cannot_mend_flagged():
+    cfg = GridPoint(controller="proposed", rate_hz=10, resolution_deg=0.1, speed_kph=35.0,
+                    surface="dry").config()  # fmt: skip
+    sched = schedule_rack_gains(cfg, 35 / 3.6)
+    assert analyze_rack_loop(RackLoopDesign.from_config(sched), 35 / 3.6).verdict == "unstable"
 
 
 def test_operating_steer_follows_the_bicycle_model_and_its_cap():
@@ -156,9 +185,23 @@ def test_fast_subset_has_no_false_stable():
     assert (table.segment_loop_verdict == table.loop_verdict).all()
 
 
+def test_the_scheduled_250_hz_loop_tracks():
+    points = grid(controllers=("proposed",), rates_hz=(250,), resolutions_deg=(0.2,),
+                  speeds_kph=(35.0,), surfaces=("wet",), scheduled=True)  # fmt: skip
+    row = run_grid(points, duration_s=4.0).iloc[0]
+    assert row.loop_verdict == "stable"
+    assert row.max_tracking_error_deg <= 2.0
+    assert row.torque_gradient_nm_per_deg > 0.0
+
+
 @pytest.mark.slow
-def test_grid_has_no_false_stable_for_the_adaptive_controllers():
-    table = run_grid(grid(controllers=("proposed", "rack-force")), duration_s=8.0)
+@pytest.mark.parametrize("scheduled", [False, True])
+def test_grid_has_no_false_stable_rack_loop(scheduled):
+    # every configuration of docs/rack-loop.md's table: a run whose rack loses the wheel
+    # (tracking past 5 deg or divergence) was called unstable before it ran
+    table = run_grid(grid(scheduled=scheduled), duration_s=8.0)
     c = confusion(table, "rack_lost")
     assert c["stable_broke"] == 0, table[(table.loop_verdict == "stable") & table.rack_lost]
-    assert c["unstable_broke"] > 0 and c["stable_held"] > 0
+    assert c["stable_held"] > 0
+    if not scheduled:
+        assert c["unstable_broke"] > 0
