@@ -145,7 +145,8 @@ def test_demo_writes_tables_and_figures(capsys, tmp_path):
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
     assert {"thesis_cases.png", "return_test.png", "thesis_cases.json", "return_test.json",
-            "estimate.json", "compare_feel.json", "batch"} <= names  # fmt: skip
+            "estimate.json", "compare_feel.json", "gamma_sensitivity.json",
+            "batch"} <= names  # fmt: skip
     assert len(json.loads((out / "estimate.json").read_text())) == 4
     batch = {p.name for p in (out / "batch").iterdir()}
     assert {"segments.parquet", "episodes.parquet", "report.md", "report.html"} <= batch
