@@ -13,14 +13,31 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+PNG_COLOURS = 128
+"""Palette size of the saved figures (line plots need far fewer; a palette PNG is ~4× smaller)."""
 
-def save_figure(fig: Figure, path: str | Path) -> Path:
-    """Save ``fig`` as PNG atomically (temp file, then rename) and close it."""
+
+def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
+    """Save ``fig`` as a compressed palette PNG atomically (temp file, then rename), close it.
+
+    The figure is rendered to RGBA, reduced to :data:`PNG_COLOURS` colours
+    (median cut) and written with the PNG optimiser, so a report that embeds
+    a dozen figures stays small.
+    """
+    import io
+
+    from PIL import Image
+
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, bbox_inches="tight", format="png")
     plt.close(fig)
+    buf.seek(0)
+    with Image.open(buf) as img:
+        small = img.convert("RGB").quantize(colors=PNG_COLOURS, method=Image.Quantize.MEDIANCUT)
+        small.save(tmp, format="PNG", optimize=True)
     os.replace(tmp, p)
     return p
 

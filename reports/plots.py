@@ -534,3 +534,81 @@ def plot_passivity_gamma(
     axd.legend(fontsize=6.5, ncol=2, loc="lower left")
     fig.suptitle("Passivity region and effective damping against γ (default sensor)")
     return save_figure(fig, path), notes
+
+
+def plot_paired_differences(
+    tidy: pd.DataFrame, metrics: dict[str, str], reference: str, path: str | Path
+) -> tuple[Path, list[str]]:
+    """Paired differences against the reference controller, one panel per metric.
+
+    Parameters
+    ----------
+    tidy
+        The scorecard's tidy table (:attr:`reports.scorecard.Scorecard.tidy`):
+        ``surface, controller, metric, mean_difference, ci95_low, ci95_high``.
+    metrics
+        Metric column → panel title (unit in brackets).
+    reference
+        The reference controller (the zero line of every panel).
+    path
+        Output PNG.
+
+    Notes
+    -----
+    A dot is the mean paired difference ``controller − reference`` over the
+    matched runs of a surface, the bar its 95 % bootstrap interval; a surface
+    without matched runs has no dot.
+    """
+    notes: list[str] = []
+    n = len(metrics)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(4.2 * cols, 2.9 * rows), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False).ravel()
+    others = tidy[tidy["controller"] != reference] if len(tidy) else tidy
+    surfaces = list(dict.fromkeys(tidy["surface"].astype(str))) if len(tidy) else []
+    controllers = list(dict.fromkeys(others["controller"].astype(str))) if len(others) else []
+    c_col = palette(controllers, CONTROLLER_COLORS)
+    width = 0.8 / max(1, len(controllers))
+    for ax, (metric, label) in zip(axes, metrics.items(), strict=False):
+        d = others[others["metric"] == metric] if len(others) else others
+        drawn = False
+        for j, c in enumerate(controllers):
+            dc = d[d["controller"] == c]
+            for i, s in enumerate(surfaces):
+                row = dc[dc["surface"] == s]
+                if row.empty:
+                    continue
+                m = float(row["mean_difference"].iloc[0])
+                if not np.isfinite(m):
+                    continue
+                lo, hi = float(row["ci95_low"].iloc[0]), float(row["ci95_high"].iloc[0])
+                x = i - 0.4 + (j + 0.5) * width
+                err = None
+                if np.isfinite(lo) and np.isfinite(hi):
+                    err = [[m - lo], [hi - m]]
+                ax.errorbar([x], [m], yerr=err, fmt="o", ms=4, color=c_col[c], capsize=2,
+                            lw=0.9, label=c if i == 0 or not drawn else None)  # fmt: skip
+                drawn = True
+        if not drawn:
+            note_on(ax, "no matched runs\nwith a value")
+            notes.append(f"paired-difference panel '{metric}' empty: no matched runs")
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.set_xticks(np.arange(len(surfaces)), surfaces, fontsize=8)
+        ax.set_title(f"Δ {label}", fontsize=9)
+        ax.grid(alpha=0.3, axis="y")
+    for ax in axes[n:]:
+        ax.set_visible(False)
+    handles, lbls = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in lbls:
+                handles.append(h)
+                lbls.append(lab)
+    if handles:
+        fig.legend(handles, lbls, loc="outside lower center", ncol=len(lbls), fontsize=8)
+    fig.suptitle(
+        f"Paired difference against {reference} over matched runs (95 % bootstrap interval)",
+        fontsize=10,
+    )
+    return save_figure(fig, path), notes

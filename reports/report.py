@@ -46,17 +46,32 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
+from reports.html_tables import datatable_html, datatables_assets
 from reports.integrity import REBUILD, check_file, check_report_outputs, check_tables, table_file
 from reports.plots import (
     FEEL_METRICS,
     plot_convergence,
     plot_feel_comparison,
+    plot_paired_differences,
     plot_paired_estimates,
     plot_passivity_gamma,
     plot_time_history,
 )
-from sbw_eval.batch.layout import PASSIVITY_CHOICES, PASSIVITY_CURVES, PASSIVITY_SETUP
-from sbw_eval.errors import ConfigFileError
+from reports.scorecard import (
+    SCORE_METRICS,
+    Scorecard,
+    build_scorecard,
+    cell_text,
+    run_values,
+    scorecard_frame,
+)
+from sbw_eval.batch.layout import (
+    CONTROLLERS_FILE,
+    PASSIVITY_CHOICES,
+    PASSIVITY_CURVES,
+    PASSIVITY_SETUP,
+)
+from sbw_eval.errors import ConfigFileError, ParameterError
 
 MISSING_TEXT = "—"
 """How a missing text value is shown (the same as :data:`MISSING`)."""
@@ -167,7 +182,18 @@ MISSING = "—"
 """How a missing value is shown."""
 
 _CSS = """
-body { font-family: sans-serif; margin: 1.5em auto; max-width: 1200px; color: #222; }
+body { font-family: sans-serif; margin: 1em auto; max-width: 1360px; padding: 0 12px;
+       color: #222; }
+nav.toc { font-size: 13px; margin: -0.5em 0 1em 0; }
+.scorewrap { max-width: 100%; overflow-x: auto; }
+table.scorecard { width: 100%; table-layout: fixed; font-size: 13px; }
+table.scorecard td, table.scorecard th { white-space: normal; text-align: center;
+       padding: 4px 6px; position: static; }
+table.scorecard th.metric { text-align: left; background: #f6f8fa; }
+table.scorecard td.best { background: #e3f4e1; font-weight: bold; }
+table.scorecard small { font-weight: normal; color: #555; }
+div.dt { max-width: 100%; overflow-x: auto; margin-bottom: 1.5em; font-size: 12px; }
+div.dt table { font-size: 12px; }
 h1, h2, h3 { color: #123; }
 table { border-collapse: separate; border-spacing: 0; font-size: 12px; margin: 0.5em 0 1.2em 0; }
 th, td { border: 1px solid #bbb; padding: 2px 6px; text-align: right; white-space: nowrap; }
@@ -177,7 +203,7 @@ td:first-child { background: #fff; }
 th:first-child { z-index: 2; }
 .wide { overflow: auto; max-height: 75vh; }
 figure { margin: 1em 0; }
-figure img { max-width: 100%; border: 1px solid #ddd; }
+figure img { max-width: 100%; height: auto; border: 1px solid #ddd; }
 figcaption { font-size: 13px; color: #444; }
 .note { font-size: 12px; color: #8a4b00; }
 """
@@ -278,6 +304,68 @@ def _label_actuators(df: pd.DataFrame) -> pd.DataFrame:
     return df
 
 
+MODEL_RENDERING_BUILT_INS = ("proposed", "proposed-no-update")
+"""Controllers taken to render the steering model in a folder without ``controllers.json``."""
+MARGIN_COLUMNS = ("min_margin_5_33a", "min_margin_5_35")
+"""Passivity margins of the rendering: empty for a controller that does not render the model."""
+
+
+def read_declarations(root: Path, notes: list[str]) -> dict[str, dict[str, Any]] | None:
+    """What the batch's controllers declare (``controllers.json``); ``None`` if absent.
+
+    Raises
+    ------
+    ConfigFileError
+        The file differs from the batch's manifest (damaged).
+    """
+    path = root / CONTROLLERS_FILE
+    if not path.is_file():
+        notes.append(
+            f"{CONTROLLERS_FILE} absent (a batch of an older version): controllers are shown "
+            "by their references, passivity margins for "
+            f"{', '.join(MODEL_RENDERING_BUILT_INS)} only"
+        )
+        return None
+    check_file(root, path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ConfigFileError(str(path), f"cannot be read as JSON: {exc}; {REBUILD}") from exc
+    if not isinstance(data, dict) or not all(
+        isinstance(v, dict) and isinstance(v.get("name"), str) for v in data.values()
+    ):
+        raise ConfigFileError(str(path), f"is not an object of controller declarations; {REBUILD}")
+    return data
+
+
+def _declared(
+    df: pd.DataFrame, declared: dict[str, dict[str, Any]] | None
+) -> pd.DataFrame:
+    """Controllers by their declared names; margins emptied where the model is not rendered.
+
+    A declared name that two references share keeps the references apart
+    (the reference is kept for both).
+    """
+    if "controller" not in df.columns:
+        return df
+    df = df.copy()
+    refs = df["controller"].astype(str)
+    if declared is None:
+        renders = refs.isin(MODEL_RENDERING_BUILT_INS)
+    else:
+        renders = refs.map(
+            lambda r: bool(declared.get(r, {}).get("renders_steering_model", False))
+        ).astype(bool)
+        names = {r: str(v["name"]) for r, v in declared.items()}
+        taken = pd.Series(list(names.values())).value_counts()
+        mapping = {r: n if taken[n] == 1 else r for r, n in names.items()}
+        df["controller"] = refs.map(lambda r: mapping.get(r, r))
+    for col in MARGIN_COLUMNS:
+        if col in df.columns:
+            df[col] = df[col].astype(np.float64).where(renders.to_numpy())
+    return df
+
+
 def _read_sweep(root: Path, notes: list[str]) -> list[dict[str, Any]] | None:
     """The runs of ``sweep.json`` (a list, or an object with ``runs``); ``None`` if absent."""
     path = root / "sweep.json"
@@ -344,15 +432,16 @@ def load_batch(out_dir: str | Path) -> BatchTables:
     raw_segments = _read_table(root, "segments", SEGMENT_REQUIRED)
     episodes = _read_table(root, "episodes", EPISODE_REQUIRED)
     check_tables(root, {"episodes": episodes, "segments": raw_segments})  # damaged: refused
-    segments = _label_actuators(_normalise(raw_segments))
     notes: list[str] = []
+    declared = read_declarations(root, notes)
+    segments = _label_actuators(_declared(_normalise(raw_segments), declared))
     _merge_bookkeeping(root, episodes, notes)
     absent = [c for c in EPISODE_DEFAULTS if c not in episodes.columns]
     for col in absent:
         episodes[col] = EPISODE_DEFAULTS[col]
     if absent:
         notes.append(f"episodes table lacks {absent}; shown as defaults")
-    episodes = _label_actuators(_normalise(episodes))
+    episodes = _label_actuators(_declared(_normalise(episodes), declared))
     episodes["status"] = episodes["status"].str.strip().str.lower()
     sort = [c for c in ("run_id", "segment_index", "start_s") if c in segments.columns]
     segments = segments.sort_values(sort, kind="stable").reset_index(drop=True)
@@ -740,8 +829,13 @@ def segment_table(segments: pd.DataFrame) -> pd.DataFrame:
     return _formatted(segments)
 
 
-def segment_tables(segments: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]]:
+def segment_tables(
+    segments: pd.DataFrame, formatted: bool = True
+) -> list[tuple[str, str, pd.DataFrame]]:
     """The per-segment table split into :data:`SEGMENT_FAMILIES`.
+
+    ``formatted`` gives display text (4 significant digits); otherwise the
+    raw values (for the sortable HTML tables).
 
     Returns
     -------
@@ -751,30 +845,39 @@ def segment_tables(segments: pd.DataFrame) -> list[tuple[str, str, pd.DataFrame]
         have; columns of no family come last in an "Other columns" table.
     """
     key = [c for c in SEGMENT_KEY if c in segments]
+    show = _formatted if formatted else (lambda df: df.reset_index(drop=True))
     out: list[tuple[str, str, pd.DataFrame]] = []
     used = set(key)
     for title, how, cols in SEGMENT_FAMILIES:
         have = [c for c in cols if c in segments]
         used.update(have)
         if have:
-            out.append((title, how, _formatted(segments[[*key, *have]])))
+            out.append((title, how, show(segments[[*key, *have]])))
     rest = [c for c in segments.columns if c not in used]
     if rest:
         out.append(("Other columns", "Columns of the table that no family above holds.",
-                    _formatted(segments[[*key, *rest]])))  # fmt: skip
+                    show(segments[[*key, *rest]])))  # fmt: skip
     return out
 
 
-def select_history_runs(batch: BatchTables, max_runs: int = 16) -> tuple[list[str], list[str]]:
-    """One run per environment and surface for the time-history figures.
+MODEL_BASED = "model-based"
+"""The driver whose runs the time-history figures prefer (its weave excites the estimator)."""
 
-    Prefers the ``proposed`` controller, then the first seed, among successful
-    runs whose history file exists.
+
+def select_history_runs(
+    batch: BatchTables, max_runs: int = 16, reference: str = PROPOSED
+) -> tuple[list[str], list[str]]:
+    """One run per surface for the time-history figures.
+
+    Among successful runs with a stored history on a single surface, prefers
+    the model-based driver, then runs whose segments are identifiable for
+    the estimator (the most identifiable first), then the reference
+    controller, then the own road, then the first seed.
 
     Returns
     -------
     run_ids
-        Selected runs, by environment then surface.
+        Selected runs, by surface.
     notes
         Surfaces without a stored history, and a note when ``max_runs`` cut the list.
     """
@@ -784,20 +887,28 @@ def select_history_runs(batch: BatchTables, max_runs: int = 16) -> tuple[list[st
         ep["surface"] = ep["run_id"].map(first).fillna(MISSING)
     if "env" not in ep:
         ep["env"] = MISSING
-    ep["_rank"] = (ep["controller"] != PROPOSED).astype(int)
+    ident = identifiable_mask(batch.segments)
+    per_run = ident.groupby(batch.segments["run_id"]).sum()
+    ep["_ident"] = -ep["run_id"].map(per_run).fillna(0).astype(float)
+    ep["_driver"] = (ep["driver"] != MODEL_BASED).astype(int)
+    ep["_rank"] = (ep["controller"] != reference).astype(int)
+    ep["_env"] = (ep["env"] != "sbw/Road-v0").astype(int)
     ep = ep.sort_values(
-        ["env", "surface", "_rank", "seed", "run_id"], kind="stable", na_position="last"
-    )
+        ["surface", "_driver", "_ident", "_rank", "_env", "seed", "run_id"],
+        kind="stable", na_position="last",
+    )  # fmt: skip
     chosen: list[str] = []
     notes: list[str] = []
-    for (env, surface), g in ep.groupby(["env", "surface"], sort=True):
+    for surface, g in ep.groupby("surface", sort=True):
+        if surface in (MISSING, "mixed"):
+            continue
         found = [r for r in g["run_id"] if batch.history_path(r).is_file()]
         if found:
             chosen.append(found[0])
         else:
-            notes.append(f"no stored history for any successful run on {env} / {surface!r}")
+            notes.append(f"no stored history for any successful run on {surface!r}")
     if len(chosen) > max_runs:
-        notes.append(f"time histories limited to {max_runs} of {len(chosen)} env/surface pairs")
+        notes.append(f"time histories limited to {max_runs} of {len(chosen)} surfaces")
     return chosen[:max_runs], notes
 
 
@@ -881,16 +992,27 @@ def read_passivity_tables(root: Path) -> PassivityTables | None:
 
 
 # --------------------------------------------------------------------------- documents
+MAX_INLINE_ROWS = 1000
+"""Most rows of a per-segment table written into the report (the rest: segments.csv)."""
+MAX_LIST_ROWS = 200
+"""Most rows of the failed-run and incident tables written into the report."""
+
+
 @dataclass(frozen=True)
 class _Block:
-    """One element of the document, rendered to both Markdown and HTML."""
+    """One element of the document, rendered to both Markdown and HTML.
 
-    kind: Literal["h1", "h2", "h3", "p", "list", "table", "figure"]
+    ``raw`` carries its own HTML (``html``) beside the Markdown ``text``;
+    ``datatable`` is a sortable table of raw values (``table``, id ``text``).
+    """
+
+    kind: Literal["h1", "h2", "h3", "p", "list", "table", "figure", "raw", "datatable"]
     text: str = ""
     items: tuple[str, ...] = ()
     table: pd.DataFrame | None = None
     path: Path | None = None
     wide: bool = False
+    html: str = ""
 
 
 def _md_cell(text: Any) -> str:
@@ -909,12 +1031,14 @@ def _render_md(blocks: list[_Block], root: Path) -> str:
     for b in blocks:
         if b.kind in ("h1", "h2", "h3"):
             out.append("#" * int(b.kind[1]) + " " + b.text)
-        elif b.kind == "p":
+        elif b.kind in ("p", "raw"):
             out.append(b.text)
         elif b.kind == "list":
             out.append("\n".join(f"- {i}" for i in b.items))
         elif b.kind == "table" and b.table is not None:
             out.append(_md_table(b.table) if len(b.table) else "*(no rows)*")
+        elif b.kind == "datatable" and b.table is not None:
+            out.append(_md_table(_formatted(b.table)) if len(b.table) else "*(no rows)*")
         elif b.kind == "figure" and b.path is not None:
             rel = b.path.relative_to(root).as_posix()
             out.append(f"![{b.text}]({rel})\n\n*{b.text}*")
@@ -923,25 +1047,47 @@ def _render_md(blocks: list[_Block], root: Path) -> str:
     return "\n\n".join(out) + "\n"
 
 
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "section"
+
+
 def _render_html(blocks: list[_Block], title: str) -> str:
     esc = html.escape
+    tables = [b for b in blocks if b.kind == "datatable" and b.table is not None and len(b.table)]
+    dt_head, dt_body = datatables_assets() if tables else ("", "")
+    h2 = [b.text for b in blocks if b.kind == "h2"]
+    nav = " · ".join(f'<a href="#{_slug(t)}">{esc(t)}</a>' for t in h2)
     out = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{esc(title)}</title>",
-        f"<style>{_CSS}</style></head><body>",
+        f"<style>{_CSS}</style>{dt_head}</head><body>",
     ]
     for b in blocks:
-        if b.kind in ("h1", "h2", "h3"):
-            out.append(f"<{b.kind}>{esc(b.text)}</{b.kind}>")
+        if b.kind == "h1":
+            out.append(f"<h1>{esc(b.text)}</h1>")
+            if nav:
+                out.append(f'<nav class="toc">{nav}</nav>')
+        elif b.kind == "h2":
+            out.append(f'<h2 id="{_slug(b.text)}">{esc(b.text)}</h2>')
+        elif b.kind == "h3":
+            out.append(f"<h3>{esc(b.text)}</h3>")
         elif b.kind == "p":
             out.append(f"<p>{esc(b.text)}</p>")
+        elif b.kind == "raw":
+            out.append(b.html)
         elif b.kind == "list":
             out.append("<ul>" + "".join(f"<li>{esc(i)}</li>" for i in b.items) + "</ul>")
         elif b.kind == "table" and b.table is not None:
             if len(b.table):
                 t = b.table.to_html(index=False, escape=True, border=0, na_rep=MISSING)
                 out.append(f'<div class="wide">{t}</div>' if b.wide else t)
+            else:
+                out.append("<p><em>(no rows)</em></p>")
+        elif b.kind == "datatable" and b.table is not None:
+            if len(b.table):
+                out.append(f'<div class="dt">{datatable_html(b.text, b.table)}</div>')
             else:
                 out.append("<p><em>(no rows)</em></p>")
         elif b.kind == "figure" and b.path is not None:
@@ -951,12 +1097,13 @@ def _render_html(blocks: list[_Block], title: str) -> str:
                 f'<figure><img src="data:image/png;base64,{data}" alt="{esc(b.text)}">'
                 f"<figcaption>{esc(b.text)}</figcaption>{notes}</figure>"
             )
+    out.append(dt_body)
     out.append("</body></html>")
     return "\n".join(out) + "\n"
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` atomically (temp file, then rename)."""
+    """Write ``text`` atomically (temp file, then rename): every text file of the report."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
@@ -977,8 +1124,60 @@ def _history_title(episodes: pd.DataFrame, run_id: str) -> str:
     )
 
 
-def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path, Path]:
+def _scorecard_html(card: Scorecard, surface: str) -> str:
+    """One surface's scorecard: metrics down, controllers across, best cell marked."""
+    esc = html.escape
+    head = "".join(
+        f'<th class="{"ref" if c == card.reference else ""}">{esc(c)}'
+        + ("<br><small>reference</small>" if c == card.reference else "")
+        + "</th>"
+        for c in card.controllers
+    )
+    body = []
+    for m, (header, direction) in SCORE_METRICS.items():
+        cells = []
+        for c in card.controllers:
+            value, diff = cell_text(card, surface, c, m)
+            best = c in card.best.get((surface, m), ())
+            cls = ' class="best"' if best else ""
+            star = " ★" if best else ""
+            sub = f"<br><small>{esc(diff)}</small>" if diff and diff != "reference" else ""
+            cells.append(f"<td{cls}>{esc(value)}{star}{sub}</td>")
+        hint = {"lower": "lower is better", "higher": "higher is better"}.get(
+            direction, "a design target"
+        )
+        body.append(
+            f'<tr><th class="metric">{esc(header)}<br><small>{hint}</small></th>'
+            + "".join(cells)
+            + "</tr>"
+        )
+    return (
+        f'<table class="scorecard"><thead><tr><th>{esc(surface)}</th>{head}</tr></thead>'
+        f"<tbody>{''.join(body)}</tbody></table>"
+    )
+
+
+def _bounded(df: pd.DataFrame, limit: int, what: str) -> tuple[pd.DataFrame, str]:
+    """The first ``limit`` rows of ``df`` and a sentence when rows were left out."""
+    if len(df) <= limit:
+        return df, ""
+    return df.head(limit), (
+        f"The first {limit} of {len(df)} {what} are shown; the whole table is in the batch "
+        "folder's CSV/Parquet files."
+    )
+
+
+def write_report(
+    out_dir: str | Path, max_history_runs: int = 16, reference: str = PROPOSED
+) -> tuple[Path, Path]:
     """Write the batch report of a batch output folder.
+
+    The report answers first: a scorecard per surface (controllers side by
+    side, paired against ``reference`` over matched runs,
+    :mod:`reports.scorecard`), then incidents and the run summary, the
+    aggregates, the figures, the passivity tables and last the per-segment
+    tables (sortable and filterable; at most :data:`MAX_INLINE_ROWS` rows
+    each in the page).
 
     Parameters
     ----------
@@ -986,6 +1185,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         The batch output folder ``DIR`` (see the module docstring).
     max_history_runs
         Most time-history figures (one per surface).
+    reference
+        Controller (declared name) the scorecard pairs the others against.
 
     Returns
     -------
@@ -999,16 +1200,24 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     ConfigFileError
         ``DIR``, ``segments`` or ``episodes`` is missing or unreadable; nothing
         is written then.
+    ParameterError
+        ``reference`` is not a controller of the batch.
     """
     batch = load_batch(out_dir)
     root, seg, ep = batch.root, batch.segments, batch.episodes
+    controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
+    if controllers and reference not in controllers:
+        raise ParameterError(
+            "--reference", f"must be a controller of the batch, one of {controllers}"
+        )
     check_report_outputs(root)
     fig_dir, tab_dir = root / "figures", root / "tables"
 
     summary, failed, incidents = run_summary(ep, seg, batch.sweep)
-    history_runs, history_notes = select_history_runs(batch, max_history_runs)
+    history_runs, history_notes = select_history_runs(batch, max_history_runs, reference)
     passivity = read_passivity_tables(root)
     feel_stats = aggregate(seg, ("surface", "controller"), tuple(FEEL_METRICS))
+    card = build_scorecard(run_values(scored_view(seg), ep), reference)
 
     fig_dir.mkdir(parents=True, exist_ok=True)
     tab_dir.mkdir(parents=True, exist_ok=True)
@@ -1016,12 +1225,12 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         old.unlink()
     for name, by in GROUPINGS:
         aggregate(seg, by).to_csv(tab_dir / f"by_{name}.csv", index=False)
+    card.tidy.to_csv(tab_dir / "scorecard.csv", index=False)
     if passivity is not None:
         passivity.curves.to_csv(tab_dir / "passivity_gamma.csv", index=False)
         passivity.choices.to_csv(tab_dir / "gamma_choice.csv", index=False)
 
     surfaces = sorted((set(seg["surface"]) | set(ep["surface"])) - {MISSING})
-    controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
     drivers = sorted((set(seg["driver"]) | set(ep["driver"])) - {MISSING})
     n_ok = int((ep["status"] == "ok").sum())
     blocks: list[_Block] = [
@@ -1036,11 +1245,62 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
     if batch.notes:
         blocks.append(_Block("list", items=tuple(batch.notes)))
 
-    blocks += [_Block("h2", "1. Run summary"), _Block("table", table=summary)]
-    blocks.append(_Block("h3", "Failed runs"))
-    blocks.append(
-        _Block("table", table=failed, wide=True) if len(failed) else _Block("p", "No run failed.")
+    # ------------------------------------------------------------- 1. scorecard
+    blocks.append(_Block("h2", "Scorecard"))
+    dup = (
+        f" Seeds that gave a scenario identical results are counted once "
+        f"({card.duplicate_seeds} duplicate runs or pairs left out)."
+        if card.duplicate_seeds
+        else " No two seeds gave identical results."
     )
+    blocks.append(
+        _Block(
+            "p",
+            f"How to read this: per surface, each controller's mean over its runs and, below "
+            f"it, the paired difference against the reference {reference!r} (controller − "
+            "reference) over matched runs (same scenario, speed, driver, seed and faults) with "
+            "its 95 % bootstrap interval and the number of matched runs n. ★ marks the best "
+            "mean where a direction is better (HF torque and the estimator); torque gradient "
+            "and hysteresis are design targets and have no best. The estimator counts "
+            "identifiable segments only (converged k of n identifiable). Tidy numbers: "
+            "tables/scorecard.csv." + dup,
+        )
+    )
+    if not card.surfaces:
+        blocks.append(_Block("p", "No run has a single-surface segment to score."))
+    for surface in card.surfaces:
+        frame = scorecard_frame(card, surface)
+        blocks.append(
+            _Block(
+                "raw",
+                f"**{surface}**\n\n" + _md_table(frame),
+                html=f'<div class="scorewrap">{_scorecard_html(card, surface)}</div>',
+            )
+        )
+    p, notes = plot_paired_differences(
+        card.tidy, {m: h for m, (h, _) in SCORE_METRICS.items()}, reference,
+        fig_dir / "paired_differences.png",
+    )  # fmt: skip
+    blocks.append(
+        _Block(
+            "figure",
+            f"Paired difference of each controller against {reference} per surface: dot the "
+            "mean over matched runs, bar its 95 % bootstrap interval.",
+            items=tuple(notes),
+            path=p,
+        )
+    )
+
+    # ------------------------------------------------------------- 2. incidents
+    blocks.append(_Block("h2", "Incidents"))
+    blocks.append(_Block("h3", "Failed runs"))
+    if len(failed):
+        shown, cut = _bounded(failed, MAX_LIST_ROWS, "failed runs")
+        blocks.append(_Block("table", table=shown, wide=True))
+        if cut:
+            blocks.append(_Block("p", cut))
+    else:
+        blocks.append(_Block("p", "No run failed."))
     blocks.append(_Block("h3", "Collisions, off-road and divergences"))
     blocks.append(
         _Block(
@@ -1053,31 +1313,39 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             "more than the road can give.",
         )
     )
-    blocks.append(
-        _Block("table", table=incidents, wide=True)
-        if len(incidents)
-        else _Block("p", "No run collided, left the road or diverged.")
-    )
+    if len(incidents):
+        shown, cut = _bounded(incidents, MAX_LIST_ROWS, "incidents")
+        blocks.append(_Block("table", table=shown, wide=True))
+        if cut:
+            blocks.append(_Block("p", cut))
+    else:
+        blocks.append(_Block("p", "No run collided, left the road or diverged."))
+
+    # ------------------------------------------------------------- 3. run summary
+    blocks += [_Block("h2", "Run summary"), _Block("table", table=summary)]
     if batch.sweep is not None:
         missing = sorted({str(r["run_id"]) for r in batch.sweep} - set(ep["run_id"]))
         if missing:
-            shown = missing[:20] + (
+            shown_ids = missing[:20] + (
                 [f"… and {len(missing) - 20} more"] if len(missing) > 20 else []
             )
             blocks.append(_Block("p", "Planned runs without an episode row (batch incomplete?):"))
-            blocks.append(_Block("list", items=tuple(shown)))
+            blocks.append(_Block("list", items=tuple(shown_ids)))
 
     blocks += [
-        _Block("h2", "2. Aggregates"),
+        _Block("h2", "Aggregates"),
         _Block(
             "p",
             "Cells are mean ± std (n): each run's segments in the group are averaged first, "
             "then mean and standard deviation are taken over the runs (seeds, speeds, "
-            "scenarios); n counts runs with a value, — means no value. The estimator columns "
-            "use only identifiable segments, the estimate and the settled truth the same "
-            "ones (paired), so their n agree; convergence time is over converged segments "
-            "only and the converged fraction counts identifiable segments. Return-test "
-            "numbers use complete windows only. Tidy numbers: tables/by_*.csv.",
+            "scenarios, drivers: a spread over different conditions, not an error bar; the "
+            "scorecard above pairs the runs instead); n counts runs with a value, — means no "
+            "value. The estimator columns use only identifiable segments, the estimate and "
+            "the settled truth the same ones (paired), so their n agree; convergence time is "
+            "over converged segments only and the converged fraction counts identifiable "
+            "segments. Return-test numbers use complete windows only. Passivity margins are "
+            "given only for controllers that render the steering model. Tidy numbers: "
+            "tables/by_*.csv.",
         ),
         _Block("h3", "Road estimator, paired per surface × controller"),
         _Block(
@@ -1109,7 +1377,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         blocks.append(_Block("h3", titles[name]))
         blocks.append(_Block("table", table=summary_table(seg, by), wide=True))
 
-    blocks.append(_Block("h2", "3. Figures"))
+    # ------------------------------------------------------------- 4. figures
+    blocks.append(_Block("h2", "Figures"))
     produced: set[Path] = set()
     for run_id in history_runs:
         path = fig_dir / f"history_{_safe_name(run_id)}.png"
@@ -1161,7 +1430,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         _Block(
             "figure",
             "Feel metrics per controller and surface: torque gradient, hysteresis area and "
-            "high-frequency torque RMS (mean ± std over runs).",
+            "high-frequency torque RMS (mean ± std over runs of different conditions; the "
+            "scorecard's paired differences are the comparison).",
             items=tuple(notes),
             path=p,
         )
@@ -1183,7 +1453,8 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
             )
         )
 
-    blocks.append(_Block("h2", "4. Passivity and the γ choice"))
+    # ------------------------------------------------------------- 5. passivity
+    blocks.append(_Block("h2", "Passivity and the γ choice"))
     if passivity is None:
         names = f"{PASSIVITY_CURVES}, {PASSIVITY_CHOICES}, {PASSIVITY_SETUP}"
         blocks.append(_Block("p", NO_PASSIVITY_TABLES.format(names=names)))
@@ -1203,20 +1474,25 @@ def write_report(out_dir: str | Path, max_history_runs: int = 16) -> tuple[Path,
         blocks.append(_Block("h3", "γ chosen by the update (6.5, 6.6) per case"))
         blocks.append(_Block("table", table=_formatted(passivity.choices), wide=True))
 
-    blocks.append(_Block("h2", "5. Per-segment results"))
+    # ------------------------------------------------------------- 6. per segment
+    blocks.append(_Block("h2", "Per-segment results"))
     blocks.append(
         _Block(
             "p",
             "Every scored road segment, numbers to 4 significant digits, split into column "
             "families; each table leads with the run, the segment's index in the run and its "
-            "id, so rows of the same segment line up across tables. The whole table is "
+            "id, so rows of the same segment line up across tables. Click a header to sort, "
+            "type in the boxes under it to filter. Passivity margins are empty for "
+            "controllers that do not render the steering model. The whole table is "
             "segments.csv / segments.parquet.",
         )
     )
-    for title, how, table in segment_tables(seg):
+    families = segment_tables(seg, formatted=False)
+    for i, (title, how, table) in enumerate(families):
+        shown, cut = _bounded(table, MAX_INLINE_ROWS, "segments")
         blocks.append(_Block("h3", title))
-        blocks.append(_Block("p", "How to read this: " + how))
-        blocks.append(_Block("table", table=table, wide=True))
+        blocks.append(_Block("p", "How to read this: " + how + (" " + cut if cut else "")))
+        blocks.append(_Block("datatable", f"segments-{i}", table=shown, wide=True))
 
     md_path, html_path = root / "report.md", root / "report.html"
     _write_text(md_path, _render_md(blocks, root))

@@ -495,12 +495,35 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _axis_overrides(args: argparse.Namespace) -> dict[str, list[Any]]:
+    """The sweep axes given on the command line (``--surfaces dry,wet`` …), parsed."""
+    out: dict[str, list[Any]] = {}
+    kinds: dict[str, Callable[[str], Any]] = {
+        "surfaces": str, "speeds_kph": float, "controllers": str, "actuators": str,
+        "drivers": str, "seeds": int,
+    }  # fmt: skip
+    for key, kind in kinds.items():
+        text = getattr(args, key, None)
+        if text is None:
+            continue
+        flag = "--" + key.replace("_", "-")
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise ParameterError(flag, "must list at least one value, comma-separated")
+        try:
+            out[key] = [kind(t) for t in items]
+        except ValueError:
+            raise ParameterError(flag, f"must be {kind.__name__} values, got {text!r}") from None
+    return out
+
+
 def _cmd_batch(args: argparse.Namespace) -> int:
     from sbw_eval.batch.engine import run_batch
 
     summary = run_batch(
         args.sweep, args.out, workers=args.workers, engine=args.engine,
         max_attempts=args.max_attempts, ray_address=args.ray_address, progress=not args.json,
+        overrides=_axis_overrides(args),
     )  # fmt: skip
     result = {
         "out": str(summary.out_dir),
@@ -552,7 +575,10 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from sbw_eval.validation import positive_int
 
     positive_int("--seed", args.seed, 0, 2**32 - 1)
-    result = drive(args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed)
+    result = drive(
+        args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed,
+        controller=args.controller, actuator=args.actuator,
+    )  # fmt: skip
     if args.json:
         _print_json(result)
     else:
@@ -582,6 +608,37 @@ def _cmd_drive(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+def _choices(kind: str) -> str:
+    """The names a registry holds, comma-separated, for a help text (never typed by hand)."""
+    if kind == "controller":
+        from sbw_eval.stack.controllers.builtin import BUILT_INS
+
+        return ", ".join(BUILT_INS) + " or a plug-in package.module:Name"
+    if kind == "surface":
+        from sbw_eval.surfaces import SURFACES
+
+        return ", ".join(SURFACES)
+    if kind == "actuator":
+        from sbw_eval.stack.actuators import ACTUATORS
+
+        return ", ".join(ACTUATORS)
+    if kind == "driver":
+        from drivers.catalogue import NAMES
+
+        return ", ".join(NAMES) + ", policy:PATH or torch:PATH"
+    raise ValueError(kind)
+
+
+def _axis_arguments(p: argparse.ArgumentParser) -> None:
+    """``batch``'s axis overrides: each replaces the sweep's axis (comma-separated)."""
+    p.add_argument("--surfaces", help=f"replace the surfaces axis: {_choices('surface')}")
+    p.add_argument("--controllers", help=f"replace the controllers axis: {_choices('controller')}")
+    p.add_argument("--actuators", help=f"replace the actuators axis: {_choices('actuator')}")
+    p.add_argument("--speeds-kph", help="replace the speeds axis [km/h], e.g. 50,80")
+    p.add_argument("--seeds", help="replace the seeds axis, e.g. 0,1,2")
+    p.add_argument("--drivers", help=f"replace the drivers axis: {_choices('driver')}")
+
+
 def _bounds_arguments(p: argparse.ArgumentParser) -> None:
     """The ``E_F`` motion-bound options, defaulting to :class:`MotionBounds`."""
     from sbw_eval.stack.passivity import MotionBounds
@@ -641,16 +698,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figure", help="write a PNG of the releases here")
     p.add_argument(
         "--controller",
-        help="hands-off releases of this feel controller in the whole vehicle (a built-in "
-        "or package.module:Name) instead of target vs rendered; adds 'converged'",
+        help="hands-off releases of this feel controller in the whole vehicle "
+        f"({_choices('controller')}) instead of target vs rendered; adds 'converged'",
     )
-    p.add_argument("--actuator", help="with --controller: direct, geared or mr-damper")
+    p.add_argument("--actuator", help=f"with --controller: {_choices('actuator')}")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_return_test)
 
     p = sub.add_parser("flip-test", help="torque step then hands off (Fig. 1.2)")
     p.add_argument("--speed-kph", type=float, default=70.0, help="vehicle speed [km/h]")
-    p.add_argument("--controller", default="proposed", help="built-in or package.module:Name")
+    p.add_argument("--controller", default="proposed", help=_choices("controller"))
     p.add_argument("--torque-nm", type=float, default=1.0, help="driver torque of the step [N·m]")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_flip_test)
@@ -664,12 +721,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("estimate", help="road estimator on a constant-speed weave")
-    p.add_argument("--surface", required=True, help="dry, wet, snow, ice or gravel")
+    p.add_argument("--surface", required=True, help=_choices("surface"))
     p.add_argument("--speed-kph", type=float, required=True, help="speed [km/h], 10 … 200")
     p.add_argument(
         "--controller",
         default="proposed",
-        help="feel controller: proposed, rack-force or position-error",
+        help=f"feel controller: {_choices('controller')}",
     )
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
     p.add_argument("--step-from", help="start on this surface and step to --surface at half time")
@@ -684,9 +741,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--controllers",
         default="proposed,rack-force,position-error",
-        help="comma-separated controllers: built-ins or package.module:Name",
+        help=f"comma-separated controllers: {_choices('controller')}",
     )
-    p.add_argument("--actuator", default="direct", help="direct, geared or mr-damper")
+    p.add_argument("--actuator", default="direct", help=_choices("actuator"))
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_compare_feel)
 
@@ -697,11 +754,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--driver",
         default="model-based",
-        help="weave, transition, hands-off, step, lane-change, model-based, learned (the "
-        "shipped PPO bundle), policy:PATH (a policy bundle, SB3 folder or zip) or torch:PATH "
-        "(a TorchScript file)",
+        help=f"{_choices('driver')} (learned: the shipped PPO bundle; policy:PATH a policy "
+        "bundle, SB3 folder or zip; torch:PATH a TorchScript file)",
     )
-    p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
+    p.add_argument("--surface", default="dry", help=_choices("surface"))
+    p.add_argument("--controller", default="proposed", help=_choices("controller"))
+    p.add_argument("--actuator", default="direct", help=_choices("actuator"))
     p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
     p.add_argument("--duration-s", type=float, default=30.0, help="time limit [s]")
     p.add_argument("--seed", type=int, default=0, help="seed of reset and driver")
@@ -729,6 +787,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", default="local", help="local or ray")
     p.add_argument("--max-attempts", type=int, default=2, help="attempts per run")
     p.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    _axis_arguments(p)
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_batch)
 

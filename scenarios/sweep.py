@@ -222,8 +222,22 @@ def substitute(scenario: Scenario, **changes: Any) -> Scenario:
     return scenario_from_dict(data, f"<{scenario.name}>")
 
 
-def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
+OVERRIDABLE_AXES = ("surfaces", "speeds_kph", "controllers", "actuators", "drivers", "seeds")
+"""Sweep axes the command line may replace (``batch --surfaces dry,wet`` …)."""
+
+
+def load_sweep(
+    path: str | Path, overrides: dict[str, list[Any]] | None = None
+) -> tuple[SweepFile, list[Run]]:
     """Load, validate and expand a sweep file (nothing is run or written).
+
+    Parameters
+    ----------
+    path
+        The sweep TOML file.
+    overrides
+        Axes (keys of :data:`OVERRIDABLE_AXES`) that replace the file's own,
+        validated like the file's.
 
     Raises
     ------
@@ -234,6 +248,10 @@ def load_sweep(path: str | Path) -> tuple[SweepFile, list[Run]]:
     """
     p = Path(path)
     data = read_toml(p)
+    for key, given in (overrides or {}).items():
+        if key not in OVERRIDABLE_AXES:
+            raise ConfigFileError(str(p), f"{key}: not an axis the command line replaces")
+        data[key] = list(given)
     try:
         sweep = SweepFile.model_validate(data)
     except ValidationError as err:

@@ -57,6 +57,7 @@ Layout of the output folder::
     passivity_gamma.parquet / .csv   passivity margins and effective damping over γ
     gamma_choice.parquet / .csv      the γ the update (6.5, 6.6) picks, per case
     passivity_setup.json  the plant, sensor, bounds and model those two were computed for
+    controllers.json      per controller: its declared name, whether it renders the model
     .sbw-batch/lock       the batch lock (holds the PID of the running batch)
     .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
     .sbw-batch/tmp/       temporary files while they are written
@@ -87,6 +88,8 @@ from typing import Any
 import pandas as pd
 
 from sbw_eval.batch.layout import (
+    AXIS_OVERRIDES,
+    CONTROLLERS_FILE,
     PASSIVITY_CHOICES,
     PASSIVITY_CURVES,
     PASSIVITY_SETUP,
@@ -710,7 +713,10 @@ def _run_ray(
 
 
 # ------------------------------------------------------------------ the batch
-def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
+def _assemble(
+    out_dir: Path, runs: Iterable[Run], overrides: dict[str, list[Any]] | None = None
+) -> None:
+    runs = list(runs)
     tmp = tmp_dir_of(out_dir)
     episodes, segments, book = [], [], []
     for run in runs:
@@ -764,6 +770,13 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
         **atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False), tmp),
         "rows": len(bk),
     }
+    from sbw_eval.batch.declared import declarations_text
+
+    declared = declarations_text(r.scenario.controller for r in runs)
+    manifest[CONTROLLERS_FILE] = atomic_write(
+        out_dir / CONTROLLERS_FILE, lambda p: p.write_text(declared, encoding="utf-8"), tmp
+    )
+    manifest[AXIS_OVERRIDES] = overrides or {}
     _write_json(manifest_path(out_dir), manifest, tmp)
 
 
@@ -938,6 +951,7 @@ def run_batch(
     max_attempts: int = 2,
     ray_address: str | None = None,
     progress: bool = False,
+    overrides: dict[str, list[Any]] | None = None,
 ) -> BatchSummary:
     """Run (or resume) a sweep into ``out_dir``.
 
@@ -957,6 +971,9 @@ def run_batch(
         Ray cluster address (``None``: a local Ray instance).
     progress
         Show a progress bar (rich) on stderr.
+    overrides
+        Sweep axes replaced from the command line (``{"surfaces": [...], ...}``,
+        :func:`scenarios.sweep.load_sweep`); recorded in the table manifest.
 
     Raises
     ------
@@ -971,7 +988,7 @@ def run_batch(
         raise ParameterError("engine", f"must be one of {list(ENGINES)}, got {engine!r}")
     workers = positive_int("workers", workers, 1, 64)
     max_attempts = positive_int("max_attempts", max_attempts, 1, 10)
-    _, runs = load_sweep(sweep_path)  # validates everything before anything is written
+    _, runs = load_sweep(sweep_path, overrides)  # validated before anything is written
     out = Path(out_dir)
     check_output_folder(out, runs)
     _writable_folder(out)
@@ -1008,7 +1025,7 @@ def run_batch(
                     failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, tick)
             else:
                 failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, count)
-            _assemble(out, runs)
+            _assemble(out, runs, overrides)
             for stale in temporary_files(out):  # a worker killed mid-write leaves its file
                 stale.unlink(missing_ok=True)
     except (_Stop, KeyboardInterrupt) as stop:

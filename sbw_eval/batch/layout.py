@@ -45,3 +45,10 @@ def file_digest(path: Path) -> dict[str, Any]:
             h.update(block)
             size += len(block)
     return {"sha256": h.hexdigest(), "bytes": size}
+
+
+CONTROLLERS_FILE = "controllers.json"
+"""What each controller of the batch declares: its name, whether it renders the steering model."""
+
+AXIS_OVERRIDES = "axis_overrides"
+"""Key of the table manifest holding the sweep axes the command line replaced."""

@@ -36,7 +36,14 @@ DECISION_HZ = 50
 """Driver decisions per second of every env ``drive`` builds."""
 
 
-def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> Any:
+def make_env(
+    env_id: str,
+    surface: str,
+    speed_kph: float,
+    duration_s: float,
+    controller: str | None = None,
+    actuator: str | None = None,
+) -> Any:
     """One of :data:`ENV_IDS` with a single surface everywhere.
 
     Parameters
@@ -49,6 +56,9 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
         Speed (set speed in traffic) [km/h].
     duration_s
         Time limit [s]; the own road is made long enough for it (module notes).
+    controller, actuator
+        Feel controller (a built-in or ``package.module:Name``) and hand-wheel
+        actuator; ``None`` keeps the env's default.
     """
     surface_mu(surface)
     if env_id == "sbw/Road-v0":
@@ -57,21 +67,23 @@ def make_env(env_id: str, surface: str, speed_kph: float, duration_s: float) -> 
 
         road = road_for(surface, speed_kph, duration_s)
         return SbwRoadEnv(
-            road=road, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
-        )
+            road=road, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ,
+            controller=controller, actuator=actuator,
+        )  # fmt: skip
     if env_id == "sbw/Highway-v0":
         from envs.highway import SbwHighwayEnv
 
         return SbwHighwayEnv(
             surfaces=(), default_surface=surface, speed_kph=speed_kph, duration_s=duration_s,
-            decision_hz=DECISION_HZ,
+            decision_hz=DECISION_HZ, controller=controller, actuator=actuator,
         )  # fmt: skip
     if env_id == "sbw/Sumo-v0":
         from envs.sumo_env import SbwSumoEnv
 
         return SbwSumoEnv(
-            surfaces=surface, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ
-        )
+            surfaces=surface, speed_kph=speed_kph, duration_s=duration_s, decision_hz=DECISION_HZ,
+            controller=controller, actuator=actuator,
+        )  # fmt: skip
     raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")
 
 
@@ -82,6 +94,8 @@ def drive(
     speed_kph: float = 80.0,
     duration_s: float = 30.0,
     seed: int = 0,
+    controller: str = "proposed",
+    actuator: str = "direct",
 ) -> dict[str, Any]:
     """Drive one episode; returns the ``drive --json`` object.
 
@@ -101,14 +115,24 @@ def drive(
         Time limit [s].
     seed
         Seed of ``reset`` and of the driver.
+    controller
+        Feel controller: a built-in name or ``package.module:Name``.
+    actuator
+        Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS`).
     """
+    from sbw_eval.stack.actuators import ACTUATORS
+    from sbw_eval.stack.controllers import resolve
+
     if env_id not in ENV_IDS:
         raise ParameterError("env", f"must be one of {list(ENV_IDS)}, got {env_id!r}")
     surface_mu(surface)
     d = in_range("duration_s", duration_s, 0.1, 3600.0)
     in_range("speed_kph", speed_kph, 10.0, 200.0)
+    resolve(controller)  # an unknown controller or plug-in is refused before anything runs
+    if actuator not in ACTUATORS:
+        raise ParameterError("actuator", f"must be one of {list(ACTUATORS)}, got {actuator!r}")
     agent = make_driver(driver, 1.0 / DECISION_HZ)  # before any simulator starts
-    env = make_env(env_id, surface, speed_kph, d)
+    env = make_env(env_id, surface, speed_kph, d, controller, actuator)
     try:
         if lets_go_of_the_wheel(agent):
             env.ego.set_hand_damping(0.0)

@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.convergence import convergence_time_s, rmse, settled_convergence_time_s
 from sbw_eval.metrics.feel import highpass_rms
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
@@ -138,7 +137,7 @@ HF_CORNER_HZ = 50.0
 """Lower edge of the rack-acceleration diagnostic [Hz]: the sliding-mode chatter band,
 from there to the Nyquist frequency (500 Hz at 1 kHz)."""
 ESTIMATE_CONTROLLERS = ("proposed", "rack-force", "position-error")
-"""Controllers of the study."""
+"""Controllers of the study's own figures (any controller runs, :func:`run_estimate`)."""
 
 
 def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
@@ -198,12 +197,11 @@ def run_estimate(
         truth settled at the end of the run) and the time until the estimate has made 90 % of its
         change across the step.
     controller
-        ``proposed``, ``rack-force`` or ``position-error``.
+        Any feel controller: a built-in name or ``package.module:Name``.
     """
-    if controller not in ESTIMATE_CONTROLLERS:
-        raise ParameterError(
-            "controller", f"must be one of {list(ESTIMATE_CONTROLLERS)}, got {controller!r}"
-        )
+    from sbw_eval.stack.controllers import resolve
+
+    resolve(controller)  # an unknown name or a broken plug-in path is refused here
     mu = surface_mu(surface)
     v = in_range("speed_kph", speed_kph, 10.0, 200.0)
     d = in_range("duration_s", duration_s, 10.0, 600.0)

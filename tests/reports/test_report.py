@@ -8,6 +8,7 @@ a stored 100 Hz history each) and one failed run, from seeded random data.
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import matplotlib.image as mpimg
@@ -209,6 +210,7 @@ EXPECTED_FIGURES = {
     "feel_comparison.png",
     "passivity_gamma.png",
     "paired_estimates.png",
+    "paired_differences.png",
 } | {f"history_{run_id_of(s, 'proposed', 0)}.png" for s in SURFACES}
 
 
@@ -240,13 +242,18 @@ def test_html_is_self_contained_with_tables(report: tuple[Path, Path, Path]) -> 
     html = html_path.read_text(encoding="utf-8")
     assert html.count('<img src="data:image/png;base64,') == len(EXPECTED_FIGURES)
     assert "http://" not in html and "https://" not in html and "<link" not in html
-    assert "<script" not in html
+    # scripts: the embedded DataTables bundle, its start-up module and the tables' rows only
+    scripts = re.findall(r"<script([^>]*)>", html)
+    assert scripts and all("src=" not in a for a in scripts)
+    assert {a.strip() for a in scripts} <= {
+        'type="module"', 'type="application/octet-stream" id="sbw-dt-src"',
+    } | {f'type="application/json" id="segments-{i}-data"' for i in range(8)}
     # the per-segment table: its header and one row per (run, segment)
     assert "<th>hysteresis_area_nm_deg</th>" in html and "<th>final_rho_k</th>" in html
     for surface in SURFACES:
         for controller in CONTROLLERS:
             for s in SEEDS:
-                assert html.count(f"<td>{run_id_of(surface, controller, s)}</td>") >= N_SEGMENTS
+                assert html.count(f'["{run_id_of(surface, controller, s)}",') >= N_SEGMENTS
     assert FAILED_RUN in html and "diverged at t = 3.20 s" in html
 
 
@@ -296,7 +303,9 @@ def test_nan_columns_and_csv_input(tmp_path: Path) -> None:
     for p in (root / "figures").glob("*.png"):
         _assert_image(p)
     assert len(list((root / "figures").glob("*.png"))) == len(EXPECTED_FIGURES)
-    assert html.read_text(encoding="utf-8").count("data:image/png;base64,") == len(EXPECTED_FIGURES)
+    assert html.read_text(encoding="utf-8").count('<img src="data:image/png;base64,') == len(
+        EXPECTED_FIGURES
+    )
 
 
 def test_missing_dir_raises_and_writes_nothing(tmp_path: Path) -> None:

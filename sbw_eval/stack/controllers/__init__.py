@@ -15,7 +15,10 @@ sample into the hand-wheel motor torque command.  It is described by a
   runs and its ρ reach the step; otherwise ρ stays at the fixed design),
   ``adapts_rack_stiffness`` (the rack position control adapts ``k̂_r`` by
   (4.10); ``False`` holds it at 0 so a tracking error carries the feel),
-  ``uses_torque_sensor`` (the column-torque sensor is evaluated);
+  ``uses_torque_sensor`` (the column-torque sensor is evaluated),
+  ``renders_steering_model`` (the torque renders the whole steering model of
+  chapter 3, so the passivity margins (5.33a)/(5.35) describe it; reports
+  leave the margins empty for the others);
 * ``step`` — the per-sample law::
 
       step(sig, a, b, rho, p, x) -> (torque_nm, model_part_nm, spring_part_nm)
@@ -143,6 +146,10 @@ class FeelController:
     uses_torque_sensor
         Whether the step reads ``SIG_TORQUE_SEN`` (the column-torque sensor is
         evaluated only then; 0 otherwise).
+    renders_steering_model
+        Whether the torque renders the whole steering model (3.6) with its
+        stiffness, damping and friction, so that the passivity margins
+        (5.33a) and (5.35) of the rendering apply to it.
     parameters
         ``parameters(params, config) -> array`` of at most ``MAX_PARAMS``
         floats; the dataclass fields by default.
@@ -158,6 +165,7 @@ class FeelController:
     uses_update: bool = False
     adapts_rack_stiffness: bool = True
     uses_torque_sensor: bool = False
+    renders_steering_model: bool = False
     parameters: Callable[[Any, SbwConfig], np.ndarray] = field(default=_default_parameters)
     description: str = ""
 
@@ -208,6 +216,7 @@ def is_import_path(name: str) -> bool:
 
 
 _RESOLVED: dict[str, FeelController] = {}
+_DECLARED: dict[str, str] = {}
 
 
 def resolve(name: str) -> FeelController:
@@ -249,9 +258,22 @@ def resolve(name: str) -> FeelController:
         raise ParameterError(
             "controller", f"{name!r} is not a FeelController (got {type(obj).__name__})"
         )
+    _DECLARED[name] = obj.name
     obj = dataclasses.replace(obj, name=name)
     _RESOLVED[name] = obj
     return obj
+
+
+def declared_name(name: str) -> str:
+    """The name a controller declares (a plug-in's own ``name``, not its import path).
+
+    Raises
+    ------
+    ParameterError
+        As :func:`resolve`.
+    """
+    resolve(name)
+    return _DECLARED.get(name, name)
 
 
 def known(name: str) -> bool:

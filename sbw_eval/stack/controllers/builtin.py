@@ -128,12 +128,14 @@ PROPOSED = FeelController(
     step=proposed_step,
     parameters=_spring,
     uses_update=True,
+    renders_steering_model=True,
     description="(6.9): feedforward impedance with passivity-based update + virtual spring",
 )
 PROPOSED_NO_UPDATE = FeelController(
     name="proposed-no-update",
     step=proposed_step,
     parameters=_spring,
+    renders_steering_model=True,
     description="(6.9) at the fixed design (ρ = 1)",
 )
 RACK_FORCE = FeelController(
