@@ -357,6 +357,7 @@ def test_all_runs_failed_and_metric_columns_absent(tmp_path: Path) -> None:
     assert [p.name for p in figures] == [
         "convergence.png",
         "feel_comparison.png",
+        "paired_differences.png",
         "paired_estimates.png",
         "passivity_gamma.png",
     ]
