@@ -4,12 +4,12 @@ The JavaScript and CSS are DataTables as the ``itables`` package ships them
 (``itables/html/dt_bundle.js`` and ``.css``, MIT), embedded once per page so
 the report opens without a network.  The bundle is an ES module of 620 kB
 whose text cannot sit raw inside a ``<script>`` element (it holds ``<!--``
-and ``<script``); it is embedded gzip-compressed and base64-encoded (190 kB),
+and ``<script``); it is embedded gzip-compressed and base64-encoded (235 kB),
 unpacked in the browser with the standard ``DecompressionStream`` and
 imported from a ``blob:`` URL, the way itables' own offline mode imports it.  Each table's rows
 are a compact JSON array in a ``<script type="application/json">`` element;
 one module script builds every table with ``itables``' ``ITable`` (sorting,
-a search box, per-column filters in the header, horizontal scrolling inside
+a search box, per-column filters under the table, horizontal scrolling inside
 the page's width).
 """
 
@@ -30,10 +30,16 @@ from sbw_eval.errors import ConfigFileError
 
 _INIT = """
 <script type="module">
-const packed = document.getElementById("sbw-dt-src").textContent.trim();
-const bytes = Uint8Array.from(atob(packed), (c) => c.charCodeAt(0));
-const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip"));
-const src = await new Response(stream).text();
+async function unpack(id) {
+  const packed = document.getElementById(id).textContent.trim();
+  const bytes = Uint8Array.from(atob(packed), (c) => c.charCodeAt(0));
+  const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("gzip"));
+  return await new Response(stream).text();
+}
+const style = document.createElement("style");
+style.textContent = await unpack("sbw-dt-css");
+document.head.appendChild(style);
+const src = await unpack("sbw-dt-src");
 const url = URL.createObjectURL(new Blob([src], {type: "text/javascript"}));
 const { ITable } = await import(url);
 URL.revokeObjectURL(url);
@@ -43,7 +49,7 @@ for (const table of document.querySelectorAll("table[data-sbw-table]")) {
     data_json: data,
     classes: ["display", "compact", "nowrap", "cell-border"],
     style: {"width": "100%", "margin": "0"},
-    column_filters: "header",
+    column_filters: "footer",
     scrollX: true,
     pageLength: 25,
     lengthMenu: [10, 25, 100, 500],
@@ -68,24 +74,27 @@ def _asset(name: str) -> str:
 
 @functools.lru_cache(maxsize=1)
 def datatables_assets() -> tuple[str, str]:
-    """The ``<style>`` for the head and the scripts for the end of the body.
+    """What the head needs (nothing) and the scripts for the end of the body.
 
-    The gzip stream is written with a zero time stamp, so the same bundle
+    The bundle's CSS is packed like its JavaScript and added to the head
+    when the page starts.  The gzip stream is written with a zero time stamp, so the same bundle
     always gives the same report bytes.
 
     Raises
     ------
     ConfigFileError
-        The itables package or its bundle is missing, or its CSS holds an
-        end tag of the element it is embedded in.
+        The itables package or its bundle is missing.
     """
     js, css = _asset("dt_bundle.js"), _asset("dt_bundle.css")
-    if "</style" in css.lower():
-        raise ConfigFileError("itables/html/dt_bundle.css", "holds '</style'; cannot be embedded")
-    packed = base64.b64encode(gzip.compress(js.encode("utf-8"), 9, mtime=0)).decode("ascii")
-    head = f"<style>{css}</style>"
-    body = f'<script type="application/octet-stream" id="sbw-dt-src">{packed}</script>{_INIT}'
-    return head, body
+
+    def packed(text: str) -> str:
+        return base64.b64encode(gzip.compress(text.encode("utf-8"), 9, mtime=0)).decode("ascii")
+
+    body = (
+        f'<script type="application/octet-stream" id="sbw-dt-src">{packed(js)}</script>'
+        f'<script type="application/octet-stream" id="sbw-dt-css">{packed(css)}</script>{_INIT}'
+    )
+    return "", body
 
 
 def _json_value(v: Any) -> Any:
@@ -115,6 +124,7 @@ def datatable_html(table_id: str, df: pd.DataFrame) -> str:
     data = json.dumps(rows, ensure_ascii=False, separators=(",", ":"), allow_nan=False)
     data = data.replace("</", "<\\/")
     return (
-        f'<table id="{table_id}" data-sbw-table="1"><thead><tr>{head}</tr></thead></table>'
+        f'<table id="{table_id}" data-sbw-table="1"><thead><tr>{head}</tr></thead>'
+        f"<tfoot><tr>{head}</tr></tfoot></table>"
         f'<script type="application/json" id="{table_id}-data">{data}</script>'
     )

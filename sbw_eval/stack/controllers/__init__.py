@@ -37,8 +37,8 @@ compiles a copy of the kernel whose command step calls it directly (a
 compiled call), once per controller and process (a user's kernel is not cached
 on disk: the first run of a process pays its compilation).  A plain-Python
 ``step`` runs the same kernel source uncompiled around it — the same
-numbers, about 94× slower per sample (the README's plug-in measurement), for
-prototyping.
+numbers, about 48× slower per sample than the same law compiled (the
+measurement in ``docs/guide/controllers.md``), for prototyping.
 
 A user's controller is referred to by import path ``"package.module:Name"``
 where ``Name`` is a :class:`FeelController` or a function of no argument
