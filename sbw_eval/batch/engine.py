@@ -58,6 +58,7 @@ Layout of the output folder::
     gamma_choice.parquet / .csv      the γ the update (6.5, 6.6) picks, per case
     passivity_setup.json  the plant, sensor, bounds and model those two were computed for
     controllers.json      per controller: its declared name, whether it renders the model
+    axis_overrides.json   the sweep axes the command line replaced (batch --surfaces …)
     .sbw-batch/lock       the batch lock (holds the PID of the running batch)
     .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
     .sbw-batch/tmp/       temporary files while they are written
@@ -776,7 +777,10 @@ def _assemble(
     manifest[CONTROLLERS_FILE] = atomic_write(
         out_dir / CONTROLLERS_FILE, lambda p: p.write_text(declared, encoding="utf-8"), tmp
     )
-    manifest[AXIS_OVERRIDES] = overrides or {}
+    axes = json.dumps(overrides or {}, indent=2, sort_keys=True)
+    manifest[AXIS_OVERRIDES] = atomic_write(
+        out_dir / AXIS_OVERRIDES, lambda p: p.write_text(axes, encoding="utf-8"), tmp
+    )
     _write_json(manifest_path(out_dir), manifest, tmp)
 
 
@@ -973,7 +977,8 @@ def run_batch(
         Show a progress bar (rich) on stderr.
     overrides
         Sweep axes replaced from the command line (``{"surfaces": [...], ...}``,
-        :func:`scenarios.sweep.load_sweep`); recorded in the table manifest.
+        :func:`scenarios.sweep.load_sweep`); written to ``axis_overrides.json``,
+        listed in the table manifest.
 
     Raises
     ------

@@ -50,5 +50,5 @@ def file_digest(path: Path) -> dict[str, Any]:
 CONTROLLERS_FILE = "controllers.json"
 """What each controller of the batch declares: its name, whether it renders the steering model."""
 
-AXIS_OVERRIDES = "axis_overrides"
-"""Key of the table manifest holding the sweep axes the command line replaced."""
+AXIS_OVERRIDES = "axis_overrides.json"
+"""The sweep axes the command line replaced (``{}``: none), listed in the table manifest."""

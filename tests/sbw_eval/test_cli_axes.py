@@ -96,7 +96,9 @@ def test_a_plugin_on_a_catalogue_sweep_is_named_by_its_declared_name(
     assert declared[PLUGIN]["name"] == "spring-damper"
     assert declared[PLUGIN]["renders_steering_model"] is False
     manifest = json.loads(manifest_path(out).read_text(encoding="utf-8"))
-    assert manifest[AXIS_OVERRIDES] == {"surfaces": ["ice"], "controllers": [PLUGIN]}
+    assert AXIS_OVERRIDES in manifest and CONTROLLERS_FILE in manifest
+    axes = json.loads((out / AXIS_OVERRIDES).read_text(encoding="utf-8"))
+    assert axes == {"surfaces": ["ice"], "controllers": [PLUGIN]}
     assert main(["report", str(out), "--reference", "spring-damper"]) == 0
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "| spring-damper |" in md and f"| {PLUGIN} |" not in md
