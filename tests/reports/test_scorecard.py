@@ -121,3 +121,18 @@ def test_report_opens_with_the_scorecard_and_declared_names(tmp_path: Path) -> N
         write_report(root, reference="no-such-controller")
     md2, _ = write_report(root, reference="spring-damper")
     assert "against the reference 'spring-damper'" in md2.read_text(encoding="utf-8")
+
+
+def test_per_segment_tables_are_bounded_in_the_page(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import reports.report as report
+
+    monkeypatch.setattr(report, "MAX_INLINE_ROWS", 5)
+    root = tmp_path / "out"
+    build_batch_dir(root)
+    md, html = write_report(root)
+    page = html.read_text(encoding="utf-8")
+    data = page.split('id="segments-0-data">', 1)[1].split("</script>", 1)[0]
+    assert len(json.loads(data)) == 5
+    assert "The first 5 of 24 segments are shown" in md.read_text(encoding="utf-8")
