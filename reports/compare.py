@@ -266,7 +266,7 @@ def compare_batches(
             bad = _differs(ja[m].to_numpy(float), jb[m].to_numpy(float), tolerance)
             n_diff += int(bad.sum())
             for pos in np.flatnonzero(bad)[: max(0, MAX_LISTED - len(differences))]:
-                run = str(ja["run_id"].iloc[pos])
+                run = f"{ja['run_id'].iloc[pos]} ({ja['controller'].iloc[pos]})"
                 seg = ja.index[pos][1]
                 va, vb = float(ja[m].iloc[pos]), float(jb[m].iloc[pos])
                 differences.append(f"{run} segment {seg}: {m} {va:.6g} (A) vs {vb:.6g} (B)")

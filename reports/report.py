@@ -1168,7 +1168,7 @@ def _bounded(df: pd.DataFrame, limit: int, what: str) -> tuple[pd.DataFrame, str
 
 
 def write_report(
-    out_dir: str | Path, max_history_runs: int = 16, reference: str = PROPOSED
+    out_dir: str | Path, max_history_runs: int = 16, reference: str | None = None
 ) -> tuple[Path, Path]:
     """Write the batch report of a batch output folder.
 
@@ -1186,7 +1186,9 @@ def write_report(
     max_history_runs
         Most time-history figures (one per surface).
     reference
-        Controller (declared name) the scorecard pairs the others against.
+        Controller (declared name) the scorecard pairs the others against;
+        ``None``: ``proposed`` where the batch ran it, else the first
+        controller by name (the report says so).
 
     Returns
     -------
@@ -1206,7 +1208,14 @@ def write_report(
     batch = load_batch(out_dir)
     root, seg, ep = batch.root, batch.segments, batch.episodes
     controllers = sorted((set(seg["controller"]) | set(ep["controller"])) - {MISSING})
-    if controllers and reference not in controllers:
+    if reference is None:
+        reference = PROPOSED if PROPOSED in controllers or not controllers else controllers[0]
+        if reference != PROPOSED:
+            batch.notes.append(
+                f"no {PROPOSED!r} runs: the scorecard pairs against {reference!r} "
+                "(choose with --reference)"
+            )
+    elif controllers and reference not in controllers:
         raise ParameterError(
             "--reference", f"must be a controller of the batch, one of {controllers}"
         )

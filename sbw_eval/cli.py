@@ -831,8 +831,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dir", help="batch output folder")
     p.add_argument(
         "--reference",
-        default="proposed",
-        help="controller (declared name) the scorecard pairs the others against",
+        help="controller (declared name) the scorecard pairs the others against "
+        "(default: proposed where the batch ran it, else the first by name)",
     )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_report)

@@ -88,3 +88,28 @@ def test_bad_inputs_are_refused(
     assert main(["compare", str(a), str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_a_real_parameter_change_moves_that_controller_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(root)  # the plug-ins are imported from the project root
+    smoke = root / "scenarios" / "sweeps" / "smoke.toml"
+    before, after = tmp_path / "before", tmp_path / "after"
+    for out, plugin in (
+        (before, "examples.custom_controller.spring_damper:SPRING_DAMPER"),
+        (after, "tests.reports.stiff_spring:STIFF"),
+    ):
+        assert main(["batch", str(smoke), "--out", str(out), "--surfaces", "dry",
+                     "--controllers", f"proposed,{plugin}", "--json"]) == 0  # fmt: skip
+    capsys.readouterr()
+    result = compare_batches(before, after, tolerance=1e-9)
+    assert result.matched_runs == 4 and not result.only_in_a and not result.only_in_b
+    spring = result.by_controller["spring-damper"]["torque_gradient_nm_per_deg"]
+    assert spring["mean_difference"] is not None and spring["mean_difference"] > 0
+    for stats in result.by_controller["proposed"].values():
+        assert stats["mean_difference"] in (0.0, None)
+    assert result.within_tolerance is False
+    assert all("spring-damper" in d for d in result.differences)

@@ -136,3 +136,16 @@ def test_per_segment_tables_are_bounded_in_the_page(
     data = page.split('id="segments-0-data">', 1)[1].split("</script>", 1)[0]
     assert len(json.loads(data)) == 5
     assert "The first 5 of 24 segments are shown" in md.read_text(encoding="utf-8")
+
+
+def test_without_proposed_runs_the_first_controller_is_the_reference(tmp_path: Path) -> None:
+    root = tmp_path / "out"
+    build_batch_dir(root)
+    (root / "controllers.json").write_text(
+        json.dumps({"proposed": {"name": "zeta"}, "rack-force": {"name": "alpha"}}),
+        encoding="utf-8",
+    )
+    md, _ = write_report(root)
+    text = md.read_text(encoding="utf-8")
+    assert "no 'proposed' runs: the scorecard pairs against 'alpha'" in text
+    assert "against the reference 'alpha'" in text
