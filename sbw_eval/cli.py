@@ -513,6 +513,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _axis_overrides(args: argparse.Namespace) -> dict[str, list[Any]]:
+    """The sweep axes given on the command line (``--surfaces dry,wet`` …), parsed."""
+    out: dict[str, list[Any]] = {}
+    kinds: dict[str, Callable[[str], Any]] = {
+        "surfaces": str, "speeds_kph": float, "controllers": str, "actuators": str,
+        "drivers": str, "seeds": int,
+    }  # fmt: skip
+    for key, kind in kinds.items():
+        text = getattr(args, key, None)
+        if text is None:
+            continue
+        flag = "--" + key.replace("_", "-")
+        items = [t.strip() for t in text.split(",") if t.strip()]
+        if not items:
+            raise ParameterError(flag, "must list at least one value, comma-separated")
+        try:
+            out[key] = [kind(t) for t in items]
+        except ValueError:
+            raise ParameterError(flag, f"must be {kind.__name__} values, got {text!r}") from None
+    return out
+
+
 def _cmd_batch(args: argparse.Namespace) -> int:
     from sbw_eval.batch.engine import run_batch
 
@@ -520,6 +542,7 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         args.sweep, args.out, workers=args.workers, engine=args.engine,
         max_attempts=args.max_attempts, ray_address=args.ray_address, progress=not args.json,
         allow_mixed_provenance=args.allow_mixed_provenance,
+        overrides=_axis_overrides(args),
     )  # fmt: skip
     result: dict[str, Any] = {
         "out": str(summary.out_dir),
@@ -538,11 +561,36 @@ def _cmd_batch(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from reports.report import write_report
 
-    md, html = write_report(args.dir)
+    md, html = write_report(args.dir, reference=args.reference)
     if args.json:
         _print_json({"report_md": str(md), "report_html": str(html)})
     else:
         _console().print(f"wrote {md} and {html}")
+    return 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from reports.compare import compare_batches, comparison_json, write_comparison
+
+    result = compare_batches(args.a, args.b, tolerance=args.tolerance, reference=args.reference)
+    md, html = write_comparison(result, args.out if args.out is not None else args.b)
+    if args.json:
+        out = _JSON_OUT[-1] if _JSON_OUT else sys.stdout
+        out.write(comparison_json(result) + "\n")
+        out.flush()
+    else:
+        _console().print(
+            f"{result.matched_runs} runs paired; {len(result.only_in_a)} only in A, "
+            f"{len(result.only_in_b)} only in B; wrote {md} and {html}"
+        )
+    if result.within_tolerance is False:
+        shown = "; ".join(result.differences[:3])
+        print(
+            f"differ: {result.n_differences} shared values outside a relative "
+            f"{args.tolerance:g}, first: {shown}",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 
@@ -571,7 +619,10 @@ def _cmd_drive(args: argparse.Namespace) -> int:
     from sbw_eval.validation import positive_int
 
     positive_int("--seed", args.seed, 0, 2**32 - 1)
-    result = drive(args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed)
+    result = drive(
+        args.env, args.driver, args.surface, args.speed_kph, args.duration_s, args.seed,
+        controller=args.controller, actuator=args.actuator,
+    )  # fmt: skip
     if args.json:
         _print_json(result)
     else:
@@ -622,6 +673,37 @@ def _cmd_bundle(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- parser
+def _choices(kind: str) -> str:
+    """The names a registry holds, comma-separated, for a help text (never typed by hand)."""
+    if kind == "controller":
+        from sbw_eval.stack.controllers.builtin import BUILT_INS
+
+        return ", ".join(BUILT_INS) + " or a plug-in package.module:Name"
+    if kind == "surface":
+        from sbw_eval.surfaces import SURFACES
+
+        return ", ".join(SURFACES)
+    if kind == "actuator":
+        from sbw_eval.stack.actuators import ACTUATORS
+
+        return ", ".join(ACTUATORS)
+    if kind == "driver":
+        from drivers.catalogue import NAMES
+
+        return ", ".join(NAMES) + " or policy:DIR"
+    raise ValueError(kind)
+
+
+def _axis_arguments(p: argparse.ArgumentParser) -> None:
+    """``batch``'s axis overrides: each replaces the sweep's axis (comma-separated)."""
+    p.add_argument("--surfaces", help=f"replace the surfaces axis: {_choices('surface')}")
+    p.add_argument("--controllers", help=f"replace the controllers axis: {_choices('controller')}")
+    p.add_argument("--actuators", help=f"replace the actuators axis: {_choices('actuator')}")
+    p.add_argument("--speeds-kph", help="replace the speeds axis [km/h], e.g. 50,80")
+    p.add_argument("--seeds", help="replace the seeds axis, e.g. 0,1,2")
+    p.add_argument("--drivers", help=f"replace the drivers axis: {_choices('driver')}")
+
+
 def _bounds_arguments(p: argparse.ArgumentParser) -> None:
     """The ``E_F`` motion-bound options, defaulting to :class:`MotionBounds`."""
     from sbw_eval.stack.passivity import MotionBounds
@@ -685,16 +767,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--figure", help="write a PNG of the releases here")
     p.add_argument(
         "--controller",
-        help="hands-off releases of this feel controller in the whole vehicle (a built-in "
-        "or package.module:Name) instead of target vs rendered; adds 'converged'",
+        help="hands-off releases of this feel controller in the whole vehicle "
+        f"({_choices('controller')}) instead of target vs rendered; adds 'converged'",
     )
-    p.add_argument("--actuator", help="with --controller: direct, geared or mr-damper")
+    p.add_argument("--actuator", help=f"with --controller: {_choices('actuator')}")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_return_test)
 
     p = sub.add_parser("flip-test", help="torque step then hands off (Fig. 1.2)")
     p.add_argument("--speed-kph", type=float, default=70.0, help="vehicle speed [km/h]")
-    p.add_argument("--controller", default="proposed", help="built-in or package.module:Name")
+    p.add_argument("--controller", default="proposed", help=_choices("controller"))
     p.add_argument("--torque-nm", type=float, default=1.0, help="driver torque of the step [N·m]")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_flip_test)
@@ -708,12 +790,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_fit)
 
     p = sub.add_parser("estimate", help="road estimator on a constant-speed weave")
-    p.add_argument("--surface", required=True, help="dry, wet, snow, ice or gravel")
+    p.add_argument("--surface", required=True, help=_choices("surface"))
     p.add_argument("--speed-kph", type=float, required=True, help="speed [km/h], 10 … 200")
     p.add_argument(
         "--controller",
         default="proposed",
-        help="feel controller: proposed, rack-force or position-error",
+        help=f"feel controller: {_choices('controller')}",
     )
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
     p.add_argument("--step-from", help="start on this surface and step to --surface at half time")
@@ -728,9 +810,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--controllers",
         default="proposed,rack-force,position-error",
-        help="comma-separated controllers: built-ins or package.module:Name",
+        help=f"comma-separated controllers: {_choices('controller')}",
     )
-    p.add_argument("--actuator", default="direct", help="direct, geared or mr-damper")
+    p.add_argument("--actuator", default="direct", help=_choices("actuator"))
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_compare_feel)
 
@@ -741,11 +823,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--driver",
         default="model-based",
-        help="weave, transition, hands-off, step, lane-change, model-based, learned (the "
-        "shipped PPO bundle) or policy:DIR (a policy bundle; SB3's pickled files: convert them "
-        "with `sbw-eval bundle import`)",
+        help=f"{_choices('driver')} (learned: the shipped PPO bundle; policy:DIR a "
+        "policy bundle; SB3's pickled files: convert them with `sbw-eval bundle import`)",
     )
-    p.add_argument("--surface", default="dry", help="dry, wet, snow or ice")
+    p.add_argument("--surface", default="dry", help=_choices("surface"))
+    p.add_argument("--controller", default="proposed", help=_choices("controller"))
+    p.add_argument("--actuator", default="direct", help=_choices("actuator"))
     p.add_argument("--speed-kph", type=float, default=80.0, help="speed [km/h]")
     p.add_argument("--duration-s", type=float, default=30.0, help="time limit [s]")
     p.add_argument("--seed", type=int, default=0, help="seed of reset and driver")
@@ -792,6 +875,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--allow-mixed-provenance", action="store_true",
         help="resume a folder begun with other code, libraries, CPU or BLAS (runs say which)",
     )  # fmt: skip
+    _axis_arguments(p)
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_batch)
 
@@ -810,8 +894,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="write report.md and report.html for a batch folder")
     p.add_argument("dir", help="batch output folder")
+    p.add_argument(
+        "--reference",
+        help="controller (declared name) the scorecard pairs the others against "
+        "(default: proposed where the batch ran it, else the first by name)",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser(
+        "compare", help="two batch folders paired run by run: differences, or a tolerance check"
+    )
+    p.add_argument("a", help="batch folder A (the baseline)")
+    p.add_argument("b", help="batch folder B (differences are B − A)")
+    p.add_argument("--out", help="folder for compare.md and compare.html (default: B)")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        help="relative tolerance: exit 0 if every shared value agrees within it, 1 otherwise",
+    )
+    p.add_argument(
+        "--reference", help="a controller of both: each other's change against it as well"
+    )
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser(
         "bench",

@@ -57,6 +57,8 @@ Layout of the output folder::
     passivity_gamma.parquet / .csv   passivity margins and effective damping over γ
     gamma_choice.parquet / .csv      the γ the update (6.5, 6.6) picks, per case
     passivity_setup.json  the plant, sensor, bounds and model those two were computed for
+    controllers.json      per controller: its declared name, whether it renders the model
+    axis_overrides.json   the sweep axes the command line replaced (batch --surfaces …)
     .sbw-batch/lock       the batch lock (holds the PID of the running batch)
     .sbw-batch/tables.json   SHA-256, size and rows of the tables (checked by the report)
     .sbw-batch/manifest.json provenance: code, libraries, CPU, BLAS (docs/provenance.md)
@@ -90,6 +92,8 @@ import pandas as pd
 from sbw_eval.batch import provenance
 from sbw_eval.batch.folder_guard import open_lock_file, refuse_symlinked_state
 from sbw_eval.batch.layout import (
+    AXIS_OVERRIDES,
+    CONTROLLERS_FILE,
     PASSIVITY_CHOICES,
     PASSIVITY_CURVES,
     PASSIVITY_SETUP,
@@ -744,7 +748,10 @@ def _run_ray(
 
 
 # ------------------------------------------------------------------ the batch
-def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
+def _assemble(
+    out_dir: Path, runs: Iterable[Run], overrides: dict[str, list[Any]] | None = None
+) -> None:
+    runs = list(runs)
     tmp = tmp_dir_of(out_dir)
     episodes, segments, book = [], [], []
     for run in runs:
@@ -798,6 +805,16 @@ def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
         **atomic_write(out_dir / "runs.csv", lambda p: bk.to_csv(p, index=False), tmp),
         "rows": len(bk),
     }
+    from sbw_eval.batch.declared import declarations_text
+
+    declared = declarations_text(r.scenario.controller for r in runs)
+    manifest[CONTROLLERS_FILE] = atomic_write(
+        out_dir / CONTROLLERS_FILE, lambda p: p.write_text(declared, encoding="utf-8"), tmp
+    )
+    axes = json.dumps(overrides or {}, indent=2, sort_keys=True)
+    manifest[AXIS_OVERRIDES] = atomic_write(
+        out_dir / AXIS_OVERRIDES, lambda p: p.write_text(axes, encoding="utf-8"), tmp
+    )
     _write_json(manifest_path(out_dir), manifest, tmp)
 
 
@@ -974,6 +991,7 @@ def run_batch(
     ray_address: str | None = None,
     progress: bool = False,
     allow_mixed_provenance: bool = False,
+    overrides: dict[str, list[Any]] | None = None,
 ) -> BatchSummary:
     """Run (or resume) a sweep into ``out_dir``.
 
@@ -996,6 +1014,10 @@ def run_batch(
     allow_mixed_provenance
         Resume a folder begun with another provenance (code, libraries, CPU,
         BLAS); each run record names the provenance it came from.
+    overrides
+        Sweep axes replaced from the command line (``{"surfaces": [...], ...}``,
+        :func:`scenarios.sweep.load_sweep`); written to ``axis_overrides.json``,
+        listed in the table manifest.
 
     Raises
     ------
@@ -1010,7 +1032,7 @@ def run_batch(
         raise ParameterError("engine", f"must be one of {list(ENGINES)}, got {engine!r}")
     workers = positive_int("workers", workers, 1, 64)
     max_attempts = positive_int("max_attempts", max_attempts, 1, 10)
-    _, runs = load_sweep(sweep_path)  # validates everything before anything is written
+    _, runs = load_sweep(sweep_path, overrides)  # validated before anything is written
     out = Path(out_dir)
     check_output_folder(out, runs)
     _writable_folder(out)
@@ -1050,7 +1072,7 @@ def run_batch(
                     failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, tick)
             else:
                 failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, count)
-            _assemble(out, runs)
+            _assemble(out, runs, overrides)
             for stale in temporary_files(out):  # a worker killed mid-write leaves its file
                 stale.unlink(missing_ok=True)
     except (_Stop, KeyboardInterrupt) as stop:
