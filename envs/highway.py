@@ -42,8 +42,16 @@ How it is coupled:
   does not start at the end of the previous one (``lane-keeping-v0``).
   A plan ends where the only next lane turns back (``two-way-v0``'s
   oncoming lane).
-* Envs without lanes to follow (``parking-v0``) are refused at
-  construction with a :class:`~sbw_eval.errors.ParameterError`.
+* Envs the wrapper cannot serve are refused at construction with a
+  one-line :class:`~sbw_eval.errors.ParameterError` naming why
+  (:func:`refusal_reason`): goal-conditioned parking (``parking-*``),
+  ``random-road-v0`` (a parking task) and multi-agent envs
+  (``intersection-multi-agent-*``).
+* Configuration: the wrapped env's ``config`` is its own.  The wrapper
+  reads ``simulation_frequency`` (one traffic tick per frame) and
+  ``duration`` (its default time limit) at every reset, also after
+  ``reset(options={"config": ...})``, and sets no key; a ``traffic_hz``
+  that contradicts the config is refused at construction.
 * Friction: a side table of :class:`FrictionPatch` (road ``(from, to)``,
   optional lane id, a longitudinal range → surface) gives μ (and the rack
   disturbance of gravel and curbs, :mod:`envs.disturbance`) under the front
@@ -64,10 +72,14 @@ heading error and curvature preview are taken to the centre of the ego's
 reference lane (its start lane, followed along the planned route).
 
 ## Info
-As ``sbw/Road-v0`` (``mu``, ``segment_id``, ``surface``, ``s_m``,
-``lateral_offset_m``, stiffness ratios, ρ's, γ, margins, ``diverged``) plus
-``crashed`` (highway-env's name) and ``collided``, ``off_road``, ``lane_index``, ``speed_mps``,
-``traffic_reward`` and ``traffic_vehicles``.
+The wrapped env's own ``info`` at the most recent traffic tick (``speed``,
+``action`` — the neutral action —, ``rewards`` and whatever else its
+``_info`` gives; :attr:`SteerByWire.passed_through_info_keys`), and over it
+the SBW entries as ``sbw/Road-v0`` (``mu``, ``segment_id``, ``surface``,
+``s_m``, ``lateral_offset_m``, stiffness ratios, ρ's, γ, margins,
+``diverged``) plus ``crashed`` (highway-env's name) and ``collided``,
+``off_road``, ``lane_index``, ``speed_mps``, ``traffic_reward`` and
+``traffic_vehicles``.
 
 ## Rewards
 The wrapped env's reward at the most recent traffic tick (its definitions
@@ -77,8 +89,9 @@ assume its own ego: e.g. racetrack's action penalty sees the neutral action).
 Terminated on a collision (``crashed``; ``end_reason = "collided"``), on
 leaving the road (more than 1 m outside the closest lane; ``"left_road"``),
 when the hand wheel diverges (``"diverged"``) or when the wrapped env ends
-its scenario itself (``"route_end"``); truncated at ``duration_s`` or the
-wrapped env's own time limit, which is set to it (``"duration"``), or at the
+its scenario itself (``"route_end"``); truncated at ``duration_s`` (by
+default the wrapped env's ``duration``) or the wrapped env's own time limit
+(``"duration"``), or at the
 end of the route (``"route_end"``: highway-env's road is its own, e.g. 10 km
 of ``highway-v0``, and is not lengthened).  ``end_reason`` is in the last
 step's ``info`` (:data:`envs.ego.END_REASONS`; ``None`` before).
@@ -90,6 +103,7 @@ step's ``info`` (:data:`envs.ego.END_REASONS`; ``None`` before).
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -97,6 +111,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 
@@ -112,8 +127,8 @@ from sbw_eval.validation import in_range, positive_int
 
 LaneIndex = tuple[str, str, int]
 
-RESET_OPTIONS = ("speed_kph", "theta_init_rad")
-"""Keys accepted in ``reset(options=...)``."""
+RESET_OPTIONS = ("speed_kph", "theta_init_rad", "config")
+"""Keys accepted in ``reset(options=...)`` (``config`` goes to the wrapped env, as its own)."""
 
 BLEND_MIN_M = 20.0
 BLEND_TIME_S = 2.0
@@ -132,11 +147,14 @@ YIELD_HORIZON_M = 40.0
 YIELD_TIME_GAP_S = 2.0
 """Ring vehicles reaching the entry less than this after the ego make it wait [s]."""
 
+DEFAULT_DURATION_S = 60.0
+"""Time limit of a wrapped env without a ``duration`` (merge, two-way, lane-keeping) [s]."""
+
 REVERSAL_RAD = 2.6
 """A next lane turning back by more than this (≈150°) ends the plan: the oncoming lane."""
 
 PARKING_ENVS = ("parking",)
-"""highway-env envs without lanes to follow (refused at construction)."""
+"""Class-name parts of highway-env envs without lanes to follow (refused at construction)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,6 +287,14 @@ class SbwVehicle(Vehicle):
         self.speed_index = 0
         self.lateral_speed = 0.0
         self.route: list[LaneIndex] | None = None
+
+    def index_to_speed(self, index: int) -> float:
+        """Speed of entry ``index`` of :attr:`target_speeds` [m/s] (highway-env's finite MDP)."""
+        return float(self.target_speeds[index])
+
+    def speed_to_index(self, speed: float) -> int:
+        """Index of the entry of :attr:`target_speeds` nearest to ``speed`` [m/s]."""
+        return int(np.argmin(np.abs(np.asarray(self.target_speeds, dtype=float) - speed)))
 
     @property
     def target_lane_index(self) -> LaneIndex:
@@ -462,15 +488,24 @@ def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> 
     return float(s_m), float(lat)
 
 
-class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
+class SteerByWire(
+    EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any], gym.utils.RecordConstructorArgs
+):
     """Embed the SBW ego vehicle in a highway-env environment (see the module docstring).
+
+    The wrapper records its constructor arguments (gymnasium's
+    ``RecordConstructorArgs``), so ``env.spec`` re-creates it: checkers and
+    vector envs can build fresh copies.  It honours the wrapped env's
+    configuration (``duration``, ``simulation_frequency`` and every other
+    key, also when changed by ``reset(options={"config": ...})``) and sets
+    none of it.
 
     Parameters
     ----------
     env
         A highway-env environment (e.g. ``gym.make("highway-v0")``), not yet
-        reset.  Its ``simulation_frequency`` and ``policy_frequency`` are set
-        to ``traffic_hz`` (one wrapped frame per traffic tick).
+        reset.  Refused (:func:`refusal_reason`): multi-agent,
+        goal-conditioned and parking envs.
     surfaces
         Friction patches, or a mapping ``(from, to) → surface`` for whole roads.
     default_surface
@@ -483,16 +518,26 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
     decision_hz
         Driver decisions per second; must divide 1000.
     traffic_hz
-        Traffic ticks per second, 1 … 100.
+        Traffic ticks per second: one frame of the wrapped env's simulation
+        each.  ``None`` takes its ``simulation_frequency``; a value must
+        equal it (set the env's config to change it: the wrapper does not).
     max_torque_nm
         Torque of action +1 [N·m].
     duration_s
-        Time limit [s] (also the wrapped env's ``duration``).
+        The wrapper's own time limit [s]; ``None`` takes the wrapped env's
+        ``duration`` (:data:`DEFAULT_DURATION_S` if it has none).  The
+        wrapped env's own limit applies as well.
     cruise
         IDM parameters of the cruise controller.
     controller, actuator
         Replace ``config.controller`` and ``config.actuator``
         (:class:`envs.ego.SbwEgo`).
+
+    Raises
+    ------
+    ParameterError
+        An env the wrapper cannot serve (one line naming why), or a
+        ``traffic_hz`` the wrapped env's configuration contradicts.
     """
 
     def __init__(
@@ -503,18 +548,24 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         config: SbwConfig | None = None,
         speed_kph: float | None = None,
         decision_hz: int = 50,
-        traffic_hz: int = 15,
+        traffic_hz: int | None = None,
         max_torque_nm: float = 8.0,
-        duration_s: float = 60.0,
+        duration_s: float | None = None,
         cruise: CruiseParams | None = None,
         controller: str | None = None,
         actuator: str | None = None,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, surfaces=surfaces, default_surface=default_surface, config=config,
+            speed_kph=speed_kph, decision_hz=decision_hz, traffic_hz=traffic_hz,
+            max_torque_nm=max_torque_nm, duration_s=duration_s, cruise=cruise,
+            controller=controller, actuator=actuator,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
         inner = env.unwrapped
         if not hasattr(inner, "road") or not hasattr(inner, "configure"):
             raise ParameterError("env", f"must be a highway-env environment, got {inner!r}")
-        _refuse_laneless(env)
+        _refuse(env)
         if isinstance(surfaces, Mapping):
             patches = [FrictionPatch(road=tuple(k), surface=v) for k, v in surfaces.items()]  # type: ignore[arg-type]
         else:
@@ -525,30 +576,62 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         )
         self._s_front = np.empty(self.ego.samples_per_step)  # front axle per sample, reused
         self.speed_kph = None if speed_kph is None else in_range("speed_kph", speed_kph, 5.0, 200.0)
-        self.traffic_hz = positive_int("traffic_hz", traffic_hz, 1, 100)
-        self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
+        self._traffic_hz_arg = None if traffic_hz is None else positive_int(
+            "traffic_hz", traffic_hz, 1, 1000
+        )  # fmt: skip
+        self._duration_arg = None if duration_s is None else in_range(
+            "duration_s", duration_s, 0.1, 24 * 3600.0
+        )  # fmt: skip
+        self._read_inner_config()
         self.cruise = cruise if cruise is not None else CruiseParams()
-        inner.configure(
-            {
-                "simulation_frequency": self.traffic_hz,
-                "policy_frequency": self.traffic_hz,
-                "duration": self.duration_s,
-            }
-        )
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = observation_space()
         self._needs_reset = True
         self._route_ended = False
+        self._inner_info: dict[str, Any] = {}
+        self._passed_through: tuple[str, ...] = ()
+
+    def _read_inner_config(self) -> None:
+        """Traffic rate and time limit from the wrapped env's configuration (which it keeps).
+
+        Raises
+        ------
+        ParameterError
+            ``traffic_hz`` given and not the env's ``simulation_frequency``, or
+            a ``simulation_frequency`` outside 1 … 1000 Hz.
+        """
+        cfg: dict[str, Any] = self.env.unwrapped.config  # type: ignore[attr-defined]
+        hz = positive_int(
+            "config.simulation_frequency", cfg.get("simulation_frequency", 15), 1, 1000
+        )
+        if self._traffic_hz_arg is not None and self._traffic_hz_arg != hz:
+            raise ParameterError(
+                "traffic_hz",
+                f"{self._traffic_hz_arg} contradicts the wrapped env's simulation_frequency={hz} "
+                "(one traffic tick is one frame of its simulation): leave traffic_hz out or set "
+                f"config={{'simulation_frequency': {self._traffic_hz_arg}}} on the env",
+            )
+        self.traffic_hz = hz
+        own = cfg.get("duration")
+        self.env_duration_s = None if own is None else float(own)
+        """The wrapped env's own time limit [s] (``None``: it has none)."""
+        if self._duration_arg is not None:
+            self.duration_s = self._duration_arg
+        else:
+            self.duration_s = DEFAULT_DURATION_S if own is None else float(own)
 
     # ------------------------------------------------------------------ gym API
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset the wrapped env, swap its ego for the SBW car, start the SBW state."""
-        _, speed_kph, theta0 = parse_reset_options(
+        opts, speed_kph, theta0 = parse_reset_options(
             options, RESET_OPTIONS, self.speed_kph, (5.0, 200.0)
         )
-        self.env.reset(seed=seed)
+        inner_options = {"config": opts["config"]} if "config" in opts else None
+        self.env.reset(seed=seed, options=inner_options)
+        _refuse(self.env)  # a new config may have made it multi-agent
+        self._read_inner_config()
         inner: Any = self.env.unwrapped
         self.friction.check_network(inner.road.network)
         old = inner.controlled_vehicles[0]
@@ -595,6 +678,7 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         self._update_cruise()
         self._needs_reset = False
         self._project()
+        self._inner_info = self._wrapped_info()
         return self._observation(), self._info(off_road=False)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -630,11 +714,16 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         while self.ego.time_s >= self._next_tick_s - 1e-9:
             self._next_tick_s += 1.0 / self.traffic_hz
             inner.time += 1.0 / self.traffic_hz
-            inner._simulate(None)
+            # one frame of the wrapped env's own simulation (AbstractEnv._simulate's
+            # loop body, at its simulation_frequency; the ego ignores the action)
+            inner.road.act()
+            inner.road.step(1.0 / self.traffic_hz)
+            inner.steps += 1
             neutral = self._neutral_action()
             self._traffic_reward = float(inner._reward(neutral))
             self._traffic_terminated = bool(inner._is_terminated())
             self._traffic_truncated = bool(inner._is_truncated())
+            self._inner_info = self._wrapped_info(neutral)
             self._update_cruise()
             if self.car.crashed:
                 break
@@ -669,6 +758,20 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             x, -y, -psi, self._speed_mps, self.ego.lateral_speed_mps,
             -self.ego.road_wheel_angle_rad,
         )  # fmt: skip
+
+    @property
+    def passed_through_info_keys(self) -> tuple[str, ...]:
+        """Keys of ``info`` that are the wrapped env's own (and not also the wrapper's)."""
+        return self._passed_through
+
+    def _wrapped_info(self, action: Any = None) -> dict[str, Any]:
+        """The wrapped env's own ``info`` now (``speed``, ``action``, ``rewards``, ...).
+
+        Its observation is not computed (ours replaces it): ``_info`` gets
+        ``None`` for it; the action is the neutral one the ego ignores.
+        """
+        inner: Any = self.env.unwrapped
+        return dict(inner._info(None, self._neutral_action() if action is None else action))
 
     def _neutral_action(self) -> Any:
         inner: Any = self.env.unwrapped
@@ -889,8 +992,8 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
         mu, surface, patch = self._friction_at(self._s_m + self.ego.cg_to_front_m)
         where = self.plan.locate(self._plan_k, self._s_m + self.ego.cg_to_front_m)
         road = self.plan.lanes[where[0]] if where is not None else self.plan.lanes[-1]
-        info = self.ego.info()
-        info.update(
+        own = self.ego.info()
+        own.update(
             s_m=self._distance_m + self._s_m,
             lateral_offset_m=-self._lat_ref,
             segment_id=f"{road[0]}-{road[1]}/{patch}",
@@ -904,28 +1007,60 @@ class SteerByWire(EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any]):
             traffic_reward=self._traffic_reward,
             traffic_vehicles=len(self.env.unwrapped.road.vehicles) - 1,  # type: ignore[attr-defined]
         )
+        # the wrapped env's keys (a copy: callers keep each info); ours win where both have one
+        self._passed_through = tuple(k for k in self._inner_info if k not in own)
+        info = copy.deepcopy(self._inner_info)
+        info.update(own)
         return info
 
 
-def _refuse_laneless(env: gym.Env[Any, Any]) -> None:
-    """Refuse a highway-env env without lanes to follow (parking), naming it.
+def refusal_reason(env: gym.Env[Any, Any]) -> str | None:
+    """Why the wrapper cannot serve a highway-env env (one line), ``None`` if it can.
+
+    Refused: envs without lanes to follow whose task is a goal on an open lot
+    (``parking-*``: goal-conditioned, a ``Dict`` observation with
+    ``desired_goal``); ``random-road-v0`` (a parking task too: the ego starts
+    at rest in a parking spot and is rewarded for parking in a goal spot);
+    multi-agent envs (``intersection-multi-agent-*``: several controlled
+    vehicles, the wrapper drives one).  Read from the env's class and its
+    configuration, so a registered env and a user's subclass are treated alike.
+    """
+    inner: Any = env.unwrapped
+    spec = getattr(inner, "spec", None) or getattr(env, "spec", None)
+    name = getattr(spec, "id", None) or type(inner).__name__
+    cfg = getattr(inner, "config", {}) or {}
+    action = str((cfg.get("action") or {}).get("type", ""))
+    observation = str((cfg.get("observation") or {}).get("type", ""))
+    controlled = cfg.get("controlled_vehicles") or 1
+    if action.startswith("MultiAgent") or observation.startswith("MultiAgent") or controlled > 1:
+        return (
+            f"{name} is multi-agent ({controlled} controlled vehicles, {action or 'its'} action): "
+            "the SBW wrapper drives exactly one ego"
+        )
+    if hasattr(inner, "compute_reward") or "Goal" in observation:
+        return (
+            f"{name} is goal-conditioned ({observation} observation, a goal on an open parking "
+            "lot): it has no lanes to follow, the SBW wrapper needs an ego that drives along lanes"
+        )
+    if any(p in type(inner).__name__.lower() for p in PARKING_ENVS) or "parking_seed" in cfg:
+        return (
+            f"{name} is a parking task (the ego starts at rest in a parking spot and is rewarded "
+            "for parking in a goal spot): it has no lanes to follow"
+        )
+    return None
+
+
+def _refuse(env: gym.Env[Any, Any]) -> None:
+    """Raise naming why, for an env :func:`refusal_reason` refuses.
 
     Raises
     ------
     ParameterError
-        For ``parking-v0`` and its variants: their ego drives to a goal
-        across an open lot, so there is no lane centre to keep and no
-        lateral offset to report.
+        ``env``, with the one-line reason.
     """
-    spec = getattr(env.unwrapped, "spec", None) or getattr(env, "spec", None)
-    name = getattr(spec, "id", None) or type(env.unwrapped).__name__
-    if any(p in str(name).lower() for p in PARKING_ENVS):
-        raise ParameterError(
-            "env",
-            f"{name} has no lanes to follow (a goal on an open parking lot): the SBW wrapper "
-            "needs an env whose ego drives along lanes (highway, merge, roundabout, racetrack, "
-            "intersection, two-way, exit, u-turn, lane-keeping)",
-        )
+    reason = refusal_reason(env)
+    if reason is not None:
+        raise ParameterError("env", reason)
 
 
 HIGHWAY_CONFIG: dict[str, Any] = {
@@ -940,6 +1075,10 @@ DEFAULT_HIGHWAY_PATCHES = (
     FrictionPatch(road=("0", "1"), surface="wet", start_m=600.0, end_m=1200.0),
 )
 """``sbw/Highway-v0``'s default friction layout: dry, a wet stretch, dry again."""
+
+
+SBW_HIGHWAY_ID = "sbw/Highway-v0"
+"""Registered id of :class:`SbwHighwayEnv`."""
 
 
 class SbwHighwayEnv(SteerByWire):
@@ -977,9 +1116,25 @@ class SbwHighwayEnv(SteerByWire):
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
+        self._own_kwargs = {
+            "vehicles": vehicles, "lanes": lanes, "surfaces": surfaces,
+            "default_surface": default_surface, "render_mode": render_mode, **kwargs,
+        }  # fmt: skip
         cfg = dict(HIGHWAY_CONFIG)
         cfg["vehicles_count"] = positive_int("vehicles", vehicles, 0, 200)
         cfg["lanes_count"] = positive_int("lanes", lanes, 1, 6)
+        # this env builds its highway-env env, so it sets its rates and time limit there
+        hz = positive_int("traffic_hz", kwargs.pop("traffic_hz", 15), 1, 1000)
+        cfg["simulation_frequency"] = cfg["policy_frequency"] = hz
+        cfg["duration"] = in_range("duration_s", kwargs.pop("duration_s", 60.0), 0.1, 24 * 3600.0)
         kwargs.setdefault("speed_kph", 80.0)
         inner = gym.make("highway-v0", config=cfg, render_mode=render_mode)
         super().__init__(inner, surfaces=surfaces, default_surface=default_surface, **kwargs)
+
+    @property
+    def spec(self) -> EnvSpec | None:  # type: ignore[override]
+        """``sbw/Highway-v0``'s spec with this env's arguments (re-creates it, not a wrapper)."""
+        made = self.env.unwrapped.spec  # what gym.make set on the env it returned
+        if made is not None and made.id == SBW_HIGHWAY_ID:
+            return made
+        return dataclasses.replace(gym.spec(SBW_HIGHWAY_ID), kwargs=dict(self._own_kwargs))

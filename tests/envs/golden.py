@@ -32,14 +32,26 @@ def _plain(value: Any) -> Any:
 
 
 def _episode(env: Any, steps: int, seed: int) -> dict[str, Any]:
+    """Every value of an episode but the ``info`` keys a wrapper passes through.
+
+    The highway wrapper hands the wrapped highway-env env's own ``info``
+    keys on (``speed``, ``action``, ``rewards``); the recording predates
+    that and holds the SBW keys only, so those are left out here (they are
+    checked against the wrapped env in ``test_highway_conformance.py``).
+    """
     obs, info = env.reset(seed=seed)
-    rec: dict[str, Any] = {"obs": [obs.tolist()], "info": [{k: _plain(v) for k, v in info.items()}]}
+
+    def keep(info: dict[str, Any]) -> dict[str, Any]:
+        drop = getattr(env, "passed_through_info_keys", ())
+        return {k: _plain(v) for k, v in info.items() if k not in drop}
+
+    rec: dict[str, Any] = {"obs": [obs.tolist()], "info": [keep(info)]}
     rec["reward"], rec["terminated"], rec["truncated"] = [], [], []
     for k in range(steps):
         obs, reward, term, trunc, info = env.step(_action(k))
         assert obs.dtype == np.float32
         rec["obs"].append(obs.tolist())
-        rec["info"].append({key: _plain(v) for key, v in info.items()})
+        rec["info"].append(keep(info))
         rec["reward"].append(float(reward))
         rec["terminated"].append(bool(term))
         rec["truncated"].append(bool(trunc))
