@@ -30,7 +30,7 @@ How it is coupled:
   also why the embedded car is cheaper than stock highway-env.
 * Speed: drivers only steer; an IDM cruise controller
   (:mod:`envs.longitudinal`) follows the leader in the ego's lane, slows
-  for the curves ahead (:data:`CURVE_LAT_ACC_MPS2`) and, at the end of a
+  for the curves ahead (:data:`envs.longitudinal.CURVE_LAT_ACC_MPS2`) and, at the end of a
   lane that joins a ring (roundabout entries), waits for ring traffic that
   would reach the join within :data:`YIELD_TIME_GAP_S` of the ego.
 * Reference: the ego's plan of lanes along its route.  Where two lanes of
@@ -115,9 +115,10 @@ from gymnasium.envs.registration import EnvSpec
 from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 
+from envs.blend import cosine_blend
 from envs.disturbance import RackDisturbance
 from envs.ego import EgoEnvMixin, SbwEgo, end_reason, front_axle_arc_m, wrap_angle
-from envs.longitudinal import CruiseParams, idm_acceleration, speed_profile
+from envs.longitudinal import CruiseParams, curve_speed_mps, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from sbw_eval.errors import ParameterError
@@ -137,9 +138,6 @@ BLEND_TIME_S = 2.0
 KINK_OFFSET_M = 0.05
 KINK_HEADING_RAD = 0.02
 """A join whose offset or heading jumps by more than these is blended [m, rad]."""
-
-CURVE_LAT_ACC_MPS2 = 3.0
-"""Lateral acceleration the cruise control allows in curves [m/s²] (speed ``√(a/|κ|)``)."""
 
 YIELD_HORIZON_M = 40.0
 """Distance to a ring entry from which the cruise control looks for ring traffic [m]."""
@@ -380,8 +378,7 @@ class _Blend:
         over = max(s_m - float(lane.length), 0.0)
         old = end + np.outer(over + u, [np.cos(h_e), np.sin(h_e)])
         new = np.array([nxt.position(max(s_next, 0.0) + x, 0.0) for x in u], dtype=float)
-        w = 0.5 * (1.0 + np.cos(np.pi * np.minimum(u / length_m, 1.0)))
-        return cls(k, w[:, None] * old + (1.0 - w[:, None]) * new)
+        return cls(k, cosine_blend(old, new, u, length_m))
 
     def locate(self, position: np.ndarray) -> tuple[float, float] | None:
         """``(lateral, heading)`` of the car to the blend (lane convention), ``None`` past it."""
@@ -795,20 +792,16 @@ class SteerByWire(
         )
 
     def _curve_speed(self) -> float:
-        """Set speed limited by the curves ahead to :data:`CURVE_LAT_ACC_MPS2` [m/s].
+        """Set speed limited by the curves at the car and 1, 2, 3 s ahead [m/s].
 
-        A curve ``d`` ahead with curvature ``κ`` allows ``√(v_c² + 2 b d)``,
-        ``v_c = √(a_lat / |κ|)``, ``b`` the comfortable deceleration: the
-        car slows before the curve rather than in it.
+        :func:`envs.longitudinal.curve_speed_mps` (its lateral acceleration).
         """
-        limit = float(self.car.target_speed)
         v = max(self._speed_mps, 1.0)
-        for ds in (0.0, v, 2.0 * v, 3.0 * v):
-            kappa = abs(self._curvature(ds))
-            if kappa > 1e-6:
-                v_c2 = CURVE_LAT_ACC_MPS2 / kappa
-                limit = min(limit, float(np.sqrt(v_c2 + 2.0 * self.cruise.comfort_decel_mps2 * ds)))
-        return max(limit, 0.5)
+        ahead = np.array([0.0, v, 2.0 * v, 3.0 * v])
+        curvature = np.array([self._curvature(float(ds)) for ds in ahead])
+        return curve_speed_mps(
+            float(self.car.target_speed), ahead, curvature, self.cruise.comfort_decel_mps2
+        )
 
     def _yield_gap(self) -> float | None:
         """Gap to the entry [m] if the ego must wait there for ring traffic, else ``None``.

@@ -67,7 +67,9 @@ its centre of gravity), curvature is that lane's.
 
 ## Info
 ``mu`` (friction under the front axle, from SUMO), ``segment_id`` (index in
-the route of the edge under the front axle), ``surface`` (the name of
+the route of the edge under the front axle), ``surface`` (the surface named
+for that edge in ``surfaces``; the network's own friction by its μ,
+``"net μ=0.30"``, or on the shipped network the name of
 :data:`sbw_eval.surfaces.SURFACE_MU` whose μ that is, else ``"custom"``),
 ``s_m`` (arc length along the car's lane of the route), ``lateral_offset_m``,
 ``lane_id`` (SUMO lane under the front axle), ``edge_id``, ``lane_index``
@@ -104,6 +106,7 @@ import os
 import shutil
 import sys
 import tempfile
+import warnings
 import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
@@ -115,7 +118,14 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward
-from envs.longitudinal import CruiseParams, idm_acceleration
+from envs.longitudinal import (
+    CURVE_SETTLE_S,
+    CruiseParams,
+    curve_brake_mps2,
+    curve_lat_acc_mps2,
+    curve_speed_mps,
+    idm_acceleration,
+)
 from envs.observation import N_OBS, observation_space
 from envs.options import parse_reset_options
 from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
@@ -124,6 +134,7 @@ from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
     JUNCTION_MU,
+    LANE_FRICTION_RANGE,
     N_PLACE,
     NO_CURVATURE,
     OBS_BOUNDS,
@@ -134,6 +145,7 @@ from envs.sumo_net import (
     LaneApi,
     LanePath,
     LanePathSet,
+    TightCurveWarning,
     existing_file,
     front_axle_inputs,
     lane_curvatures,
@@ -143,6 +155,7 @@ from envs.sumo_net import (
     read_route,
     route_lane_paths,
     sumo_binary,
+    tight_curves,
     validate_network,
 )
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
@@ -259,6 +272,30 @@ def _finite(what: str, *values: float) -> None:
         raise SimulationError(f"{what} is not finite ({values}); not sent to SUMO")
 
 
+SurfacesArg = str | Sequence[str | float | tuple[str, float]] | None
+"""``surfaces`` of :class:`SbwSumoEnv`: a name for the whole route, or one entry per edge."""
+
+
+def _surface_entry(entry: str | float | tuple[str, float]) -> tuple[float, str]:
+    """``(μ, label)`` of one ``surfaces`` entry: a name, a μ, or ``(name, measured μ)``.
+
+    Raises
+    ------
+    ParameterError
+        An unknown name, or a μ outside :data:`envs.sumo_net.LANE_FRICTION_RANGE`.
+    """
+    low, high = LANE_FRICTION_RANGE
+    if isinstance(entry, str):
+        return surface_mu(entry), entry
+    if isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], str):
+        surface_mu(entry[0])
+        return in_range("mu", entry[1], low, high, low_open=True), entry[0]
+    if isinstance(entry, bool) or not isinstance(entry, (int, float)):
+        raise ParameterError("surface", f"must be a surface name, a μ or (name, μ), got {entry!r}")
+    mu = in_range("mu", float(entry), low, high, low_open=True)
+    return mu, f"μ={mu:.2f}"
+
+
 def surface_name(mu: float) -> str:
     """Name of the surface of :data:`SURFACE_MU` with friction ``mu``, else ``"custom"``."""
     for name, value in SURFACE_MU.items():
@@ -304,10 +341,14 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         Id of the ego's route in ``route_file``; ``None`` takes the first.
     surfaces
         ``None`` or ``"network"`` keeps the friction written in the network;
-        one surface name sets every lane of the route to it; a sequence of
-        names, one per route edge, sets each edge's lanes
+        one surface name sets every lane of the route to it; a sequence with
+        one entry per route edge — a surface name, a μ, or ``(name, μ)`` (a
+        measured μ on a named surface) — sets each edge's lanes
         (``lane.setFriction`` at every reset), ``"network"`` in it keeping
-        that edge's own friction.
+        that edge's own friction.  ``info["surface"]`` is the name (``"μ=0.42"``
+        for a bare μ); the network's own friction is labelled by its μ
+        (``"net μ=0.30"``), except on the shipped network, whose lanes carry
+        catalogue surfaces.
     junction_mu
         ``"entering"`` or ``"sumo"``: friction of junction-internal lanes
         (module docstring).
@@ -359,7 +400,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         net_file: str | Path | None = None,
         route_file: str | Path | None = None,
         route_id: str | None = None,
-        surfaces: str | Sequence[str] | None = None,
+        surfaces: SurfacesArg = None,
         junction_mu: str = "entering",
         vehicles: int = 30,
         config: SbwConfig | None = None,
@@ -415,6 +456,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self.route_file = existing_file(route_file, "SUMO route file")
         validate_network(self.net_file, [self.route_file])
         self.route_id, self.route_edges = read_route(self.route_file, route_id)
+        self._edge_labels: dict[str, str] = {}  # info["surface"] of edges set here
         self.surfaces: tuple[float | None, ...] | None = self._check_surfaces(surfaces)
         kept = [] if self.surfaces is None else [
             e for e, mu in zip(self.route_edges, self.surfaces, strict=True) if mu is None
@@ -442,7 +484,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
         self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
-        self._surface_names: dict[float, str] = {}  # surface_name of the μ values seen
+        self._surface_names: dict[tuple[str, float], str] = {}  # labels of (lane, μ) seen
         self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._place = np.zeros(N_PLACE)  # where the car is (envs.sumo_net.place_car)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
@@ -456,6 +498,9 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         weakref.finalize(self, _close_orphan, self._token)
         self._needs_reset = True
         self._trail: list[tuple[float, float]] = []
+        self.tight_curves: list[tuple[str, float, float]] | None = None
+        """``(lane, radius [m], allowed speed [m/s])`` of the route's curves too tight for
+        ``speed_kph`` (after the first reset; each reported by a :class:`TightCurveWarning`)."""
 
     # ------------------------------------------------------------------ set-up
     def _default_friction(self, default_surface: str) -> None:
@@ -468,37 +513,67 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             per_edge.append(mu if values and all(v is None for v in values) else None)
         if any(v is not None for v in per_edge):
             self.surfaces = tuple(per_edge)
+            for edge, v in zip(self.route_edges, per_edge, strict=True):
+                if v is not None:
+                    self._edge_labels[edge] = default_surface
             bare = [e for e, v in zip(self.route_edges, per_edge, strict=True) if v is not None]
             self.friction_source = (
                 f"default surface {default_surface!r} (mu {mu:g}) on route edges without "
                 f"lane friction in the network: {bare}"
             )
 
-    def _check_surfaces(
-        self, surfaces: str | Sequence[str] | None
-    ) -> tuple[float | None, ...] | None:
-        """μ per route edge; ``None`` where the network's own lane friction stays."""
+    def _check_surfaces(self, surfaces: SurfacesArg) -> tuple[float | None, ...] | None:
+        """μ per route edge; ``None`` where the network's own lane friction stays.
+
+        Fills :attr:`_edge_labels` with the ``info["surface"]`` label of each
+        edge whose friction is set here.
+        """
         if surfaces is None or surfaces == NETWORK_SURFACE:
             return None
         if isinstance(surfaces, str):
-            return (surface_mu(surfaces),) * len(self.route_edges)
-        names = list(surfaces)
-        if len(names) != len(self.route_edges):
+            mu = surface_mu(surfaces)
+            self._edge_labels = dict.fromkeys(self.route_edges, surfaces)
+            return (mu,) * len(self.route_edges)
+        entries = list(surfaces)
+        if len(entries) != len(self.route_edges):
             raise ParameterError(
                 "surfaces",
                 f"must name one surface per route edge ({len(self.route_edges)}: "
-                f"{list(self.route_edges)}), got {len(names)}",
+                f"{list(self.route_edges)}), got {len(entries)}",
             )
         out: list[float | None] = []
-        for k, name in enumerate(names):
-            if name == NETWORK_SURFACE:
+        for k, (edge, entry) in enumerate(zip(self.route_edges, entries, strict=True)):
+            if entry == NETWORK_SURFACE:
                 out.append(None)  # this edge keeps the network's friction
                 continue
             try:
-                out.append(surface_mu(name))
+                mu, label = _surface_entry(entry)
             except ParameterError as err:
-                raise ParameterError(f"surfaces[{k}]", str(err)) from None
+                raise ParameterError(f"surfaces[{k}]", err.message) from None
+            out.append(mu)
+            self._edge_labels[edge] = label
         return tuple(out)
+
+    def _surface_label(self, lane_id: str, mu: float) -> str:
+        """``info["surface"]`` of friction ``mu`` read on a lane.
+
+        An edge set by ``surfaces`` (or the default surface): its surface name.
+        The network's own friction: on the shipped network (written from the
+        catalogue of :data:`SURFACE_MU`) the surface of that μ; on a user's
+        network its μ, ``"net μ=0.30"`` (a catalogue name would claim a
+        surface the network does not say it has).
+        """
+        key = (lane_id, mu)
+        label = self._surface_names.get(key)
+        if label is None:
+            label = self._edge_labels.get(lane_id.rsplit("_", 1)[0])
+            if label is None:
+                if self.net_file == DEFAULT_NET_FILE:
+                    label = surface_name(mu)
+                else:
+                    label = f"net μ={mu:.2f}"
+            self._surface_names[key] = label
+        return label
 
     def _write_traffic(self) -> Path:
         """The generated route file: vehicle types and the traffic vehicles."""
@@ -591,11 +666,24 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._paths = route_lane_paths(
             self.route_edges, counts, LaneApi.from_api(libsumo), self.junction_mu
         )
+
         self._path_set = LanePathSet(self._paths)
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
             self._lanes_drawn.append(lane_to_draw(pts, float(libsumo.lane.getWidth(lane))))
+
+    def _report_tight_curves(self) -> None:
+        """Warn once (at the first load), one line per lane, of curves too tight for the speed."""
+        self.tight_curves = tight_curves(self._paths, self.speed_kph / 3.6, self._lane_friction)
+        for lane, radius, allowed in self.tight_curves:
+            warnings.warn(
+                f"{self.net_file.name}: lane {lane}: radius {radius:.1f} m allows "
+                f"{3.6 * allowed:.0f} km/h (set speed {self.speed_kph:g} km/h); "
+                "the ego slows there",
+                TightCurveWarning,
+                stacklevel=3,
+            )
 
     def _apply_surfaces(self) -> None:
         libsumo = self._sim()
@@ -646,6 +734,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                 f"got {self.start_m:g}",
             )
         self._apply_surfaces()
+        if self.tight_curves is None:
+            self._report_tight_curves()
         self._set_speed_mps = speed_kph / 3.6
         self._speed_mps = self._set_speed_mps
         x0, y0, psi0 = path.point_at(self.start_m)
@@ -683,9 +773,10 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         ego = self.ego
         torque = ego.torque_from_action(action)
         v0 = self._speed_mps
-        acc = idm_acceleration(
-            v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
-        )
+        limit = self._curve_speed()
+        acc = idm_acceleration(v0, limit, self._gap_m, self._leader_speed_mps, self.cruise)
+        if limit < self._set_speed_mps:  # a curve ahead: brake to its speed as planned
+            acc = curve_brake_mps2(acc, v0, limit, self.cruise)
         self._friction.clear()  # read from SUMO at most once per lane and step
         front = self._front_path
         piece = self._front_piece
@@ -843,6 +934,24 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._off_road = outside > OFF_ROAD_MARGIN_M
         return x, y, psi
 
+    def _curve_speed(self) -> float:
+        """Set speed limited by the curves of the car's lane ahead (:func:`curve_speed_mps`) [m/s].
+
+        Every path sample within the braking distance from the set speed is
+        looked at, so a short junction corner is not missed; the lateral
+        acceleration allowed is :func:`curve_lat_acc_mps2` of each lane's friction.
+        """
+        if not math.isfinite(self._s_m):
+            return self._set_speed_mps
+        b = self.cruise.comfort_decel_mps2
+        path = self._lane_path
+        horizon = self._set_speed_mps**2 / (2.0 * b) + CURVE_SETTLE_S * self._set_speed_mps
+        ahead, curvature = path.curvature_ahead(self._s_m, horizon)
+        pieces = path.piece_at(self._s_m + ahead)
+        mu = {int(p): self._lane_friction(path.mu_lanes[p]) for p in set(pieces.tolist())}
+        lat = curve_lat_acc_mps2(np.array([mu[p] for p in pieces.tolist()]))
+        return curve_speed_mps(self._set_speed_mps, ahead, curvature, b, lat, CURVE_SETTLE_S)
+
     def _lane_friction(self, lane_id: str) -> float:
         """Friction of a lane as SUMO has it now (read once per step)."""
         mu = self._friction.get(lane_id)
@@ -888,9 +997,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         piece = self._front_piece
         seg = front.route_indices[piece]
         mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
-        surface = self._surface_names.get(mu) or self._surface_names.setdefault(
-            mu, surface_name(mu)
-        )
+        surface = self._surface_label(front.mu_lanes[piece], mu)
         info = self.ego.info()
         info["s_m"] = self._s_m
         info["lateral_offset_m"] = self._offset_m

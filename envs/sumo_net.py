@@ -52,6 +52,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import hashlib
+import io
 import math
 import os
 import subprocess
@@ -64,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.blend import VERTEX_DEVIATION_SHARE, blend_vertices
 from envs.ego import (
     OBS_HIGH64,
     OBS_LOW64,
@@ -72,6 +74,7 @@ from envs.ego import (
     nearest_sample,
     observation_vector,
 )
+from envs.longitudinal import curve_lat_acc_mps2
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.stack.vehicle import S_PSI, S_X, S_Y
 from sbw_eval.surfaces import surface_mu
@@ -495,16 +498,30 @@ def read_route(route_file: str | Path, route_id: str | None = None) -> tuple[str
 _LIBSUMO: list[Any] = []
 
 
-def libsumo_module() -> Any:
-    """The libsumo module; its import-time pyarrow ABI warning goes to stderr.
+PYARROW_NOTICE = ("Warning! pyarrow is installed with version", " Try to uninstall pyarrow")
+"""Lines libsumo prints at import when the installed pyarrow is not the libarrow it was built with.
 
-    libsumo prints that warning on stdout, which would corrupt the JSON the
-    command line prints there.  Imported once; later calls return it at once
-    (the environments ask for it many times per step).
+Silenced, for this reason: libsumo links libarrow only for SUMO's own Parquet
+outputs (``--fcd-output`` and friends with a ``.parquet`` name), which this
+project never asks SUMO for; the project's tables are written by pyarrow
+itself.  (libsumo's own switch, ``LIBSUMO_AS_TRACI=quiet``, would also make
+``import traci`` load libsumo, which the TraCI fallback must not.)"""
+
+
+def libsumo_module() -> Any:
+    """The libsumo module, imported once, without its pyarrow notice (:data:`PYARROW_NOTICE`).
+
+    libsumo prints on stdout, which would corrupt the JSON the command line
+    prints there: whatever else it prints goes to stderr.  Later calls return
+    the module at once (the environments ask for it many times per step).
     """
     if not _LIBSUMO:
-        with contextlib.redirect_stdout(sys.stderr):
+        printed = io.StringIO()
+        with contextlib.redirect_stdout(printed):
             import libsumo
+        for line in printed.getvalue().splitlines():
+            if line and not line.startswith(PYARROW_NOTICE):
+                print(line, file=sys.stderr)
         _LIBSUMO.append(libsumo)
     return _LIBSUMO[0]
 
@@ -597,10 +614,22 @@ class LanePath:
         arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))))
         keep = np.concatenate(([True], np.diff(arc) > 1e-9))
         poly, arc = poly[keep], arc[keep]
+        # kinked shape points and joins blended (envs.blend); a piece starts at its
+        # first shape point, which the blended line passes through
+        widths = [float(api.width(lane)) for lane in self.pieces]
+        blended, where = blend_vertices(poly, VERTEX_DEVIATION_SHARE * min(widths))
+        self.blended_vertices = (len(blended) - len(poly)) > 0
+        """Whether a kinked vertex or join of the lanes was blended."""
+        if self.blended_vertices:
+            first = np.cumsum([0] + [len(p) for p in points[:-1]])
+            kept = (np.cumsum(keep) - 1)[first]
+            poly = blended
+            arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(poly, axis=0).T))))
+            starts = [float(v) for v in arc[where[kept]]]
         if arc[-1] < 2 * PATH_STEP_M:
             raise SimulationError(f"lane path from {self.pieces[0]} is shorter than 1 m")
         self.piece_start_m = np.asarray(starts)
-        self.piece_width_m = np.array([float(api.width(lane)) for lane in self.pieces])
+        self.piece_width_m = np.array(widths)
         n = int(arc[-1] / PATH_STEP_M) + 1
         self.s = np.arange(n) * PATH_STEP_M
         self.x = np.interp(self.s, arc, poly[:, 0])
@@ -642,6 +671,13 @@ class LanePath:
         if s_m < 0.0 or s_m > self.length_m:
             return 0.0
         return self._curv[min(len(self._curv) - 1, int(s_m / PATH_STEP_M))]
+
+    def curvature_ahead(self, s_m: float, horizon_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(distance ahead ≥ 0 [m], curvature [1/m])`` of the samples in ``[s, s + horizon]``."""
+        n = len(self.s)
+        k0 = min(max(int(s_m / PATH_STEP_M), 0), n - 1)
+        k1 = min(n, k0 + int(horizon_m / PATH_STEP_M) + 2)
+        return np.maximum(self.s[k0:k1] - s_m, 0.0), self.curvature[k0:k1]
 
     def point_at(self, s_m: float) -> tuple[float, float, float]:
         """``(x [m], y [m], heading [rad])`` of the centre line at ``s``."""
@@ -1129,6 +1165,39 @@ def compile_lane_helpers() -> None:
         np.zeros((2, 3)), sizes, length, geometry, table, place, OBS_BOUNDS,
         np.zeros(len(OBS_LOW64), dtype=np.float32),
     )  # fmt: skip
+
+
+class TightCurveWarning(UserWarning):
+    """A lane of the route curves more tightly than the set speed allows (the ego slows there)."""
+
+
+def tight_curves(
+    paths: Sequence[LanePath], speed_mps: float, lane_mu: Callable[[str], float]
+) -> list[tuple[str, float, float]]:
+    """Lanes of the paths whose curvature allows less than ``speed_mps``, route order.
+
+    The allowed speed is ``√(a_lat r)`` with ``a_lat`` of
+    :func:`envs.longitudinal.curve_lat_acc_mps2` on the lane's friction.
+
+    Returns
+    -------
+    list of (lane id, radius [m], allowed speed [m/s])
+        The smallest radius of each such lane (from the path curvature over
+        :data:`CURVATURE_WINDOW_M`).
+    """
+    found: dict[str, tuple[float, float]] = {}
+    for path in paths:
+        kappa = np.abs(path.curvature)
+        pieces = path.piece_at(path.s)
+        lat = np.asarray(curve_lat_acc_mps2(np.array([lane_mu(m) for m in path.mu_lanes])))
+        bad = np.nonzero(lat[pieces] < speed_mps**2 * kappa)[0]
+        for k in bad.tolist():
+            lane = path.pieces[int(pieces[k])]
+            radius = 1.0 / float(kappa[k])
+            allowed = math.sqrt(float(lat[pieces[k]]) * radius)
+            if allowed < found.get(lane, (math.inf, math.inf))[1]:
+                found[lane] = (radius, allowed)
+    return [(lane, r, v) for lane, (r, v) in found.items()]
 
 
 def route_lane_paths(

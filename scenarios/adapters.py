@@ -87,13 +87,24 @@ def highway_env(scenario: Scenario) -> Any:
 def sumo_env(scenario: Scenario) -> Any:
     """``sbw/Sumo-v0`` of a scenario (network friction kept where asked)."""
     from envs.sumo_env import SbwSumoEnv
+    from envs.sumo_net import DEFAULT_ROUTE_FILE, read_route
 
     names = [s.surface for s in scenario.segments]
-    surfaces: str | list[str] | None
+    entries: list[str | tuple[str, float]] = [
+        s.surface if s.mu is None else (s.surface, s.mu) for s in scenario.segments
+    ]  # a measured mu on a named surface, as the other envs take it
+    surfaces: str | list[str | tuple[str, float]] | None
     if not names or all(n == NETWORK_SURFACE for n in names):
         surfaces = None  # the network's own lane friction everywhere
+    elif len(entries) == 1 and isinstance(entries[0], str):
+        surfaces = entries[0]
+    elif len(entries) == 1:  # one (name, μ) for the whole route: one per edge
+        net = scenario.network
+        route_file = DEFAULT_ROUTE_FILE if net is None else net.route_file
+        _, edges = read_route(route_file, None if net is None else net.route_id)
+        surfaces = entries * len(edges)
     else:
-        surfaces = names[0] if len(names) == 1 else names
+        surfaces = entries
     net = scenario.network
     return SbwSumoEnv(
         net_file=None if net is None else net.net_file,

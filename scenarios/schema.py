@@ -109,7 +109,6 @@ class _Strict(BaseModel):
     _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
 
 
-
 def _check_surface(name: str) -> str:
     if name not in (SURFACE_PLACEHOLDER, NETWORK_SURFACE) and name not in SURFACES:
         raise ValueError(
@@ -323,7 +322,12 @@ class Scenario(_Strict):
                 if end <= start:
                     raise ValueError(f"segments[{k}]: end_m must exceed start_m")
             else:
-                _only(seg, k, {"surface"}, "sumo")
+                _only(seg, k, {"surface", "mu"}, "sumo")
+                if seg.mu is not None and seg.surface == NETWORK_SURFACE:
+                    raise ValueError(
+                        f"segments[{k}]: 'mu' sets an edge's friction; surface 'network' keeps "
+                        "the network's own (leave one of them out)"
+                    )
         if self.env == "highway":
             seen = set()
             for k, seg in enumerate(self.segments):

@@ -252,7 +252,7 @@ def test_lane_friction_written_in_a_users_network_is_honoured(make_env, own_netw
     net, rou = own_network
     env = make_env(net_file=net, route_file=rou, vehicles=5, start_m=280.1)
     _, info = env.reset(seed=0, options={"lane_index": 0})
-    assert (info["lane_id"], info["mu"], info["surface"]) == ("e0_0", 0.5, "wet")
+    assert (info["lane_id"], info["mu"], info["surface"]) == ("e0_0", 0.5, "net μ=0.50")
     _, info = env.reset(seed=0, options={"lane_index": 1})
     assert (info["lane_id"], info["mu"]) == ("e0_1", 0.85)
     seen, per_sample = set(), []
