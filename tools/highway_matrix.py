@@ -27,7 +27,8 @@ LANE_ENVS = (
 
 def run(env_id: str, duration_s: float) -> dict[str, object]:
     start = time.process_time()
-    env = SteerByWire(gym.make(env_id), duration_s=duration_s)
+    # the env's own time limit raised to the run's (the wrapper keeps the env's config)
+    env = SteerByWire(gym.make(env_id, config={"duration": duration_s}), duration_s=duration_s)
     obs, info = env.reset(seed=0)
     driver = PreviewDriver(decision_dt_s=env.dt_s)
     driver.reset(0)
