@@ -90,6 +90,16 @@ def test_refused_envs_are_refused_at_construction_with_one_line(env_id):
     assert refusal_reason(inner) is not None
 
 
+def test_random_road_is_refused_even_where_its_optional_dependency_is_missing():
+    from highway_env.envs.random_road_env import RandomRoadEnv
+
+    env = RandomRoadEnv.__new__(RandomRoadEnv)  # not reset: making it needs `noise`
+    env.config, env.road = RandomRoadEnv.default_config(), None
+    with pytest.raises(ParameterError, match="parking task") as err:
+        SteerByWire(env)
+    assert "\n" not in str(err.value)
+
+
 def test_a_config_that_makes_the_env_multi_agent_is_refused_at_reset():
     env = _wrapped("intersection-v0")
     multi = {"controlled_vehicles": 2, "action": {"type": "MultiAgentAction",
