@@ -39,7 +39,7 @@ Per environment, ``segments`` mean:
   ``{length_m, curvature_1pm}`` pieces (default: the ``RoadSpec`` road).
 * ``highway``: friction patches ``{road = ["0", "1"], start_m, end_m,
   surface, lane?}``; ``default_surface`` elsewhere; ``[traffic] vehicles``.
-* ``sumo``: one ``{surface}`` per edge of the route, in route order (or a
+* ``sumo``: one ``{surface, mu?}`` per edge of the route, in route order (or a
   single segment for the whole route); ``surface = "network"`` keeps the
   network's own lane friction (of the whole route, or of one edge), and so
   does leaving ``segments`` out; ``[network] net_file, route_file`` for a
