@@ -196,3 +196,14 @@ def test_a_sumo_scenario_segment_accepts_mu_like_the_other_envs():
     assert Scenario.model_validate(_scenario(surface="snow", mu=0.25)).segments[0].mu == 0.25
     with pytest.raises(ValueError, match="surface 'network' keeps"):
         Scenario.model_validate(_scenario(surface="network", mu=0.25))
+
+
+def test_a_scenarios_measured_mu_reaches_every_edge_of_the_sumo_route():
+    from scenarios.adapters import make_env
+
+    env = make_env(Scenario.model_validate(_scenario(surface="snow", mu=0.25)))
+    try:
+        assert env.surfaces == (0.25,) * len(env.route_edges)
+        assert env._surface_label(f"{env.route_edges[0]}_0", 0.25) == "snow"
+    finally:
+        env.close()
