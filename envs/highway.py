@@ -32,7 +32,7 @@ How it is coupled:
   (:mod:`envs.longitudinal`) follows the leader in the ego's lane, slows
   for the curves ahead (:data:`envs.longitudinal.CURVE_LAT_ACC_MPS2`) and, at the end of a
   lane that joins a ring (roundabout entries), waits for ring traffic that
-  would reach the join within :data:`YIELD_TIME_GAP_S` of the ego.
+  would reach the join within :data:`envs.highway_plan.YIELD_TIME_GAP_S` of the ego.
 * Reference: the ego's plan of lanes along its route.  Where two lanes of
   the plan meet with a jump in offset or heading (roundabout entries and
   exits meet the ring at up to 47°), the reference is blended from the old
@@ -105,158 +105,39 @@ from __future__ import annotations
 import copy
 import dataclasses
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import EnvSpec
-from highway_env.road.lane import AbstractLane, CircularLane, SineLane, StraightLane
 from highway_env.vehicle.kinematics import Vehicle
 
-from envs.blend import cosine_blend
 from envs.disturbance import RackDisturbance
 from envs.ego import EgoEnvMixin, SbwEgo, end_reason, front_axle_arc_m, wrap_angle
+from envs.highway_plan import (
+    FrictionPatch,
+    LaneFriction,
+    LaneIndex,
+    PlanReference,
+    _LanePlan,
+)
 from envs.longitudinal import CruiseParams, curve_speed_mps, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
-from sbw_eval.surfaces import SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range, positive_int
-
-LaneIndex = tuple[str, str, int]
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad", "config")
 """Keys accepted in ``reset(options=...)`` (``config`` goes to the wrapped env, as its own)."""
 
-BLEND_MIN_M = 20.0
-BLEND_TIME_S = 2.0
-"""A kinked lane join is blended over ``max(BLEND_MIN_M, BLEND_TIME_S · v)`` [m, s]."""
-
-KINK_OFFSET_M = 0.05
-KINK_HEADING_RAD = 0.02
-"""A join whose offset or heading jumps by more than these is blended [m, rad]."""
-
-YIELD_HORIZON_M = 40.0
-"""Distance to a ring entry from which the cruise control looks for ring traffic [m]."""
-
-YIELD_TIME_GAP_S = 2.0
-"""Ring vehicles reaching the entry less than this after the ego make it wait [s]."""
 
 DEFAULT_DURATION_S = 60.0
 """Time limit of a wrapped env without a ``duration`` (merge, two-way, lane-keeping) [s]."""
 
-REVERSAL_RAD = 2.6
-"""A next lane turning back by more than this (≈150°) ends the plan: the oncoming lane."""
-
 PARKING_ENVS = ("parking",)
 """Class-name parts of highway-env envs without lanes to follow (refused at construction)."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class FrictionPatch:
-    """A surface on part of a highway-env road.
-
-    Attributes
-    ----------
-    road
-        ``(from, to)`` node names of the road in the wrapped env's network.
-    surface
-        Surface name of :data:`sbw_eval.surfaces.SURFACE_MU`.
-    start_m, end_m
-        Longitudinal range along the lane [m], ``start_m < end_m``.
-    lane
-        Lane id, or ``None`` for every lane of the road.
-    mu_override
-        Friction in place of the surface's μ (a measured value), 0 < μ ≤ 1.5,
-        or ``None``.
-    """
-
-    road: tuple[str, str]
-    surface: str
-    start_m: float = 0.0
-    end_m: float = float("inf")
-    lane: int | None = None
-    mu_override: float | None = None
-
-    def __post_init__(self) -> None:
-        if len(self.road) != 2 or not all(isinstance(n, str) for n in self.road):
-            raise ParameterError(
-                "road", f"must be a (from, to) pair of node names, got {self.road}"
-            )
-        surface_mu(self.surface)
-        in_range("start_m", self.start_m, 0.0)
-        if not self.end_m > self.start_m:
-            raise ParameterError("end_m", f"must exceed start_m={self.start_m}, got {self.end_m}")
-        if self.lane is not None and (not isinstance(self.lane, int) or self.lane < 0):
-            raise ParameterError("lane", f"must be None or a lane id ≥ 0, got {self.lane!r}")
-        if self.mu_override is not None:
-            in_range("mu_override", self.mu_override, 0.0, 1.5, low_open=True)
-
-    @property
-    def mu(self) -> float:
-        """Friction coefficient of the patch."""
-        return SURFACE_MU[self.surface] if self.mu_override is None else float(self.mu_override)
-
-
-class LaneFriction:
-    """μ by lane and longitudinal position: the patches, a default elsewhere.
-
-    Parameters
-    ----------
-    patches
-        Friction patches (later patches win where they overlap).
-    default_surface
-        Surface everywhere else.
-    """
-
-    def __init__(self, patches: Sequence[FrictionPatch] = (), default_surface: str = "dry") -> None:
-        surface_mu(default_surface)
-        self.default_surface = default_surface
-        self.patches = tuple(patches)
-        self._by_road: dict[tuple[str, str], list[tuple[int, FrictionPatch]]] = {}
-        for k, p in enumerate(self.patches):
-            if not isinstance(p, FrictionPatch):
-                raise ParameterError("friction", f"entries must be FrictionPatch, got {p!r}")
-            self._by_road.setdefault(p.road, []).append((k + 1, p))
-
-    def has_edge(self, road: tuple[str, str], s0_m: float, s1_m: float) -> bool:
-        """Whether a patch of ``road`` starts or ends in ``[s0_m, s1_m]``."""
-        return any(
-            s0_m <= p.start_m <= s1_m or s0_m <= p.end_m <= s1_m
-            for _, p in self._by_road.get(road, ())
-        )
-
-    def check_network(self, network: Any) -> None:
-        """Every patch must name a road of ``network`` and one of its lanes.
-
-        Raises
-        ------
-        ParameterError
-            A patch on a road or lane the wrapped env does not have.
-        """
-        roads = {(a, b): len(lanes) for a, tos in network.graph.items() for b, lanes in tos.items()}
-        for k, p in enumerate(self.patches):
-            if p.road not in roads:
-                raise ParameterError(
-                    f"surfaces[{k}].road",
-                    f"{p.road} is not a road of this env; roads {sorted(roads)}",
-                )
-            if p.lane is not None and p.lane >= roads[p.road]:
-                raise ParameterError(
-                    f"surfaces[{k}].lane",
-                    f"road {p.road} has lanes 0…{roads[p.road] - 1}, got {p.lane}",
-                )
-
-    def lookup(self, lane_index: LaneIndex, s_m: float) -> tuple[float, str, int]:
-        """``(μ, surface, patch number)`` at ``s_m`` on a lane; patch 0 is the default."""
-        found: tuple[float, str, int] = (SURFACE_MU[self.default_surface], self.default_surface, 0)
-        for k, p in self._by_road.get((lane_index[0], lane_index[1]), ()):
-            if (p.lane is None or p.lane == lane_index[2]) and p.start_m <= s_m < p.end_m:
-                found = (p.mu, p.surface, k)
-        return found
 
 
 class SbwVehicle(Vehicle):
@@ -341,148 +222,6 @@ class SbwVehicle(Vehicle):
     def create_from(cls, vehicle: Vehicle) -> Vehicle:
         """History snapshots are plain vehicles (see :meth:`__deepcopy__`)."""
         return Vehicle.create_from(vehicle)
-
-
-class _Blend:
-    """A blended reference across a kinked lane join: a polyline with headings and curvatures.
-
-    Use :meth:`make`; :meth:`locate` projects the car on it (hint-tracked)
-    and :meth:`curvature_ahead` reads its curvature ahead of the car.
-    """
-
-    STEP_M = 0.5
-
-    def __init__(self, k: int, pts: np.ndarray) -> None:
-        self.k = k
-        self.pts = pts
-        d = np.diff(pts, axis=0)
-        self.seg_len = np.hypot(d[:, 0], d[:, 1])
-        self.heading = np.arctan2(d[:, 1], d[:, 0])  # highway-env frame (y down)
-        turn = np.array([wrap_angle(float(t)) for t in np.diff(self.heading)])
-        # ISO curvature (left +) at the inner vertices; the ends repeat their neighbours
-        kappa = -turn / (0.5 * (self.seg_len[1:] + self.seg_len[:-1]))
-        self.kappa = np.concatenate(([kappa[0]], kappa, [kappa[-1]]))
-        self.s = np.concatenate(([0.0], np.cumsum(self.seg_len)))
-        self.hint = 0
-        self.u = 0.0
-
-    @classmethod
-    def make(
-        cls, k: int, lane: AbstractLane, s_m: float, nxt: AbstractLane, s_next: float,
-        length_m: float,
-    ) -> _Blend:  # fmt: skip
-        """The blend from ``lane`` (car at ``s_m``) into ``nxt`` (car at ``s_next``)."""
-        u = np.arange(0.0, length_m + cls.STEP_M, cls.STEP_M)
-        h_e = float(lane.heading_at(lane.length))
-        end = np.asarray(lane.position(lane.length, 0.0), dtype=float)
-        over = max(s_m - float(lane.length), 0.0)
-        old = end + np.outer(over + u, [np.cos(h_e), np.sin(h_e)])
-        new = np.array([nxt.position(max(s_next, 0.0) + x, 0.0) for x in u], dtype=float)
-        return cls(k, cosine_blend(old, new, u, length_m))
-
-    def locate(self, position: np.ndarray) -> tuple[float, float] | None:
-        """``(lateral, heading)`` of the car to the blend (lane convention), ``None`` past it."""
-        x, y = float(position[0]), float(position[1])
-        best, best_d = self.hint, np.inf
-        for i in range(max(self.hint - 2, 0), min(self.hint + 12, len(self.seg_len))):
-            p0 = self.pts[i]
-            t = (x - p0[0]) * np.cos(self.heading[i]) + (y - p0[1]) * np.sin(self.heading[i])
-            t = min(max(t, 0.0), float(self.seg_len[i]))
-            q = p0 + t * np.array([np.cos(self.heading[i]), np.sin(self.heading[i])])
-            d = float(np.hypot(x - q[0], y - q[1]))
-            if d < best_d:
-                best, best_d, along = i, d, t
-        self.hint = best
-        self.u = float(self.s[best]) + along
-        if self.u >= float(self.s[-1]) - 1e-6:
-            return None
-        h = float(self.heading[best])
-        p0 = self.pts[best]
-        lat = -np.sin(h) * (x - p0[0]) + np.cos(h) * (y - p0[1])  # highway-env's lateral sign
-        return float(lat), h
-
-    def curvature_ahead(self, ds_m: float) -> float | None:
-        """ISO curvature ``ds_m`` ahead of the car on the blend, ``None`` past it [1/m]."""
-        u = self.u + ds_m
-        if u >= float(self.s[-1]):
-            return None
-        return float(np.interp(u, self.s, self.kappa))
-
-
-class _LanePlan:
-    """The ego's reference lane followed along its route, and the lanes after it."""
-
-    def __init__(self, network: Any, start: LaneIndex, route: list[LaneIndex] | None, seed: int):
-        self.network = network
-        self.lanes: list[LaneIndex] = [start]
-        self.route = list(route) if route else None
-        self.rng = np.random.RandomState(seed)
-        self.ended = False
-
-    def lane(self, k: int) -> AbstractLane | None:
-        """The k-th lane of the plan (extended on demand), ``None`` after the route end."""
-        while len(self.lanes) <= k and not self.ended:
-            last = self.lanes[-1]
-            if last[1] not in self.network.graph:
-                self.ended = True
-                break
-            last_lane = self.network.get_lane(last)
-            end = last_lane.position(last_lane.length, 0)
-            try:
-                nxt = self.network.next_lane(
-                    last, route=self.route, position=end, np_random=self.rng
-                )
-            except (KeyError, ValueError):
-                self.ended = True
-                break
-            turn = wrap_angle(
-                float(self.network.get_lane(nxt).heading_at(0.0))
-                - float(last_lane.heading_at(last_lane.length))
-            )
-            if abs(turn) > REVERSAL_RAD:  # two-way's road end: the oncoming lane back
-                self.ended = True
-                break
-            self.lanes.append(nxt)
-        return self.network.get_lane(self.lanes[k]) if k < len(self.lanes) else None
-
-    def choose_lane(self, k: int, position: np.ndarray) -> AbstractLane:
-        """Re-pick the lane id of plan step ``k`` as the one closest to ``position``.
-
-        The plan fixes the roads ahead; which lane of a road the car enters
-        is only known when it gets there (roundabout entries, merges).
-        """
-        _from, _to, _ = self.lanes[k]
-        lanes = self.network.graph[_from][_to]
-        best = min(range(len(lanes)), key=lambda i: abs(lanes[i].local_coordinates(position)[1]))
-        self.lanes[k] = (_from, _to, best)
-        return lanes[best]
-
-    def locate(self, k: int, s_m: float) -> tuple[int, float] | None:
-        """Walk ``s_m`` (on plan lane ``k``) forward/backward into the plan's lanes."""
-        lane = self.lane(k)
-        while lane is not None and s_m >= lane.length:
-            nxt = self.lane(k + 1)
-            if nxt is None:
-                return None
-            s_m -= lane.length
-            k, lane = k + 1, nxt
-        return (k, s_m) if lane is not None else None
-
-
-def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> tuple[float, float]:
-    """Lane coordinates with the arc length kept continuous on circular lanes.
-
-    highway-env's ``CircularLane.local_coordinates`` wraps the angle, so near
-    the end of a long arc it can return an ``s`` a whole circumference early
-    (racetrack's ``d → e``); the multiple of ``2π r`` nearest the previous
-    ``s`` is added back.
-    """
-    s_m, lat = lane.local_coordinates(position)
-    radius = getattr(lane, "radius", None)
-    if radius:
-        circumference = 2.0 * np.pi * float(radius)
-        s_m += round((s_prev_m - s_m) / circumference) * circumference
-    return float(s_m), float(lat)
 
 
 class SteerByWire(
@@ -584,7 +323,6 @@ class SteerByWire(
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         self.observation_space = observation_space()
         self._needs_reset = True
-        self._route_ended = False
         self._inner_info: dict[str, Any] = {}
         self._passed_through: tuple[str, ...] = ()
 
@@ -654,14 +392,10 @@ class SteerByWire(
         self._speed_mps = speed
         self._accel_mps2 = 0.0
         plan_seed = 0 if seed is None else int(seed)
-        self.plan = _LanePlan(inner.road.network, old.lane_index, car.route, plan_seed)
-        self._plan_k = 0
-        self._lane_id = int(old.lane_index[2])
-        s_m, _ = self.plan.lane(0).local_coordinates(car.position)  # type: ignore[union-attr]
-        self._s_m = float(s_m)
-        self._distance_m = 0.0
-        self._blend: _Blend | None = None
-        mu, _, _ = self._friction_at(self._s_m + self.ego.cg_to_front_m)
+        self.ref = ref = PlanReference(
+            inner.road.network, old.lane_index, car.route, plan_seed, self.friction, car.position
+        )
+        mu, _, _ = ref.friction_at(ref.s_m + self.ego.cg_to_front_m)
         self.ego.reset(
             speed_mps=speed, mu=mu, x_m=float(car.position[0]), y_m=-float(car.position[1]),
             psi_rad=-float(car.heading), theta_init_rad=theta0, seed=seed,
@@ -674,7 +408,7 @@ class SteerByWire(
         self._traffic_truncated = False
         self._update_cruise()
         self._needs_reset = False
-        self._project()
+        ref.project(car.position, self._speed_mps)
         self._inner_info = self._wrapped_info()
         return self._observation(), self._info(off_road=False)
 
@@ -687,26 +421,27 @@ class SteerByWire(
         t_s = self.ego.sample_time_s
         # front axle at the start of each sample (the helper of every env)
         s_front = self._s_front
-        front_axle_arc_m(self._s_m + self.ego.cg_to_front_m, speeds, t_s, s_front)
-        self._lane_id = self._current_lane_id()
-        mu_first, surf_first, patch_first = self._friction_at(float(s_front[0]))
-        _, surf_last, patch_last = self._friction_at(float(s_front[-1]))
+        ref = self.ref
+        front_axle_arc_m(ref.s_m + self.ego.cg_to_front_m, speeds, t_s, s_front)
+        ref.update_lane(self.car.position)
+        mu_first, surf_first, patch_first = ref.friction_at(float(s_front[0]))
+        _, surf_last, patch_last = ref.friction_at(float(s_front[-1]))
         if (
             patch_first == patch_last
             and surf_first == surf_last
-            and not self._edge_inside(float(s_front[0]), float(s_front[-1]))
+            and not ref.edge_inside(float(s_front[0]), float(s_front[-1]))
         ):  # one patch over the whole decision
             mu: float | np.ndarray = mu_first
             surfaces = [surf_first] * len(s_front)
         else:
-            where = [self._friction_at(float(s)) for s in s_front]
+            where = [ref.friction_at(float(s)) for s in s_front]
             mu = np.array([w[0] for w in where])
             surfaces = [w[1] for w in where]
         dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
         diverged = self.ego.advance(torque, speeds, mu, dist)
         self._speed_mps = max(0.0, float(speeds[-1] + self._accel_mps2 * t_s))
         self._sync_car()
-        self._project()
+        ref.project(self.car.position, self._speed_mps)
         inner: Any = self.env.unwrapped
         while self.ego.time_s >= self._next_tick_s - 1e-9:
             self._next_tick_s += 1.0 / self.traffic_hz
@@ -724,8 +459,8 @@ class SteerByWire(
             self._update_cruise()
             if self.car.crashed:
                 break
-        off_road = self._off_road()
-        route_end = self._route_ended
+        off_road = ref.off_road(self.car)
+        route_end = ref.route_ended
         terminated = bool(self.car.crashed or off_road or diverged or self._traffic_terminated)
         truncated = bool(
             not terminated
@@ -747,6 +482,15 @@ class SteerByWire(
     def render(self) -> Any:
         """The wrapped env's rendering (``rgb_array``), with the SBW car in it."""
         return self.env.render()
+
+    @property
+    def plan(self) -> _LanePlan:
+        """The ego's plan of lanes (after ``reset``)."""
+        return self.ref.plan
+
+    @property
+    def _plan_k(self) -> int:
+        return self.ref.k
 
     # ------------------------------------------------------------------ coupling
     def _sync_car(self) -> None:
@@ -784,7 +528,7 @@ class SteerByWire(
         if front is not None:
             gap = float(self.car.lane_distance_to(front)) - 0.5 * (self.car.LENGTH + front.LENGTH)
             lead_speed = float(front.speed)
-        waiting = self._yield_gap()
+        waiting = self.ref.yield_gap(self.car, road, self._speed_mps)
         if waiting is not None and (gap is None or waiting < gap):
             gap, lead_speed = waiting, 0.0  # wait at the entry as behind a stopped car
         self._accel_mps2 = idm_acceleration(
@@ -798,197 +542,29 @@ class SteerByWire(
         """
         v = max(self._speed_mps, 1.0)
         ahead = np.array([0.0, v, 2.0 * v, 3.0 * v])
-        curvature = np.array([self._curvature(float(ds)) for ds in ahead])
+        curvature = np.array([self.ref.curvature(float(ds)) for ds in ahead])
         return curve_speed_mps(
             float(self.car.target_speed), ahead, curvature, self.cruise.comfort_decel_mps2
         )
 
-    def _yield_gap(self) -> float | None:
-        """Gap to the entry [m] if the ego must wait there for ring traffic, else ``None``.
-
-        At the end of a lane that joins a ring (a road of circular lanes that
-        other ring lanes also feed), vehicles on those ring lanes within
-        :data:`YIELD_HORIZON_M` of the join, or just past it, have priority:
-        if one reaches the join less than :data:`YIELD_TIME_GAP_S` after the
-        ego would, the ego waits at the join.
-        """
-        lane = self.plan.lane(self._plan_k)
-        nxt = self.plan.lane(self._plan_k + 1)
-        if lane is None or nxt is None or isinstance(lane, CircularLane):
-            return None
-        if not isinstance(nxt, CircularLane):
-            return None
-        to_go = float(lane.length) - self._s_m
-        front = 0.5 * float(self.car.LENGTH)
-        if not (front < to_go <= YIELD_HORIZON_M):
-            return None  # far away, or already in the join: go on
-        _from, node, _ = self.plan.lanes[self._plan_k]
-        _, after, _ = self.plan.lanes[self._plan_k + 1]
-        feeders = {a for a, tos in self.plan.network.graph.items() if node in tos and a != _from}
-        ego_t = to_go / max(self._speed_mps, 1.0)
-        road: Any = self.env.unwrapped.road  # type: ignore[attr-defined]
-        for v in road.vehicles:
-            if v is self.car or v.lane_index is None:
-                continue
-            a, b, _ = v.lane_index
-            s_v = float(v.lane.local_coordinates(v.position)[0])
-            if a in feeders and b == node:
-                d_v = float(v.lane.length) - s_v
-            elif (a, b) == (node, after) and s_v < float(v.LENGTH):
-                d_v = 0.0  # in the join now
-            else:
-                continue
-            if 0.0 <= d_v <= YIELD_HORIZON_M and d_v / max(float(v.speed), 1.0) < (
-                ego_t + YIELD_TIME_GAP_S
-            ):
-                return max(to_go - front, 0.1)
-        return None
-
-    def _current_lane_id(self) -> int:
-        """Lane of the plan's current road the car is in now (lane changes move it)."""
-        _from, _to, _ = self.plan.lanes[self._plan_k]
-        lanes = self.plan.network.graph[_from][_to]
-        if len(lanes) == 1:
-            return 0
-        pos = self.car.position
-        return min(range(len(lanes)), key=lambda i: abs(lanes[i].local_coordinates(pos)[1]))
-
-    def _friction_at(self, s_m: float) -> tuple[float, str, int]:
-        """μ, surface and patch at ``s_m`` along the plan, in the lane the car is in."""
-        where = self.plan.locate(self._plan_k, s_m)
-        if where is None:  # past the route end: the default surface
-            return self.friction.lookup(("", "", 0), 0.0)
-        lane = self.plan.lanes[where[0]]
-        if where[0] == self._plan_k:
-            lane = (lane[0], lane[1], self._lane_id)
-        return self.friction.lookup(lane, where[1])
-
-    def _edge_inside(self, s0_m: float, s1_m: float) -> bool:
-        """Whether a patch starts or ends on the plan's current road between two positions."""
-        road = self.plan.lanes[self._plan_k][:2]
-        return self.friction.has_edge((road[0], road[1]), s0_m, s1_m)
-
-    def _project(self) -> None:
-        """Locate the car on its plan: lane, arc length, offset, heading error."""
-        pos = self.car.position
-        lane = self.plan.lane(self._plan_k)
-        assert lane is not None
-        s_m, lat = _continuous_s(lane, pos, self._s_m)
-        self._route_ended = False
-        while s_m >= lane.length:
-            nxt = self.plan.lane(self._plan_k + 1)
-            if nxt is None:
-                self._route_ended = True
-                break
-            nxt = self.plan.choose_lane(self._plan_k + 1, pos)
-            s_next, lat_next = nxt.local_coordinates(pos)
-            # highway-env's lanes do not always join end to start (roundabout
-            # entries and exits, racetrack joins): the blended reference
-            # (_start_blend) bridges the gap and the kink
-            self._plan_k += 1
-            # the distance along the plan stays continuous where the next lane
-            # does not start at the end of this one (lane-keeping's a → b)
-            self._distance_m += float(s_m) - float(s_next)
-            self._start_blend(lane, s_m, lat, nxt, s_next, lat_next)
-            lane, s_m, lat = nxt, s_next, lat_next
-        self._s_m, self._lat = float(s_m), float(lat)
-        self._lane_heading = float(lane.heading_at(s_m))
-        self._lat_ref, self._heading_ref = self._blended(self._lat, self._lane_heading)
-
-    def _start_blend(
-        self, lane: AbstractLane, s_m: float, lat: float, nxt: AbstractLane, s_next: float,
-        lat_next: float,
-    ) -> None:  # fmt: skip
-        """Start a blended reference if the join from ``lane`` to ``nxt`` is kinked.
-
-        The reference over the blend length ``L`` is the curve
-        ``P(u) = w(u) P_old(u) + (1 − w(u)) P_new(u)``, ``w = ½(1 + cos(π u/L))``:
-        the old lane extended along its end tangent blended into the new lane
-        (highway-env's roundabout entries meet the ring at 47°).  Offset,
-        heading and curvature are read from that curve, so they stay
-        continuous and consistent with each other.
-        """
-        end_heading = float(lane.heading_at(lane.length))
-        d_hdg = wrap_angle(float(nxt.heading_at(s_next)) - end_heading)
-        if abs(float(lat_next) - float(lat)) <= KINK_OFFSET_M and abs(d_hdg) <= KINK_HEADING_RAD:
-            return  # a smooth join (a blend under way goes on to its end)
-        self._blend = _Blend.make(
-            self._plan_k, lane, float(s_m), nxt, float(s_next),
-            max(BLEND_MIN_M, BLEND_TIME_S * self._speed_mps),
-        )  # fmt: skip
-
-    def _blended(self, lat: float, heading: float) -> tuple[float, float]:
-        """Offset and heading of the car to the reference, highway-env frame [m, rad]."""
-        b = self._blend
-        if b is None:
-            return lat, heading
-        found = b.locate(self.car.position)  # across later joins too, until its end
-        if found is None:  # past the blend: the new lane itself
-            self._blend = None
-            return lat, heading
-        return found
-
-    def _off_road(self) -> bool:
-        """Whether the car has left the road: on neither highway-env's lane nor the plan's.
-
-        highway-env's ``on_lane`` reads the arc length of a circular lane from the
-        polar angle, which wraps at ±π (racetrack's ``d → e`` arc); the plan's
-        arc length (:func:`_continuous_s`) does not, so a car near such a lane's
-        end is on the road if it is within the plan lane's width.
-        """
-        margin = 1.0
-        if bool(self.car.lane.on_lane(self.car.position, margin=margin)):
-            return False
-        lane = self.plan.lane(self._plan_k)
-        if lane is None:
-            return True
-        half = 0.5 * float(lane.width_at(self._s_m)) + margin
-        ahead = float(self.car.LENGTH)
-        # while a kinked join is blended the car may be between the two lanes
-        lat = min(abs(self._lat), abs(self._lat_ref))
-        return not (lat <= half and -ahead <= self._s_m <= lane.length + ahead)
-
-    def _curvature(self, ds_m: float) -> float:
-        """Plan curvature ``ds_m`` ahead, ISO (left +) [1/m]."""
-        where = self.plan.locate(self._plan_k, self._s_m + ds_m)
-        if where is None:
-            return 0.0
-        lane = self.plan.lane(where[0])
-        assert lane is not None
-        if self._blend is not None:
-            kappa = self._blend.curvature_ahead(ds_m)
-            if kappa is not None:
-                return kappa
-        return self._lane_curvature(lane, where[1])
-
-    @staticmethod
-    def _lane_curvature(lane: AbstractLane, s_m: float) -> float:
-        """Curvature of a highway-env lane at ``s_m``, ISO (left +) [1/m]."""
-        if isinstance(lane, StraightLane) and not isinstance(lane, SineLane):
-            return 0.0
-        if isinstance(lane, CircularLane):  # heading grows by direction / radius per metre
-            return -float(lane.direction) / float(lane.radius)
-        h = 0.5
-        s = min(max(s_m, h), max(lane.length - h, h))
-        dpsi = wrap_angle(float(lane.heading_at(s + h)) - float(lane.heading_at(s - h)))
-        return -dpsi / (2 * h)
-
     def _observation(self) -> np.ndarray:
         v = self._speed_mps
-        heading_err = -wrap_angle(float(self.car.heading) - self._heading_ref)
+        ref = self.ref
+        heading_err = -wrap_angle(float(self.car.heading) - ref.heading_ref)
         return self.ego.observation(
-            speed_mps=v, offset_m=-self._lat_ref, heading_error_rad=heading_err,
-            curvatures_1pm=(self._curvature(0.0), self._curvature(v), self._curvature(2 * v)),
+            speed_mps=v, offset_m=-ref.lat_ref, heading_error_rad=heading_err,
+            curvatures_1pm=(ref.curvature(0.0), ref.curvature(v), ref.curvature(2 * v)),
         )  # fmt: skip
 
     def _info(self, off_road: bool) -> dict[str, Any]:
-        mu, surface, patch = self._friction_at(self._s_m + self.ego.cg_to_front_m)
-        where = self.plan.locate(self._plan_k, self._s_m + self.ego.cg_to_front_m)
-        road = self.plan.lanes[where[0]] if where is not None else self.plan.lanes[-1]
+        ref = self.ref
+        mu, surface, patch = ref.friction_at(ref.s_m + self.ego.cg_to_front_m)
+        where = ref.plan.locate(ref.k, ref.s_m + self.ego.cg_to_front_m)
+        road = ref.plan.lanes[where[0]] if where is not None else ref.plan.lanes[-1]
         own = self.ego.info()
         own.update(
-            s_m=self._distance_m + self._s_m,
-            lateral_offset_m=-self._lat_ref,
+            s_m=ref.distance_m + ref.s_m,
+            lateral_offset_m=-ref.lat_ref,
             segment_id=f"{road[0]}-{road[1]}/{patch}",
             surface=surface,
             mu=mu,
