@@ -130,11 +130,11 @@ from envs.observation import N_OBS, observation_space
 from envs.options import parse_reset_options
 from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
 from envs.render import lane as lane_to_draw
+from envs.sumo_friction import RouteFriction, SurfacesArg
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
     JUNCTION_MU,
-    LANE_FRICTION_RANGE,
     N_PLACE,
     NO_CURVATURE,
     OBS_BOUNDS,
@@ -149,7 +149,6 @@ from envs.sumo_net import (
     existing_file,
     front_axle_inputs,
     lane_curvatures,
-    lane_frictions,
     libsumo_module,
     place_and_observe,
     read_route,
@@ -160,7 +159,6 @@ from envs.sumo_net import (
 )
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.stack.simulate import SbwConfig
-from sbw_eval.surfaces import NETWORK_SURFACE, SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range, positive_int
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
@@ -270,38 +268,6 @@ def _finite(what: str, *values: float) -> None:
     """Raise before a non-finite value reaches SUMO (which accepts NaN silently)."""
     if not all(math.isfinite(v) for v in values):
         raise SimulationError(f"{what} is not finite ({values}); not sent to SUMO")
-
-
-SurfacesArg = str | Sequence[str | float | tuple[str, float]] | None
-"""``surfaces`` of :class:`SbwSumoEnv`: a name for the whole route, or one entry per edge."""
-
-
-def _surface_entry(entry: str | float | tuple[str, float]) -> tuple[float, str]:
-    """``(μ, label)`` of one ``surfaces`` entry: a name, a μ, or ``(name, measured μ)``.
-
-    Raises
-    ------
-    ParameterError
-        An unknown name, or a μ outside :data:`envs.sumo_net.LANE_FRICTION_RANGE`.
-    """
-    low, high = LANE_FRICTION_RANGE
-    if isinstance(entry, str):
-        return surface_mu(entry), entry
-    if isinstance(entry, tuple) and len(entry) == 2 and isinstance(entry[0], str):
-        surface_mu(entry[0])
-        return in_range("mu", entry[1], low, high, low_open=True), entry[0]
-    if isinstance(entry, bool) or not isinstance(entry, (int, float)):
-        raise ParameterError("surface", f"must be a surface name, a μ or (name, μ), got {entry!r}")
-    mu = in_range("mu", float(entry), low, high, low_open=True)
-    return mu, f"μ={mu:.2f}"
-
-
-def surface_name(mu: float) -> str:
-    """Name of the surface of :data:`SURFACE_MU` with friction ``mu``, else ``"custom"``."""
-    for name, value in SURFACE_MU.items():
-        if abs(value - mu) < 1e-6:
-            return name
-    return "custom"
 
 
 def _route_edge_lengths(net_file: Path, edges: Sequence[str]) -> dict[str, float]:
@@ -456,20 +422,14 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self.route_file = existing_file(route_file, "SUMO route file")
         validate_network(self.net_file, [self.route_file])
         self.route_id, self.route_edges = read_route(self.route_file, route_id)
-        self._edge_labels: dict[str, str] = {}  # info["surface"] of edges set here
-        self.surfaces: tuple[float | None, ...] | None = self._check_surfaces(surfaces)
-        kept = [] if self.surfaces is None else [
-            e for e, mu in zip(self.route_edges, self.surfaces, strict=True) if mu is None
-        ]  # fmt: skip
-        if self.surfaces is None:
-            self.friction_source = "network"
-        elif kept:
-            self.friction_source = f"surfaces; the network's own friction on edges {kept}"
-        else:
-            self.friction_source = "surfaces"
+        self.route_friction = RouteFriction(
+            self.net_file, self.route_edges, surfaces, default_surface,
+            shipped=self.net_file == DEFAULT_NET_FILE,
+        )  # fmt: skip
+        self.surfaces = self.route_friction.surfaces
+        """μ per route edge set at every reset; ``None`` (or ``None`` entries): the network's."""
+        self.friction_source = self.route_friction.source
         """Where the friction comes from: ``surfaces``, the ``network``, or its default surface."""
-        if self.surfaces is None:
-            self._default_friction(default_surface)
         self._axle_m = self.ego.cg_to_front_m
         """Centre of gravity to front axle [m]."""
         self._front_m = self._axle_m + FRONT_OVERHANG_M
@@ -484,7 +444,6 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
         self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
-        self._surface_names: dict[tuple[str, float], str] = {}  # labels of (lane, μ) seen
         self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._place = np.zeros(N_PLACE)  # where the car is (envs.sumo_net.place_car)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
@@ -503,78 +462,6 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         ``speed_kph`` (after the first reset; each reported by a :class:`TightCurveWarning`)."""
 
     # ------------------------------------------------------------------ set-up
-    def _default_friction(self, default_surface: str) -> None:
-        """Give route edges whose lanes carry no friction the default surface (and say so)."""
-        mu = surface_mu(default_surface)
-        lanes = lane_frictions(self.net_file)
-        per_edge: list[float | None] = []
-        for edge in self.route_edges:
-            values = [v for lane, v in lanes.items() if lane.rsplit("_", 1)[0] == edge]
-            per_edge.append(mu if values and all(v is None for v in values) else None)
-        if any(v is not None for v in per_edge):
-            self.surfaces = tuple(per_edge)
-            for edge, v in zip(self.route_edges, per_edge, strict=True):
-                if v is not None:
-                    self._edge_labels[edge] = default_surface
-            bare = [e for e, v in zip(self.route_edges, per_edge, strict=True) if v is not None]
-            self.friction_source = (
-                f"default surface {default_surface!r} (mu {mu:g}) on route edges without "
-                f"lane friction in the network: {bare}"
-            )
-
-    def _check_surfaces(self, surfaces: SurfacesArg) -> tuple[float | None, ...] | None:
-        """μ per route edge; ``None`` where the network's own lane friction stays.
-
-        Fills :attr:`_edge_labels` with the ``info["surface"]`` label of each
-        edge whose friction is set here.
-        """
-        if surfaces is None or surfaces == NETWORK_SURFACE:
-            return None
-        if isinstance(surfaces, str):
-            mu = surface_mu(surfaces)
-            self._edge_labels = dict.fromkeys(self.route_edges, surfaces)
-            return (mu,) * len(self.route_edges)
-        entries = list(surfaces)
-        if len(entries) != len(self.route_edges):
-            raise ParameterError(
-                "surfaces",
-                f"must name one surface per route edge ({len(self.route_edges)}: "
-                f"{list(self.route_edges)}), got {len(entries)}",
-            )
-        out: list[float | None] = []
-        for k, (edge, entry) in enumerate(zip(self.route_edges, entries, strict=True)):
-            if entry == NETWORK_SURFACE:
-                out.append(None)  # this edge keeps the network's friction
-                continue
-            try:
-                mu, label = _surface_entry(entry)
-            except ParameterError as err:
-                raise ParameterError(f"surfaces[{k}]", err.message) from None
-            out.append(mu)
-            self._edge_labels[edge] = label
-        return tuple(out)
-
-    def _surface_label(self, lane_id: str, mu: float) -> str:
-        """``info["surface"]`` of friction ``mu`` read on a lane.
-
-        An edge set by ``surfaces`` (or the default surface): its surface name.
-        The network's own friction: on the shipped network (written from the
-        catalogue of :data:`SURFACE_MU`) the surface of that μ; on a user's
-        network its μ, ``"net μ=0.30"`` (a catalogue name would claim a
-        surface the network does not say it has).
-        """
-        key = (lane_id, mu)
-        label = self._surface_names.get(key)
-        if label is None:
-            label = self._edge_labels.get(lane_id.rsplit("_", 1)[0])
-            if label is None:
-                if self.net_file == DEFAULT_NET_FILE:
-                    label = surface_name(mu)
-                else:
-                    label = f"net μ={mu:.2f}"
-            self._surface_names[key] = label
-        return label
-
     def _write_traffic(self) -> Path:
         """The generated route file: vehicle types and the traffic vehicles."""
         lines = [
@@ -997,7 +884,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         piece = self._front_piece
         seg = front.route_indices[piece]
         mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
-        surface = self._surface_label(front.mu_lanes[piece], mu)
+        surface = self.route_friction.label(front.mu_lanes[piece], mu)
         info = self.ego.info()
         info["s_m"] = self._s_m
         info["lateral_offset_m"] = self._offset_m

@@ -178,9 +178,9 @@ def test_surfaces_take_a_mu_or_a_named_surface_with_a_measured_mu(ring):
     try:
         assert env.surfaces[:4] == (0.85, 0.42, 0.55, None)
         env.reset(seed=0)
-        assert env._surface_label("east_0", 0.42) == "μ=0.42"
-        assert env._surface_label("north_0", 0.55) == "wet"
-        assert env._surface_label("west_0", 0.85) == "net μ=0.85"
+        assert env.route_friction.label("east_0", 0.42) == "μ=0.42"
+        assert env.route_friction.label("north_0", 0.55) == "wet"
+        assert env.route_friction.label("west_0", 0.85) == "net μ=0.85"
     finally:
         env.close()
     with pytest.raises(Exception, match=r"surfaces\[1\]"):
@@ -204,6 +204,6 @@ def test_a_scenarios_measured_mu_reaches_every_edge_of_the_sumo_route():
     env = make_env(Scenario.model_validate(_scenario(surface="snow", mu=0.25)))
     try:
         assert env.surfaces == (0.25,) * len(env.route_edges)
-        assert env._surface_label(f"{env.route_edges[0]}_0", 0.25) == "snow"
+        assert env.route_friction.label(f"{env.route_edges[0]}_0", 0.25) == "snow"
     finally:
         env.close()
