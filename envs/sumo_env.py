@@ -108,8 +108,6 @@ import sys
 import tempfile
 import warnings
 import weakref
-import xml.etree.ElementTree as ET
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -128,7 +126,7 @@ from envs.longitudinal import (
 )
 from envs.observation import N_OBS, observation_space
 from envs.options import parse_reset_options
-from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
+from envs.render import FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
 from envs.render import lane as lane_to_draw
 from envs.sumo_friction import RouteFriction, SurfacesArg
 from envs.sumo_net import (
@@ -157,7 +155,8 @@ from envs.sumo_net import (
     tight_curves,
     validate_network,
 )
-from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from envs.sumo_traffic import EGO_MIN_GAP_M, EGO_TYPE, write_traffic
+from sbw_eval.errors import ParameterError, SimulationError
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.validation import in_range, positive_int
 
@@ -166,21 +165,6 @@ RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
 
 EGO_ID = "sbw_ego"
 """SUMO id of the ego vehicle."""
-
-EGO_TYPE = "sbw_ego_type"
-"""SUMO vehicle type of the ego."""
-
-TRAFFIC_TYPE = "sbw_traffic_type"
-"""SUMO vehicle type of the generated traffic."""
-
-EGO_MIN_GAP_M = 2.5
-"""Ego ``minGap`` in SUMO [m] (``getLeader`` measures from it)."""
-
-TRAFFIC_WINDOW_M = 800.0
-"""Length of route from its start over which the traffic is spread [m]."""
-
-TRAFFIC_SPEED_FACTOR = "normc(0.9,0.1,0.6,1.2)"
-"""Speed factor distribution of the traffic (times the lane speed limit)."""
 
 ROUTE_END_MARGIN_M = 5.0
 """Gap to the end of the lane path at which an episode is truncated [m]."""
@@ -268,28 +252,6 @@ def _finite(what: str, *values: float) -> None:
     """Raise before a non-finite value reaches SUMO (which accepts NaN silently)."""
     if not all(math.isfinite(v) for v in values):
         raise SimulationError(f"{what} is not finite ({values}); not sent to SUMO")
-
-
-def _route_edge_lengths(net_file: Path, edges: Sequence[str]) -> dict[str, float]:
-    """Length of the first lane of each route edge, from the network XML [m]."""
-    wanted = set(edges)
-    out: dict[str, float] = {}
-    try:
-        for _, elem in ET.iterparse(net_file, events=("end",)):
-            if elem.tag == "edge":
-                eid = elem.get("id", "")
-                lane = elem.find("lane")
-                if eid in wanted and lane is not None:
-                    out[eid] = float(lane.get("length", "0"))
-                elem.clear()
-            elif elem.tag in ("junction", "connection", "tlLogic"):
-                elem.clear()
-    except (ET.ParseError, ValueError) as err:
-        raise ConfigFileError(str(net_file), f"cannot read its edges: {err}") from None
-    missing = [e for e in edges if e not in out]
-    if missing:
-        raise ConfigFileError(str(net_file), f"has no edge(s) {missing} of the route")
-    return out
 
 
 class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
@@ -463,45 +425,11 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
 
     # ------------------------------------------------------------------ set-up
     def _write_traffic(self) -> Path:
-        """The generated route file: vehicle types and the traffic vehicles."""
-        lines = [
-            "<routes>",
-            f'    <vType id="{EGO_TYPE}" length="{self._length_m:.3f}" width="{EGO_WIDTH_M}" '
-            f'minGap="{EGO_MIN_GAP_M}" accel="3.0" decel="8.0" emergencyDecel="9.0" '
-            'maxSpeed="70" speedFactor="1" speedDev="0" color="1,0,0"/>',
-            f'    <vType id="{TRAFFIC_TYPE}" length="4.5" width="1.8" minGap="2.5" '
-            f'speedFactor="{TRAFFIC_SPEED_FACTOR}"/>',
-        ]
-        if self.vehicles:
-            lengths = _route_edge_lengths(self.net_file, self.route_edges)
-            starts = self._traffic_start_edges([lengths[e] for e in self.route_edges])
-            for i, k in enumerate(starts):
-                lines.append(
-                    f'    <vehicle id="sbw_traffic_{i}" type="{TRAFFIC_TYPE}" '
-                    f'depart="{self.traffic_step_s:.6g}" departLane="random" '
-                    'departPos="random_free" departSpeed="max">'
-                    f'<route edges="{" ".join(self.route_edges[k:])}"/></vehicle>'
-                )
-        lines.append("</routes>")
-        path = self._tmp / "sbw_traffic.rou.xml"
-        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-        return path
-
-    def _traffic_start_edges(self, lengths_m: Sequence[float]) -> list[int]:
-        """Start edge of each traffic vehicle: spread over the first part of the route.
-
-        Edges get vehicles in proportion to their length within
-        :data:`TRAFFIC_WINDOW_M` of the route start (largest remainders).
-        """
-        begin = np.concatenate(([0.0], np.cumsum(lengths_m)[:-1]))
-        share = np.clip(TRAFFIC_WINDOW_M - begin, 0.0, np.asarray(lengths_m))
-        if share.sum() <= 0.0:
-            share = np.asarray(lengths_m, dtype=float)
-        quota = self.vehicles * share / share.sum()
-        count = np.floor(quota).astype(int)
-        for k in np.argsort(-(quota - count))[: self.vehicles - int(count.sum())]:
-            count[k] += 1
-        return [k for k, n in enumerate(count) for _ in range(n)]
+        """The generated route file (:func:`envs.sumo_traffic.write_traffic`)."""
+        return write_traffic(
+            self._tmp / "sbw_traffic.rou.xml", self.net_file, self.route_edges, self.vehicles,
+            self.traffic_step_s, self._length_m,
+        )  # fmt: skip
 
     def _sumo_args(self, seed: int) -> list[str]:
         return [
