@@ -67,7 +67,9 @@ its centre of gravity), curvature is that lane's.
 
 ## Info
 ``mu`` (friction under the front axle, from SUMO), ``segment_id`` (index in
-the route of the edge under the front axle), ``surface`` (the name of
+the route of the edge under the front axle), ``surface`` (the surface named
+for that edge in ``surfaces``; the network's own friction by its μ,
+``"net μ=0.30"``, or on the shipped network the name of
 :data:`sbw_eval.surfaces.SURFACE_MU` whose μ that is, else ``"custom"``),
 ``s_m`` (arc length along the car's lane of the route), ``lateral_offset_m``,
 ``lane_id`` (SUMO lane under the front axle), ``edge_id``, ``lane_index``
@@ -104,9 +106,8 @@ import os
 import shutil
 import sys
 import tempfile
+import warnings
 import weakref
-import xml.etree.ElementTree as ET
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -115,11 +116,19 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward
-from envs.longitudinal import CruiseParams, idm_acceleration
+from envs.longitudinal import (
+    CURVE_SETTLE_S,
+    CruiseParams,
+    curve_brake_mps2,
+    curve_lat_acc_mps2,
+    curve_speed_mps,
+    idm_acceleration,
+)
 from envs.observation import N_OBS, observation_space
 from envs.options import parse_reset_options
-from envs.render import EGO_WIDTH_M, FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
+from envs.render import FRONT_OVERHANG_M, REAR_OVERHANG_M, ego_box, top_view
 from envs.render import lane as lane_to_draw
+from envs.sumo_friction import RouteFriction, SurfacesArg
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
@@ -134,20 +143,21 @@ from envs.sumo_net import (
     LaneApi,
     LanePath,
     LanePathSet,
+    TightCurveWarning,
     existing_file,
     front_axle_inputs,
     lane_curvatures,
-    lane_frictions,
     libsumo_module,
     place_and_observe,
     read_route,
     route_lane_paths,
     sumo_binary,
+    tight_curves,
     validate_network,
 )
-from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
+from envs.sumo_traffic import EGO_MIN_GAP_M, EGO_TYPE, write_traffic
+from sbw_eval.errors import ParameterError, SimulationError
 from sbw_eval.stack.simulate import SbwConfig
-from sbw_eval.surfaces import NETWORK_SURFACE, SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range, positive_int
 
 RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
@@ -155,21 +165,6 @@ RESET_OPTIONS = ("speed_kph", "theta_init_rad", "lane_index")
 
 EGO_ID = "sbw_ego"
 """SUMO id of the ego vehicle."""
-
-EGO_TYPE = "sbw_ego_type"
-"""SUMO vehicle type of the ego."""
-
-TRAFFIC_TYPE = "sbw_traffic_type"
-"""SUMO vehicle type of the generated traffic."""
-
-EGO_MIN_GAP_M = 2.5
-"""Ego ``minGap`` in SUMO [m] (``getLeader`` measures from it)."""
-
-TRAFFIC_WINDOW_M = 800.0
-"""Length of route from its start over which the traffic is spread [m]."""
-
-TRAFFIC_SPEED_FACTOR = "normc(0.9,0.1,0.6,1.2)"
-"""Speed factor distribution of the traffic (times the lane speed limit)."""
 
 ROUTE_END_MARGIN_M = 5.0
 """Gap to the end of the lane path at which an episode is truncated [m]."""
@@ -259,36 +254,6 @@ def _finite(what: str, *values: float) -> None:
         raise SimulationError(f"{what} is not finite ({values}); not sent to SUMO")
 
 
-def surface_name(mu: float) -> str:
-    """Name of the surface of :data:`SURFACE_MU` with friction ``mu``, else ``"custom"``."""
-    for name, value in SURFACE_MU.items():
-        if abs(value - mu) < 1e-6:
-            return name
-    return "custom"
-
-
-def _route_edge_lengths(net_file: Path, edges: Sequence[str]) -> dict[str, float]:
-    """Length of the first lane of each route edge, from the network XML [m]."""
-    wanted = set(edges)
-    out: dict[str, float] = {}
-    try:
-        for _, elem in ET.iterparse(net_file, events=("end",)):
-            if elem.tag == "edge":
-                eid = elem.get("id", "")
-                lane = elem.find("lane")
-                if eid in wanted and lane is not None:
-                    out[eid] = float(lane.get("length", "0"))
-                elem.clear()
-            elif elem.tag in ("junction", "connection", "tlLogic"):
-                elem.clear()
-    except (ET.ParseError, ValueError) as err:
-        raise ConfigFileError(str(net_file), f"cannot read its edges: {err}") from None
-    missing = [e for e in edges if e not in out]
-    if missing:
-        raise ConfigFileError(str(net_file), f"has no edge(s) {missing} of the route")
-    return out
-
-
 class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
     """The SBW vehicle in SUMO traffic (see the module docstring: the manual).
 
@@ -304,10 +269,14 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         Id of the ego's route in ``route_file``; ``None`` takes the first.
     surfaces
         ``None`` or ``"network"`` keeps the friction written in the network;
-        one surface name sets every lane of the route to it; a sequence of
-        names, one per route edge, sets each edge's lanes
+        one surface name sets every lane of the route to it; a sequence with
+        one entry per route edge — a surface name, a μ, or ``(name, μ)`` (a
+        measured μ on a named surface) — sets each edge's lanes
         (``lane.setFriction`` at every reset), ``"network"`` in it keeping
-        that edge's own friction.
+        that edge's own friction.  ``info["surface"]`` is the name (``"μ=0.42"``
+        for a bare μ); the network's own friction is labelled by its μ
+        (``"net μ=0.30"``), except on the shipped network, whose lanes carry
+        catalogue surfaces.
     junction_mu
         ``"entering"`` or ``"sumo"``: friction of junction-internal lanes
         (module docstring).
@@ -359,7 +328,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         net_file: str | Path | None = None,
         route_file: str | Path | None = None,
         route_id: str | None = None,
-        surfaces: str | Sequence[str] | None = None,
+        surfaces: SurfacesArg = None,
         junction_mu: str = "entering",
         vehicles: int = 30,
         config: SbwConfig | None = None,
@@ -415,19 +384,14 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             self.route_file = existing_file(route_file, "SUMO route file")
         validate_network(self.net_file, [self.route_file])
         self.route_id, self.route_edges = read_route(self.route_file, route_id)
-        self.surfaces: tuple[float | None, ...] | None = self._check_surfaces(surfaces)
-        kept = [] if self.surfaces is None else [
-            e for e, mu in zip(self.route_edges, self.surfaces, strict=True) if mu is None
-        ]  # fmt: skip
-        if self.surfaces is None:
-            self.friction_source = "network"
-        elif kept:
-            self.friction_source = f"surfaces; the network's own friction on edges {kept}"
-        else:
-            self.friction_source = "surfaces"
+        self.route_friction = RouteFriction(
+            self.net_file, self.route_edges, surfaces, default_surface,
+            shipped=self.net_file == DEFAULT_NET_FILE,
+        )  # fmt: skip
+        self.surfaces = self.route_friction.surfaces
+        """μ per route edge set at every reset; ``None`` (or ``None`` entries): the network's."""
+        self.friction_source = self.route_friction.source
         """Where the friction comes from: ``surfaces``, the ``network``, or its default surface."""
-        if self.surfaces is None:
-            self._default_friction(default_surface)
         self._axle_m = self.ego.cg_to_front_m
         """Centre of gravity to front axle [m]."""
         self._front_m = self._axle_m + FRONT_OVERHANG_M
@@ -442,7 +406,6 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self.observation_space = observation_space()
         self._paths: list[LanePath] = []
         self._friction: dict[str, float] = {}  # lane friction read from SUMO this step
-        self._surface_names: dict[float, str] = {}  # surface_name of the μ values seen
         self._pieces = np.zeros(self.ego.samples_per_step, dtype=np.int64)
         self._place = np.zeros(N_PLACE)  # where the car is (envs.sumo_net.place_car)
         self._lanes_drawn: list[tuple[np.ndarray, float, np.ndarray]] = []
@@ -456,90 +419,17 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         weakref.finalize(self, _close_orphan, self._token)
         self._needs_reset = True
         self._trail: list[tuple[float, float]] = []
+        self.tight_curves: list[tuple[str, float, float]] | None = None
+        """``(lane, radius [m], allowed speed [m/s])`` of the route's curves too tight for
+        ``speed_kph`` (after the first reset; each reported by a :class:`TightCurveWarning`)."""
 
     # ------------------------------------------------------------------ set-up
-    def _default_friction(self, default_surface: str) -> None:
-        """Give route edges whose lanes carry no friction the default surface (and say so)."""
-        mu = surface_mu(default_surface)
-        lanes = lane_frictions(self.net_file)
-        per_edge: list[float | None] = []
-        for edge in self.route_edges:
-            values = [v for lane, v in lanes.items() if lane.rsplit("_", 1)[0] == edge]
-            per_edge.append(mu if values and all(v is None for v in values) else None)
-        if any(v is not None for v in per_edge):
-            self.surfaces = tuple(per_edge)
-            bare = [e for e, v in zip(self.route_edges, per_edge, strict=True) if v is not None]
-            self.friction_source = (
-                f"default surface {default_surface!r} (mu {mu:g}) on route edges without "
-                f"lane friction in the network: {bare}"
-            )
-
-    def _check_surfaces(
-        self, surfaces: str | Sequence[str] | None
-    ) -> tuple[float | None, ...] | None:
-        """μ per route edge; ``None`` where the network's own lane friction stays."""
-        if surfaces is None or surfaces == NETWORK_SURFACE:
-            return None
-        if isinstance(surfaces, str):
-            return (surface_mu(surfaces),) * len(self.route_edges)
-        names = list(surfaces)
-        if len(names) != len(self.route_edges):
-            raise ParameterError(
-                "surfaces",
-                f"must name one surface per route edge ({len(self.route_edges)}: "
-                f"{list(self.route_edges)}), got {len(names)}",
-            )
-        out: list[float | None] = []
-        for k, name in enumerate(names):
-            if name == NETWORK_SURFACE:
-                out.append(None)  # this edge keeps the network's friction
-                continue
-            try:
-                out.append(surface_mu(name))
-            except ParameterError as err:
-                raise ParameterError(f"surfaces[{k}]", str(err)) from None
-        return tuple(out)
-
     def _write_traffic(self) -> Path:
-        """The generated route file: vehicle types and the traffic vehicles."""
-        lines = [
-            "<routes>",
-            f'    <vType id="{EGO_TYPE}" length="{self._length_m:.3f}" width="{EGO_WIDTH_M}" '
-            f'minGap="{EGO_MIN_GAP_M}" accel="3.0" decel="8.0" emergencyDecel="9.0" '
-            'maxSpeed="70" speedFactor="1" speedDev="0" color="1,0,0"/>',
-            f'    <vType id="{TRAFFIC_TYPE}" length="4.5" width="1.8" minGap="2.5" '
-            f'speedFactor="{TRAFFIC_SPEED_FACTOR}"/>',
-        ]
-        if self.vehicles:
-            lengths = _route_edge_lengths(self.net_file, self.route_edges)
-            starts = self._traffic_start_edges([lengths[e] for e in self.route_edges])
-            for i, k in enumerate(starts):
-                lines.append(
-                    f'    <vehicle id="sbw_traffic_{i}" type="{TRAFFIC_TYPE}" '
-                    f'depart="{self.traffic_step_s:.6g}" departLane="random" '
-                    'departPos="random_free" departSpeed="max">'
-                    f'<route edges="{" ".join(self.route_edges[k:])}"/></vehicle>'
-                )
-        lines.append("</routes>")
-        path = self._tmp / "sbw_traffic.rou.xml"
-        path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-        return path
-
-    def _traffic_start_edges(self, lengths_m: Sequence[float]) -> list[int]:
-        """Start edge of each traffic vehicle: spread over the first part of the route.
-
-        Edges get vehicles in proportion to their length within
-        :data:`TRAFFIC_WINDOW_M` of the route start (largest remainders).
-        """
-        begin = np.concatenate(([0.0], np.cumsum(lengths_m)[:-1]))
-        share = np.clip(TRAFFIC_WINDOW_M - begin, 0.0, np.asarray(lengths_m))
-        if share.sum() <= 0.0:
-            share = np.asarray(lengths_m, dtype=float)
-        quota = self.vehicles * share / share.sum()
-        count = np.floor(quota).astype(int)
-        for k in np.argsort(-(quota - count))[: self.vehicles - int(count.sum())]:
-            count[k] += 1
-        return [k for k, n in enumerate(count) for _ in range(n)]
+        """The generated route file (:func:`envs.sumo_traffic.write_traffic`)."""
+        return write_traffic(
+            self._tmp / "sbw_traffic.rou.xml", self.net_file, self.route_edges, self.vehicles,
+            self.traffic_step_s, self._length_m,
+        )  # fmt: skip
 
     def _sumo_args(self, seed: int) -> list[str]:
         return [
@@ -591,11 +481,24 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._paths = route_lane_paths(
             self.route_edges, counts, LaneApi.from_api(libsumo), self.junction_mu
         )
+
         self._path_set = LanePathSet(self._paths)
         self._lanes_drawn = []
         for lane in libsumo.lane.getIDList():
             pts = np.asarray(libsumo.lane.getShape(lane), dtype=np.float64).reshape(-1, 2)
             self._lanes_drawn.append(lane_to_draw(pts, float(libsumo.lane.getWidth(lane))))
+
+    def _report_tight_curves(self) -> None:
+        """Warn once (at the first load), one line per lane, of curves too tight for the speed."""
+        self.tight_curves = tight_curves(self._paths, self.speed_kph / 3.6, self._lane_friction)
+        for lane, radius, allowed in self.tight_curves:
+            warnings.warn(
+                f"{self.net_file.name}: lane {lane}: radius {radius:.1f} m allows "
+                f"{3.6 * allowed:.0f} km/h (set speed {self.speed_kph:g} km/h); "
+                "the ego slows there",
+                TightCurveWarning,
+                stacklevel=3,
+            )
 
     def _apply_surfaces(self) -> None:
         libsumo = self._sim()
@@ -646,6 +549,8 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
                 f"got {self.start_m:g}",
             )
         self._apply_surfaces()
+        if self.tight_curves is None:
+            self._report_tight_curves()
         self._set_speed_mps = speed_kph / 3.6
         self._speed_mps = self._set_speed_mps
         x0, y0, psi0 = path.point_at(self.start_m)
@@ -683,9 +588,10 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         ego = self.ego
         torque = ego.torque_from_action(action)
         v0 = self._speed_mps
-        acc = idm_acceleration(
-            v0, self._set_speed_mps, self._gap_m, self._leader_speed_mps, self.cruise
-        )
+        limit = self._curve_speed()
+        acc = idm_acceleration(v0, limit, self._gap_m, self._leader_speed_mps, self.cruise)
+        if limit < self._set_speed_mps:  # a curve ahead: brake to its speed as planned
+            acc = curve_brake_mps2(acc, v0, limit, self.cruise)
         self._friction.clear()  # read from SUMO at most once per lane and step
         front = self._front_path
         piece = self._front_piece
@@ -843,6 +749,24 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._off_road = outside > OFF_ROAD_MARGIN_M
         return x, y, psi
 
+    def _curve_speed(self) -> float:
+        """Set speed limited by the curves of the car's lane ahead (:func:`curve_speed_mps`) [m/s].
+
+        Every path sample within the braking distance from the set speed is
+        looked at, so a short junction corner is not missed; the lateral
+        acceleration allowed is :func:`curve_lat_acc_mps2` of each lane's friction.
+        """
+        if not math.isfinite(self._s_m):
+            return self._set_speed_mps
+        b = self.cruise.comfort_decel_mps2
+        path = self._lane_path
+        horizon = self._set_speed_mps**2 / (2.0 * b) + CURVE_SETTLE_S * self._set_speed_mps
+        ahead, curvature = path.curvature_ahead(self._s_m, horizon)
+        pieces = path.piece_at(self._s_m + ahead)
+        mu = {int(p): self._lane_friction(path.mu_lanes[p]) for p in set(pieces.tolist())}
+        lat = curve_lat_acc_mps2(np.array([mu[p] for p in pieces.tolist()]))
+        return curve_speed_mps(self._set_speed_mps, ahead, curvature, b, lat, CURVE_SETTLE_S)
+
     def _lane_friction(self, lane_id: str) -> float:
         """Friction of a lane as SUMO has it now (read once per step)."""
         mu = self._friction.get(lane_id)
@@ -888,9 +812,7 @@ class SbwSumoEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         piece = self._front_piece
         seg = front.route_indices[piece]
         mu = self._lane_friction(front.mu_lanes[piece])  # _mu_now
-        surface = self._surface_names.get(mu) or self._surface_names.setdefault(
-            mu, surface_name(mu)
-        )
+        surface = self.route_friction.label(front.mu_lanes[piece], mu)
         info = self.ego.info()
         info["s_m"] = self._s_m
         info["lateral_offset_m"] = self._offset_m

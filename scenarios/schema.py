@@ -39,7 +39,7 @@ Per environment, ``segments`` mean:
   ``{length_m, curvature_1pm}`` pieces (default: the ``RoadSpec`` road).
 * ``highway``: friction patches ``{road = ["0", "1"], start_m, end_m,
   surface, lane?}``; ``default_surface`` elsewhere; ``[traffic] vehicles``.
-* ``sumo``: one ``{surface}`` per edge of the route, in route order (or a
+* ``sumo``: one ``{surface, mu?}`` per edge of the route, in route order (or a
   single segment for the whole route); ``surface = "network"`` keeps the
   network's own lane friction (of the whole route, or of one edge), and so
   does leaving ``segments`` out; ``[network] net_file, route_file`` for a
@@ -122,7 +122,6 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
     _no_loose_numbers = field_validator("*", mode="before")(classmethod(reject_loose_numbers))
-
 
 
 def _check_surface(name: str) -> str:
@@ -350,7 +349,12 @@ class Scenario(_Strict):
                 if end <= start:
                     raise ValueError(f"segments[{k}]: end_m must exceed start_m")
             else:
-                _only(seg, k, {"surface"}, "sumo")
+                _only(seg, k, {"surface", "mu"}, "sumo")
+                if seg.mu is not None and seg.surface == NETWORK_SURFACE:
+                    raise ValueError(
+                        f"segments[{k}]: 'mu' sets an edge's friction; surface 'network' keeps "
+                        "the network's own (leave one of them out)"
+                    )
         if self.env == "highway":
             seen = set()
             for k, seg in enumerate(self.segments):
