@@ -409,7 +409,8 @@ def regression(
     rack_torque
         Rack torque in rack steer ``G_r T_m,r`` [N·m].
     theta_sen
-        Sensed rack steer ``θ_r,sen`` [rad].
+        Sensed rack steer ``θ_r,sen`` [rad], or its dynamic rack steer ``θ_d``
+        when the load model has dynamics (the callers pass it).
     omega
         IIR-filtered rack-steer velocity ``θ̇̂_r`` [rad/s].
     accel

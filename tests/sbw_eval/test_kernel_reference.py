@@ -12,7 +12,10 @@ stiffness adaptation off with an adaptation gain ``ρ = 1e30`` and ``k̂_r(0) = 
 below, 1292 samples non-zero), which never changed a rounded torque.  The
 controller now declares ``adapts_rack_stiffness = False`` and ``k̂_r`` is exactly
 0: its column ``smc_stiffness_nm_per_rad`` differs, every other column is
-identical.  Regenerate only on a deliberate change of the physics:
+identical.  Since the truth vehicle's tyre relaxation, the load dynamics of the
+estimator and its excitation gate (issue 21) the file is recorded from the present
+kernel: every column of every case, ``position-error``'s exact-zero ``k̂_r``
+included, is compared.  Regenerate only on a deliberate change of the physics:
 ``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py > REFERENCE`` (the
 path below).
 """
@@ -90,9 +93,7 @@ def now() -> dict[str, dict[str, str]]:
 def test_built_in_histories_are_bit_identical_to_the_pre_split_kernel(now, case):
     stored = json.loads(REFERENCE.read_text())[case]
     differing = sorted(c for c, d in stored.items() if now[case].get(c) != d)
-    if case.startswith("position-error"):
-        assert differing == [KHAT], differing  # k̂_r: 0 instead of crumbs below 1e-27
-        return
+    assert set(now[case]) <= set(stored), sorted(set(now[case]) - set(stored))
     assert not differing, f"{case}: columns differ from the recorded kernel: {differing}"
 
 

@@ -41,3 +41,26 @@ def test_step_to_ice_ends_in_a_result() -> None:
     d = run_estimate("ice", 80.0, duration_s=40.0, step_from="dry").to_dict()
     assert d["relative_error"] is None and d["relative_error_reason"]
     assert d["tracking_90_time_s"] is None or d["tracking_90_time_s"] >= 0.0
+
+
+def test_cli_refuses_a_bad_weave_frequency_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from sbw_eval.cli import main
+
+    code = main(["estimate", "--surface", "dry", "--speed-kph", "35", "--weave-frequency-hz", "9"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error: weave_hz") and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_cli_weave_frequency_reaches_the_study(capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from sbw_eval.cli import main
+
+    argv = ["estimate", "--surface", "dry", "--speed-kph", "50", "--duration-s", "10", "--json"]
+    assert main([*argv, "--weave-frequency-hz", "1.0"]) == 0
+    fast = json.loads(capsys.readouterr().out)
+    assert main(argv) == 0
+    slow = json.loads(capsys.readouterr().out)
+    assert fast["true_stiffness_ratio"] != slow["true_stiffness_ratio"]
+    assert fast["relative_error"] is not None
