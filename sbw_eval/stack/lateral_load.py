@@ -260,8 +260,10 @@ class LateralLoadModel:
         :data:`MAX_TYRE_DAMPING_POINTS`; empty (the default) for none.  The
         steady-state model (4.8) has no rate term, but the tyre's load on the
         rack lags or leads the steer through the yaw and sideslip dynamics:
-        during a weave it carries a component in phase with the rack rate,
-        +1 N·m·s/rad at 35 km/h and −1.4 at 80 km/h on the default car.  The
+        during a weave it carries a component in phase with the rack rate
+        (+1 N·m·s/rad at 35 km/h and −1.4 at 80 km/h on the default car at
+        0.3 Hz with the steady-state model).  With ``dynamics`` the table holds
+        only what the linear dynamics leave (−0.05 … −0.17 N·m·s/rad).  The
         estimator subtracts ``b̄_t(v) θ̇̂_r`` from ``Y`` as a known term, like the
         inertia term, so that neither the rack's damping state nor ``Δ_k``
         has to absorb it.  Calibrated on dry runs like ``A_1..A_3``

@@ -10,7 +10,8 @@ at every speed of :data:`CALIBRATION_SPEEDS_KPH` and every frequency of
 vehicle's and the tyres' dynamics, so one static stiffness must serve every
 frequency), the true rack stiffness ``K_true(v, f) = Δ_true · K̄_r(v)`` is read
 from the windowed ground truth, and ``1/K = (A_1/A_3)/v² + A_2/A_3`` is fitted
-by linear least squares with ``A_1 = L²`` held over the runs up to
+by linear least squares in the relative error (each row scaled by ``K_true``)
+with ``A_1 = L²`` held over the runs up to
 :data:`STIFFNESS_MAX_HZ` whose front tyre stays in its near-linear range (peak
 slip at most :data:`LINEAR_RANGE_SLIP_FRACTION` of the brush tyre's sliding
 slip).  Dry then reads ≈ 1 where drivers are.  Why not every run: a weave of
@@ -137,8 +138,10 @@ def calibrate(
     v = np.repeat(np.asarray(speeds_kph) / 3.6, len(freqs))
     keep = np.isfinite(k_true)
     v, k_true = v[keep], k_true[keep]
-    x = np.column_stack((1.0 / v**2, np.ones_like(v)))
-    (slope, intercept), *_ = np.linalg.lstsq(x, 1.0 / k_true, rcond=None)
+    # relative residuals (each row times K_true): the low speeds' large 1/K would
+    # otherwise outweigh the rest
+    x = np.column_stack((1.0 / v**2, np.ones_like(v))) * k_true[:, None]
+    (slope, intercept), *_ = np.linalg.lstsq(x, np.ones_like(v), rcond=None)
     a1 = p.wheelbase_m**2
     a3 = a1 / slope
     return LateralLoadModel(a1_m2=a1, a2_s2=intercept * a3, a3_kgm2=a3, dynamics=p)
