@@ -509,11 +509,15 @@ def _cmd_batch(args: argparse.Namespace) -> int:
         "skipped": summary.skipped,
         "failed": summary.failed,
     }
+    from sbw_eval.batch.outcome import batch_outcome
+
+    line, status, counts = batch_outcome(summary)
     if args.json:
-        _print_json(result)
+        _print_json({**result, **counts, "exit_status": status})
     else:
         _console().print(_table("Batch", [result], list(result)))
-    return 0
+        print(line, file=sys.stderr if status else sys.stdout)
+    return status
 
 
 def _cmd_report(args: argparse.Namespace) -> int:

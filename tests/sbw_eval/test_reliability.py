@@ -9,7 +9,7 @@ def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tabl
     r = run_reliability(SWEEP, tmp_path, workers=2)
     assert r["runs"] >= 20
     assert r["failed_runs"] == 4 and all("broken.net.xml" in e for e in r["failed_errors"])
-    assert r["worker_killed"] and r["worker_killed_batch_exit_status"] == 0
+    assert r["worker_killed"] and r["worker_killed_batch_exit_status"] == 1  # 4 runs failed
     assert r["runs_retried_after_worker_crash"] >= 1
     assert r["parent_killed_before_tables"] and r["resume_skipped_runs"] > 0
     assert r["identical_after_worker_crash"] and r["identical_after_resume"]
