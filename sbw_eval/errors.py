@@ -83,3 +83,29 @@ class Interrupted(SbwError):
     def __reduce__(self) -> tuple[type[Interrupted], tuple[int, str]]:
         """Pickle with both arguments."""
         return (type(self), (self.signum, self.message))
+
+
+class ClusterLost(Interrupted):
+    """A batch stopped because it lost its Ray cluster; what was finished is kept.
+
+    Handled like a signal (one line, rerunning the same command resumes),
+    with its own exit status.
+
+    Parameters
+    ----------
+    message
+        What was lost, what was done and how to go on.
+
+    Attributes
+    ----------
+    exit_status
+        3 (:data:`sbw_eval.batch.outcome.EXIT_CLUSTER_LOST`).
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(0, message)
+        self.exit_status = 3
+
+    def __reduce__(self) -> tuple[type[ClusterLost], tuple[str]]:  # type: ignore[override]
+        """Pickle with its argument."""
+        return (type(self), (self.message,))

@@ -95,8 +95,15 @@ from sbw_eval.batch.layout import (
     manifest_path,
     tmp_dir_of,
 )
+from sbw_eval.batch.ray_engine import ClusterGone
 from sbw_eval.batch.runner import EPISODE_COLUMNS, failed_episode, json_safe
-from sbw_eval.errors import ConfigFileError, Interrupted, ParameterError, SimulationError
+from sbw_eval.errors import (
+    ClusterLost,
+    ConfigFileError,
+    Interrupted,
+    ParameterError,
+    SimulationError,
+)
 from sbw_eval.validation import positive_int
 from scenarios.sweep import Run, load_sweep
 
@@ -650,65 +657,6 @@ def descendants(pid: int) -> list[int]:
     return out
 
 
-def _start_ray_reaper() -> None:
-    """Make the local Ray cluster this process started die with it.
-
-    Ray's daemons (GCS, raylet and their agents) are children of the batch
-    process; its workers die with the raylet, but after a SIGKILL of the batch
-    the dashboard and runtime-env agents lived on.  A small process in its own
-    session waits for the batch process and kills the cluster's processes
-    then; after a normal ``ray.shutdown()`` it finds them gone.
-    """
-    import subprocess
-
-    pids = [str(p) for p in descendants(os.getpid())]
-    if not pids:
-        return
-    subprocess.Popen(
-        [sys.executable, "-m", "sbw_eval.batch.reaper", str(os.getpid()), *pids],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        start_new_session=True,
-    )  # fmt: skip
-
-
-def _run_ray(
-    runs: list[Run], out_dir: Path, max_attempts: int, address: str | None,
-    tick: Callable[[], None],
-) -> int:  # fmt: skip
-    """Ray engine: the same tasks as remote functions; returns the number of failed runs."""
-    import ray
-
-    started = False
-    if not ray.is_initialized():
-        ray.init(address=address, include_dashboard=False, log_to_driver=False)
-        started = True
-        if address is None:  # a local cluster of our own: it must not outlive us
-            _start_ray_reaper()
-    try:
-        remote = ray.remote(max_retries=max_attempts - 1, retry_exceptions=True)(execute_run)
-        refs = {remote.remote(_payload(run, out_dir)): run for run in runs}
-        failed = 0
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            run = refs[ready[0]]
-            try:
-                res = ray.get(ready[0])
-            except Exception as err:  # RayTaskError wraps the run's own exception
-                cause = getattr(err, "cause", None) or err
-                _record(
-                    out_dir, run, failed_episode(run.row(), _error_text(cause)), None, 0.0
-                )  # fmt: skip  (Ray does not report its retries)
-                failed += 1
-            else:
-                _record(out_dir, run, res["episode"], None, res["wall_s"], files=res["files"])
-            tick()
-        return failed
-    finally:
-        if started:
-            ray.shutdown()
-
-
 # ------------------------------------------------------------------ the batch
 def _assemble(out_dir: Path, runs: Iterable[Run]) -> None:
     tmp = tmp_dir_of(out_dir)
@@ -966,6 +914,9 @@ def run_batch(
     Interrupted
         SIGINT or SIGTERM: the workers are stopped, no temporary file is
         left, and rerunning the same command resumes.
+    ClusterLost
+        The Ray engine lost the cluster given by ``ray_address`` (or its own
+        cluster twice): the same, with exit status 3.
     """
     if engine not in ENGINES:
         raise ParameterError("engine", f"must be one of {list(ENGINES)}, got {engine!r}")
@@ -1011,6 +962,13 @@ def run_batch(
             _assemble(out, runs)
             for stale in temporary_files(out):  # a worker killed mid-write leaves its file
                 stale.unlink(missing_ok=True)
+    except ClusterGone as gone:  # the Ray engine lost its cluster: stopped like SIGTERM
+        for stale in temporary_files(out):
+            stale.unlink(missing_ok=True)
+        raise ClusterLost(
+            f"{gone.reason}: batch stopped with {skipped + recorded} of {len(runs)} runs done; "
+            f"run the same command again to resume ({out})"
+        ) from None
     except (_Stop, KeyboardInterrupt) as stop:
         signum = stop.signum if isinstance(stop, _Stop) else int(signal.SIGINT)
         for stale in temporary_files(out):
@@ -1031,5 +989,7 @@ def _dispatch(
     if not todo:
         return 0
     if engine == "ray":
-        return _run_ray(todo, out, max_attempts, ray_address, tick)
+        from sbw_eval.batch.ray_engine import run_ray
+
+        return run_ray(todo, out, max_attempts, ray_address, tick)
     return _run_local(todo, out, workers, max_attempts, tick)
