@@ -216,6 +216,15 @@ def run_ray(
         cluster died again after its restart; the runs recorded so far stay
         recorded.
     """
+    with contextlib.redirect_stdout(sys.stderr):  # Ray prints a daemon's death to stdout
+        return _run_tasks(runs, out_dir, max_attempts, address, tick)
+
+
+def _run_tasks(
+    runs: list[Run], out_dir: Path, max_attempts: int, address: str | None,
+    tick: Callable[[], None],
+) -> int:  # fmt: skip
+    """:func:`run_ray` with the batch process's stdout kept for its own output."""
     import ray
 
     from sbw_eval.batch.engine import DETERMINISTIC_ERRORS, _payload, _record, execute_run
@@ -258,6 +267,13 @@ def run_ray(
                 start_local_cluster()
                 start_ray_reaper()
             else:
+                if not _gcs_answers(address):  # ray.init would wait for it without end
+                    from sbw_eval.errors import ParameterError
+
+                    raise ParameterError(
+                        "ray_address", f"no Ray cluster answers at {address}; give host:port "
+                        "of a running cluster's GCS, or leave it out for a local cluster"
+                    )  # fmt: skip
                 ray.init(address=address, include_dashboard=False, log_to_driver=False)
         in_flight: dict[Any, Run] = {}
         try:
