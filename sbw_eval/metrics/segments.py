@@ -755,10 +755,29 @@ def _score_one(
     return row
 
 
+def _column(values: list[Any], dtype: str) -> Any:
+    """One column of :func:`_frame` in its dtype (NaN where a row lacks the value)."""
+    if dtype == "object":  # kept object (pandas would infer its string dtype from an array)
+        return pd.Series(values, dtype=object)
+    if dtype in ("float64", "int64", "bool"):
+        return np.array(values, dtype=dtype)
+    if dtype == "Int64":  # the nullable columns
+        return pd.array(values, dtype="Int64")
+    return pd.array(values, dtype="boolean")
+
+
 def _frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
-    """The rows as a frame with :data:`SEGMENT_COLUMNS` and their dtypes."""
-    df = pd.DataFrame(rows, columns=list(SEGMENT_COLUMNS))
-    return df.astype(_DTYPES)
+    """The rows as a frame with :data:`SEGMENT_COLUMNS` and their dtypes.
+
+    Built a column at a time in its dtype (the same frame as
+    ``pd.DataFrame(rows, columns=…).astype(_DTYPES)``, a missing value NaN,
+    at a quarter of its cost: it was a third of a short batch run's CPU).
+    """
+    nan = math.nan
+    return pd.DataFrame(
+        {c: _column([r.get(c, nan) for r in rows], _DTYPES[c]) for c in SEGMENT_COLUMNS},
+        columns=list(SEGMENT_COLUMNS),
+    )
 
 
 def score_segments(history: EpisodeHistory) -> pd.DataFrame:
