@@ -416,6 +416,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             from sbw_eval.studies.bench import batch_bench
 
             result.update(batch_bench())
+            from sbw_eval.studies.batch_overhead import overhead_bench
+
+            result.update(overhead_bench())
     if args.json:
         _print_json(result)
     else:
@@ -534,7 +537,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_reliability(args: argparse.Namespace) -> int:
     from sbw_eval.studies.reliability import run_reliability
 
-    result = run_reliability(args.sweep, args.out, workers=args.workers)
+    result = run_reliability(args.sweep, args.out, workers=args.workers, engine=args.engine)
     if args.json:
         _print_json(result)
     else:
@@ -746,6 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="folder for the three batches")
     p.add_argument("--workers", type=int, default=2, help="worker processes (≥ 2)")
+    p.add_argument("--engine", default="local", help="local or ray (its own local cluster)")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_reliability)
 

@@ -267,6 +267,7 @@ def _run_tasks(
                 start_local_cluster()
                 start_ray_reaper()
             else:
+                assert address is not None
                 if not _gcs_answers(address):  # ray.init would wait for it without end
                     from sbw_eval.errors import ParameterError
 
