@@ -20,6 +20,10 @@ Runs one sweep several times and compares every result with the first:
    ``episodes.csv``, and the finished batch folder given a different sweep,
    are refused and left byte for byte as they were.
 
+With ``engine="ray"`` every batch runs on the Ray engine's own local
+cluster and the worker killed in 2 is a Ray worker running a run (the
+engine reruns it without charging an attempt); the figures are the same.
+
 Figures: runs, failed runs and their errors, the runs retried after the
 worker crash, the runs the resumes skipped, whether the final tables and the
 stored time histories (SHA-256 of their values) are identical, the seconds
@@ -93,14 +97,24 @@ def seconds_until_gone(pids: list[int], limit_s: float = GONE_LIMIT_S) -> float 
     return None
 
 
-def _start(sweep: Path, out: Path, workers: int) -> subprocess.Popen[bytes]:
+def _start(sweep: Path, out: Path, workers: int, engine: str) -> subprocess.Popen[bytes]:
     """``sbw-eval batch`` in a child process (stderr kept for its last line)."""
     env = {**os.environ, "PYTHONPATH": str(PROJECT_ROOT)}
     return subprocess.Popen(
         [sys.executable, "-m", "sbw_eval.cli", "batch", str(sweep), "--out", str(out),
-         "--workers", str(workers), "--json"],
+         "--workers", str(workers), "--engine", engine, "--json"],
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
     )  # fmt: skip
+
+
+def busy_workers(batch_pid: int, engine: str) -> list[int]:
+    """Worker processes of the batch process ``batch_pid`` (Ray: those running a task)."""
+    if engine == "local":
+        return pool_workers(batch_pid)
+    from sbw_eval.batch.ray_engine import _comm
+
+    # a busy Ray worker is titled after its task ("ray::execute_run", cut to 15 bytes)
+    return [p for p in descendants(batch_pid) if _comm(p).startswith("ray::execute")]
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
@@ -137,8 +151,9 @@ def _kill(pid: int) -> None:
 
 
 def run_reliability(
-    sweep: str | Path, out_root: str | Path, workers: int = 2, timeout_s: float = 600.0
-) -> dict[str, Any]:
+    sweep: str | Path, out_root: str | Path, workers: int = 2, timeout_s: float = 600.0,
+    engine: str = "local",
+) -> dict[str, Any]:  # fmt: skip
     """Run the three batches of the module docstring and return the figures.
 
     Parameters
@@ -153,18 +168,22 @@ def run_reliability(
         Worker processes, ≥ 2 (a worker is killed).
     timeout_s
         Longest wait for a batch [s].
+    engine
+        ``"local"`` or ``"ray"`` (the engine's own local cluster): every
+        batch runs on it, and the worker killed is a Ray worker running a
+        task.
     """
     root = Path(out_root)
     sweep = Path(sweep).resolve()
     clean = root / "uninterrupted"
-    summary = run_batch(sweep, clean, workers=workers)
+    summary = run_batch(sweep, clean, workers=workers, engine=engine)
     episodes = pd.read_parquet(clean / "episodes.parquet")
     failed = episodes[episodes["status"] == "failed"]
 
     crashed = root / "worker_killed"
-    proc = _start(sweep, crashed, workers)
+    proc = _start(sweep, crashed, workers, engine)
     _wait_for(crashed, 3, proc, timeout_s)
-    victims = pool_workers(proc.pid)[:1]
+    victims = busy_workers(proc.pid, engine)[:1]
     for pid in victims:
         _kill(pid)
     worker_rc = proc.wait(timeout=timeout_s)
@@ -177,7 +196,7 @@ def run_reliability(
     retried = int((book["reruns_after_crash"] > 0).sum())
 
     resumed = root / "parent_killed"
-    proc = _start(sweep, resumed, workers)
+    proc = _start(sweep, resumed, workers, engine)
     _wait_for(resumed, max(3, summary.total // 3), proc, timeout_s)
     killed_family = descendants(proc.pid)
     _kill(proc.pid)
@@ -186,10 +205,10 @@ def run_reliability(
     for pid in killed_family:  # only if they outlived the limit (the figure then says None)
         _kill(pid)
     truncated_before = not (resumed / "episodes.parquet").exists()
-    again = run_batch(sweep, resumed, workers=workers)
+    again = run_batch(sweep, resumed, workers=workers, engine=engine)
 
     terminated = root / "parent_terminated"
-    proc = _start(sweep, terminated, workers)
+    proc = _start(sweep, terminated, workers, engine)
     _wait_for(terminated, max(3, summary.total // 3), proc, timeout_s)
     family = descendants(proc.pid)
     try:
@@ -202,15 +221,15 @@ def run_reliability(
     stderr = err_bytes.decode(errors="replace").strip().splitlines()
     term_gone_s = seconds_until_gone(family)
     term_tmp = [str(p) for p in temporary_files(terminated)]
-    after_term = run_batch(sweep, terminated, workers=workers)
+    after_term = run_batch(sweep, terminated, workers=workers, engine=engine)
 
     damaged = root / "damaged"
-    run_batch(sweep, damaged, workers=workers)
+    run_batch(sweep, damaged, workers=workers, engine=engine)
     histories = sorted((damaged / "histories").glob("*.parquet"))
     victim = histories[0]
     victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
     (damaged / "runs" / f"{histories[1].stem}.json").write_text("[1, 2]")
-    repaired = run_batch(sweep, damaged, workers=workers)
+    repaired = run_batch(sweep, damaged, workers=workers, engine=engine)
 
     users = root / "users_folder"
     users.mkdir(parents=True, exist_ok=True)
@@ -225,6 +244,7 @@ def run_reliability(
     folders = (clean, crashed, resumed, terminated, damaged)
     leftovers = [str(p) for d in folders for p in temporary_files(d)]
     return {
+        "engine": engine,
         "runs": summary.total,
         "failed_runs": len(failed),
         "failed_errors": sorted(set(failed["error"])),

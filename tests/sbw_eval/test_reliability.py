@@ -1,5 +1,7 @@
 from pathlib import Path
 
+import pytest
+
 from sbw_eval.studies.reliability import run_reliability
 
 SWEEP = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "reliability.toml"
@@ -29,3 +31,17 @@ def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tabl
     assert r["damaged_runs_rerun"] == 2 and r["identical_after_damage_rerun"]
     assert "not a batch folder" in r["users_folder_refused"]
     assert "different sweep" in r["other_sweep_refused"]
+
+
+@pytest.mark.slow
+def test_the_same_trials_on_the_ray_engine_give_the_same_figures(tmp_path):
+    pytest.importorskip("ray")
+    r = run_reliability(SWEEP, tmp_path, workers=2, engine="ray")
+    assert r["engine"] == "ray" and r["runs"] >= 20 and r["failed_runs"] == 4
+    assert r["worker_killed"] and r["worker_killed_batch_exit_status"] == 1  # 4 runs failed
+    assert r["runs_retried_after_worker_crash"] >= 1  # the killed worker's run, not charged
+    assert r["identical_after_worker_crash"] and r["identical_after_resume"]
+    assert r["seconds_until_no_batch_process_alive"] is not None  # the reaper ends the cluster
+    assert r["sigterm_exit_status"] == 143 and not r["sigterm_traceback"]
+    assert r["identical_after_sigterm_resume"] and r["identical_after_damage_rerun"]
+    assert r["damaged_runs_rerun"] == 2 and r["temporary_files_left"] == []
