@@ -923,6 +923,10 @@ def run_batch(
     workers = positive_int("workers", workers, 1, 64)
     max_attempts = positive_int("max_attempts", max_attempts, 1, 10)
     _, runs = load_sweep(sweep_path)  # validates everything before anything is written
+    if engine == "ray" and ray_address is not None:
+        from sbw_eval.batch.ray_engine import check_address
+
+        check_address(ray_address)
     out = Path(out_dir)
     check_output_folder(out, runs)
     _writable_folder(out)

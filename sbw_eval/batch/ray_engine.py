@@ -166,6 +166,23 @@ def _gcs_answers(address: str) -> bool:
         return False
 
 
+def check_address(address: str) -> None:
+    """Refuse a ``--ray-address`` at which no GCS answers (``ray.init`` would wait without end).
+
+    Raises
+    ------
+    ParameterError
+        Nothing accepts a connection at ``address`` (``host:port``).
+    """
+    if not _gcs_answers(address):
+        from sbw_eval.errors import ParameterError
+
+        raise ParameterError(
+            "ray_address", f"no Ray cluster answers at {address}; give host:port of a running "
+            "cluster's GCS, or leave it out for a local cluster of the batch's own"
+        )  # fmt: skip
+
+
 class _Watch:
     """Says whether the batch's cluster is still there (``None``) or why it is not."""
 
@@ -268,13 +285,7 @@ def _run_tasks(
                 start_ray_reaper()
             else:
                 assert address is not None
-                if not _gcs_answers(address):  # ray.init would wait for it without end
-                    from sbw_eval.errors import ParameterError
-
-                    raise ParameterError(
-                        "ray_address", f"no Ray cluster answers at {address}; give host:port "
-                        "of a running cluster's GCS, or leave it out for a local cluster"
-                    )  # fmt: skip
+                check_address(address)
                 ray.init(address=address, include_dashboard=False, log_to_driver=False)
         in_flight: dict[Any, Run] = {}
         try:

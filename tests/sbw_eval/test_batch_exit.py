@@ -125,3 +125,19 @@ def test_bad_input_still_exits_2(tmp_path, capsys):
     (tmp_path / "w.toml").write_text('name = "w"\nscenarios = ["missing.toml"]\n')
     assert main(["batch", str(tmp_path / "w.toml"), "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.startswith("error: ")
+
+
+def test_a_ray_address_nothing_answers_at_is_refused_before_anything_is_written(tmp_path, capsys):
+    import socket
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    sweep = _sweep(tmp_path, {"a": _road("a")})
+    out = tmp_path / "out"
+    code = main(["batch", str(sweep), "--out", str(out), "--engine", "ray",
+                 "--ray-address", f"127.0.0.1:{port}"])  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1
+    assert err[0].startswith("error: ray_address: no Ray cluster answers at 127.0.0.1:")
+    assert not out.exists()
