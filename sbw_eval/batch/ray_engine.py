@@ -46,9 +46,11 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -166,6 +168,26 @@ def _gcs_answers(address: str) -> bool:
         return False
 
 
+@contextlib.contextmanager
+def _keep_signal_handlers() -> Iterator[None]:
+    """Put back the SIGINT / SIGTERM handlers ``ray.init`` replaces.
+
+    ``ray.init`` makes SIGTERM ``sys.exit(15)``: a SIGTERMed Ray batch then
+    ended with status 15, a traceback and its temporary files, instead of
+    the batch's own one line, status 143 and a clean folder.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in before.items():
+            if handler is not None:
+                signal.signal(sig, handler)
+
+
 def check_address(address: str) -> None:
     """Refuse a ``--ray-address`` at which no GCS answers (``ray.init`` would wait without end).
 
@@ -280,13 +302,14 @@ def _run_tasks(
         started = not ray.is_initialized()
         restartable = own and started
         if started:
-            if own:
-                start_local_cluster()
-                start_ray_reaper()
-            else:
-                assert address is not None
-                check_address(address)
-                ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            with _keep_signal_handlers():
+                if own:
+                    start_local_cluster()
+                    start_ray_reaper()
+                else:
+                    assert address is not None
+                    check_address(address)
+                    ray.init(address=address, include_dashboard=False, log_to_driver=False)
         in_flight: dict[Any, Run] = {}
         try:
             watch = _Watch(restartable)
