@@ -5,6 +5,7 @@ clusters are Ray's own test clusters (``ray.cluster_utils.Cluster``: several
 raylets on this machine, one CPU each, on ``127.0.0.1``).
 """
 
+import contextlib
 import ipaddress
 import json
 import os
@@ -22,6 +23,7 @@ from sbw_eval.batch.engine import descendants, run_batch
 from sbw_eval.batch.outcome import EXIT_CLUSTER_LOST
 from sbw_eval.batch.ray_engine import (
     LOOPBACK,
+    _comm,
     _loopback_node_address,
     start_local_cluster,
     system_processes,
@@ -170,7 +172,20 @@ def test_a_node_killed_mid_sweep_has_its_runs_rescheduled(local_smoke, two_nodes
 
     def kill_when_started():
         _wait_for_records(out, 1)
+        deadline = time.monotonic() + 60.0
+        while not any(  # a run in flight on that node: its worker is titled after the task
+            _comm(p).startswith("ray::execute") for p in descendants(raylet.pid)
+        ):
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.02)
+        workers = descendants(raylet.pid)
         os.kill(raylet.pid, signal.SIGKILL)
+        # the machine is gone: its workers with it (one left alone finished its run and
+        # returned the result before it noticed its raylet was dead)
+        for pid in workers:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
         killed.set()
 
     killer = threading.Thread(target=kill_when_started, daemon=True)
