@@ -44,20 +44,28 @@ nav:
   - User guide:
       - What the main job does: guide/overview.md
       - Environments: guide/environments.md
+      - "Environments: contracts and your own networks": environments.md
       - Drivers: guide/drivers.md
+      - Policy bundles: bundles.md
       - Scenarios, batches and the report: guide/scenarios-batch-report.md
       - The whole vehicle: guide/whole-vehicle.md
       - Feel controllers and actuators: guide/controllers.md
+      - Plug-in containment: plugins.md
       - Reliability: guide/reliability.md
+      - Provenance: provenance.md
   - Reference:
       - Command line: reference/cli.md
       - JSON contract: reference/json.md
       - Per-segment columns: reference/segment-columns.md
       - Physics: reference/physics.md
+      - The rack-loop margin: rack-loop.md
+      - γ bounds: gamma-bounds.md
+      - Estimator accuracy: estimator-accuracy.md
       - API: reference/api.md
   - Design:
       - Design decisions: design/decisions.md
       - Layout: design/layout.md
+      - Testing across machines: testing.md
   - Results:
       - results/index.md
       - Results of make demo: results/demo.md
