@@ -52,6 +52,7 @@ nav:
       - Feel controllers and actuators: guide/controllers.md
       - Plug-in containment: plugins.md
       - Reliability: guide/reliability.md
+      - "The batch engine: exit statuses, Ray, cost": batch-engine.md
       - Provenance: provenance.md
   - Reference:
       - Command line: reference/cli.md
