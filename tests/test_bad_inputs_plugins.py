@@ -143,11 +143,12 @@ def test_a_plug_in_that_cannot_be_loaded_is_one_line_and_exit_2(
         (["return-test", "--speed-kph", "80", "--controller", "os:abort"], "os:abort"),
         (["flip-test", "--controller", "sys:exit"], "sys:exit"),
         (["compare-feel", "--controllers", "proposed,os:abort"], "os:abort"),
-        # estimate takes the built-ins only: refused by name, nothing imported or called
         (["estimate", "--surface", "dry", "--speed-kph", "50", "--controller", "builtins:print"],
-         "must be one of"),
+         "builtins:print"),
+        (["drive", "--driver", "hands-off", "--duration-s", "1", "--controller", "os:abort"],
+         "os:abort"),
     ],
-    ids=["return-test", "flip-test", "compare-feel", "estimate"],
+    ids=["return-test", "flip-test", "compare-feel", "estimate", "drive"],
 )  # fmt: skip
 def test_every_command_naming_a_controller_refuses_a_callable_that_is_not_one(argv, text):
     code, _, err = _cli(argv)
@@ -161,6 +162,8 @@ def test_a_module_that_fails_at_import_is_named_by_the_other_commands_too(tmp_pa
         ["return-test", "--speed-kph", "80", "--controller", f"{mod}:X"],
         ["flip-test", "--controller", f"{mod}:X"],
         ["compare-feel", "--controllers", f"{mod}:X"],
+        ["estimate", "--surface", "dry", "--speed-kph", "50", "--controller", f"{mod}:X"],
+        ["drive", "--driver", "hands-off", "--duration-s", "1", "--controller", f"{mod}:X"],
     ):
         code, _, err = _cli(argv)
         _assert_one_line_error(code, err, "raised at import", "KeyError")
