@@ -11,6 +11,7 @@ from drivers.bundle import read_card
 from drivers.catalogue import make_driver
 from sbw_eval.batch.engine import run_batch
 from sbw_eval.batch.layout import file_digest
+from sbw_eval.batch.provenance import seal
 from sbw_eval.errors import ParameterError
 from sbw_eval.studies.clone import collect, train_bc
 
@@ -72,7 +73,7 @@ def test_edited_history_is_refused(batch, tmp_path):
     rec_path = copy / "runs" / f"{hist.stem}.json"
     rec = json.loads(rec_path.read_text())
     rec["files"]["history"].update(file_digest(hist))
-    rec_path.write_text(json.dumps(rec))
+    rec_path.write_text(json.dumps(seal(rec)))  # sealed as the batch seals its records
     with pytest.raises(ParameterError, match="does not replay"):
         collect(copy)
 
