@@ -86,26 +86,6 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
 
-* **Load dynamics.**  With a load model that carries the vehicle's dynamics
-  (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel`, the default car's
-  calibration does) the stiffness column is ``K̄_r(v) θ_d`` with the dynamic
-  rack steer ``θ_d`` of the linear single-track model with tyre relaxation
-  driven by ``θ_r,sen`` (:func:`~sbw_eval.stack.lateral_load.dynamic_steer_step`):
-  the tyre's lag of ``σ/v`` and the yaw/sideslip response are in the model,
-  so ``Δ̂_k`` reads the road, not the weave's frequency.
-* **No update without information.**  An online excitation measure, the
-  exponentially weighted RMS of ``θ_r,sen`` about its exponentially weighted
-  mean over ``excitation_time_constant_s`` (:func:`excitation_step`; the online
-  counterpart of the segment's ``θ_exc`` of
-  :mod:`sbw_eval.metrics.identifiability`, whose projection on the damping
-  and sign columns is zero for a weave about the centre), gates the filter:
-  below ``excitation_threshold_rad`` (0.01 rad, the identifiability
-  threshold) neither the measurement update nor the random walk runs, so a
-  straight road holds the last excited estimate and its covariance (the
-  walk would otherwise open the gain for whatever the noise and the
-  unmodelled load push in).  The kernel's parameter update holds its ρ's on
-  the same gate.
-
 Two implementations: :class:`RoadEstimator`, the reference on
 ``filterpy.kalman.KalmanFilter`` (time-varying ``H`` set each step), and the
 compiled :func:`kalman_step` / :func:`kalman_batch`, which reproduce it to
@@ -124,15 +104,7 @@ import pandas as pd
 
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.jit import njit
-from sbw_eval.stack.lateral_load import (
-    N_DYNAMICS_STATE,
-    LateralLoadModel,
-    dynamic_steer_series,
-    dynamic_steer_step,
-    dynamics_steady_state,
-    lateral_stiffness,
-    tyre_damping_at,
-)
+from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness, tyre_damping_at
 from sbw_eval.stack.sensors import SensorParams, fd_velocity, iir_lowpass
 from sbw_eval.validation import finite, in_range, non_negative, positive
 
@@ -199,17 +171,6 @@ class EstimatorParams:
         Lower bound of ``Δ̂_k`` [-], >= 0 (projection after each update): a
         saturated tyre offers no lateral stiffness, it does not pull the rack
         further; below that bound the reading is outside the physical range.
-    excitation_threshold_rad
-        Least excitation (:func:`excitation_step`) at which the filter updates
-        [rad], >= 0; 0 switches the gate off.  Default 0.01 rad, the
-        identifiability threshold (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`).
-    excitation_time_constant_s
-        Time constant of the excitation measure's exponential window [s], > 0.
-        Default 0.5 s: long enough that a weave's turning points (0.15 Hz at
-        120 km/h, 0.23 rad) stay above the threshold, short enough that the
-        gate closes about 4.6 s (``τ ln(θ_A²/2 / θ_min²)``) after a 1.4 rad
-        weave stops (the exponential window forgets the last swing slowly in
-        its mean square).
     """
 
     inertia_walk_std_kgm2: float = 2.7e-7
@@ -230,8 +191,6 @@ class EstimatorParams:
     min_damping_nms_per_rad: float = 0.0
     min_friction_nm: float = 0.0
     min_stiffness_ratio: float = 0.0
-    excitation_threshold_rad: float = 0.01
-    excitation_time_constant_s: float = 0.5
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -261,12 +220,6 @@ class EstimatorParams:
         non_negative("min_damping_nms_per_rad", self.min_damping_nms_per_rad)
         non_negative("min_friction_nm", self.min_friction_nm)
         in_range("min_stiffness_ratio", self.min_stiffness_ratio, 0.0, 1.0)
-        non_negative("excitation_threshold_rad", self.excitation_threshold_rad)
-        positive("excitation_time_constant_s", self.excitation_time_constant_s)
-
-    def excitation_pole(self) -> float:
-        """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
-        return float(np.exp(-self.sample_time_s / self.excitation_time_constant_s))
 
     def prefilter_pole(self) -> float:
         """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
@@ -329,10 +282,7 @@ class RoadEstimate:
     innovation_nm
         ``Y − H X̂[h-1]`` [N·m]; 0 when the update was skipped.
     updated
-        Whether the measurement update ran (speed at or above the gate, and
-        excited).
-    excitation_rad
-        The excitation measure of the gate (:func:`excitation_step`) [rad].
+        Whether the measurement update ran (speed at or above the gate).
     """
 
     inertia_kgm2: float
@@ -343,51 +293,11 @@ class RoadEstimate:
     lateral_stiffness_nm_per_rad: float
     innovation_nm: float
     updated: bool
-    excitation_rad: float = float("nan")
 
     @property
     def stiffness_nm_per_rad(self) -> float:
         """Estimated lateral stiffness ``Δ̂_k K̄_r(v)`` [N·m/rad]."""
         return self.stiffness_ratio * self.lateral_stiffness_nm_per_rad
-
-
-@njit
-def excitation_step(
-    mean: float, mean_sq: float, theta: float, pole: float
-) -> tuple[float, float, float]:
-    """One sample of the excitation measure: exponentially weighted RMS about the mean.
-
-    Parameters
-    ----------
-    mean, mean_sq
-        Exponentially weighted mean [rad] and mean square [rad²] so far.
-    theta
-        Sensed rack steer of this sample [rad].
-    pole
-        ``exp(−T/τ)`` of the window (:meth:`EstimatorParams.excitation_pole`).
-
-    Returns
-    -------
-    tuple of float
-        The new mean, mean square and the excitation
-        ``sqrt(max(mean_sq − mean², 0))`` [rad].
-    """
-    mean = pole * mean + (1.0 - pole) * theta
-    mean_sq = pole * mean_sq + (1.0 - pole) * theta * theta
-    return mean, mean_sq, np.sqrt(max(mean_sq - mean * mean, 0.0))
-
-
-@njit
-def excitation_series(theta: FloatArray, pole: float) -> FloatArray:
-    """:func:`excitation_step` over a record, from rest at its first sample [rad]."""
-    n = theta.shape[0]
-    out = np.empty(n)
-    if n == 0:
-        return out
-    mean, mean_sq = theta[0], theta[0] * theta[0]
-    for k in range(n):
-        mean, mean_sq, out[k] = excitation_step(mean, mean_sq, theta[k], pole)
-    return out
 
 
 @njit
@@ -409,8 +319,7 @@ def regression(
     rack_torque
         Rack torque in rack steer ``G_r T_m,r`` [N·m].
     theta_sen
-        Sensed rack steer ``θ_r,sen`` [rad], or its dynamic rack steer ``θ_d``
-        when the load model has dynamics (the callers pass it).
+        Sensed rack steer ``θ_r,sen`` [rad].
     omega
         IIR-filtered rack-steer velocity ``θ̇̂_r`` [rad/s].
     accel
@@ -636,24 +545,6 @@ def kalman_batch(
         State after each sample (m, n), diagonal of ``P`` after each sample
         (m, n), the final state (n,) and the final covariance (n, n).
     """
-    return kalman_batch_gated(
-        x0, P0, h_rows, ys, active, np.zeros(ys.shape[0], dtype=np.bool_), q_diag, r, lower
-    )
-
-
-@njit
-def kalman_batch_gated(
-    x0: FloatArray,
-    P0: FloatArray,
-    h_rows: FloatArray,
-    ys: FloatArray,
-    active: npt.NDArray[np.bool_],
-    held: npt.NDArray[np.bool_],
-    q_diag: FloatArray,
-    r: float,
-    lower: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """:func:`kalman_batch` with the excitation gate: where ``held`` the state and ``P`` hold."""
     m = ys.shape[0]
     n = x0.shape[0]
     xs = np.empty((m, n))
@@ -661,9 +552,7 @@ def kalman_batch_gated(
     x = x0.copy()
     P = P0.copy()
     for k in range(m):
-        if held[k]:
-            pass  # no update without information: estimate and covariance hold
-        elif active[k]:
+        if active[k]:
             x, P = kalman_step(x, P, h_rows[k], ys[k], q_diag, r)
             project_into(x, lower)
         else:
@@ -794,11 +683,6 @@ class RoadEstimator:
         self._pole = p.prefilter_pole()
         self._lower = p.lower_bounds()
         self._tyre = self.load_model.tyre_damping_table()
-        self._dyn = self.load_model.dynamics_array()
-        self._dyn_state = np.zeros(N_DYNAMICS_STATE)
-        self._exc = (0.0, 0.0)
-        self._exc_pole = p.excitation_pole()
-        self._started = False
 
     @property
     def state(self) -> FloatArray:
@@ -858,23 +742,10 @@ class RoadEstimator:
         m = self.load_model
         kbar = float(lateral_stiffness(speed, m.a1_m2, m.a2_s2, m.a3_kgm2))
         innovation = 0.0
-        if not self._started:  # the load dynamics and the gate start at rest here
-            if self._dyn[0] > 0.0:
-                dynamics_steady_state(self._dyn_state, theta, speed, self._dyn)
-            self._exc = (theta, theta * theta)
-            self._started = True
-        theta_d = dynamic_steer_step(
-            self._dyn_state, theta, speed, self._dyn, p.sample_time_s
-        )  # load dynamics
-        mean, mean_sq, excitation = excitation_step(
-            self._exc[0], self._exc[1], theta, self._exc_pole
-        )
-        self._exc = (mean, mean_sq)
-        excited = excitation >= p.excitation_threshold_rad
-        updated = speed >= p.min_speed_mps and excited
+        updated = speed >= p.min_speed_mps
         h, y = regression(
             torque,
-            theta_d,
+            theta,
             omega,
             accel,
             kbar,
@@ -891,8 +762,7 @@ class RoadEstimator:
             x_now = self.kf.x[:, 0]
             project_into(x_now, self._lower)  # physical range of M_r, b_r, F_r, Δ_k
             self.kf.x = x_now.reshape(N_STATE, 1)
-        if excited or speed < p.min_speed_mps:
-            self.kf.predict()  # (4.13); held without excitation
+        self.kf.predict()  # (4.13)
         x = self.kf.x[:, 0]
         return RoadEstimate(
             inertia_kgm2=float(x[I_INERTIA]),
@@ -903,7 +773,6 @@ class RoadEstimator:
             lateral_stiffness_nm_per_rad=kbar,
             innovation_nm=innovation,
             updated=bool(updated),
-            excitation_rad=float(excitation),
         )
 
 
@@ -1032,7 +901,7 @@ def estimate_offline(
         ``omega_iir_rad_s``, ``accel_rad_s2``, ``lateral_stiffness_nm_per_rad``,
         ``inertia_kgm2``, ``damping_nms_per_rad``, ``friction_nm``,
         ``stiffness_ratio``, ``stiffness_ratio_std``, ``stiffness_nm_per_rad``
-        (``Δ̂_k K̄_r``), ``innovation_nm``, ``updated`` and ``excitation_rad``.
+        (``Δ̂_k K̄_r``), ``innovation_nm`` and ``updated``.
 
     Raises
     ------
@@ -1062,7 +931,6 @@ def estimate_offline(
     speed = cols["speed_mps"]
     _, omega, accel = rack_signals(t, angle, sens.iir_gamma)
     m = t.shape[0]
-    excitation = excitation_series(angle, p.excitation_pole())
     if engine == "filterpy":
         est = RoadEstimator(p, model)
         states = np.empty((m, N_STATE))
@@ -1078,10 +946,9 @@ def estimate_offline(
             innov[k] = e.innovation_nm
             updated[k] = e.updated
     else:
-        theta_d = dynamic_steer_series(angle, speed, model.dynamics_array(), p.sample_time_s)
         hs, ys, updated, kbar = regression_rows(
             torque,
-            theta_d,
+            angle,
             omega,
             accel,
             speed,
@@ -1096,15 +963,12 @@ def estimate_offline(
         )
         hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
         x0 = p.initial_state()
-        held = (speed >= p.min_speed_mps) & (excitation < p.excitation_threshold_rad)
-        updated = updated & ~held
-        states, pdiag, _, _ = kalman_batch_gated(
+        states, pdiag, _, _ = kalman_batch(
             x0,
             p.initial_covariance(),
             hs,
             ys,
             updated,
-            held,
             p.process_variances(),
             p.measurement_variance_nm2,
             p.lower_bounds(),
@@ -1128,7 +992,6 @@ def estimate_offline(
             "stiffness_nm_per_rad": states[:, I_RATIO] * kbar,
             "innovation_nm": innov,
             "updated": np.asarray(updated, dtype=bool),
-            "excitation_rad": excitation,
         }
     )
 

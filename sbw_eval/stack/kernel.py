@@ -89,7 +89,6 @@ from sbw_eval.stack.controllers.plugin import (
 )
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
-    excitation_step,
     kalman_step_decoupled,
     kalman_step_inplace,
     prefilter_into,
@@ -108,10 +107,6 @@ from sbw_eval.stack.jit import (
 )
 from sbw_eval.stack.lateral_load import (
     MAX_TYRE_DAMPING_POINTS,
-    N_DYNAMICS,
-    N_DYNAMICS_STATE,
-    dynamic_steer_step,
-    dynamics_steady_state,
     lateral_stiffness,
     tyre_damping_at,
 )
@@ -201,14 +196,7 @@ C_ACT_KIND = C_TS_USED + 1
 """Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS` index)."""
 C_ACT_P = C_ACT_KIND + 1
 """First of the ``N_ACT_PARAMS`` actuator parameters (``as_array`` of its dataclass)."""
-C_LD = C_ACT_P + N_ACT_PARAMS
-"""First of the ``N_DYNAMICS`` parameters of the load dynamics
-(:meth:`LateralLoadModel.dynamics_array`; zeros: the steady-state (4.8))."""
-C_EXC_MIN, C_EXC_POLE = C_LD + N_DYNAMICS, C_LD + N_DYNAMICS + 1
-"""Excitation gate of the estimator and the update: the least rack-steer excitation
-[rad] (0: no gate) and the pole of its exponential window [-]
-(:class:`~sbw_eval.stack.estimator.EstimatorParams`)."""
-N_CFG = C_EXC_POLE + 1
+N_CFG = C_ACT_P + N_ACT_PARAMS
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -234,14 +222,14 @@ OUT_NAMES = (
     "speed_mps", "mu", "kbar_nm_per_rad",
     "est_damping_nms_per_rad", "est_friction_nm", "est_stiffness_ratio",
     "rho_d", "rho_f", "rho_k", "gamma", "margin_5_33a", "margin_5_35", "update_reduced",
-    "theta0_rad", "rack_steer_dynamic_rad", "est_excitation_rad",
+    "theta0_rad",
 )  # fmt: skip
 (O_THETA, O_OMEGA, O_SEN, O_IIR, O_TSW, O_TMOT, O_TF, O_TADD,
  O_RK, O_RK_OMEGA, O_RK_SEN, O_RK_TM, O_RK_LOAD, O_RK_DIST, O_KHAT,
  O_FYF, O_MZF, O_ALPHA, O_AY_, O_YAW, O_SPEED, O_MU, O_KBAR,
  O_EST_B, O_EST_F, O_EST_K, O_RHO_D, O_RHO_F, O_RHO_K, O_GAMMA, O_M33A, O_M35, O_REDUCED,
- O_THETA0, O_RK_DYN, O_EXC) = range(36)  # fmt: skip
-N_OUT = 36
+ O_THETA0) = range(34)  # fmt: skip
+N_OUT = 34
 
 
 @njit_borrowed
@@ -414,15 +402,7 @@ K_WS_VOUT = K_WS_KWORK + 24
 """Workspace: the vehicle's outputs of a sample (8)."""
 K_WS_SIG = K_WS_VOUT + 8
 """Workspace: the signals passed to the controller's step (``N_SIG``)."""
-K_LD_EST = K_WS_SIG + N_SIG
-"""First of the ``N_DYNAMICS_STATE`` states of the estimator's load dynamics (on the
-sensed rack steer)."""
-K_LD_TRUE = K_LD_EST + N_DYNAMICS_STATE
-"""First of the ``N_DYNAMICS_STATE`` states of the same dynamics on the true rack steer
-(output ``rack_steer_dynamic_rad``, the truth's column)."""
-K_EXC_MEAN, K_EXC_SQ = K_LD_TRUE + N_DYNAMICS_STATE, K_LD_TRUE + N_DYNAMICS_STATE + 1
-"""Exponentially weighted mean and mean square of the sensed rack steer (the gate)."""
-N_KSTATE = K_EXC_SQ + 1
+N_KSTATE = K_WS_SIG + N_SIG
 
 
 @njit
@@ -526,16 +506,6 @@ def init_state(
         for j in range(4):
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
-        ld = c[C_LD : C_LD + N_DYNAMICS]
-        if ld[0] > 0.0:  # the load dynamics start in their steady state
-            dynamics_steady_state(
-                st[K_LD_EST : K_LD_EST + N_DYNAMICS_STATE], st[K_RK_SEN_PREV], speed0[s], ld
-            )  # on the sensed rack steer, as the estimator sees it
-            dynamics_steady_state(
-                st[K_LD_TRUE : K_LD_TRUE + N_DYNAMICS_STATE], theta, speed0[s], ld
-            )
-        st[K_EXC_MEAN] = st[K_RK_SEN_PREV]
-        st[K_EXC_SQ] = st[K_RK_SEN_PREV] * st[K_RK_SEN_PREV]
         for j in range(MAX_STATE):
             st[K_CTRL_X + j] = c[C_CTRL_X0 + j]
         st[K_LAST_SPEED] = -1.0
@@ -850,11 +820,6 @@ def run_scenario(
     veh = st[K_VEH : K_VEH + N_VEH_STATE]
     x = st[K_X : K_X + 4]
     p_cov = st[K_P : K_P + 16].reshape((4, 4))
-    ld = c[C_LD : C_LD + N_DYNAMICS]
-    ld_est = st[K_LD_EST : K_LD_EST + N_DYNAMICS_STATE]
-    ld_true = st[K_LD_TRUE : K_LD_TRUE + N_DYNAMICS_STATE]
-    exc_min, exc_pole = c[C_EXC_MIN], c[C_EXC_POLE]
-    exc_mean, exc_sq = st[K_EXC_MEAN], st[K_EXC_SQ]
     pf_state = st[K_PF : K_PF + N_PREFILTER]
     a = st[K_WS_A : K_WS_A + N_STIFF]
     b = st[K_WS_B : K_WS_B + N_DAMP]
@@ -974,17 +939,12 @@ def run_scenario(
             signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
         # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
         # Y and H pre-filtered alike at every sample
-        theta_d = dynamic_steer_step(ld_est, rk_sen, speed, ld, t_s)  # load dynamics
         y = regression_into(
-            h_row, t_mr_prev, theta_d, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+            h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
             use_inertia, c[C_EST_DEADBAND], b_tyre,
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
-        exc_mean, exc_sq, excitation = excitation_step(exc_mean, exc_sq, rk_sen, exc_pole)
-        excited = excitation >= exc_min  # no update without information
-        if speed >= c[C_EST_MIN_SPEED] and not excited:
-            pass  # the estimate and its covariance hold
-        elif speed >= c[C_EST_MIN_SPEED]:
+        if speed >= c[C_EST_MIN_SPEED]:
             if use_inertia:
                 kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
             else:
@@ -996,7 +956,7 @@ def run_scenario(
             for j in range(4):
                 p_cov[j, j] += q[j]  # (4.13) prediction only
         # --- parameter update (6.2)-(6.6)
-        if uses_update and excited and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
+        if uses_update and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
             limited_ratios(
                 x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
             )  # (6.3)
@@ -1024,7 +984,6 @@ def run_scenario(
         # --- advance: truth vehicle at the current rack steer, then both plants
         out[s, k, O_THETA] = theta
         out[s, k, O_OMEGA] = omega
-        rk_dyn = dynamic_steer_step(ld_true, rack, speed, ld, t_s)  # the truth's column
         out[s, k, O_RK] = rack
         out[s, k, O_RK_OMEGA] = rack_omega
         disturbance = inputs[s, k, I_RACK_DISTURBANCE]
@@ -1075,8 +1034,6 @@ def run_scenario(
         out[s, k, O_M35] = m35
         out[s, k, O_REDUCED] = reduced
         out[s, k, O_THETA0] = theta0
-        out[s, k, O_RK_DYN] = rk_dyn
-        out[s, k, O_EXC] = excitation
         out[s, k, O_TSW] = t_sw
         tsw_prev = t_sw
         t_mr_prev = t_mr  # the controllers know their command only
@@ -1099,7 +1056,6 @@ def run_scenario(
         st[K_SAMPLE] = sample + m
         st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
         st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
-        st[K_EXC_MEAN], st[K_EXC_SQ] = exc_mean, exc_sq
         if m > 0 and st[K_CALL_DIVERGED] < 0:
             for j in range(N_OUT):
                 st[K_LAST + j] = out[s, m - 1, j]

@@ -46,13 +46,7 @@ from sbw_eval.stack.actuators import (
 from sbw_eval.stack.estimator import EstimatorParams, RoadEstimator
 from sbw_eval.stack.faults import Faults, sample_index
 from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
-from sbw_eval.stack.lateral_load import (
-    N_DYNAMICS,
-    N_DYNAMICS_STATE,
-    LateralLoadModel,
-    dynamic_steer_step,
-    lateral_stiffness,
-)
+from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness
 from sbw_eval.stack.passivity import GAMMA_RULES, MotionBounds
 from sbw_eval.stack.plant import HandWheelParams
 from sbw_eval.stack.rack import RackParams, SmcParams
@@ -105,28 +99,24 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 
 
 TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
-"""Speeds of the default car's tyre-damping table [km/h] (what the load dynamics leave)."""
+"""Speeds of the default car's tyre-damping table [km/h] (it changes sign near 60 km/h)."""
 TYRE_DAMPING_NMS_PER_RAD = (
-    -0.0531, -0.1442, -0.1733, -0.1217, -0.0851, -0.0603, -0.0506, -0.0746, -0.1107, -0.1427,
-    -0.1721,
+    0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547, -0.2476, -1.4192, -2.6746, -3.7804, -5.1096,
 )  # fmt: skip
 """Nominal tyre damping of the default car at :data:`TYRE_DAMPING_SPEEDS_KPH`
 [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
     a1_m2=7.84,
-    a2_s2=0.00820644,
-    a3_kgm2=0.497149,
+    a2_s2=0.0095048,
+    a3_kgm2=0.512511,
     tyre_damping_speeds_mps=tuple(v / 3.6 for v in TYRE_DAMPING_SPEEDS_KPH),
     tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
-    dynamics=VehicleParams(),
 )
-"""``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (15–130 km/h,
-0.1–0.5 Hz, tyre in its near-linear range) by :func:`sbw_eval.studies.calibration.calibrate`
-(as Fig. 4.2 of the text), with the vehicle's load dynamics (single track with tyre
-relaxation) so that dry asphalt reads ≈ 1 at every weave frequency; with the
-residual tyre damping ``b̄_t(v)`` of
-:func:`sbw_eval.studies.calibration.calibrate_tyre_damping` (15–130 km/h,
-0.1–1.2 Hz pooled).  ``python -m sbw_eval.studies.calibration`` prints these."""
+"""``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (20–110 km/h) by
+:func:`sbw_eval.studies.calibration.calibrate` (as Fig. 4.2 of the text): 10–20 %
+below the linear bicycle model, so that dry asphalt reads ≈ 1; with the nominal
+tyre damping ``b̄_t(v)`` of :func:`sbw_eval.studies.calibration.calibrate_tyre_damping`
+(15–130 km/h)."""
 
 
 def default_load_model(vehicle: VehicleParams) -> LateralLoadModel:
@@ -321,10 +311,7 @@ class SbwConfig:
         c[K.C_BT_N] = bt_speeds.size
         c[K.C_BT_V : K.C_BT_V + bt_speeds.size] = bt_speeds
         c[K.C_BT_B : K.C_BT_B + bt_values.size] = bt_values
-        c[K.C_LD : K.C_LD + N_DYNAMICS] = lm.dynamics_array()
         e = self.estimator
-        c[K.C_EXC_MIN] = e.excitation_threshold_rad
-        c[K.C_EXC_POLE] = e.excitation_pole()
         c[K.C_EST_INERTIA] = e.initial_inertia_kgm2
         c[K.C_EST_USE_INERTIA] = float(e.estimate_inertia)
         c[K.C_EST_DEADBAND] = e.sign_deadband_rad_s
@@ -479,7 +466,7 @@ def _frame(
     df["true_stiffness_ratio"] = windowed_stiffness_ratio(
         df["time_s"].to_numpy(),
         df["rack_load_nm"].to_numpy(),
-        df["rack_steer_dynamic_rad"].to_numpy(),
+        df["rack_steer_rad"].to_numpy(),
         df["rack_omega_rad_s"].to_numpy(),
         df["kbar_nm_per_rad"].to_numpy(),
     )  # fmt: skip  (window and excitation: the truth module's defaults)
@@ -652,10 +639,8 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     hw_age = rk_age = 0
     k_hat = st[K.K_KHAT]
     t_mr_prev = t_hap_prev = theta0 = 0.0
-    veh = np.zeros(K.N_VEH_STATE)
+    veh = np.zeros(5)
     vout = np.zeros(8)
-    ld = c[K.C_LD : K.C_LD + N_DYNAMICS]
-    ld_true = st[K.K_LD_TRUE : K.K_LD_TRUE + N_DYNAMICS_STATE].copy()  # init_state's
     out = np.zeros((m, K.N_OUT))
     diverged_at = -1
     u = config.update
@@ -681,8 +666,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         sen_prev, rk_sen_prev = sen, rk_sen
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
-        if ctrl.uses_update and excited and v_kph >= u.min_speed_kph and k % update_every == 0:
+        if ctrl.uses_update and v_kph >= u.min_speed_kph and k % update_every == 0:
             limited_ratios(
                 e.damping_nms_per_rad,
                 e.friction_nm,
@@ -710,7 +694,6 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr, theta, omega, t_s,
         )  # fmt: skip
         before = (theta, omega, rack, rack_omega)
-        rk_dyn = dynamic_steer_step(ld_true, rack, speed, ld, t_s)  # the truth's column
         theta, omega, rack, rack_omega, t_sw = K.advance_step(
             c,
             t_s,
@@ -740,7 +723,6 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             K.O_EST_F: e.friction_nm, K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho_arr[0],
             K.O_RHO_F: rho_arr[1], K.O_RHO_K: rho_arr[2], K.O_GAMMA: gamma, K.O_M33A: m33a,
             K.O_M35: m35, K.O_REDUCED: reduced, K.O_THETA0: theta0, K.O_TSW: t_sw,
-            K.O_RK_DYN: rk_dyn, K.O_EXC: e.excitation_rad,
         }  # fmt: skip
         for j, v in values.items():
             out[k, j] = v

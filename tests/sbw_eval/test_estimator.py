@@ -19,11 +19,10 @@ from sbw_eval.stack.estimator import (
     regression,
     regression_rows,
 )
-from sbw_eval.stack.lateral_load import LateralLoadModel, dynamic_steer_series
+from sbw_eval.stack.lateral_load import LateralLoadModel
 from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
 
 MODEL = LateralLoadModel.from_vehicle()
-DYN = MODEL.dynamics_array()
 SPEED = 35 / 3.6
 
 
@@ -40,10 +39,7 @@ def synthetic_drive(
     friction: float = 1.5,
     noise_nm: float = 0.2,
 ) -> pd.DataFrame:
-    """Known linear rack (4.8) with stiffness ratio ``ratio``, quantized angle, noisy torque.
-
-    The load is the estimator's own model: ``ratio · K̄_r θ_d`` with the load dynamics.
-    """
+    """Known linear rack (4.8) with stiffness ratio ``ratio``, quantized angle, noisy torque."""
     rng = np.random.default_rng(seed)
     t = np.arange(round(duration_s / 1e-3)) * 1e-3
     w = 2 * np.pi * freq_hz
@@ -55,7 +51,7 @@ def synthetic_drive(
         inertia * accel
         + damping * omega
         + friction * np.sign(omega)
-        + ratio * kbar * dynamic_steer_series(theta, np.full(t.size, speed), DYN, 1e-3)
+        + ratio * kbar * theta
         + noise_nm * rng.standard_normal(t.size)
     )
     delta = 0.1 * DEG
@@ -181,10 +177,8 @@ def test_estimate_converges_on_known_linear_rack(ratio):
     t = out["time_s"].to_numpy()
     settled = t >= 2.0
     assert np.all(np.abs(s[settled] / ratio - 1.0) < 0.10)
-    # 6 %: b̂ and F̂ are held near nominal (0.3, 2) while this rack has 0.4, 1.5; the
-    # load dynamics' column has a part along θ̇ that carries some of that into Δ̂
-    assert abs(s[-1] / ratio - 1.0) < 0.06
-    assert np.all(out["updated"][t >= 0.1])  # the excitation gate opens within 0.1 s
+    assert abs(s[-1] / ratio - 1.0) < 0.05
+    assert np.all(out["updated"])
     # b and F stay sane (they freeze near where the data put them, SPEC trap)
     assert 0.0 < out["damping_nms_per_rad"].iloc[-1] < 1.0
     assert 0.5 < out["friction_nm"].iloc[-1] < 3.0
@@ -225,7 +219,7 @@ def test_compiled_engine_reproduces_reference():
 
 
 def test_speed_gate_holds_estimate_and_grows_covariance():
-    est = RoadEstimator(EstimatorParams(excitation_threshold_rad=0.0))  # speed gate alone
+    est = RoadEstimator()
     x0, p0 = est.state, est.covariance
     e = est.update(10.0, 0.3, 1.0, 0.0, 1.0)  # 3.6 km/h < 10 km/h
     assert not e.updated and e.innovation_nm == 0.0
@@ -499,10 +493,7 @@ def test_projection_keeps_damping_and_friction_physical_in_both_engines():
     np.testing.assert_allclose(fast["stiffness_ratio"], ref["stiffness_ratio"], atol=1e-9)
     # without the projection the same data drive both negative
     hs, ys, active, _ = regression_rows(
-        df["rack_torque_nm"].to_numpy(),
-        dynamic_steer_series(
-            df["rack_angle_rad"].to_numpy(), df["speed_mps"].to_numpy(), DYN, 1e-3
-        ),
+        df["rack_torque_nm"].to_numpy(), df["rack_angle_rad"].to_numpy(),
         *rack_signals(df["time_s"].to_numpy(), df["rack_angle_rad"].to_numpy(), 0.93)[1:],
         df["speed_mps"].to_numpy(), *MODEL.as_array(), p.initial_inertia_kgm2, False,
         p.sign_deadband_rad_s, p.min_speed_mps, np.zeros(0), np.zeros(0),
@@ -551,24 +542,3 @@ def test_stiffness_ratio_never_leaves_its_physical_range():
         assert (out["stiffness_ratio"] >= 0.0).all()
         assert out["stiffness_ratio"].iloc[-1] < 0.05
         assert (out["stiffness_ratio"] == 0.0).mean() > 0.5  # held at the bound
-
-
-def test_excitation_gate_holds_estimate_and_covariance_on_a_straight():
-    df = synthetic_drive(0.8, seed=9, duration_s=10.0)
-    t = df["time_s"].to_numpy()
-    straight = t >= 4.0
-    df.loc[straight, "rack_angle_rad"] = 0.0  # the wheel held straight: nothing to identify
-    df.loc[straight, "rack_torque_nm"] = 0.3 * np.random.default_rng(2).standard_normal(
-        int(straight.sum())
-    )
-    for engine in ("filterpy", "numba"):
-        out = estimate_offline(df, engine=engine)  # type: ignore[arg-type]
-        late = t >= 9.0  # the gate closes about 4.6 s after the weave stops
-        assert not out["updated"][late].any()
-        assert out["excitation_rad"][late].max() < EstimatorParams().excitation_threshold_rad
-        held = out.loc[late, ["stiffness_ratio", "stiffness_ratio_std"]].to_numpy()
-        np.testing.assert_array_equal(held, held[:1].repeat(held.shape[0], axis=0))
-    ungated = estimate_offline(
-        df, params=EstimatorParams(excitation_threshold_rad=0.0), engine="numba"
-    )
-    assert ungated["stiffness_ratio_std"].iloc[-1] > out["stiffness_ratio_std"].iloc[-1]

@@ -18,9 +18,6 @@ bit for bit, except two explained ones:
   ``numpy.dot`` through BLAS, whose result depended on the BLAS kernel (one
   ulp of ``B_m``).
 
-Since the truth vehicle's tyre relaxation, the estimator's load dynamics and its
-excitation gate (issue 21) the values are recorded from that kernel.
-
 Two checks, kept apart:
 
 * **against the recording** (made on another machine): every sample within

@@ -400,7 +400,6 @@ def rack_weave(s: np.ndarray, t: np.ndarray, ratio: np.ndarray, amp_rad: float =
     """A rack weaving under the load ``Δ K̄ θ + b ω + F sgn ω`` (the estimator's model)."""
     w = 2 * math.pi * RACK_HZ
     s[:, K.O_RK] = amp_rad * np.sin(w * t)
-    s[:, K.O_RK_DYN] = s[:, K.O_RK]  # the truth's column (a static rack: the steer itself)
     s[:, K.O_RK_OMEGA] = amp_rad * w * np.cos(w * t)
     s[:, K.O_KBAR] = KBAR
     sgn = deadband_sign(s[:, K.O_RK_OMEGA], DEFAULT_SIGN_DEADBAND_RAD_S)
