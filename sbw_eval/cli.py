@@ -378,8 +378,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from sbw_eval.studies.road_estimate import run_estimate
 
     result = run_estimate(
-        args.surface, args.speed_kph, args.duration_s, args.step_from, args.controller
-    ).to_dict()
+        args.surface, args.speed_kph, args.duration_s, args.step_from, args.controller,
+        weave_hz=args.weave_frequency_hz,
+    ).to_dict()  # fmt: skip
     if args.json:
         _print_json(result)
     else:
@@ -392,7 +393,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             cols += ["step_from", "stiffness_ratio_before_step", "reconvergence_time_s",
                      "tracking_90_time_s"]  # fmt: skip
         _console().print(
-            _table("Road estimate: 0.3 Hz weave sized for 0.3 g on dry", [result], cols)
+            _table(
+                f"Road estimate: {args.weave_frequency_hz:g} Hz weave sized for 0.3 g on dry",
+                [result],
+                cols,
+            )
         )
     return 0
 
@@ -806,6 +811,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--duration-s", type=float, default=30.0, help="simulated time [s]")
     p.add_argument("--step-from", help="start on this surface and step to --surface at half time")
+    p.add_argument(
+        "--weave-frequency-hz", type=float, default=0.3, help="weave frequency [Hz], 0.05 … 3"
+    )
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=_cmd_estimate)
 

@@ -1,6 +1,6 @@
 """Road-condition estimation study: a constant-speed weave on one surface.
 
-The driver's arm tracks a 0.3 Hz sinusoidal hand-wheel angle whose amplitude
+The driver's arm tracks a sinusoidal (0.3 Hz by default) hand-wheel angle whose amplitude
 would give 0.3 g on dry asphalt in the linear bicycle model (SPEC 3.5: a
 manoeuvre meant to reveal a wet road must excite a meaningful share of the
 friction limit).  The run is scored against the windowed ground truth.
@@ -8,15 +8,24 @@ friction limit).  The run is scored against the windowed ground truth.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from sbw_eval.metrics.convergence import convergence_time_s, rmse, settled_convergence_time_s
+from sbw_eval.errors import SimulationError
+from sbw_eval.metrics.convergence import (
+    ABS_BAND,
+    convergence_time_s,
+    rmse,
+    settled_convergence_time_s,
+)
 from sbw_eval.metrics.feel import highpass_rms
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, simulate
+from sbw_eval.stack.truth import half_cycle_window_s, windowed_stiffness_ratio
 from sbw_eval.stack.vehicle import VehicleParams
 from sbw_eval.surfaces import surface_mu
 from sbw_eval.validation import in_range
@@ -49,14 +58,19 @@ def weave_amplitude_rad(speed_mps: float, vehicle: VehicleParams | None = None) 
     return float(p.steering_ratio * delta)
 
 
-def weave_inputs(speed_kph: float, mu: float | np.ndarray, duration_s: float) -> SbwInputs:
-    """Inputs of a constant-speed weave sized by :func:`weave_amplitude_rad`."""
+def weave_inputs(
+    speed_kph: float, mu: float | np.ndarray, duration_s: float, weave_hz: float = WEAVE_HZ
+) -> SbwInputs:
+    """Inputs of a constant-speed weave at ``weave_hz`` [Hz], sized by :func:`weave_amplitude_rad`.
+
+    The amplitude does not depend on the frequency (the same hand-wheel sweep).
+    """
     v = speed_kph / 3.6
     t = np.arange(round(duration_s * 1000)) * 1e-3
     amp = weave_amplitude_rad(v)
     return SbwInputs(
         duration_s=duration_s,
-        target_angle_rad=amp * np.sin(2 * np.pi * WEAVE_HZ * t),
+        target_angle_rad=amp * np.sin(2 * np.pi * weave_hz * t),
         speed_mps=v,
         mu=mu,
     )
@@ -99,13 +113,13 @@ class EstimateResult:
         out: dict[str, Any] = {
             "surface": self.surface,
             "speed_kph": self.speed_kph,
-            "true_stiffness_ratio": float(truth[-1]),
+            "true_stiffness_ratio": _finite_or_none(float(truth[-1])),
             "estimated_stiffness_ratio": float(est[-1]),
-            "convergence_time_s": settled_convergence_time_s(t, est, truth),
-            "rmse": rmse(t, est, truth, start_s=5.0),
+            "convergence_time_s": _scored_or_none(settled_convergence_time_s, t, est, truth),
+            "rmse": _scored_or_none(rmse, t, est, truth, start_s=5.0),
             "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
             "controller": self.controller,
-            "relative_error": float((est[-1] - truth[-1]) / truth[-1]),
+            **relative_error(float(est[-1]), float(truth[-1])),
             **update_diagnostics(df, self.rho_floor),
         }
         if self.step_s is not None:
@@ -115,20 +129,67 @@ class EstimateResult:
             out["stiffness_ratio_before_step"] = float(
                 df.loc[before, "est_stiffness_ratio"].iloc[-1]
             )
-            out["reconvergence_time_s"] = settled_convergence_time_s(
-                t, est, truth, start_s=self.step_s
+            out["reconvergence_time_s"] = _scored_or_none(
+                settled_convergence_time_s, t, est, truth, start_s=self.step_s
             )
             # 90 % tracked: the estimate has covered 90 % of its own change across the
             # step (pre-step value → final value) and stays there
             pre = out["stiffness_ratio_before_step"]
             final = float(est[-1])
-            band = 0.1 * abs(pre - final) / abs(final)
+            # the band is absolute (10 % of the change): a change to a final estimate of 0
+            # (a sliding tyre on ice) has a band as well
+            band_abs = 0.1 * abs(pre - final)
             out["tracking_90_time_s"] = (
-                convergence_time_s(t, est, final, band=band, start_s=self.step_s)
-                if band > 0
+                convergence_time_s(
+                    t, est, final, band=1e-12, abs_band=band_abs, start_s=self.step_s
+                )
+                if band_abs > 0
                 else 0.0
             )
         return out
+
+
+def _finite_or_none(value: float) -> float | None:
+    """``value``, or ``None`` for NaN (JSON has no NaN)."""
+    return value if math.isfinite(value) else None
+
+
+def _scored_or_none(fn: Callable[..., float | None], *args: Any, **kwargs: Any) -> float | None:
+    """A convergence metric, or ``None`` where the run has no known truth to score against."""
+    try:
+        return fn(*args, **kwargs)
+    except SimulationError:
+        return None
+
+
+def relative_error(estimate: float, truth: float) -> dict[str, Any]:
+    """``relative_error`` of the JSON contract, or ``None`` with ``relative_error_reason``.
+
+    The error relative to the truth is reported only where the truth is known
+    (a finite windowed truth: the run's end was identifiable) and at least
+    :data:`~sbw_eval.metrics.convergence.ABS_BAND` in magnitude; a smaller truth
+    (a tyre sliding on ice, its aligning moment gone) is zero within the
+    convergence band, and an error relative to it would be a ratio of two
+    roundings (as the segment table's ``estimate_error``).  ``absolute_error``
+    (estimate − truth [-]) is reported whenever the truth is known.
+    """
+    if not math.isfinite(truth):
+        return {
+            "relative_error": None,
+            "absolute_error": None,
+            "relative_error_reason": "the truth is not identifiable at the end of the run "
+            "(too little excitation or an ill-conditioned window)",
+        }
+    out: dict[str, Any] = {"absolute_error": estimate - truth}
+    if abs(truth) < ABS_BAND:
+        out["relative_error"] = None
+        out["relative_error_reason"] = (
+            f"|truth| = {abs(truth):.4f} is below the identifiability floor {ABS_BAND} "
+            "(zero within the convergence band)"
+        )
+    else:
+        out["relative_error"] = (estimate - truth) / truth
+    return out
 
 
 DIAGNOSTIC_START_S = 5.0
@@ -170,12 +231,32 @@ def update_diagnostics(df: pd.DataFrame, rho_floor: float) -> dict[str, Any]:
     }
 
 
+MIN_WEAVE_HZ = 0.05
+"""Slowest weave of the study [Hz] (a half-cycle of 10 s)."""
+MAX_WEAVE_HZ = 3.0
+"""Fastest weave of the study [Hz] (a driver's hands do not weave faster)."""
+
+
+def _with_truth_window(df: pd.DataFrame, weave_hz: float) -> pd.DataFrame:
+    """Refit the windowed truth over whole half-cycles of the weave (SPEC §3.5 trap)."""
+    df["true_stiffness_ratio"] = windowed_stiffness_ratio(
+        df["time_s"].to_numpy(),
+        df["rack_load_nm"].to_numpy(),
+        df["rack_steer_rad"].to_numpy(),
+        df["rack_omega_rad_s"].to_numpy(),
+        df["kbar_nm_per_rad"].to_numpy(),
+        window_s=half_cycle_window_s(weave_hz),
+    )
+    return df
+
+
 def run_estimate(
     surface: str,
     speed_kph: float,
     duration_s: float = 30.0,
     step_from: str | None = None,
     controller: str = "proposed",
+    weave_hz: float = WEAVE_HZ,
 ) -> EstimateResult:
     """Run the weave on one surface.
 
@@ -198,6 +279,11 @@ def run_estimate(
         change across the step.
     controller
         Any feel controller: a built-in name or ``package.module:Name``.
+    weave_hz
+        Weave frequency [Hz], in [:data:`MIN_WEAVE_HZ`, :data:`MAX_WEAVE_HZ`].
+        The windowed truth is refitted over the whole number of half-cycles
+        closest to 3 s (:func:`sbw_eval.stack.truth.half_cycle_window_s`), or
+        it ripples by 1–2 % (SPEC §3.5).
     """
     from sbw_eval.stack.controllers import resolve
 
@@ -205,15 +291,16 @@ def run_estimate(
     mu = surface_mu(surface)
     v = in_range("speed_kph", speed_kph, 10.0, 200.0)
     d = in_range("duration_s", duration_s, 10.0, 600.0)
+    f = in_range("weave_hz", weave_hz, MIN_WEAVE_HZ, MAX_WEAVE_HZ)
     cfg = study_config(controller)
     floor = cfg.update.rho_floor
     if step_from is None:
-        df = simulate(cfg, weave_inputs(v, mu, d))
+        df = _with_truth_window(simulate(cfg, weave_inputs(v, mu, d, f)), f)
         return EstimateResult(surface, v, df, controller=controller, rho_floor=floor)
     mu0 = surface_mu(step_from)
     n = round(d * 1000)
     mu_path = np.where(np.arange(n) < n // 2, mu0, mu)
-    df = simulate(cfg, weave_inputs(v, mu_path, d))
+    df = _with_truth_window(simulate(cfg, weave_inputs(v, mu_path, d, f)), f)
     return EstimateResult(
         surface, v, df, step_s=(n // 2) * 1e-3, step_from=step_from,
         controller=controller, rho_floor=floor,
