@@ -61,7 +61,6 @@ nav:
       - Physics: reference/physics.md
       - The rack-loop margin: rack-loop.md
       - γ bounds: gamma-bounds.md
-      - Estimator accuracy: estimator-accuracy.md
       - API: reference/api.md
   - Design:
       - Design decisions: design/decisions.md
