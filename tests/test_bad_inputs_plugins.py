@@ -435,7 +435,8 @@ def test_a_batch_with_a_raising_and_a_hanging_plug_in_finishes_the_others(tmp_pa
         text=True, timeout=600,
     )  # fmt: skip
     summary = json.loads(done.stdout)  # the hanging plug-in's print did not reach it
-    assert done.returncode == 0 and summary["failed"] == 2, (summary, done.stderr[-2000:])
+    # the batch finished with failed runs: exit status 1 (0 only when every run is ok)
+    assert done.returncode == 1 and summary["failed"] == 2, (summary, done.stderr[-2000:])
     assert "Traceback" not in done.stderr
     episodes = pd.read_csv(out / "episodes.csv").set_index("controller")
     assert (episodes.loc[["proposed", "rack-force"], "status"] == "ok").all()
