@@ -58,7 +58,8 @@ class Comparison:
     a, b
         The two folders.
     matched_runs
-        Runs paired between them.
+        Runs paired between them (a run over several surfaces is paired per
+        surface, and counted once here).
     only_in_a, only_in_b
         Run ids found in one folder only (sorted).
     metrics
@@ -271,7 +272,8 @@ def compare_batches(
                 va, vb = float(ja[m].iloc[pos]), float(jb[m].iloc[pos])
                 differences.append(f"{run} segment {seg}: {m} {va:.6g} (A) vs {vb:.6g} (B)")
     return Comparison(
-        Path(a_dir), Path(b_dir), len(shared), only_a, only_b, overall, per_controller,
+        Path(a_dir), Path(b_dir), int(ra.loc[shared, "run_id"].nunique()), only_a, only_b,
+        overall, per_controller,
         tolerance, differences, n_diff, notes, reference, against,
     )  # fmt: skip
 
