@@ -39,6 +39,7 @@ import json
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -1298,6 +1299,26 @@ def _write_report(
         passivity.choices.to_csv(out.stage("tables/gamma_choice.csv"), index=False)
     provenance_header, provenance_details = provenance_blocks(root)
 
+    blocks = _header_blocks(batch, controllers) + provenance_header
+    blocks += _scorecard_blocks(card, reference, figure)
+    blocks += provenance_details
+    blocks += _incident_blocks(failed, incidents)
+    blocks += _summary_blocks(batch, summary)
+    blocks += _figure_blocks(batch, history_runs, history_notes, feel_stats, passivity, figure)
+    blocks += _passivity_blocks(passivity)
+    blocks += _segment_blocks(seg)
+
+    md_path, html_path = root / "report.md", root / "report.html"
+    out.stage("report.md").write_text(_render_md(blocks, root, links), encoding="utf-8")
+    html_text = _render_html(blocks, f"SBW batch report: {root.name}")
+    out.stage("report.html").write_text(html_text, encoding="utf-8")
+    out.publish()  # every file into place at once, over the last report's files only
+    return md_path, html_path
+
+
+def _header_blocks(batch: BatchTables, controllers: list[str]) -> list[_Block]:
+    """The report's title, its one-line inventory and the loader's notes."""
+    root, seg, ep = batch.root, batch.segments, batch.episodes
     surfaces = sorted((set(seg["surface"]) | set(ep["surface"])) - {MISSING})
     drivers = sorted((set(seg["driver"]) | set(ep["driver"])) - {MISSING})
     n_ok = int((ep["status"] == "ok").sum())
@@ -1312,9 +1333,14 @@ def _write_report(
     ]
     if batch.notes:
         blocks.append(_Block("list", items=tuple(batch.notes)))
-    blocks += provenance_header
+    return blocks
 
-    # ------------------------------------------------------------- 1. scorecard
+
+def _scorecard_blocks(
+    card: Scorecard, reference: str, figure: Callable[[str], Path]
+) -> list[_Block]:
+    """Section 1: the scorecard per surface and the paired-difference figure."""
+    blocks: list[_Block] = []
     blocks.append(_Block("h2", "Scorecard"))
     dup = (
         f" Seeds that gave a scenario identical results are counted once "
@@ -1360,9 +1386,12 @@ def _write_report(
         )
     )
 
-    blocks += provenance_details
+    return blocks
 
-    # ------------------------------------------------------------- 2. incidents
+
+def _incident_blocks(failed: pd.DataFrame, incidents: pd.DataFrame) -> list[_Block]:
+    """Section 2: failed runs, and runs that collided, left the road or diverged."""
+    blocks: list[_Block] = []
     blocks.append(_Block("h2", "Incidents"))
     blocks.append(_Block("h3", "Failed runs"))
     if len(failed):
@@ -1392,8 +1421,13 @@ def _write_report(
     else:
         blocks.append(_Block("p", "No run collided, left the road or diverged."))
 
-    # ------------------------------------------------------------- 3. run summary
-    blocks += [_Block("h2", "Run summary"), _Block("table", table=summary)]
+    return blocks
+
+
+def _summary_blocks(batch: BatchTables, summary: pd.DataFrame) -> list[_Block]:
+    """Section 3: the run summary, planned runs without a row, and the aggregates."""
+    seg, ep = batch.segments, batch.episodes
+    blocks = [_Block("h2", "Run summary"), _Block("table", table=summary)]
     if batch.sweep is not None:
         missing = sorted({str(r["run_id"]) for r in batch.sweep} - set(ep["run_id"]))
         if missing:
@@ -1448,7 +1482,20 @@ def _write_report(
         blocks.append(_Block("h3", titles[name]))
         blocks.append(_Block("table", table=summary_table(seg, by), wide=True))
 
-    # ------------------------------------------------------------- 4. figures
+    return blocks
+
+
+def _figure_blocks(
+    batch: BatchTables,
+    history_runs: list[str],
+    history_notes: list[str],
+    feel_stats: pd.DataFrame,
+    passivity: PassivityTables | None,
+    figure: Callable[[str], Path],
+) -> list[_Block]:
+    """Section 4: the time histories and the batch's figures (each drawn here)."""
+    seg, ep = batch.segments, batch.episodes
+    blocks: list[_Block] = []
     blocks.append(_Block("h2", "Figures"))
     for run_id in history_runs:
         path = figure(f"history_{_safe_name(run_id)}.png")
@@ -1519,7 +1566,12 @@ def _write_report(
             )
         )
 
-    # ------------------------------------------------------------- 5. passivity
+    return blocks
+
+
+def _passivity_blocks(passivity: PassivityTables | None) -> list[_Block]:
+    """Section 5: the passivity set-up, the nominal rendering per γ and the γ choices."""
+    blocks: list[_Block] = []
     blocks.append(_Block("h2", "Passivity and the γ choice"))
     if passivity is None:
         names = f"{PASSIVITY_CURVES}, {PASSIVITY_CHOICES}, {PASSIVITY_SETUP}"
@@ -1540,7 +1592,12 @@ def _write_report(
         blocks.append(_Block("h3", "γ chosen by the update (6.5, 6.6) per case"))
         blocks.append(_Block("table", table=_formatted(passivity.choices), wide=True))
 
-    # ------------------------------------------------------------- 6. per segment
+    return blocks
+
+
+def _segment_blocks(seg: pd.DataFrame) -> list[_Block]:
+    """Section 6: every scored segment, in column families, bounded inline."""
+    blocks: list[_Block] = []
     blocks.append(_Block("h2", "Per-segment results"))
     blocks.append(
         _Block(
@@ -1560,9 +1617,4 @@ def _write_report(
         blocks.append(_Block("p", "How to read this: " + how + (" " + cut if cut else "")))
         blocks.append(_Block("datatable", f"segments-{i}", table=shown, wide=True))
 
-    md_path, html_path = root / "report.md", root / "report.html"
-    out.stage("report.md").write_text(_render_md(blocks, root, links), encoding="utf-8")
-    html_text = _render_html(blocks, f"SBW batch report: {root.name}")
-    out.stage("report.html").write_text(html_text, encoding="utf-8")
-    out.publish()  # every file into place at once, over the last report's files only
-    return md_path, html_path
+    return blocks
