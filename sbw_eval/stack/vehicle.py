@@ -295,6 +295,14 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         :func:`vehicle_step` and :func:`run_vehicle` (built from the brush
         tyre) for their documentation.
     """
+    axle_forces = _make_axle_forces(tyre)
+    vehicle_step_into = _make_step_into(tyre, axle_forces)
+    vehicle_step, run_vehicle = _make_wrappers(vehicle_step_into)
+    return vehicle_step, run_vehicle, vehicle_step_into
+
+
+def _make_axle_forces(tyre: TyreFn) -> Callable[..., tuple[float, float, float, float, float]]:
+    """The compiled axle forces of :func:`make_vehicle_kernels` around a tyre."""
 
     @njit_borrowed
     def axle_forces(
@@ -320,21 +328,30 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         fyr, _ = tyre(tan_r, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
         return fyf, mzf, fyr, tan_f, tan_r
 
-    @njit_borrowed
-    def derivative(
-        psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
-        fyf: float, fyr: float, p: np.ndarray, inv_mass: float, inv_iz: float,
-    ) -> tuple[float, float, float, float, float]:  # fmt: skip
-        """Time derivative of ``(x, y, ψ, v_y, r)`` for given axle forces (dynamics × ``w``)."""
-        dx = speed * math.cos(psi) - vy * math.sin(psi)
-        dy = speed * math.sin(psi) + vy * math.cos(psi)
-        dvy = 0.0
-        dr = 0.0
-        if w > 0.0:
-            cd = cos_delta
-            dvy = w * ((fyf * cd + fyr) * inv_mass - speed * r)  # m(v̇y + vx r) = ΣFy
-            dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) * inv_iz  # Iz ṙ = a Fyf - b Fyr
-        return dx, dy, r, dvy, dr
+    return axle_forces
+
+
+@njit_borrowed
+def _derivative(
+    psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
+    fyf: float, fyr: float, p: np.ndarray, inv_mass: float, inv_iz: float,
+) -> tuple[float, float, float, float, float]:  # fmt: skip
+    """Time derivative of ``(x, y, ψ, v_y, r)`` for given axle forces (dynamics × ``w``)."""
+    dx = speed * math.cos(psi) - vy * math.sin(psi)
+    dy = speed * math.sin(psi) + vy * math.cos(psi)
+    dvy = 0.0
+    dr = 0.0
+    if w > 0.0:
+        cd = cos_delta
+        dvy = w * ((fyf * cd + fyr) * inv_mass - speed * r)  # m(v̇y + vx r) = ΣFy
+        dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) * inv_iz  # Iz ṙ = a Fyf - b Fyr
+    return dx, dy, r, dvy, dr
+
+
+def _make_step_into(
+    tyre: TyreFn, axle_forces: Callable[..., tuple[float, float, float, float, float]]
+) -> Callable[..., None]:
+    """The compiled in-place vehicle step of :func:`make_vehicle_kernels` around a tyre."""
 
     @njit_borrowed
     def vehicle_step_into(
@@ -389,7 +406,7 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         for k in range(n_sub):
             if k > 0 and w > 0.0:
                 f1, _, r1, _, _ = axle_forces(vy, r, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed)
-            a1, a2, a3, a4, a5 = derivative(
+            a1, a2, a3, a4, a5 = _derivative(
                 psi, vy, r, cos_delta, speed, w, f1, r1, p, inv_mass, inv_iz
             )  # Heun
             f2 = r2 = 0.0
@@ -397,7 +414,7 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
                 f2, _, r2, _, _ = axle_forces(
                     vy + h * a4, r + h * a5, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed
                 )
-            b1, b2, b3, b4, b5 = derivative(
+            b1, b2, b3, b4, b5 = _derivative(
                 psi + h * a3,
                 vy + h * a4,
                 r + h * a5,
@@ -439,6 +456,14 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
         out[O_AY] = (fyf * math.cos(delta) + fyr) / p[P_MASS]
         out[O_BLEND] = w
 
+    return vehicle_step_into
+
+
+def _make_wrappers(
+    vehicle_step_into: Callable[..., None],
+) -> tuple[StepFn, RunFn]:
+    """The allocating step and the whole-run loop around an in-place step."""
+
     @njit
     def vehicle_step(
         state_array: np.ndarray,
@@ -473,7 +498,7 @@ def make_vehicle_kernels(tyre: TyreFn) -> tuple[StepFn, RunFn, Callable[..., Non
             outputs[k] = out
         return states, outputs
 
-    return vehicle_step, run_vehicle, vehicle_step_into
+    return vehicle_step, run_vehicle
 
 
 _brush_step, _brush_run, _brush_step_into = make_vehicle_kernels(tyre_forces_tan)
