@@ -35,6 +35,7 @@ import shlex
 import shutil
 import zipfile
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -379,6 +380,84 @@ def _probes(normaliser: ObsNormaliser | None) -> np.ndarray:
     return (normaliser.mean + np.sqrt(normaliser.var) * z).astype(np.float32)
 
 
+@dataclass(frozen=True, kw_only=True)
+class _Source:
+    """What :func:`import_bundle` reads: the files of one kind of pickled source."""
+
+    kind: str
+    """``bundle-v1``, ``sb3-folder``, ``sb3-zip`` or ``torchscript``."""
+    card: dict[str, Any] = field(default_factory=dict)
+    """The keys kept from a version-1 card (empty otherwise)."""
+    algorithm: str | None = None
+    model_path: Path | None = None
+    stats_path: Path | None = None
+    torch_path: Path | None = None
+
+
+def _classify(s: Path) -> _Source:
+    """Name the kind of source at ``s`` and the files to read (nothing unpickled yet)."""
+    if s.is_dir() and (s / CARD_NAME).is_file():
+        return _v1_source(s)
+    if s.is_dir():
+        zips, pkls = sorted(s.glob("*.zip")), sorted(s.glob("*.pkl"))
+        if len(zips) != 1 or len(pkls) > 1:
+            raise ParameterError(
+                "src", f"{str(s)!r} holds {len(zips)} model zip(s) and {len(pkls)} .pkl file(s); "
+                "an SB3 folder holds exactly one model zip and at most one VecNormalize .pkl",
+            )  # fmt: skip
+        return _Source(
+            kind="sb3-folder", model_path=zips[0], stats_path=pkls[0] if pkls else None
+        )
+    if (
+        s.suffix.lower() == ".zip"
+        and zipfile.is_zipfile(s)
+        and "data" in zipfile.ZipFile(s).namelist()
+    ):
+        return _Source(kind="sb3-zip", model_path=s)
+    if s.suffix.lower() in (".pt", ".pth") or zipfile.is_zipfile(s):
+        return _Source(kind="torchscript", torch_path=s)
+    raise ParameterError(
+        "src", f"{str(s)!r} is not an SB3 folder or zip, a version-1 bundle or TorchScript"
+    )
+
+
+def _v1_source(s: Path) -> _Source:
+    """A version-1 bundle folder: its card checked against this package's observation."""
+    try:
+        old = json.loads((s / CARD_NAME).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ParameterError("src", f"{str(s / CARD_NAME)!r} is not readable ({exc})") from None
+    if not isinstance(old, dict) or old.get("format") != BUNDLE_FORMAT:
+        raise ParameterError("src", f"{str(s / CARD_NAME)!r} is not a {BUNDLE_FORMAT} card")
+    if old.get("format_version") != 1:
+        raise ParameterError(
+            "src", f"{str(s)!r} is a bundle of format version {old.get('format_version')!r}; "
+            "only version 1 (pickled files) is imported",
+        )  # fmt: skip
+    for key, value in current_observation().items():
+        if old.get(key) != value:
+            raise ParameterError(
+                "observation",
+                f"policy {str(s)!r} was trained on {key} = {old.get(key)!r}, this package's "
+                f"environments give {value!r}: it cannot drive them (retrain it)",
+            )
+    card = {k: old[k] for k in V1_CARD_KEYS if k in old}
+    algorithm = str(old.get("algorithm"))
+    model_path = stats_path = torch_path = None
+    if algorithm == "BC":
+        torch_path = s / "policy.pt"
+    else:
+        model_path = s / "model.zip"
+        stats_path = s / "vecnormalize.pkl" if (s / "vecnormalize.pkl").is_file() else None
+        if old.get("normalisation") == "vecnormalize" and stats_path is None:
+            raise ParameterError("src", f"{str(s)!r} was trained with VecNormalize but lacks "
+                                        "vecnormalize.pkl")  # fmt: skip
+    return _Source(
+        kind="bundle-v1", card=card, algorithm=algorithm, model_path=model_path,
+        stats_path=stats_path, torch_path=torch_path,
+    )  # fmt: skip
+
+
 def import_bundle(
     src: str | Path, out: str | Path, *, trust_pickle: bool = False, command: str | None = None
 ) -> dict[str, Any]:
@@ -419,61 +498,9 @@ def import_bundle(
     target = check_out_folder(out, "--out")
     if not s.exists():
         raise ParameterError("src", f"no file or folder at {str(s)!r}")
-    card: dict[str, Any] = {}
-    algorithm: str | None = None
-    model_path: Path | None = None
-    stats_path: Path | None = None
-    torch_path: Path | None = None
-    if s.is_dir() and (s / CARD_NAME).is_file():
-        try:
-            old = json.loads((s / CARD_NAME).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ParameterError("src", f"{str(s / CARD_NAME)!r} is not readable ({exc})") from None
-        if not isinstance(old, dict) or old.get("format") != BUNDLE_FORMAT:
-            raise ParameterError("src", f"{str(s / CARD_NAME)!r} is not a {BUNDLE_FORMAT} card")
-        if old.get("format_version") != 1:
-            raise ParameterError(
-                "src", f"{str(s)!r} is a bundle of format version {old.get('format_version')!r}; "
-                "only version 1 (pickled files) is imported",
-            )  # fmt: skip
-        for key, value in current_observation().items():
-            if old.get(key) != value:
-                raise ParameterError(
-                    "observation",
-                    f"policy {str(s)!r} was trained on {key} = {old.get(key)!r}, this package's "
-                    f"environments give {value!r}: it cannot drive them (retrain it)",
-                )
-        card = {k: old[k] for k in V1_CARD_KEYS if k in old}
-        algorithm = str(old.get("algorithm"))
-        if algorithm == "BC":
-            torch_path = s / "policy.pt"
-        else:
-            model_path = s / "model.zip"
-            stats_path = s / "vecnormalize.pkl" if (s / "vecnormalize.pkl").is_file() else None
-            if old.get("normalisation") == "vecnormalize" and stats_path is None:
-                raise ParameterError("src", f"{str(s)!r} was trained with VecNormalize but lacks "
-                                            "vecnormalize.pkl")  # fmt: skip
-        kind = "bundle-v1"
-    elif s.is_dir():
-        zips, pkls = sorted(s.glob("*.zip")), sorted(s.glob("*.pkl"))
-        if len(zips) != 1 or len(pkls) > 1:
-            raise ParameterError(
-                "src", f"{str(s)!r} holds {len(zips)} model zip(s) and {len(pkls)} .pkl file(s); "
-                "an SB3 folder holds exactly one model zip and at most one VecNormalize .pkl",
-            )  # fmt: skip
-        model_path, stats_path, kind = zips[0], (pkls[0] if pkls else None), "sb3-folder"
-    elif (
-        s.suffix.lower() == ".zip"
-        and zipfile.is_zipfile(s)
-        and "data" in zipfile.ZipFile(s).namelist()
-    ):
-        model_path, kind = s, "sb3-zip"
-    elif s.suffix.lower() in (".pt", ".pth") or zipfile.is_zipfile(s):
-        torch_path, kind = s, "torchscript"
-    else:
-        raise ParameterError(
-            "src", f"{str(s)!r} is not an SB3 folder or zip, a version-1 bundle or TorchScript"
-        )
+    source = _classify(s)
+    card, algorithm, kind = source.card, source.algorithm, source.kind
+    model_path, stats_path, torch_path = source.model_path, source.stats_path, source.torch_path
     if torch_path is not None:
         if not torch_path.is_file():
             raise ParameterError("src", f"no TorchScript file at {str(torch_path)!r}")

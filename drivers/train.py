@@ -45,6 +45,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -323,54 +324,34 @@ def train_ppo(
         For an out-of-range or mistyped argument or an ``out`` folder that is
         not empty (before any training).
     """
-    total = positive_int("total_timesteps", total_timesteps)
-    seed_ = positive_int("seed", seed, 0, MAX_SEED)
-    envs = positive_int("n_envs", n_envs, 1, 64)
-    speed = in_range("speed_kph", speed_kph, 10.0, 200.0)
-    spread = in_range("speed_spread_kph", speed_spread_kph, 0.0, 100.0)
-    surface_mu(surface)
-    duration = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
-    rollout = positive_int("n_steps", n_steps, 2)
-    batch = positive_int("batch_size", batch_size, 2, rollout * envs)
-    if (rollout * envs) % batch:
-        raise ParameterError(
-            "batch_size", f"must divide n_envs · n_steps = {rollout * envs}, got {batch}"
-        )
-    epochs = positive_int("n_epochs", n_epochs, 1, 1000)
-    lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
-    discount = in_range("gamma", gamma, 0.0, 1.0, low_open=True)
-    every = positive_int("eval_every", eval_every, 1)
-    eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
-    target = check_out_folder(out)
+    run = _TrainRun.validated(
+        out=out, total_timesteps=total_timesteps, seed=seed, n_envs=n_envs,
+        speed_kph=speed_kph, speed_spread_kph=speed_spread_kph, surface=surface,
+        duration_s=duration_s, n_steps=n_steps, batch_size=batch_size, n_epochs=n_epochs,
+        learning_rate=learning_rate, gamma=gamma, eval_every=eval_every,
+        eval_duration_s=eval_duration_s,
+    )  # fmt: skip
 
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
-    env_kwargs = {
-        "surface": surface, "speed_kph": speed, "spread_kph": spread, "duration_s": duration,
-    }  # fmt: skip
-    venv = make_vec_env(
-        make_train_env, n_envs=envs, seed=seed_, env_kwargs=env_kwargs,
-        vec_env_cls=SubprocVecEnv if envs > 1 else DummyVecEnv,
-        # spawned workers are this process's children: their CPU time is counted
-        vec_env_kwargs={"start_method": "spawn"} if envs > 1 else None,
-    )  # fmt: skip
-    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=discount)
+    venv = _vec_env(run, surface)
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, clip_obs=10.0, gamma=run.discount)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     t0, cpu0, children_cpu0 = time.perf_counter(), time.process_time(), _children_cpu_s()
     with tempfile.TemporaryDirectory(prefix=".sbw-train-") as snap:
         snapshot = Path(snap)
-        callback = _make_callback(total, every, eval_s, progress)
+        callback = _make_callback(run.total, run.every, run.eval_s, progress)
         try:
             model = PPO(
-                "MlpPolicy", venv, n_steps=rollout, batch_size=batch, n_epochs=epochs,
-                learning_rate=lr, gamma=discount, seed=seed_, device="cpu", verbose=0,
+                "MlpPolicy", venv, n_steps=run.rollout, batch_size=run.batch,
+                n_epochs=run.epochs, learning_rate=run.lr, gamma=run.discount, seed=run.seed,
+                device="cpu", verbose=0,
                 policy_kwargs={"log_std_init": LOG_STD_INIT},
             )  # fmt: skip
-            model.learn(total_timesteps=total, callback=callback, progress_bar=False)
+            model.learn(total_timesteps=run.total, callback=callback, progress_bar=False)
             if not callback.evaluations or callback.evaluations[-1]["steps"] != model.num_timesteps:
                 callback._evaluate()  # the final policy competes with the periodic ones
         finally:
@@ -384,37 +365,128 @@ def train_ppo(
         base = {"algorithm": "PPO", "normalisation": "vecnormalize", "env_id": "sbw/Road-v0"}
         staged = write_bundle(snapshot / "staged", base, network, normaliser)
         played = load_policy(staged)
-        final = [evaluate(played.predict, s, duration_s=eval_s) for s in EVAL_SURFACES]
-        card = {
-            "algorithm": "PPO",
-            "env_id": "sbw/Road-v0",
-            "env_kwargs": {
-                "road": "default plan repeated, one surface", "surface": surface,
-                "speed_kph": speed, "speed_spread_kph": spread, "duration_s": duration,
-                "decision_hz": 50, "max_torque_nm": 8.0,
-            },
-            "max_torque_nm": 8.0,
-            "normalisation": "vecnormalize",
-            "training_command": command or _command(
-                out=target, timesteps=total, seed=seed_, n_envs=envs, speed_kph=speed,
-                speed_spread_kph=spread, surface=surface, duration_s=duration,
-                n_steps=rollout, batch_size=batch, eval_every=every,
-            ),
-            "seed": seed_,
-            "timesteps": int(model.num_timesteps),
-            "selected_at_timesteps": callback.best_steps,
-            "hyperparameters": {
-                "n_envs": envs, "n_steps": rollout, "batch_size": batch, "n_epochs": epochs,
-                "learning_rate": lr, "gamma": discount, "policy": "MlpPolicy",
-                "log_std_init": LOG_STD_INIT,
-                "vecnormalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
-            },
-            "training_wall_s": round(wall_s, 1),
-            "training_cpu_s": round(cpu_s, 1),
-            "evaluation": {"during_training": callback.evaluations, "final": final},
-            "library_versions": library_versions(),
-        }  # fmt: skip
-        return write_bundle(target, card, network, normaliser)
+        final = [evaluate(played.predict, s, duration_s=run.eval_s) for s in EVAL_SURFACES]
+        card = _card(
+            run, surface, command, int(model.num_timesteps), callback, final,
+            wall_s=wall_s, cpu_s=cpu_s,
+        )  # fmt: skip
+        return write_bundle(run.target, card, network, normaliser)
+
+
+def _vec_env(run: _TrainRun, surface: str) -> Any:
+    """The training envs: one per worker, each in a spawned subprocess when more than one."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    env_kwargs = {
+        "surface": surface, "speed_kph": run.speed, "spread_kph": run.spread,
+        "duration_s": run.duration,
+    }  # fmt: skip
+    return make_vec_env(
+        make_train_env, n_envs=run.envs, seed=run.seed, env_kwargs=env_kwargs,
+        vec_env_cls=SubprocVecEnv if run.envs > 1 else DummyVecEnv,
+        # spawned workers are this process's children: their CPU time is counted
+        vec_env_kwargs={"start_method": "spawn"} if run.envs > 1 else None,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, kw_only=True)
+class _TrainRun:
+    """:func:`train_ppo`'s arguments, validated (names as the body uses them)."""
+
+    total: int
+    seed: int
+    envs: int
+    speed: float
+    spread: float
+    duration: float
+    rollout: int
+    batch: int
+    epochs: int
+    lr: float
+    discount: float
+    every: int
+    eval_s: float
+    target: Path
+
+    @classmethod
+    def validated(
+        cls, *, out: str | Path, total_timesteps: int, seed: int, n_envs: int,
+        speed_kph: float, speed_spread_kph: float, surface: str, duration_s: float,
+        n_steps: int, batch_size: int, n_epochs: int, learning_rate: float, gamma: float,
+        eval_every: int, eval_duration_s: float,
+    ) -> _TrainRun:  # fmt: skip
+        """Check every argument (ranges in :func:`train_ppo`) before any training."""
+        total = positive_int("total_timesteps", total_timesteps)
+        seed_ = positive_int("seed", seed, 0, MAX_SEED)
+        envs = positive_int("n_envs", n_envs, 1, 64)
+        speed = in_range("speed_kph", speed_kph, 10.0, 200.0)
+        spread = in_range("speed_spread_kph", speed_spread_kph, 0.0, 100.0)
+        surface_mu(surface)
+        duration = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
+        rollout = positive_int("n_steps", n_steps, 2)
+        batch = positive_int("batch_size", batch_size, 2, rollout * envs)
+        if (rollout * envs) % batch:
+            raise ParameterError(
+                "batch_size", f"must divide n_envs · n_steps = {rollout * envs}, got {batch}"
+            )
+        epochs = positive_int("n_epochs", n_epochs, 1, 1000)
+        lr = in_range("learning_rate", learning_rate, 0.0, 1.0, low_open=True)
+        discount = in_range("gamma", gamma, 0.0, 1.0, low_open=True)
+        every = positive_int("eval_every", eval_every, 1)
+        eval_s = in_range("eval_duration_s", eval_duration_s, 0.1, 3600.0)
+        target = check_out_folder(out)
+        return cls(
+            total=total, seed=seed_, envs=envs, speed=speed, spread=spread,
+            duration=duration, rollout=rollout, batch=batch, epochs=epochs, lr=lr,
+            discount=discount, every=every, eval_s=eval_s, target=target,
+        )  # fmt: skip
+
+
+def _card(
+    run: _TrainRun,
+    surface: str,
+    command: str | None,
+    timesteps: int,
+    callback: Any,
+    final: list[Any],
+    *,
+    wall_s: float,
+    cpu_s: float,
+) -> dict[str, Any]:
+    """The bundle's card of a finished training run (what ran, how long, how it scored)."""
+    total, seed_, envs, speed, spread = run.total, run.seed, run.envs, run.speed, run.spread
+    duration, rollout, batch, epochs = run.duration, run.rollout, run.batch, run.epochs
+    lr, discount, every, target = run.lr, run.discount, run.every, run.target
+    return {
+        "algorithm": "PPO",
+        "env_id": "sbw/Road-v0",
+        "env_kwargs": {
+            "road": "default plan repeated, one surface", "surface": surface,
+            "speed_kph": speed, "speed_spread_kph": spread, "duration_s": duration,
+            "decision_hz": 50, "max_torque_nm": 8.0,
+        },
+        "max_torque_nm": 8.0,
+        "normalisation": "vecnormalize",
+        "training_command": command or _command(
+            out=target, timesteps=total, seed=seed_, n_envs=envs, speed_kph=speed,
+            speed_spread_kph=spread, surface=surface, duration_s=duration,
+            n_steps=rollout, batch_size=batch, eval_every=every,
+        ),
+        "seed": seed_,
+        "timesteps": timesteps,
+        "selected_at_timesteps": callback.best_steps,
+        "hyperparameters": {
+            "n_envs": envs, "n_steps": rollout, "batch_size": batch, "n_epochs": epochs,
+            "learning_rate": lr, "gamma": discount, "policy": "MlpPolicy",
+            "log_std_init": LOG_STD_INIT,
+            "vecnormalize": {"norm_obs": True, "norm_reward": True, "clip_obs": 10.0},
+        },
+        "training_wall_s": round(wall_s, 1),
+        "training_cpu_s": round(cpu_s, 1),
+        "evaluation": {"during_training": callback.evaluations, "final": final},
+        "library_versions": library_versions(),
+    }  # fmt: skip
 
 
 def _children_cpu_s() -> float:
