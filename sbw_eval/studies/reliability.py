@@ -179,8 +179,39 @@ def run_reliability(
     summary = run_batch(sweep, clean, workers=workers, engine=engine)
     episodes = pd.read_parquet(clean / "episodes.parquet")
     failed = episodes[episodes["status"] == "failed"]
+    crashed, resumed = root / "worker_killed", root / "parent_killed"
+    terminated, damaged = root / "parent_terminated", root / "damaged"
+    worker = _worker_killed(sweep, crashed, workers, engine, timeout_s)
+    parent = _parent_killed(sweep, resumed, workers, engine, timeout_s, summary.total)
+    sigterm = _parent_terminated(sweep, terminated, workers, engine, timeout_s, summary.total)
+    damage = _damaged(sweep, damaged, workers, engine)
+    users, other = _foreign_folder(root), _other_sweep(root, sweep)
+    folders = (clean, crashed, resumed, terminated, damaged)
+    leftovers = [str(p) for d in folders for p in temporary_files(d)]
+    return {
+        "engine": engine,
+        "runs": summary.total,
+        "failed_runs": len(failed),
+        "failed_errors": sorted(set(failed["error"])),
+        **worker,
+        **parent,
+        "identical_after_worker_crash": same_results(clean, crashed),
+        "identical_after_resume": same_results(clean, resumed),
+        **sigterm,
+        "identical_after_sigterm_resume": same_results(clean, terminated),
+        **damage,
+        "identical_after_damage_rerun": same_results(clean, damaged),
+        "users_folder_refused": _refused(sweep, users),
+        "other_sweep_refused": _refused(other, clean),
+        "histories_hashed": len(history_hashes(clean)),
+        "temporary_files_left": leftovers,
+    }
 
-    crashed = root / "worker_killed"
+
+def _worker_killed(
+    sweep: Path, crashed: Path, workers: int, engine: str, timeout_s: float
+) -> dict[str, Any]:
+    """One busy worker SIGKILLed after three runs: its run is rerun, uncharged."""
     proc = _start(sweep, crashed, workers, engine)
     _wait_for(crashed, 3, proc, timeout_s)
     victims = busy_workers(proc.pid, engine)[:1]
@@ -193,11 +224,19 @@ def run_reliability(
             f"the batch with a killed worker ended with status {worker_rc} and no runs.csv: {tail}"
         )
     book = pd.read_csv(crashed / "runs.csv")
-    retried = int((book["reruns_after_crash"] > 0).sum())
+    return {
+        "worker_killed": bool(victims),
+        "worker_killed_batch_exit_status": int(worker_rc),
+        "runs_retried_after_worker_crash": int((book["reruns_after_crash"] > 0).sum()),
+    }
 
-    resumed = root / "parent_killed"
+
+def _parent_killed(
+    sweep: Path, resumed: Path, workers: int, engine: str, timeout_s: float, total: int
+) -> dict[str, Any]:
+    """The batch process SIGKILLed a third of the way, then the same command resumed."""
     proc = _start(sweep, resumed, workers, engine)
-    _wait_for(resumed, max(3, summary.total // 3), proc, timeout_s)
+    _wait_for(resumed, max(3, total // 3), proc, timeout_s)
     killed_family = descendants(proc.pid)
     _kill(proc.pid)
     proc.wait()
@@ -206,10 +245,21 @@ def run_reliability(
         _kill(pid)
     truncated_before = not (resumed / "episodes.parquet").exists()
     again = run_batch(sweep, resumed, workers=workers, engine=engine)
+    return {
+        "parent_killed_before_tables": truncated_before,
+        "parent_killed_processes": len(killed_family),
+        "seconds_until_no_batch_process_alive": gone_s,
+        "resume_skipped_runs": again.skipped,
+        "resume_ran_runs": again.ran,
+    }
 
-    terminated = root / "parent_terminated"
+
+def _parent_terminated(
+    sweep: Path, terminated: Path, workers: int, engine: str, timeout_s: float, total: int
+) -> dict[str, Any]:
+    """A second batch on a busy folder refused, then SIGTERM and a resume."""
     proc = _start(sweep, terminated, workers, engine)
-    _wait_for(terminated, max(3, summary.total // 3), proc, timeout_s)
+    _wait_for(terminated, max(3, total // 3), proc, timeout_s)
     family = descendants(proc.pid)
     try:
         run_batch(sweep, terminated, workers=1)
@@ -222,42 +272,7 @@ def run_reliability(
     term_gone_s = seconds_until_gone(family)
     term_tmp = [str(p) for p in temporary_files(terminated)]
     after_term = run_batch(sweep, terminated, workers=workers, engine=engine)
-
-    damaged = root / "damaged"
-    run_batch(sweep, damaged, workers=workers, engine=engine)
-    histories = sorted((damaged / "histories").glob("*.parquet"))
-    victim = histories[0]
-    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
-    (damaged / "runs" / f"{histories[1].stem}.json").write_text("[1, 2]")
-    repaired = run_batch(sweep, damaged, workers=workers, engine=engine)
-
-    users = root / "users_folder"
-    users.mkdir(parents=True, exist_ok=True)
-    (users / "episodes.csv").write_text("the user's,own table\n1,2\n")
-    other = root / "other_sweep.toml"
-    other.write_text(
-        sweep.read_text().replace("seeds = [0, 1]", "seeds = [7]")
-        .replace('"reliability/', f'"{sweep.parent}/reliability/')
-        .replace('"../catalogue/', f'"{sweep.parent.parent}/catalogue/')
-    )  # fmt: skip
-
-    folders = (clean, crashed, resumed, terminated, damaged)
-    leftovers = [str(p) for d in folders for p in temporary_files(d)]
     return {
-        "engine": engine,
-        "runs": summary.total,
-        "failed_runs": len(failed),
-        "failed_errors": sorted(set(failed["error"])),
-        "worker_killed": bool(victims),
-        "worker_killed_batch_exit_status": int(worker_rc),
-        "runs_retried_after_worker_crash": retried,
-        "parent_killed_before_tables": truncated_before,
-        "parent_killed_processes": len(killed_family),
-        "seconds_until_no_batch_process_alive": gone_s,
-        "resume_skipped_runs": again.skipped,
-        "resume_ran_runs": again.ran,
-        "identical_after_worker_crash": same_results(clean, crashed),
-        "identical_after_resume": same_results(clean, resumed),
         "second_batch_refused": second,
         "sigterm_exit_status": proc.returncode,
         "sigterm_message": stderr[-1] if stderr else "",
@@ -265,11 +280,34 @@ def run_reliability(
         "sigterm_seconds_until_no_batch_process_alive": term_gone_s,
         "sigterm_temporary_files": term_tmp,
         "sigterm_resume_skipped_runs": after_term.skipped,
-        "identical_after_sigterm_resume": same_results(clean, terminated),
-        "damaged_runs_rerun": repaired.ran - repaired.failed,  # the failed runs are retried too
-        "identical_after_damage_rerun": same_results(clean, damaged),
-        "users_folder_refused": _refused(sweep, users),
-        "other_sweep_refused": _refused(other, clean),
-        "histories_hashed": len(history_hashes(clean)),
-        "temporary_files_left": leftovers,
     }
+
+
+def _damaged(sweep: Path, damaged: Path, workers: int, engine: str) -> dict[str, Any]:
+    """A finished folder with a truncated history and a garbled record, run again."""
+    run_batch(sweep, damaged, workers=workers, engine=engine)
+    histories = sorted((damaged / "histories").glob("*.parquet"))
+    victim = histories[0]
+    victim.write_bytes(victim.read_bytes()[: victim.stat().st_size // 2])
+    (damaged / "runs" / f"{histories[1].stem}.json").write_text("[1, 2]")
+    repaired = run_batch(sweep, damaged, workers=workers, engine=engine)
+    return {"damaged_runs_rerun": repaired.ran - repaired.failed}  # failed runs retried too
+
+
+def _foreign_folder(root: Path) -> Path:
+    """A folder holding a user's own table under a batch table's name."""
+    users = root / "users_folder"
+    users.mkdir(parents=True, exist_ok=True)
+    (users / "episodes.csv").write_text("the user's,own table\n1,2\n")
+    return users
+
+
+def _other_sweep(root: Path, sweep: Path) -> Path:
+    """A variant of ``sweep`` (``seeds = [7]``), to be refused on the clean batch's folder."""
+    other = root / "other_sweep.toml"
+    other.write_text(
+        sweep.read_text().replace("seeds = [0, 1]", "seeds = [7]")
+        .replace('"reliability/', f'"{sweep.parent}/reliability/')
+        .replace('"../catalogue/', f'"{sweep.parent.parent}/catalogue/')
+    )  # fmt: skip
+    return other
