@@ -107,28 +107,6 @@ def front_axle_arc_m(
 
 
 @exact_njit
-def nearest_sample(x_m: float, y_m: float, xs: np.ndarray, ys: np.ndarray, k0: int, k1: int) -> int:
-    """Index of the path sample in ``[k0, k1)`` nearest to ``(x_m, y_m)``.
-
-    The projection window of the own road and of every SUMO lane path: the
-    first minimum of the squared distance, or the first NaN, as
-    ``numpy.argmin`` picks it.
-    """
-    k = k0
-    best = np.inf
-    for i in range(k0, k1):
-        dx = x_m - xs[i]
-        dy = y_m - ys[i]
-        d2 = dx * dx + dy * dy
-        if d2 != d2:
-            return i
-        if i == k0 or d2 < best:
-            best = d2
-            k = i
-    return k
-
-
-@exact_njit
 def observation_vector(
     last: np.ndarray,
     speed_mps: float,

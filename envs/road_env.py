@@ -59,11 +59,12 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.disturbance import RackDisturbance
-from envs.ego import EgoEnvMixin, SbwEgo, end_reason, lane_keeping_reward, wrap_angle
+from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
 from envs.observation import observation_space
 from envs.options import parse_reset_options
 from envs.render import ego_box, lane, top_view
 from envs.road_geometry import Road, RoadSpec
+from envs.template import SbwEnvBase, StepEnd
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.validation import in_range
@@ -72,7 +73,7 @@ RESET_OPTIONS = ("speed_kph", "theta_init_rad")
 """Keys accepted in ``reset(options=...)``."""
 
 
-class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
+class SbwRoadEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
     """The SBW vehicle on its own road (see the module docstring: the manual).
 
     Parameters
@@ -153,16 +154,15 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
         self._s_m = 0.0
         self._offset_m = 0.0
         self._heading_err = 0.0
+        self._off_lane = False
         self._trail = [(0.0, 0.0)]
         self._needs_reset = False
         return self._observation(), self._info()
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """Advance one driver decision (``samples_per_step`` samples at 1 kHz)."""
-        if self._needs_reset:
-            raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
+    # ------------------------------------------------------------------ template hooks
+    def _kernel_inputs(self) -> tuple[np.ndarray | float, None, np.ndarray | float]:
+        """Speed (constant or the profile's per sample); μ and the rack disturbance per sample."""
         ego = self.ego
-        torque = ego.torque_from_action(action)
         if self._profile is None:
             speed: float | np.ndarray = self._speed_mps
             speeds = self._speeds
@@ -178,33 +178,34 @@ class SbwRoadEnv(EgoEnvMixin, gym.Env[np.ndarray, np.ndarray]):
             dist = self._disturbance.torque_nm(ego.sample_index, [names[k] for k in seg])
         else:
             dist = self._disturbance.quiet(names[seg[-1]])
-        is_diverged = ego.advance(torque, speed, None, dist)
+        return speed, None, dist
+
+    def _after_decision(self, diverged: bool) -> StepEnd:
+        ego = self.ego
         if self._profile is not None:
             self._speed_mps = float(self._speed_at(ego.time_s))
-        x, y, psi = self.ego.pose
+        x, y, psi = ego.pose
         self._s_m, self._offset_m, path_psi = self.road.project(x, y, self._s_m)
         self._heading_err = wrap_angle(psi - path_psi)
         self._trail.append((x, y))
         half = 0.5 * self.road_spec.lane_width_m
-        off_lane = bool(abs(self._offset_m) > half + 1.0)
-        off_road = off_lane and not self.road_spec.test_pad  # a pad has no edge to leave
-        reason = end_reason(
-            diverged=is_diverged,
-            collided=False,
-            left_road=off_road,
+        self._off_lane = bool(abs(self._offset_m) > half + 1.0)
+        return StepEnd(
+            diverged=diverged,
+            left_road=self._off_lane and not self.road_spec.test_pad,  # a pad has no edge
             route_end=self._s_m >= self.road.end_m,
-            time_up=self.ego.time_s >= self.duration_s - 1e-9,
+            time_up=ego.time_s >= self.duration_s - 1e-9,
         )
-        terminated = reason in ("diverged", "left_road")
-        truncated = reason in ("route_end", "duration")
-        reward = lane_keeping_reward(self._offset_m, half, off_lane)
-        if terminated or truncated:
-            self._needs_reset = True
+
+    def _reward(self, end: StepEnd) -> float:
+        half = 0.5 * self.road_spec.lane_width_m
+        return lane_keeping_reward(self._offset_m, half, self._off_lane)
+
+    def _step_info(self, end: StepEnd) -> dict[str, Any]:
         info = self._info()
-        info["off_road"] = off_road
-        info["off_lane"] = off_lane
-        info["end_reason"] = reason
-        return self._observation(), reward, terminated, truncated, info
+        info["off_road"] = end.left_road
+        info["off_lane"] = self._off_lane
+        return info
 
     def render(self) -> np.ndarray | None:
         """Top view of the road, the car's track and its position (``rgb_array``)."""

@@ -11,16 +11,21 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, replace
+from typing import overload
 
 import numpy as np
 
-from envs.ego import exact_njit, front_axle_arc_m, nearest_sample
+from envs.ego import exact_njit, front_axle_arc_m
+from envs.projection import project_polyline, tangents
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import surface, surface_mu
 from sbw_eval.validation import in_range
 
 STEP_M = 0.25
 """Sampling step of the centre line [m]."""
+
+PROJECT_WINDOW_M = 20.0
+"""Half-length of the stretch of the centre line searched around the last arc length [m]."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,7 +111,7 @@ class RoadSpec:
 
 
 class Road:
-    """Sampled centre line and friction lookup of a :class:`RoadSpec`."""
+    """Centre line and friction of a :class:`RoadSpec`: a :class:`envs.road.RoadPath`."""
 
     def __init__(self, spec: RoadSpec) -> None:
         self.spec = spec
@@ -123,6 +128,7 @@ class Road:
         self.x = np.concatenate(([0.0], np.cumsum(np.cos(mid) * STEP_M)))
         self.y = np.concatenate(([0.0], np.cumsum(np.sin(mid) * STEP_M)))
         self.psi = psi
+        self._cos, self._sin = tangents(psi)
         seg_bounds = np.cumsum([0.0] + [seg[0] for seg in spec.segments])
         self.segment_start_m = seg_bounds[:-1]
         self.segment_mu = np.array([spec.segment_mu(k) for k in range(len(spec.segments))])
@@ -132,6 +138,8 @@ class Road:
         )
         """Whether a segment's surface disturbs the rack (gravel, curb)."""
         self.end_m = float(self.s[-1])
+        self.length_m = self.end_m
+        """Length of the centre line [m] (:class:`envs.road.RoadPath`)."""
         self._segment_start = self.segment_start_m.tolist()
         self._segment_mu = self.segment_mu.tolist()
         self._curvature = self.curvature.tolist()
@@ -150,8 +158,12 @@ class Road:
         k = np.searchsorted(self.segment_start_m, s_m, side="right") - 1
         return np.minimum(np.maximum(k, 0), len(self.segment_mu) - 1)
 
-    def mu_at(self, s_m: np.ndarray | float) -> np.ndarray:
-        """Friction coefficient at arc length ``s`` [-]."""
+    @overload
+    def mu_at(self, s_m: float) -> float: ...
+    @overload
+    def mu_at(self, s_m: np.ndarray) -> np.ndarray: ...
+    def mu_at(self, s_m: np.ndarray | float) -> np.ndarray | float:
+        """Friction coefficient at arc length ``s`` [-] (:class:`envs.road.RoadPath`)."""
         return self.segment_mu[self.segment_at(s_m)]
 
     def curvature_at(self, s_m: float) -> float:
@@ -199,11 +211,16 @@ class Road:
     def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
         """Arc length, lateral offset (left +) [m] and path heading [rad] of a point.
 
-        Searches the centre line within ±20 m of ``s_hint_m`` (the vehicle moves
-        less than that between two calls); the nearest centre-line sample is
-        the first of equal distance.
+        Searches the centre line within ±:data:`PROJECT_WINDOW_M` of ``s_hint_m``
+        (the vehicle moves less than that between two calls); the nearest
+        centre-line sample is the first of equal distance
+        (:func:`envs.projection.project_polyline`).  A hint that far beyond
+        the road's ends raises (``clamp=False``): the road outlasts its episodes.
         """
-        s_m, offset_m, psi_rad = _project(x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi)
+        s_m, offset_m, psi_rad = project_polyline(
+            x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi, self._cos, self._sin, STEP_M,
+            PROJECT_WINDOW_M, False,
+        )  # fmt: skip
         return s_m, offset_m, psi_rad
 
 
@@ -230,30 +247,6 @@ def _front_axle_mu(
         mu_out[k] = segment_mu[j]
         disturbed = disturbed or segment_disturbed[j]
     return disturbed
-
-
-@exact_njit
-def _project(
-    x_m: float,
-    y_m: float,
-    s_hint_m: float,
-    s: np.ndarray,
-    xs: np.ndarray,
-    ys: np.ndarray,
-    psis: np.ndarray,
-) -> tuple[float, float, float]:
-    if not np.isfinite(s_hint_m):
-        raise ValueError("the arc-length hint is not finite")
-    k0 = max(0, int((s_hint_m - 20.0) / STEP_M))
-    k1 = min(s.shape[0], int((s_hint_m + 20.0) / STEP_M) + 2)
-    if k1 <= k0:
-        raise ValueError("no centre-line sample within 20 m of the hint")
-    k = nearest_sample(x_m, y_m, xs, ys, k0, k1)
-    c, sn = np.cos(psis[k]), np.sin(psis[k])
-    ex, ey = x_m - xs[k], y_m - ys[k]
-    along = ex * c + ey * sn
-    offset = -ex * sn + ey * c
-    return s[k] + along, offset, psis[k]
 
 
 ROAD_MARGIN_S = 10.0

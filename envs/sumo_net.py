@@ -57,6 +57,7 @@ import math
 import os
 import subprocess
 import sys
+import warnings
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -71,10 +72,10 @@ from envs.ego import (
     OBS_LOW64,
     exact_njit,
     front_axle_arc_m,
-    nearest_sample,
     observation_vector,
 )
 from envs.longitudinal import curve_lat_acc_mps2
+from envs.projection import project_polyline
 from sbw_eval.errors import ConfigFileError, ParameterError, SimulationError
 from sbw_eval.stack.vehicle import S_PSI, S_X, S_Y
 from sbw_eval.surfaces import surface_mu
@@ -97,6 +98,11 @@ PATH_STEP_M = 0.5
 
 PROJECT_WINDOW_M = 10.0
 """Half-length of the stretch of a lane path searched around the last arc length [m]."""
+
+CLAMP_ENDS = True
+"""Edge handling of the lane paths' projection (:func:`envs.projection.project_polyline`):
+beyond a path's end the car is projected on its last samples (``s`` outside
+``[0, length]``), which :meth:`LanePathSet.locate` reads as "not along this path"."""
 
 CURVATURE_WINDOW_M = 10.0
 """Length over which a lane path's curvature is averaged [m] (polyline kinks)."""
@@ -565,6 +571,9 @@ def _lane_index(lane_id: str) -> int:
 class LanePath:
     """One lane followed along a route: centre line, heading, curvature, lanes per arc length.
 
+    A :class:`envs.road.RoadPath`: projected with :func:`envs.projection.project_polyline`
+    (ends clamped, :data:`CLAMP_ENDS`), μ read from SUMO per lane (:meth:`mu_at`).
+
     Parameters
     ----------
     pieces
@@ -651,6 +660,9 @@ class LanePath:
         """Lane index (within its edge) of every piece."""
         self.route_indices = tuple(int(i) for i in self.route_index)
         """:attr:`route_index` as plain ints."""
+        self.lane_mu: Callable[[str], float] | None = None
+        """Friction of a SUMO lane by id, as the simulation has it now (set by the env;
+        :meth:`mu_at` reads it)."""
 
     # ------------------------------------------------------------------ lookups
     def piece_at(self, s_m: np.ndarray) -> np.ndarray:
@@ -679,6 +691,18 @@ class LanePath:
         k1 = min(n, k0 + int(horizon_m / PATH_STEP_M) + 2)
         return np.maximum(self.s[k0:k1] - s_m, 0.0), self.curvature[k0:k1]
 
+    def mu_at(self, s_m: float) -> float:
+        """Friction at arc length ``s`` [-]: SUMO's for the lane whose μ applies there.
+
+        Raises
+        ------
+        SimulationError
+            No simulation to read from (:attr:`lane_mu` unset).
+        """
+        if self.lane_mu is None:
+            raise SimulationError(f"lane path from {self.pieces[0]}: no simulation to read μ from")
+        return self.lane_mu(self.mu_lanes[self.piece_index(s_m)])
+
     def point_at(self, s_m: float) -> tuple[float, float, float]:
         """``(x [m], y [m], heading [rad])`` of the centre line at ``s``."""
         k = int(np.clip(round(s_m / PATH_STEP_M), 0, len(self.s) - 1))
@@ -691,9 +715,10 @@ class LanePath:
 
         Searches within ±:data:`PROJECT_WINDOW_M` of ``s_hint_m``.
         """
-        s_m, offset_m, psi_rad = _project_path(
-            x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi, self._cos_a, self._sin_a
-        )
+        s_m, offset_m, psi_rad = project_polyline(
+            x_m, y_m, s_hint_m, self.s, self.x, self.y, self.psi, self._cos_a, self._sin_a,
+            PATH_STEP_M, PROJECT_WINDOW_M, CLAMP_ENDS,
+        )  # fmt: skip
         return s_m, offset_m, psi_rad
 
     def front_axle_pieces(
@@ -709,30 +734,6 @@ class LanePath:
             s_front0_m, speeds_mps, sample_time_s, self.piece_start_m, pieces
         )
         return int(first), int(last)
-
-
-@exact_njit
-def _project_path(
-    x_m: float,
-    y_m: float,
-    s_hint_m: float,
-    s: np.ndarray,
-    xs: np.ndarray,
-    ys: np.ndarray,
-    psis: np.ndarray,
-    cos: np.ndarray,
-    sin: np.ndarray,
-) -> tuple[float, float, float]:
-    """:meth:`LanePath.project`: the first nearest sample within the window (as ``argmin``)."""
-    if not np.isfinite(s_hint_m):
-        raise ValueError("the arc-length hint is not finite")
-    n = s.shape[0]
-    k0 = min(max(0, int((s_hint_m - PROJECT_WINDOW_M) / PATH_STEP_M)), n - 2)
-    k1 = max(min(n, int((s_hint_m + PROJECT_WINDOW_M) / PATH_STEP_M) + 2), k0 + 2)
-    k = nearest_sample(x_m, y_m, xs, ys, k0, k1)
-    c, sn = cos[k], sin[k]
-    ex, ey = x_m - xs[k], y_m - ys[k]
-    return s[k] + ex * c + ey * sn, -ex * sn + ey * c, psis[k]
 
 
 @exact_njit
@@ -921,9 +922,9 @@ def _locate_paths(
     best_off = best_front_off = outside = np.inf
     for i in range(hints_m.shape[0]):
         n = n_samples[i]
-        si, off, hdg = _project_path(
+        si, off, hdg = project_polyline(
             x_m, y_m, hints_m[i], s[i, :n], xs[i, :n], ys[i, :n], psis[i, :n], cos[i, :n],
-            sin[i, :n],
+            sin[i, :n], PATH_STEP_M, PROJECT_WINDOW_M, CLAMP_ENDS,
         )  # fmt: skip
         hints_m[i] = si
         found[i, 0], found[i, 1], found[i, 2] = si, off, hdg
@@ -1134,7 +1135,10 @@ def compile_lane_helpers() -> None:
 
     s = np.arange(4) * PATH_STEP_M
     zeros = np.zeros(4)
-    _project_path(0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros)
+    project_polyline(
+        0.1, 0.1, 0.0, s, s, zeros, zeros, zeros + 1.0, zeros, PATH_STEP_M, PROJECT_WINDOW_M,
+        CLAMP_ENDS,
+    )  # fmt: skip
     packed = np.stack((s, s))
     _locate_paths(
         0.1, 0.1, 0.0, 1.2, np.zeros(2), np.zeros((2, 3)), np.array([4, 4]), np.array([1, 1]),
@@ -1198,6 +1202,41 @@ def tight_curves(
             if allowed < found.get(lane, (math.inf, math.inf))[1]:
                 found[lane] = (radius, allowed)
     return [(lane, r, v) for lane, (r, v) in found.items()]
+
+
+_TIGHT_REPORTED: set[tuple[str, str, float]] = set()
+"""``(network, lane, set speed)`` reported by :func:`report_tight_curves` in this process."""
+
+
+def report_tight_curves(
+    net_file: Path, paths: Sequence[LanePath], speed_kph: float, lane_mu: Callable[[str], float]
+) -> list[tuple[str, float, float]]:
+    """:func:`tight_curves` at ``speed_kph``, each warned once per process (one line per lane).
+
+    A :class:`TightCurveWarning` per lane, once per ``(network, lane, set
+    speed)`` in a process however many envs load the network: the warnings
+    registry alone does not keep it to one, since any change of the warning
+    filters (libsumo's quiet import, ``catch_warnings`` in a batch worker)
+    clears what it has seen.
+
+    Returns
+    -------
+    list of (lane id, radius [m], allowed speed [m/s])
+        All of them, reported now or before.
+    """
+    found = tight_curves(paths, speed_kph / 3.6, lane_mu)
+    for lane, radius, allowed in found:
+        key = (str(Path(net_file).resolve()), lane, float(speed_kph))
+        if key in _TIGHT_REPORTED:
+            continue
+        _TIGHT_REPORTED.add(key)
+        warnings.warn(
+            f"{Path(net_file).name}: lane {lane}: radius {radius:.1f} m allows "
+            f"{3.6 * allowed:.0f} km/h (set speed {speed_kph:g} km/h); the ego slows there",
+            TightCurveWarning,
+            stacklevel=4,
+        )
+    return found
 
 
 def route_lane_paths(
