@@ -114,7 +114,7 @@ from gymnasium.envs.registration import EnvSpec
 from highway_env.vehicle.kinematics import Vehicle
 
 from envs.disturbance import RackDisturbance
-from envs.ego import EgoEnvMixin, SbwEgo, end_reason, front_axle_arc_m, wrap_angle
+from envs.ego import SbwEgo, front_axle_arc_m, wrap_angle
 from envs.highway_plan import (
     FrictionPatch,
     LaneFriction,
@@ -125,6 +125,7 @@ from envs.highway_plan import (
 from envs.longitudinal import CruiseParams, curve_speed_mps, idm_acceleration, speed_profile
 from envs.observation import observation_space
 from envs.options import parse_reset_options
+from envs.template import SbwEnvBase, StepEnd
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.validation import in_range, positive_int
@@ -225,7 +226,7 @@ class SbwVehicle(Vehicle):
 
 
 class SteerByWire(
-    EgoEnvMixin, gym.Wrapper[np.ndarray, np.ndarray, Any, Any], gym.utils.RecordConstructorArgs
+    SbwEnvBase, gym.Wrapper[np.ndarray, np.ndarray, Any, Any], gym.utils.RecordConstructorArgs
 ):
     """Embed the SBW ego vehicle in a highway-env environment (see the module docstring).
 
@@ -327,33 +328,11 @@ class SteerByWire(
         self._passed_through: tuple[str, ...] = ()
 
     def _read_inner_config(self) -> None:
-        """Traffic rate and time limit from the wrapped env's configuration (which it keeps).
-
-        Raises
-        ------
-        ParameterError
-            ``traffic_hz`` given and not the env's ``simulation_frequency``, or
-            a ``simulation_frequency`` outside 1 … 1000 Hz.
-        """
+        """Traffic rate and time limits from the wrapped env's config (:func:`inner_timing`)."""
         cfg: dict[str, Any] = self.env.unwrapped.config  # type: ignore[attr-defined]
-        hz = positive_int(
-            "config.simulation_frequency", cfg.get("simulation_frequency", 15), 1, 1000
+        self.traffic_hz, self.env_duration_s, self.duration_s = inner_timing(
+            cfg, self._traffic_hz_arg, self._duration_arg
         )
-        if self._traffic_hz_arg is not None and self._traffic_hz_arg != hz:
-            raise ParameterError(
-                "traffic_hz",
-                f"{self._traffic_hz_arg} contradicts the wrapped env's simulation_frequency={hz} "
-                "(one traffic tick is one frame of its simulation): leave traffic_hz out or set "
-                f"config={{'simulation_frequency': {self._traffic_hz_arg}}} on the env",
-            )
-        self.traffic_hz = hz
-        own = cfg.get("duration")
-        self.env_duration_s = None if own is None else float(own)
-        """The wrapped env's own time limit [s] (``None``: it has none)."""
-        if self._duration_arg is not None:
-            self.duration_s = self._duration_arg
-        else:
-            self.duration_s = DEFAULT_DURATION_S if own is None else float(own)
 
     # ------------------------------------------------------------------ gym API
     def reset(
@@ -370,26 +349,8 @@ class SteerByWire(
         inner: Any = self.env.unwrapped
         self.friction.check_network(inner.road.network)
         old = inner.controlled_vehicles[0]
-        speed = float(old.speed) if speed_kph is None else speed_kph / 3.6
-        set_speed = float(getattr(old, "target_speed", speed)) if speed_kph is None else speed
-        car = SbwVehicle(inner.road, np.array(old.position, dtype=float), float(old.heading), speed)
-        car.target_speed = max(set_speed, 0.5)
-        speeds = getattr(old, "target_speeds", None)
-        if speeds is not None and np.size(speeds) > 1:
-            car.target_speeds = np.asarray(speeds, dtype=float)
-        else:  # two entries, so that rewards dividing by size − 1 stay finite
-            car.target_speeds = np.array([0.0, car.target_speed])
-        car.speed_index = int(getattr(old, "speed_index", 0))
-        car.route = list(old.route) if getattr(old, "route", None) else None
-        car.color = getattr(old, "color", None)
-        slot = next(i for i, v in enumerate(inner.road.vehicles) if v is old)
-        inner.road.vehicles[slot] = car
-        inner.controlled_vehicles[0] = car
-        viewer = getattr(inner, "viewer", None)
-        if viewer is not None:
-            viewer.observer_vehicle = car
-        self.car = car
-        self._speed_mps = speed
+        self.car = car = swap_in_sbw_vehicle(inner, speed_kph)
+        self._speed_mps = speed = float(car.speed)
         self._accel_mps2 = 0.0
         plan_seed = 0 if seed is None else int(seed)
         self.ref = ref = PlanReference(
@@ -404,80 +365,12 @@ class SteerByWire(
         self._sync_car()
         self._next_tick_s = 1.0 / self.traffic_hz
         self._traffic_reward = 0.0
-        self._traffic_terminated = False
-        self._traffic_truncated = False
+        self._traffic_terminated = self._traffic_truncated = False
         self._update_cruise()
         self._needs_reset = False
-        ref.project(car.position, self._speed_mps)
-        self._inner_info = self._wrapped_info()
+        ref.track(car.position, self._speed_mps)
+        self._inner_info = wrapped_info(inner)
         return self._observation(), self._info(off_road=False)
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        """One driver decision; traffic ticks run when due."""
-        if self._needs_reset:
-            raise ParameterError("reset", "call reset() before step() (and after an episode ended)")
-        torque = self.ego.torque_from_action(action)
-        speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
-        t_s = self.ego.sample_time_s
-        # front axle at the start of each sample (the helper of every env)
-        s_front = self._s_front
-        ref = self.ref
-        front_axle_arc_m(ref.s_m + self.ego.cg_to_front_m, speeds, t_s, s_front)
-        ref.update_lane(self.car.position)
-        mu_first, surf_first, patch_first = ref.friction_at(float(s_front[0]))
-        _, surf_last, patch_last = ref.friction_at(float(s_front[-1]))
-        if (
-            patch_first == patch_last
-            and surf_first == surf_last
-            and not ref.edge_inside(float(s_front[0]), float(s_front[-1]))
-        ):  # one patch over the whole decision
-            mu: float | np.ndarray = mu_first
-            surfaces = [surf_first] * len(s_front)
-        else:
-            where = [ref.friction_at(float(s)) for s in s_front]
-            mu = np.array([w[0] for w in where])
-            surfaces = [w[1] for w in where]
-        dist = self._disturbance.torque_nm(self.ego.sample_index, surfaces)
-        diverged = self.ego.advance(torque, speeds, mu, dist)
-        self._speed_mps = max(0.0, float(speeds[-1] + self._accel_mps2 * t_s))
-        self._sync_car()
-        ref.project(self.car.position, self._speed_mps)
-        inner: Any = self.env.unwrapped
-        while self.ego.time_s >= self._next_tick_s - 1e-9:
-            self._next_tick_s += 1.0 / self.traffic_hz
-            inner.time += 1.0 / self.traffic_hz
-            # one frame of the wrapped env's own simulation (AbstractEnv._simulate's
-            # loop body, at its simulation_frequency; the ego ignores the action)
-            inner.road.act()
-            inner.road.step(1.0 / self.traffic_hz)
-            inner.steps += 1
-            neutral = self._neutral_action()
-            self._traffic_reward = float(inner._reward(neutral))
-            self._traffic_terminated = bool(inner._is_terminated())
-            self._traffic_truncated = bool(inner._is_truncated())
-            self._inner_info = self._wrapped_info(neutral)
-            self._update_cruise()
-            if self.car.crashed:
-                break
-        off_road = ref.off_road(self.car)
-        route_end = ref.route_ended
-        terminated = bool(self.car.crashed or off_road or diverged or self._traffic_terminated)
-        truncated = bool(
-            not terminated
-            and (self.ego.time_s >= self.duration_s - 1e-9 or self._traffic_truncated or route_end)
-        )
-        if terminated or truncated:
-            self._needs_reset = True
-        info = self._info(off_road=off_road)
-        info["end_reason"] = end_reason(
-            diverged=diverged,
-            collided=bool(self.car.crashed),
-            left_road=off_road,
-            # the wrapped env's own end (e.g. a goal reached) is its scenario's end
-            route_end=route_end or (self._traffic_terminated and not self.car.crashed),
-            time_up=truncated,  # the duration or the wrapped env's time limit (duration_s)
-        )
-        return self._observation(), self._traffic_reward, terminated, truncated, info
 
     def render(self) -> Any:
         """The wrapped env's rendering (``rgb_array``), with the SBW car in it."""
@@ -492,6 +385,71 @@ class SteerByWire(
     def _plan_k(self) -> int:
         return self.ref.k
 
+    @property
+    def passed_through_info_keys(self) -> tuple[str, ...]:
+        """Keys of ``info`` that are the wrapped env's own (and not also the wrapper's)."""
+        return self._passed_through
+
+    # ------------------------------------------------------------------ template hooks
+    def _kernel_inputs(self) -> tuple[np.ndarray, np.ndarray | float, np.ndarray | float]:
+        """Cruise speed per sample; μ and the rack disturbance under the front axle per sample."""
+        self._speeds = speeds = speed_profile(self._speed_mps, self._accel_mps2, self.ego.offsets_s)
+        s_front, ref = self._s_front, self.ref
+        front_axle_arc_m(ref.s_m + self.ego.cg_to_front_m, speeds, self.ego.sample_time_s, s_front)
+        ref.update_lane(self.car.position)
+        mu_first, surf_first, patch_first = ref.friction_at(float(s_front[0]))
+        _, surf_last, patch_last = ref.friction_at(float(s_front[-1]))
+        if (
+            patch_first == patch_last
+            and surf_first == surf_last
+            and not ref.edge_inside(float(s_front[0]), float(s_front[-1]))
+        ):  # one patch over the whole decision
+            mu: float | np.ndarray = mu_first
+            surfaces = [surf_first] * len(s_front)
+        else:
+            where = [ref.friction_at(float(s)) for s in s_front]
+            mu = np.array([w[0] for w in where])
+            surfaces = [w[1] for w in where]
+        return speeds, mu, self._disturbance.torque_nm(self.ego.sample_index, surfaces)
+
+    def _after_decision(self, diverged: bool) -> StepEnd:
+        """The car moved in the scene and tracked on its plan; traffic ticks run when due."""
+        t_s = self.ego.sample_time_s
+        self._speed_mps = max(0.0, float(self._speeds[-1] + self._accel_mps2 * t_s))
+        self._sync_car()
+        self.ref.track(self.car.position, self._speed_mps)
+        inner: Any = self.env.unwrapped
+        while self.ego.time_s >= self._next_tick_s - 1e-9:
+            self._next_tick_s += 1.0 / self.traffic_hz
+            inner.time += 1.0 / self.traffic_hz
+            # one frame of the wrapped env's own simulation (AbstractEnv._simulate's
+            # loop body, at its simulation_frequency; the ego ignores the action)
+            inner.road.act()
+            inner.road.step(1.0 / self.traffic_hz)
+            inner.steps += 1
+            neutral = neutral_action(inner)
+            self._traffic_reward = float(inner._reward(neutral))
+            self._traffic_terminated = bool(inner._is_terminated())
+            self._traffic_truncated = bool(inner._is_truncated())
+            self._inner_info = wrapped_info(inner, neutral)
+            self._update_cruise()
+            if self.car.crashed:
+                break
+        crashed = bool(self.car.crashed)
+        return StepEnd(
+            diverged=diverged, collided=crashed, left_road=self.ref.off_road(self.car),
+            # the wrapped env's own end (e.g. a goal reached) is its scenario's end
+            route_end=self.ref.route_ended or (self._traffic_terminated and not crashed),
+            time_up=self.ego.time_s >= self.duration_s - 1e-9 or self._traffic_truncated,
+            scenario_done=self._traffic_terminated,
+        )  # fmt: skip
+
+    def _reward(self, end: StepEnd) -> float:
+        return self._traffic_reward
+
+    def _step_info(self, end: StepEnd) -> dict[str, Any]:
+        return self._info(off_road=end.left_road)
+
     # ------------------------------------------------------------------ coupling
     def _sync_car(self) -> None:
         x, y, psi = self.ego.pose
@@ -500,51 +458,13 @@ class SteerByWire(
             -self.ego.road_wheel_angle_rad,
         )  # fmt: skip
 
-    @property
-    def passed_through_info_keys(self) -> tuple[str, ...]:
-        """Keys of ``info`` that are the wrapped env's own (and not also the wrapper's)."""
-        return self._passed_through
-
-    def _wrapped_info(self, action: Any = None) -> dict[str, Any]:
-        """The wrapped env's own ``info`` now (``speed``, ``action``, ``rewards``, ...).
-
-        Its observation is not computed (ours replaces it): ``_info`` gets
-        ``None`` for it; the action is the neutral one the ego ignores.
-        """
-        inner: Any = self.env.unwrapped
-        return dict(inner._info(None, self._neutral_action() if action is None else action))
-
     def _neutral_action(self) -> Any:
-        inner: Any = self.env.unwrapped
-        indexes = getattr(inner.action_type, "actions_indexes", None)
-        if indexes is not None and "IDLE" in indexes:
-            return indexes["IDLE"]
-        return np.zeros(inner.action_space.shape, dtype=np.float32)
+        return neutral_action(self.env.unwrapped)
 
     def _update_cruise(self) -> None:
         road: Any = self.env.unwrapped.road  # type: ignore[attr-defined]
-        front, _ = road.neighbour_vehicles(self.car, self.car.lane_index)
-        gap = lead_speed = None
-        if front is not None:
-            gap = float(self.car.lane_distance_to(front)) - 0.5 * (self.car.LENGTH + front.LENGTH)
-            lead_speed = float(front.speed)
-        waiting = self.ref.yield_gap(self.car, road, self._speed_mps)
-        if waiting is not None and (gap is None or waiting < gap):
-            gap, lead_speed = waiting, 0.0  # wait at the entry as behind a stopped car
-        self._accel_mps2 = idm_acceleration(
-            self._speed_mps, self._curve_speed(), gap, lead_speed, self.cruise
-        )
-
-    def _curve_speed(self) -> float:
-        """Set speed limited by the curves at the car and 1, 2, 3 s ahead [m/s].
-
-        :func:`envs.longitudinal.curve_speed_mps` (its lateral acceleration).
-        """
-        v = max(self._speed_mps, 1.0)
-        ahead = np.array([0.0, v, 2.0 * v, 3.0 * v])
-        curvature = np.array([self.ref.curvature(float(ds)) for ds in ahead])
-        return curve_speed_mps(
-            float(self.car.target_speed), ahead, curvature, self.cruise.comfort_decel_mps2
+        self._accel_mps2 = cruise_acceleration(
+            self.car, road, self.ref, self._speed_mps, self.cruise
         )
 
     def _observation(self) -> np.ndarray:
@@ -581,6 +501,107 @@ class SteerByWire(
         info = copy.deepcopy(self._inner_info)
         info.update(own)
         return info
+
+
+def inner_timing(
+    cfg: Mapping[str, Any], traffic_hz: int | None, duration_s: float | None
+) -> tuple[int, float | None, float]:
+    """``(traffic rate [Hz], the env's own time limit [s] or None, the wrapper's [s])``.
+
+    From the wrapped env's configuration, which it keeps: one traffic tick
+    per frame of its ``simulation_frequency``; the wrapper's limit is
+    ``duration_s`` if given, else the env's ``duration``, else
+    :data:`DEFAULT_DURATION_S`.
+
+    Raises
+    ------
+    ParameterError
+        ``traffic_hz`` given and not the env's ``simulation_frequency``, or
+        a ``simulation_frequency`` outside 1 … 1000 Hz.
+    """
+    hz = positive_int("config.simulation_frequency", cfg.get("simulation_frequency", 15), 1, 1000)
+    if traffic_hz is not None and traffic_hz != hz:
+        raise ParameterError(
+            "traffic_hz",
+            f"{traffic_hz} contradicts the wrapped env's simulation_frequency={hz} "
+            "(one traffic tick is one frame of its simulation): leave traffic_hz out or set "
+            f"config={{'simulation_frequency': {traffic_hz}}} on the env",
+        )
+    own = cfg.get("duration")
+    env_duration = None if own is None else float(own)
+    if duration_s is not None:
+        return hz, env_duration, duration_s
+    return hz, env_duration, DEFAULT_DURATION_S if own is None else float(own)
+
+
+def swap_in_sbw_vehicle(inner: Any, speed_kph: float | None) -> SbwVehicle:
+    """Replace a reset highway-env env's ego by an :class:`SbwVehicle` at its pose and speed.
+
+    Same slot of ``road.vehicles`` and ``controlled_vehicles``, ``route``,
+    colour, ``target_speeds`` and ``speed_index`` kept; ``speed_kph``
+    (``None``: the ego's own speed and ``target_speed``) sets speed and set speed.
+    """
+    old = inner.controlled_vehicles[0]
+    speed = float(old.speed) if speed_kph is None else speed_kph / 3.6
+    set_speed = float(getattr(old, "target_speed", speed)) if speed_kph is None else speed
+    car = SbwVehicle(inner.road, np.array(old.position, dtype=float), float(old.heading), speed)
+    car.target_speed = max(set_speed, 0.5)
+    speeds = getattr(old, "target_speeds", None)
+    if speeds is not None and np.size(speeds) > 1:
+        car.target_speeds = np.asarray(speeds, dtype=float)
+    else:  # two entries, so that rewards dividing by size − 1 stay finite
+        car.target_speeds = np.array([0.0, car.target_speed])
+    car.speed_index = int(getattr(old, "speed_index", 0))
+    car.route = list(old.route) if getattr(old, "route", None) else None
+    car.color = getattr(old, "color", None)
+    slot = next(i for i, v in enumerate(inner.road.vehicles) if v is old)
+    inner.road.vehicles[slot] = car
+    inner.controlled_vehicles[0] = car
+    viewer = getattr(inner, "viewer", None)
+    if viewer is not None:
+        viewer.observer_vehicle = car
+    return car
+
+
+def neutral_action(inner: Any) -> Any:
+    """The action a highway-env env's rewards see from the SBW ego (IDLE, or zeros)."""
+    indexes = getattr(inner.action_type, "actions_indexes", None)
+    if indexes is not None and "IDLE" in indexes:
+        return indexes["IDLE"]
+    return np.zeros(inner.action_space.shape, dtype=np.float32)
+
+
+def wrapped_info(inner: Any, action: Any = None) -> dict[str, Any]:
+    """The wrapped env's own ``info`` now (``speed``, ``action``, ``rewards``, ...).
+
+    Its observation is not computed (ours replaces it): ``_info`` gets
+    ``None`` for it; the action is the neutral one the ego ignores.
+    """
+    return dict(inner._info(None, neutral_action(inner) if action is None else action))
+
+
+def cruise_acceleration(
+    car: Vehicle, road: Any, ref: PlanReference, speed_mps: float, cruise: CruiseParams
+) -> float:
+    """IDM acceleration of the ego [m/s²]: its leader, the curves ahead, a ring entry's yield.
+
+    The leader in the ego's lane; the set speed limited by the curves at the
+    car and 1, 2, 3 s ahead (:func:`envs.longitudinal.curve_speed_mps`); at
+    a ring entry, waiting as behind a stopped car (:meth:`PlanReference.yield_gap`).
+    """
+    front, _ = road.neighbour_vehicles(car, car.lane_index)
+    gap = lead_speed = None
+    if front is not None:
+        gap = float(car.lane_distance_to(front)) - 0.5 * (car.LENGTH + front.LENGTH)
+        lead_speed = float(front.speed)
+    waiting = ref.yield_gap(car, road, speed_mps)
+    if waiting is not None and (gap is None or waiting < gap):
+        gap, lead_speed = waiting, 0.0  # wait at the entry as behind a stopped car
+    v = max(speed_mps, 1.0)
+    ahead = np.array([0.0, v, 2.0 * v, 3.0 * v])
+    curvature = np.array([ref.curvature(float(ds)) for ds in ahead])
+    limit = curve_speed_mps(float(car.target_speed), ahead, curvature, cruise.comfort_decel_mps2)
+    return idm_acceleration(speed_mps, limit, gap, lead_speed, cruise)
 
 
 def refusal_reason(env: gym.Env[Any, Any]) -> str | None:

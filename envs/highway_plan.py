@@ -10,6 +10,7 @@ down, headings clockwise.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -293,8 +294,9 @@ def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> 
 class PlanReference:
     """The ego's reference in a highway-env scene: its plan of lanes, the car projected on it.
 
+    A :class:`envs.road.RoadPath` by station (distance along the plan).
     What :class:`envs.highway.SteerByWire` reads of the road: where the car
-    is on its plan (:meth:`project`: arc length, offset and heading to the
+    is on its plan (:meth:`track`: arc length, offset and heading to the
     reference, blended across kinked joins), the curvature ahead
     (:meth:`curvature`), μ under a point of the plan (:meth:`friction_at`)
     and whether the car has left the road (:meth:`off_road`).  Frames and
@@ -333,7 +335,32 @@ class PlanReference:
         self.blend: _Blend | None = None
         self.route_ended = False
         self.lat = self.lane_heading = self.lat_ref = self.heading_ref = 0.0
+        self._speed_mps = 0.0
 
+    # ------------------------------------------------------------------ envs.road.RoadPath
+    length_m = math.inf
+    """The plan is extended lane by lane on demand (:class:`envs.road.RoadPath`)."""
+
+    def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
+        """:class:`envs.road.RoadPath`: the car at ISO ``(x, y)`` tracked along the plan.
+
+        ``(station, lateral offset left +, reference heading counter-clockwise)``
+        [m, m, rad]; the plan keeps its own hint (the lane the car is on), so
+        ``s_hint_m`` is not needed; the blend length follows the last
+        :meth:`track`'s speed.
+        """
+        self.track(np.array([x_m, -y_m]), self._speed_mps)
+        return self.distance_m + self.s_m, -self.lat_ref, -self.heading_ref
+
+    def curvature_at(self, s_m: float) -> float:
+        """:class:`envs.road.RoadPath`: ISO curvature at station ``s_m`` (ahead of the car)."""
+        return self.curvature(s_m - (self.distance_m + self.s_m))
+
+    def mu_at(self, s_m: float) -> float:
+        """:class:`envs.road.RoadPath`: μ at station ``s_m`` in the lane the car is in [-]."""
+        return self.friction_at(s_m - self.distance_m)[0]
+
+    # ------------------------------------------------------------------ tracking
     def update_lane(self, position: np.ndarray) -> None:
         """Lane of the plan's current road the car is in now (lane changes move it)."""
         self.lane_id = self._lane_id_at(position)
@@ -360,8 +387,9 @@ class PlanReference:
         road = self.plan.lanes[self.k][:2]
         return self.friction.has_edge((road[0], road[1]), s0_m, s1_m)
 
-    def project(self, pos: np.ndarray, speed_mps: float) -> None:
+    def track(self, pos: np.ndarray, speed_mps: float) -> None:
         """Locate the car (at ``pos``) on its plan: lane, arc length, offset, heading error."""
+        self._speed_mps = speed_mps
         lane = self.plan.lane(self.k)
         assert lane is not None
         s_m, lat = _continuous_s(lane, pos, self.s_m)

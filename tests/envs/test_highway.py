@@ -202,7 +202,7 @@ def test_observation_is_left_positive():
     env.ego._state[0, K.K_VEH + S_Y] += 0.5
     env.ego._state[0, K.K_VEH + S_PSI] += 0.05
     env._sync_car()
-    env.ref.project(env.car.position, env._speed_mps)
+    env.ref.track(env.car.position, env._speed_mps)
     obs = env._observation()
     assert obs[OBS_OFFSET] == pytest.approx(0.5, abs=1e-6)
     assert obs[OBS_HEADING] == pytest.approx(0.05, abs=1e-6)
