@@ -202,6 +202,13 @@ class SbwVehicle(Vehicle):
         self.lateral_speed = lateral_speed_mps
         self.action["steering"] = road_wheel_angle_rad
 
+    def follow(self, ego: SbwEgo, speed_mps: float) -> None:
+        """Take the SBW ego's pose (ISO, mirrored into highway-env's frame) and speed."""
+        x, y, psi = ego.pose
+        self.set_state(
+            x, -y, -psi, speed_mps, ego.lateral_speed_mps, -ego.road_wheel_angle_rad
+        )  # fmt: skip
+
     @property
     def velocity(self) -> np.ndarray:
         """Velocity with the lateral (sideslip) part, highway-env frame [m/s]."""
@@ -230,12 +237,8 @@ class SteerByWire(
 ):
     """Embed the SBW ego vehicle in a highway-env environment (see the module docstring).
 
-    The wrapper records its constructor arguments (gymnasium's
-    ``RecordConstructorArgs``), so ``env.spec`` re-creates it: checkers and
-    vector envs can build fresh copies.  It honours the wrapped env's
-    configuration (``duration``, ``simulation_frequency`` and every other
-    key, also when changed by ``reset(options={"config": ...})``) and sets
-    none of it.
+    Its constructor arguments are recorded (``RecordConstructorArgs``: ``env.spec``
+    re-creates it); the wrapped env's configuration is honoured, none of it set.
 
     Parameters
     ----------
@@ -397,19 +400,7 @@ class SteerByWire(
         s_front, ref = self._s_front, self.ref
         front_axle_arc_m(ref.s_m + self.ego.cg_to_front_m, speeds, self.ego.sample_time_s, s_front)
         ref.update_lane(self.car.position)
-        mu_first, surf_first, patch_first = ref.friction_at(float(s_front[0]))
-        _, surf_last, patch_last = ref.friction_at(float(s_front[-1]))
-        if (
-            patch_first == patch_last
-            and surf_first == surf_last
-            and not ref.edge_inside(float(s_front[0]), float(s_front[-1]))
-        ):  # one patch over the whole decision
-            mu: float | np.ndarray = mu_first
-            surfaces = [surf_first] * len(s_front)
-        else:
-            where = [ref.friction_at(float(s)) for s in s_front]
-            mu = np.array([w[0] for w in where])
-            surfaces = [w[1] for w in where]
+        mu, surfaces = ref.front_axle_mu(s_front)
         return speeds, mu, self._disturbance.torque_nm(self.ego.sample_index, surfaces)
 
     def _after_decision(self, diverged: bool) -> StepEnd:
@@ -452,11 +443,7 @@ class SteerByWire(
 
     # ------------------------------------------------------------------ coupling
     def _sync_car(self) -> None:
-        x, y, psi = self.ego.pose
-        self.car.set_state(
-            x, -y, -psi, self._speed_mps, self.ego.lateral_speed_mps,
-            -self.ego.road_wheel_angle_rad,
-        )  # fmt: skip
+        self.car.follow(self.ego, self._speed_mps)
 
     def _neutral_action(self) -> Any:
         return neutral_action(self.env.unwrapped)
@@ -481,21 +468,14 @@ class SteerByWire(
         mu, surface, patch = ref.friction_at(ref.s_m + self.ego.cg_to_front_m)
         where = ref.plan.locate(ref.k, ref.s_m + self.ego.cg_to_front_m)
         road = ref.plan.lanes[where[0]] if where is not None else ref.plan.lanes[-1]
-        own = self.ego.info()
+        own, crashed = self.ego.info(), bool(self.car.crashed)
         own.update(
-            s_m=ref.distance_m + ref.s_m,
-            lateral_offset_m=-ref.lat_ref,
-            segment_id=f"{road[0]}-{road[1]}/{patch}",
-            surface=surface,
-            mu=mu,
-            crashed=bool(self.car.crashed),
-            collided=bool(self.car.crashed),
-            off_road=off_road,
-            lane_index=tuple(self.car.lane_index),
-            speed_mps=self._speed_mps,
-            traffic_reward=self._traffic_reward,
+            s_m=ref.distance_m + ref.s_m, lateral_offset_m=-ref.lat_ref,
+            segment_id=f"{road[0]}-{road[1]}/{patch}", surface=surface, mu=mu, crashed=crashed,
+            collided=crashed, off_road=off_road, lane_index=tuple(self.car.lane_index),
+            speed_mps=self._speed_mps, traffic_reward=self._traffic_reward,
             traffic_vehicles=len(self.env.unwrapped.road.vehicles) - 1,  # type: ignore[attr-defined]
-        )
+        )  # fmt: skip
         # the wrapped env's keys (a copy: callers keep each info); ours win where both have one
         self._passed_through = tuple(k for k in self._inner_info if k not in own)
         info = copy.deepcopy(self._inner_info)

@@ -382,6 +382,24 @@ class PlanReference:
             lane = (lane[0], lane[1], self.lane_id)
         return self.friction.lookup(lane, where[1])
 
+    def front_axle_mu(self, s_front_m: np.ndarray) -> tuple[float | np.ndarray, list[str]]:
+        """μ (one value, or per sample) and surface per sample under the front axle.
+
+        ``s_front_m`` is the axle's arc length on the plan at each sample of a
+        decision (:func:`envs.ego.front_axle_arc_m`); one lookup when the
+        whole decision is on one patch.
+        """
+        mu_first, surf_first, patch_first = self.friction_at(float(s_front_m[0]))
+        _, surf_last, patch_last = self.friction_at(float(s_front_m[-1]))
+        if (
+            patch_first == patch_last
+            and surf_first == surf_last
+            and not self.edge_inside(float(s_front_m[0]), float(s_front_m[-1]))
+        ):  # one patch over the whole decision
+            return mu_first, [surf_first] * len(s_front_m)
+        where = [self.friction_at(float(s)) for s in s_front_m]
+        return np.array([w[0] for w in where]), [w[1] for w in where]
+
     def edge_inside(self, s0_m: float, s1_m: float) -> bool:
         """Whether a patch starts or ends on the plan's current road between two positions."""
         road = self.plan.lanes[self.k][:2]

@@ -56,11 +56,9 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from envs.disturbance import RackDisturbance
 from envs.ego import SbwEgo, lane_keeping_reward, wrap_angle
-from envs.observation import observation_space
 from envs.options import parse_reset_options
 from envs.render import ego_box, lane, top_view
 from envs.road_geometry import Road, RoadSpec
@@ -124,12 +122,7 @@ class SbwRoadEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         )
         self.speed_kph = in_range("speed_kph", speed_kph, 10.0, 200.0)
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
-        if render_mode not in (None, "rgb_array"):
-            raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
-        self.render_mode = render_mode
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
-        self.observation_space = observation_space()
-        self._needs_reset = True
+        self._init_api(render_mode)
         self._trail: list[tuple[float, float]] = []
 
     # ------------------------------------------------------------------ gym API
@@ -202,8 +195,7 @@ class SbwRoadEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         return lane_keeping_reward(self._offset_m, half, self._off_lane)
 
     def _step_info(self, end: StepEnd) -> dict[str, Any]:
-        info = self._info()
-        info["off_road"] = end.left_road
+        info = super()._step_info(end)
         info["off_lane"] = self._off_lane
         return info
 

@@ -1239,6 +1239,21 @@ def report_tight_curves(
     return found
 
 
+def check_junction_mu(junction_mu: str) -> str:
+    """``junction_mu`` if it is one of :data:`JUNCTION_MU`.
+
+    Raises
+    ------
+    ParameterError
+        Naming the accepted values.
+    """
+    if junction_mu not in JUNCTION_MU:
+        raise ParameterError(
+            "junction_mu", f"must be one of {list(JUNCTION_MU)}, got {junction_mu!r}"
+        )
+    return junction_mu
+
+
 def route_lane_paths(
     route_edges: Sequence[str],
     lane_counts: Sequence[int],
@@ -1262,10 +1277,7 @@ def route_lane_paths(
     junction_mu
         One of :data:`JUNCTION_MU`: whose friction an internal lane carries.
     """
-    if junction_mu not in JUNCTION_MU:
-        raise ParameterError(
-            "junction_mu", f"must be one of {list(JUNCTION_MU)}, got {junction_mu!r}"
-        )
+    check_junction_mu(junction_mu)
     paths = []
     for start in range(lane_counts[0]):
         lane = f"{route_edges[0]}_{start}"

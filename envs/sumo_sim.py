@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from envs.sumo_net import libsumo_module, sumo_binary
-from envs.sumo_traffic import EGO_MIN_GAP_M
+from envs.sumo_traffic import EGO_MIN_GAP_M, EGO_TYPE
 from sbw_eval.errors import SimulationError
 
 EGO_ID = "sbw_ego"
@@ -244,6 +244,34 @@ class SumoSimulation:
             raise SimulationError(
                 f"SUMO cannot place the ego at ({bx:.2f}, {by:.2f}): {err}"
             ) from None
+
+    def insert_ego(
+        self, route_id: str, lane: int, depart_m: float, speed_mps: float,
+        pose: tuple[float, float, float], where: str,
+    ) -> None:  # fmt: skip
+        """Insert the ego on its route, SUMO's control of it off, at our pose; traffic around it.
+
+        Two SUMO steps: the ego is inserted at ``depart_m`` (front bumper) in
+        lane ``lane`` of the route's first edge; then the traffic is, one step
+        later, around the ego held at ``pose`` ``(x, y, ψ)``.
+
+        Raises
+        ------
+        SimulationError
+            SUMO could not insert the ego (``where`` names the place).
+        """
+        sim = self.sim
+        sim.vehicle.add(
+            EGO_ID, route_id, typeID=EGO_TYPE, depart="now", departLane=str(lane),
+            departPos=f"{depart_m:.3f}", departSpeed=f"{speed_mps:.4f}",
+        )  # fmt: skip
+        sim.simulationStep()  # the ego is inserted
+        if EGO_ID not in sim.simulation.getDepartedIDList():
+            raise SimulationError(f"SUMO could not insert the ego at {depart_m:.1f} m on {where}")
+        sim.vehicle.setSpeedMode(EGO_ID, 0)  # our dynamics move it: no SUMO speed control
+        sim.vehicle.setLaneChangeMode(EGO_ID, 0)  # ... and no SUMO lane changes
+        self.move_ego(*pose)
+        sim.simulationStep()  # the traffic is inserted around it; the ego holds its place
 
     def read(self, speed_mps: float) -> TrafficView:
         """Collision flag, leader gap and speed, vehicle count and clock, now."""

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import shutil
+import tempfile
+import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
@@ -91,6 +94,37 @@ def write_traffic(
     lines.append("</routes>")
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+class TrafficFile:
+    """The generated route file of an env, in a temporary folder of its own.
+
+    Written at construction (:func:`write_traffic`), written again by
+    :meth:`ensure` if the folder was cleaned up under the env; the folder goes
+    with the object.
+
+    Parameters
+    ----------
+    net_file, route_edges, vehicles, depart_s, ego_length_m
+        As :func:`write_traffic`.
+    """
+
+    def __init__(
+        self, net_file: Path, route_edges: Sequence[str], vehicles: int, depart_s: float,
+        ego_length_m: float,
+    ) -> None:  # fmt: skip
+        self.folder = Path(tempfile.mkdtemp(prefix="sbw-sumo-"))
+        weakref.finalize(self, shutil.rmtree, self.folder, True)
+        self.path = self.folder / "sbw_traffic.rou.xml"
+        self._args = (net_file, tuple(route_edges), vehicles, depart_s, ego_length_m)
+        self.ensure()
+
+    def ensure(self) -> Path:
+        """The file, written again if it is gone."""
+        if not self.path.exists():
+            self.folder.mkdir(parents=True, exist_ok=True)
+            write_traffic(self.path, *self._args)
+        return self.path
 
 
 def traffic_start_edges(vehicles: int, lengths_m: Sequence[float]) -> list[int]:

@@ -23,12 +23,15 @@ A failure (``diverged``, ``collided``, ``left_road``) or a scenario's own end
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from envs.ego import EgoEnvMixin, end_reason
+from envs.observation import observation_space
 from sbw_eval.errors import ParameterError
 
 FAILURES = ("diverged", "collided", "left_road")
@@ -57,6 +60,11 @@ class SbwEnvBase(EgoEnvMixin, ABC):
     """
 
     _needs_reset: bool
+    render_mode: str | None
+    action_space: Any  # gymnasium's Env (an attribute) or Wrapper (a property) declares it
+    observation_space: Any
+    _info: Callable[..., dict[str, Any]]
+    """The ``info`` of the env now (also after ``reset``)."""
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance one driver decision (``samples_per_step`` samples at 1 kHz)."""
@@ -79,6 +87,21 @@ class SbwEnvBase(EgoEnvMixin, ABC):
         info["end_reason"] = reason
         return self._step_observation(), reward, terminated, truncated, info
 
+    def _init_api(self, render_mode: str | None) -> None:
+        """The Gymnasium side of an env: ``render_mode``, the spaces, no episode yet.
+
+        Raises
+        ------
+        ParameterError
+            A ``render_mode`` other than ``None`` or ``"rgb_array"``.
+        """
+        if render_mode not in (None, "rgb_array"):
+            raise ParameterError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = observation_space()
+        self._needs_reset = True
+
     # ------------------------------------------------------------------ hooks
     @abstractmethod
     def _kernel_inputs(
@@ -98,9 +121,11 @@ class SbwEnvBase(EgoEnvMixin, ABC):
     def _reward(self, end: StepEnd) -> float:
         """The step's reward."""
 
-    @abstractmethod
     def _step_info(self, end: StepEnd) -> dict[str, Any]:
-        """The step's ``info`` (``end_reason`` is added)."""
+        """The step's ``info`` (``end_reason`` is added): :meth:`_info` and ``off_road``."""
+        info: dict[str, Any] = self._info()
+        info["off_road"] = end.left_road
+        return info
 
     @abstractmethod
     def _observation(self) -> np.ndarray:

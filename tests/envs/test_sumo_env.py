@@ -466,7 +466,7 @@ def test_non_finite_values_never_reach_sumo(make_env):
     env = make_env(vehicles=0)
     env.reset(seed=0)
     with pytest.raises(SimulationError, match="not finite"):
-        env._move_ego(float("nan"), 0.0, 0.0)
+        env._sumo.move_ego(float("nan"), 0.0, 0.0)
     libsumo.simulationStep()
     assert np.isfinite(libsumo.vehicle.getPosition(EGO_ID)).all()
 
