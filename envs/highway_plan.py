@@ -2,7 +2,7 @@
 
 :class:`PlanReference` is the road of :class:`envs.highway.SteerByWire`:
 the ego's start lane followed along its route (:class:`_LanePlan`), the
-reference blended across kinked joins (:class:`_Blend`, the cosine blend of
+reference blended across kinked joins (:class:`Blend`, the cosine blend of
 :mod:`envs.blend`), and the friction patches on highway-env roads
 (:class:`FrictionPatch`, :class:`LaneFriction`).  highway-env's frame: y
 down, headings clockwise.
@@ -21,6 +21,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.blend import cosine_blend
 from envs.ego import wrap_angle
+from envs.projection import project_polyline, tangents
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range
@@ -149,34 +150,47 @@ class LaneFriction:
         return found
 
 
-class _Blend:
-    """A blended reference across a kinked lane join: a polyline with headings and curvatures.
+class Blend:
+    """A blended reference across a kinked lane join: a sampled polyline with headings.
 
-    Use :meth:`make`; :meth:`locate` projects the car on it (hint-tracked)
-    and :meth:`curvature_ahead` reads its curvature ahead of the car.
+    Use :meth:`make`; :meth:`locate` projects the car on it with the one
+    polyline projection (:func:`envs.projection.project_polyline`, ends
+    clamped: past its end the car is back on a lane) and
+    :meth:`curvature_ahead` reads its curvature ahead of the car.  Frame:
+    highway-env's (y down).
+
+    Parameters
+    ----------
+    k
+        Plan index of the lane the blend leads into.
+    pts
+        The blended curve, ``(n, 2)`` [m], resampled every :data:`STEP_M`.
     """
 
     STEP_M = 0.5
+    """Sampling step of the blend [m]."""
+    WINDOW_M = 6.0
+    """Half-length of the stretch searched around the car's last place on it [m]."""
 
     def __init__(self, k: int, pts: np.ndarray) -> None:
         self.k = k
-        self.pts = pts
-        d = np.diff(pts, axis=0)
-        self.seg_len = np.hypot(d[:, 0], d[:, 1])
-        self.heading = np.arctan2(d[:, 1], d[:, 0])  # highway-env frame (y down)
-        turn = np.array([wrap_angle(float(t)) for t in np.diff(self.heading)])
-        # ISO curvature (left +) at the inner vertices; the ends repeat their neighbours
-        kappa = -turn / (0.5 * (self.seg_len[1:] + self.seg_len[:-1]))
-        self.kappa = np.concatenate(([kappa[0]], kappa, [kappa[-1]]))
-        self.s = np.concatenate(([0.0], np.cumsum(self.seg_len)))
-        self.hint = 0
+        arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
+        keep = np.concatenate(([True], np.diff(arc) > 1e-9))
+        pts, arc = pts[keep], arc[keep]
+        self.s = np.arange(int(arc[-1] / self.STEP_M) + 1) * self.STEP_M
+        self.x = np.interp(self.s, arc, pts[:, 0])
+        self.y = np.interp(self.s, arc, pts[:, 1])
+        self.heading = np.unwrap(np.arctan2(np.gradient(self.y), np.gradient(self.x)))
+        self.kappa = -np.gradient(self.heading, self.STEP_M)  # ISO curvature (left +)
+        self.cos, self.sin = tangents(self.heading)
         self.u = 0.0
+        """Arc length of the car on the blend [m]."""
 
     @classmethod
     def make(
         cls, k: int, lane: AbstractLane, s_m: float, nxt: AbstractLane, s_next: float,
         length_m: float,
-    ) -> _Blend:  # fmt: skip
+    ) -> Blend:  # fmt: skip
         """The blend from ``lane`` (car at ``s_m``) into ``nxt`` (car at ``s_next``)."""
         u = np.arange(0.0, length_m + cls.STEP_M, cls.STEP_M)
         h_e = float(lane.heading_at(lane.length))
@@ -188,24 +202,14 @@ class _Blend:
 
     def locate(self, position: np.ndarray) -> tuple[float, float] | None:
         """``(lateral, heading)`` of the car to the blend (lane convention), ``None`` past it."""
-        x, y = float(position[0]), float(position[1])
-        best, best_d = self.hint, np.inf
-        for i in range(max(self.hint - 2, 0), min(self.hint + 12, len(self.seg_len))):
-            p0 = self.pts[i]
-            t = (x - p0[0]) * np.cos(self.heading[i]) + (y - p0[1]) * np.sin(self.heading[i])
-            t = min(max(t, 0.0), float(self.seg_len[i]))
-            q = p0 + t * np.array([np.cos(self.heading[i]), np.sin(self.heading[i])])
-            d = float(np.hypot(x - q[0], y - q[1]))
-            if d < best_d:
-                best, best_d, along = i, d, t
-        self.hint = best
-        self.u = float(self.s[best]) + along
+        u, lat, heading = project_polyline(
+            float(position[0]), float(position[1]), self.u, self.s, self.x, self.y,
+            self.heading, self.cos, self.sin, self.STEP_M, self.WINDOW_M, True,
+        )  # fmt: skip
+        self.u = max(float(u), 0.0)
         if self.u >= float(self.s[-1]) - 1e-6:
             return None
-        h = float(self.heading[best])
-        p0 = self.pts[best]
-        lat = -np.sin(h) * (x - p0[0]) + np.cos(h) * (y - p0[1])  # highway-env's lateral sign
-        return float(lat), h
+        return float(lat), float(heading)
 
     def curvature_ahead(self, ds_m: float) -> float | None:
         """ISO curvature ``ds_m`` ahead of the car on the blend, ``None`` past it [1/m]."""
@@ -332,7 +336,7 @@ class PlanReference:
         """Arc length on the plan's current lane [m]."""
         self.distance_m = 0.0
         """Distance along the plan to the start of the current lane [m]."""
-        self.blend: _Blend | None = None
+        self.blend: Blend | None = None
         self.route_ended = False
         self.lat = self.lane_heading = self.lat_ref = self.heading_ref = 0.0
         self._speed_mps = 0.0
@@ -449,7 +453,7 @@ class PlanReference:
         d_hdg = wrap_angle(float(nxt.heading_at(s_next)) - end_heading)
         if abs(float(lat_next) - float(lat)) <= KINK_OFFSET_M and abs(d_hdg) <= KINK_HEADING_RAD:
             return  # a smooth join (a blend under way goes on to its end)
-        self.blend = _Blend.make(
+        self.blend = Blend.make(
             self.k, lane, float(s_m), nxt, float(s_next),
             max(BLEND_MIN_M, BLEND_TIME_S * speed_mps),
         )  # fmt: skip

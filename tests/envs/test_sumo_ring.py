@@ -18,6 +18,7 @@ import pytest
 
 from drivers.base import to_action
 from drivers.catalogue import make_driver
+from envs import sumo_net
 from envs.blend import VERTEX_DEVIATION_SHARE, blend_vertices
 from envs.sumo_env import SbwSumoEnv
 from envs.sumo_net import TightCurveWarning, sumo_binary
@@ -115,16 +116,20 @@ def test_a_kinked_vertex_is_blended_into_a_monotone_turn_within_the_lane():
     assert len(straight) == 3  # a 0.6° vertex is kept as it is
 
 
-def test_loading_reports_each_curve_too_tight_for_the_speed_in_one_line(ring):
+def test_loading_reports_each_curve_too_tight_for_the_speed_in_one_line(ring, monkeypatch):
+    monkeypatch.setattr(sumo_net, "_TIGHT_REPORTED", set())  # as in a fresh process
     env = _make(ring, speed_kph=50.0, duration_s=5.0)
+    again = _make(ring, speed_kph=50.0, duration_s=5.0)
     try:
         with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+            warnings.simplefilter("always")  # what a batch worker's filters may amount to
             env.reset(seed=0)
             env.reset(seed=1)  # reported once, at the first load
+            env.close()
+            again.reset(seed=0)  # the same network and speed in this process: not again
         lines = [str(w.message) for w in caught if issubclass(w.category, TightCurveWarning)]
         assert lines and all("\n" not in line for line in lines)
-        assert len(lines) == len(env.tight_curves)
+        assert len(lines) == len(env.tight_curves) == len(again.tight_curves)
         kink = next(line for line in lines if "lane east_0:" in line)
         _, radius, allowed = next(t for t in env.tight_curves if t[0] == "east_0")
         assert 5.0 < radius < 20.0 and allowed < 50.0 / 3.6
@@ -136,6 +141,7 @@ def test_loading_reports_each_curve_too_tight_for_the_speed_in_one_line(ring):
         assert np.all(np.diff(path.psi[k]) > -1e-3)
     finally:
         env.close()
+        again.close()
 
 
 @pytest.mark.slow
