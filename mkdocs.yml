@@ -65,6 +65,7 @@ nav:
   - Design:
       - Design decisions: design/decisions.md
       - Layout: design/layout.md
+      - The road interface: design/road-interface.md
       - Testing across machines: testing.md
   - Results:
       - results/index.md
