@@ -167,21 +167,35 @@ class Blend:
         The blended curve, ``(n, 2)`` [m], resampled every :data:`STEP_M`.
     """
 
-    STEP_M = 0.5
-    """Sampling step of the blend [m]."""
+    CURVE_STEP_M = 0.5
+    """Step of the blend parameter ``u`` between the curve's vertices [m]."""
+    STEP_M = 0.25
+    """Sampling step of the curve for the projection [m] (the error between samples,
+    ``κ d²/2``, under 0.7 mm at the 47° roundabout joins)."""
     WINDOW_M = 6.0
     """Half-length of the stretch searched around the car's last place on it [m]."""
 
     def __init__(self, k: int, pts: np.ndarray) -> None:
         self.k = k
-        arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))))
-        keep = np.concatenate(([True], np.diff(arc) > 1e-9))
-        pts, arc = pts[keep], arc[keep]
+        d = np.diff(pts, axis=0)
+        seg_len = np.hypot(d[:, 0], d[:, 1])
+        keep = seg_len > 1e-9
+        d, seg_len = d[keep], seg_len[keep]
+        pts = np.vstack((pts[:1], pts[1:][keep]))
+        heading = np.arctan2(d[:, 1], d[:, 0])  # per segment, highway-env frame (y down)
+        turn = np.array([wrap_angle(float(t)) for t in np.diff(heading)])
+        # ISO curvature (left +) at the inner vertices; the ends repeat their neighbours
+        kappa = -turn / (0.5 * (seg_len[1:] + seg_len[:-1]))
+        self.kappa = np.concatenate(([kappa[0]], kappa, [kappa[-1]]))
+        arc = np.concatenate(([0.0], np.cumsum(seg_len)))
+        self.arc = arc
+        """Arc length of the blend's vertices [m] (where :attr:`kappa` is given)."""
+        # the same polyline sampled every STEP_M, the tangent interpolated between
+        # the segments' midpoints, for the shared projection
         self.s = np.arange(int(arc[-1] / self.STEP_M) + 1) * self.STEP_M
         self.x = np.interp(self.s, arc, pts[:, 0])
         self.y = np.interp(self.s, arc, pts[:, 1])
-        self.heading = np.unwrap(np.arctan2(np.gradient(self.y), np.gradient(self.x)))
-        self.kappa = -np.gradient(self.heading, self.STEP_M)  # ISO curvature (left +)
+        self.heading = np.interp(self.s, 0.5 * (arc[1:] + arc[:-1]), np.unwrap(heading))
         self.cos, self.sin = tangents(self.heading)
         self.u = 0.0
         """Arc length of the car on the blend [m]."""
@@ -192,7 +206,7 @@ class Blend:
         length_m: float,
     ) -> Blend:  # fmt: skip
         """The blend from ``lane`` (car at ``s_m``) into ``nxt`` (car at ``s_next``)."""
-        u = np.arange(0.0, length_m + cls.STEP_M, cls.STEP_M)
+        u = np.arange(0.0, length_m + cls.CURVE_STEP_M, cls.CURVE_STEP_M)
         h_e = float(lane.heading_at(lane.length))
         end = np.asarray(lane.position(lane.length, 0.0), dtype=float)
         over = max(s_m - float(lane.length), 0.0)
@@ -207,16 +221,16 @@ class Blend:
             self.heading, self.cos, self.sin, self.STEP_M, self.WINDOW_M, True,
         )  # fmt: skip
         self.u = max(float(u), 0.0)
-        if self.u >= float(self.s[-1]) - 1e-6:
+        if self.u >= float(self.arc[-1]) - 1e-6:
             return None
         return float(lat), float(heading)
 
     def curvature_ahead(self, ds_m: float) -> float | None:
         """ISO curvature ``ds_m`` ahead of the car on the blend, ``None`` past it [1/m]."""
         u = self.u + ds_m
-        if u >= float(self.s[-1]):
+        if u >= float(self.arc[-1]):
             return None
-        return float(np.interp(u, self.s, self.kappa))
+        return float(np.interp(u, self.arc, self.kappa))
 
 
 class _LanePlan:

@@ -1214,10 +1214,11 @@ def report_tight_curves(
     """:func:`tight_curves` at ``speed_kph``, each warned once per process (one line per lane).
 
     A :class:`TightCurveWarning` per lane, once per ``(network, lane, set
-    speed)`` in a process however many envs load the network: the warnings
-    registry alone does not keep it to one, since any change of the warning
-    filters (libsumo's quiet import, ``catch_warnings`` in a batch worker)
-    clears what it has seen.
+    speed)`` in a process however many envs load the network (a batch
+    worker builds one env per run).  The warnings registry alone does not
+    keep it to one: every change of the warning filters clears what it has
+    seen, and each run's scoring leaves a ``catch_warnings`` block
+    (:mod:`sbw_eval.metrics.segments`), so every run's env warned again.
 
     Returns
     -------
