@@ -119,7 +119,7 @@ from envs.sumo_friction import RouteFriction, SurfacesArg
 from envs.sumo_net import (
     DEFAULT_NET_FILE,
     DEFAULT_ROUTE_FILE,
-    NO_CURVATURE,
+    OBSERVED,
     POSE_NOT_FINITE,
     LanePath,
     check_junction_mu,
@@ -178,7 +178,7 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         SBW vehicle and controller, with ``config.controller`` and
         ``config.actuator`` replaced if given (:class:`envs.ego.SbwEgo`).
     speed_kph, cruise
-        Set speed [km/h], 10 … 200, and IDM parameters of the cruise controller.
+        Set speed [km/h], 10 … 200, and the cruise controller's IDM parameters.
     lane_index, start_m
         Lane the ego starts in (0 = rightmost; ``None``: the middle, right of
         middle for an even count) and its arc length along it [m].
@@ -360,14 +360,13 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         self._speed_mps = v = speed_end if speed_end >= 0.0 or speed_end != speed_end else 0.0
         self._obs: np.ndarray | None = np.empty(N_OBS, dtype=np.float32)  # callers keep them
         done = route.place_and_observe(ego, v, self._obs)
+        if done != OBSERVED:  # no curvature ahead (a NaN arc length), or the pose is lost
+            self._obs = None
         self._lost = done == POSE_NOT_FINITE
         if self._lost:
             if not diverged:
                 raise SimulationError(f"the ego's pose is not finite {ego.pose}")
-            self._obs = None
             return StepEnd(diverged=True)
-        if done == NO_CURVATURE:  # no curvature ahead: the lookup refuses the NaN arc length
-            self._obs = None
         x, y, psi = route.placed()
         self._trail.append((x, y))
         if ego.steps % self._steps_per_tick == 0:
@@ -380,11 +379,8 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         )  # fmt: skip
 
     def _reward(self, end: StepEnd) -> float:
-        if self._lost:
-            return 0.0
-        route = self._road()
-        failed = end.left_road or end.collided
-        return lane_keeping_reward(route.offset_m, route.half_width_m, failed)
+        route, bad = self._road(), end.left_road or end.collided
+        return 0.0 if self._lost else lane_keeping_reward(route.offset_m, route.half_width_m, bad)
 
     def _step_observation(self) -> np.ndarray:
         return self._obs if self._obs is not None else self._observation()
