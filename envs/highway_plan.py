@@ -2,7 +2,7 @@
 
 :class:`PlanReference` is the road of :class:`envs.highway.SteerByWire`:
 the ego's start lane followed along its route (:class:`_LanePlan`), the
-reference blended across kinked joins (:class:`_Blend`, the cosine blend of
+reference blended across kinked joins (:class:`Blend`, the cosine blend of
 :mod:`envs.blend`), and the friction patches on highway-env roads
 (:class:`FrictionPatch`, :class:`LaneFriction`).  highway-env's frame: y
 down, headings clockwise.
@@ -10,6 +10,7 @@ down, headings clockwise.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.blend import cosine_blend
 from envs.ego import wrap_angle
+from envs.projection import project_polyline, tangents
 from sbw_eval.errors import ParameterError
 from sbw_eval.surfaces import SURFACE_MU, surface_mu
 from sbw_eval.validation import in_range
@@ -148,36 +150,63 @@ class LaneFriction:
         return found
 
 
-class _Blend:
-    """A blended reference across a kinked lane join: a polyline with headings and curvatures.
+class Blend:
+    """A blended reference across a kinked lane join: a sampled polyline with headings.
 
-    Use :meth:`make`; :meth:`locate` projects the car on it (hint-tracked)
-    and :meth:`curvature_ahead` reads its curvature ahead of the car.
+    Use :meth:`make`; :meth:`locate` projects the car on it with the one
+    polyline projection (:func:`envs.projection.project_polyline`, ends
+    clamped: past its end the car is back on a lane) and
+    :meth:`curvature_ahead` reads its curvature ahead of the car.  Frame:
+    highway-env's (y down).
+
+    Parameters
+    ----------
+    k
+        Plan index of the lane the blend leads into.
+    pts
+        The blended curve, ``(n, 2)`` [m], resampled every :data:`STEP_M`.
     """
 
-    STEP_M = 0.5
+    CURVE_STEP_M = 0.5
+    """Step of the blend parameter ``u`` between the curve's vertices [m]."""
+    STEP_M = 0.25
+    """Sampling step of the curve for the projection [m] (the error between samples,
+    ``κ d²/2``, under 0.7 mm at the 47° roundabout joins)."""
+    WINDOW_M = 6.0
+    """Half-length of the stretch searched around the car's last place on it [m]."""
 
     def __init__(self, k: int, pts: np.ndarray) -> None:
         self.k = k
-        self.pts = pts
         d = np.diff(pts, axis=0)
-        self.seg_len = np.hypot(d[:, 0], d[:, 1])
-        self.heading = np.arctan2(d[:, 1], d[:, 0])  # highway-env frame (y down)
-        turn = np.array([wrap_angle(float(t)) for t in np.diff(self.heading)])
+        seg_len = np.hypot(d[:, 0], d[:, 1])
+        keep = seg_len > 1e-9
+        d, seg_len = d[keep], seg_len[keep]
+        pts = np.vstack((pts[:1], pts[1:][keep]))
+        heading = np.arctan2(d[:, 1], d[:, 0])  # per segment, highway-env frame (y down)
+        turn = np.array([wrap_angle(float(t)) for t in np.diff(heading)])
         # ISO curvature (left +) at the inner vertices; the ends repeat their neighbours
-        kappa = -turn / (0.5 * (self.seg_len[1:] + self.seg_len[:-1]))
+        kappa = -turn / (0.5 * (seg_len[1:] + seg_len[:-1]))
         self.kappa = np.concatenate(([kappa[0]], kappa, [kappa[-1]]))
-        self.s = np.concatenate(([0.0], np.cumsum(self.seg_len)))
-        self.hint = 0
+        arc = np.concatenate(([0.0], np.cumsum(seg_len)))
+        self.arc = arc
+        """Arc length of the blend's vertices [m] (where :attr:`kappa` is given)."""
+        # the same polyline sampled every STEP_M, the tangent interpolated between
+        # the segments' midpoints, for the shared projection
+        self.s = np.arange(int(arc[-1] / self.STEP_M) + 1) * self.STEP_M
+        self.x = np.interp(self.s, arc, pts[:, 0])
+        self.y = np.interp(self.s, arc, pts[:, 1])
+        self.heading = np.interp(self.s, 0.5 * (arc[1:] + arc[:-1]), np.unwrap(heading))
+        self.cos, self.sin = tangents(self.heading)
         self.u = 0.0
+        """Arc length of the car on the blend [m]."""
 
     @classmethod
     def make(
         cls, k: int, lane: AbstractLane, s_m: float, nxt: AbstractLane, s_next: float,
         length_m: float,
-    ) -> _Blend:  # fmt: skip
+    ) -> Blend:  # fmt: skip
         """The blend from ``lane`` (car at ``s_m``) into ``nxt`` (car at ``s_next``)."""
-        u = np.arange(0.0, length_m + cls.STEP_M, cls.STEP_M)
+        u = np.arange(0.0, length_m + cls.CURVE_STEP_M, cls.CURVE_STEP_M)
         h_e = float(lane.heading_at(lane.length))
         end = np.asarray(lane.position(lane.length, 0.0), dtype=float)
         over = max(s_m - float(lane.length), 0.0)
@@ -187,31 +216,21 @@ class _Blend:
 
     def locate(self, position: np.ndarray) -> tuple[float, float] | None:
         """``(lateral, heading)`` of the car to the blend (lane convention), ``None`` past it."""
-        x, y = float(position[0]), float(position[1])
-        best, best_d = self.hint, np.inf
-        for i in range(max(self.hint - 2, 0), min(self.hint + 12, len(self.seg_len))):
-            p0 = self.pts[i]
-            t = (x - p0[0]) * np.cos(self.heading[i]) + (y - p0[1]) * np.sin(self.heading[i])
-            t = min(max(t, 0.0), float(self.seg_len[i]))
-            q = p0 + t * np.array([np.cos(self.heading[i]), np.sin(self.heading[i])])
-            d = float(np.hypot(x - q[0], y - q[1]))
-            if d < best_d:
-                best, best_d, along = i, d, t
-        self.hint = best
-        self.u = float(self.s[best]) + along
-        if self.u >= float(self.s[-1]) - 1e-6:
+        u, lat, heading = project_polyline(
+            float(position[0]), float(position[1]), self.u, self.s, self.x, self.y,
+            self.heading, self.cos, self.sin, self.STEP_M, self.WINDOW_M, True,
+        )  # fmt: skip
+        self.u = max(float(u), 0.0)
+        if self.u >= float(self.arc[-1]) - 1e-6:
             return None
-        h = float(self.heading[best])
-        p0 = self.pts[best]
-        lat = -np.sin(h) * (x - p0[0]) + np.cos(h) * (y - p0[1])  # highway-env's lateral sign
-        return float(lat), h
+        return float(lat), float(heading)
 
     def curvature_ahead(self, ds_m: float) -> float | None:
         """ISO curvature ``ds_m`` ahead of the car on the blend, ``None`` past it [1/m]."""
         u = self.u + ds_m
-        if u >= float(self.s[-1]):
+        if u >= float(self.arc[-1]):
             return None
-        return float(np.interp(u, self.s, self.kappa))
+        return float(np.interp(u, self.arc, self.kappa))
 
 
 class _LanePlan:
@@ -293,8 +312,9 @@ def _continuous_s(lane: AbstractLane, position: np.ndarray, s_prev_m: float) -> 
 class PlanReference:
     """The ego's reference in a highway-env scene: its plan of lanes, the car projected on it.
 
+    A :class:`envs.road.RoadPath` by station (distance along the plan).
     What :class:`envs.highway.SteerByWire` reads of the road: where the car
-    is on its plan (:meth:`project`: arc length, offset and heading to the
+    is on its plan (:meth:`track`: arc length, offset and heading to the
     reference, blended across kinked joins), the curvature ahead
     (:meth:`curvature`), μ under a point of the plan (:meth:`friction_at`)
     and whether the car has left the road (:meth:`off_road`).  Frames and
@@ -330,10 +350,35 @@ class PlanReference:
         """Arc length on the plan's current lane [m]."""
         self.distance_m = 0.0
         """Distance along the plan to the start of the current lane [m]."""
-        self.blend: _Blend | None = None
+        self.blend: Blend | None = None
         self.route_ended = False
         self.lat = self.lane_heading = self.lat_ref = self.heading_ref = 0.0
+        self._speed_mps = 0.0
 
+    # ------------------------------------------------------------------ envs.road.RoadPath
+    length_m = math.inf
+    """The plan is extended lane by lane on demand (:class:`envs.road.RoadPath`)."""
+
+    def project(self, x_m: float, y_m: float, s_hint_m: float) -> tuple[float, float, float]:
+        """:class:`envs.road.RoadPath`: the car at ISO ``(x, y)`` tracked along the plan.
+
+        ``(station, lateral offset left +, reference heading counter-clockwise)``
+        [m, m, rad]; the plan keeps its own hint (the lane the car is on), so
+        ``s_hint_m`` is not needed; the blend length follows the last
+        :meth:`track`'s speed.
+        """
+        self.track(np.array([x_m, -y_m]), self._speed_mps)
+        return self.distance_m + self.s_m, -self.lat_ref, -self.heading_ref
+
+    def curvature_at(self, s_m: float) -> float:
+        """:class:`envs.road.RoadPath`: ISO curvature at station ``s_m`` (ahead of the car)."""
+        return self.curvature(s_m - (self.distance_m + self.s_m))
+
+    def mu_at(self, s_m: float) -> float:
+        """:class:`envs.road.RoadPath`: μ at station ``s_m`` in the lane the car is in [-]."""
+        return self.friction_at(s_m - self.distance_m)[0]
+
+    # ------------------------------------------------------------------ tracking
     def update_lane(self, position: np.ndarray) -> None:
         """Lane of the plan's current road the car is in now (lane changes move it)."""
         self.lane_id = self._lane_id_at(position)
@@ -355,13 +400,32 @@ class PlanReference:
             lane = (lane[0], lane[1], self.lane_id)
         return self.friction.lookup(lane, where[1])
 
+    def front_axle_mu(self, s_front_m: np.ndarray) -> tuple[float | np.ndarray, list[str]]:
+        """μ (one value, or per sample) and surface per sample under the front axle.
+
+        ``s_front_m`` is the axle's arc length on the plan at each sample of a
+        decision (:func:`envs.ego.front_axle_arc_m`); one lookup when the
+        whole decision is on one patch.
+        """
+        mu_first, surf_first, patch_first = self.friction_at(float(s_front_m[0]))
+        _, surf_last, patch_last = self.friction_at(float(s_front_m[-1]))
+        if (
+            patch_first == patch_last
+            and surf_first == surf_last
+            and not self.edge_inside(float(s_front_m[0]), float(s_front_m[-1]))
+        ):  # one patch over the whole decision
+            return mu_first, [surf_first] * len(s_front_m)
+        where = [self.friction_at(float(s)) for s in s_front_m]
+        return np.array([w[0] for w in where]), [w[1] for w in where]
+
     def edge_inside(self, s0_m: float, s1_m: float) -> bool:
         """Whether a patch starts or ends on the plan's current road between two positions."""
         road = self.plan.lanes[self.k][:2]
         return self.friction.has_edge((road[0], road[1]), s0_m, s1_m)
 
-    def project(self, pos: np.ndarray, speed_mps: float) -> None:
+    def track(self, pos: np.ndarray, speed_mps: float) -> None:
         """Locate the car (at ``pos``) on its plan: lane, arc length, offset, heading error."""
+        self._speed_mps = speed_mps
         lane = self.plan.lane(self.k)
         assert lane is not None
         s_m, lat = _continuous_s(lane, pos, self.s_m)
@@ -403,7 +467,7 @@ class PlanReference:
         d_hdg = wrap_angle(float(nxt.heading_at(s_next)) - end_heading)
         if abs(float(lat_next) - float(lat)) <= KINK_OFFSET_M and abs(d_hdg) <= KINK_HEADING_RAD:
             return  # a smooth join (a blend under way goes on to its end)
-        self.blend = _Blend.make(
+        self.blend = Blend.make(
             self.k, lane, float(s_m), nxt, float(s_next),
             max(BLEND_MIN_M, BLEND_TIME_S * speed_mps),
         )  # fmt: skip
