@@ -7,6 +7,9 @@ allowed range, so every component reports bad input the same way.
 from __future__ import annotations
 
 import math
+import os
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -116,3 +119,36 @@ def finite_array(field: str, values: Any, ndim: int | None = None) -> npt.NDArra
         bad = int(np.flatnonzero(~np.isfinite(arr.ravel()))[0])
         raise ParameterError(field, f"must be finite everywhere; entry {bad} is {arr.ravel()[bad]}")
     return arr
+
+
+def output_file(field: str, value: str | Path | None) -> Path | None:
+    """Check, before any work is done, that an output file can be written at ``value``.
+
+    The folder must exist and take a new file (tried with a temporary file
+    that is removed at once); an existing file must be a writable file.
+    ``None`` (no file asked for) passes as ``None``.
+    """
+    if value is None:
+        return None
+    p = Path(value)
+    if p.exists() and p.is_dir():
+        raise ParameterError(field, f"{value} is a folder; give a file name")
+    parent = p.parent
+    for above in (parent, *parent.parents):
+        if above.exists():
+            if not above.is_dir():
+                raise ParameterError(field, f"{value} is under {above}, which is a file")
+            break
+    if not parent.is_dir():
+        raise ParameterError(field, f"folder {parent} does not exist")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise ParameterError(field, f"{value} exists and is not writable")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".sbw-eval-probe-", dir=parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as err:
+        raise ParameterError(
+            field, f"cannot write into folder {parent} ({err.strerror or err})"
+        ) from None
+    return p
