@@ -165,6 +165,14 @@ def cases_table(results: list[CaseResult]) -> pd.DataFrame:
     return pd.DataFrame([r.row for r in results])
 
 
+def cases_rows(results: list[CaseResult]) -> list[dict[str, Any]]:
+    """The rows of :func:`cases_table` ready for JSON: a figure that is NaN becomes ``None``."""
+    return [
+        {str(k): (None if isinstance(v, float) and np.isnan(v) else v) for k, v in r.items()}
+        for r in cases_table(results).to_dict(orient="records")
+    ]
+
+
 def cases_histories(results: list[CaseResult]) -> pd.DataFrame:
     """Long table of the time histories (angle, motor torque, stored energy) of all cases."""
     frames = []
