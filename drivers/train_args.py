@@ -9,11 +9,16 @@ from sbw_eval.surfaces import SURFACE_MU
 DEFAULT_TIMESTEPS = 262_144
 """Documented default budget [steps]: 128 rollouts of 2 × 1024 steps (README: measured time)."""
 
+ALGORITHMS = ("ppo", "bc")
+"""Training algorithms: ``ppo`` on ``sbw/Road-v0``, ``bc`` (behaviour cloning of a batch folder)."""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The training options (shared by ``python -m drivers.train`` and ``sbw-eval train``)."""
     parser.add_argument("--out", required=True, help="bundle folder to write")
-    parser.add_argument("--algo", default="ppo", choices=["ppo", "bc"], help="ppo or bc")
+    parser.add_argument(
+        "--algo", default="ppo", choices=ALGORITHMS, help=", ".join(ALGORITHMS)
+    )
     parser.add_argument(
         "--from", dest="from_dir", default=None, help="bc: batch folder whose histories to clone"
     )
