@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 from sbw_eval.batch.layout import AXIS_OVERRIDES, CONTROLLERS_FILE, manifest_path
-from sbw_eval.cli import _axis_overrides, build_parser, main
+from sbw_eval.cli import build_parser, main
+from sbw_eval.cli.batch_runs import axis_overrides
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.actuators import ACTUATORS
 from sbw_eval.stack.controllers.builtin import BUILT_INS
@@ -43,7 +44,7 @@ def test_axis_overrides_replace_the_sweep_axes() -> None:
         ["batch", str(SMOKE), "--out", "x", "--surfaces", "ice", "--controllers",
          f"proposed,{PLUGIN}", "--seeds", "3,4", "--speeds-kph", "60"]
     )  # fmt: skip
-    overrides = _axis_overrides(args)
+    overrides = axis_overrides(args)
     assert overrides == {
         "surfaces": ["ice"], "speeds_kph": [60.0], "controllers": ["proposed", PLUGIN],
         "seeds": [3, 4],
@@ -66,7 +67,7 @@ def test_bad_axis_values_are_refused_before_anything_runs(
     args = build_parser().parse_args(["batch", str(SMOKE), "--out", str(tmp_path / "o"), flag,
                                       value])  # fmt: skip
     with pytest.raises((ConfigFileError, ParameterError), match=match):
-        load_sweep(SMOKE, _axis_overrides(args))
+        load_sweep(SMOKE, axis_overrides(args))
     assert main(["batch", str(SMOKE), "--out", str(tmp_path / "o"), flag, value]) == 2
     assert not (tmp_path / "o").exists()
 
