@@ -3,7 +3,7 @@
 Every sub-command validates its arguments before doing any work; on bad input
 it prints ``error: <field>: <what is allowed>`` to stderr, exits with status 2
 and writes no file.  ``--json`` prints a stable machine-readable object
-(documented in the README) instead of tables.
+(docs/reference/json.md) instead of tables.
 
 The package: :mod:`~sbw_eval.cli.app` (the parser from its command modules,
 and :func:`main`), :mod:`~sbw_eval.cli.common` (console, JSON, tables, the
