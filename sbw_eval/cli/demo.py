@@ -65,9 +65,8 @@ def show_studies(studies: DemoStudies) -> None:
     comparison = studies.comparison
     title = f"Hands-off return test at {comparison['return_speed_kph']:g} km/h, every controller"
     out.print(table(title, comparison["return_test"], RETURN_COLUMNS))
-    title = (
-        f"Flip test at {comparison['flip_speed_kph']:g} km/h (1 N·m for 1.5 s, then hands off)"
-    )
+    flip_kph = comparison["flip_speed_kph"]
+    title = f"Flip test at {flip_kph:g} km/h (1 N·m for 1.5 s, then hands off)"
     out.print(table(title, comparison["flip_test"], FLIP_COLUMNS))
     title = "Torque hysteresis of the proposed controller, direct drive and geared motor"
     out.print(table(title, comparison["hysteresis"], HYSTERESIS_COLUMNS))

@@ -118,7 +118,7 @@ def test_the_commands_keep_their_order_and_modules() -> None:
 
 
 def _doc_lists(text: str) -> Iterator[tuple[str, ...]]:
-    """The name lists of a docs page: ``{a,b}``, ``a\\|b`` and runs of three or more ``a``."""
+    r"""The name lists of a page: ``{a,b}``, ``a\|b``, three or more backticked names in a row."""
     for m in re.finditer(r"\{([\w/.-]+(?:,[\w/.-]+)+)\}", text):
         yield tuple(m.group(1).split(","))
     for m in re.finditer(r"(?<![\w`])([a-z][\w-]*(?:\\\|[a-z][\w-]*)+)(?![\w`])", text):
