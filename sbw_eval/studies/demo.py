@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
@@ -26,6 +26,9 @@ import scenarios
 from sbw_eval.errors import ParameterError
 from sbw_eval.studies.return_test import ReturnTestResult
 from sbw_eval.validation import in_range, output_file, positive_int
+
+if TYPE_CHECKING:
+    from sbw_eval.batch.engine import BatchSummary
 
 DEFAULT_SWEEP = Path(scenarios.__file__).resolve().parent / "sweeps" / "default.toml"
 """The shipped sweep of the main job."""
@@ -62,7 +65,7 @@ class DemoOptions:
 
     out: Path
     speed_kph: float = 80.0
-    sweep: str | Path | None = field(default=DEFAULT_SWEEP)
+    sweep: str | Path | None = DEFAULT_SWEEP
     workers: int = 2
 
     def __post_init__(self) -> None:
@@ -137,8 +140,8 @@ class DemoResult:
 
     studies: DemoStudies
     files: list[Path]
-    batch: Any | None = None
-    """The sweep's :class:`BatchSummary`; ``None`` without a sweep."""
+    batch: BatchSummary | None = None
+    """The sweep's summary; ``None`` without a sweep."""
     report: tuple[Path, Path] | None = None
 
 
