@@ -20,10 +20,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.stack.rack_loop import schedule_rack_gains
+from sbw_eval.stack.rack_loop import (
+    UNSTABLE,
+    RackLoopDesign,
+    min_margin_over_speeds,
+    schedule_rack_gains,
+)
 from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.surfaces import NETWORK_SURFACE
 from scenarios.schema import SURFACE_PLACEHOLDER, Scenario
@@ -34,7 +40,8 @@ def _common(scenario: Scenario) -> dict[str, Any]:
 
     The rack gains are scheduled for a slow rack sensor at the scenario's lowest
     speed (:func:`sbw_eval.stack.rack_loop.schedule_rack_gains`; nominal sensors
-    unchanged).
+    unchanged), and a rack loop the schedule leaves unstable holds the parameter
+    update (:func:`hold_if_unstable`).
     """
     config = SbwConfig(
         controller=scenario.controller,
@@ -43,11 +50,47 @@ def _common(scenario: Scenario) -> dict[str, Any]:
     )
     speeds = [scenario.speed.start_kph, *(v for _, v in scenario.speed.profile or ())]
     config = schedule_rack_gains(config, min(speeds) / 3.6)
+    config = hold_if_unstable(config, min(speeds) / 3.6, max(speeds) / 3.6)
     return {
         "config": config,
         "duration_s": scenario.duration_s,
         "decision_hz": scenario.decision_hz,
     }
+
+
+def hold_if_unstable(config: SbwConfig, speed_min_mps: float, speed_max_mps: float) -> SbwConfig:
+    """``config`` with its parameter update held where its rack loop is unstable.
+
+    The rack-loop analysis (:func:`sbw_eval.stack.rack_loop.min_margin_over_speeds`
+    over the run's speed range) is made before the run.  Where it calls the loop
+    unstable the rack may run away from the hand wheel; the road estimate of
+    such a rack is not a road's, and the update would carry it into the feel as
+    if the chapter-5 margins covered it.  The update is then held at its initial
+    design for the whole run (:attr:`sbw_eval.stack.update.UpdateParams.hold`:
+    ρ = 1 and the γ (6.6) picks for it, the nominal road's passive rendering);
+    the run goes ahead and its segments carry ``loop_verdict = unstable``.
+
+    Parameters
+    ----------
+    config
+        Whole-vehicle configuration (after the rack-gain schedule).
+    speed_min_mps, speed_max_mps
+        Speed range of the run [m/s].
+
+    Returns
+    -------
+    SbwConfig
+        ``config`` itself when the loop is stable or its controller does not
+        use the update; else a copy with ``update.hold = True``.
+    """
+    if not config.feel_controller().uses_update or config.update.hold:
+        return config
+    lo = min(max(speed_min_mps, 0.0), 100.0)
+    hi = min(max(speed_max_mps, lo), 100.0)
+    res = min_margin_over_speeds(RackLoopDesign.from_config(config), lo, hi)
+    if res.verdict != UNSTABLE:
+        return config
+    return replace(config, update=replace(config.update, hold=True))
 
 
 def road_env(scenario: Scenario) -> Any:

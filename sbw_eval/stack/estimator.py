@@ -85,6 +85,29 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   estimate-projection form of a constrained Kalman filter (Simon 2010,
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
+* **No update without information.**  An online excitation measure gates the
+  filter: ``θ_exc,online``, the exponentially weighted RMS of ``θ_r,sen``
+  about its exponentially weighted mean over ``excitation_time_constant_s``
+  (:func:`excitation_step`).  It is the causal counterpart of the segment's
+  ``θ_exc`` of :mod:`sbw_eval.metrics.identifiability` (the RMS of the
+  stiffness column left after a constant, damping and sign: for a rack
+  weaving about its centre the projections on ``θ̇`` and ``sgn θ̇`` vanish, so
+  what is left is the RMS about the mean).  Taken over a window of 0.5 s it
+  is local and reads lower than the segment's figure (0.50–0.83 of the RMS
+  of a 0.3 Hz weave over a cycle, 0.22–0.56 of a 0.15 Hz one, 0.87–1.03 at
+  1 Hz): the gate closes before the segment rule would call a stretch
+  unidentifiable, never after (a 0.15 Hz weave keeps it open from a rack
+  amplitude of 0.064 rad; the studies' weaves are 0.2–1.4 rad).  The threshold is the
+  segment's, ``excitation_threshold_rad`` = 0.01 rad
+  (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`).  At or above the
+  speed gate and below the threshold neither the measurement update nor the
+  random walk (4.13) runs: the estimate **and its covariance** hold.  Without
+  the gate a straight road left ``P`` to grow by ``R_1`` per sample and the
+  next poorly excited samples (a hands-on straight: the rack's stiction band,
+  the sensor's rounding) moved ``Δ̂_k`` with a gain that nothing in them
+  justified.  The kernel's parameter update holds its ρ's and γ on the same
+  gate (:mod:`sbw_eval.stack.update`).  Below the speed gate nothing changes
+  (the walk alone runs, as before).
 
 Two implementations: :class:`RoadEstimator`, the reference on
 ``filterpy.kalman.KalmanFilter`` (time-varying ``H`` set each step), and the
@@ -121,6 +144,10 @@ INPUT_COLUMNS = ("time_s", "rack_torque_nm", "rack_angle_rad", "speed_mps")
 """Columns :func:`estimate_offline` needs, in [s], [N·m], [rad] (rack steer), [m/s]."""
 
 FloatArray = npt.NDArray[np.float64]
+
+EXCITATION_THRESHOLD_RAD = 0.01
+"""Default least online excitation of the gate [rad]: the identifiability threshold
+(:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`, which imports this module)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -171,6 +198,16 @@ class EstimatorParams:
         Lower bound of ``Δ̂_k`` [-], >= 0 (projection after each update): a
         saturated tyre offers no lateral stiffness, it does not pull the rack
         further; below that bound the reading is outside the physical range.
+    excitation_threshold_rad
+        Least online excitation (:func:`excitation_step`) at which the filter
+        updates [rad], >= 0; 0 switches the gate off.  Default
+        :data:`EXCITATION_THRESHOLD_RAD` (0.01 rad), the identifiability
+        threshold of a segment.
+    excitation_time_constant_s
+        Time constant of the excitation measure's exponential window [s], > 0.
+        Default 0.5 s: a weave's turning points stay above the threshold
+        (a 0.15 Hz, 0.2 rad rack weave reads 0.031 rad at its slowest), and
+        the gate closes 4.5 s after a 1.4 rad weave stops at the centre.
     """
 
     inertia_walk_std_kgm2: float = 2.7e-7
@@ -191,6 +228,8 @@ class EstimatorParams:
     min_damping_nms_per_rad: float = 0.0
     min_friction_nm: float = 0.0
     min_stiffness_ratio: float = 0.0
+    excitation_threshold_rad: float = EXCITATION_THRESHOLD_RAD
+    excitation_time_constant_s: float = 0.5
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -220,6 +259,12 @@ class EstimatorParams:
         non_negative("min_damping_nms_per_rad", self.min_damping_nms_per_rad)
         non_negative("min_friction_nm", self.min_friction_nm)
         in_range("min_stiffness_ratio", self.min_stiffness_ratio, 0.0, 1.0)
+        non_negative("excitation_threshold_rad", self.excitation_threshold_rad)
+        positive("excitation_time_constant_s", self.excitation_time_constant_s)
+
+    def excitation_pole(self) -> float:
+        """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
+        return float(np.exp(-self.sample_time_s / self.excitation_time_constant_s))
 
     def prefilter_pole(self) -> float:
         """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
@@ -282,7 +327,10 @@ class RoadEstimate:
     innovation_nm
         ``Y − H X̂[h-1]`` [N·m]; 0 when the update was skipped.
     updated
-        Whether the measurement update ran (speed at or above the gate).
+        Whether the measurement update ran (speed at or above the gate and
+        excited).
+    excitation_rad
+        The online excitation measure of the gate (:func:`excitation_step`) [rad].
     """
 
     inertia_kgm2: float
@@ -293,11 +341,58 @@ class RoadEstimate:
     lateral_stiffness_nm_per_rad: float
     innovation_nm: float
     updated: bool
+    excitation_rad: float = float("nan")
 
     @property
     def stiffness_nm_per_rad(self) -> float:
         """Estimated lateral stiffness ``Δ̂_k K̄_r(v)`` [N·m/rad]."""
         return self.stiffness_ratio * self.lateral_stiffness_nm_per_rad
+
+
+@njit
+def excitation_step(
+    mean: float, var: float, theta: float, pole: float
+) -> tuple[float, float, float]:
+    """One sample of the online excitation: exponentially weighted RMS about the mean.
+
+    Parameters
+    ----------
+    mean, var
+        Exponentially weighted mean [rad] and variance about it [rad²] so far.
+    theta
+        Sensed rack steer of this sample [rad].
+    pole
+        ``p = exp(−T/τ)`` of the window (:meth:`EstimatorParams.excitation_pole`).
+
+    Returns
+    -------
+    tuple of float
+        The new mean [rad], variance [rad²] and the excitation ``sqrt(var)`` [rad].
+
+    Notes
+    -----
+    The incremental form of the exponentially weighted variance, ``d = θ − mean``,
+    ``mean += (1 − p) d``, ``var = p (var + (1 − p) d²)``: algebraically the
+    weighted mean square less the squared mean, without their cancellation (a
+    rack held still reads exactly 0).
+    """
+    d = theta - mean
+    mean = mean + (1.0 - pole) * d
+    var = pole * (var + (1.0 - pole) * d * d)
+    return mean, var, np.sqrt(var)
+
+
+@njit
+def excitation_series(theta: FloatArray, pole: float) -> FloatArray:
+    """:func:`excitation_step` over a record, from rest at its first sample [rad]."""
+    n = theta.shape[0]
+    out = np.empty(n)
+    if n == 0:
+        return out
+    mean, var = theta[0], 0.0
+    for k in range(n):
+        mean, var, out[k] = excitation_step(mean, var, theta[k], pole)
+    return out
 
 
 @njit
@@ -545,6 +640,24 @@ def kalman_batch(
         State after each sample (m, n), diagonal of ``P`` after each sample
         (m, n), the final state (n,) and the final covariance (n, n).
     """
+    return kalman_batch_gated(
+        x0, P0, h_rows, ys, active, np.zeros(ys.shape[0], dtype=np.bool_), q_diag, r, lower
+    )
+
+
+@njit
+def kalman_batch_gated(
+    x0: FloatArray,
+    P0: FloatArray,
+    h_rows: FloatArray,
+    ys: FloatArray,
+    active: npt.NDArray[np.bool_],
+    held: npt.NDArray[np.bool_],
+    q_diag: FloatArray,
+    r: float,
+    lower: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`kalman_batch` with the excitation gate: where ``held`` (m,) state and ``P`` hold."""
     m = ys.shape[0]
     n = x0.shape[0]
     xs = np.empty((m, n))
@@ -552,7 +665,9 @@ def kalman_batch(
     x = x0.copy()
     P = P0.copy()
     for k in range(m):
-        if active[k]:
+        if held[k]:
+            pass  # no update without information: the estimate and P hold
+        elif active[k]:
             x, P = kalman_step(x, P, h_rows[k], ys[k], q_diag, r)
             project_into(x, lower)
         else:
@@ -683,6 +798,8 @@ class RoadEstimator:
         self._pole = p.prefilter_pole()
         self._lower = p.lower_bounds()
         self._tyre = self.load_model.tyre_damping_table()
+        self._exc: tuple[float, float] | None = None  # the gate starts at rest at sample 0
+        self._exc_pole = p.excitation_pole()
 
     @property
     def state(self) -> FloatArray:
@@ -742,7 +859,13 @@ class RoadEstimator:
         m = self.load_model
         kbar = float(lateral_stiffness(speed, m.a1_m2, m.a2_s2, m.a3_kgm2))
         innovation = 0.0
-        updated = speed >= p.min_speed_mps
+        if self._exc is None:
+            self._exc = (theta, 0.0)
+        mean, var, excitation = excitation_step(self._exc[0], self._exc[1], theta, self._exc_pole)
+        self._exc = (mean, var)
+        fast = speed >= p.min_speed_mps
+        excited = excitation >= p.excitation_threshold_rad
+        updated = fast and excited
         h, y = regression(
             torque,
             theta,
@@ -762,7 +885,8 @@ class RoadEstimator:
             x_now = self.kf.x[:, 0]
             project_into(x_now, self._lower)  # physical range of M_r, b_r, F_r, Δ_k
             self.kf.x = x_now.reshape(N_STATE, 1)
-        self.kf.predict()  # (4.13)
+        if excited or not fast:
+            self.kf.predict()  # (4.13); estimate and P held without excitation
         x = self.kf.x[:, 0]
         return RoadEstimate(
             inertia_kgm2=float(x[I_INERTIA]),
@@ -773,6 +897,7 @@ class RoadEstimator:
             lateral_stiffness_nm_per_rad=kbar,
             innovation_nm=innovation,
             updated=bool(updated),
+            excitation_rad=float(excitation),
         )
 
 
@@ -901,7 +1026,8 @@ def estimate_offline(
         ``omega_iir_rad_s``, ``accel_rad_s2``, ``lateral_stiffness_nm_per_rad``,
         ``inertia_kgm2``, ``damping_nms_per_rad``, ``friction_nm``,
         ``stiffness_ratio``, ``stiffness_ratio_std``, ``stiffness_nm_per_rad``
-        (``Δ̂_k K̄_r``), ``innovation_nm`` and ``updated``.
+        (``Δ̂_k K̄_r``), ``innovation_nm``, ``updated`` and ``excitation_rad``
+        (the gate's measure, :func:`excitation_step`).
 
     Raises
     ------
@@ -931,6 +1057,7 @@ def estimate_offline(
     speed = cols["speed_mps"]
     _, omega, accel = rack_signals(t, angle, sens.iir_gamma)
     m = t.shape[0]
+    excitation = excitation_series(angle, p.excitation_pole())
     if engine == "filterpy":
         est = RoadEstimator(p, model)
         states = np.empty((m, N_STATE))
@@ -963,12 +1090,15 @@ def estimate_offline(
         )
         hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
         x0 = p.initial_state()
-        states, pdiag, _, _ = kalman_batch(
+        held = (speed >= p.min_speed_mps) & (excitation < p.excitation_threshold_rad)
+        updated = updated & ~held
+        states, pdiag, _, _ = kalman_batch_gated(
             x0,
             p.initial_covariance(),
             hs,
             ys,
             updated,
+            held,
             p.process_variances(),
             p.measurement_variance_nm2,
             p.lower_bounds(),
@@ -992,6 +1122,7 @@ def estimate_offline(
             "stiffness_nm_per_rad": states[:, I_RATIO] * kbar,
             "innovation_nm": innov,
             "updated": np.asarray(updated, dtype=bool),
+            "excitation_rad": excitation,
         }
     )
 

@@ -89,6 +89,7 @@ from sbw_eval.stack.controllers.plugin import (
 )
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
+    excitation_step,
     kalman_step_decoupled,
     kalman_step_inplace,
     prefilter_into,
@@ -196,7 +197,14 @@ C_ACT_KIND = C_TS_USED + 1
 """Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS` index)."""
 C_ACT_P = C_ACT_KIND + 1
 """First of the ``N_ACT_PARAMS`` actuator parameters (``as_array`` of its dataclass)."""
-N_CFG = C_ACT_P + N_ACT_PARAMS
+C_EXC_MIN, C_EXC_POLE = C_ACT_P + N_ACT_PARAMS, C_ACT_P + N_ACT_PARAMS + 1
+"""Excitation gate of the estimator and the update: the least online rack-steer
+excitation [rad] (0: no gate) and the pole of its exponential window [-]
+(:class:`~sbw_eval.stack.estimator.EstimatorParams`)."""
+C_UPD_HOLD = C_EXC_POLE + 1
+"""1 if the parameter update is held at its initial ρ = 1 design for the whole run
+(:attr:`~sbw_eval.stack.update.UpdateParams.hold`: a rack loop judged unstable)."""
+N_CFG = C_UPD_HOLD + 1
 
 # inputs per sample --------------------------------------------------------------------
 (I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
@@ -222,14 +230,14 @@ OUT_NAMES = (
     "speed_mps", "mu", "kbar_nm_per_rad",
     "est_damping_nms_per_rad", "est_friction_nm", "est_stiffness_ratio",
     "rho_d", "rho_f", "rho_k", "gamma", "margin_5_33a", "margin_5_35", "update_reduced",
-    "theta0_rad",
+    "theta0_rad", "est_excitation_rad",
 )  # fmt: skip
 (O_THETA, O_OMEGA, O_SEN, O_IIR, O_TSW, O_TMOT, O_TF, O_TADD,
  O_RK, O_RK_OMEGA, O_RK_SEN, O_RK_TM, O_RK_LOAD, O_RK_DIST, O_KHAT,
  O_FYF, O_MZF, O_ALPHA, O_AY_, O_YAW, O_SPEED, O_MU, O_KBAR,
  O_EST_B, O_EST_F, O_EST_K, O_RHO_D, O_RHO_F, O_RHO_K, O_GAMMA, O_M33A, O_M35, O_REDUCED,
- O_THETA0) = range(34)  # fmt: skip
-N_OUT = 34
+ O_THETA0, O_EXC) = range(35)  # fmt: skip
+N_OUT = 35
 
 
 @njit_borrowed
@@ -402,7 +410,10 @@ K_WS_VOUT = K_WS_KWORK + 24
 """Workspace: the vehicle's outputs of a sample (8)."""
 K_WS_SIG = K_WS_VOUT + 8
 """Workspace: the signals passed to the controller's step (``N_SIG``)."""
-N_KSTATE = K_WS_SIG + N_SIG
+K_EXC_MEAN, K_EXC_VAR = K_WS_SIG + N_SIG, K_WS_SIG + N_SIG + 1
+"""Exponentially weighted mean [rad] and variance [rad²] of the sensed rack steer
+(the excitation gate, :func:`~sbw_eval.stack.estimator.excitation_step`)."""
+N_KSTATE = K_EXC_VAR + 1
 
 
 @njit
@@ -506,6 +517,7 @@ def init_state(
         for j in range(4):
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
+        st[K_EXC_MEAN] = st[K_RK_SEN_PREV]  # the gate starts at rest (variance 0)
         for j in range(MAX_STATE):
             st[K_CTRL_X + j] = c[C_CTRL_X0 + j]
         st[K_LAST_SPEED] = -1.0
@@ -835,7 +847,8 @@ def run_scenario(
     base = c[C_BASE_BM : C_BASE_BM + 4]
     q = c[C_Q : C_Q + 4]
     lower = c[C_EST_LOWER : C_EST_LOWER + 4]
-    uses_update = c[C_CTRL_UPDATE] > 0.5
+    uses_update = c[C_CTRL_UPDATE] > 0.5 and c[C_UPD_HOLD] < 0.5
+    exc_min, exc_pole = c[C_EXC_MIN], c[C_EXC_POLE]
     update_every = max(1, int(c[C_UPD_EVERY]))
     gamma_rule = int(c[C_UPD_GAMMA_RULE])
     use_inertia = c[C_EST_USE_INERTIA] > 0.5
@@ -888,6 +901,7 @@ def run_scenario(
     k_hat, t_mr_prev, theta0 = st[K_KHAT], st[K_TMR_PREV], st[K_THETA0]
     gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
     hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
+    exc_mean, exc_var = st[K_EXC_MEAN], st[K_EXC_VAR]
     stopped = st[K_DIVERGED] >= 0.0
     for k in range(m):
         if stopped:
@@ -944,7 +958,11 @@ def run_scenario(
             use_inertia, c[C_EST_DEADBAND], b_tyre,
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
-        if speed >= c[C_EST_MIN_SPEED]:
+        exc_mean, exc_var, excitation = excitation_step(exc_mean, exc_var, rk_sen, exc_pole)
+        excited = excitation >= exc_min
+        if speed >= c[C_EST_MIN_SPEED] and not excited:
+            pass  # no update without information: X̂ and P hold
+        elif speed >= c[C_EST_MIN_SPEED]:
             if use_inertia:
                 kalman_step_inplace(x, p_cov, h_row, y, q, c[C_EST_R], kwork)
             else:
@@ -956,7 +974,7 @@ def run_scenario(
             for j in range(4):
                 p_cov[j, j] += q[j]  # (4.13) prediction only
         # --- parameter update (6.2)-(6.6)
-        if uses_update and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
+        if uses_update and excited and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
             limited_ratios(
                 x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
             )  # (6.3)
@@ -1034,6 +1052,7 @@ def run_scenario(
         out[s, k, O_M35] = m35
         out[s, k, O_REDUCED] = reduced
         out[s, k, O_THETA0] = theta0
+        out[s, k, O_EXC] = excitation
         out[s, k, O_TSW] = t_sw
         tsw_prev = t_sw
         t_mr_prev = t_mr  # the controllers know their command only
@@ -1056,6 +1075,7 @@ def run_scenario(
         st[K_SAMPLE] = sample + m
         st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
         st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
+        st[K_EXC_MEAN], st[K_EXC_VAR] = exc_mean, exc_var
         if m > 0 and st[K_CALL_DIVERGED] < 0:
             for j in range(N_OUT):
                 st[K_LAST + j] = out[s, m - 1, j]

@@ -329,6 +329,9 @@ class SbwConfig:
         c[K.C_UPD_GAMMA_RULE] = GAMMA_RULES.index(u.gamma_rule)
         c[K.C_EST_PF_POLE] = e.prefilter_pole()
         c[K.C_EST_LOWER : K.C_EST_LOWER + 4] = e.lower_bounds()
+        c[K.C_EXC_MIN] = e.excitation_threshold_rad
+        c[K.C_EXC_POLE] = e.excitation_pole()
+        c[K.C_UPD_HOLD] = float(u.hold)
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[K.C_BASE_BM : K.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
         c[K.C_DIVERGE] = self.diverge_rad
@@ -666,7 +669,11 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         sen_prev, rk_sen_prev = sen, rk_sen
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        if ctrl.uses_update and v_kph >= u.min_speed_kph and k % update_every == 0:
+        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
+        if (
+            ctrl.uses_update and not u.hold and excited and v_kph >= u.min_speed_kph
+            and k % update_every == 0
+        ):  # fmt: skip  (held without excitation, and for a loop judged unstable)
             limited_ratios(
                 e.damping_nms_per_rad,
                 e.friction_nm,
@@ -723,6 +730,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             K.O_EST_F: e.friction_nm, K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho_arr[0],
             K.O_RHO_F: rho_arr[1], K.O_RHO_K: rho_arr[2], K.O_GAMMA: gamma, K.O_M33A: m33a,
             K.O_M35: m35, K.O_REDUCED: reduced, K.O_THETA0: theta0, K.O_TSW: t_sw,
+            K.O_EXC: e.excitation_rad,
         }  # fmt: skip
         for j, v in values.items():
             out[k, j] = v

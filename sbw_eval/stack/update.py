@@ -13,6 +13,14 @@ three ratios are scaled down by the largest factor that makes one passive
 (×0.999) and the event is flagged.
 Below 10 km/h nothing is updated: the last applied set is held.
 
+**No update without information.**  The kernel also holds the ρ's and γ while
+the estimator's online excitation is below its threshold
+(:func:`sbw_eval.stack.estimator.excitation_step`, the estimator's gate): a
+straight road keeps the rendering of the last excited stretch.  With
+``UpdateParams.hold`` (a rack loop judged unstable before the run,
+:mod:`sbw_eval.stack.rack_loop`) the update never runs: ρ = 1 and its γ for the
+whole run.
+
 :func:`update_step` is the compiled per-sample form used by the kernel; it
 reproduces :func:`sbw_eval.stack.passivity.select_gamma` (the reference) on
 precomputed ``E_F(γ)`` and effective-damping factors, which
@@ -64,6 +72,13 @@ class UpdateParams:
     gamma_rule
         γ criterion (:data:`sbw_eval.stack.passivity.GAMMA_RULES`):
         ``capacity`` (default, Fig. 6.1) or ``rendered`` (the literal (6.5)).
+    hold
+        Hold the update for the whole run at its initial design (ρ = 1 and
+        the γ (6.6) picks for it, the nominal road's passive rendering) [bool].
+        Set by the scenario adapters for a configuration whose rack loop the
+        analysis calls unstable (``scenarios.adapters``): the road estimate
+        of a rack that does not follow its command is not carried into the
+        feel.
     """
 
     rho_floor: float = 0.3
@@ -72,8 +87,11 @@ class UpdateParams:
     min_speed_kph: float = UPDATE_MIN_SPEED_KPH
     period_s: float = 0.01
     gamma_rule: str = "capacity"
+    hold: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.hold, bool):
+            raise ParameterError("hold", f"must be True or False, got {self.hold!r}")
         if self.gamma_rule not in GAMMA_RULES:
             raise ParameterError(
                 "gamma_rule", f"must be one of {list(GAMMA_RULES)}, got {self.gamma_rule!r}"

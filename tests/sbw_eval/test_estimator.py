@@ -7,11 +7,13 @@ from filterpy.kalman import KalmanFilter
 
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.estimator import (
+    EXCITATION_THRESHOLD_RAD,
     INPUT_COLUMNS,
     TABLE1_SAMPLE_TIME_S,
     EstimatorParams,
     RoadEstimator,
     estimate_offline,
+    excitation_series,
     kalman_batch,
     kalman_step,
     prefilter_rows,
@@ -21,6 +23,7 @@ from sbw_eval.stack.estimator import (
 )
 from sbw_eval.stack.lateral_load import LateralLoadModel
 from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
+from sbw_eval.stack.truth import DEFAULT_MIN_EXCITATION_RAD
 
 MODEL = LateralLoadModel.from_vehicle()
 SPEED = 35 / 3.6
@@ -178,7 +181,9 @@ def test_estimate_converges_on_known_linear_rack(ratio):
     settled = t >= 2.0
     assert np.all(np.abs(s[settled] / ratio - 1.0) < 0.10)
     assert abs(s[-1] / ratio - 1.0) < 0.05
-    assert np.all(out["updated"])
+    # updated throughout once the weave has moved the rack (the excitation gate opens
+    # within the first samples of a weave from rest)
+    assert np.all(out["updated"][t >= 0.05])
     # b and F stay sane (they freeze near where the data put them, SPEC trap)
     assert 0.0 < out["damping_nms_per_rad"].iloc[-1] < 1.0
     assert 0.5 < out["friction_nm"].iloc[-1] < 3.0
@@ -219,7 +224,7 @@ def test_compiled_engine_reproduces_reference():
 
 
 def test_speed_gate_holds_estimate_and_grows_covariance():
-    est = RoadEstimator()
+    est = RoadEstimator(EstimatorParams(excitation_threshold_rad=0.0))  # the speed gate alone
     x0, p0 = est.state, est.covariance
     e = est.update(10.0, 0.3, 1.0, 0.0, 1.0)  # 3.6 km/h < 10 km/h
     assert not e.updated and e.innovation_nm == 0.0
@@ -542,3 +547,65 @@ def test_stiffness_ratio_never_leaves_its_physical_range():
         assert (out["stiffness_ratio"] >= 0.0).all()
         assert out["stiffness_ratio"].iloc[-1] < 0.05
         assert (out["stiffness_ratio"] == 0.0).mean() > 0.5  # held at the bound
+
+
+def test_excitation_measure_is_the_rms_about_the_mean_of_a_weave():
+    """The online measure of a weave about the centre: a local, lower reading of its RMS."""
+    t = np.arange(20_000) * 1e-3
+    amp = 0.05
+    theta = amp * np.sin(2 * np.pi * 0.3 * t)
+    exc = excitation_series(theta, EstimatorParams().excitation_pole())
+    late = exc[t >= 10.0]
+    rms = amp / np.sqrt(2)  # the segment's θ_exc of this weave
+    # a causal window of 0.5 s reads 0.50-0.83 of it at 0.3 Hz (conservative: it closes first)
+    assert 0.45 * rms < late.min() and late.max() < 0.9 * rms
+    exc_slow = excitation_series(
+        0.2 * np.sin(2 * np.pi * 0.15 * t), EstimatorParams().excitation_pole()
+    )
+    assert exc_slow[t >= 10.0].min() > EXCITATION_THRESHOLD_RAD  # a slow weave stays open
+    assert excitation_series(np.full(100, 0.3), 0.99).max() == 0.0  # a held rack: none
+    assert EXCITATION_THRESHOLD_RAD == DEFAULT_MIN_EXCITATION_RAD  # the identifiability rule
+
+
+def test_excitation_gate_holds_estimate_and_covariance_on_a_straight():
+    """Above the speed gate without excitation neither the update nor the walk runs."""
+    est = RoadEstimator()
+    x0, p0 = est.state, est.covariance
+    for _ in range(200):  # a rack held at 0.3 rad, at speed: no information
+        e = est.update(10.0, 0.3, 0.0, 0.0, SPEED)
+        assert not e.updated and e.excitation_rad == 0.0
+    np.testing.assert_array_equal(est.state, x0)
+    np.testing.assert_array_equal(est.covariance, p0)
+    est.reset()
+    e = est.update(10.0, 0.0, 0.0, 0.0, SPEED)
+    e = est.update(10.0, 0.5, 1.0, 0.0, SPEED)  # a step of the rack: excited
+    assert e.excitation_rad > EXCITATION_THRESHOLD_RAD and e.updated
+
+
+def test_compiled_engine_reproduces_reference_across_the_gate():
+    """Weave, straight (gate closed), weave again: filterpy = compiled, estimate held between."""
+    df = synthetic_drive(0.7, seed=11, duration_s=9.0)
+    k = np.arange(len(df))
+    straight = (k >= 2000) & (k < 8000)
+    df.loc[straight, "rack_angle_rad"] = 0.0
+    df.loc[straight, "rack_torque_nm"] = 0.3 * np.random.default_rng(3).standard_normal(
+        int(straight.sum())
+    )  # noise only: what the filter would have followed without the gate
+    ref = estimate_offline(df, engine="filterpy")
+    fast = estimate_offline(df, engine="numba")
+    for col in ref.columns:
+        np.testing.assert_allclose(
+            fast[col].to_numpy(dtype=float), ref[col].to_numpy(dtype=float),
+            rtol=1e-10, atol=1e-13, err_msg=col,
+        )  # fmt: skip
+    held = ~ref["updated"].to_numpy() & straight
+    # the variance of the 0.8 rad step decays as exp(-t/τ): closed 4-5 s after it
+    assert held[7000:8000].all() and not held[:6000].any()
+    assert ref["updated"].to_numpy()[8100:].all()  # the weave again: open
+    first = int(np.argmax(held))
+    s = ref["stiffness_ratio"].to_numpy()
+    sd = ref["stiffness_ratio_std"].to_numpy()
+    assert np.all(s[held] == s[first]) and np.all(sd[held] == sd[first])
+    ungated = estimate_offline(df, params=EstimatorParams(excitation_threshold_rad=0.0))
+    assert ungated["updated"].to_numpy()[straight].all()  # the gate off: the old filter
+    assert not np.all(ungated["stiffness_ratio_std"].to_numpy()[straight] == sd[first])
