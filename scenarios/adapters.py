@@ -70,6 +70,12 @@ def hold_if_unstable(config: SbwConfig, speed_min_mps: float, speed_max_mps: flo
     ρ = 1 and the γ (6.6) picks for it, the nominal road's passive rendering);
     the run goes ahead and its segments carry ``loop_verdict = unstable``.
 
+    The nominal 1 kHz rack sensor is judged alike: the analysis calls it
+    unstable below about 34 km/h, and there the update does pump energy (the
+    studies' weave at 30 km/h: 0.03 J above the tolerance with the update,
+    0 J held; docs/rack-loop.md), so the vehicle tests that start below that
+    speed (``vt2``–``vt6``) run with the nominal road's rendering.
+
     Parameters
     ----------
     config

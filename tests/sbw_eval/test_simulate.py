@@ -1,5 +1,7 @@
 """The whole-vehicle loop: compiled kernel against the reference, road-to-hand acceptance."""
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -225,3 +227,42 @@ def test_reference_loop_passes_the_remaining_acceptance_checks():
     curb = run_reference(SbwConfig(**ARM), weave(3.0, 0.2, 50.0, 0.85, rack_disturbance_nm=dist))
     strike = curb.loc[(curb["time_s"] >= 1.0) & (curb["time_s"] < 1.2), "virtual_spring_torque_nm"]
     assert strike.abs().max() > 0.05
+
+
+def weave_then_straight(weave_s, straight_s, amp_rad, speed_kph, mu):
+    """A weave at 0.5 Hz stopped at the centre, then the wheel held there."""
+    inp = weave(weave_s + straight_s, amp_rad, speed_kph, mu, freq_hz=0.5)
+    target = np.array(inp.target_angle_rad)
+    target[round(weave_s * 1000) :] = 0.0
+    return SbwInputs(duration_s=inp.duration_s, target_angle_rad=target,
+                     speed_mps=inp.speed_mps, mu=mu)  # fmt: skip
+
+
+def test_the_excitation_gate_holds_estimate_and_rendering_alike_in_both_loops():
+    """Compiled = reference across the gate; closed, the estimate and the ρ's do not move."""
+    cfg = SbwConfig(**ARM)
+    inp = weave_then_straight(2.0, 2.0, 0.06, 35.0, 0.5)
+    fast = simulate(cfg, inp)
+    ref = run_reference(cfg, inp)
+    cols = [c for c in fast.columns if fast[c].dtype.kind == "f"]
+    diff = (fast[cols] - ref[cols]).abs().max()
+    assert diff.max() < 1e-9, diff.sort_values().tail()
+    closed = fast["est_excitation_rad"].to_numpy() < cfg.estimator.excitation_threshold_rad
+    assert closed[-500:].all() and not closed[1000:2000].any()
+    first = int(np.argmax(closed & (fast["time_s"].to_numpy() > 2.0)))
+    for col in ("est_stiffness_ratio", "est_damping_nms_per_rad", "rho_d", "rho_k", "gamma"):
+        held = fast[col].to_numpy()[first:]
+        assert np.all(held == held[0]), col
+
+
+def test_a_held_update_renders_the_nominal_design_whatever_the_road():
+    cfg = SbwConfig(**ARM)
+    held = replace(cfg, update=replace(cfg.update, hold=True))
+    inp = weave(3.0, 1.0, 35.0, 0.3)
+    free, fixed = simulate(cfg, inp), simulate(held, inp)
+    assert free["rho_k"].iloc[-1] < 0.95  # the snow is carried into the feel ...
+    first = fixed.iloc[0]
+    for col in ("rho_d", "rho_f", "rho_k", "gamma", "margin_5_33a", "margin_5_35"):
+        assert np.all(fixed[col] == first[col]), col  # ... but not while the update is held
+    assert first["rho_d"] == first["rho_f"] == first["rho_k"] == 1.0
+    assert fixed["est_stiffness_ratio"].iloc[-1] < 0.95  # the estimator still runs
