@@ -428,10 +428,11 @@ def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") ->
         LOG.warning(
             "%s: the rack loop of this configuration is unstable at %.0f km/h "
             "(rack sensor %.0f Hz, %.3g deg; margin %.3g 1/s): its segments are flagged "
-            "loop_verdict = unstable whatever the passivity margins say",
+            "loop_verdict = unstable whatever the passivity margins say%s",
             what, 3.6 * speed_mps,
             1.0 / (design.period_samples * design.rack.sample_time_s),
             math.degrees(design.resolution_rad), res.margin_per_s,
+            "; the parameter update is held at rho = 1" if config.update.hold else "",
         )  # fmt: skip
     return design
 
