@@ -8,6 +8,7 @@ from sbw_eval import history as H
 from sbw_eval.batch.runner import drive_episode
 from sbw_eval.errors import ParameterError
 from sbw_eval.spool import SampleSpool
+from sbw_eval.stack import kernel as K
 from scenarios.schema import scenario_from_dict
 
 SCENARIO = {
@@ -26,7 +27,8 @@ def episode():
 
 def test_a_run_streams_its_samples_to_a_spool(episode):
     assert isinstance(episode.samples, SampleSpool)
-    assert episode.samples.shape == (len(episode.steps) * episode.samples_per_step, 34)
+    n = len(episode.steps) * episode.samples_per_step
+    assert episode.samples.shape == (n, len(K.OUT_NAMES))
     assert list(episode.steps["segment_id"].unique()) == ["0", "1"]
 
 
