@@ -5,9 +5,12 @@ milliseconds: hand-wheel plant and sensor chain, steering model and feel
 controller, rack plant with its sensor and adaptive sliding-mode control,
 truth vehicle with friction, road estimator and passivity-based parameter
 update.  Scenario settings are rows of a float array (columns ``C_*``,
-filled by :mod:`sbw_eval.stack.simulate`), inputs per sample are
-``(n, m, N_IN)`` (columns ``I_*``) and outputs ``(n, m, N_OUT)`` (columns
-``O_*``, names in :data:`OUT_NAMES`).
+filled by :meth:`sbw_eval.stack.config.SbwConfig.config_row`), inputs per
+sample are ``(n, m, N_IN)`` (columns ``I_*``), outputs ``(n, m, N_OUT)``
+(columns ``O_*``, names in :data:`OUT_NAMES`) and the state ``(n, N_KSTATE)``
+(columns ``K_*``): every column is declared once in
+:mod:`sbw_eval.stack.layout`, and the arrays of one call travel as
+:class:`KernelArrays`.
 
 A sample is four named compiled steps around the estimator and the update:
 :func:`sense_step` (both angle sensors with their faults, the rack's and the
@@ -50,11 +53,12 @@ command (4.9, 4.10), evaluate the truth vehicle at the rack steer (3.6 of
 SPEC), then integrate both plants over the sample with the commands held.
 """
 
+# ruff: noqa: F405  (the layout's indices come from the star import of sbw_eval.stack.layout)
 from __future__ import annotations
 
 import types
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numba
 import numpy as np
@@ -96,7 +100,6 @@ from sbw_eval.stack.estimator import (
     project_into,
     regression_into,
 )
-from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
 from sbw_eval.stack.jit import (
     NO_NRT,
     WITH_NRT,
@@ -111,6 +114,7 @@ from sbw_eval.stack.lateral_load import (
     lateral_stiffness,
     tyre_damping_at,
 )
+from sbw_eval.stack.layout import *  # noqa: F403  (the indices: numba reads them as globals)
 from sbw_eval.stack.plant import plant_substep_pre
 from sbw_eval.stack.rack import smc_step
 from sbw_eval.stack.sensors import iir_lowpass, sense_and_filter
@@ -130,114 +134,9 @@ from sbw_eval.stack.vehicle import O_AY, O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, S_
 from sbw_eval.stack.vehicle import P_RATIO as VP_RATIO
 
 CONTROLLERS = tuple(BUILT_INS)
-"""Built-in feel controllers (:mod:`sbw_eval.stack.controllers.builtin`): (6.9) with
-update, (6.9) with ρ = 1, and the two baselines; ``C_MODE`` is the index here."""
+"""Built-in feel controllers (:mod:`sbw_eval.stack.controllers.builtin`) in registry order:
+``C_MODE`` is the index here (:data:`~sbw_eval.stack.controllers.builtin.MODE`)."""
 
-# configuration columns -------------------------------------------------------------
-(C_MODE,
- C_HW_J, C_HW_B, C_HW_F, C_HW_SUB, C_HW_DELTA, C_T,
- C_ARM_K, C_ARM_B,
- C_RK_M, C_RK_B, C_RK_F, C_RK_SUB, C_RK_DELTA, C_RK_GAMMA, C_RK_LIMIT,
- C_EST_INERTIA, C_EST_USE_INERTIA, C_EST_DEADBAND, C_EST_MIN_SPEED, C_EST_R,
- C_A1, C_A2, C_A3,
- C_UPD_FLOOR, C_UPD_B, C_UPD_F, C_UPD_MIN_KPH,
- C_BASE_BM, C_BASE_FM, C_BASE_KF, C_BASE_KM,
- C_CTRL_UPDATE, C_RK_ADAPT,
- C_DIVERGE, C_UPD_EVERY) = range(36)  # fmt: skip
-"""``C_MODE``: index of a built-in controller in :data:`CONTROLLERS` (-1: a plug-in);
-``C_CTRL_UPDATE``: 1 if the controller uses the parameter update; ``C_RK_ADAPT``: 1 if
-the rack control adapts ``k̂_r`` (4.10), 0 holds it at 0."""
-C_SMC = C_UPD_EVERY + 1
-"""First of the 10 SMC gains (:meth:`SmcParams.as_array`), named ``C_SMC_*``."""
-(C_SMC_LAMBDA, C_SMC_SWITCHING, C_SMC_BOUNDARY, C_SMC_RHO, C_SMC_K_MAX, C_SMC_EPS,
- C_SMC_M, C_SMC_B, C_SMC_F, C_SMC_RATIO) = range(C_SMC, C_SMC + 10)  # fmt: skip
-C_Q = C_SMC + 10
-"""First of the 4 process variances of the estimator."""
-C_X0 = C_Q + 4
-"""First of the 4 initial estimator states."""
-C_P0 = C_X0 + 4
-"""First of the 4 initial estimator variances."""
-C_VEH = C_P0 + 4
-"""First of the vehicle parameters (:meth:`VehicleParams.as_array`)."""
-# faults (:mod:`sbw_eval.stack.faults`); the sensors' resolutions are C_HW_DELTA, C_RK_DELTA.
-# Times are sample indices, -1 for never; limits are -1 for none.
-(C_HW_PERIOD, C_HW_BIAS, C_HW_DELAY, C_HW_STUCK,
- C_RK_PERIOD, C_RK_BIAS, C_RK_DELAY, C_RK_STUCK,
- C_TM_LIMIT, C_TM_RATE, C_RK_LOST,
- C_FIX_RHO_D, C_FIX_RHO_F, C_FIX_RHO_K, C_FIX_GAMMA, C_FIX_REDUCED,
- ) = range(C_VEH + N_VEH, C_VEH + N_VEH + 16)  # fmt: skip
-"""``C_FIX_*``: the fixed-parameter controllers' nominal design (update at ρ = 1 on the
-nominal sensor), used when the fitted hand-wheel sensor differs (``C_FIX_GAMMA`` > 0)."""
-C_EST_PF_POLE = C_FIX_REDUCED + 1
-"""Pole of the estimator's measurement pre-filter sections (0: off)."""
-C_EST_LOWER = C_EST_PF_POLE + 1
-"""First of the 4 lower bounds of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` (projection after each
-update)."""
-C_UPD_GAMMA_RULE = C_EST_LOWER + 4
-"""γ criterion of the update (:data:`sbw_eval.stack.update.GAMMA_RULES` index)."""
-C_HW_FROM, C_HW_DELTA0, C_RK_FROM, C_RK_DELTA0 = range(C_UPD_GAMMA_RULE + 1, C_UPD_GAMMA_RULE + 5)
-"""Sensor switch (``SensorFault.from_s``): the sample from which ``C_*_DELTA`` and
-``C_*_PERIOD`` apply (-1: from the start), and the nominal resolution before it (period 1)."""
-C_BT_N = C_RK_DELTA0 + 1
-"""Length of the nominal tyre-damping table (:class:`LateralLoadModel`), 0 for none."""
-C_BT_V = C_BT_N + 1
-"""First of the ``MAX_TYRE_DAMPING_POINTS`` table speeds [m/s]."""
-C_BT_B = C_BT_V + MAX_TYRE_DAMPING_POINTS
-"""First of the ``MAX_TYRE_DAMPING_POINTS`` table values [N·m·s/rad]."""
-C_CTRL_P = C_BT_B + MAX_TYRE_DAMPING_POINTS
-"""First of the ``MAX_PARAMS`` parameters of the feel controller (its ``p``)."""
-C_CTRL_X0 = C_CTRL_P + MAX_PARAMS
-"""First of the ``MAX_STATE`` initial values of the controller's state."""
-C_TS_RES, C_TS_PERIOD = C_CTRL_X0 + MAX_STATE, C_CTRL_X0 + MAX_STATE + 1
-"""Column-torque sensor: resolution [N·m] and update period [samples]
-(:class:`sbw_eval.stack.controllers.TorqueSensorParams`)."""
-C_TS_USED = C_TS_PERIOD + 1
-"""1 if the controller reads the column-torque sensor (otherwise it is not evaluated)."""
-C_ACT_KIND = C_TS_USED + 1
-"""Hand-wheel actuator (:data:`sbw_eval.stack.actuators.ACTUATORS` index)."""
-C_ACT_P = C_ACT_KIND + 1
-"""First of the ``N_ACT_PARAMS`` actuator parameters (``as_array`` of its dataclass)."""
-C_EXC_MIN, C_EXC_POLE = C_ACT_P + N_ACT_PARAMS, C_ACT_P + N_ACT_PARAMS + 1
-"""Excitation gate of the estimator and the update: the least online rack-steer
-excitation [rad] (0: no gate) and the pole of its exponential window [-]
-(:class:`~sbw_eval.stack.estimator.EstimatorParams`)."""
-C_UPD_HOLD = C_EXC_POLE + 1
-"""1 if the parameter update is held at its initial ρ = 1 design for the whole run
-(:attr:`~sbw_eval.stack.update.UpdateParams.hold`: a rack loop judged unstable)."""
-N_CFG = C_UPD_HOLD + 1
-
-# inputs per sample --------------------------------------------------------------------
-(I_DRIVER_TORQUE, I_TARGET_ANGLE, I_SPEED, I_MU, I_RACK_DISTURBANCE,
- I_HW_NOISE, I_HW_DROP, I_RK_NOISE, I_RK_DROP) = range(9)  # fmt: skip
-N_IN = 9
-N_DRIVER_IN = 5
-"""The first ``N_DRIVER_IN`` inputs are the scenario's; the rest are fault draws."""
-FAULT_INPUTS = (I_HW_NOISE, I_HW_DROP, I_RK_NOISE, I_RK_DROP)
-"""Input columns of :meth:`sbw_eval.stack.faults.FaultStream.draw`, in its column order:
-noise added to the sensed angle at an update [rad] and dropout flag (1: update lost)."""
-IN_NAMES = (
-    "driver_torque_nm", "target_angle_rad", "speed_mps", "mu", "rack_disturbance_nm",
-    "hand_wheel_noise_rad", "hand_wheel_dropout", "rack_noise_rad", "rack_dropout",
-)  # fmt: skip
-
-# outputs per sample ---------------------------------------------------------------------
-OUT_NAMES = (
-    "theta_rad", "omega_rad_s", "theta_sen_rad", "omega_iir_rad_s",
-    "driver_torque_nm", "motor_torque_nm", "feedforward_torque_nm", "virtual_spring_torque_nm",
-    "rack_steer_rad", "rack_omega_rad_s", "rack_steer_sen_rad", "rack_motor_torque_nm",
-    "rack_load_nm", "rack_disturbance_nm", "smc_stiffness_nm_per_rad",
-    "fy_front_n", "mz_front_nm", "alpha_front_rad", "ay_mps2", "yaw_rate_rad_s",
-    "speed_mps", "mu", "kbar_nm_per_rad",
-    "est_damping_nms_per_rad", "est_friction_nm", "est_stiffness_ratio",
-    "rho_d", "rho_f", "rho_k", "gamma", "margin_5_33a", "margin_5_35", "update_reduced",
-    "theta0_rad", "est_excitation_rad",
-)  # fmt: skip
-(O_THETA, O_OMEGA, O_SEN, O_IIR, O_TSW, O_TMOT, O_TF, O_TADD,
- O_RK, O_RK_OMEGA, O_RK_SEN, O_RK_TM, O_RK_LOAD, O_RK_DIST, O_KHAT,
- O_FYF, O_MZF, O_ALPHA, O_AY_, O_YAW, O_SPEED, O_MU, O_KBAR,
- O_EST_B, O_EST_F, O_EST_K, O_RHO_D, O_RHO_F, O_RHO_K, O_GAMMA, O_M33A, O_M35, O_REDUCED,
- O_THETA0, O_EXC) = range(35)  # fmt: skip
-N_OUT = 35
 
 
 @njit_borrowed
@@ -286,8 +185,6 @@ def advance_plants(
     return theta, omega, rack, rack_omega, t_sw_mean
 
 
-BUF_LEN = MAX_DELAY_SAMPLES + 1
-"""Length of each sensor's delay ring buffer [samples]: the current angle and 50 past."""
 
 
 @njit_borrowed
@@ -353,67 +250,6 @@ def sense_with_faults(
     return sensed, filtered, 0, inv_dt
 
 
-# persistent state per scenario (between calls of run_sbw) ------------------------------
-(K_THETA, K_OMEGA, K_RACK, K_RACK_OMEGA, K_SEN_PREV, K_W_IIR, K_RK_SEN_PREV, K_RK_IIR,
- K_RK_ACCEL, K_REF_RATE_PREV, K_REF_ACCEL, K_KHAT, K_TMR_PREV, K_THETA0,
- K_RHO_D, K_RHO_F, K_RHO_K, K_GAMMA, K_M33A, K_M35, K_REDUCED, K_SAMPLE,
- K_DIVERGED) = range(23)  # fmt: skip
-K_VEH = 23
-"""First of the 5 vehicle states."""
-K_X = K_VEH + N_VEH_STATE
-"""First of the 4 estimator states."""
-K_P = K_X + 4
-"""First of the 16 estimator covariance entries (row major)."""
-K_LAST = K_P + 16
-"""First of the ``N_OUT`` entries of the last output row (held after divergence)."""
-K_HW_AGE, K_RK_AGE, K_TMOT_PREV = range(K_LAST + N_OUT, K_LAST + N_OUT + 3)
-"""Samples since each sensor's last received update; the hand-wheel command after the
-saturation and slew of the previous sample (the slew's memory; the delivered torque with
-the ``direct`` actuator)."""
-K_HW_BUF = K_TMOT_PREV + 1
-"""First of the ``BUF_LEN`` past hand-wheel angles (delay ring buffer, slot ``h % BUF_LEN``)."""
-K_RK_BUF = K_HW_BUF + BUF_LEN
-"""First of the ``BUF_LEN`` past rack angles."""
-K_PF = K_RK_BUF + BUF_LEN
-"""First of the ``N_PREFILTER`` states of the estimator's measurement pre-filter."""
-K_EST_INERTIA, K_EST_DAMPING, K_EST_FRICTION, K_EST_STIFFNESS_RATIO = range(K_X, K_X + 4)
-"""The estimator's states ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` (4.12) by name."""
-K_CTRL_X = K_PF + N_PREFILTER
-"""First of the ``MAX_STATE`` entries of the feel controller's state (its ``x``)."""
-K_LAST_SPEED = K_CTRL_X + MAX_STATE
-"""Speed [km/h] at which ``K_WS_A``/``K_WS_B`` were interpolated (-1: not yet)."""
-K_KBAR, K_B_TYRE, K_A_SUM, K_B_SUM = range(K_LAST_SPEED + 1, K_LAST_SPEED + 5)
-"""``K̄_r``, ``b̄_t`` and the basis-coefficient sums at ``K_LAST_SPEED``."""
-K_CALL_DIVERGED = K_B_SUM + 1
-"""Sample (within the last call) at which the run diverged, or -1: :func:`run_sbw` returns
-a view of this column."""
-K_TS_HELD, K_TSW_PREV = K_CALL_DIVERGED + 1, K_CALL_DIVERGED + 2
-"""Column-torque sensor: the torque it holds [N·m] and the driver torque of the last
-sample [N·m] (what it measures next)."""
-K_ACT = K_TSW_PREV + 1
-"""First of the ``N_ACT_STATE`` actuator states (backlash gap, Bouc–Wen ``z``)."""
-K_WS_A = K_ACT + N_ACT_STATE
-"""Workspace: the ``N_STIFF`` stiffness coefficients at ``K_LAST_SPEED`` (3.6)."""
-K_WS_B = K_WS_A + N_STIFF
-"""Workspace: the ``N_DAMP`` damping and friction coefficients at ``K_LAST_SPEED``."""
-K_WS_RHO_RAW = K_WS_B + N_DAMP
-"""Workspace: the limited ratios (6.3) before the update's passivity check (3)."""
-K_WS_UPD = K_WS_RHO_RAW + 3
-"""Workspace: :func:`update_step`'s result ``(ρ_d, ρ_f, ρ_k, γ, m33a, m35, reduced)``."""
-K_WS_PLANT_SENSOR = K_WS_UPD + 7
-"""Workspace: ``(B, F, Δ_s, N T)`` of the hand wheel and the sensor in use (4)."""
-K_WS_H = K_WS_PLANT_SENSOR + 4
-"""Workspace: the estimator's regression row (4)."""
-K_WS_KWORK = K_WS_H + 4
-"""Workspace: the Kalman step's ``(6, 4)`` scratch, row major."""
-K_WS_VOUT = K_WS_KWORK + 24
-"""Workspace: the vehicle's outputs of a sample (8)."""
-K_WS_SIG = K_WS_VOUT + 8
-"""Workspace: the signals passed to the controller's step (``N_SIG``)."""
-K_EXC_MEAN, K_EXC_VAR = K_WS_SIG + N_SIG, K_WS_SIG + N_SIG + 1
-"""Exponentially weighted mean [rad] and variance [rad²] of the sensed rack steer
-(the excitation gate, :func:`~sbw_eval.stack.estimator.excitation_step`)."""
-N_KSTATE = K_EXC_VAR + 1
 
 
 @njit
@@ -1083,6 +919,43 @@ def run_scenario(
 
 run_sbw_serial = serial_twin(run_sbw, "run_sbw_serial")
 """:func:`run_sbw` compiled single-threaded: for one scenario per call (the environments)."""
+
+
+class KernelArrays(NamedTuple):
+    """The arrays of one call of :func:`run_sbw`, by name and in its argument order.
+
+    ``run(*arrays)`` calls a kernel (:attr:`Kernel.run`, :attr:`Kernel.run_serial`);
+    the compiled signature stays positional (numba types each array once per
+    call either way).  Shapes and meanings: :func:`run_sbw`.
+    """
+
+    cfg: np.ndarray
+    inputs: np.ndarray
+    state: np.ndarray
+    grid_kph: np.ndarray
+    a_table: np.ndarray
+    b_table: np.ndarray
+    model_scalars: np.ndarray
+    gammas: np.ndarray
+    ef: np.ndarray
+    effd: np.ndarray
+    out: np.ndarray
+
+    def init(self, theta_init_rad: np.ndarray) -> None:
+        """Write the initial state (:func:`init_state`) for initial angles [rad]."""
+        speed0 = self.inputs[:, 0, I_SPEED].copy()
+        init_state(self.cfg, theta_init_rad, speed0, self.gammas, self.ef, self.effd, self.state)
+
+    def select(self, rows: np.ndarray) -> KernelArrays:
+        """The arrays of the scenarios ``rows``: contiguous copies, a new output array."""
+        return self._replace(
+            cfg=np.ascontiguousarray(self.cfg[rows]),
+            inputs=np.ascontiguousarray(self.inputs[rows]),
+            state=np.ascontiguousarray(self.state[rows]),
+            ef=np.ascontiguousarray(self.ef[rows]),
+            effd=np.ascontiguousarray(self.effd[rows]),
+            out=np.zeros((rows.size, *self.out.shape[1:])),
+        )
 
 
 @dataclass(frozen=True)
