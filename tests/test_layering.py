@@ -17,7 +17,9 @@ with a literal name), so a lazy import cannot hide a dependency.  The rules:
   no reports, batch, studies or CLI;
 * ``reports`` read a batch folder's tables only: they import nothing but
   ``reports`` itself, the folder names of :mod:`sbw_eval.batch.layout`,
-  :mod:`sbw_eval.errors` and :mod:`sbw_eval.validation`.
+  :mod:`sbw_eval.errors` and :mod:`sbw_eval.validation`;
+* within ``sbw_eval.stack`` no module imports, through any chain, a module
+  that imports it (no import circle).
 """
 
 from __future__ import annotations
@@ -148,3 +150,65 @@ def test_allowed_imports_pass_the_check(tmp_path: Path) -> None:
         },
     )
     assert violations(root) == []
+
+
+def _module_name(rel: str) -> str:
+    parts = Path(rel).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph(root: Path, package: str) -> dict[str, set[str]]:
+    """Module → the project modules it imports, within ``root/package``.
+
+    A package's own ``__init__``, run by importing one of its submodules, is not an arrow.
+    """
+    modules = {_module_name(str(p.relative_to(root))) for p in (root / package).rglob("*.py")}
+    graph: dict[str, set[str]] = {m: set() for m in modules}
+    for rel, _line, names in project_imports(root, package):
+        src = _module_name(rel)
+        graph[src] |= {n for n in names if n in modules and n != src}
+    return graph
+
+
+def import_circle(graph: dict[str, set[str]]) -> list[str]:
+    """One circle of ``graph`` as ``[a, b, …, a]``, or ``[]`` if it has none."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+    path: list[str] = []
+
+    def visit(node: str) -> list[str]:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                return [*path[path.index(nxt) :], nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        path.pop()
+        state[node] = 2
+        return []
+
+    for start in sorted(graph):
+        if start not in state and (found := visit(start)):
+            return found
+    return []
+
+
+def test_the_stack_imports_in_one_direction() -> None:
+    # the controllers, the configuration, the kernel and the simulation: no circle
+    assert import_circle(import_graph(ROOT, "sbw_eval/stack")) == []
+
+
+def test_the_circle_check_finds_a_circle(tmp_path: Path) -> None:
+    root = _tree(
+        tmp_path,
+        {
+            "sbw_eval/stack/__init__.py": "",
+            "sbw_eval/stack/a.py": "from sbw_eval.stack.b import x\n",
+            "sbw_eval/stack/b.py": "def f():\n    from sbw_eval.stack import a\n",
+            "sbw_eval/stack/c.py": "from sbw_eval.stack import a\n",
+        },
+    )
+    graph = import_graph(root, "sbw_eval/stack")
+    assert import_circle(graph) == ["sbw_eval.stack.a", "sbw_eval.stack.b", "sbw_eval.stack.a"]
+    graph["sbw_eval.stack.b"].clear()
+    assert import_circle(graph) == []

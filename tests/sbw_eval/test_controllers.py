@@ -6,8 +6,8 @@ import pytest
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import controllers
-from sbw_eval.stack.controllers import MAX_STATE, FeelController
-from sbw_eval.stack.controllers.builtin import BUILT_INS, proposed_step
+from sbw_eval.stack.controllers import MAX_STATE, N_SIG, SIG_SAMPLE_TIME, FeelController
+from sbw_eval.stack.controllers.builtin import BUILT_INS, MODE, builtin_step, proposed_step
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
 
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
@@ -131,3 +131,20 @@ def test_scenarios_and_the_road_env_take_an_import_path(tmp_path):
         obs, *_ = env.step(np.array([0.2], dtype=np.float32))
     assert env.unwrapped.ego.config.controller == EXAMPLE
     assert np.isfinite(obs).all()
+
+
+def test_each_built_in_mode_runs_its_own_step() -> None:
+    rng = np.random.default_rng(7)
+    sig = rng.normal(size=N_SIG)
+    sig[SIG_SAMPLE_TIME] = 1e-3
+    a, b = rng.normal(size=20) * 0.01, rng.normal(size=31) * 0.01
+    rho, p = np.ones(3), np.abs(rng.normal(size=16)) * 0.1
+    assert list(MODE) == list(BUILT_INS) and sorted(MODE.values()) == list(range(len(MODE)))
+    torques = {}
+    for name, controller in BUILT_INS.items():
+        x1, x2 = np.full(8, 0.1), np.full(8, 0.1)
+        got = builtin_step.py_func(MODE[name], sig, a, b, rho, p, x1)
+        want = controller.step(sig, a, b, rho, p, x2)
+        assert got == want and np.array_equal(x1, x2), name
+        torques.setdefault(controller.step, got[0])
+    assert len(set(torques.values())) == len(torques)  # the steps tell themselves apart here

@@ -23,7 +23,13 @@ from typing import Any
 import numpy as np
 
 from sbw_eval.stack.control import feedforward_torque_sum
-from sbw_eval.stack.controllers import (
+from sbw_eval.stack.controllers.chapter1 import (
+    ADMITTANCE,
+    TORQUE_FEEDBACK_SMC,
+    admittance_step,
+    torque_feedback_smc_step,
+)
+from sbw_eval.stack.controllers.interface import (
     SIG_A_SUM,
     SIG_B_SUM,
     SIG_F_SEN,
@@ -35,12 +41,6 @@ from sbw_eval.stack.controllers import (
     SIG_THETA0,
     SIG_THETA_SEN,
     FeelController,
-)
-from sbw_eval.stack.controllers.chapter1 import (
-    ADMITTANCE,
-    TORQUE_FEEDBACK_SMC,
-    admittance_step,
-    torque_feedback_smc_step,
 )
 from sbw_eval.stack.feel import rack_load_estimate, virtual_spring_torque
 from sbw_eval.stack.jit import njit_step
@@ -158,7 +158,16 @@ BUILT_INS: dict[str, FeelController] = {
         PROPOSED, PROPOSED_NO_UPDATE, RACK_FORCE, POSITION_ERROR, TORQUE_FEEDBACK_SMC, ADMITTANCE
     )
 }  # fmt: skip
-"""The built-in controllers by name; their index is the kernel's ``C_MODE``."""
+"""The built-in controllers by name."""
+MODE: dict[str, int] = {name: i for i, name in enumerate(BUILT_INS)}
+"""The kernel's ``C_MODE`` of each built-in (written by
+:meth:`sbw_eval.stack.config.SbwConfig.config_row`, read by :func:`builtin_step`)."""
+MODE_PROPOSED = MODE[PROPOSED.name]
+MODE_PROPOSED_NO_UPDATE = MODE[PROPOSED_NO_UPDATE.name]
+MODE_RACK_FORCE = MODE[RACK_FORCE.name]
+MODE_POSITION_ERROR = MODE[POSITION_ERROR.name]
+MODE_TORQUE_FEEDBACK_SMC = MODE[TORQUE_FEEDBACK_SMC.name]
+MODE_ADMITTANCE = MODE[ADMITTANCE.name]
 
 
 @njit_step
@@ -166,13 +175,14 @@ def builtin_step(
     mode: int, sig: np.ndarray, a: np.ndarray, b: np.ndarray, rho: np.ndarray, p: np.ndarray,
     x: np.ndarray,
 ) -> tuple[float, float, float]:  # fmt: skip
-    """The built-in controller ``mode`` (index into :data:`BUILT_INS`), one sample."""
-    if mode <= 1:
+    """The built-in controller of mode ``mode`` (:data:`MODE`), one sample."""
+    if mode == MODE_PROPOSED or mode == MODE_PROPOSED_NO_UPDATE:
         return proposed_step(sig, a, b, rho, p, x)
-    if mode == 2:
+    if mode == MODE_RACK_FORCE:
         return rack_force_step(sig, a, b, rho, p, x)
-    if mode == 3:
+    if mode == MODE_POSITION_ERROR:
         return position_error_step(sig, a, b, rho, p, x)
-    if mode == 4:
+    if mode == MODE_TORQUE_FEEDBACK_SMC:
         return torque_feedback_smc_step(sig, a, b, rho, p, x)
     return admittance_step(sig, a, b, rho, p, x)
+

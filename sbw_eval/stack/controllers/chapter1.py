@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sbw_eval.stack.controllers import (
+from sbw_eval.stack.controllers.interface import (
     SIG_A_SUM,
     SIG_B_SUM,
     SIG_F_SEN,
