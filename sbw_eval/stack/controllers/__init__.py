@@ -76,7 +76,6 @@ from sbw_eval.stack.controllers.interface import (
     SIG_THETA_SEN,
     SIG_TORQUE_SEN,
     FeelController,
-    SbwConfig,
     TorqueSensorParams,
 )
 
@@ -99,7 +98,6 @@ __all__ = [
     "SIG_THETA_SEN",
     "SIG_TORQUE_SEN",
     "FeelController",
-    "SbwConfig",
     "TorqueSensorParams",
     "declared_name",
     "is_import_path",
