@@ -114,7 +114,7 @@ class Road:
         self.s = np.arange(n) * STEP_M
         bounds = np.cumsum([0.0] + [length for length, _ in spec.sections])
         idx = np.clip(np.searchsorted(bounds, self.s, side="right") - 1, 0, len(spec.sections) - 1)
-        self.curvature = np.array([spec.sections[i][1] for i in idx])
+        self.curvature = np.array([curv for _, curv in spec.sections])[idx]
         # heading and position by integrating the curvature (trapezoid in ψ, midpoint in x, y)
         psi = np.concatenate(
             ([0.0], np.cumsum(0.5 * (self.curvature[1:] + self.curvature[:-1]) * STEP_M))

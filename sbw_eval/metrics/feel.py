@@ -9,6 +9,7 @@ Pure functions on arrays: hand-wheel angle in [rad], torque in [N·m], rate in
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -397,8 +398,15 @@ def band_rms(
     high = in_range("band_hz", high_in, 0.0, nyquist, low_open=True, high_open=True)
     if not low < high:
         raise ParameterError("band_hz", f"low edge {low:g} must be below high edge {high:g}")
-    sos = sps.butter(4, [low, high], btype="bandpass", fs=1.0 / dt, output="sos")
-    return _zero_phase_rms(sos, signal)
+    return _zero_phase_rms(_bandpass(low, high, 1.0 / dt).copy(), signal)  # scipy wants it writable
+
+
+@functools.lru_cache(maxsize=32)
+def _bandpass(low_hz: float, high_hz: float, fs_hz: float) -> Any:
+    """Second-order sections of :func:`band_rms`'s band pass (designed once per band and rate)."""
+    sos = sps.butter(4, [low_hz, high_hz], btype="bandpass", fs=fs_hz, output="sos")
+    sos.setflags(write=False)  # the cached design itself is never handed out
+    return sos
 
 
 def highpass_rms(signal: Any, sample_time_s: float, low_hz: float) -> float:

@@ -88,6 +88,7 @@ Sign convention of every margin here: positive is stable.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -356,6 +357,11 @@ def decay_rate_per_s(radius: float, period_s: float) -> float:
 def analyze_rack_loop(design: RackLoopDesign, speed_mps: float) -> RackLoopResult:
     """Margin and verdict of the rack loop at one speed (R.6).
 
+    A function of its arguments alone (both immutable), kept for the last
+    :data:`ANALYSIS_CACHE_SIZE` of them: a batch worker judges the same
+    configuration at the same speeds run after run (before the run and per
+    segment), about 1 ms of CPU each time.
+
     Parameters
     ----------
     design
@@ -369,7 +375,16 @@ def analyze_rack_loop(design: RackLoopDesign, speed_mps: float) -> RackLoopResul
         The least decay rate over ``θ_0 ∈ {0, θ_op(v)}``, ``c_f ∈ {0, 1}``,
         ``κ ∈`` :data:`SAT_GAINS`, with its operating point.
     """
-    v = in_range("speed_mps", speed_mps, 0.0, 100.0)
+    return _analyze_rack_loop(design, in_range("speed_mps", speed_mps, 0.0, 100.0))
+
+
+ANALYSIS_CACHE_SIZE = 256
+"""Results of :func:`analyze_rack_loop` kept per process (one per design and speed) [-]."""
+
+
+@functools.lru_cache(maxsize=ANALYSIS_CACHE_SIZE)
+def _analyze_rack_loop(design: RackLoopDesign, v: float) -> RackLoopResult:
+    """:func:`analyze_rack_loop` of a checked speed ``v`` [m/s]."""
     theta_op = design.operating_steer_rad(v)
     period_s = design.period_samples * design.rack.sample_time_s
     worst: tuple[float, float, float, float, float] | None = None

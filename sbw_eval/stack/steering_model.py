@@ -14,6 +14,7 @@ convert.  Coefficients are in N·m per unit basis value.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Iterable
@@ -421,10 +422,28 @@ def load_table(path: str | Path = DEFAULT_TABLE_PATH) -> SteeringModelTable:
     if not p.is_file():
         raise ConfigFileError(str(p), "table file not found")
     try:
+        st = p.stat()
+    except OSError as exc:
+        raise ConfigFileError(str(p), f"cannot be read ({exc.strerror})") from None
+    return _load_table(str(p), st.st_mtime_ns, st.st_size, st.st_ino)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_table(path: str, mtime_ns: int, size: int, inode: int) -> SteeringModelTable:
+    """:func:`load_table` of a file in the state its ``stat`` gives (read again once it changes).
+
+    Every env of a batch worker loads the same table run after run (about
+    0.6 ms of CPU each); the key is the file's modification time, size and
+    inode, so an edited or replaced file is read anew.
+    """
+    p = Path(path)
+    try:
         data = json.loads(p.read_text())
+    except OSError as exc:
+        raise ConfigFileError(path, f"cannot be read ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
-        raise ConfigFileError(str(p), f"not valid JSON ({exc})") from None
-    return table_from_dict(data, str(p))
+        raise ConfigFileError(path, f"not valid JSON ({exc})") from None
+    return table_from_dict(data, path)
 
 
 @dataclass(frozen=True)
