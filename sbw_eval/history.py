@@ -19,6 +19,7 @@ the sample belongs to.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -140,6 +141,49 @@ def _decimation(history: EpisodeHistory, rate_hz: float) -> int:
 
 def _stored_rows(history: EpisodeHistory, every: int, start: int, stop: int) -> pd.DataFrame:
     """The stored rows of the samples ``k`` in ``[start, stop)`` with ``k % every == every − 1``."""
+    return pd.DataFrame(_stored_columns(history, every, start, stop), columns=list(STORED_COLUMNS))
+
+
+@functools.cache
+def _stored_schema() -> Any:
+    """The arrow schema (with its pandas metadata) of a frame of :func:`_stored_rows`.
+
+    It depends on the columns' dtypes only (float64, and text for
+    ``segment_id``), so it is built once per process from a one-row frame
+    built as :func:`_stored_rows` builds its frame.
+    """
+    import pyarrow as pa
+
+    one = {c: np.zeros(1) for c in STORED_COLUMNS}
+    one["segment_id"] = np.array(["0"], dtype=object)
+    return pa.Table.from_pandas(pd.DataFrame(one, columns=list(STORED_COLUMNS)),
+                                preserve_index=False).schema  # fmt: skip
+
+
+def _stored_table(history: EpisodeHistory, every: int, start: int, stop: int) -> Any:
+    """:func:`_stored_rows` as the arrow table ``Table.from_pandas`` makes of it, without the frame.
+
+    The columns' arrays go to arrow as they are (a NaN stored as null, as
+    pandas stores it) under :func:`_stored_schema`: the same table, so the
+    same parquet bytes, at a fraction of the cost.  An empty piece (its
+    text column has no value to type it) goes through the frame.
+    """
+    import pyarrow as pa
+
+    columns = _stored_columns(history, every, start, stop)
+    if columns["time_s"].size == 0:
+        return pa.Table.from_pandas(
+            pd.DataFrame(columns, columns=list(STORED_COLUMNS)), preserve_index=False
+        )
+    schema = _stored_schema()
+    arrays = [pa.array(columns[f.name], type=f.type, from_pandas=True) for f in schema]
+    return pa.Table.from_arrays(arrays, schema=schema)
+
+
+def _stored_columns(
+    history: EpisodeHistory, every: int, start: int, stop: int
+) -> dict[str, np.ndarray]:
+    """The columns of :func:`_stored_rows` (:data:`STORED_COLUMNS`) as arrays."""
     samples = history.samples
     first = start + (every - 1 - start) % every
     idx = np.arange(first, stop, every)
@@ -149,30 +193,27 @@ def _stored_rows(history: EpisodeHistory, every: int, start: int, stop: int) -> 
     def col(j: int) -> np.ndarray:  # one decimated column (a spool reads only that column)
         return samples[first:stop:every, j]
 
-    return pd.DataFrame(
-        {
-            "time_s": idx * history.sample_time_s,
-            "theta_deg": np.rad2deg(col(K.O_THETA)),
-            "omega_dps": np.rad2deg(col(K.O_OMEGA)),
-            "driver_torque_nm": col(K.O_TSW),
-            "motor_torque_nm": col(K.O_TMOT),
-            "rack_load_nm": col(K.O_RK_LOAD),
-            "mu": col(K.O_MU),
-            "estimated_stiffness_ratio": col(K.O_EST_K),
-            "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
-            "rho_d": col(K.O_RHO_D),
-            "rho_f": col(K.O_RHO_F),
-            "rho_k": col(K.O_RHO_K),
-            "gamma": col(K.O_GAMMA),
-            "margin_5_33a": col(K.O_M33A),
-            "margin_5_35": col(K.O_M35),
-            "speed_kph": 3.6 * col(K.O_SPEED),
-            "lateral_acc_mps2": col(K.O_AY_),
-            "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
-            "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
-        },
-        columns=list(STORED_COLUMNS),
-    )
+    return {
+        "time_s": idx * history.sample_time_s,
+        "theta_deg": np.rad2deg(col(K.O_THETA)),
+        "omega_dps": np.rad2deg(col(K.O_OMEGA)),
+        "driver_torque_nm": col(K.O_TSW),
+        "motor_torque_nm": col(K.O_TMOT),
+        "rack_load_nm": col(K.O_RK_LOAD),
+        "mu": col(K.O_MU),
+        "estimated_stiffness_ratio": col(K.O_EST_K),
+        "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
+        "rho_d": col(K.O_RHO_D),
+        "rho_f": col(K.O_RHO_F),
+        "rho_k": col(K.O_RHO_K),
+        "gamma": col(K.O_GAMMA),
+        "margin_5_33a": col(K.O_M33A),
+        "margin_5_35": col(K.O_M35),
+        "speed_kph": 3.6 * col(K.O_SPEED),
+        "lateral_acc_mps2": col(K.O_AY_),
+        "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
+        "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
+    }
 
 
 def stored_history(history: EpisodeHistory, rate_hz: float = 100.0) -> pd.DataFrame:
@@ -216,7 +257,6 @@ def write_stored_history(history: EpisodeHistory, path: Path, rate_hz: float = 1
     :data:`STORED_ROWS_PER_GROUP` rows are in memory at a time, so that an
     hour-long episode is written in the memory of a minute's.
     """
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     every = _decimation(history, rate_hz)
@@ -226,12 +266,11 @@ def write_stored_history(history: EpisodeHistory, path: Path, rate_hz: float = 1
     writer: Any = None
     try:
         for start in range(0, max(n, 1), span):
-            piece = _stored_rows(history, every, start, min(start + span, n))
-            table = pa.Table.from_pandas(piece, preserve_index=False)
+            table = _stored_table(history, every, start, min(start + span, n))
             if writer is None:
                 writer = pq.ParquetWriter(path, table.schema)
             writer.write_table(table)
-            rows += len(piece)
+            rows += table.num_rows
     finally:
         if writer is not None:
             writer.close()

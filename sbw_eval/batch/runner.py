@@ -19,6 +19,7 @@ run with ``end_reason = "timeout"`` (:func:`failed_episode`).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -88,18 +89,37 @@ class RunResult:
     ----------
     history
         The full time history.
-    segments
-        Per-segment table (:data:`sbw_eval.metrics.segments.SEGMENT_COLUMNS`).
+    segment_rows
+        Per-segment rows (:func:`sbw_eval.metrics.segments.score_segment_rows`);
+        :attr:`segments` is their table.
     episode
         Per-episode row (:data:`EPISODE_COLUMNS`).
     wall_s
         Wall time of the run [s] (not part of the tables: it is not reproducible).
+    drive_cpu_s
+        CPU time of this process in the decision loop [s]: the driver's
+        decisions and the env's steps (the simulation itself), with the
+        record of each step (not part of the tables).
     """
 
     history: EpisodeHistory
-    segments: pd.DataFrame
+    segment_rows: list[dict[str, Any]]
     episode: dict[str, Any]
     wall_s: float
+    drive_cpu_s: float = 0.0
+
+    @functools.cached_property
+    def segments(self) -> pd.DataFrame:
+        """Per-segment table (:data:`sbw_eval.metrics.segments.SEGMENT_COLUMNS`)."""
+        from sbw_eval.metrics.segments import segments_frame
+
+        return segments_frame(self.segment_rows)
+
+    def segments_table(self) -> Any:
+        """:attr:`segments` as the arrow table its ``to_parquet`` writes, without the frame."""
+        from sbw_eval.metrics.segments import segments_table
+
+        return segments_table(self.segment_rows)
 
 
 def make_env(scenario: Scenario) -> Any:
@@ -150,7 +170,9 @@ def drive_episode(
 
     ``started_s`` (:func:`time.perf_counter`, default: now) is when the run
     began: its wall time is checked against ``scenario.max_wall_s`` after
-    every decision.
+    every decision.  The end state's ``drive_cpu_s`` is the CPU time [s] of
+    the decision loop: the driver's decisions, the env's steps and the
+    record of each (not a table column).
 
     Raises
     ------
@@ -175,6 +197,7 @@ def drive_episode(
         k = 0
         term = trunc = False
         worst = 0.0
+        loop_cpu_s = time.process_time()
         while not (term or trunc) and k < max_steps:
             obs, _, term, trunc, info = env.step(
                 to_action(driver.act(obs, info), env.max_torque_nm)
@@ -194,6 +217,7 @@ def drive_episode(
             worst = max(worst, abs(info["lateral_offset_m"]))
             k += 1
             _check_wall_time(scenario, started, float(info["time_s"]))
+        drive_cpu_s = time.process_time() - loop_cpu_s
         steps = pd.DataFrame(
             {
                 **{c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)},
@@ -231,6 +255,7 @@ def drive_episode(
             ),
             # a learned policy's source and normalisation (a bare zip says it has none)
             **({"policy": policy} if policy is not None else {}),
+            "drive_cpu_s": drive_cpu_s,  # not in the episode row: RunResult.drive_cpu_s
         }
         return history, end
     finally:
@@ -249,12 +274,13 @@ def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResul
     surface
         Surface label of the run in the episode table.
     """
-    from sbw_eval.metrics.segments import score_segments
+    from sbw_eval.metrics.segments import score_segment_rows
 
     start = time.perf_counter()
     with stdout_to_stderr():  # a plug-in's prints never reach a --json output
         history, end = drive_episode(scenario, run_id, start)
-    segments = score_segments(history)
+    drive_cpu_s = end.pop("drive_cpu_s")
+    rows = score_segment_rows(history)
     episode = {
         "run_id": run_id,
         "scenario": scenario.name,
@@ -269,9 +295,9 @@ def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResul
         "status": "ok",
         "error": "",
         **end,
-        "n_segments": len(segments),
+        "n_segments": len(rows),
     }
-    return RunResult(history, segments, episode, time.perf_counter() - start)
+    return RunResult(history, rows, episode, time.perf_counter() - start, drive_cpu_s)
 
 
 def json_safe(row: dict[str, Any]) -> dict[str, Any]:

@@ -820,6 +820,124 @@ def _frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     )
 
 
+@cache
+def _segments_schema() -> Any:
+    """The arrow schema (with its pandas metadata) ``to_parquet`` gives a frame of :func:`_frame`.
+
+    Built once per process from a one-row frame whose every column holds a
+    value: the schema, and the pandas metadata in it, depend only on the
+    columns' dtypes, not on their values, as long as no text column is
+    wholly missing (:func:`_plain_rows`).
+    """
+    import pyarrow as pa
+
+    row: dict[str, Any] = dict.fromkeys(SEGMENT_COLUMNS, 0.0)
+    row.update(dict.fromkeys(_STR_COLUMNS, ""), seed=0, segment_index=0)
+    row.update(dict.fromkeys(_BOOL_COLUMNS + _NULLABLE_BOOL_COLUMNS, False))
+    return pa.Table.from_pandas(_frame([row]), preserve_index=False).schema
+
+
+_FLOAT_COLUMNS = tuple(c for c in SEGMENT_COLUMNS if _DTYPES[c] == "float64")
+_NUMBER_TYPES = (float, int, np.floating, np.integer)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
+
+
+def _plain_rows(rows: list[dict[str, Any]]) -> bool:
+    """Whether the rows are as :func:`score_segment_rows` makes them (the fast path applies).
+
+    Every row has every column and no other key; the text columns hold
+    ``str``, ``segment_index`` an integer, ``seed`` an integer or ``None``,
+    the flags ``bool``, ``return_window_complete`` also ``NA``/``None``, the
+    rest numbers.  Other rows (a key missing, ``None`` in a float column, no
+    rows) go through the frame, whose conversions decide those cases.
+    """
+    if not rows:
+        return False
+    for r in rows:
+        if len(r) != len(SEGMENT_COLUMNS) or any(c not in r for c in SEGMENT_COLUMNS):
+            return False
+        if not all(type(r[c]) is str for c in _STR_COLUMNS):
+            return False
+        if not all(isinstance(r[c], bool | np.bool_) for c in _BOOL_COLUMNS):
+            return False
+        if not all(
+            r[c] is None or r[c] is pd.NA or isinstance(r[c], bool | np.bool_)
+            for c in _NULLABLE_BOOL_COLUMNS
+        ):
+            return False
+        if not (r["seed"] is None or _is_int(r["seed"])) or not _is_int(r["segment_index"]):
+            return False
+        if not all(
+            isinstance(r[c], _NUMBER_TYPES) and not isinstance(r[c], bool | np.bool_)
+            for c in _FLOAT_COLUMNS
+        ):
+            return False
+    return True
+
+
+def segments_table(rows: list[dict[str, Any]]) -> Any:
+    """The rows of :func:`score_segment_rows` as the arrow table ``to_parquet`` writes.
+
+    The table of ``pyarrow.Table.from_pandas(_frame(rows), preserve_index=False)``
+    (what ``score_segments(h).to_parquet(path, index=False)`` writes), built
+    from the rows' values without the frame: the same schema and pandas
+    metadata (:func:`_segments_schema`), the same values, a NaN stored as
+    null as pandas stores it, so the parquet file is the same byte for byte
+    (``tests/sbw_eval/test_segment_frame.py``).  Rows that are not plain
+    (:func:`_plain_rows`) go through the frame.
+
+    Returns
+    -------
+    pyarrow.Table
+        Columns :data:`SEGMENT_COLUMNS`.
+    """
+    import pyarrow as pa
+
+    if not _plain_rows(rows):
+        return pa.Table.from_pandas(_frame(rows), preserve_index=False)
+    arrays = []
+    for c in SEGMENT_COLUMNS:
+        values = [r[c] for r in rows]
+        dtype = _DTYPES[c]
+        if dtype == "float64":  # NaN → null, as from_pandas stores it
+            arrays.append(pa.array(np.array(values, dtype=np.float64), from_pandas=True))
+        elif dtype == "object":
+            arrays.append(pa.array(values, type=pa.string()))
+        elif dtype in ("int64", "bool"):
+            arrays.append(pa.array(np.array(values, dtype=dtype)))
+        elif dtype == "Int64":
+            arrays.append(pa.array([None if v is None else int(v) for v in values], pa.int64()))
+        else:  # "boolean"
+            arrays.append(
+                pa.array([None if v is None or v is pd.NA else bool(v) for v in values], pa.bool_())
+            )
+    return pa.Table.from_arrays(arrays, schema=_segments_schema())
+
+
+def score_segment_rows(history: EpisodeHistory) -> list[dict[str, Any]]:
+    """The rows of :func:`score_segments`, one dict per segment (keys :data:`SEGMENT_COLUMNS`).
+
+    :func:`score_segments` is :func:`segments_frame` of them;
+    :func:`segments_table` turns them into the arrow table of that frame
+    without building it (what a batch worker writes).
+    """
+    ids = _meta(history)
+    release = _release_sample(history)
+    resolution = _resolution_rad(history)
+    return [
+        _score_one(history, ids, i, seg, release, resolution)
+        for i, seg in enumerate(cut_segments(history))
+    ]
+
+
+def segments_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """The frame of :func:`score_segments` from its rows (:func:`score_segment_rows`)."""
+    return _frame(rows)
+
+
 def score_segments(history: EpisodeHistory) -> pd.DataFrame:
     """Score every road segment of an episode.
 
@@ -848,14 +966,7 @@ def score_segments(history: EpisodeHistory) -> pd.DataFrame:
     definitions of the generated energy and the limit-cycle flag, are in the
     module docstring.
     """
-    ids = _meta(history)
-    release = _release_sample(history)
-    resolution = _resolution_rad(history)
-    rows = [
-        _score_one(history, ids, i, seg, release, resolution)
-        for i, seg in enumerate(cut_segments(history))
-    ]
-    return _frame(rows)
+    return _frame(score_segment_rows(history))
 
 
 def score_episode(history: EpisodeHistory, segments: pd.DataFrame | None = None) -> dict[str, Any]:
