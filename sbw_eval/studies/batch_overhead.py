@@ -11,6 +11,13 @@ simulation.
   work as a local-engine worker does it (:func:`sbw_eval.batch.engine.execute_run`
   and the record), after one warm-up run, in a fresh process; the median
   over ``processes`` processes (:func:`worker_cpu_ms_per_run`);
+* ``batch_overhead_drive_cpu_ms_per_run`` and ``…_engine_cpu_ms_per_run``:
+  that total split, process by process, into the decision loop (the
+  driver's decisions and the env's steps: the simulation, not overhead;
+  :attr:`sbw_eval.batch.runner.RunResult.drive_cpu_s`) and everything else
+  (build the scenario and env, reset, score, write, record: the engine's
+  overhead); each the median over the processes (so the two medians add up
+  to the total's only roughly; per process they add up exactly);
 * ``batch_{local,ray}_cpu_ms_per_run`` and ``…_wall_ms_per_run``: a whole
   batch of ``large`` runs against one of ``small`` runs (the difference
   over the difference in runs, after a warm-up batch, the Ray cluster shared
@@ -68,13 +75,16 @@ for sub in ("runs", "histories", ".sbw-batch/tmp"):
 def one(run):
     res = engine.execute_run(engine._payload(run, out))
     engine._record(out, run, res["episode"], 1, res["wall_s"], files=res["files"])
+    return res["drive_cpu_s"]
 one(runs[0])  # imports, compiled code, first-call caches
+drive = 0.0
 c0, w0 = time.process_time(), time.perf_counter()
 for run in runs[1:]:
-    one(run)
+    drive += one(run)
 c1, w1 = time.process_time(), time.perf_counter()
 n = len(runs) - 1
-print(json.dumps({"cpu_ms": (c1 - c0) / n * 1e3, "wall_ms": (w1 - w0) / n * 1e3}))
+print(json.dumps({"cpu_ms": (c1 - c0) / n * 1e3, "wall_ms": (w1 - w0) / n * 1e3,
+                  "drive_cpu_ms": drive / n * 1e3}))
 """
 
 
@@ -91,10 +101,20 @@ def worker_cpu_ms_per_run(processes: int = 3, runs: int = 41) -> dict[str, Any]:
     from sbw_eval.studies.bench import run_child_json
 
     figures = [run_child_json(_WORKER_CHILD, str(runs)) for _ in range(processes)]
+    for f in figures:
+        f["engine_cpu_ms"] = f["cpu_ms"] - f["drive_cpu_ms"]
     return {
         "batch_overhead_cpu_ms_per_run": float(np.median([f["cpu_ms"] for f in figures])),
         "batch_overhead_wall_ms_per_run": float(np.median([f["wall_ms"] for f in figures])),
         "batch_overhead_cpu_ms_per_run_by_process": [f["cpu_ms"] for f in figures],
+        # the split of each process's total: drive + engine = total, process by process
+        "batch_overhead_drive_cpu_ms_per_run": float(
+            np.median([f["drive_cpu_ms"] for f in figures])
+        ),
+        "batch_overhead_engine_cpu_ms_per_run": float(
+            np.median([f["engine_cpu_ms"] for f in figures])
+        ),
+        "batch_overhead_engine_cpu_ms_per_run_by_process": [f["engine_cpu_ms"] for f in figures],
     }
 
 
