@@ -231,9 +231,7 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         self.duration_s = in_range("duration_s", duration_s, 0.1, 24 * 3600.0)
         self.start_m = in_range("start_m", start_m, 0.0, 1e5)
         self.vehicles = positive_int("vehicles", vehicles, 0, 500)
-        if lane_index is not None:
-            positive_int("lane_index", lane_index, 0, 100)
-        self.lane_index = lane_index
+        self.lane_index = _lane_index("lane_index", lane_index)
         self.junction_mu = check_junction_mu(junction_mu)
         self._steps_per_tick = _steps_per_tick(traffic_step_s, self.dt_s)
         self.traffic_step_s = self._steps_per_tick * self.dt_s
@@ -289,9 +287,7 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         """Start an episode: SUMO (re)started, seeded from ``seed``; the ego at ``start_m``."""
         super().reset(seed=seed)
         opts, speed, theta0 = parse_reset_options(options, RESET_OPTIONS, self.speed_kph)
-        lane_opt = opts.get("lane_index", self.lane_index)
-        if lane_opt is not None:
-            positive_int("options.lane_index", lane_opt, 0, 100)
+        lane_opt = _lane_index("options.lane_index", opts.get("lane_index", self.lane_index))
         self._needs_reset = True
         self._traffic_file.ensure()  # the temp folder may have been cleaned up under us
         sim = self._sumo.start(int(self.np_random.integers(0, 2**31 - 1)))
@@ -406,6 +402,13 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         )  # fmt: skip
         return info
 
+
+
+def _lane_index(field: str, value: Any) -> Any:
+    """``value`` checked as a lane index, 0 … 100 (``None``: the middle lane)."""
+    if value is not None:
+        positive_int(field, value, 0, 100)
+    return value
 
 def _cruise_mps2(
     speed_mps: float, set_speed_mps: float, limit_mps: float, traffic: TrafficView,
