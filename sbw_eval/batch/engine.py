@@ -961,6 +961,12 @@ def _signals_raise() -> Iterator[None]:
             signal.signal(sig, h)
 
 
+def _remove_temporary(out: Path) -> None:
+    """Delete the temporary files a batch (or a killed worker) left in ``out``."""
+    for stale in temporary_files(out):
+        stale.unlink(missing_ok=True)
+
+
 def run_batch(
     sweep_path: str | Path,
     out_dir: str | Path,
@@ -1060,19 +1066,16 @@ def run_batch(
             else:
                 failed = _dispatch(todo, out, engine, workers, max_attempts, ray_address, count)
             _assemble(out, runs, overrides)
-            for stale in temporary_files(out):  # a worker killed mid-write leaves its file
-                stale.unlink(missing_ok=True)
+            _remove_temporary(out)  # a worker killed mid-write leaves its file
     except ClusterGone as gone:  # the Ray engine lost its cluster: stopped like SIGTERM
-        for stale in temporary_files(out):
-            stale.unlink(missing_ok=True)
+        _remove_temporary(out)
         raise ClusterLost(
             f"{gone.reason}: batch stopped with {skipped + recorded} of {len(runs)} runs done; "
             f"run the same command again to resume ({out})"
         ) from None
     except (_Stop, KeyboardInterrupt) as stop:
         signum = stop.signum if isinstance(stop, _Stop) else int(signal.SIGINT)
-        for stale in temporary_files(out):
-            stale.unlink(missing_ok=True)
+        _remove_temporary(out)
         name = signal.Signals(signum).name
         raise Interrupted(
             signum,

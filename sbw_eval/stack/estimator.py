@@ -1056,56 +1056,12 @@ def estimate_offline(
     torque = cols["rack_torque_nm"]
     speed = cols["speed_mps"]
     _, omega, accel = rack_signals(t, angle, sens.iir_gamma)
-    m = t.shape[0]
     excitation = excitation_series(angle, p.excitation_pole())
+    signals = (torque, angle, omega, accel, speed)
     if engine == "filterpy":
-        est = RoadEstimator(p, model)
-        states = np.empty((m, N_STATE))
-        ratio_std = np.empty(m)
-        kbar = np.empty(m)
-        innov = np.zeros(m)
-        updated = np.zeros(m, dtype=bool)
-        for k in range(m):
-            e = est.update(torque[k], angle[k], omega[k], accel[k], speed[k])
-            states[k] = (e.inertia_kgm2, e.damping_nms_per_rad, e.friction_nm, e.stiffness_ratio)
-            ratio_std[k] = e.stiffness_ratio_std
-            kbar[k] = e.lateral_stiffness_nm_per_rad
-            innov[k] = e.innovation_nm
-            updated[k] = e.updated
+        states, ratio_std, kbar, innov, updated = _offline_filterpy(p, model, *signals)
     else:
-        hs, ys, updated, kbar = regression_rows(
-            torque,
-            angle,
-            omega,
-            accel,
-            speed,
-            model.a1_m2,
-            model.a2_s2,
-            model.a3_kgm2,
-            p.initial_inertia_kgm2,
-            p.estimate_inertia,
-            p.sign_deadband_rad_s,
-            p.min_speed_mps,
-            *model.tyre_damping_table(),
-        )
-        hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
-        x0 = p.initial_state()
-        held = (speed >= p.min_speed_mps) & (excitation < p.excitation_threshold_rad)
-        updated = updated & ~held
-        states, pdiag, _, _ = kalman_batch_gated(
-            x0,
-            p.initial_covariance(),
-            hs,
-            ys,
-            updated,
-            held,
-            p.process_variances(),
-            p.measurement_variance_nm2,
-            p.lower_bounds(),
-        )
-        prior = np.vstack([x0, states[:-1]])
-        innov = np.where(updated, ys - np.einsum("ij,ij->i", hs, prior), 0.0)
-        ratio_std = np.sqrt(pdiag[:, I_RATIO])
+        states, ratio_std, kbar, innov, updated = _offline_numba(p, model, excitation, *signals)
     return pd.DataFrame(
         {
             "time_s": t,
@@ -1125,6 +1081,87 @@ def estimate_offline(
             "excitation_rad": excitation,
         }
     )
+
+
+def _offline_filterpy(
+    p: EstimatorParams,
+    model: LateralLoadModel,
+    torque: np.ndarray,
+    angle: np.ndarray,
+    omega: np.ndarray,
+    accel: np.ndarray,
+    speed: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`estimate_offline` through the reference :class:`RoadEstimator`, sample by sample.
+
+    Returns the states, the ratio's standard deviation, ``K̄_r``, the
+    innovation and the updated flag per sample.
+    """
+    m = torque.shape[0]
+    est = RoadEstimator(p, model)
+    states = np.empty((m, N_STATE))
+    ratio_std = np.empty(m)
+    kbar = np.empty(m)
+    innov = np.zeros(m)
+    updated = np.zeros(m, dtype=bool)
+    for k in range(m):
+        e = est.update(torque[k], angle[k], omega[k], accel[k], speed[k])
+        states[k] = (e.inertia_kgm2, e.damping_nms_per_rad, e.friction_nm, e.stiffness_ratio)
+        ratio_std[k] = e.stiffness_ratio_std
+        kbar[k] = e.lateral_stiffness_nm_per_rad
+        innov[k] = e.innovation_nm
+        updated[k] = e.updated
+    return states, ratio_std, kbar, innov, updated
+
+
+def _offline_numba(
+    p: EstimatorParams,
+    model: LateralLoadModel,
+    excitation: np.ndarray,
+    torque: np.ndarray,
+    angle: np.ndarray,
+    omega: np.ndarray,
+    accel: np.ndarray,
+    speed: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`estimate_offline` through the compiled rows and :func:`kalman_batch_gated`.
+
+    Returns what :func:`_offline_filterpy` does, equal to round-off.
+    """
+    hs, ys, updated, kbar = regression_rows(
+        torque,
+        angle,
+        omega,
+        accel,
+        speed,
+        model.a1_m2,
+        model.a2_s2,
+        model.a3_kgm2,
+        p.initial_inertia_kgm2,
+        p.estimate_inertia,
+        p.sign_deadband_rad_s,
+        p.min_speed_mps,
+        *model.tyre_damping_table(),
+    )
+    hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
+    x0 = p.initial_state()
+    held = (speed >= p.min_speed_mps) & (excitation < p.excitation_threshold_rad)
+    updated = updated & ~held
+    states, pdiag, _, _ = kalman_batch_gated(
+        x0,
+        p.initial_covariance(),
+        hs,
+        ys,
+        updated,
+        held,
+        p.process_variances(),
+        p.measurement_variance_nm2,
+        p.lower_bounds(),
+    )
+    prior = np.vstack([x0, states[:-1]])
+    innov = np.where(updated, ys - np.einsum("ij,ij->i", hs, prior), 0.0)
+    ratio_std = np.sqrt(pdiag[:, I_RATIO])
+    return states, ratio_std, kbar, innov, updated
 
 
 @njit
