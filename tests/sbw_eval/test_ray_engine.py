@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import psutil  # a dev dependency (pyproject.toml): the process checks below
 import pytest
 
 from sbw_eval.batch.engine import descendants, run_batch
@@ -31,7 +32,6 @@ from sbw_eval.batch.ray_engine import (
 from sbw_eval.studies.reliability import history_hashes, same_results
 
 ray = pytest.importorskip("ray")
-psutil = pytest.importorskip("psutil")  # comes with Ray
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not sys.platform.startswith("linux"),
                                                    reason="/proc")]  # fmt: skip
