@@ -72,7 +72,7 @@ def test_the_auxiliary_sensor_shows_in_the_segment_table():
     assert aux["min_margin_5_35"] < ok["min_margin_5_35"]
     assert aux["min_margin_5_35"] >= -1e-9  # the update keeps (5.35) on the passive side
     # the fixed design keeps the nominal sensor's γ: less margin on the coarse sensor
-    # (negative with stricter E_F bounds: tests/sbw_eval/test_faults.py)
+    # (negative with stricter E_F bounds: tests/sbw_eval/stack/test_faults.py)
     assert fixed["min_margin_5_35"] < ok["min_margin_5_35"]
 
 

@@ -20,7 +20,7 @@ from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
 from scenarios.sweep import load_sweep
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
 CATALOGUE = ROOT / "scenarios" / "catalogue"
 

@@ -89,7 +89,7 @@ def test_all_runs_ok_exits_0(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_one_raising_plug_in_run_exits_1_with_the_tables_and_its_reason(tmp_path, capsys):
-    plug_in = "tests.sbw_eval.test_batch_exit:RAISING"
+    plug_in = "tests.sbw_eval.batch.test_exit:RAISING"
     sweep = _sweep(tmp_path, {"a": _road("a"), "p": _road("p", plug_in)})
     out = tmp_path / "out"
     code, result, _ = _batch(capsys, sweep, out)

@@ -23,7 +23,7 @@ from reports.report import write_report
 from sbw_eval.batch.engine import descendants, run_batch
 from sbw_eval.errors import ConfigFileError
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 ROAD = """

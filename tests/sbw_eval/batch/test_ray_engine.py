@@ -36,7 +36,7 @@ psutil = pytest.importorskip("psutil")  # comes with Ray
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not sys.platform.startswith("linux"),
                                                    reason="/proc")]  # fmt: skip
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 

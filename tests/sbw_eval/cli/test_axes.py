@@ -16,7 +16,7 @@ from sbw_eval.stack.controllers.builtin import BUILT_INS
 from sbw_eval.surfaces import SURFACES
 from scenarios.sweep import load_sweep
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
 PLUGIN = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 

@@ -11,7 +11,7 @@ from sbw_eval.batch.runner import drive_episode
 from sbw_eval.metrics import segments as S
 from scenarios.sweep import load_sweep, substitute
 
-SMOKE = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "smoke.toml"
+SMOKE = Path(__file__).resolve().parents[3] / "scenarios" / "sweeps" / "smoke.toml"
 
 
 def _by_astype(rows):

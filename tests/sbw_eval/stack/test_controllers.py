@@ -11,8 +11,8 @@ from sbw_eval.stack.controllers.builtin import BUILT_INS, proposed_step
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
 
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
-CLONE = "tests.sbw_eval.plugin_fixture:RACK_FORCE_CLONE"
-PYTHON_PE = "tests.sbw_eval.plugin_fixture:POSITION_ERROR_PYTHON"
+CLONE = "tests.sbw_eval.stack.plugin_fixture:RACK_FORCE_CLONE"
+PYTHON_PE = "tests.sbw_eval.stack.plugin_fixture:POSITION_ERROR_PYTHON"
 EXAMPLE = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 EXAMPLE_PY = "examples.custom_controller.spring_damper:SPRING_DAMPER_PYTHON"
 
@@ -36,8 +36,8 @@ def floats(df: pd.DataFrame) -> pd.DataFrame:
     [
         ("nonsense", "import path"),
         ("no_such_package.mod:X", "no module named 'no_such_package'"),
-        ("tests.sbw_eval.plugin_fixture:MISSING", "no attribute"),
-        ("tests.sbw_eval.plugin_fixture:NOT_A_CONTROLLER", "not a FeelController"),
+        ("tests.sbw_eval.stack.plugin_fixture:MISSING", "no attribute"),
+        ("tests.sbw_eval.stack.plugin_fixture:NOT_A_CONTROLLER", "not a FeelController"),
     ],
 )
 def test_unknown_controllers_are_rejected_with_the_reason(name, message):
@@ -46,8 +46,8 @@ def test_unknown_controllers_are_rejected_with_the_reason(name, message):
 
 
 def test_a_factory_is_called_and_the_resolved_name_is_the_path():
-    ctrl = controllers.resolve("tests.sbw_eval.plugin_fixture:make_clone")
-    assert ctrl.name == "tests.sbw_eval.plugin_fixture:make_clone"
+    ctrl = controllers.resolve("tests.sbw_eval.stack.plugin_fixture:make_clone")
+    assert ctrl.name == "tests.sbw_eval.stack.plugin_fixture:make_clone"
     assert ctrl.compiled and ctrl.state_size == 1
 
 

@@ -1,6 +1,6 @@
 """The built-in controllers through the controller interface reproduce the recorded kernel.
 
-``data/kernel_reference.npz`` holds, per case below and per float or bool
+``tests/sbw_eval/data/kernel_reference.npz`` holds, per case below and per float or bool
 column of the time history, every 10th sample (100 Hz, the rate of the
 batch's stored histories).  It was first recorded as per-column SHA-256
 digests of the kernel as it was before it was split into named steps and the
@@ -31,7 +31,7 @@ Two checks, kept apart:
   bit.
 
 Regenerate only on a deliberate change of the physics:
-``PYTHONPATH=. python tests/sbw_eval/test_kernel_reference.py`` (writes the
+``PYTHONPATH=. python tests/sbw_eval/stack/test_kernel_reference.py`` (writes the
 path below).
 """
 
@@ -50,7 +50,7 @@ from sbw_eval.stack.kernel import CONTROLLERS
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, model_arrays, simulate_batch
 from tests.recorded import column_mismatch
 
-REFERENCE = Path(__file__).parent / "data" / "kernel_reference.npz"
+REFERENCE = Path(__file__).parents[1] / "data" / "kernel_reference.npz"
 DECIMATION = 10
 """Every 10th sample of the 1 kHz history is recorded (100 Hz)."""
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}

@@ -4,7 +4,7 @@ import pytest
 
 from sbw_eval.studies.reliability import run_reliability
 
-SWEEP = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "reliability.toml"
+SWEEP = Path(__file__).resolve().parents[3] / "scenarios" / "sweeps" / "reliability.toml"
 
 
 def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tables(tmp_path):
