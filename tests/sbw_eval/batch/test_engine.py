@@ -19,10 +19,9 @@ from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
 from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
 from scenarios.sweep import load_sweep
-
-ROOT = Path(__file__).resolve().parents[3]
-SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
-CATALOGUE = ROOT / "scenarios" / "catalogue"
+from tests.support import CATALOGUE
+from tests.support import SMOKE_SWEEP as SMOKE
+from tests.support import process_alive as _alive
 
 
 def tables(out):
@@ -36,14 +35,6 @@ def assert_same_tables(a, b):
         pd.testing.assert_frame_equal(x, y)
     ha, hb = history_hashes(a), history_hashes(b)
     assert ha and ha == hb  # bit-identical time histories
-
-
-@pytest.fixture(scope="module")
-def smoke_one_worker(tmp_path_factory):
-    out = tmp_path_factory.mktemp("smoke1")
-    summary = run_batch(SMOKE, out, workers=1)
-    assert summary.total >= 8 and summary.failed == 0
-    return out
 
 
 def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
@@ -191,14 +182,6 @@ def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker,
     book = pd.read_csv(out / "runs.csv")
     assert book["reruns_after_crash"].max() >= 1  # the runs in flight ran again, one at a time
     assert book["attempts"].max() == 1  # and none was charged: none crashed on its own
-
-
-def _alive(pid):
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def _forked_batch(out, workers):

@@ -7,7 +7,6 @@ folder, damaged run files and tables.
 """
 
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -22,9 +21,8 @@ from drivers.catalogue import LEARNED_BUNDLE
 from reports.report import write_report
 from sbw_eval.batch.engine import descendants, run_batch
 from sbw_eval.errors import ConfigFileError
-
-ROOT = Path(__file__).resolve().parents[3]
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
+from tests.support import SUBPROCESS_ENV as ENV
+from tests.support import process_alive as _alive
 
 ROAD = """
 name = "short_road"
@@ -167,14 +165,6 @@ def _wait_for_records(out, count, proc, timeout_s=180.0):
         assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
         time.sleep(0.05)
     raise AssertionError("the batch made no progress")
-
-
-def _alive(pid):
-    try:
-        state = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def seconds_until_no_process_alive(pids, limit_s):

@@ -14,7 +14,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -29,16 +28,15 @@ from sbw_eval.batch.ray_engine import (
     system_processes,
 )
 from sbw_eval.studies.reliability import history_hashes, same_results
+from tests.support import SMOKE_SWEEP as SMOKE
+from tests.support import SUBPROCESS_ENV as ENV
+from tests.support import process_alive as _alive
 
 ray = pytest.importorskip("ray")
 psutil = pytest.importorskip("psutil")  # comes with Ray
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not sys.platform.startswith("linux"),
                                                    reason="/proc")]  # fmt: skip
-
-ROOT = Path(__file__).resolve().parents[3]
-SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
-ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 
 
 def _road_sweep(folder):
@@ -63,13 +61,6 @@ def _same_as_local(local, out):
         pd.testing.assert_frame_equal(mine, want)
     theirs = history_hashes(local)
     assert history_hashes(out) == {i: theirs[i] for i in ids}
-
-
-@pytest.fixture(scope="module")
-def local_smoke(tmp_path_factory):
-    out = tmp_path_factory.mktemp("local") / "smoke"
-    assert run_batch(SMOKE, out, workers=2).failed == 0
-    return out
 
 
 @pytest.fixture
@@ -107,13 +98,6 @@ def _wait_for_records(out, count, timeout_s=120.0, proc=None):
         assert time.monotonic() < deadline, "the batch made no progress"
         assert proc is None or proc.poll() is None, proc.stderr.read().decode()
         time.sleep(0.05)
-
-
-def _alive(pid):
-    try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except psutil.Error:
-        return False
 
 
 def _none_alive_within(pids, limit_s=10.0):
@@ -154,17 +138,17 @@ def test_the_engines_own_cluster_listens_on_loopback_only():
         ray.shutdown()
 
 
-def test_a_two_node_cluster_gives_the_local_engines_tables(local_smoke, two_nodes, tmp_path):
+def test_a_two_node_cluster_gives_the_local_engines_tables(smoke_one_worker, two_nodes, tmp_path):
     cluster, _ = two_nodes
     out = tmp_path / "two_nodes"
     summary = run_batch(SMOKE, out, engine="ray", ray_address=_address(cluster))
     assert summary.failed == 0 and summary.ran == summary.total
-    assert same_results(local_smoke, out)
+    assert same_results(smoke_one_worker, out)
     book = pd.read_csv(out / "runs.csv")
     assert (book["attempts"] == 1).all() and (book["reruns_after_crash"] == 0).all()
 
 
-def test_a_node_killed_mid_sweep_has_its_runs_rescheduled(local_smoke, two_nodes, tmp_path):
+def test_a_node_killed_mid_sweep_has_its_runs_rescheduled(smoke_one_worker, two_nodes, tmp_path):
     cluster, worker = two_nodes
     out = tmp_path / "node_killed"
     raylet = worker.all_processes[ray._private.ray_constants.PROCESS_TYPE_RAYLET][0].process
@@ -193,7 +177,7 @@ def test_a_node_killed_mid_sweep_has_its_runs_rescheduled(local_smoke, two_nodes
     summary = run_batch(SMOKE, out, engine="ray", ray_address=_address(cluster))
     killer.join(timeout=5.0)
     assert killed.is_set() and summary.failed == 0
-    assert same_results(local_smoke, out)
+    assert same_results(smoke_one_worker, out)
     book = pd.read_csv(out / "runs.csv")
     assert (book["attempts"] == 1).all()  # the runs of the dead node were not charged
     assert book["reruns_after_crash"].sum() >= 1  # but rerun, on the node that is left
@@ -220,7 +204,7 @@ def _family_until_exit(proc, seen):
 
 
 @pytest.mark.parametrize("daemon", ["raylet", "gcs_server"])
-def test_a_daemon_of_the_engines_own_cluster_killed_restarts_it(local_smoke, tmp_path, daemon):
+def test_a_daemon_of_the_engines_own_cluster_killed_restarts_it(smoke_one_worker, tmp_path, daemon):
     out = tmp_path / f"{daemon}_killed"
     proc = _cli_ray_batch(_road_sweep(tmp_path), out)
     _wait_for_records(out, 1, timeout_s=180.0, proc=proc)
@@ -232,13 +216,13 @@ def test_a_daemon_of_the_engines_own_cluster_killed_restarts_it(local_smoke, tmp
     stdout, stderr = proc.communicate()
     assert rc == 0, stderr.decode()[-2000:]
     assert json.loads(stdout)["failed"] == 0  # stdout is the JSON object alone
-    _same_as_local(local_smoke, out)
+    _same_as_local(smoke_one_worker, out)
     assert pd.read_csv(out / "runs.csv")["attempts"].max() == 1
     assert _none_alive_within(seen) == []  # no process of either cluster outlives the batch
 
 
 def test_a_lost_cluster_stops_the_batch_in_one_line_and_a_rerun_resumes(
-    local_smoke, two_nodes, tmp_path
+    smoke_one_worker, two_nodes, tmp_path
 ):
     cluster, worker = two_nodes
     out = tmp_path / "lost"
@@ -257,4 +241,4 @@ def test_a_lost_cluster_stops_the_batch_in_one_line_and_a_rerun_resumes(
     assert not (out / "episodes.parquet").exists()
     summary = run_batch(sweep, out, workers=2)  # resumed, here on the local engine
     assert summary.skipped >= 1
-    _same_as_local(local_smoke, out)
+    _same_as_local(smoke_one_worker, out)

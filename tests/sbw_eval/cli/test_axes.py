@@ -15,9 +15,9 @@ from sbw_eval.stack.actuators import ACTUATORS
 from sbw_eval.stack.controllers.builtin import BUILT_INS
 from sbw_eval.surfaces import SURFACES
 from scenarios.sweep import load_sweep
+from tests.support import REPO_ROOT as ROOT
+from tests.support import SMOKE_SWEEP as SMOKE
 
-ROOT = Path(__file__).resolve().parents[3]
-SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
 PLUGIN = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 
 

@@ -1,9 +1,9 @@
 import json
-from pathlib import Path
 
 import pytest
 
 from sbw_eval.cli import main
+from tests.support import CATALOGUE, SMOKE_SWEEP
 
 
 def run(capsys, *argv):
@@ -140,7 +140,7 @@ def test_bad_input_writes_no_file(capsys, tmp_path):
 
 def test_demo_writes_tables_and_figures(capsys, tmp_path):
     out = tmp_path / "demo"
-    smoke = Path(__file__).resolve().parents[3] / "scenarios" / "sweeps" / "smoke.toml"
+    smoke = SMOKE_SWEEP
     code, text, _ = run(capsys, "demo", "--out", str(out), "--sweep", str(smoke))
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
@@ -335,7 +335,7 @@ def test_bad_drive_input(capsys, argv, field):
 
 
 def test_run_record_says_where_the_friction_came_from(capsys):
-    scenario = Path(__file__).resolve().parents[3] / "scenarios/catalogue/sim_return_80.toml"
+    scenario = CATALOGUE / "sim_return_80.toml"
     code, out, _ = run(capsys, "run", str(scenario), "--json")
     assert code == 0
     assert json.loads(out)["episode"]["friction_source"] == "scenario segments"

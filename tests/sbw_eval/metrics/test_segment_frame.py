@@ -2,7 +2,6 @@
 
 import hashlib
 import io
-from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -10,8 +9,7 @@ import pytest
 from sbw_eval.batch.runner import drive_episode
 from sbw_eval.metrics import segments as S
 from scenarios.sweep import load_sweep, substitute
-
-SMOKE = Path(__file__).resolve().parents[3] / "scenarios" / "sweeps" / "smoke.toml"
+from tests.support import SMOKE_SWEEP as SMOKE
 
 
 def _by_astype(rows):

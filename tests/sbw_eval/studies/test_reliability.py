@@ -1,10 +1,9 @@
-from pathlib import Path
-
 import pytest
 
 from sbw_eval.studies.reliability import run_reliability
+from tests.support import SWEEPS
 
-SWEEP = Path(__file__).resolve().parents[3] / "scenarios" / "sweeps" / "reliability.toml"
+SWEEP = SWEEPS / "reliability.toml"
 
 
 def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tables(tmp_path):
