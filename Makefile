@@ -1,6 +1,10 @@
 # sbw-eval: two commands do everything on a fresh machine with Python 3.11.
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, types, tests and the docs build
+#   make test-fast  the tests not marked slow, and nothing else (no ruff, no mypy, no docs build);
+#               a minute or so on 2 cores, see docs/testing.md
+#   make format rewrites the tree with ruff format (not yet checked by make test: the tree is
+#               formatted once, in one commit, then `ruff format --check .` joins make test)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 VENV := .venv
@@ -8,7 +12,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
 
-.PHONY: demo test venv lint docs clean
+.PHONY: demo test test-fast format venv lint docs clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +37,12 @@ test: $(STAMP)
 	$(BIN)/mypy
 	$(BIN)/python -m pytest
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site-check
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -m "not slow"
+
+format: $(STAMP)
+	$(BIN)/ruff format .
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) build site *.egg-info
