@@ -235,6 +235,7 @@ RUN_CASES = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case, source, texts", RUN_CASES, ids=[c[0] for c in RUN_CASES])
 def test_a_plug_in_that_fails_while_it_runs_is_one_line_and_exit_2(
     tmp_path, monkeypatch, case, source, texts

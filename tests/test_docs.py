@@ -69,6 +69,7 @@ def test_tutorial_commands_run(page: Path, tmp_path: Path) -> None:
         assert done.returncode == 0, f"{page.name}:\n{block}\n{tail}"
 
 
+@pytest.mark.slow
 def test_results_pages_are_generated_from_a_demo_folder(tmp_path: Path) -> None:
     sys.path.insert(0, str(ROOT / "tools"))
     try:

@@ -305,6 +305,7 @@ name = "{driver}"
 CRAFTED = [(c[0], c[1]) for c in CASES[-4:]] + [("torch:PATH", _torchscript)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, make", CRAFTED, ids=[c[0] for c in CRAFTED])
 def test_crafted_bundle_through_run_and_batch(tmp_path, capsys, name, make):
     driver = _name(make, tmp_path)

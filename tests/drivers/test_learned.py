@@ -124,6 +124,7 @@ def test_torch_driver_runs_without_grad_in_eval_mode():
 
 
 # ----------------------------------------------------------------- the Driver contract
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "make",
     [
@@ -146,6 +147,7 @@ def test_every_learned_driver_honours_the_interface(make, trained):
 
 
 # ----------------------------------------------------------------- trained PPO
+@pytest.mark.slow
 def test_trained_policy_drives_an_episode_through_the_catalogue(trained):
     assert sorted(p.name for p in trained.iterdir()) == [
         "card.json", "normalisation.json", "policy.safetensors",
@@ -167,6 +169,7 @@ def test_trained_policy_drives_an_episode_through_the_catalogue(trained):
     assert np.all(np.isfinite(torques)) and np.max(np.abs(torques)) <= env.max_torque_nm
 
 
+@pytest.mark.slow
 def test_the_card_describes_the_training(trained):
     card = read_card(trained)
     assert card["algorithm"] == "PPO" and card["env_id"] == "sbw/Road-v0"
@@ -179,6 +182,7 @@ def test_the_card_describes_the_training(trained):
     assert card["env_kwargs"]["speed_kph"] == 80.0
 
 
+@pytest.mark.slow
 def test_two_loads_give_identical_actions(trained):
     a, b = Sb3Driver.load(trained), Sb3Driver.load(str(trained))
     obs = _fixed_observations()
@@ -190,6 +194,7 @@ def test_two_loads_give_identical_actions(trained):
         Sb3Driver.load(trained, deterministic=False)  # a bundle holds the mean action only
 
 
+@pytest.mark.slow
 def test_same_seed_trains_the_same_policy(trained, tmp_path):
     again = train_ppo(out=tmp_path / "again", seed=7, **TINY)
     assert again == tmp_path / "again"
@@ -211,6 +216,7 @@ def test_unreadable_policy_file_is_a_parameter_error(tmp_path):
         Sb3Driver.load(bad)
 
 
+@pytest.mark.slow
 def test_training_refuses_a_folder_that_is_not_empty_before_training(tmp_path, monkeypatch, capsys):
     import stable_baselines3
 
@@ -247,6 +253,7 @@ def test_unknown_driver_mentions_policy_path():
         make_driver("policy:")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "kwargs, field",
     [
@@ -294,6 +301,7 @@ def test_training_command_line_rejects_bad_input(tmp_path, capsys):
     assert "--from" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_sbw_eval_train_subcommand_writes_a_bundle(tmp_path, capsys):
     from sbw_eval.cli import main as sbw_eval
 

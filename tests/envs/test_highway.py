@@ -59,6 +59,7 @@ def test_wrapper_replaces_the_ego_and_drives_on_each_highway_env(env_id):
         assert not term
 
 
+@pytest.mark.slow
 def test_racetrack_is_followed_for_20_s_on_snow():
     # 20 km/h: the tightest arcs (15 m) then need 2 m/s², inside snow's 0.3 g
     env = SteerByWire(
@@ -72,6 +73,7 @@ def test_racetrack_is_followed_for_20_s_on_snow():
 
 
 # highway-v0 is straight: the curve on snow is the racetrack test above
+@pytest.mark.slow
 @pytest.mark.parametrize("surface, speed_kph", [("dry", 80.0), ("wet", 80.0), ("snow", 50.0)])
 def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(surface, speed_kph):
     env = SbwHighwayEnv(

@@ -43,6 +43,7 @@ def test_same_seed_gives_the_same_trajectory():
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("surface, speed_kph", [("dry", 80.0), ("wet", 80.0), ("snow", 50.0)])
 def test_model_based_driver_keeps_the_lane_for_60_s(surface, speed_kph):
     road = RoadSpec(segments=((1600.0, surface),))

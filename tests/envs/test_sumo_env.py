@@ -187,6 +187,7 @@ def test_same_seed_gives_the_same_trajectory(make_env):
     assert traffic_a != traffic_c  # SUMO's seed comes from the reset seed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("surface, speed_kph", [("dry", 80.0), ("wet", 80.0), ("snow", 50.0)])
 def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(make_env, surface, speed_kph):
     env = make_env(surfaces=surface, speed_kph=speed_kph, vehicles=25, duration_s=60.0)
@@ -348,6 +349,7 @@ def test_second_env_in_the_same_process_runs_through_traci_with_the_same_dynamic
         second.step(action)
 
 
+@pytest.mark.slow
 def test_check_env_through_the_spec_in_a_fresh_process():
     code = (
         "import warnings; warnings.filterwarnings('ignore')\n"

@@ -44,6 +44,7 @@ def test_a_folder_with_itself_agrees_everywhere(
     assert (tmp_path / "compare.md").is_file() and (tmp_path / "compare.html").is_file()
 
 
+@pytest.mark.slow
 def test_the_changed_controller_differs_and_the_other_does_not(
     folders: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -75,6 +76,7 @@ def test_runs_in_one_folder_only_are_listed(folders: tuple[Path, Path, Path]) ->
     assert result.matched_runs == 7 and result.within_tolerance is None
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_refused(
     folders: tuple[Path, Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

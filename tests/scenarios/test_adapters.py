@@ -77,6 +77,7 @@ def _write(tmp_path, text):
     return path
 
 
+@pytest.mark.slow
 def test_policy_paths_resolve_against_the_scenario_and_sweep_files(tmp_path, monkeypatch):
     shutil.copytree(LEARNED_BUNDLE, tmp_path / "models" / "mine")
     (tmp_path / "scen").mkdir()

@@ -37,6 +37,7 @@ def assert_same_tables(a, b):
     assert ha and ha == hb  # bit-identical time histories
 
 
+@pytest.mark.slow
 def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
     out = smoke_one_worker
     seg, ep = tables(out)
@@ -55,6 +56,7 @@ def test_smoke_batch_writes_every_table_and_history(smoke_one_worker):
     assert temporary_files(out) == []  # the batch's own temporary folder is empty
 
 
+@pytest.mark.slow
 def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
     out = smoke_one_worker
     seg, _ = tables(out)
@@ -72,6 +74,7 @@ def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
         assert manifest[name]["sha256"] == file_digest(out / name)["sha256"], name
 
 
+@pytest.mark.slow
 def test_an_edited_passivity_setup_is_refused_by_the_report(smoke_one_worker, tmp_path):
     import shutil
 
@@ -86,6 +89,7 @@ def test_an_edited_passivity_setup_is_refused_by_the_report(smoke_one_worker, tm
         write_report(out)
 
 
+@pytest.mark.slow
 def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
     run_batch(SMOKE, tmp_path / "w2", workers=2)
     assert_same_tables(smoke_one_worker, tmp_path / "w2")
@@ -94,6 +98,7 @@ def test_two_workers_and_ray_give_identical_tables(smoke_one_worker, tmp_path):
     assert_same_tables(smoke_one_worker, tmp_path / "ray")
 
 
+@pytest.mark.slow
 def test_histories_are_bit_identical_to_an_in_process_run(smoke_one_worker):
     from sbw_eval.history import stored_history
     from scenarios.sweep import load_sweep
@@ -124,6 +129,7 @@ def test_divergence_ends_the_episode_cleanly_with_its_time():
         assert np.isfinite(seg[col]).all()
 
 
+@pytest.mark.slow
 def test_rerun_skips_finished_runs(smoke_one_worker):
     summary = run_batch(SMOKE, smoke_one_worker, workers=1)
     assert summary.ran == 0 and summary.skipped == summary.total
@@ -150,6 +156,7 @@ def _wait_for_runs(out, count, proc, timeout_s=120.0):
     raise AssertionError("batch made no progress")
 
 
+@pytest.mark.slow
 def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_one_worker, tmp_path):
     out = tmp_path / "killed"
     proc = _start_batch(out, workers=1)
@@ -169,6 +176,7 @@ def test_sigkill_of_the_parent_then_rerun_finishes_with_the_same_tables(smoke_on
     assert temporary_files(out) == []  # the batch's own temporary folder is empty
 
 
+@pytest.mark.slow
 def test_sigkill_of_a_worker_is_retried_and_the_batch_finishes(smoke_one_worker, tmp_path):
     out = tmp_path / "worker"
     # one attempt only: a run that shared the pool with the killed worker must not be failed
@@ -200,6 +208,7 @@ def _parent(pid):
     return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork server and /proc: Linux")
 def test_sigkill_of_a_batch_leaves_no_fork_server_or_worker_behind(tmp_path):
     out = tmp_path / "killed"
@@ -232,6 +241,7 @@ def _digests(out):
     return {name: d["sha256"] for name, d in manifest.items() if name != "runs.csv"}
 
 
+@pytest.mark.slow
 def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_path, monkeypatch):
     import sbw_eval.batch.engine as engine
 
@@ -250,6 +260,7 @@ def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_
     assert tables_compared <= set(_digests(forked))
 
 
+@pytest.mark.slow
 def test_workers_start_from_the_same_state_whatever_the_batch_process_changed(
     smoke_one_worker, tmp_path, monkeypatch
 ):
@@ -309,6 +320,7 @@ surface = "dry"
 """
 
 
+@pytest.mark.slow
 def test_a_run_that_fails_is_recorded_and_the_others_complete(tmp_path):
     (tmp_path / "bad.net.xml").write_text("<net><edge id='x'/></net>")  # segfaults SUMO
     (tmp_path / "r.rou.xml").write_text("<routes/>")

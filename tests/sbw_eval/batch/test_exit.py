@@ -121,12 +121,14 @@ def test_all_runs_failed_exits_1(tmp_path, capsys):
     assert (tmp_path / "out" / "episodes.parquet").is_file()
 
 
+@pytest.mark.slow
 def test_bad_input_still_exits_2(tmp_path, capsys):
     (tmp_path / "w.toml").write_text('name = "w"\nscenarios = ["missing.toml"]\n')
     assert main(["batch", str(tmp_path / "w.toml"), "--out", str(tmp_path / "o")]) == 2
     assert capsys.readouterr().err.startswith("error: ")
 
 
+@pytest.mark.slow
 def test_a_ray_address_nothing_answers_at_is_refused_before_anything_is_written(tmp_path, capsys):
     import socket
 

@@ -82,6 +82,7 @@ def _snapshot(folder):
 
 
 # ------------------------------------------------------------------ 1. the user's files
+@pytest.mark.slow
 def test_a_folder_holding_a_users_files_is_refused_and_left_as_it_was(reference, tmp_path):
     sweep, _ = reference
     out = tmp_path / "mine"
@@ -97,6 +98,7 @@ def test_a_folder_holding_a_users_files_is_refused_and_left_as_it_was(reference,
     ]
 
 
+@pytest.mark.slow
 def test_a_users_temporary_looking_file_inside_a_batch_folder_survives_a_resume(
     reference, tmp_path
 ):
@@ -134,6 +136,7 @@ def test_a_run_id_over_the_file_name_limit_is_refused_before_anything_is_written
 
 
 # ------------------------------------------------------------------ 3. a second sweep
+@pytest.mark.slow
 def test_a_different_sweep_into_a_batch_folder_is_refused_and_the_first_batch_kept(
     reference, tmp_path
 ):
@@ -177,6 +180,7 @@ def seconds_until_no_process_alive(pids, limit_s):
     return None
 
 
+@pytest.mark.slow
 def test_after_a_sigkill_of_the_parent_no_process_of_the_batch_lives_and_resume_is_identical(
     tmp_path,
 ):
@@ -206,6 +210,7 @@ def _cli_ray_batch(sweep, out):
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_after_a_sigkill_of_the_parent_the_local_ray_cluster_is_gone_too(tmp_path):
     """Ray's agents outlived a SIGKILLed batch (they were still there 35 s later)."""
     pytest.importorskip("ray")
@@ -232,6 +237,7 @@ def _cmdline(pid):
         return b""
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_sigterm_or_sigint_ends_the_batch_in_one_line_and_a_rerun_resumes(tmp_path, sig, status):
     sweep = _sweep(tmp_path, name="long", seeds=(0, 1, 2, 3, 4, 5), duration=12.0)
@@ -255,6 +261,7 @@ def test_sigterm_or_sigint_ends_the_batch_in_one_line_and_a_rerun_resumes(tmp_pa
     _same(ref, out)
 
 
+@pytest.mark.slow
 def test_a_second_batch_into_the_same_folder_is_refused_naming_the_holder(tmp_path):
     sweep = _sweep(tmp_path, name="long", seeds=(0, 1, 2, 3), duration=12.0)
     out = tmp_path / "shared"
@@ -270,6 +277,7 @@ def test_a_second_batch_into_the_same_folder_is_refused_naming_the_holder(tmp_pa
 
 
 # ------------------------------------------------------------------ 7. resume checks its files
+@pytest.mark.slow
 def test_a_truncated_history_marked_ok_is_rerun_on_resume(reference, tmp_path):
     sweep, ref = reference
     out = tmp_path / "trunc"
@@ -281,6 +289,7 @@ def test_a_truncated_history_marked_ok_is_rerun_on_resume(reference, tmp_path):
     _same(ref, out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "record", ["[1, 2]", '{"episode": {"status": "ok"}}', "{not json", '"ok"', ""]
 )
@@ -297,6 +306,7 @@ def test_a_damaged_run_record_is_rerun_not_fatal(reference, tmp_path, record):
 
 
 # ------------------------------------------------------------------ 6. report integrity
+@pytest.mark.slow
 def test_report_refuses_a_truncated_episodes_csv_when_the_parquet_is_gone(reference, tmp_path):
     sweep, _ = reference
     out = tmp_path / "rep"
@@ -309,6 +319,7 @@ def test_report_refuses_a_truncated_episodes_csv_when_the_parquet_is_gone(refere
     assert not (out / "report.md").exists()
 
 
+@pytest.mark.slow
 def test_report_refuses_a_truncated_segments_csv(reference, tmp_path):
     sweep, _ = reference
     out = tmp_path / "seg"
@@ -320,6 +331,7 @@ def test_report_refuses_a_truncated_segments_csv(reference, tmp_path):
         write_report(out)
 
 
+@pytest.mark.slow
 def test_report_checks_rows_against_run_records_without_a_manifest(reference, tmp_path):
     sweep, _ = reference
     out = tmp_path / "old"
@@ -331,6 +343,7 @@ def test_report_checks_rows_against_run_records_without_a_manifest(reference, tm
         write_report(out)
 
 
+@pytest.mark.slow
 def test_rerunning_the_batch_rebuilds_damaged_tables(reference, tmp_path):
     sweep, ref = reference
     out = tmp_path / "rebuild"

@@ -27,6 +27,7 @@ def _help(command: str) -> str:
     return sub.choices[command].format_help()  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow
 def test_help_texts_list_every_registered_choice() -> None:
     for command in ("estimate", "drive", "flip-test", "return-test", "compare-feel", "batch"):
         text = "".join(_help(command).split())  # argparse wraps at hyphens too
@@ -38,6 +39,7 @@ def test_help_texts_list_every_registered_choice() -> None:
     assert all(a in "".join(_help("drive").split()) for a in ACTUATORS)
 
 
+@pytest.mark.slow
 def test_axis_overrides_replace_the_sweep_axes() -> None:
     args = build_parser().parse_args(
         ["batch", str(SMOKE), "--out", "x", "--surfaces", "ice", "--controllers",
@@ -55,6 +57,7 @@ def test_axis_overrides_replace_the_sweep_axes() -> None:
     assert len(runs) == 2 * 2 * 2  # two scenarios × two controllers × two seeds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("flag", "value", "match"),
     [("--surfaces", "lava", "surface"), ("--seeds", "x", "--seeds"),

@@ -138,6 +138,7 @@ def test_bad_input_writes_no_file(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
+@pytest.mark.slow
 def test_demo_writes_tables_and_figures(capsys, tmp_path):
     out = tmp_path / "demo"
     smoke = SMOKE_SWEEP

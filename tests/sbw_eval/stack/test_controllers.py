@@ -68,6 +68,7 @@ def test_built_ins_declare_their_flags():
     assert BUILT_INS["rack-force"].state_size == 1
 
 
+@pytest.mark.slow
 def test_a_compiled_plug_in_reproduces_the_built_in_bit_for_bit():
     # the built-in law through a user's kernel copy: same numbers as the built-in kernel,
     # controller state (the rack-force low-pass) carried in K_CTRL_X
@@ -77,6 +78,7 @@ def test_a_compiled_plug_in_reproduces_the_built_in_bit_for_bit():
     pd.testing.assert_frame_equal(floats(built_in), floats(plug_in))
 
 
+@pytest.mark.slow
 def test_a_plain_python_plug_in_gives_the_same_histories_slowly():
     inp = weave(0.15)
     built_in = simulate(SbwConfig(controller="position-error", **ARM), inp)
@@ -85,6 +87,7 @@ def test_a_plain_python_plug_in_gives_the_same_histories_slowly():
     assert diff.max() < 1e-9, diff.sort_values().tail()  # Python floats vs FMA contraction
 
 
+@pytest.mark.slow
 def test_the_example_runs_compiled_and_in_python_alike_and_in_a_mixed_batch():
     inp = weave(0.3)
     compiled = simulate(SbwConfig(controller=EXAMPLE, **ARM), inp)
@@ -101,6 +104,7 @@ def test_the_example_runs_compiled_and_in_python_alike_and_in_a_mixed_batch():
     pd.testing.assert_frame_equal(floats(both[0]), floats(simulate(cfgs[0], inp)))
 
 
+@pytest.mark.slow
 def test_the_reference_loop_runs_a_plug_in():
     inp = weave(0.3)
     cfg = SbwConfig(controller=EXAMPLE, **ARM)
@@ -108,6 +112,7 @@ def test_the_reference_loop_runs_a_plug_in():
     assert diff.max() < 1e-9, diff.sort_values().tail()
 
 
+@pytest.mark.slow
 def test_scenarios_and_the_road_env_take_an_import_path(tmp_path):
     import gymnasium as gym
 

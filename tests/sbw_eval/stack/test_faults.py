@@ -324,6 +324,7 @@ np.save({out!r}, df.select_dtypes("float").to_numpy())
 """
 
 
+@pytest.mark.slow
 def test_compiled_and_interpreted_kernels_agree_with_faults(tmp_path):
     out = {}
     for flag in ("0", "1"):

@@ -23,6 +23,7 @@ np.save("{out}", np.stack([np.column_stack(list(r.signals.values())) for r in ru
 """
 
 
+@pytest.mark.slow
 def test_uncompiled_functions_give_the_same_histories_as_the_compiled_kernel(tmp_path):
     out = {}
     for flag in ("0", "1"):

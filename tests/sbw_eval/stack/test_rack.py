@@ -147,6 +147,7 @@ np.save({out!r}, h)
 """
 
 
+@pytest.mark.slow
 def test_compiled_and_interpreted_kernels_give_the_same_history(tmp_path):
     out = {}
     for flag in ("0", "1"):

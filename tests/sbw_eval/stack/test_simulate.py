@@ -25,6 +25,7 @@ def weave(duration_s, amp_rad, speed_kph, mu, freq_hz=0.3, **extra):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_compiled_kernel_reproduces_the_reference_loop(controller):
     cfg = SbwConfig(controller=controller, **ARM)
@@ -55,6 +56,7 @@ def weaves():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed_kph", [35.0, 80.0])
 def test_estimate_ends_within_ten_percent_of_truth_and_wet_reads_lower(weaves, speed_kph):
     final = {}
@@ -76,6 +78,7 @@ def test_every_applied_update_is_passive(weaves):
         assert df[["rho_d", "rho_f", "rho_k"]].le(1.0).all().all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "after, drop",
     [("wet", 0.07), ("snow", 0.25)],
@@ -145,6 +148,7 @@ def test_unknown_controller_is_rejected():
         SbwConfig(controller="magic")
 
 
+@pytest.mark.slow
 def test_reference_loop_passes_the_acceptance_checks_too():
     """The Python/filterpy path on the same acceptance checks (shorter runs: it is slow)."""
     ends = {}
@@ -161,6 +165,7 @@ def test_reference_loop_passes_the_acceptance_checks_too():
     assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
 
 
+@pytest.mark.slow
 def test_reference_loop_shows_the_same_feel_ranking_on_gravel():
     from sbw_eval.studies.compare_feel import run_compare_feel
 
@@ -203,6 +208,7 @@ def test_kernel_state_carries_over_between_calls():
     np.testing.assert_array_equal(st2, st)
 
 
+@pytest.mark.slow
 def test_reference_loop_passes_the_remaining_acceptance_checks():
     """80 km/h, a friction step and the curb strike on the Python/filterpy path (short runs)."""
     ends = {}

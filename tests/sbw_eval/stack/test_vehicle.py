@@ -53,6 +53,7 @@ def test_steady_state_yaw_rate_gain_matches_linear_bicycle(speed):
     assert r[-1] / delta == pytest.approx(P.linear_yaw_rate_gain(speed), rel=0.02)
 
 
+@pytest.mark.slow
 def test_linear_tyre_can_be_swapped_in_and_matches_the_linear_gain_tighter():
     delta, speed = 0.002, 30.0
     r_lin = settle(delta, speed, tyre=linear_tyre_forces_tan)["yaw_rate_rad_s"].iloc[-1]
@@ -165,6 +166,7 @@ np.save("{out}", simulate_vehicle(delta, speed, mu).to_numpy())
 """
 
 
+@pytest.mark.slow
 def test_uncompiled_functions_give_the_same_history_as_the_compiled_kernel(tmp_path):
     out = {}
     for flag in ("0", "1"):

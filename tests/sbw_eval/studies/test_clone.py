@@ -15,6 +15,8 @@ from sbw_eval.batch.provenance import seal
 from sbw_eval.errors import ParameterError
 from sbw_eval.studies.clone import collect, train_bc
 
+pytestmark = pytest.mark.slow  # every test runs a batch or fits on one
+
 SCENARIO = """name = "bc_road"
 env = "road"
 duration_s = 3.0

@@ -6,6 +6,7 @@ from tests.support import SWEEPS
 SWEEP = SWEEPS / "reliability.toml"
 
 
+@pytest.mark.slow
 def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tables(tmp_path):
     r = run_reliability(SWEEP, tmp_path, workers=2)
     assert r["runs"] >= 20
