@@ -64,6 +64,7 @@ def imported(sb3_folder, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_imported_bundle_plays_as_sb3_predict_of_normalize_obs(sb3_folder, imported):
     folder, obs = sb3_folder
     from stable_baselines3 import PPO
@@ -89,6 +90,7 @@ def test_imported_bundle_plays_as_sb3_predict_of_normalize_obs(sb3_folder, impor
     venv.close()
 
 
+@pytest.mark.slow
 def test_import_records_its_source_and_the_check(sb3_folder, imported):
     card = read_card(imported)
     src = card["imported_from"]
@@ -100,6 +102,7 @@ def test_import_records_its_source_and_the_check(sb3_folder, imported):
     assert card["observation_names"] == list(OBS_NAMES)
 
 
+@pytest.mark.slow
 def test_import_command_line(sb3_folder, tmp_path, capsys):
     folder, _ = sb3_folder
     out = tmp_path / "cli"
@@ -123,6 +126,7 @@ def test_import_command_line(sb3_folder, tmp_path, capsys):
     assert [p.name for p in again.iterdir()] == ["mine.txt"]
 
 
+@pytest.mark.slow
 def test_sb3_files_are_refused_naming_the_import_command(sb3_folder):
     folder, _ = sb3_folder
     for path in (
@@ -136,6 +140,7 @@ def test_sb3_files_are_refused_naming_the_import_command(sb3_folder):
         assert err.value.field == "policy" and "--trust-pickle" in str(err.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["SAC", "TD3"])
 def test_off_policy_actors_import_with_their_action_bounds(algo, tmp_path):
     import stable_baselines3 as sb3

@@ -279,6 +279,7 @@ def test_bad_training_arguments(kwargs, field, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_training_command_line(tmp_path, capsys):
     out = tmp_path / "cli" / "bundle"
     argv = ["--out", str(out), "--timesteps", "200", "--seed", "1", "--speed-kph", "60",

@@ -10,6 +10,7 @@ from sbw_eval.errors import SbwError
 EXAMPLE = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["sbw/Road-v0", "sbw/Highway-v0", "sbw/Sumo-v0"])
 def test_controller_and_actuator_keywords_reach_the_ego(env_id: str) -> None:
     env = gym.make(env_id, controller="admittance", actuator="geared", duration_s=1.0)
@@ -23,6 +24,7 @@ def test_controller_and_actuator_keywords_reach_the_ego(env_id: str) -> None:
         env.close()
 
 
+@pytest.mark.slow
 def test_a_plug_in_controller_by_import_path() -> None:
     env = gym.make("sbw/Road-v0", controller=EXAMPLE, duration_s=1.0)
     try:

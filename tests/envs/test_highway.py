@@ -29,6 +29,7 @@ def drive(env, seconds, seed=0, driver=None, record=None):
     return info, worst, term, trunc
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", ["highway-v0", "merge-v0", "roundabout-v0", "racetrack-v0"])
 def test_wrapper_replaces_the_ego_and_drives_on_each_highway_env(env_id):
     env = SteerByWire(gym.make(env_id), duration_s=30.0)
@@ -87,6 +88,7 @@ def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(surface, speed_kp
     assert worst < 0.75  # 4 m lanes
 
 
+@pytest.mark.slow
 def test_friction_patches_reach_info_and_the_estimator_follows_them():
     env = SbwHighwayEnv(vehicles=20, duration_s=60.0)  # wet from 600 m to 1200 m
     driver = PreviewDriver(decision_dt_s=env.dt_s, weave_amplitude_rad=0.25, weave_frequency_hz=0.5)

@@ -264,6 +264,7 @@ def _run(env_id: str, driver: bool, steps: int = 200):
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("driver", [False, True], ids=["zero-action", "model-based"])
 @pytest.mark.parametrize("env_id", _matrix(ACCEPTED))
 def test_every_accepted_env_runs_200_decisions(env_id, driver):

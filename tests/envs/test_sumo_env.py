@@ -107,6 +107,7 @@ class WeavingPreviewDriver(PreviewDriver):
 
 
 # --------------------------------------------------------------------------- checkers
+@pytest.mark.slow
 def test_gymnasium_env_checker_passes():
     out = run_python(
         """
@@ -134,6 +135,7 @@ def test_gymnasium_env_checker_passes():
     assert "WARNINGS []" in out
 
 
+@pytest.mark.slow
 def test_sb3_env_checker_passes():
     pytest.importorskip("stable_baselines3")
     run_python(
@@ -204,6 +206,7 @@ def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(make_env, surface
     assert min(i["speed_mps"] for i in infos) > 0.75 * speed_kph / 3.6  # slowed by leaders at most
 
 
+@pytest.mark.slow
 def test_info_reports_the_friction_of_the_lane_under_the_front_axle(make_env):
     surfaces = ["dry", "wet", "wet", "dry", "dry", "dry", "dry"]  # 600 m dry, 800 m wet, dry
     env = make_env(surfaces=surfaces, vehicles=20, duration_s=72.0)
@@ -325,6 +328,7 @@ def test_shipped_network_matches_its_spec(tmp_path):
 
 
 # --------------------------------------------------------------------------- libsumo + TraCI
+@pytest.mark.slow
 def test_second_env_in_the_same_process_runs_through_traci_with_the_same_dynamics(make_env):
     first = make_env(vehicles=5)
     second = make_env(vehicles=5)
@@ -366,6 +370,7 @@ def test_check_env_through_the_spec_in_a_fresh_process():
     assert done.stdout.strip().endswith("passed")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["gymnasium-sync", "sb3-dummy"])
 def test_vector_envs_of_four_sumo_copies_step_100_times(kind):
     fns = [lambda: SbwSumoEnv(vehicles=3, duration_s=60.0) for _ in range(4)]

@@ -107,6 +107,7 @@ def page(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return html
 
 
+@pytest.mark.slow
 def test_report_in_headless_chromium(page: Path, tmp_path: Path) -> None:
     browser = _browser()
     if browser is None:

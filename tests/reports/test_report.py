@@ -222,6 +222,7 @@ def report(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
     return root, md, html
 
 
+@pytest.mark.slow
 def test_writes_report_and_every_figure(report: tuple[Path, Path, Path]) -> None:
     root, md, html = report
     assert md == root / "report.md" and html == root / "report.html"
@@ -237,6 +238,7 @@ def test_writes_report_and_every_figure(report: tuple[Path, Path, Path]) -> None
     }  # fmt: skip
 
 
+@pytest.mark.slow
 def test_html_is_self_contained_with_tables(report: tuple[Path, Path, Path]) -> None:
     _, _, html_path = report
     html = html_path.read_text(encoding="utf-8")
@@ -258,6 +260,7 @@ def test_html_is_self_contained_with_tables(report: tuple[Path, Path, Path]) -> 
     assert FAILED_RUN in html and "diverged at t = 3.20 s" in html
 
 
+@pytest.mark.slow
 def test_markdown_content(report: tuple[Path, Path, Path]) -> None:
     _, md_path, _ = report
     md = md_path.read_text(encoding="utf-8")
@@ -274,6 +277,7 @@ def test_markdown_content(report: tuple[Path, Path, Path]) -> None:
     assert "| return_overshoot_deg |" in md or "return_overshoot_deg" in md
 
 
+@pytest.mark.slow
 def test_aggregate_is_over_runs(report: tuple[Path, Path, Path]) -> None:
     root, _, _ = report
     batch = load_batch(root)
@@ -292,6 +296,7 @@ def test_aggregate_is_over_runs(report: tuple[Path, Path, Path]) -> None:
     assert fmt_mean_std(0.5, float("nan"), 1) == "0.500 ± — (1)"
 
 
+@pytest.mark.slow
 def test_nan_columns_and_csv_input(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root, fmt="csv", nan_estimator=True, runs_csv=True)
@@ -340,6 +345,7 @@ def test_missing_required_column_names_file(tmp_path: Path) -> None:
     assert not (root / "report.html").exists()
 
 
+@pytest.mark.slow
 def test_all_runs_failed_and_metric_columns_absent(tmp_path: Path) -> None:
     root = tmp_path / "out"
     data = build_batch_dir(root)
@@ -366,6 +372,7 @@ def test_all_runs_failed_and_metric_columns_absent(tmp_path: Path) -> None:
         _assert_image(p)
 
 
+@pytest.mark.slow
 def test_estimator_aggregates_are_paired(report: tuple[Path, Path, Path]) -> None:
     root, md_path, _ = report
     batch = load_batch(root)
@@ -407,6 +414,7 @@ def test_cut_return_windows_are_left_out() -> None:
     assert table.iloc[0]["return_overshoot_deg"].startswith("3.00")
 
 
+@pytest.mark.slow
 def test_incidents_say_why_and_end_reasons_are_counted(report: tuple[Path, Path, Path]) -> None:
     root, _, _ = report
     batch = load_batch(root)
@@ -420,6 +428,7 @@ def test_incidents_say_why_and_end_reasons_are_counted(report: tuple[Path, Path,
     assert left["peak grip demand [-]"].tolist() == ["0.6", "0.6"]
 
 
+@pytest.mark.slow
 def test_segment_table_is_split_into_families(report: tuple[Path, Path, Path]) -> None:
     root, md_path, html_path = report
     batch = load_batch(root)
@@ -439,6 +448,7 @@ def test_segment_table_is_split_into_families(report: tuple[Path, Path, Path]) -
     assert "position: sticky" in html
 
 
+@pytest.mark.slow
 def test_report_reads_the_stored_passivity_tables(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root)
@@ -450,6 +460,7 @@ def test_report_reads_the_stored_passivity_tables(tmp_path: Path) -> None:
     assert pd.read_csv(root / "tables" / "passivity_gamma.csv")["margin_5_33a"].max() == 123.456
 
 
+@pytest.mark.slow
 def test_folder_without_passivity_tables_says_so(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root, passivity=False)
@@ -469,6 +480,7 @@ def test_partial_passivity_tables_are_refused(tmp_path: Path) -> None:
     assert not (root / "report.md").exists()
 
 
+@pytest.mark.slow
 def test_a_non_direct_actuator_is_kept_apart_in_the_controller_tables(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root)

@@ -28,6 +28,7 @@ def batch(tmp_path: Path) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_a_users_report_md_tmp_and_own_figure_survive_two_reports(batch: Path) -> None:
     mine = {
         batch / "report.md.tmp": b"my draft",
@@ -44,6 +45,7 @@ def test_a_users_report_md_tmp_and_own_figure_survive_two_reports(batch: Path) -
     assert (batch / "report.md").is_file() and (batch / "figures" / "convergence.png").is_file()
 
 
+@pytest.mark.slow
 def test_the_report_leaves_no_temporary_file_and_lists_its_own_files(batch: Path) -> None:
     write_report(batch)
     assert list((batch / ".sbw-batch" / "tmp").iterdir()) == []
@@ -52,6 +54,7 @@ def test_the_report_leaves_no_temporary_file_and_lists_its_own_files(batch: Path
     assert not [p for p in batch.rglob("*.tmp*") if ".sbw-batch" not in p.parts]
 
 
+@pytest.mark.slow
 def test_a_stale_history_figure_of_an_earlier_report_is_deleted_but_an_edited_one_kept(
     batch: Path,
 ) -> None:
@@ -84,6 +87,7 @@ def test_a_users_file_at_a_report_path_is_refused_naming_it_and_nothing_is_writt
     assert after == {p: d for p, d in before.items() if ".sbw-batch" not in p.parts}
 
 
+@pytest.mark.slow
 def test_a_report_file_edited_by_the_user_is_not_replaced(batch: Path) -> None:
     write_report(batch)
     md = batch / "report.md"

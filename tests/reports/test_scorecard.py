@@ -90,6 +90,7 @@ def test_bootstrap_interval_is_reproducible_and_covers_the_mean() -> None:
     assert all(math.isnan(v) for v in bootstrap_mean_ci(np.zeros(0), np.random.default_rng(0)))
 
 
+@pytest.mark.slow
 def test_report_opens_with_the_scorecard_and_declared_names(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root)
@@ -123,6 +124,7 @@ def test_report_opens_with_the_scorecard_and_declared_names(tmp_path: Path) -> N
     assert "against the reference 'spring-damper'" in md2.read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_per_segment_tables_are_bounded_in_the_page(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -138,6 +140,7 @@ def test_per_segment_tables_are_bounded_in_the_page(
     assert "The first 5 of 24 segments are shown" in md.read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_without_proposed_runs_the_first_controller_is_the_reference(tmp_path: Path) -> None:
     root = tmp_path / "out"
     build_batch_dir(root)

@@ -52,6 +52,7 @@ def test_passivity_table_output(capsys):
     assert code == 0 and "fails 5.33a" in out
 
 
+@pytest.mark.slow
 def test_thesis_cases_json_contract(capsys, tmp_path):
     fig = tmp_path / "cases.png"
     code, out, _ = run(capsys, "thesis-cases", "--json", "--figure", str(fig))
@@ -153,6 +154,7 @@ def test_demo_writes_tables_and_figures(capsys, tmp_path):
     assert {"segments.parquet", "episodes.parquet", "report.md", "report.html"} <= batch
 
 
+@pytest.mark.slow
 def test_estimate_json_contract(capsys):
     code, out, _ = run(capsys, "estimate", "--surface", "wet", "--speed-kph", "35", "--json")
     assert code == 0
@@ -222,6 +224,7 @@ def test_thesis_cases_reversal_json(capsys):
     assert all(r["excitation"] == "reversal" for r in rows.values())
 
 
+@pytest.mark.slow
 def test_bench_json_contract(capsys):
     code, out, _ = run(capsys, "bench", "--batch", "2", "--kernel-only", "--json")
     assert code == 0
@@ -248,6 +251,7 @@ def test_bad_road_side_cli_input(capsys, argv, field):
     assert code == 2 and out == "" and field in err
 
 
+@pytest.mark.slow
 def test_compare_feel_json_contract_and_the_proposed_controller_is_smoothest(capsys):
     code, out, _ = run(capsys, "compare-feel", "--scenario", "gravel", "--json")
     assert code == 0

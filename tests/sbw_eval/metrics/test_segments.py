@@ -585,6 +585,7 @@ def _scoring_peak_mb(h: EpisodeHistory) -> float:
         tracemalloc.stop()
 
 
+@pytest.mark.slow
 def test_scoring_a_spooled_history_holds_a_few_columns():
     short, long = _weave_run(40.0), _weave_run(80.0)  # two segments each: 20 s, then 40 s
     grown_column_mb = (long.samples.shape[0] - short.samples.shape[0]) / 2 * 8 / 1e6

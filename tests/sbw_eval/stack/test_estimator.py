@@ -189,6 +189,7 @@ def test_estimate_converges_on_known_linear_rack(ratio):
     )
 
 
+@pytest.mark.slow
 def test_wet_reads_below_dry():
     dry = estimate_offline(synthetic_drive(1.0, seed=1))["stiffness_ratio"].iloc[-1]
     wet = estimate_offline(synthetic_drive(0.6, seed=2))["stiffness_ratio"].iloc[-1]

@@ -44,6 +44,7 @@ def test_default_parameters_are_the_documented_car():
     assert P.as_array().shape == (14,)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("speed", [5.0, 10.0, 20.0, 30.0])
 def test_steady_state_yaw_rate_gain_matches_linear_bicycle(speed):
     delta = 0.002

@@ -3,6 +3,7 @@ import pytest
 from sbw_eval.studies.env_bench import env_bench
 
 
+@pytest.mark.slow
 def test_env_bench_reports_every_figure():
     d = env_bench(repeats=1, sim_s=2.0)
     keys = {
@@ -19,6 +20,7 @@ def test_env_bench_reports_every_figure():
     assert d["highway_over_stock"] == pytest.approx(d["highway_env_rtf"] / d["highway_stock_rtf"])
 
 
+@pytest.mark.slow
 def test_env_cpu_bench_reports_cpu_and_wall_time_per_decision():
     from sbw_eval.studies.env_bench import env_cpu_bench
 
