@@ -2,7 +2,7 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, types, tests and the docs build
 #   make test-fast  the tests not marked slow, and nothing else (no ruff, no mypy, no docs build);
-#               a minute or so on 2 cores, see docs/testing.md
+#               about 70 s on 2 cores with a warm numba cache (docs/testing.md)
 #   make format rewrites the tree with ruff format (not yet checked by make test: the tree is
 #               formatted once, in one commit, then `ruff format --check .` joins make test)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
