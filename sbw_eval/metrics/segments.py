@@ -886,7 +886,7 @@ def segments_table(rows: list[dict[str, Any]]) -> Any:
     from the rows' values without the frame: the same schema and pandas
     metadata (:func:`_segments_schema`), the same values, a NaN stored as
     null as pandas stores it, so the parquet file is the same byte for byte
-    (``tests/sbw_eval/test_segment_frame.py``).  Rows that are not plain
+    (``tests/sbw_eval/metrics/test_segment_frame.py``).  Rows that are not plain
     (:func:`_plain_rows`) go through the frame.
 
     Returns

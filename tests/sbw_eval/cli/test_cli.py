@@ -1,9 +1,9 @@
 import json
-from pathlib import Path
 
 import pytest
 
 from sbw_eval.cli import main
+from tests.support import CATALOGUE, SMOKE_SWEEP
 
 
 def run(capsys, *argv):
@@ -52,6 +52,7 @@ def test_passivity_table_output(capsys):
     assert code == 0 and "fails 5.33a" in out
 
 
+@pytest.mark.slow
 def test_thesis_cases_json_contract(capsys, tmp_path):
     fig = tmp_path / "cases.png"
     code, out, _ = run(capsys, "thesis-cases", "--json", "--figure", str(fig))
@@ -138,9 +139,10 @@ def test_bad_input_writes_no_file(capsys, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml"]
 
 
+@pytest.mark.slow
 def test_demo_writes_tables_and_figures(capsys, tmp_path):
     out = tmp_path / "demo"
-    smoke = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "smoke.toml"
+    smoke = SMOKE_SWEEP
     code, text, _ = run(capsys, "demo", "--out", str(out), "--sweep", str(smoke))
     assert code == 0 and "7.5" in text
     names = {p.name for p in out.iterdir()}
@@ -152,6 +154,7 @@ def test_demo_writes_tables_and_figures(capsys, tmp_path):
     assert {"segments.parquet", "episodes.parquet", "report.md", "report.html"} <= batch
 
 
+@pytest.mark.slow
 def test_estimate_json_contract(capsys):
     code, out, _ = run(capsys, "estimate", "--surface", "wet", "--speed-kph", "35", "--json")
     assert code == 0
@@ -221,6 +224,7 @@ def test_thesis_cases_reversal_json(capsys):
     assert all(r["excitation"] == "reversal" for r in rows.values())
 
 
+@pytest.mark.slow
 def test_bench_json_contract(capsys):
     code, out, _ = run(capsys, "bench", "--batch", "2", "--kernel-only", "--json")
     assert code == 0
@@ -247,6 +251,7 @@ def test_bad_road_side_cli_input(capsys, argv, field):
     assert code == 2 and out == "" and field in err
 
 
+@pytest.mark.slow
 def test_compare_feel_json_contract_and_the_proposed_controller_is_smoothest(capsys):
     code, out, _ = run(capsys, "compare-feel", "--scenario", "gravel", "--json")
     assert code == 0
@@ -335,7 +340,7 @@ def test_bad_drive_input(capsys, argv, field):
 
 
 def test_run_record_says_where_the_friction_came_from(capsys):
-    scenario = Path(__file__).resolve().parents[2] / "scenarios/catalogue/sim_return_80.toml"
+    scenario = CATALOGUE / "sim_return_80.toml"
     code, out, _ = run(capsys, "run", str(scenario), "--json")
     assert code == 0
     assert json.loads(out)["episode"]["friction_source"] == "scenario segments"

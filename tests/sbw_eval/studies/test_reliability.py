@@ -1,12 +1,12 @@
-from pathlib import Path
-
 import pytest
 
 from sbw_eval.studies.reliability import run_reliability
+from tests.support import SWEEPS
 
-SWEEP = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "reliability.toml"
+SWEEP = SWEEPS / "reliability.toml"
 
 
+@pytest.mark.slow
 def test_crashes_signals_damage_and_foreign_folders_leave_the_uninterrupted_tables(tmp_path):
     r = run_reliability(SWEEP, tmp_path, workers=2)
     assert r["runs"] >= 20

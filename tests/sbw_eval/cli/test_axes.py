@@ -16,9 +16,9 @@ from sbw_eval.stack.actuators import ACTUATORS
 from sbw_eval.stack.controllers.builtin import BUILT_INS
 from sbw_eval.surfaces import SURFACES
 from scenarios.sweep import load_sweep
+from tests.support import REPO_ROOT as ROOT
+from tests.support import SMOKE_SWEEP as SMOKE
 
-ROOT = Path(__file__).resolve().parents[2]
-SMOKE = ROOT / "scenarios" / "sweeps" / "smoke.toml"
 PLUGIN = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 
 
@@ -28,6 +28,7 @@ def _help(command: str) -> str:
     return sub.choices[command].format_help()  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow
 def test_help_texts_list_every_registered_choice() -> None:
     for command in ("estimate", "drive", "flip-test", "return-test", "compare-feel", "batch"):
         text = "".join(_help(command).split())  # argparse wraps at hyphens too
@@ -39,6 +40,7 @@ def test_help_texts_list_every_registered_choice() -> None:
     assert all(a in "".join(_help("drive").split()) for a in ACTUATORS)
 
 
+@pytest.mark.slow
 def test_axis_overrides_replace_the_sweep_axes() -> None:
     args = build_parser().parse_args(
         ["batch", str(SMOKE), "--out", "x", "--surfaces", "ice", "--controllers",
@@ -56,6 +58,7 @@ def test_axis_overrides_replace_the_sweep_axes() -> None:
     assert len(runs) == 2 * 2 * 2  # two scenarios × two controllers × two seeds
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("flag", "value", "match"),
     [("--surfaces", "lava", "surface"), ("--seeds", "x", "--seeds"),

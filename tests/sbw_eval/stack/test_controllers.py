@@ -11,8 +11,8 @@ from sbw_eval.stack.controllers.builtin import BUILT_INS, MODE, builtin_step, pr
 from sbw_eval.stack.simulate import SbwConfig, SbwInputs, run_reference, simulate, simulate_batch
 
 ARM = {"arm_stiffness_nm_per_rad": 30.0, "arm_damping_nms_per_rad": 0.3}
-CLONE = "tests.sbw_eval.plugin_fixture:RACK_FORCE_CLONE"
-PYTHON_PE = "tests.sbw_eval.plugin_fixture:POSITION_ERROR_PYTHON"
+CLONE = "tests.sbw_eval.stack.plugin_fixture:RACK_FORCE_CLONE"
+PYTHON_PE = "tests.sbw_eval.stack.plugin_fixture:POSITION_ERROR_PYTHON"
 EXAMPLE = "examples.custom_controller.spring_damper:SPRING_DAMPER"
 EXAMPLE_PY = "examples.custom_controller.spring_damper:SPRING_DAMPER_PYTHON"
 
@@ -36,8 +36,8 @@ def floats(df: pd.DataFrame) -> pd.DataFrame:
     [
         ("nonsense", "import path"),
         ("no_such_package.mod:X", "no module named 'no_such_package'"),
-        ("tests.sbw_eval.plugin_fixture:MISSING", "no attribute"),
-        ("tests.sbw_eval.plugin_fixture:NOT_A_CONTROLLER", "not a FeelController"),
+        ("tests.sbw_eval.stack.plugin_fixture:MISSING", "no attribute"),
+        ("tests.sbw_eval.stack.plugin_fixture:NOT_A_CONTROLLER", "not a FeelController"),
     ],
 )
 def test_unknown_controllers_are_rejected_with_the_reason(name, message):
@@ -46,8 +46,8 @@ def test_unknown_controllers_are_rejected_with_the_reason(name, message):
 
 
 def test_a_factory_is_called_and_the_resolved_name_is_the_path():
-    ctrl = controllers.resolve("tests.sbw_eval.plugin_fixture:make_clone")
-    assert ctrl.name == "tests.sbw_eval.plugin_fixture:make_clone"
+    ctrl = controllers.resolve("tests.sbw_eval.stack.plugin_fixture:make_clone")
+    assert ctrl.name == "tests.sbw_eval.stack.plugin_fixture:make_clone"
     assert ctrl.compiled and ctrl.state_size == 1
 
 
@@ -68,6 +68,7 @@ def test_built_ins_declare_their_flags():
     assert BUILT_INS["rack-force"].state_size == 1
 
 
+@pytest.mark.slow
 def test_a_compiled_plug_in_reproduces_the_built_in_bit_for_bit():
     # the built-in law through a user's kernel copy: same numbers as the built-in kernel,
     # controller state (the rack-force low-pass) carried in K_CTRL_X
@@ -77,6 +78,7 @@ def test_a_compiled_plug_in_reproduces_the_built_in_bit_for_bit():
     pd.testing.assert_frame_equal(floats(built_in), floats(plug_in))
 
 
+@pytest.mark.slow
 def test_a_plain_python_plug_in_gives_the_same_histories_slowly():
     inp = weave(0.15)
     built_in = simulate(SbwConfig(controller="position-error", **ARM), inp)
@@ -85,6 +87,7 @@ def test_a_plain_python_plug_in_gives_the_same_histories_slowly():
     assert diff.max() < 1e-9, diff.sort_values().tail()  # Python floats vs FMA contraction
 
 
+@pytest.mark.slow
 def test_the_example_runs_compiled_and_in_python_alike_and_in_a_mixed_batch():
     inp = weave(0.3)
     compiled = simulate(SbwConfig(controller=EXAMPLE, **ARM), inp)
@@ -101,6 +104,7 @@ def test_the_example_runs_compiled_and_in_python_alike_and_in_a_mixed_batch():
     pd.testing.assert_frame_equal(floats(both[0]), floats(simulate(cfgs[0], inp)))
 
 
+@pytest.mark.slow
 def test_the_reference_loop_runs_a_plug_in():
     inp = weave(0.3)
     cfg = SbwConfig(controller=EXAMPLE, **ARM)
@@ -108,6 +112,7 @@ def test_the_reference_loop_runs_a_plug_in():
     assert diff.max() < 1e-9, diff.sort_values().tail()
 
 
+@pytest.mark.slow
 def test_scenarios_and_the_road_env_take_an_import_path(tmp_path):
     import gymnasium as gym
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import re
 from collections.abc import Iterator
-from pathlib import Path
 
 import gymnasium
 import pytest
@@ -14,8 +13,9 @@ import envs  # noqa: F401  (registers the sbw/ environments)
 from sbw_eval.cli import build_parser
 from sbw_eval.cli.app import COMMAND_MODULES
 from sbw_eval.cli.common import OPEN_FORMS, REGISTRIES, listing, names
+from tests.support import REPO_ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = REPO_ROOT
 
 LISTED: dict[tuple[str, str], str] = {
     ("passivity", "controller"): "controller",

@@ -7,7 +7,6 @@ without a frame writes that frame's parquet bytes.
 import hashlib
 import io
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -18,8 +17,7 @@ import pytest
 from sbw_eval.batch.runner import drive_episode
 from sbw_eval.metrics import segments as S
 from scenarios.sweep import load_sweep, substitute
-
-SMOKE = Path(__file__).resolve().parents[2] / "scenarios" / "sweeps" / "smoke.toml"
+from tests.support import SMOKE_SWEEP as SMOKE
 
 
 def _by_astype(rows):
