@@ -66,7 +66,7 @@ nav:
       - Design decisions: design/decisions.md
       - Layout: design/layout.md
       - The road interface: design/road-interface.md
-      - Testing across machines: testing.md
+      - Testing: testing.md
   - Results:
       - results/index.md
       - Results of make demo: results/demo.md
