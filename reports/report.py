@@ -80,6 +80,7 @@ from sbw_eval.batch.layout import (
     PASSIVITY_SETUP,
 )
 from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.tables import EPISODES, FLAG_DTYPES, SEGMENTS, TEXT_DTYPES
 
 MISSING_TEXT = "—"
 """How a missing text value is shown (the same as :data:`MISSING`)."""
@@ -87,16 +88,18 @@ SEGMENT_REQUIRED = ("run_id", "surface", "controller", "driver", "seed", "segmen
 """Columns ``segments`` must have; every metric column is optional."""
 EPISODE_REQUIRED = ("run_id", "status")
 """Columns ``episodes`` must have; the others are filled in when absent."""
-TEXT_COLUMNS = (
-    "run_id", "scenario", "env", "controller", "actuator", "driver", "faults", "segment_id",
-    "surface", "status", "error", "end_reason",
-)  # fmt: skip
-"""Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``)."""
-BOOL_COLUMNS = (
-    "limit_cycle", "converged", "identifiable", "return_window_complete", "collided", "left_road",
-    "diverged",
-)  # fmt: skip
-"""Columns read as nullable booleans."""
+READ_AS_NUMBER = ("loop_verdict",)
+"""Text columns the report still reads as numbers (so ``loop_verdict`` shows ``—``)."""
+TEXT_COLUMNS = tuple(
+    c
+    for c in dict.fromkeys(SEGMENTS.of(*TEXT_DTYPES) + EPISODES.of(*TEXT_DTYPES))
+    if c not in READ_AS_NUMBER
+)
+"""Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``): the text
+columns of :data:`sbw_eval.tables.SEGMENTS` and :data:`~sbw_eval.tables.EPISODES` but
+:data:`READ_AS_NUMBER`."""
+BOOL_COLUMNS = tuple(dict.fromkeys(SEGMENTS.of(*FLAG_DTYPES) + EPISODES.of(*FLAG_DTYPES)))
+"""Columns read as nullable booleans: the flags of the two tables."""
 EPISODE_DEFAULTS: dict[str, Any] = {
     "scenario": "—", "env": "—", "controller": "—", "driver": "—", "surface": "—",
     "speed_kph": math.nan, "seed": math.nan, "error": "", "attempts": math.nan,

@@ -1,7 +1,7 @@
 """The time history of one episode: what the scorer reads and the batch stores.
 
 An :class:`EpisodeHistory` holds the full 1 kHz kernel output of an episode
-(columns :data:`sbw_eval.stack.kernel.OUT_NAMES`: the state at the start of
+(columns :data:`SAMPLES`, names :data:`sbw_eval.stack.layout.OUT_NAMES`: the state at the start of
 each sample), one row per driver decision of what the environment knew at
 the end of that step (position along the route, the road
 segment and its μ, the windowed ground truth of the stiffness ratio), and the
@@ -19,7 +19,6 @@ the sample belongs to.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,42 +29,23 @@ import pandas as pd
 from sbw_eval.errors import ParameterError
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.layout import OUT
+from sbw_eval.tables import DECISIONS, HISTORIES, arrow_schema, from_layout
 
-STEP_COLUMNS = (
-    "time_s",
-    "s_m",
-    "lateral_offset_m",
-    "mu",
-    "segment_id",
-    "surface",
-    "true_stiffness_ratio",
-    "speed_mps",
+SAMPLES = from_layout(
+    "samples",
+    "The 1 kHz kernel outputs of an episode (`EpisodeHistory.samples`, the state at the start "
+    "of each sample), declared by the kernel's layout (`sbw_eval.stack.layout.OUT`).",
+    OUT,
 )
-"""Columns of :attr:`EpisodeHistory.steps` (``segment_id`` and ``surface`` are
-strings; ``true_stiffness_ratio`` is NaN while not identifiable)."""
+"""The columns of :attr:`EpisodeHistory.samples` (names :data:`sbw_eval.stack.layout.OUT_NAMES`)."""
 
-STORED_COLUMNS = (
-    "time_s",
-    "theta_deg",
-    "omega_dps",
-    "driver_torque_nm",
-    "motor_torque_nm",
-    "rack_load_nm",
-    "mu",
-    "estimated_stiffness_ratio",
-    "true_stiffness_ratio",
-    "rho_d",
-    "rho_f",
-    "rho_k",
-    "gamma",
-    "margin_5_33a",
-    "margin_5_35",
-    "speed_kph",
-    "lateral_acc_mps2",
-    "lateral_offset_m",
-    "segment_id",
-)
-"""Columns of the stored (decimated) history table."""
+STEP_COLUMNS = DECISIONS.names
+"""Columns of :attr:`EpisodeHistory.steps` (:data:`sbw_eval.tables.DECISIONS`; ``segment_id``
+and ``surface`` are strings; ``true_stiffness_ratio`` is NaN while not identifiable)."""
+
+STORED_COLUMNS = HISTORIES.names
+"""Columns of the stored (decimated) history table (:data:`sbw_eval.tables.HISTORIES`)."""
 
 
 @dataclass(frozen=True)
@@ -144,27 +124,11 @@ def _stored_rows(history: EpisodeHistory, every: int, start: int, stop: int) -> 
     return pd.DataFrame(_stored_columns(history, every, start, stop), columns=list(STORED_COLUMNS))
 
 
-@functools.cache
-def _stored_schema() -> Any:
-    """The arrow schema (with its pandas metadata) of a frame of :func:`_stored_rows`.
-
-    It depends on the columns' dtypes only (float64, and text for
-    ``segment_id``), so it is built once per process from a one-row frame
-    built as :func:`_stored_rows` builds its frame.
-    """
-    import pyarrow as pa
-
-    one = {c: np.zeros(1) for c in STORED_COLUMNS}
-    one["segment_id"] = np.array(["0"], dtype=object)
-    return pa.Table.from_pandas(pd.DataFrame(one, columns=list(STORED_COLUMNS)),
-                                preserve_index=False).schema  # fmt: skip
-
-
 def _stored_table(history: EpisodeHistory, every: int, start: int, stop: int) -> Any:
     """:func:`_stored_rows` as the arrow table ``Table.from_pandas`` makes of it, without the frame.
 
     The columns' arrays go to arrow as they are (a NaN stored as null, as
-    pandas stores it) under :func:`_stored_schema`: the same table, so the
+    pandas stores it) under :func:`sbw_eval.tables.arrow_schema`: the same table, so the
     same parquet bytes, at a fraction of the cost.  An empty piece (its
     text column has no value to type it) goes through the frame.
     """
@@ -175,7 +139,7 @@ def _stored_table(history: EpisodeHistory, every: int, start: int, stop: int) ->
         return pa.Table.from_pandas(
             pd.DataFrame(columns, columns=list(STORED_COLUMNS)), preserve_index=False
         )
-    schema = _stored_schema()
+    schema = arrow_schema(HISTORIES)
     arrays = [pa.array(columns[f.name], type=f.type, from_pandas=True) for f in schema]
     return pa.Table.from_arrays(arrays, schema=schema)
 

@@ -17,7 +17,8 @@ with a literal name), so a lazy import cannot hide a dependency.  The rules:
   no reports, batch, studies or CLI;
 * ``reports`` read a batch folder's tables only: they import nothing but
   ``reports`` itself, the folder names of :mod:`sbw_eval.batch.layout`,
-  :mod:`sbw_eval.errors` and :mod:`sbw_eval.validation`;
+  the table schemas of :mod:`sbw_eval.tables`, :mod:`sbw_eval.errors` and
+  :mod:`sbw_eval.validation`;
 * within ``sbw_eval.stack`` no module imports, through any chain, a module
   that imports it (no import circle).
 """
@@ -49,7 +50,9 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "drivers": ("reports", "scenarios", "sbw_eval.batch", "sbw_eval.studies", "sbw_eval.cli"),
     "scenarios": ("reports", "sbw_eval.batch", "sbw_eval.studies", "sbw_eval.cli"),
 }
-REPORTS_MAY_IMPORT = ("reports", "sbw_eval.batch.layout", "sbw_eval.errors", "sbw_eval.validation")
+REPORTS_MAY_IMPORT = (
+    "reports", "sbw_eval.batch.layout", "sbw_eval.errors", "sbw_eval.tables", "sbw_eval.validation",
+)  # fmt: skip
 
 
 def _within(name: str, prefix: str) -> bool:

@@ -37,32 +37,12 @@ from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.controllers.plugin import stdout_to_stderr
 from sbw_eval.stack.rack_loop import rack_loop_verdict
+from sbw_eval.tables import DECISIONS, EPISODES, TEXT_DTYPES
 from scenarios.schema import ENV_IDS, Scenario
 
-EPISODE_COLUMNS = (
-    "run_id",
-    "scenario",
-    "env",
-    "controller",
-    "actuator",
-    "driver",
-    "surface",
-    "speed_kph",
-    "faults",
-    "seed",
-    "status",
-    "error",
-    "end_reason",
-    "requested_duration_s",
-    "duration_s",
-    "collided",
-    "left_road",
-    "diverged",
-    "diverged_at_s",
-    "max_abs_lateral_offset_m",
-    "n_segments",
-)
-"""Columns of the per-episode table (one row per run, failed runs included).
+EPISODE_COLUMNS = EPISODES.names
+"""Columns of the per-episode table (one row per run, failed runs included;
+declared by :data:`sbw_eval.tables.EPISODES`).
 
 ``end_reason`` is why the episode ended, one of :data:`envs.ego.END_REASONS`
 (``error`` for a failed run, ``timeout`` for one stopped at its wall-time
@@ -77,8 +57,9 @@ _NUMBER_COLUMNS = ("time_s", "s_m", "lateral_offset_m", "mu", "true_stiffness_ra
 """The float columns of the step table, in the order :func:`drive_episode` fills
 them, kept in one preallocated array during the run (the text columns in lists)."""
 _TEXT_COLUMNS = ("segment_id", "surface")
-if sorted(_NUMBER_COLUMNS + _TEXT_COLUMNS) != sorted(STEP_COLUMNS):  # a column added there
-    raise ImportError("drive_episode does not fill every column of STEP_COLUMNS")
+_FILLED = (DECISIONS.of("float64"), DECISIONS.of(*TEXT_DTYPES), len(STEP_COLUMNS))
+if _FILLED != (_NUMBER_COLUMNS, _TEXT_COLUMNS, len(_NUMBER_COLUMNS + _TEXT_COLUMNS)):
+    raise ImportError("drive_episode does not fill every column of sbw_eval.tables.DECISIONS")
 
 
 @dataclass(frozen=True)

@@ -228,6 +228,7 @@ from sbw_eval.stack.energy import (
 )
 from sbw_eval.stack.rack_loop import RackLoopDesign, min_margin_over_speeds
 from sbw_eval.stack.sensors import SensorParams
+from sbw_eval.tables import SEGMENTS
 
 FloatArray = npt.NDArray[np.float64]
 _T = TypeVar("_T")
@@ -235,75 +236,14 @@ _T = TypeVar("_T")
 META_KEYS = ("run_id", "scenario", "env", "controller", "driver", "seed")
 """Metadata every scored history must carry."""
 
-SEGMENT_COLUMNS = (
-    "run_id",
-    "scenario",
-    "env",
-    "controller",
-    "actuator",
-    "driver",
-    "faults",
-    "seed",
-    "segment_index",
-    "segment_id",
-    "surface",
-    "mu",
-    "start_s",
-    "end_s",
-    "duration_s",
-    "speed_min_kph",
-    "speed_max_kph",
-    "grip_demand_ratio",
-    # feel
-    "torque_at_zero_deg_nm",
-    "torque_gradient_nm_per_deg",
-    "hysteresis_area_nm_deg",
-    "hysteresis_width_deg",
-    "hysteresis_torque_width_nm",
-    "steering_sensitivity_g_per_100deg",
-    "transition_torque_deadband_deg",
-    "transition_torque_at_5deg_nm",
-    "transition_torque_at_10deg_nm",
-    "transition_gradient_5_10_nm_per_deg",
-    "return_overshoot_deg",
-    "return_remaining_deg",
-    "return_window_complete",
-    "hf_torque_rms_nm",
-    "min_margin_5_33a",
-    "min_margin_5_35",
-    "loop_verdict",
-    "min_rack_loop_margin",
-    "generated_energy_j",
-    "limit_cycle",
-    # estimator
-    "identifiable",
-    "excitation_rad",
-    "converged",
-    "convergence_time_s",
-    "est_rmse",
-    "est_bias",
-    "est_final_error",
-    "estimate_error",
-    "final_estimated_stiffness_ratio",
-    "settled_true_stiffness_ratio",
-    "final_rho_d",
-    "final_rho_f",
-    "final_rho_k",
-    "final_gamma",
-)
-"""Columns of :func:`score_segments`, in order (see the module docstring)."""
+SEGMENT_COLUMNS = SEGMENTS.names
+"""Columns of :func:`score_segments`, in order (declared by :data:`sbw_eval.tables.SEGMENTS`;
+the table in the module docstring is its reference, checked against it)."""
 
-_STR_COLUMNS = (
-    "run_id", "scenario", "env", "controller", "actuator", "driver", "faults", "segment_id",
-    "surface", "loop_verdict",
-)  # fmt: skip
-_BOOL_COLUMNS = ("limit_cycle", "converged", "identifiable")
-_NULLABLE_BOOL_COLUMNS = ("return_window_complete",)
-_DTYPES: dict[str, str] = dict.fromkeys(SEGMENT_COLUMNS, "float64")
-_DTYPES.update(dict.fromkeys(_STR_COLUMNS, "object"))
-_DTYPES.update(dict.fromkeys(_BOOL_COLUMNS, "bool"))
-_DTYPES.update(dict.fromkeys(_NULLABLE_BOOL_COLUMNS, "boolean"))
-_DTYPES.update(seed="Int64", segment_index="int64")
+_STR_COLUMNS = SEGMENTS.of("object")
+_BOOL_COLUMNS = SEGMENTS.of("bool")
+_NULLABLE_BOOL_COLUMNS = SEGMENTS.of("boolean")
+_DTYPES: dict[str, str] = SEGMENTS.dtypes
 
 ON_CENTRE_WINDOW_DEG = 10.0
 """Half-width of the on-centre fits (gradient, sensitivity) [deg]; as in 7.3."""
@@ -795,46 +735,16 @@ def _score_one(
     return row
 
 
-def _column(values: list[Any], dtype: str) -> Any:
-    """One column of :func:`_frame` in its dtype (NaN where a row lacks the value)."""
-    if dtype == "object":  # kept object (pandas would infer its string dtype from an array)
-        return pd.Series(values, dtype=object)
-    if dtype in ("float64", "int64", "bool"):
-        return np.array(values, dtype=dtype)
-    if dtype == "Int64":  # the nullable columns
-        return pd.array(values, dtype="Int64")
-    return pd.array(values, dtype="boolean")
-
-
 def _frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     """The rows as a frame with :data:`SEGMENT_COLUMNS` and their dtypes.
 
-    Built a column at a time in its dtype (the same frame as
-    ``pd.DataFrame(rows, columns=…).astype(_DTYPES)``, a missing value NaN,
-    at a quarter of its cost: it was a third of a short batch run's CPU).
+    Built a column at a time in its dtype (:meth:`sbw_eval.tables.Table.frame`:
+    the same frame as ``pd.DataFrame(rows, columns=…).astype(_DTYPES)``, a
+    missing value NaN, at a quarter of its cost: it was a third of a short
+    batch run's CPU).
     """
     nan = math.nan
-    return pd.DataFrame(
-        {c: _column([r.get(c, nan) for r in rows], _DTYPES[c]) for c in SEGMENT_COLUMNS},
-        columns=list(SEGMENT_COLUMNS),
-    )
-
-
-@cache
-def _segments_schema() -> Any:
-    """The arrow schema (with its pandas metadata) ``to_parquet`` gives a frame of :func:`_frame`.
-
-    Built once per process from a one-row frame whose every column holds a
-    value: the schema, and the pandas metadata in it, depend only on the
-    columns' dtypes, not on their values, as long as no text column is
-    wholly missing (:func:`_plain_rows`).
-    """
-    import pyarrow as pa
-
-    row: dict[str, Any] = dict.fromkeys(SEGMENT_COLUMNS, 0.0)
-    row.update(dict.fromkeys(_STR_COLUMNS, ""), seed=0, segment_index=0)
-    row.update(dict.fromkeys(_BOOL_COLUMNS + _NULLABLE_BOOL_COLUMNS, False))
-    return pa.Table.from_pandas(_frame([row]), preserve_index=False).schema
+    return SEGMENTS.frame({c: [r.get(c, nan) for r in rows] for c in SEGMENT_COLUMNS})
 
 
 _FLOAT_COLUMNS = tuple(c for c in SEGMENT_COLUMNS if _DTYPES[c] == "float64")
@@ -884,7 +794,7 @@ def segments_table(rows: list[dict[str, Any]]) -> Any:
     The table of ``pyarrow.Table.from_pandas(_frame(rows), preserve_index=False)``
     (what ``score_segments(h).to_parquet(path, index=False)`` writes), built
     from the rows' values without the frame: the same schema and pandas
-    metadata (:func:`_segments_schema`), the same values, a NaN stored as
+    metadata (:func:`sbw_eval.tables.arrow_schema`), the same values, a NaN stored as
     null as pandas stores it, so the parquet file is the same byte for byte
     (``tests/sbw_eval/test_segment_frame.py``).  Rows that are not plain
     (:func:`_plain_rows`) go through the frame.
@@ -898,23 +808,7 @@ def segments_table(rows: list[dict[str, Any]]) -> Any:
 
     if not _plain_rows(rows):
         return pa.Table.from_pandas(_frame(rows), preserve_index=False)
-    arrays = []
-    for c in SEGMENT_COLUMNS:
-        values = [r[c] for r in rows]
-        dtype = _DTYPES[c]
-        if dtype == "float64":  # NaN → null, as from_pandas stores it
-            arrays.append(pa.array(np.array(values, dtype=np.float64), from_pandas=True))
-        elif dtype == "object":
-            arrays.append(pa.array(values, type=pa.string()))
-        elif dtype in ("int64", "bool"):
-            arrays.append(pa.array(np.array(values, dtype=dtype)))
-        elif dtype == "Int64":
-            arrays.append(pa.array([None if v is None else int(v) for v in values], pa.int64()))
-        else:  # "boolean"
-            arrays.append(
-                pa.array([None if v is None or v is pd.NA else bool(v) for v in values], pa.bool_())
-            )
-    return pa.Table.from_arrays(arrays, schema=_segments_schema())
+    return SEGMENTS.arrow_table({c: [r[c] for r in rows] for c in SEGMENT_COLUMNS})
 
 
 def score_segment_rows(history: EpisodeHistory) -> list[dict[str, Any]]:
