@@ -58,6 +58,7 @@ nav:
       - Command line: reference/cli.md
       - JSON contract: reference/json.md
       - Per-segment columns: reference/segment-columns.md
+      - Table columns: reference/table-columns.md
       - Physics: reference/physics.md
       - The rack-loop margin: rack-loop.md
       - γ bounds: gamma-bounds.md
