@@ -38,6 +38,7 @@ from reports.report import (
 )
 from reports.scorecard import BOOTSTRAP_SEED, bootstrap_mean_ci
 from sbw_eval.errors import ConfigFileError, ParameterError
+from sbw_eval.tables import EPISODES, TEXT_DTYPES
 
 PAIR_KEY = ("scenario", "surface", "speed_kph", "controller", "driver", "seed", "faults")
 """What two runs share to be paired."""
@@ -128,7 +129,7 @@ def _keyed(seg: pd.DataFrame, ep: pd.DataFrame) -> pd.DataFrame:
         elif col not in out.columns:
             out[col] = MISSING
     for col in PAIR_KEY:
-        if col in ("speed_kph", "seed"):
+        if EPISODES[col].dtype not in TEXT_DTYPES:  # speed_kph, seed
             out[col] = pd.to_numeric(out[col], errors="coerce").astype(float).round(6).fillna(-1)
         else:
             out[col] = out[col].astype(str)

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from sbw_eval.tables import EPISODES, TEXT_DTYPES
+
 MATCH_KEY = ("scenario", "surface", "speed_kph", "driver", "seed", "faults")
 """Columns two runs share to be matched (they differ in the controller only)."""
 SCORE_METRICS: dict[str, tuple[str, str]] = {
@@ -123,7 +125,7 @@ def run_values(scored: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
         seg[m] = seg[m].astype(np.float64)
     keys = ["run_id", "controller", *MATCH_KEY]
     for k in MATCH_KEY:
-        if k in ("speed_kph", "seed"):
+        if EPISODES[k].dtype not in TEXT_DTYPES:  # speed_kph, seed
             seg[k] = pd.to_numeric(seg[k], errors="coerce").astype(np.float64).fillna(-1.0)
         else:
             seg[k] = seg[k].astype(str)

@@ -7,6 +7,7 @@ import pandas as pd
 import pyarrow as pa
 import pytest
 
+from reports import compare, scorecard
 from reports import report as R
 from sbw_eval import history as H
 from sbw_eval import tables as T
@@ -94,6 +95,9 @@ def test_the_report_reads_the_declared_text_and_flag_columns():
     assert set(R.SEGMENT_REQUIRED) <= set(T.SEGMENTS.names)
     assert set(R.EPISODE_REQUIRED) <= set(T.EPISODES.names)
     assert set(R.EPISODE_DEFAULTS) <= {*T.EPISODES.names, "attempts", "wall_s"}  # runs.csv
+    assert set(compare.PAIR_KEY) | set(scorecard.MATCH_KEY) <= set(T.EPISODES.names)
+    numeric = {k for k in compare.PAIR_KEY if T.EPISODES[k].dtype not in T.TEXT_DTYPES}
+    assert numeric == {"speed_kph", "seed"}
     frame = pd.DataFrame({"run_id": [np.nan], "status": ["ok"], "converged": ["true"],
                           "mu": ["0.5"]})  # fmt: skip
     got = R._normalise(frame)
