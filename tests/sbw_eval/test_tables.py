@@ -113,3 +113,17 @@ def test_the_docs_reference_lists_every_column_of_every_table():
             doc = c.doc.replace("|", "\\|").replace("<", "&lt;")
             unit = c.unit_text.replace("<", "&lt;")
             assert f"| `{c.name}` | {c.dtype} | {unit} | {doc} |" in page
+
+
+def test_the_docs_hook_generates_the_reference_with_the_kernel_outputs():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "tools" / "mkdocs_hooks.py"
+    spec = importlib.util.spec_from_file_location("mkdocs_hooks", path)
+    assert spec is not None and spec.loader is not None
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    page = hooks.table_columns_page()
+    assert page == T.reference_markdown((*T.TABLES, H.SAMPLES))
+    assert "## samples" in page and "| `theta_rad` | float64 | rad |" in page
