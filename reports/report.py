@@ -88,16 +88,10 @@ SEGMENT_REQUIRED = ("run_id", "surface", "controller", "driver", "seed", "segmen
 """Columns ``segments`` must have; every metric column is optional."""
 EPISODE_REQUIRED = ("run_id", "status")
 """Columns ``episodes`` must have; the others are filled in when absent."""
-READ_AS_NUMBER = ("loop_verdict",)
-"""Text columns the report still reads as numbers (so ``loop_verdict`` shows ``—``)."""
-TEXT_COLUMNS = tuple(
-    c
-    for c in dict.fromkeys(SEGMENTS.of(*TEXT_DTYPES) + EPISODES.of(*TEXT_DTYPES))
-    if c not in READ_AS_NUMBER
-)
+TEXT_COLUMNS = tuple(dict.fromkeys(SEGMENTS.of(*TEXT_DTYPES) + EPISODES.of(*TEXT_DTYPES)))
 """Columns read as text (missing values become ``"—"``, ``error`` becomes ``""``): the text
-columns of :data:`sbw_eval.tables.SEGMENTS` and :data:`~sbw_eval.tables.EPISODES` but
-:data:`READ_AS_NUMBER`."""
+columns of :data:`sbw_eval.tables.SEGMENTS` and :data:`~sbw_eval.tables.EPISODES`
+(``loop_verdict`` among them: read as a number before the schema, it showed ``—``)."""
 BOOL_COLUMNS = tuple(dict.fromkeys(SEGMENTS.of(*FLAG_DTYPES) + EPISODES.of(*FLAG_DTYPES)))
 """Columns read as nullable booleans: the flags of the two tables."""
 EPISODE_DEFAULTS: dict[str, Any] = {

@@ -90,7 +90,7 @@ def test_a_table_refuses_a_repeated_name_and_a_column_an_unknown_dtype():
 
 def test_the_report_reads_the_declared_text_and_flag_columns():
     for table in (T.SEGMENTS, T.EPISODES):
-        assert set(table.of(*T.TEXT_DTYPES)) <= {*R.TEXT_COLUMNS, *R.READ_AS_NUMBER}
+        assert set(table.of(*T.TEXT_DTYPES)) <= set(R.TEXT_COLUMNS)
         assert set(table.of("bool", "boolean")) <= set(R.BOOL_COLUMNS)
     assert set(R.SEGMENT_REQUIRED) <= set(T.SEGMENTS.names)
     assert set(R.EPISODE_REQUIRED) <= set(T.EPISODES.names)
