@@ -2,24 +2,30 @@
 
 Every ``import``/``from … import`` in the project's packages is read from the
 source (module level and inside functions alike, and ``importlib.import_module``
-with a literal name), so a lazy import cannot hide a dependency.  The rules:
+with a literal name), so a lazy import cannot hide a dependency.  Each import
+is an arrow between two *units*: a sub-package or top-level module of
+``sbw_eval`` (``sbw_eval.stack``, ``sbw_eval.errors``, …) or one of the other
+packages (``envs``, ``drivers``, ``scenarios``, ``reports``).  :data:`ALLOWED`
+lists every arrow the layering permits; any other fails, and so does a unit
+it does not list.  Read bottom up:
 
-* ``sbw_eval.stack`` (the SBW physics and the compiled loop) depends on nothing
-  above it: no metrics, histories, studies, batch, CLI, envs, drivers,
-  scenarios or reports;
-* ``sbw_eval.metrics`` scores arrays and histories: no studies, batch, CLI,
-  envs, drivers, scenarios or reports;
-* ``envs`` are the Gymnasium environments: no drivers, reports, scenarios,
-  studies, batch, CLI or metrics (the drive and bench helpers live in
-  :mod:`sbw_eval.studies`);
-* ``drivers`` act on observations: no reports, scenarios, batch, studies or CLI;
-* ``scenarios`` (catalogue, schema, sweeps and the scenario → env adapters):
-  no reports, batch, studies or CLI;
+* ``sbw_eval.errors`` (nothing), ``validation``, ``surfaces`` and ``spool``
+  (the errors only): the shared leaves;
+* ``sbw_eval.stack`` (the SBW physics and the compiled loop): the errors and
+  the validation only;
+* ``sbw_eval.history`` (the episode time history) and ``sbw_eval.metrics``
+  (scores arrays and histories, and the passivity tables a batch stores): the
+  stack and the leaves;
+* ``envs`` (the Gymnasium environments): the stack and the leaves; ``drivers``
+  act on observations: the envs too; ``scenarios`` (catalogue, schema, sweeps,
+  the scenario → env adapters): the drivers too;
+* ``sbw_eval.batch`` (the engine): everything above but studies, CLI and reports;
 * ``reports`` read a batch folder's tables only: they import nothing but
-  ``reports`` itself, the folder names of :mod:`sbw_eval.batch.layout`,
-  :mod:`sbw_eval.errors` and :mod:`sbw_eval.validation`;
-* within ``sbw_eval.stack`` no module imports, through any chain, a module
-  that imports it (no import circle).
+  ``reports`` itself and the modules of :data:`REPORTS_MAY_IMPORT`;
+* ``sbw_eval.studies``: the batch and everything below it; ``sbw_eval.cli``:
+  everything;
+* within ``sbw_eval.stack`` and within ``sbw_eval.batch`` no module imports,
+  through any chain, a module that imports it (no import circle).
 """
 
 from __future__ import annotations
@@ -32,24 +38,43 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PROJECT = ("sbw_eval", "envs", "drivers", "scenarios", "reports")
 
-ABOVE_STACK = (
-    "sbw_eval.metrics", "sbw_eval.history", "sbw_eval.studies", "sbw_eval.batch", "sbw_eval.cli",
-    "envs", "drivers", "scenarios", "reports",
+_LEAVES = ("sbw_eval.errors", "sbw_eval.validation", "sbw_eval.surfaces", "sbw_eval.spool")
+_PHYSICS = (*_LEAVES, "sbw_eval.stack")
+_SCORES = (*_PHYSICS, "sbw_eval.history", "sbw_eval.metrics")
+_WORLD = (*_PHYSICS, "envs", "drivers", "scenarios")
+ALLOWED: dict[str, frozenset[str]] = {
+    unit: frozenset(targets)
+    for unit, targets in {
+        "sbw_eval": ("sbw_eval.errors",),  # the package's __init__
+        "sbw_eval.errors": (),
+        "sbw_eval.validation": ("sbw_eval.errors",),
+        "sbw_eval.surfaces": ("sbw_eval.errors",),
+        "sbw_eval.spool": ("sbw_eval.errors",),
+        "sbw_eval.stack": ("sbw_eval.errors", "sbw_eval.validation"),
+        "sbw_eval.history": (*_PHYSICS,),
+        "sbw_eval.metrics": (*_PHYSICS, "sbw_eval.history"),
+        "envs": (*_PHYSICS,),
+        "drivers": (*_PHYSICS, "envs"),
+        "scenarios": (*_PHYSICS, "envs", "drivers"),
+        "sbw_eval.batch": (*_SCORES, *_WORLD),
+        "reports": ("sbw_eval.batch", "sbw_eval.errors", "sbw_eval.validation"),
+        "sbw_eval.studies": (*_SCORES, *_WORLD, "sbw_eval.batch"),
+        "sbw_eval.cli": (*_SCORES, *_WORLD, "sbw_eval.batch", "sbw_eval.studies", "reports"),
+    }.items()
+}  # fmt: skip
+"""Unit → the units it may import (its own modules always)."""
+
+REPORTS_MAY_IMPORT = (
+    "reports", "sbw_eval.batch.layout", "sbw_eval.batch.files", "sbw_eval.errors",
+    "sbw_eval.validation",
 )  # fmt: skip
-FORBIDDEN: dict[str, tuple[str, ...]] = {
-    "sbw_eval.stack": ABOVE_STACK,
-    "sbw_eval.metrics": (
-        "sbw_eval.studies", "sbw_eval.batch", "sbw_eval.cli", "envs", "drivers", "scenarios",
-        "reports",
-    ),
-    "envs": (
-        "drivers", "reports", "scenarios", "sbw_eval.studies", "sbw_eval.batch", "sbw_eval.cli",
-        "sbw_eval.metrics",
-    ),
-    "drivers": ("reports", "scenarios", "sbw_eval.batch", "sbw_eval.studies", "sbw_eval.cli"),
-    "scenarios": ("reports", "sbw_eval.batch", "sbw_eval.studies", "sbw_eval.cli"),
-}
-REPORTS_MAY_IMPORT = ("reports", "sbw_eval.batch.layout", "sbw_eval.errors", "sbw_eval.validation")
+"""The only modules :mod:`reports` imports: the folder names, the atomic writes, the errors."""
+
+
+def unit_of(module: str) -> str:
+    """The unit of a project module: ``sbw_eval.<sub>`` for ``sbw_eval``, else its package."""
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "sbw_eval" else parts[0]
 
 
 def _within(name: str, prefix: str) -> bool:
@@ -84,25 +109,28 @@ def project_imports(root: Path, package: str) -> list[tuple[str, int, tuple[str,
     return found
 
 
-def _breaks(layer: str, name: str) -> str | None:
-    if layer == "reports":
+def _breaks(src: str, name: str) -> str | None:
+    """Why the import of ``name`` by the module ``src`` breaks the layering (``None``: it does not)."""
+    here, there = unit_of(src), unit_of(name)
+    if here not in ALLOWED:
+        return f"{src} is in no unit of the layering (add {here} to ALLOWED)"
+    if here == "reports":
         if name in ("sbw_eval", "sbw_eval.batch"):  # the package of an allowed module
             return None
-        if any(_within(name, ok) for ok in REPORTS_MAY_IMPORT):
-            return None
-        return f"reports import {name} (reports read tables only)"
-    for ban in FORBIDDEN[layer]:
-        if _within(name, ban):
-            return f"{layer} imports {name} (no {ban} there)"
-    return None
+        if not any(_within(name, ok) for ok in REPORTS_MAY_IMPORT):
+            return f"reports import {name} (reports read tables only)"
+    if name == "sbw_eval" or there == here or there in ALLOWED[here]:  # (the package: its init)
+        return None
+    return f"{here} imports {name} (no arrow {here} → {there})"
 
 
 def violations(root: Path) -> list[str]:
     """Every import statement of ``root``'s packages that breaks the layering rules."""
     out = []
-    for layer in (*FORBIDDEN, "reports"):
-        for rel, line, names in project_imports(root, layer.replace(".", "/")):
-            why = next((w for n in names if (w := _breaks(layer, n)) is not None), None)
+    for package in PROJECT:
+        for rel, line, names in project_imports(root, package):
+            src = _module_name(rel)
+            why = next((w for n in names if (w := _breaks(src, n)) is not None), None)
             if why is not None:
                 out.append(f"{rel}:{line}: {why}")
     return out
@@ -125,8 +153,10 @@ def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     [
         ("envs/x.py", "def f():\n    from drivers.base import to_action\n", "envs imports drivers"),
         ("envs/x.py", "import reports.figures\n", "envs imports reports"),
-        ("sbw_eval/metrics/x.py", "from sbw_eval.studies.motion import m\n", "no sbw_eval.studies"),
-        ("sbw_eval/stack/x.py", "from sbw_eval import metrics\n", "no sbw_eval.metrics"),
+        ("sbw_eval/metrics/x.py", "from sbw_eval.studies.motion import m\n", "→ sbw_eval.studies"),
+        ("sbw_eval/stack/x.py", "from sbw_eval import metrics\n", "→ sbw_eval.metrics"),
+        ("sbw_eval/batch/x.py", "from sbw_eval.studies import gamma_map\n", "no arrow"),
+        ("sbw_eval/newpkg/x.py", "from sbw_eval.errors import SbwError\n", "add sbw_eval.newpkg"),
         ("reports/x.py", "from sbw_eval.stack.passivity import analyze\n", "reports import"),
         ("reports/x.py", "import importlib\nimportlib.import_module('envs.road_env')\n", "envs"),
     ],
@@ -147,6 +177,7 @@ def test_allowed_imports_pass_the_check(tmp_path: Path) -> None:
             "from sbw_eval.errors import ConfigFileError\nfrom reports.figures import f\n",
             "envs/x.py": "from sbw_eval.stack.simulate import SbwConfig\n",
             "sbw_eval/metrics/x.py": "from sbw_eval.stack import kernel\n",
+            "sbw_eval/batch/x.py": "from sbw_eval.metrics.passivity_gamma import f\n",
         },
     )
     assert violations(root) == []
@@ -193,9 +224,15 @@ def import_circle(graph: dict[str, set[str]]) -> list[str]:
     return []
 
 
-def test_the_stack_imports_in_one_direction() -> None:
-    # the controllers, the configuration, the kernel and the simulation: no circle
-    assert import_circle(import_graph(ROOT, "sbw_eval/stack")) == []
+@pytest.mark.parametrize("package", ["sbw_eval/stack", "sbw_eval/batch"])
+def test_a_package_imports_in_one_direction(package: str) -> None:
+    # the stack: controllers, configuration, kernel, simulation; the batch: the engine's parts
+    assert import_circle(import_graph(ROOT, package)) == []
+
+
+def test_the_allowed_arrows_have_no_circle() -> None:
+    assert import_circle({u: set(t) for u, t in ALLOWED.items()}) == []
+    assert all(t in ALLOWED for targets in ALLOWED.values() for t in targets)
 
 
 def test_the_circle_check_finds_a_circle(tmp_path: Path) -> None:

@@ -32,8 +32,8 @@ SEGMENTS = 3
 def synthesise(root: Path, runs: int, seed: int = 0) -> None:
     """A batch folder of ``runs`` synthetic runs at ``root`` (tables only, a few histories)."""
     from sbw_eval.history import STORED_COLUMNS
+    from sbw_eval.metrics.passivity_gamma import passivity_vs_gamma
     from sbw_eval.metrics.segments import SEGMENT_COLUMNS
-    from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
 
     rng = np.random.default_rng(seed)
     root.mkdir(parents=True, exist_ok=False)

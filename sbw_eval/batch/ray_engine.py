@@ -1,8 +1,10 @@
 """The Ray engine of ``sbw-eval batch`` (``--engine ray``): the batch's runs as Ray tasks.
 
-The tasks are :func:`sbw_eval.batch.engine.execute_run`, the same function
-the local engine's pool workers call, so both engines write the same files
-and the engine's run records stay the single account of what ran.
+The tasks are :func:`sbw_eval.batch.task.execute_run`, the same function
+the local engine's pool workers call, and the retries and crash reruns are
+counted by the same :class:`~sbw_eval.batch.scheduler.RetryScheduler`, so
+both engines write the same files and the run records stay the single
+account of what ran.
 
 Guarantees:
 
@@ -56,7 +58,9 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from sbw_eval.batch.runner import failed_episode
+from sbw_eval.batch.pool import descendants
+from sbw_eval.batch.scheduler import RetryScheduler, error_text
+from sbw_eval.batch.task import execute_run, payload
 from scenarios.sweep import Run
 
 POLL_S = 0.5
@@ -127,8 +131,6 @@ def _comm(pid: int) -> str:
 
 def system_processes(pid: int | None = None) -> dict[int, str]:
     """The Ray daemons (GCS, raylet, agents) under process ``pid`` (default: this one), by PID."""
-    from sbw_eval.batch.engine import descendants
-
     found = {}
     for child in descendants(os.getpid() if pid is None else pid):
         name = _comm(child)
@@ -146,8 +148,6 @@ def start_ray_reaper() -> None:
     session waits for the batch process and kills the cluster's processes
     then; after a normal ``ray.shutdown()`` it finds them gone.
     """
-    from sbw_eval.batch.engine import descendants
-
     pids = [str(p) for p in descendants(os.getpid())]
     if not pids:
         return
@@ -224,10 +224,6 @@ class _Watch:
         return None
 
 
-def _error_text(err: BaseException) -> str:
-    return f"{type(err).__name__}: {err}"
-
-
 def run_ray(
     runs: list[Run], out_dir: Path, max_attempts: int, address: str | None,
     tick: Callable[[], None],
@@ -266,107 +262,21 @@ def _run_tasks(
     """:func:`run_ray` with the batch process's stdout kept for its own output."""
     import ray
 
-    from sbw_eval.batch.engine import DETERMINISTIC_ERRORS, _payload, _record, execute_run
-
     own = address is None
-    attempts = {r.run_id: 0 for r in runs}
-    reruns = {r.run_id: 0 for r in runs}
-    queue = list(runs)
-    failed = 0
-    restarts = 0
-
-    def fail(run: Run, error: str) -> None:
-        nonlocal failed
-        _record(out_dir, run, failed_episode(run.row(), error), attempts[run.run_id], 0.0,
-                reruns[run.run_id])  # fmt: skip
-        failed += 1
-        tick()
-
-    def crashed(run: Run, why: str) -> None:
-        """The run's worker or node died: not its fault, not charged."""
-        attempts[run.run_id] -= 1
-        reruns[run.run_id] += 1
-        if reruns[run.run_id] > CRASH_RERUNS:
-            fail(run, f"{why} on every one of {reruns[run.run_id]} tries")
-        else:
-            queue.insert(0, run)
-
-    system_errors = (
-        ray.exceptions.WorkerCrashedError,
-        ray.exceptions.NodeDiedError,
-        ray.exceptions.ObjectLostError,
-    )
-    cluster_errors = (ray.exceptions.LocalRayletDiedError, ray.exceptions.RaySystemError)
+    sched = RetryScheduler(runs, out_dir, max_attempts, tick)
     order = {r.run_id: i for i, r in enumerate(runs)}
-    while queue:
+    restarts = 0
+    while sched.pending:
         started = not ray.is_initialized()
         restartable = own and started
         if started:
-            with _keep_signal_handlers():
-                if own:
-                    start_local_cluster()
-                    start_ray_reaper()
-                else:
-                    assert address is not None
-                    check_address(address)
-                    ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            _connect(address)
         in_flight: dict[Any, Run] = {}
         try:
-            watch = _Watch(restartable)
-            looked = time.monotonic()
-            remote = ray.remote(max_retries=0, retry_exceptions=False)(execute_run)
-            while queue or in_flight:
-                while queue:
-                    run = queue.pop(0)
-                    attempts[run.run_id] += 1
-                    try:
-                        in_flight[remote.remote(_payload(run, out_dir))] = run
-                    except ray.exceptions.RayError as err:
-                        queue.insert(0, run)
-                        attempts[run.run_id] -= 1
-                        raise ClusterGone(
-                            f"a task could not be submitted ({_error_text(err)})"
-                        ) from None
-                try:
-                    ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=POLL_S)
-                except ray.exceptions.RayError as err:
-                    raise ClusterGone(_error_text(err)) from None
-                if not ready or time.monotonic() - looked > POLL_S:
-                    looked = time.monotonic()
-                    why = watch.lost()
-                    if why is not None:
-                        raise ClusterGone(why)
-                if not ready:
-                    continue
-                run = in_flight.pop(ready[0])
-                try:
-                    res = ray.get(ready[0])
-                except cluster_errors as err:
-                    in_flight[ready[0]] = run
-                    raise ClusterGone(_error_text(err)) from None
-                except system_errors as err:
-                    why = watch.lost()
-                    if why is not None:  # the whole cluster, not this run's worker
-                        in_flight[ready[0]] = run
-                        raise ClusterGone(why) from None
-                    crashed(run, f"its Ray worker or node died ({type(err).__name__})")
-                except ray.exceptions.RayTaskError as err:  # the run's own exception
-                    cause = err.cause if err.cause is not None else err
-                    if isinstance(cause, DETERMINISTIC_ERRORS):
-                        fail(run, _error_text(cause))
-                    elif attempts[run.run_id] < max_attempts:
-                        queue.insert(0, run)
-                    else:
-                        fail(run, _error_text(cause))
-                else:
-                    _record(out_dir, run, res["episode"], attempts[run.run_id], res["wall_s"],
-                            reruns[run.run_id], res["files"])  # fmt: skip
-                    tick()
+            _drain(sched, out_dir, in_flight, _Watch(restartable))
         except ClusterGone as gone:
             for run in sorted(in_flight.values(), key=lambda r: order[r.run_id], reverse=True):
-                attempts[run.run_id] -= 1  # the cluster's fault, not the run's
-                reruns[run.run_id] += 1
-                queue.insert(0, run)
+                sched.give_back(run, crashed=True)  # the cluster's fault, not the run's
             if not restartable or restarts >= CLUSTER_RESTARTS:
                 where = f"at {address}" if address else "started by the batch"
                 raise ClusterGone(f"the Ray cluster {where} was lost: {gone.reason}") from None
@@ -375,4 +285,77 @@ def _run_tasks(
             if started:
                 with contextlib.suppress(Exception):
                     ray.shutdown()
-    return failed
+    return sched.failed
+
+
+def _connect(address: str | None) -> None:
+    """Start the engine's own cluster (``address`` ``None``) or attach to the one at ``address``."""
+    import ray
+
+    with _keep_signal_handlers():
+        if address is None:
+            start_local_cluster()
+            start_ray_reaper()
+        else:
+            check_address(address)
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+
+
+def _drain(sched: RetryScheduler, out_dir: Path, in_flight: dict[Any, Run], watch: _Watch) -> None:
+    """Submit every run the scheduler holds and report each task's end, until none is left.
+
+    Raises
+    ------
+    ClusterGone
+        The cluster is lost; ``in_flight`` holds the runs it took with it.
+    """
+    import ray
+
+    looked = time.monotonic()
+    remote = ray.remote(max_retries=0, retry_exceptions=False)(execute_run)
+    while sched.pending or in_flight:
+        while (run := sched.next()) is not None:
+            try:
+                in_flight[remote.remote(payload(run, out_dir))] = run
+            except ray.exceptions.RayError as err:
+                sched.give_back(run)
+                raise ClusterGone(f"a task could not be submitted ({error_text(err)})") from None
+        try:
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=POLL_S)
+        except ray.exceptions.RayError as err:
+            raise ClusterGone(error_text(err)) from None
+        if not ready or time.monotonic() - looked > POLL_S:
+            looked = time.monotonic()
+            why = watch.lost()
+            if why is not None:
+                raise ClusterGone(why)
+        if ready:
+            _report(sched, ready[0], in_flight, watch)
+
+
+def _report(sched: RetryScheduler, ref: Any, in_flight: dict[Any, Run], watch: _Watch) -> None:
+    """Tell the scheduler how the task ``ref`` ended (its run leaves ``in_flight``)."""
+    import ray
+
+    system_errors = (
+        ray.exceptions.WorkerCrashedError,
+        ray.exceptions.NodeDiedError,
+        ray.exceptions.ObjectLostError,
+    )
+    cluster_errors = (ray.exceptions.LocalRayletDiedError, ray.exceptions.RaySystemError)
+    run = in_flight.pop(ref)
+    try:
+        res = ray.get(ref)
+    except cluster_errors as err:
+        in_flight[ref] = run
+        raise ClusterGone(error_text(err)) from None
+    except system_errors as err:
+        why = watch.lost()
+        if why is not None:  # the whole cluster, not this run's worker
+            in_flight[ref] = run
+            raise ClusterGone(why) from None
+        sched.report_crash(run, f"its Ray worker or node died ({type(err).__name__})", CRASH_RERUNS)
+    except ray.exceptions.RayTaskError as err:  # the run's own exception
+        sched.report_error(run, err.cause if err.cause is not None else err)
+    else:
+        sched.report_ok(run, res)

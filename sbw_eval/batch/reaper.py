@@ -1,7 +1,7 @@
 """Kill a local Ray cluster once the batch process that started it is gone.
 
 Run as ``python -m sbw_eval.batch.reaper PARENT PID...`` in a session of its
-own (:func:`sbw_eval.batch.engine._start_ray_reaper`): it waits until the
+own (:func:`sbw_eval.batch.ray_engine.start_ray_reaper`): it waits until the
 batch process ``PARENT`` has exited (or is a zombie), then SIGKILLs those of
 the given processes that still exist and are still Ray's (their command line
 names Ray, so a reused process id is left alone).  After a normal

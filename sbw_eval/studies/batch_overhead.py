@@ -8,7 +8,7 @@ each ``fsync``-ed and renamed) and the run record — rather than the
 simulation.
 
 * ``batch_overhead_cpu_ms_per_run``: process CPU time per run of that
-  work as a local-engine worker does it (:func:`sbw_eval.batch.engine.execute_run`
+  work as a local-engine worker does it (:func:`sbw_eval.batch.task.execute_run`
   and the record), after one warm-up run, in a fresh process; the median
   over ``processes`` processes (:func:`worker_cpu_ms_per_run`);
 * ``batch_overhead_drive_cpu_ms_per_run`` and ``…_engine_cpu_ms_per_run``:
@@ -64,7 +64,8 @@ def one_second_sweep(folder: Path, runs: int) -> Path:
 _WORKER_CHILD = """
 import json, sys, tempfile, time
 from pathlib import Path
-from sbw_eval.batch import engine
+from sbw_eval.batch.records import write_record
+from sbw_eval.batch.task import execute_run, payload
 from sbw_eval.studies.batch_overhead import one_second_sweep
 from scenarios.sweep import load_sweep
 root = Path(tempfile.mkdtemp(prefix="sbw_overhead_"))
@@ -73,8 +74,8 @@ out = root / "out"
 for sub in ("runs", "histories", ".sbw-batch/tmp"):
     (out / sub).mkdir(parents=True, exist_ok=True)
 def one(run):
-    res = engine.execute_run(engine._payload(run, out))
-    engine._record(out, run, res["episode"], 1, res["wall_s"], files=res["files"])
+    res = execute_run(payload(run, out))
+    write_record(out, run, res["episode"], 1, res["wall_s"], files=res["files"])
     return res["drive_cpu_s"]
 one(runs[0])  # imports, compiled code, first-call caches
 drive = 0.0

@@ -227,7 +227,7 @@ def run_peak_rss_mb(duration_s: float, scenario: Path = RSS_SCENARIO) -> float:
     The process imports, drives ``scenario`` (an own-road scenario, its road
     the default plan repeated to the length needed) for ``duration_s`` on a
     dry road, scores it and writes its tables
-    (:func:`sbw_eval.batch.engine.execute_run`); its peak resident set
+    (:func:`sbw_eval.batch.task.execute_run`); its peak resident set
     (``VmHWM`` of ``/proc/self/status``: ``ru_maxrss`` of a process started
     from a big parent keeps the parent's peak) is returned.  Raises
     :class:`~sbw_eval.errors.SimulationError` when the episode ended before

@@ -30,7 +30,7 @@ from reports.report import (
 )
 from sbw_eval.errors import ConfigFileError
 from sbw_eval.history import STORED_COLUMNS
-from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
+from sbw_eval.metrics.passivity_gamma import passivity_vs_gamma
 
 SURFACES = {"dry": 0.85, "wet": 0.5}
 CONTROLLERS = ("proposed", "rack-force")
@@ -98,7 +98,7 @@ def build_batch_dir(
     With ``runs_csv`` the ``attempts`` and ``wall_s`` columns go to ``runs.csv``
     instead of the episode table, as the batch engine writes them.  With
     ``passivity`` the passivity tables are stored beside them as the batch
-    stores them (:mod:`sbw_eval.studies.passivity_gamma`).
+    stores them (:mod:`sbw_eval.metrics.passivity_gamma`).
     """
     rng = np.random.default_rng(seed)
     (root / "histories").mkdir(parents=True)

@@ -15,7 +15,7 @@ from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
 from sbw_eval.cli import main
 from sbw_eval.errors import ConfigFileError, ParameterError
-from sbw_eval.studies.passivity_gamma import passivity_vs_gamma
+from sbw_eval.metrics.passivity_gamma import passivity_vs_gamma
 from sbw_eval.studies.reliability import history_hashes
 from scenarios.schema import load_scenario
 from scenarios.sweep import load_sweep
@@ -250,13 +250,13 @@ def _digests(out):
 
 
 def test_forked_and_spawned_workers_give_identical_tables(smoke_one_worker, tmp_path, monkeypatch):
-    import sbw_eval.batch.engine as engine
+    import sbw_eval.batch.pool as pool
 
     forked = tmp_path / "forked"
     proc = _forked_batch(forked, workers=2)
     assert proc.stdout.readline().decode().strip() == "forkserver"
     assert proc.wait(timeout=240) == 0
-    monkeypatch.setattr(engine, "start_method", lambda: "spawn")
+    monkeypatch.setattr(pool, "start_method", lambda: "spawn")
     spawned = tmp_path / "spawned"
     run_batch(SMOKE, spawned, workers=2)
     for out in (forked, spawned):

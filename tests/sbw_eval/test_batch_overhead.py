@@ -7,9 +7,9 @@ from dataclasses import replace
 import pytest
 from threadpoolctl import threadpool_info
 
-from sbw_eval.batch import engine
 from sbw_eval.batch.layout import file_digest
 from sbw_eval.batch.runner import run_scenario
+from sbw_eval.batch.task import execute_run, payload
 from sbw_eval.history import write_stored_history
 from sbw_eval.studies.batch_overhead import one_second_sweep, worker_cpu_ms_per_run
 from scenarios.sweep import load_sweep, substitute
@@ -23,7 +23,7 @@ def test_a_worker_s_files_are_those_written_through_the_frames(tmp_path):
     for sub in ("runs", "histories", ".sbw-batch/tmp"):
         (out / sub).mkdir(parents=True)
     cpu = time.process_time()
-    res = engine.execute_run(engine._payload(run, out))
+    res = execute_run(payload(run, out))
     cpu = time.process_time() - cpu
     assert 0.0 < res["drive_cpu_s"] < cpu
     assert all(i["num_threads"] == 1 for i in threadpool_info() if i["user_api"] == "blas")

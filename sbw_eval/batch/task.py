@@ -1,0 +1,94 @@
+"""One run, in a worker process or a Ray task: the function both engines call.
+
+:func:`execute_run` runs one sweep row and stores its segment table and
+history atomically (:mod:`sbw_eval.batch.files`); the engine then writes its
+record (:mod:`sbw_eval.batch.records`).  :func:`payload` is what a worker is
+sent: plain JSON-able values, no objects of the batch process.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from sbw_eval.batch.files import atomic_write
+from sbw_eval.batch.layout import tmp_dir_of
+from scenarios.sweep import Run
+
+_BLAS_THREADS: list[Any] = []
+"""The :func:`threadpoolctl.threadpool_limits` of this worker process, once set."""
+
+
+def _one_blas_thread() -> None:
+    """Limit the BLAS of numpy and scipy to one thread in this process (once).
+
+    The workers are the batch's parallelism (one per core); a run's linear
+    algebra is on matrices of 3 × 3 to a few thousand × 3 (the rack loop's
+    exponentials and eigenvalues, the estimator's least squares), where
+    OpenBLAS's thread hand-off costs more than the product: with its default
+    pool (one thread per core) a one-second run cost 145 ms of CPU instead of
+    44 ms, 70 % of it in ``scipy.linalg.expm`` of 3 × 3 matrices
+    (docs/batch-engine.md).  The results do not depend on it (the tables are
+    the same, tested).
+    """
+    if not _BLAS_THREADS:
+        import scipy.linalg
+        from threadpoolctl import threadpool_limits
+
+        scipy.linalg.get_blas_funcs("gemm")  # scipy's BLAS loaded, so that the limit reaches it
+        _BLAS_THREADS.append(threadpool_limits(limits=1, user_api="blas"))
+
+
+def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
+    """Run one sweep row and store its files.
+
+    Called in a worker process (or a Ray task), whose BLAS it limits to one
+    thread (:func:`_one_blas_thread`).  Exceptions propagate to the engine,
+    which retries or records them.
+
+    Returns
+    -------
+    dict
+        ``run_id``, ``episode`` (the row), ``wall_s``, ``drive_cpu_s`` (CPU
+        time of the driver's decisions and the env's steps [s],
+        :class:`~sbw_eval.batch.runner.RunResult`) and ``files``: per stored
+        file (``segments``, ``history``) its SHA-256, size and rows.
+    """
+    import pyarrow.parquet as pq
+
+    from sbw_eval.batch.runner import run_scenario
+    from sbw_eval.history import write_stored_history
+    from scenarios.schema import scenario_from_dict
+
+    _one_blas_thread()
+    out = Path(payload["out_dir"])
+    tmp = tmp_dir_of(out)
+    run_id = payload["run_id"]
+    scenario = scenario_from_dict(payload["scenario"], f"<run {run_id}>")
+    result = run_scenario(scenario, run_id, payload["surface"])
+    rows: list[int] = []  # the stored history is written a row group at a time
+    segments = result.segments_table()  # what result.segments.to_parquet(index=False) writes
+    files = {
+        "history": {
+            **atomic_write(out / "histories" / f"{run_id}.parquet",
+                           lambda p: rows.append(write_stored_history(result.history, p)), tmp),
+            "rows": rows[-1],
+        },
+        "segments": {
+            **atomic_write(out / "runs" / f"{run_id}.segments.parquet",
+                           lambda p: pq.write_table(segments, p, compression="snappy"), tmp),
+            "rows": segments.num_rows,
+        },
+    }  # fmt: skip
+    return {"run_id": run_id, "episode": result.episode, "wall_s": result.wall_s,
+            "drive_cpu_s": result.drive_cpu_s, "files": files}  # fmt: skip
+
+
+def payload(run: Run, out_dir: Path) -> dict[str, Any]:
+    """What a worker is sent for ``run``: its id, surface, resolved scenario, batch folder."""
+    return {
+        "run_id": run.run_id,
+        "surface": run.surface,
+        "scenario": run.scenario.model_dump(mode="json"),
+        "out_dir": str(out_dir),
+    }
