@@ -110,7 +110,7 @@ def project_imports(root: Path, package: str) -> list[tuple[str, int, tuple[str,
 
 
 def _breaks(src: str, name: str) -> str | None:
-    """Why the import of ``name`` by the module ``src`` breaks the layering (``None``: it does not)."""
+    """Why ``src`` importing ``name`` breaks the layering (``None``: it does not)."""
     here, there = unit_of(src), unit_of(name)
     if here not in ALLOWED:
         return f"{src} is in no unit of the layering (add {here} to ALLOWED)"
