@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +11,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
+
+from sbw_eval.batch.files import atomic_write
 
 PNG_COLOURS = 128
 """Palette size of the saved figures (line plots need far fewer; a palette PNG is ~4× smaller)."""
@@ -30,15 +31,13 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp.png")
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, bbox_inches="tight", format="png")
     plt.close(fig)
     buf.seek(0)
     with Image.open(buf) as img:
         small = img.convert("RGB").quantize(colors=PNG_COLOURS, method=Image.Quantize.MEDIANCUT)
-        small.save(tmp, format="PNG", optimize=True)
-    os.replace(tmp, p)
+        atomic_write(p, lambda tmp: small.save(tmp, format="PNG", optimize=True))
     return p
 
 

@@ -11,7 +11,7 @@ A batch output folder ``DIR`` holds
   have no episode row);
 * ``passivity_gamma`` and ``gamma_choice`` (Parquet or CSV) and
   ``passivity_setup.json``: the passivity margins and the γ choice the batch
-  computed when it assembled its tables (:mod:`sbw_eval.studies.passivity_gamma`);
+  computed when it assembled its tables (:mod:`sbw_eval.metrics.passivity_gamma`);
   a folder without them gets a note in their place.
 
 :func:`write_report` reads them and writes ``DIR/report.md``,
@@ -37,7 +37,6 @@ import base64
 import html
 import json
 import math
-import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -73,6 +72,7 @@ from reports.scorecard import (
     run_values,
     scorecard_frame,
 )
+from sbw_eval.batch.files import write_text
 from sbw_eval.batch.layout import (
     CONTROLLERS_FILE,
     PASSIVITY_CHOICES,
@@ -934,7 +934,7 @@ NO_PASSIVITY_TABLES = (
 
 @dataclass(frozen=True)
 class PassivityTables:
-    """The passivity-vs-γ tables a batch stored (:mod:`sbw_eval.studies.passivity_gamma`).
+    """The passivity-vs-γ tables a batch stored (:mod:`sbw_eval.metrics.passivity_gamma`).
 
     Attributes
     ----------
@@ -1108,10 +1108,8 @@ def _render_html(blocks: list[_Block], title: str) -> str:
 
 
 def _write_text(path: Path, text: str) -> None:
-    """Write ``text`` atomically (temp file, then rename): every text file of the report."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    """Write ``text`` atomically (the project's :func:`sbw_eval.batch.files.write_text`)."""
+    write_text(path, text)
 
 
 def provenance_blocks(root: Path) -> tuple[list[_Block], list[_Block]]:

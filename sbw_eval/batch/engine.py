@@ -51,7 +51,7 @@ The engine's parts (docs/batch-engine.md, "Inside the engine"):
 :mod:`~sbw_eval.batch.scheduler` (retries and crash reruns, both engines),
 :mod:`~sbw_eval.batch.pool` (the local engine), :mod:`~sbw_eval.batch.ray_engine`,
 :mod:`~sbw_eval.batch.compiled` (numba's cache and warm-up),
-:mod:`~sbw_eval.batch.tables` (table assembly), :mod:`~sbw_eval.batch.folder`
+:mod:`~sbw_eval.batch.assemble` (table assembly), :mod:`~sbw_eval.batch.folder`
 (the output folder and its lock); this module orchestrates them.
 
 Layout of the output folder::
@@ -86,6 +86,7 @@ from types import FrameType
 from typing import Any
 
 from sbw_eval.batch import provenance
+from sbw_eval.batch.assemble import assemble
 from sbw_eval.batch.compiled import (
     COMPILED_SOURCE_DIRS,
     PRELOAD_MODULES,
@@ -112,7 +113,6 @@ from sbw_eval.batch.pool import (
 from sbw_eval.batch.ray_engine import ClusterGone
 from sbw_eval.batch.records import RUN_FILES, done, read_record, verify_run_files
 from sbw_eval.batch.scheduler import DETERMINISTIC_ERRORS, RetryScheduler
-from sbw_eval.batch.tables import assemble
 from sbw_eval.batch.task import execute_run
 from sbw_eval.errors import ClusterLost, Interrupted, ParameterError
 from sbw_eval.validation import positive_int

@@ -30,6 +30,7 @@ from sbw_eval.batch.layout import (
 from sbw_eval.batch.records import read_record
 from sbw_eval.batch.runner import EPISODE_COLUMNS
 from sbw_eval.errors import SimulationError
+from sbw_eval.tables import SEGMENTS
 from scenarios.sweep import Run
 
 
@@ -90,9 +91,7 @@ def assemble(
     if segments:
         seg = pd.concat(segments, ignore_index=True)
     else:
-        from sbw_eval.metrics.segments import SEGMENT_COLUMNS
-
-        seg = pd.DataFrame(columns=list(SEGMENT_COLUMNS))
+        seg = pd.DataFrame(columns=list(SEGMENTS.names))
     manifest.update(_write_table(seg, out_dir / "segments", tmp))
     from sbw_eval.metrics.passivity_gamma import passivity_vs_gamma
 
