@@ -405,9 +405,7 @@ def _classify(s: Path) -> _Source:
                 "src", f"{str(s)!r} holds {len(zips)} model zip(s) and {len(pkls)} .pkl file(s); "
                 "an SB3 folder holds exactly one model zip and at most one VecNormalize .pkl",
             )  # fmt: skip
-        return _Source(
-            kind="sb3-folder", model_path=zips[0], stats_path=pkls[0] if pkls else None
-        )
+        return _Source(kind="sb3-folder", model_path=zips[0], stats_path=pkls[0] if pkls else None)
     if (
         s.suffix.lower() == ".zip"
         and zipfile.is_zipfile(s)

@@ -79,6 +79,7 @@ LOG_STD_INIT = -1.0
 """Initial log standard deviation of PPO's action noise: σ = 0.37 (3 N·m), not 1 (8 N·m),
 which throws the car off the road within about a second and leaves little to learn from."""
 
+
 class SpeedSpread(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
     """Start each episode at a speed drawn uniformly from ``[low_kph, high_kph]``.
 

@@ -16,9 +16,7 @@ ALGORITHMS = ("ppo", "bc")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The training options (shared by ``python -m drivers.train`` and ``sbw-eval train``)."""
     parser.add_argument("--out", required=True, help="bundle folder to write")
-    parser.add_argument(
-        "--algo", default="ppo", choices=ALGORITHMS, help=", ".join(ALGORITHMS)
-    )
+    parser.add_argument("--algo", default="ppo", choices=ALGORITHMS, help=", ".join(ALGORITHMS))
     parser.add_argument(
         "--from", dest="from_dir", default=None, help="bc: batch folder whose histories to clone"
     )

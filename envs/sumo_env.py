@@ -151,7 +151,6 @@ ROUTE_END_MARGIN_M = 5.0
 """Gap to the end of the lane path at which an episode is truncated [m]."""
 
 
-
 class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
     """The SBW vehicle in SUMO traffic (see the module docstring: the manual).
 
@@ -403,12 +402,12 @@ class SbwSumoEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
         return info
 
 
-
 def _lane_index(field: str, value: Any) -> Any:
     """``value`` checked as a lane index, 0 … 100 (``None``: the middle lane)."""
     if value is not None:
         positive_int(field, value, 0, 100)
     return value
+
 
 def _cruise_mps2(
     speed_mps: float, set_speed_mps: float, limit_mps: float, traffic: TrafficView,

@@ -155,9 +155,17 @@ class SumoRoute:
         self.friction.clear()
         front, piece = self.front_path, self.front_piece
         if not front_axle_inputs(
-            speed_mps, accel_mps2, ego.offsets_s, self.s_front, ego.sample_time_s,
-            front.piece_start_m, piece, self.friction(front.mu_lanes[piece]), ego.speed_column,
-            ego.mu_column, self.pieces,
+            speed_mps,
+            accel_mps2,
+            ego.offsets_s,
+            self.s_front,
+            ego.sample_time_s,
+            front.piece_start_m,
+            piece,
+            self.friction(front.mu_lanes[piece]),
+            ego.speed_column,
+            ego.mu_column,
+            self.pieces,
         ):  # the axle reaches another piece in this decision: μ sample by sample
             pieces = self.pieces.tolist()
             values = {i: self.friction(front.mu_lanes[i]) for i in set(pieces)}

@@ -343,9 +343,7 @@ def read_declarations(root: Path, notes: list[str]) -> dict[str, dict[str, Any]]
     return data
 
 
-def _declared(
-    df: pd.DataFrame, declared: dict[str, dict[str, Any]] | None
-) -> pd.DataFrame:
+def _declared(df: pd.DataFrame, declared: dict[str, dict[str, Any]] | None) -> pd.DataFrame:
     """Controllers by their declared names; margins emptied where the model is not rendered.
 
     A declared name that two references share keeps the references apart
@@ -1278,8 +1276,14 @@ def _write_report(
     tables = [f"by_{name}.csv" for name, _ in GROUPINGS] + [
         "scorecard.csv", "passivity_gamma.csv", "gamma_choice.csv",
     ]  # fmt: skip
-    out.check(["report.md", "report.html", *(f"figures/{f}" for f in figures),
-               *(f"tables/{t}" for t in tables)])  # fmt: skip  (before any figure is made)
+    out.check(
+        [
+            "report.md",
+            "report.html",
+            *(f"figures/{f}" for f in figures),
+            *(f"tables/{t}" for t in tables),
+        ]
+    )  # fmt: skip  (before any figure is made)
     links: dict[Path, str] = {}
 
     def figure(name: str) -> Path:
@@ -1573,9 +1577,7 @@ def _passivity_blocks(passivity: PassivityTables | None) -> list[_Block]:
         blocks.append(_Block("p", NO_PASSIVITY_TABLES.format(names=names)))
     else:
         curves = passivity.curves
-        blocks.append(
-            _Block("list", items=tuple(f"{k}: {v}" for k, v in passivity.setup.items()))
-        )
+        blocks.append(_Block("list", items=tuple(f"{k}: {v}" for k, v in passivity.setup.items())))
         blocks.append(_Block("h3", "Nominal rendering per candidate γ"))
         candidate = _as_bool(curves["candidate"]).fillna(False).astype(bool)
         nominal = curves[(curves["case"] == curves["case"].iloc[0]) & candidate]

@@ -247,8 +247,9 @@ def reference_markdown(tables: Iterable[Table]) -> str:
     for t in tables:
         parts.append(f"## {t.name}\n\n{t.doc}\n")
         lines = ["| Column | dtype | Unit | Definition |", "|---|---|---|---|"]
-        lines += [f"| `{c.name}` | {c.dtype} | {_cell(c.unit_text)} | {_cell(c.doc)} |"
-                  for c in t.columns]
+        lines += [
+            f"| `{c.name}` | {c.dtype} | {_cell(c.unit_text)} | {_cell(c.doc)} |" for c in t.columns
+        ]
         parts.append("\n".join(lines) + "\n")
     return "\n".join(parts)
 

@@ -135,8 +135,6 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
     pool.shutdown(wait=False, cancel_futures=True)
 
 
-
-
 def descendants(pid: int) -> list[int]:
     """Process ids of every descendant of ``pid`` (from ``/proc``; empty where unreadable)."""
     children: dict[int, list[int]] = {}

@@ -39,6 +39,7 @@ from sbw_eval.stack.steering_model import (
 PROPOSED = "proposed"
 """The controller whose segments give the per-surface ρ (when present)."""
 
+
 def passivity_vs_gamma(
     segments: pd.DataFrame, gammas: np.ndarray | None = None
 ) -> tuple[pd.DataFrame, pd.DataFrame, dict[str, str]]:
@@ -158,4 +159,3 @@ def passivity_vs_gamma(
         f"K_m = {base.k_m:.4g} N·m/rad",
     }
     return pd.DataFrame(curve_rows), pd.DataFrame(choice_rows), setup
-

@@ -308,9 +308,7 @@ class SbwConfig:
         self._fault_columns(c, base, ctrl.uses_update)
         return c
 
-    def _fault_columns(
-        self, c: np.ndarray, base: RenderingCoefficients, uses_update: bool
-    ) -> None:
+    def _fault_columns(self, c: np.ndarray, base: RenderingCoefficients, uses_update: bool) -> None:
         """Write the fault columns ``C_HW_PERIOD`` … ``C_FIX_REDUCED`` of a config row."""
         t_s = self.sensor.sample_time_s
         hw, rk, act = self.faults.hand_wheel_sensor, self.faults.rack_sensor, self.faults.actuators

@@ -138,7 +138,6 @@ CONTROLLERS = tuple(BUILT_INS)
 ``C_MODE`` is the index here (:data:`~sbw_eval.stack.controllers.builtin.MODE`)."""
 
 
-
 @njit_borrowed
 def advance_plants(
     theta: float, omega: float, rack: float, rack_omega: float,
@@ -183,8 +182,6 @@ def advance_plants(
             rack, rack_omega, applied, f_r, hr, gain_r, inv_imp_r
         )  # (4.8)
     return theta, omega, rack, rack_omega, t_sw_mean
-
-
 
 
 @njit_borrowed
@@ -248,8 +245,6 @@ def sense_with_faults(
         value + bias + noise, sensed_prev, filtered_prev, resolution, inv_resolution, inv_dt, gamma
     )  # (5.1a), (5.2b), (5.3)
     return sensed, filtered, 0, inv_dt
-
-
 
 
 @njit

@@ -363,12 +363,20 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
         excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
         if (
-            ctrl.uses_update and not u.hold and excited and v_kph >= u.min_speed_kph
+            ctrl.uses_update
+            and not u.hold
+            and excited
+            and v_kph >= u.min_speed_kph
             and k % update_every == 0
         ):  # fmt: skip  (held without excitation, and for a loop judged unstable)
             limited_ratios(
-                e.damping_nms_per_rad, e.friction_nm, e.stiffness_ratio,
-                u.nominal_damping_nms_per_rad, u.nominal_friction_nm, u.rho_floor, raw,
+                e.damping_nms_per_rad,
+                e.friction_nm,
+                e.stiffness_ratio,
+                u.nominal_damping_nms_per_rad,
+                u.nominal_friction_nm,
+                u.rho_floor,
+                raw,
             )  # fmt: skip  (6.3)
             ratios = (raw[0], raw[1], raw[2])
             rho, gamma, m33a, m35, reduced = _reference_update(config, base, ratios)

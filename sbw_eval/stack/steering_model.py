@@ -39,7 +39,6 @@ LOW_SPEED_KPH = 10.0
 """Upper end of the low-speed blend [km/h] (3.8–3.10)."""
 
 
-
 def exact_dot(u: Iterable[float], v: Iterable[float]) -> float:
     """Σ u_i v_i rounded once, to the float nearest the exact sum.
 

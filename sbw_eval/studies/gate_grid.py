@@ -60,8 +60,13 @@ def gate_grid(
     for variant in VARIANTS:
         points = [
             GatePoint(
-                controller="proposed", rate_hz=rate_hz, resolution_deg=d, speed_kph=v,
-                surface=s, scheduled=scheduled, variant=variant,
+                controller="proposed",
+                rate_hz=rate_hz,
+                resolution_deg=d,
+                speed_kph=v,
+                surface=s,
+                scheduled=scheduled,
+                variant=variant,
             )
             for d in resolutions_deg
             for v in speeds_kph

@@ -248,7 +248,8 @@ def test_html_is_self_contained_with_tables(report: tuple[Path, Path, Path]) -> 
     scripts = re.findall(r"<script([^>]*)>", html)
     assert scripts and all("src=" not in a for a in scripts)
     assert {a.strip() for a in scripts} <= {
-        'type="module"', 'type="application/octet-stream" id="sbw-dt-src"',
+        'type="module"',
+        'type="application/octet-stream" id="sbw-dt-src"',
         'type="application/octet-stream" id="sbw-dt-css"',
     } | {f'type="application/json" id="segments-{i}-data"' for i in range(8)}
     # the per-segment table: its header and one row per (run, segment)

@@ -116,7 +116,7 @@ def test_report_opens_with_the_scorecard_and_declared_names(tmp_path: Path) -> N
     assert headings[-1] == "## Per-segment results"
     assert "| spring-damper |" in text and "| rack-force |" not in text
     page = html.read_text(encoding="utf-8")
-    assert page.index('<h2 id="scorecard">Scorecard</h2>') < page.index("<h2 id=\"incidents\">")
+    assert page.index('<h2 id="scorecard">Scorecard</h2>') < page.index('<h2 id="incidents">')
     assert (root / "tables" / "scorecard.csv").is_file()
     with pytest.raises(ParameterError, match="--reference"):
         write_report(root, reference="no-such-controller")

@@ -68,8 +68,9 @@ def test_the_stored_table_is_the_one_pandas_makes_of_the_frame(episode):
     history = replace(episode, samples=samples)
     every, n = H._decimation(history, 100.0), samples.shape[0]
     for start, stop in ((0, n), (317, 1234), (5, 5)):  # the whole, a piece, an empty piece
-        have, want = H._stored_table(history, every, start, stop), _through_the_frame(
-            history, every, start, stop
+        have, want = (
+            H._stored_table(history, every, start, stop),
+            _through_the_frame(history, every, start, stop),
         )
         assert have.equals(want, check_metadata=True)
     assert H._stored_table(history, every, 0, n).column("theta_deg").null_count == 1

@@ -134,7 +134,7 @@ def test_a_scenario_with_an_unstable_rack_loop_is_held_by_its_adapter(tmp_path):
     path.write_text(
         'name = "slow_rack"\nenv = "road"\nduration_s = 2.0\n[speed]\nkph = 20.0\n'
         '[[segments]]\nlength_m = 100.0\nsurface = "dry"\n'
-        '[faults.rack_sensor]\nsample_rate_hz = 10\nresolution_deg = 0.2\n'
+        "[faults.rack_sensor]\nsample_rate_hz = 10\nresolution_deg = 0.2\n"
     )
     env = make_env(load_scenario(path))
     try:

@@ -185,4 +185,3 @@ def builtin_step(
     if mode == MODE_TORQUE_FEEDBACK_SMC:
         return torque_feedback_smc_step(sig, a, b, rho, p, x)
     return admittance_step(sig, a, b, rho, p, x)
-

@@ -69,8 +69,13 @@ def test_batch_stores_the_passivity_tables_in_its_manifest(smoke_one_worker):
     # one nominal case and one per surface of the proposed runs
     assert str(choices["case"].iloc[0]).startswith("nominal") and len(choices) == 1 + 2
     manifest = json.loads((out / ".sbw-batch" / "tables.json").read_text())
-    for name in ("passivity_gamma.parquet", "passivity_gamma.csv", "gamma_choice.parquet",
-                 "gamma_choice.csv", "passivity_setup.json"):
+    for name in (
+        "passivity_gamma.parquet",
+        "passivity_gamma.csv",
+        "gamma_choice.parquet",
+        "gamma_choice.csv",
+        "passivity_setup.json",
+    ):
         assert manifest[name]["sha256"] == file_digest(out / name)["sha256"], name
 
 

@@ -33,15 +33,22 @@ def test_sine_tail_is_a_limit_cycle_and_a_decay_is_not() -> None:
     amp = np.deg2rad(1.0)
     theta = amp * np.sin(2 * np.pi * 2.0 * t)  # 2 Hz: 8 reversals in a 2 s tail
     omega = np.gradient(theta, t)
-    s = summarize_motion(theta, omega, sample_time_s=1e-3, resolution_rad=np.deg2rad(0.1),
-                         diverged=False)
+    s = summarize_motion(
+        theta, omega, sample_time_s=1e-3, resolution_rad=np.deg2rad(0.1), diverged=False
+    )
     assert s.limit_cycle and s.tail_reversals == 8
     assert s.tail_peak_to_peak_deg == pytest.approx(2.0, rel=1e-3)
     decay = np.deg2rad(10.0) * np.exp(-t / 0.2)
-    d = summarize_motion(decay, np.gradient(decay, t), sample_time_s=1e-3,
-                         resolution_rad=np.deg2rad(0.1), diverged=False)
+    d = summarize_motion(
+        decay,
+        np.gradient(decay, t),
+        sample_time_s=1e-3,
+        resolution_rad=np.deg2rad(0.1),
+        diverged=False,
+    )
     assert not d.limit_cycle and d.tail_reversals == 0
     assert d.max_abs_angle_deg == pytest.approx(10.0)
     # a diverged run is never called a limit cycle
-    assert not summarize_motion(theta, omega, sample_time_s=1e-3,
-                                resolution_rad=np.deg2rad(0.1), diverged=True).limit_cycle
+    assert not summarize_motion(
+        theta, omega, sample_time_s=1e-3, resolution_rad=np.deg2rad(0.1), diverged=True
+    ).limit_cycle

@@ -67,4 +67,3 @@ def test_an_alias_missing_misbound_or_undeclared_fails_the_import() -> None:
         lay.check_aliases({"C_A": 0, "C_B": 1, "C_B0": 1, "C_C": 4})
     with pytest.raises(ValueError, match="one labelled entry"):
         lay.labels()
-
