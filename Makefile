@@ -1,10 +1,10 @@
 # sbw-eval: two commands do everything on a fresh machine with Python 3.11.
 #   make demo   creates .venv, installs the project and runs the main job
-#   make test   creates .venv, installs the project and runs lint, types, tests and the docs build
+#   make test   creates .venv, installs the project and runs lint, the format check, types, tests
+#               and the docs build
 #   make test-fast  the tests not marked slow, and nothing else (no ruff, no mypy, no docs build);
 #               about 70 s on 2 cores with a warm numba cache (docs/testing.md)
-#   make format rewrites the tree with ruff format (not yet checked by make test: the tree is
-#               formatted once, in one commit, then `ruff format --check .` joins make test)
+#   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 VENV := .venv
@@ -34,6 +34,7 @@ docs: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python -m pytest
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site-check
