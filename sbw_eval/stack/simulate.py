@@ -41,7 +41,7 @@ from sbw_eval.stack.config import DRY_CALIBRATED as DRY_CALIBRATED  # re-exporte
 from sbw_eval.stack.config import TYRE_DAMPING_SPEEDS_KPH as TYRE_DAMPING_SPEEDS_KPH
 from sbw_eval.stack.config import SbwConfig as SbwConfig
 from sbw_eval.stack.config import default_load_model as default_load_model
-from sbw_eval.stack.estimator import RoadEstimator
+from sbw_eval.stack.estimator import RoadEstimate, RoadEstimator
 from sbw_eval.stack.faults import Faults
 from sbw_eval.stack.lateral_load import lateral_stiffness
 from sbw_eval.stack.steering_model import (
@@ -268,6 +268,19 @@ def simulate(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     return simulate_batch([config], [inputs])[0]
 
 
+def _reference_ratios_update(
+    config: SbwConfig, base: RenderingCoefficients, estimate: RoadEstimate, raw: np.ndarray
+) -> tuple[np.ndarray, float, float, float, float]:
+    """The limited ratios (6.3) of an estimate into ``raw``, then :func:`_reference_update`."""
+    u = config.update
+    # (6.3)
+    limited_ratios(
+        estimate.damping_nms_per_rad, estimate.friction_nm, estimate.stiffness_ratio,
+        u.nominal_damping_nms_per_rad, u.nominal_friction_nm, u.rho_floor, raw,
+    )  # fmt: skip
+    return _reference_update(config, base, (raw[0], raw[1], raw[2]))
+
+
 def _reference_update(
     config: SbwConfig, base: RenderingCoefficients, rho_raw: tuple[float, float, float]
 ) -> tuple[np.ndarray, float, float, float, float]:
@@ -362,25 +375,11 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
         excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
-        if (
-            ctrl.uses_update
-            and not u.hold
-            and excited
-            and v_kph >= u.min_speed_kph
-            and k % update_every == 0
-        ):  # fmt: skip  (held without excitation, and for a loop judged unstable)
-            limited_ratios(
-                e.damping_nms_per_rad,
-                e.friction_nm,
-                e.stiffness_ratio,
-                u.nominal_damping_nms_per_rad,
-                u.nominal_friction_nm,
-                u.rho_floor,
-                raw,
-            )  # fmt: skip  (6.3)
-            ratios = (raw[0], raw[1], raw[2])
-            rho, gamma, m33a, m35, reduced = _reference_update(config, base, ratios)
-            rho_arr[:] = rho
+        # held without excitation, and for a rack loop judged unstable
+        if ctrl.uses_update and not u.hold and excited and v_kph >= u.min_speed_kph:
+            if k % update_every == 0:
+                rho, gamma, m33a, m35, reduced = _reference_ratios_update(config, base, e, raw)
+                rho_arr[:] = rho
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
         K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
         if ctrl.uses_torque_sensor:
