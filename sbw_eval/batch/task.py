@@ -28,8 +28,11 @@ def _one_blas_thread() -> None:
     OpenBLAS's thread hand-off costs more than the product: with its default
     pool (one thread per core) a one-second run cost 145 ms of CPU instead of
     44 ms, 70 % of it in ``scipy.linalg.expm`` of 3 × 3 matrices
-    (docs/batch-engine.md).  The results do not depend on it (the tables are
-    the same, tested).
+    (docs/batch-engine.md).  The rack-loop analysis holds its own exponentials
+    to one thread as well (:mod:`sbw_eval.stack.rack_loop`), so a run outside a
+    batch does not pay them either; this limit keeps the rest of a worker's
+    linear algebra off the other workers' cores.  The results do not depend on
+    it (the tables are the same, tested).
     """
     if not _BLAS_THREADS:
         import scipy.linalg

@@ -96,6 +96,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.linalg import expm
+from threadpoolctl import ThreadpoolController
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.lateral_load import LateralLoadModel
@@ -382,19 +383,32 @@ ANALYSIS_CACHE_SIZE = 256
 """Results of :func:`analyze_rack_loop` kept per process (one per design and speed) [-]."""
 
 
+@functools.cache
+def _blas() -> ThreadpoolController:
+    """The process's BLAS thread pools (scanned once, at the first analysis)."""
+    return ThreadpoolController()
+
+
 @functools.lru_cache(maxsize=ANALYSIS_CACHE_SIZE)
 def _analyze_rack_loop(design: RackLoopDesign, v: float) -> RackLoopResult:
-    """:func:`analyze_rack_loop` of a checked speed ``v`` [m/s]."""
+    """:func:`analyze_rack_loop` of a checked speed ``v`` [m/s].
+
+    The 3 × 3 exponentials run on one BLAS thread: a pool of one thread per
+    core only hands the tiny products back and forth, which on a busy machine
+    cost 4–13 ms per exponential instead of 0.04 ms (a single run and a batch
+    worker alike; the limit costs about 0.02 ms).
+    """
     theta_op = design.operating_steer_rad(v)
     period_s = design.period_samples * design.rack.sample_time_s
     worst: tuple[float, float, float, float, float] | None = None
-    for theta0 in (0.0, theta_op):
-        for c_f in (0.0, 1.0):
-            for kappa in SAT_GAINS:
-                rad = spectral_radius(period_map(design, v, theta0, c_f, kappa))
-                sigma = decay_rate_per_s(rad, period_s)
-                if worst is None or sigma < worst[0]:
-                    worst = (sigma, rad, theta0, c_f, kappa)
+    with _blas().limit(limits=1, user_api="blas"):
+        for theta0 in (0.0, theta_op):
+            for c_f in (0.0, 1.0):
+                for kappa in SAT_GAINS:
+                    rad = spectral_radius(period_map(design, v, theta0, c_f, kappa))
+                    sigma = decay_rate_per_s(rad, period_s)
+                    if worst is None or sigma < worst[0]:
+                        worst = (sigma, rad, theta0, c_f, kappa)
     assert worst is not None
     g, r = design.smc, design.rack
     quantum = (1.0 - r.iir_gamma) * design.resolution_rad / period_s  # (R.7)

@@ -205,3 +205,21 @@ def test_grid_has_no_false_stable_rack_loop(scheduled):
     assert c["stable_held"] > 0
     if not scheduled:
         assert c["unstable_broke"] > 0
+
+
+def test_the_exponentials_run_on_one_blas_thread(monkeypatch):
+    from threadpoolctl import threadpool_info
+
+    from sbw_eval.stack import rack_loop
+
+    seen: list[int] = []
+    real = rack_loop.expm
+
+    def spy(a):
+        seen.extend(p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas")
+        return real(a)
+
+    monkeypatch.setattr(rack_loop, "expm", spy)
+    rack_loop._analyze_rack_loop.cache_clear()
+    analyze_rack_loop(design(2), 31.0 / 3.6)
+    assert seen and set(seen) == {1}
