@@ -441,13 +441,23 @@ def _stiffness_bound(theta: FloatArray, motor_nm: FloatArray) -> float:
     return 4.0 * float(np.max(np.abs(motor_nm))) / amp if amp > 0.0 else 0.0
 
 
-def _stiffness_scale(rho_k: FloatArray) -> FloatArray | None:
-    """``ρ_k(t)/ρ_k(0)`` of a part, or ``None`` where ρ_k is constant (module Rules)."""
-    if rho_k.size == 0 or not np.all(np.isfinite(rho_k)) or rho_k[0] <= 0.0:
+def _stiffness_scale(history: EpisodeHistory, k0: int, k1: int) -> FloatArray | None:
+    """``ρ_k(t)/ρ_k(t_0)`` over samples ``k0:k1``, ``None`` where ρ_k is constant (module Rules).
+
+    Constancy is checked piece by piece (:func:`_scan`): a run whose ρ_k never
+    moves (every controller but the updated one) reads no column whole.
+    """
+    if k1 <= k0:
         return None
-    if np.all(rho_k == rho_k[0]):
+    first = float(history.samples[k0, K.O_RHO_K])
+    if not (np.isfinite(first) and first > 0.0):
         return None
-    return rho_k / rho_k[0]
+    if all(bool(np.all(v == first)) for v in _scan(history, K.O_RHO_K, k0, k1)):
+        return None
+    rho_k = np.asarray(history.samples[k0:k1, K.O_RHO_K], dtype=np.float64)
+    if not np.all(np.isfinite(rho_k)):
+        return None
+    return rho_k / first
 
 
 def _generated_driven(
@@ -730,10 +740,11 @@ def _score_one(
             row["return_remaining_deg"] = remaining_angle_deg(after)
     # energy: port energy while driven, stored energy hands off
     motor = samples[k0:k1, K.O_TMOT]
-    rho_k = samples[k0:k1, K.O_RHO_K]
     parts = []
     if kd >= 2:
-        parts.append(_generated_driven(theta[:kd], motor[:kd], _stiffness_scale(rho_k[:kd])))
+        scale = _stiffness_scale(history, k0, k0 + kd)
+        parts.append(_generated_driven(theta[:kd], motor[:kd], scale))
+        del scale
     if n - kd >= 2:
         omega_off = samples[k0 + kd : k1, K.O_OMEGA]
         parts.append(
@@ -743,7 +754,7 @@ def _score_one(
                 motor[kd:],
                 history.hand_wheel_inertia_kgm2,
                 resolution_rad,
-                _stiffness_scale(rho_k[kd:]),
+                _stiffness_scale(history, k0 + kd, k1),
             )
         )
         row["limit_cycle"] = _limit_cycle(theta[kd:], omega_off, dt, resolution_rad)
