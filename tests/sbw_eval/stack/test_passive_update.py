@@ -182,3 +182,24 @@ def test_energy_bookkeeping_scales_the_potential():
 def test_bad_tank_fraction(value):
     with pytest.raises(ParameterError, match="tank_fraction"):
         UpdateParams(tank_fraction=value)
+
+
+@pytest.mark.slow
+def test_the_scheduled_grid_and_the_slow_1_khz_runs_of_proposed_generate_no_energy():
+    # docs/rack-loop.md, "A passive update": the runs that generated 0.007-0.94 J with
+    # loop_verdict = stable before the tank (250 Hz scheduled, 20-35 km/h; 1 kHz, 30-35 km/h)
+    from sbw_eval.studies.rack_loop_grid import GridPoint, run_grid
+
+    points = [
+        GridPoint(controller="proposed", rate_hz=250, resolution_deg=d, speed_kph=v, surface=s,
+                  scheduled=True)
+        for d in (0.05, 0.1, 0.2) for v in (20.0, 25.0, 30.0, 35.0, 40.0) for s in ("dry", "wet")
+    ] + [
+        GridPoint(controller="proposed", rate_hz=1000, resolution_deg=d, speed_kph=v, surface=s)
+        for d in (0.05, 0.1, 0.2) for v in (30.0, 35.0) for s in ("dry", "wet")
+    ]  # fmt: skip
+    table = run_grid(points, duration_s=8.0)
+    assert (table.generated_energy_j == 0.0).all(), table[table.generated_energy_j > 0]
+    assert not table.broke.any() and not table.false_stable.any()
+    assert (table.max_tracking_error_deg <= 2.0).all()
+    assert (table.torque_gradient_nm_per_deg > 0.0).all()
