@@ -203,3 +203,21 @@ def test_the_scheduled_grid_and_the_slow_1_khz_runs_of_proposed_generate_no_ener
     assert not table.broke.any() and not table.false_stable.any()
     assert (table.max_tracking_error_deg <= 2.0).all()
     assert (table.torque_gradient_nm_per_deg > 0.0).all()
+
+
+@pytest.mark.slow
+def test_the_reference_loop_limits_and_fills_alike():
+    # compiled = reference (filterpy, select_gamma) with the tank limiting ρ_k under load
+    from sbw_eval.stack.simulate import run_reference
+
+    t = np.arange(3000) * 1e-3
+    inp = SbwInputs(duration_s=3.0, target_angle_rad=1.4 * np.sin(2 * np.pi * 0.3 * t),
+                    speed_mps=35.0 / 3.6, mu=0.5)  # fmt: skip
+    cfg = SbwConfig(**ARM)
+    fast, ref = simulate(cfg, inp), run_reference(cfg, inp)
+    cols = [c for c in fast.columns if fast[c].dtype.kind == "f"]
+    diff = (fast[cols] - ref[cols]).abs().max()
+    assert diff.max() < 1e-9, diff.sort_values().tail()
+    limited = fast["est_stiffness_ratio"] - fast["rho_k"]
+    assert limited.max() > 0.2  # a rise the tank could not pay was held back
+    assert fast["update_tank_j"].max() > 0.0
