@@ -389,21 +389,26 @@ class SbwEgo:
         self.dt_s = self.samples_per_step * t_s
         self.max_torque_nm = in_range("max_torque_nm", max_torque_nm, 0.0, 50.0, low_open=True)
         table = self.config.steering_table()
-        self._tables = model_arrays(table)
-        self._row = self.config.config_row(table)[None, :]
-        self._run = K.kernel_for(self.config.feel_controller()).run_serial
-        self._gammas, ef, effd = self.config.update_tables()
+        grid, a_table, b_table, scalars = model_arrays(table)
+        ctrl = self.config.feel_controller()  # resolved once
+        self._run = K.kernel_for(ctrl).run_serial
+        gammas, ef, effd = self.config.update_tables()
         self._fault_stream: FaultStream | None = None
-        self._ef, self._effd = ef[None, :], effd[None, :]
-        self._state = np.zeros((1, K.N_KSTATE))
-        self._inputs = np.zeros((1, self.samples_per_step, K.N_IN))
-        self._out = np.zeros((1, self.samples_per_step, K.N_OUT))
-        self._out0, self._last_row = self._out[0], self._out[0, -1]  # views, made once
-        self._state0 = self._state[0]
-        self._torque_column = self._inputs[0, :, K.I_DRIVER_TORQUE]
-        self._mu_column = self._inputs[0, :, K.I_MU]
-        self._speed_column = self._inputs[0, :, K.I_SPEED]
-        self._vehicle_state = self._state[0, K.K_VEH : K.K_VEH + K.N_VEH_STATE]
+        self._arrays = K.KernelArrays(
+            cfg=self.config.config_row(table, ctrl)[None, :],
+            inputs=np.zeros((1, self.samples_per_step, K.N_IN)),
+            state=np.zeros((1, K.N_KSTATE)), grid_kph=grid, a_table=a_table, b_table=b_table,
+            model_scalars=scalars, gammas=gammas, ef=ef[None, :], effd=effd[None, :],
+            out=np.zeros((1, self.samples_per_step, K.N_OUT)),
+        )  # fmt: skip
+        """The arrays of the kernel's call, one scenario, allocated once and reused."""
+        arrays = self._arrays
+        self._inputs0, self._out0, self._state0 = arrays.inputs[0], arrays.out[0], arrays.state[0]
+        self._last_row = self._out0[-1]  # views, made once
+        self._torque_column = self._inputs0[:, K.I_DRIVER_TORQUE]
+        self._mu_column = self._inputs0[:, K.I_MU]
+        self._speed_column = self._inputs0[:, K.I_SPEED]
+        self._vehicle_state = self._state0[K.K_VEH : K.K_VEH + K.N_VEH_STATE]
         self._disturbed = False
         self.last = np.zeros(K.N_OUT)
         self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
@@ -417,7 +422,7 @@ class SbwEgo:
         value = in_range("hand_damping_nms_per_rad", damping_nms_per_rad, 0.0, 5.0)
         self.hand_damping_nms_per_rad = value
         self.config = replace(self.config, arm_damping_nms_per_rad=value)
-        self._row[0, K.C_ARM_B] = value
+        self._arrays.cfg[0, K.C_ARM_B] = value
 
     def reset(
         self,
@@ -454,11 +459,8 @@ class SbwEgo:
             self._fault_stream = None
         elif seed is not None or self._fault_stream is None:
             self._fault_stream = faults.stream(seed)
-        K.init_state(
-            self._row, np.array([theta_init_rad]), np.array([speed_mps]), self._gammas,
-            self._ef, self._effd, self._state,
-        )  # fmt: skip
-        st = self._state[0]
+        self._arrays.init(np.array([theta_init_rad]), np.array([speed_mps]))
+        st = self._state0
         st[K.K_VEH + S_X] = x_m
         st[K.K_VEH + S_Y] = y_m
         st[K.K_VEH + S_PSI] = psi_rad
@@ -507,7 +509,7 @@ class SbwEgo:
         disturbance_nm
             Rack disturbance torque per sample (or one value) [N·m].
         """
-        inp = self._inputs[0]
+        inp = self._inputs0
         self._torque_column[:] = torque_nm
         if speed_mps is not None:
             self._speed_column[:] = speed_mps
@@ -519,11 +521,7 @@ class SbwEgo:
             self._disturbed = not zero
         if self._fault_stream is not None:
             inp[:, K.I_HW_NOISE : K.I_RK_DROP + 1] = self._fault_stream.draw(self.samples_per_step)
-        grid, a_tab, b_tab, scalars = self._tables
-        diverged = self._run(
-            self._row, self._inputs, self._state, grid, a_tab, b_tab, scalars, self._gammas,
-            self._ef, self._effd, self._out,
-        )  # fmt: skip
+        diverged = self._run(*self._arrays)
         self.last = self._last_row.copy()
         self.truth.add(self._out0)
         self.steps += 1
@@ -551,7 +549,7 @@ class SbwEgo:
     @property
     def out(self) -> np.ndarray:
         """Outputs of the last decision, ``(samples_per_step, N_OUT)`` (``K.O_*``)."""
-        return self._out[0]
+        return self._out0
 
     @property
     def sample_index(self) -> int:
@@ -566,34 +564,34 @@ class SbwEgo:
     @property
     def diverged(self) -> bool:
         """Whether the hand wheel has diverged (the kernel stopped this run)."""
-        return bool(self._state[0, K.K_DIVERGED] >= 0)
+        return bool(self._state0[K.K_DIVERGED] >= 0)
 
     @property
     def diverged_at_sample(self) -> int | None:
         """Sample (since ``reset``) at which the wheel diverged, or ``None``."""
-        at = self._state[0, K.K_DIVERGED]
+        at = self._state0[K.K_DIVERGED]
         return None if at < 0 else int(at)
 
     @property
     def pose(self) -> tuple[float, float, float]:
         """``(x [m], y [m], ψ [rad])`` in the ISO world frame, now."""
-        st = self._state[0]
+        st = self._state0
         return float(st[K.K_VEH + S_X]), float(st[K.K_VEH + S_Y]), float(st[K.K_VEH + S_PSI])
 
     @property
     def lateral_speed_mps(self) -> float:
         """Lateral speed at the centre of gravity, ISO (left +) [m/s]."""
-        return float(self._state[0, K.K_VEH + S_VY])
+        return float(self._state0[K.K_VEH + S_VY])
 
     @property
     def yaw_rate_rad_s(self) -> float:
         """Yaw rate now, ISO (counter-clockwise +) [rad/s]."""
-        return float(self._state[0, K.K_VEH + 4])
+        return float(self._state0[K.K_VEH + 4])
 
     @property
     def road_wheel_angle_rad(self) -> float:
         """Front road-wheel angle now (rack angle over the steering ratio) [rad]."""
-        return float(self._state[0, K.K_RACK] / self.config.vehicle.steering_ratio)
+        return float(self._state0[K.K_RACK] / self.config.vehicle.steering_ratio)
 
     @property
     def cg_to_front_m(self) -> float:
@@ -642,7 +640,7 @@ class SbwEgo:
             "margin_5_35": o[K.O_M35],
             "driver_torque_nm": o[K.O_TSW],
             "hand_wheel_angle_rad": o[K.O_THETA],
-            "diverged": bool(self._state[0, K.K_DIVERGED] >= 0),
+            "diverged": bool(self._state0[K.K_DIVERGED] >= 0),
         }
 
 

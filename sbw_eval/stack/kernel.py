@@ -936,10 +936,17 @@ class KernelArrays(NamedTuple):
     effd: np.ndarray
     out: np.ndarray
 
-    def init(self, theta_init_rad: np.ndarray) -> None:
-        """Write the initial state (:func:`init_state`) for initial angles [rad]."""
-        speed0 = self.inputs[:, 0, I_SPEED].copy()
-        init_state(self.cfg, theta_init_rad, speed0, self.gammas, self.ef, self.effd, self.state)
+    def init(self, theta_init_rad: np.ndarray, speed0_mps: np.ndarray | None = None) -> None:
+        """Write the initial state (:func:`init_state`) for initial angles [rad].
+
+        ``speed0_mps`` is each scenario's speed at the first sample [m/s]; by
+        default the first sample's speed input.
+        """
+        if speed0_mps is None:
+            speed0_mps = self.inputs[:, 0, I_SPEED].copy()
+        init_state(
+            self.cfg, theta_init_rad, speed0_mps, self.gammas, self.ef, self.effd, self.state
+        )
 
     def select(self, rows: np.ndarray) -> KernelArrays:
         """The arrays of the scenarios ``rows``: contiguous copies, a new output array."""

@@ -58,19 +58,21 @@ RSS_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "catalogue" /
 """The own-road scenario whose batch run ``runner_rss_mb_per_sim_s`` measures."""
 
 
-def _kernel_arrays(cfg: SbwConfig, n: int, duration_s: float) -> tuple[Any, ...]:
+def _kernel_arrays(cfg: SbwConfig, n: int, duration_s: float) -> K.KernelArrays:
+    """The arrays of one kernel call: ``n`` copies of the weave, the output touched."""
     table = cfg.steering_table()
     inp = weave_inputs(35.0, 0.85, duration_s).array(cfg.sensor.sample_time_s)
     grid, a_full, b_full, scalars = model_arrays(table)
     row = cfg.config_row(table)
     g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
-    cfg_rows = np.ascontiguousarray(np.repeat(row[None, :], n, axis=0))
-    inputs = np.ascontiguousarray(np.repeat(inp[None, :, :], n, axis=0))
-    ef_n = np.repeat(ef[None, :], n, axis=0)
-    effd_n = np.repeat(effd[None, :], n, axis=0)
-    state = np.zeros((n, K.N_KSTATE))
-    out = np.ones((n, inp.shape[0], K.N_OUT))  # touched: no page faults in the timing
-    return cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out
+    return K.KernelArrays(
+        cfg=np.ascontiguousarray(np.repeat(row[None, :], n, axis=0)),
+        inputs=np.ascontiguousarray(np.repeat(inp[None, :, :], n, axis=0)),
+        state=np.zeros((n, K.N_KSTATE)), grid_kph=grid, a_table=a_full, b_table=b_full,
+        model_scalars=scalars, gammas=g, ef=np.repeat(ef[None, :], n, axis=0),
+        effd=np.repeat(effd[None, :], n, axis=0),
+        out=np.ones((n, inp.shape[0], K.N_OUT)),  # touched: no page faults in the timing
+    )  # fmt: skip
 
 
 def _kernel_times(
@@ -82,17 +84,15 @@ def _kernel_times(
     parallel one with the process's (every OpenMP thread, spin-waits
     included).
     """
-    cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out = _kernel_arrays(
-        cfg, n, duration_s
-    )
+    arrays = _kernel_arrays(cfg, n, duration_s)
     run = K.run_sbw_serial if serial else K.run_sbw
     clock = time.thread_time_ns if serial else time.process_time_ns
-    samples = n * inputs.shape[1]
+    samples = n * arrays.inputs.shape[1]
     best_cpu = best_wall = np.inf
     for _ in range(repeats):
-        K.init_state(cfg_rows, np.zeros(n), inputs[:, 0, K.I_SPEED].copy(), g, ef_n, effd_n, state)
+        arrays.init(np.zeros(n))
         c0, w0 = clock(), time.perf_counter_ns()
-        run(cfg_rows, inputs, state, grid, a_full, b_full, scalars, g, ef_n, effd_n, out)
+        run(*arrays)
         c1, w1 = clock(), time.perf_counter_ns()
         best_cpu = min(best_cpu, (c1 - c0) / samples)
         best_wall = min(best_wall, (w1 - w0) / samples)

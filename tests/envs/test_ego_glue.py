@@ -67,16 +67,15 @@ def test_running_truth_is_the_deque_version_bit_for_bit():
 def test_kernel_buffers_are_allocated_once_and_mu_written_in_place():
     env = SbwRoadEnv(duration_s=2.0)
     ego: SbwEgo = env.ego
-    buffers = (ego._inputs, ego._out, ego._state, ego._row)
+    buffers = tuple(ego._arrays)
     action = np.array([0.05], dtype=np.float32)
     for seed in (0, 1):
         env.reset(seed=seed)
         for _ in range(5):
             env.step(action)
-    now = (ego._inputs, ego._out, ego._state, ego._row)
-    assert all(a is b for a, b in zip(now, buffers, strict=True))
-    assert np.shares_memory(ego.mu_column, ego._inputs)
-    assert np.all(ego._inputs[0, :, K.I_MU] == env.road.segment_mu[0])
+    assert all(a is b for a, b in zip(ego._arrays, buffers, strict=True))
+    assert np.shares_memory(ego.mu_column, ego._arrays.inputs)
+    assert np.all(ego._arrays.inputs[0, :, K.I_MU] == env.road.segment_mu[0])
     first = env.step(action)[0]
     assert first is not env.step(action)[0]  # every observation is a new array
 

@@ -203,8 +203,8 @@ def test_observation_is_left_positive():
     obs, _ = env.reset(seed=0)
     assert obs[OBS_OFFSET] == pytest.approx(0.0, abs=1e-6)  # starts on the lane centre
     # move the car 0.5 m to the left (ISO y; highway-env's y points right) and turn it left
-    env.ego._state[0, K.K_VEH + S_Y] += 0.5
-    env.ego._state[0, K.K_VEH + S_PSI] += 0.05
+    env.ego._arrays.state[0, K.K_VEH + S_Y] += 0.5
+    env.ego._arrays.state[0, K.K_VEH + S_PSI] += 0.05
     env._sync_car()
     env.ref.track(env.car.position, env._speed_mps)
     obs = env._observation()
@@ -224,7 +224,8 @@ def test_a_lane_patch_is_felt_in_that_lane_only():
     assert info["mu"] == pytest.approx(0.85)  # the start lane is dry
     lane = env.unwrapped.road.network.get_lane(("0", "1", other))
     x, _, _ = env.ego.pose
-    env.ego._state[0, K.K_VEH + S_Y] = -lane.position(x, 0.0)[1]  # ISO y of that lane's centre
+    state = env.ego._arrays.state[0]
+    state[K.K_VEH + S_Y] = -lane.position(x, 0.0)[1]  # ISO y of that lane's centre
     env._sync_car()
     _, _, _, _, info = env.step(np.zeros(1, dtype=np.float32))
     assert info["mu"] == pytest.approx(0.1) and info["surface"] == "ice"

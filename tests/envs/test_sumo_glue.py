@@ -218,7 +218,7 @@ def test_a_pose_that_is_not_finite_is_an_error_and_never_reaches_sumo(sumo_env):
 
     env = sumo_env
     env.reset(seed=0)
-    env.ego._state[0, K.K_VEH + S_X] = np.nan
+    env.ego._arrays.state[0, K.K_VEH + S_X] = np.nan
     with pytest.raises(SimulationError, match="pose is not finite"):
         for _ in range(env._steps_per_tick):
             env.step(np.zeros(1, dtype=np.float32))

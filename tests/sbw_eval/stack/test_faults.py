@@ -285,7 +285,7 @@ def test_ego_feeds_the_draws_and_matches_simulate():
     inp = SbwInputs(duration_s=0.1, driver_torque_nm=np.repeat(torque, 20), speed_mps=10.0)
     ego = SbwEgo(SbwConfig(faults=faults), decision_hz=50)
     fitted = gamma_tables(ego.config.update_sensor())[1]
-    np.testing.assert_array_equal(ego._ef[0], np.concatenate([fitted, fitted]))
+    np.testing.assert_array_equal(ego._arrays.ef[0], np.concatenate([fitted, fitted]))
     runs = {}
     for seed in (None, 3):
         ego.reset(speed_mps=10.0, mu=0.85, seed=seed)
@@ -293,7 +293,7 @@ def test_ego_feeds_the_draws_and_matches_simulate():
         for tq in torque:
             ego.advance(tq, 10.0, 0.85)
             outs.append(ego.out.copy())
-            draws.append(ego._inputs[0, :, K.I_HW_NOISE :].copy())
+            draws.append(ego._arrays.inputs[0, :, K.I_HW_NOISE :].copy())
         runs[seed] = np.vstack(outs)
         expected = inp.array(1e-3, faults, episode_seed=seed)[:, K.I_HW_NOISE :]
         np.testing.assert_array_equal(np.vstack(draws), expected)
@@ -307,7 +307,7 @@ def test_ego_with_a_nominal_config_feeds_zeros():
     ego = SbwEgo()
     ego.reset(speed_mps=10.0, mu=0.85, seed=1)
     ego.advance(1.0, 10.0, 0.85)
-    assert not ego._inputs[0, :, K.I_HW_NOISE :].any()
+    assert not ego._arrays.inputs[0, :, K.I_HW_NOISE :].any()
 
 
 SCRIPT = """
