@@ -224,13 +224,11 @@ def simulate_batch(configs: list[SbwConfig], inputs: list[SbwInputs]) -> list[pd
     per_row = [K.kernel_for(ctrl) for ctrl in ctrls]
     kernels = {id(k): k for k in per_row}
     if len(kernels) == 1:
-        # one scenario of a plug-in: the serial kernel (a plug-in's kernels compile on first
-        # use, and one scenario gains nothing from threads)
-        run = (
-            per_row[0].run_serial
-            if n == 1 and per_row[0] is not K.BUILT_IN_KERNEL
-            else per_row[0].run
-        )
+        # one scenario: the serial kernel, the one the environments call (one scenario gains
+        # nothing from threads, a plug-in's kernels compile on first use, and a process that
+        # simulates one scenario and drives an env loads or compiles one loop, not two; the
+        # serial and the parallel kernel agree bit for bit)
+        run = per_row[0].run_serial if n == 1 else per_row[0].run
         diverged = run(*call)
     else:  # several kernels: one call each over its own rows (rows are independent)
         diverged = np.full(n, -1.0)
