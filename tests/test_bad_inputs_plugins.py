@@ -169,6 +169,7 @@ def test_a_module_that_fails_at_import_is_named_by_the_other_commands_too(tmp_pa
         _assert_one_line_error(code, err, "raised at import", "KeyError")
 
 
+@pytest.mark.slow
 def test_a_step_that_raises_fails_the_other_commands_in_one_line(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     source = "def step(sig, a, b, rho, p, x):\n    raise KeyError('gain')\n"
@@ -300,6 +301,7 @@ X = FeelController(name='x', step=step)
 """
 
 
+@pytest.mark.slow
 def test_a_printing_plug_in_leaves_run_json_valid(tmp_path, monkeypatch, capfd):
     monkeypatch.chdir(tmp_path)
     path = f"{_module(tmp_path, HEAD + PRINTING, monkeypatch)}:X"
@@ -321,6 +323,7 @@ X = FeelController(name='x', step=step)
 """
 
 
+@pytest.mark.slow
 def test_a_slow_plug_in_stops_at_the_wall_time_limit(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     path = f"{_module(tmp_path, HEAD + SLOW, monkeypatch)}:X"

@@ -162,6 +162,7 @@ def test_off_policy_actors_import_with_their_action_bounds(algo, tmp_path):
     assert read_card(out)["network"]["action_mapping"] == "rescale"
 
 
+@pytest.mark.slow
 def test_model_of_another_observation_shape_is_refused_at_import(tmp_path):
     from stable_baselines3 import PPO
 

@@ -109,6 +109,7 @@ def test_friction_patches_reach_info_and_the_estimator_follows_them():
         assert truth[t] is not None and abs(est[t] - truth[t]) < 0.1
 
 
+@pytest.mark.slow
 def test_same_seed_gives_the_same_trajectory():
     runs = []
     for _ in range(2):

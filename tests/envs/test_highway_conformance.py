@@ -108,6 +108,7 @@ def test_a_config_that_makes_the_env_multi_agent_is_refused_at_reset():
         env.reset(seed=0, options={"config": multi})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", _matrix(ACCEPTED))
 def test_gymnasium_checker_passes_directly_and_through_the_spec(env_id):
     env = _wrapped(env_id, duration_s=5.0)

@@ -36,6 +36,7 @@ def _drive(env_id: str, seconds: float, **config):
     return rows
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_id", LANE_ENVS)
 def test_every_lane_env_drives_without_a_crash(env_id):
     rows = _drive(env_id, 3.0)
@@ -53,6 +54,7 @@ def test_lane_keeping_s_stays_continuous_across_the_plans_lane_change():
     assert np.all(np.diff(s) > 0.0) and np.max(np.diff(s)) < 0.5
 
 
+@pytest.mark.slow
 def test_roundabout_yields_at_the_entry_and_blends_into_the_ring():
     rows = _drive("roundabout-v0", 12.0)
     assert rows[-1]["end_reason"] == "duration"

@@ -77,6 +77,7 @@ def test_thesis_cases_json_contract(capsys, tmp_path):
     assert fig.stat().st_size > 10_000 and fig.read_bytes()[:4] == b"\x89PNG"
 
 
+@pytest.mark.slow
 def test_return_test_json_contract(capsys):
     code, out, _ = run(capsys, "return-test", "--speed-kph", "80", "--json")
     assert code == 0
@@ -89,6 +90,7 @@ def test_return_test_json_contract(capsys):
     assert d["remaining_angle_ratio"] > 0
 
 
+@pytest.mark.slow
 def test_fit_writes_table_and_figure(capsys, tmp_path):
     table, fig = tmp_path / "t.json", tmp_path / "f.png"
     code, _out, _ = run(capsys, "fit", "--table-out", str(table), "--figure", str(fig), "--json")
@@ -216,6 +218,7 @@ def test_gamma_map_json_contract_and_figure(capsys, tmp_path):
     assert b.index(max(b)) == 0
 
 
+@pytest.mark.slow
 def test_thesis_cases_reversal_json(capsys):
     code, out, _ = run(capsys, "thesis-cases", "--excitation", "reversal", "--json")
     assert code == 0
@@ -346,6 +349,7 @@ def test_run_record_says_where_the_friction_came_from(capsys):
     assert json.loads(out)["episode"]["friction_source"] == "scenario segments"
 
 
+@pytest.mark.slow
 def test_return_test_for_a_controller_and_actuator_adds_converged(capsys):
     code, out, _ = run(
         capsys, "return-test", "--speed-kph", "80", "--controller", "proposed",
@@ -360,6 +364,7 @@ def test_return_test_for_a_controller_and_actuator_adds_converged(capsys):
     assert code == 2 and "--controller" in err
 
 
+@pytest.mark.slow
 def test_flip_test_json_contract(capsys):
     code, out, _ = run(capsys, "flip-test", "--speed-kph", "70", "--controller", "admittance",
                        "--json")  # fmt: skip

@@ -51,12 +51,14 @@ def test_the_mr_damper_cannot_push_a_wheel_at_rest():
     assert helping == pytest.approx(MrDamperParams().viscous_nms_per_rad * 1.0)
 
 
+@pytest.mark.slow
 def test_the_mr_damper_does_not_return_the_wheel_to_centre():
     r = run_vehicle_return_test("proposed", 80.0, release_angles_deg=RELEASES, actuator="mr-damper")
     assert not r.converged
     assert (r.releases["remaining_angle_deg"] > 0.9 * r.releases["release_deg"]).all()
 
 
+@pytest.mark.slow
 def test_return_test_converges_for_admittance_and_proposed_not_for_torque_feedback():
     res = {
         c: run_vehicle_return_test(c, 80.0)

@@ -138,6 +138,7 @@ def test_scenarios_and_the_road_env_take_an_import_path(tmp_path):
     assert np.isfinite(obs).all()
 
 
+@pytest.mark.slow
 def test_each_built_in_mode_runs_its_own_step() -> None:
     rng = np.random.default_rng(7)
     sig = rng.normal(size=N_SIG)

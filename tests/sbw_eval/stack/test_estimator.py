@@ -81,6 +81,7 @@ def test_table1_defaults_are_std_devs_squared():
     np.testing.assert_allclose(q10, 10 * q, rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_kalman_step_equals_filterpy_on_random_sequence():
     rng = np.random.default_rng(20210901)
     n, steps = 4, 600
@@ -111,6 +112,7 @@ def test_kalman_step_equals_filterpy_on_random_sequence():
         np.testing.assert_allclose(p, kf.P, rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_kalman_step_does_not_modify_inputs():
     x = np.array([0.05, 0.3, 2.0, 1.0])
     p = np.diag([1e-4, 1e-2, 0.25, 0.04])
@@ -120,6 +122,7 @@ def test_kalman_step_does_not_modify_inputs():
     np.testing.assert_array_equal(p, p0)
 
 
+@pytest.mark.slow
 def test_kalman_batch_equals_step_loop_and_gate():
     rng = np.random.default_rng(7)
     m, n = 300, 4
@@ -207,6 +210,7 @@ def test_estimated_inertia_mode_also_converges():
     assert out["stiffness_ratio"].iloc[-1] == pytest.approx(0.8, rel=0.10)
 
 
+@pytest.mark.slow
 def test_compiled_engine_reproduces_reference():
     df = synthetic_drive(0.7, seed=9, duration_s=3.0)
     df.loc[:500, "speed_mps"] = 1.0  # below the 10 km/h gate at the start
@@ -262,6 +266,7 @@ def test_never_nan_for_finite_inputs():
     assert np.all(np.isfinite(est.covariance))
 
 
+@pytest.mark.slow
 def test_offline_csv_round_trip(tmp_path):
     df = synthetic_drive(0.8, seed=3, duration_s=2.0)
     path = tmp_path / "drive.csv"
@@ -392,6 +397,7 @@ def test_params_validation_names_field(field, kwargs):
     assert info.value.field == field
 
 
+@pytest.mark.slow
 def test_regression_rows_match_scalar_regression():
     df = synthetic_drive(1.0, seed=4, duration_s=0.2)
     t = df["time_s"].to_numpy()
@@ -418,6 +424,7 @@ def test_regression_rows_match_scalar_regression():
     np.testing.assert_allclose(kbar, MODEL.stiffness_nm_per_rad(spd), rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_decoupled_and_in_place_steps_equal_the_reference_step() -> None:
     from sbw_eval.stack.estimator import (
         kalman_step,
@@ -487,6 +494,7 @@ def test_rack_chatter_no_longer_biases_the_closed_loop_estimate():
     assert abs(bias["new"]) < 0.05
 
 
+@pytest.mark.slow
 def test_projection_keeps_damping_and_friction_physical_in_both_engines():
     df = synthetic_drive(1.0, seed=6, damping=-0.5, friction=-1.0, duration_s=8.0)
     p = EstimatorParams(initial_variance=(1e-4, 1e-2, 0.25, 0.04), min_friction_nm=0.1)
@@ -512,6 +520,7 @@ def test_projection_keeps_damping_and_friction_physical_in_both_engines():
     assert free[-1, 1] < 0.0 and free[-1, 2] < 0.0
 
 
+@pytest.mark.slow
 def test_default_priors_hold_damping_and_friction_at_nominal():
     df = synthetic_drive(0.8, seed=8, damping=1.2, friction=0.8, duration_s=20.0)
     out = estimate_offline(df, engine="numba")
@@ -540,6 +549,7 @@ def test_prefilter_and_bounds_are_validated(field, kwargs):
         EstimatorParams(**kwargs)
 
 
+@pytest.mark.slow
 def test_stiffness_ratio_never_leaves_its_physical_range():
     """A rack load that falls as the rack turns (a negative ratio) reads 0, not below."""
     df = synthetic_drive(-0.3, seed=9, duration_s=8.0)
@@ -583,6 +593,7 @@ def test_excitation_gate_holds_estimate_and_covariance_on_a_straight():
     assert e.excitation_rad > EXCITATION_THRESHOLD_RAD and e.updated
 
 
+@pytest.mark.slow
 def test_compiled_engine_reproduces_reference_across_the_gate():
     """Weave, straight (gate closed), weave again: filterpy = compiled, estimate held between."""
     df = synthetic_drive(0.7, seed=11, duration_s=9.0)

@@ -69,6 +69,7 @@ def step_inputs():
     return weave_inputs(35.0, mu, 3.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make_inputs", [lambda: weave_inputs(35.0, 0.85, 3.0), step_inputs])
 def test_nominal_and_transparent_faults_are_bit_identical_single_and_batch(make_inputs):
     inp = make_inputs()

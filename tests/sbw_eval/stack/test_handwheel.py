@@ -35,6 +35,7 @@ def test_uncompiled_functions_give_the_same_histories_as_the_compiled_kernel(tmp
     np.testing.assert_allclose(out["0"], out["1"], rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_batch_equals_individual_runs():
     sc = [
         HandWheelScenario(
@@ -49,6 +50,7 @@ def test_batch_equals_individual_runs():
             np.testing.assert_array_equal(b.signals[key], single.signals[key])
 
 
+@pytest.mark.slow
 def test_history_table_has_units_in_column_names():
     run = simulate_handwheel(
         [HandWheelScenario(mode="continuous", theta_init_rad=0.3, speed_kph=50.0, duration_s=1.0)]

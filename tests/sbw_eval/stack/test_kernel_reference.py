@@ -122,6 +122,7 @@ def stored() -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(reference_cases()))
 def test_built_in_histories_match_the_recorded_kernel(now, stored, case):
     got = recorded_columns(now[case])
@@ -131,6 +132,7 @@ def test_built_in_histories_match_the_recorded_kernel(now, stored, case):
     assert not differing, f"{case}: columns differ from the recorded kernel: {differing}"
 
 
+@pytest.mark.slow
 def test_the_kernel_twice_in_one_session_gives_identical_bytes(now):
     again = histories()
     for case, df in now.items():
@@ -171,6 +173,7 @@ def kernel_run(config: SbwConfig, inputs: SbwInputs, serial: bool, calls: int) -
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("faults", [Faults(), FAULTY], ids=["nominal", "faults"])
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_serial_and_parallel_kernels_agree_bit_for_bit(controller, faults):

@@ -113,6 +113,7 @@ def amplitude_growth(k_m):
     return np.abs(theta[-500:]).max() / np.abs(theta[:500]).max()
 
 
+@pytest.mark.slow
 def test_5_33a_boundary_separates_growth_from_decay_in_pure_stiffness_rendering():
     boundary = 2 * 0.011 / 1e-3  # K_m = 2 B_s / T
     assert analyze(R(b_m=0, f_m=0, k_f=0, k_m=0.9 * boundary), 0.9).margin_5_33a > 0

@@ -6,6 +6,7 @@ The analysis, the sensor chain, the estimator and the scenario files.
 import tomllib
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -79,6 +80,7 @@ def test_iir_output_stays_inside_the_input_range(xs, gamma):
     st.floats(min_value=1e-8, max_value=1e2),
     st.integers(min_value=1, max_value=30),
 )
+@pytest.mark.slow
 def test_estimator_never_returns_nan_for_finite_inputs(h, y, r, steps):
     x = np.zeros(4)
     p = np.eye(4)
@@ -107,6 +109,7 @@ segments = st.lists(
     st.sampled_from(["proposed", "proposed-no-update", "rack-force", "position-error"]),
     st.text(alphabet="abcdefghijklmnopqrstuvwxyz_-0123456789 ", min_size=1, max_size=30),
 )
+@pytest.mark.slow
 def test_scenario_files_round_trip(segs, duration, seed, kph, controller, name):
     data = {
         "name": name,

@@ -171,6 +171,7 @@ def test_passivity_rejects_bad_rack_sensors(capsys, option, value):
     assert err.count("\n") == 1 and err.startswith(f"error: {option}:")
 
 
+@pytest.mark.slow
 def test_fast_subset_has_no_false_stable():
     points = [
         p for p in grid(controllers=("proposed",), rates_hz=(1000, 250), resolutions_deg=(0.1,),

@@ -41,6 +41,7 @@ def test_compiled_kernel_reproduces_the_reference_loop(controller):
     assert diff.max() < 1e-9, diff.sort_values().tail()
 
 
+@pytest.mark.slow
 def test_batch_equals_single_runs():
     cfgs = [SbwConfig(controller=c, **ARM) for c in ("proposed", "rack-force")]
     inps = [weave(1.0, 0.5, 50.0, 0.85), weave(1.0, 0.8, 30.0, 0.5)]
@@ -178,6 +179,7 @@ def test_reference_loop_shows_the_same_feel_ranking_on_gravel():
     assert p < d["rack-force"]["hf_torque_rms_nm"] and p < d["position-error"]["hf_torque_rms_nm"]
 
 
+@pytest.mark.slow
 def test_kernel_state_carries_over_between_calls():
     """Two calls of 1 s with the state carried equal one call of 2 s, bit for bit."""
     from sbw_eval.stack import kernel as K
@@ -244,6 +246,7 @@ def weave_then_straight(weave_s, straight_s, amp_rad, speed_kph, mu):
                      speed_mps=inp.speed_mps, mu=mu)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_the_excitation_gate_holds_estimate_and_rendering_alike_in_both_loops():
     """Compiled = reference across the gate; closed, the estimate and the ρ's do not move."""
     cfg = SbwConfig(**ARM)

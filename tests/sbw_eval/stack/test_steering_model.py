@@ -81,6 +81,7 @@ def test_equilibrium_frozen_inside_elastic_limit_and_dragged_beyond():
     assert equilibrium_scale(12.0) == 0.0
 
 
+@pytest.mark.slow
 def test_released_wheel_at_standstill_stops_short_of_centre_after_a_large_turn():
     # hold the wheel at 80 deg (beyond the 35 deg elastic limit) at zero speed, then
     # let go: the elastic equilibrium has moved, so the wheel stops well off centre

@@ -8,6 +8,7 @@ from sbw_eval.studies.calibration import calibrate, calibrate_tyre_damping
 from sbw_eval.studies.road_estimate import run_estimate
 
 
+@pytest.mark.slow
 def test_shipped_calibration_is_what_calibrate_produces():
     fitted = calibrate()
     assert fitted.a1_m2 == pytest.approx(DRY_CALIBRATED.a1_m2)
@@ -15,6 +16,7 @@ def test_shipped_calibration_is_what_calibrate_produces():
     assert fitted.a3_kgm2 == pytest.approx(DRY_CALIBRATED.a3_kgm2, rel=0.01)
 
 
+@pytest.mark.slow
 def test_shipped_tyre_damping_is_what_calibrate_tyre_damping_produces():
     fitted = calibrate_tyre_damping(DRY_CALIBRATED)
     np.testing.assert_allclose(

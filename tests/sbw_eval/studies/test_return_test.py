@@ -13,6 +13,7 @@ def test_release_angles_are_60_down_to_5():
     assert RELEASE_ANGLES_DEG == tuple(float(a) for a in range(60, 0, -5))
 
 
+@pytest.mark.slow
 def test_rendering_costs_between_zero_and_25_percent(result):
     d = result.to_dict()
     assert d["target"]["overshoot_deg"] > 5.0

@@ -9,6 +9,7 @@ def table():
     return cases_table(run_thesis_cases(duration_s=10.0)).set_index("case")
 
 
+@pytest.mark.slow
 def test_analytic_verdicts(table):
     assert table.loc["7.1", "passive"]
     assert table.loc["7.2", "margin_5_33a"] < 0
@@ -45,6 +46,7 @@ def test_unintended_cases_differ_from_the_passive_return(table):
     assert table.loc["7.4", "restarts"] > 20 * max(1, table.loc["7.1", "restarts"])
 
 
+@pytest.mark.slow
 def test_reversal_excitation_shows_the_energy_case_7_4_generates():
     rows = cases_table(run_thesis_cases(excitation="reversal")).set_index("case")
     assert not rows.loc["7.1", "energy_generated"]
