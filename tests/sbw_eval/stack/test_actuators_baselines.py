@@ -72,6 +72,7 @@ def test_return_test_converges_for_admittance_and_proposed_not_for_torque_feedba
         assert key in d
 
 
+@pytest.mark.slow
 def test_flip_test_keys_and_admittance_settles():
     r = run_flip_test("admittance", 70.0)
     assert {"overshoot_deg", "settling_time_s", "peak_torque_nm", "converged"} <= set(r)
