@@ -2,8 +2,9 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow, and nothing else (no ruff, no mypy, no docs build);
-#               about 70 s on 2 cores with a warm numba cache (docs/testing.md)
+#   make test-fast  the tests not marked slow (1,300 of 1,767), and nothing else (no ruff, no mypy,
+#               no docs build); on 2 shared cores 104-117 s of CPU from a fresh clone (numba compiles
+#               the serial kernel and the env glue), 58 s warm (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
