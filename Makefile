@@ -2,7 +2,7 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,300 of 1,767), and nothing else (no ruff, no mypy,
+#   make test-fast  the tests not marked slow (1,299 of 1,767), and nothing else (no ruff, no mypy,
 #               no docs build); on 2 shared cores 104-117 s of CPU from a fresh clone (numba compiles
 #               the serial kernel and the env glue), 58 s warm (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
