@@ -197,7 +197,7 @@ STORED_ROWS_PER_GROUP = 2_000
 """Rows per parquet row group of :func:`write_stored_history` (20 s at 100 Hz) [-]."""
 
 
-def write_stored_history(history: EpisodeHistory, path: Path, rate_hz: float = 100.0) -> int:
+def write_stored_history(history: EpisodeHistory, path: Path | Any, rate_hz: float = 100.0) -> int:
     """Write :func:`stored_history` to a parquet file a row group at a time.
 
     Parameters
@@ -205,7 +205,7 @@ def write_stored_history(history: EpisodeHistory, path: Path, rate_hz: float = 1
     history
         The episode.
     path
-        The file written [parquet].
+        The file written [parquet], or an open pyarrow output stream to write it to.
     rate_hz
         Output rate [Hz]; must divide the sample rate.
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 STATE_DIR = ".sbw-batch"
 """The engine's own sub-folder of a batch folder: lock, table checksums, temporary files."""
@@ -54,12 +54,17 @@ def report_manifest_path(out_dir: Path) -> Path:
 
 def file_digest(path: Path) -> dict[str, Any]:
     """SHA-256 and size of a file: ``{"sha256": hex, "bytes": n}``."""
+    with path.open("rb") as fh:
+        return stream_digest(fh)
+
+
+def stream_digest(fh: BinaryIO) -> dict[str, Any]:
+    """:func:`file_digest` of what is left to read of an open binary file."""
     h = hashlib.sha256()
     size = 0
-    with path.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-            size += len(block)
+    for block in iter(lambda: fh.read(1 << 20), b""):
+        h.update(block)
+        size += len(block)
     return {"sha256": h.hexdigest(), "bytes": size}
 
 

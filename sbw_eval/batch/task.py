@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sbw_eval.batch.files import atomic_write
+from sbw_eval.batch.files import atomic_write, write_parquet_file
 from sbw_eval.batch.layout import tmp_dir_of
 from scenarios.sweep import Run
 
@@ -71,15 +71,23 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     result = run_scenario(scenario, run_id, payload["surface"])
     rows: list[int] = []  # the stored history is written a row group at a time
     segments = result.segments_table()  # what result.segments.to_parquet(index=False) writes
+
+    def history(sink: Any) -> None:
+        rows.append(write_stored_history(result.history, sink))
+
+    def segment_table(sink: Any) -> None:
+        pq.write_table(segments, sink, compression="snappy")
+
+    # each through a buffered native file (write_parquet_file): the same bytes, fewer calls
     files = {
         "history": {
             **atomic_write(out / "histories" / f"{run_id}.parquet",
-                           lambda p: rows.append(write_stored_history(result.history, p)), tmp),
+                           lambda p: write_parquet_file(p, history), tmp),
             "rows": rows[-1],
         },
         "segments": {
             **atomic_write(out / "runs" / f"{run_id}.segments.parquet",
-                           lambda p: pq.write_table(segments, p, compression="snappy"), tmp),
+                           lambda p: write_parquet_file(p, segment_table), tmp),
             "rows": segments.num_rows,
         },
     }  # fmt: skip
