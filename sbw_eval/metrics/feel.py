@@ -398,7 +398,8 @@ def band_rms(
     high = in_range("band_hz", high_in, 0.0, nyquist, low_open=True, high_open=True)
     if not low < high:
         raise ParameterError("band_hz", f"low edge {low:g} must be below high edge {high:g}")
-    return _zero_phase_rms(_bandpass(low, high, 1.0 / dt).copy(), signal)  # scipy wants it writable
+    fs = 1.0 / dt
+    return _zero_phase_rms(_bandpass(low, high, fs).copy(), signal, _bandpass_zi(low, high, fs))
 
 
 @functools.lru_cache(maxsize=32)
@@ -407,6 +408,50 @@ def _bandpass(low_hz: float, high_hz: float, fs_hz: float) -> Any:
     sos = sps.butter(4, [low_hz, high_hz], btype="bandpass", fs=fs_hz, output="sos")
     sos.setflags(write=False)  # the cached design itself is never handed out
     return sos
+
+
+@functools.lru_cache(maxsize=32)
+def _bandpass_zi(low_hz: float, high_hz: float, fs_hz: float) -> Any:
+    """``scipy.signal.sosfilt_zi`` of :func:`_bandpass` (solved once per band and rate)."""
+    zi = sps.sosfilt_zi(_bandpass(low_hz, high_hz, fs_hz).copy())
+    zi.setflags(write=False)
+    return zi
+
+
+def zero_phase_filter(sos: Any, zi: Any, x: FloatArray, padlen: int) -> FloatArray:
+    """``scipy.signal.sosfiltfilt(sos, x, padlen=padlen)`` (odd extension), ``zi`` given.
+
+    ``sosfiltfilt`` solves for the steady-state initial conditions of the
+    sections (``scipy.signal.sosfilt_zi``, a linear solve per section) on
+    every call; a design used run after run has them solved once
+    (``zi = sosfilt_zi(sos)``, :func:`_bandpass_zi`).  The steps are
+    ``sosfiltfilt``'s own — odd extension by ``padlen`` samples at both ends,
+    :func:`scipy.signal.sosfilt` forward from ``zi · ext[0]``, backward from
+    ``zi · y[-1]``, the extension cut off — so the result is the same array
+    (tested against ``sosfiltfilt``).
+
+    Parameters
+    ----------
+    sos
+        Second-order sections ``(n_sections, 6)`` (writable: scipy's filter takes no read-only one).
+    zi
+        ``scipy.signal.sosfilt_zi(sos)``, ``(n_sections, 2)``.
+    x
+        1-D float64 signal, longer than ``padlen``.
+    padlen
+        Samples of odd extension at each end [-], ``0 <= padlen < x.size``.
+    """
+    if padlen > 0:
+        ext = np.concatenate(
+            (2 * x[0:1] - x[padlen:0:-1], x, 2 * x[-1:] - x[-2 : -(padlen + 2) : -1])
+        )
+    else:
+        ext = x
+    y, _ = sps.sosfilt(sos, ext, zi=zi * ext[0:1])
+    y, _ = sps.sosfilt(sos, y[::-1], zi=zi * y[-1:])
+    y = y[::-1]
+    out: FloatArray = y[padlen:-padlen] if padlen > 0 else y
+    return out
 
 
 def highpass_rms(signal: Any, sample_time_s: float, low_hz: float) -> float:
@@ -434,16 +479,19 @@ def highpass_rms(signal: Any, sample_time_s: float, low_hz: float) -> float:
     dt = positive("sample_time_s", sample_time_s)
     low = in_range("low_hz", low_hz, 0.0, 0.5 / dt, low_open=True, high_open=True)
     sos = sps.butter(4, low, btype="highpass", fs=1.0 / dt, output="sos")
-    return _zero_phase_rms(sos, signal)
+    return _zero_phase_rms(sos, signal, sps.sosfilt_zi(sos))
 
 
-def _zero_phase_rms(sos: Any, signal: Any) -> float:
-    """``sqrt(mean(y²))`` of ``signal`` filtered forward and backward by ``sos``."""
+def _zero_phase_rms(sos: Any, signal: Any, zi: Any) -> float:
+    """``sqrt(mean(y²))`` of ``signal`` filtered forward and backward by ``sos``.
+
+    ``zi`` is :func:`scipy.signal.sosfilt_zi` of ``sos`` (:func:`zero_phase_filter`).
+    """
     # sosfiltfilt's default odd-extension padding; the signal must be longer
     n_zero = min(int(np.sum(sos[:, 2] == 0)), int(np.sum(sos[:, 5] == 0)))
     padlen = 3 * (2 * len(sos) + 1 - n_zero)
     x = _series("signal", signal, min_len=padlen + 1)
-    y = sps.sosfiltfilt(sos, x)
+    y = zero_phase_filter(sos, zi, x, padlen)
     return float(np.sqrt(np.mean(y * y)))
 
 

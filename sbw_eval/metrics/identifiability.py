@@ -200,7 +200,8 @@ def excitation_rad(
         return 0.0
     pieces = range(0, n, EXCITATION_CHUNK)
     # sums of squares rounded once (math.fsum), not through BLAS, whose kernel varies per CPU
-    k2 = math.fsum(chain.from_iterable(np.square(kbar[a : a + EXCITATION_CHUNK])
+    # (each piece as Python floats: the same values, summed without a numpy scalar per sample)
+    k2 = math.fsum(chain.from_iterable(np.square(kbar[a : a + EXCITATION_CHUNK]).tolist()
                                        for a in pieces)) / n  # fmt: skip
     if k2 <= 0.0:
         return 0.0
@@ -218,12 +219,13 @@ def excitation_rad(
         gram += x.T @ x
         rhs += x.T @ col
     coef, *_ = np.linalg.lstsq(gram, rhs, rcond=None)
-    squares = []
-    for a in pieces:
+
+    def squares(a: int) -> list[float]:  # squared residuals of one piece
         x, col = piece(a)
         resid = col - x @ coef
-        squares.append(np.square(resid))
-    rss = math.fsum(chain.from_iterable(squares))
+        return list(np.square(resid).tolist())
+
+    rss = math.fsum(chain.from_iterable(squares(a) for a in pieces))  # a piece at a time
     return float(math.sqrt(rss / n / k2))
 
 
@@ -293,9 +295,12 @@ def segment_truth(
         return no
     if duration < min_dur * (1.0 - 1e-9) or exc < min_exc or exc <= 0.0:
         return no
-    tail = slice(max(0, n - round(settle / dt)), n)
-    load, theta, omega, kbar = load[tail], theta[tail], omega[tail], kbar[tail]
-    tail_exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
+    first = max(0, n - round(settle / dt))
+    if first == 0:  # the stretch is no longer than the settle window: its tail is all of it
+        tail_exc = exc
+    else:
+        load, theta, omega, kbar = load[first:], theta[first:], omega[first:], kbar[first:]
+        tail_exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
     if not tail_exc >= max(min_exc, 1e-300):
         return no
     ratio = _fit_ratio(load, theta, omega, kbar, sign_deadband_rad_s)

@@ -353,25 +353,34 @@ def _weave_excited(theta_rad: FloatArray) -> bool:
 
 
 @lru_cache(maxsize=8)
-def _feel_filter(sample_time_s: float) -> FloatArray:
-    """Second-order sections of the 4th-order Butterworth low-pass at ``FEEL_CUTOFF_HZ``."""
+def _feel_filter(sample_time_s: float) -> tuple[FloatArray, FloatArray]:
+    """The 4th-order Butterworth low-pass at ``FEEL_CUTOFF_HZ``: sections and their ``zi``.
+
+    ``zi`` is ``scipy.signal.sosfilt_zi`` of the sections; both are designed
+    and solved once per sample time (read-only: copied where used).
+    """
     sos: FloatArray = sps.butter(4, FEEL_CUTOFF_HZ, fs=1.0 / sample_time_s, output="sos")
-    return sos
+    zi: FloatArray = sps.sosfilt_zi(sos)
+    sos.setflags(write=False)  # the cached design is copied where it is used
+    zi.setflags(write=False)
+    return sos, zi
 
 
 def _low_passed(torque_nm: FloatArray, sample_time_s: float) -> FloatArray | None:
     """The zero-phase low-pass of the torque (``None`` if too short or not finite).
 
     Padded by odd extension over three periods of the cutoff (``sosfiltfilt``'s
-    default of a few samples leaves start-up transients at both ends).
+    default of a few samples leaves start-up transients at both ends); the
+    filter is :func:`sbw_eval.metrics.feel.zero_phase_filter`, ``sosfiltfilt``'s
+    steps with the initial conditions solved once.
     """
     if torque_nm.size <= 30 or not np.all(np.isfinite(torque_nm)):
         return None
     if FEEL_CUTOFF_HZ >= 0.5 / sample_time_s:
         return torque_nm.copy()
     pad = min(torque_nm.size - 1, round(3.0 / (FEEL_CUTOFF_HZ * sample_time_s)))
-    out: FloatArray = sps.sosfiltfilt(_feel_filter(sample_time_s), torque_nm, padlen=pad)
-    return out
+    sos, zi = _feel_filter(sample_time_s)
+    return feel.zero_phase_filter(sos.copy(), zi, torque_nm, pad)
 
 
 def _on_centre(theta: FloatArray, omega: FloatArray, torque_lp: FloatArray) -> dict[str, float]:

@@ -225,3 +225,32 @@ def test_empty_window_names_argument(weave):
         steering_sensitivity_g_per_100deg(shifted, torque, window_deg=5.0)
     with pytest.raises(ParameterError, match="window_deg"):
         torque_gradient_nm_per_deg(angle, torque, rate, -1.0)
+
+
+@pytest.mark.parametrize("n", [2, 31, 1000, 4321])
+def test_the_zero_phase_filter_is_sosfiltfilt_with_its_initial_conditions_given(n):
+    """The same array as ``scipy.signal.sosfiltfilt``, bit for bit, with ``zi`` solved once."""
+    from scipy import signal as sps
+
+    from sbw_eval.metrics import feel
+    from sbw_eval.metrics.segments import _feel_filter
+
+    x = np.random.default_rng(n).standard_normal(n).cumsum()
+    designs = (
+        _feel_filter(0.001)[0].copy(),
+        feel._bandpass(5.0, 50.0, 1000.0).copy(),
+        sps.butter(4, 30.0, btype="highpass", fs=1000.0, output="sos"),
+    )
+    for sos in designs:
+        zi = sps.sosfilt_zi(sos)
+        for pad in sorted({0, 1, n - 1, min(n - 1, 27), min(n - 1, 600)}):
+            want = sps.sosfiltfilt(sos, x, padlen=pad)
+            np.testing.assert_array_equal(
+                feel.zero_phase_filter(sos, zi, x, pad), want, strict=True
+            )
+        strided = x[::3]  # a view, as a column of the samples is
+        pad = min(strided.size - 1, 5)
+        np.testing.assert_array_equal(
+            feel.zero_phase_filter(sos, zi, strided, pad), sps.sosfiltfilt(sos, strided, padlen=pad)
+        )
+    assert feel._bandpass_zi(5.0, 50.0, 1000.0).flags.writeable is False
