@@ -129,7 +129,15 @@ class SbwRoadEnv(SbwEnvBase, gym.Env[np.ndarray, np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        """Start an episode at the beginning of the road, wheel at rest."""
+        """Start an episode at the beginning of the road, wheel at rest.
+
+        With a seed, nothing of an earlier episode carries over: the episode
+        is the one a new env of the same arguments gives, value for value
+        (what lets a batch worker keep one env for its runs,
+        :func:`sbw_eval.batch.runner.env_for`; tested there).  The hands'
+        damping (:meth:`envs.ego.SbwEgo.set_hand_damping`) is a setting, not
+        an episode state: it stays as set.
+        """
         super().reset(seed=seed)
         opts, speed, theta0 = parse_reset_options(options, RESET_OPTIONS, self.speed_kph)
         speed_kph = float(speed if speed is not None else self.speed_kph)

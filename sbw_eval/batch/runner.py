@@ -9,6 +9,12 @@ episode's length), the per-decision values into one preallocated array, and
 the episode is scored after it ends (:mod:`sbw_eval.metrics.segments`, a
 column at a time).
 
+A process keeps the own-road env of its last run and resets it for the next
+run built from the same scenario but its seed (:func:`env_for`,
+:func:`reuse_key`): a batch worker's runs of a seed axis build their env once.
+A run on the kept env gives the tables a fresh env gives, value for value
+(``tests/sbw_eval/batch/test_env_reuse.py``).
+
 Containment of a plug-in controller: what the run prints goes to standard
 error (:func:`sbw_eval.stack.controllers.plugin.stdout_to_stderr`), and the
 run's wall time is checked after every driver decision against the
@@ -110,6 +116,74 @@ def make_env(scenario: Scenario) -> Any:
     return adapt(scenario)
 
 
+@dataclass(frozen=True)
+class _KeptEnv:
+    """The own-road env of the last run of this process, kept for the next run of its kind."""
+
+    key: str
+    env: Any
+    table: Any
+    """The steering-model table it was built with (a changed table file makes a new one)."""
+    hand_damping_nms_per_rad: float
+    """The hands' damping it was built with (a hands-off run sets it to 0)."""
+
+
+_KEPT: list[_KeptEnv] = []
+"""At most one kept env per process (:func:`env_for`)."""
+
+
+def reuse_key(scenario: Scenario) -> str | None:
+    """What an env kept for reuse must have been built from (``None``: never reused).
+
+    Only the own road's env (``sbw/Road-v0``) with built-in controller and
+    actuator is reused: its ``reset`` with a seed restores every state of an
+    episode (:class:`envs.road_env.SbwRoadEnv`, tested: a run on a reused
+    env gives the same history and segment table, value for value, as on a
+    fresh one).  A plug-in, whose code may keep state of its own, and the
+    highway-env and SUMO envs, whose simulations keep theirs, get a fresh env
+    every run.  The key is the whole resolved scenario but its seed (given
+    to ``reset``) and wall-time limit: runs that differ in anything else
+    (surface, speed, controller, driver, faults, duration, road) build
+    their own env.
+    """
+    if scenario.env != "road" or ":" in scenario.controller or ":" in scenario.actuator:
+        return None
+    return scenario.model_dump_json(exclude={"seed", "max_wall_s"})
+
+
+def env_for(scenario: Scenario) -> tuple[Any, bool]:
+    """The env of a run and whether it is kept for the next one (:func:`reuse_key`).
+
+    The env kept from this process's last run when it was built from the
+    same scenario (but the seed) and the same steering-model table, with the
+    hands' damping it was built with; else a new one (:func:`make_env`),
+    kept in place of the last one when its kind is reusable.  The caller
+    resets it with the scenario's seed, and lets it go
+    (:func:`release_env`) when its episode fails.
+    """
+    key = reuse_key(scenario)
+    if key is not None and _KEPT and _KEPT[0].key == key:
+        kept = _KEPT[0]
+        ego = kept.env.ego
+        if ego.config.steering_table() is kept.table:
+            if ego.hand_damping_nms_per_rad != kept.hand_damping_nms_per_rad:
+                ego.set_hand_damping(kept.hand_damping_nms_per_rad)
+            return kept.env, True
+    release_env()
+    env = make_env(scenario)
+    if key is None:
+        return env, False
+    ego = env.ego
+    _KEPT.append(_KeptEnv(key, env, ego.config.steering_table(), ego.hand_damping_nms_per_rad))
+    return env, True
+
+
+def release_env() -> None:
+    """Close and forget the kept env (after a failed episode, or to free it)."""
+    while _KEPT:
+        _KEPT.pop().env.close()
+
+
 def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:
     meta: dict[str, Any] = {
         "run_id": run_id,
@@ -151,9 +225,10 @@ def drive_episode(
 
     ``started_s`` (:func:`time.perf_counter`, default: now) is when the run
     began: its wall time is checked against ``scenario.max_wall_s`` after
-    every decision.  The end state's ``drive_cpu_s`` is the CPU time [s] of
-    the decision loop: the driver's decisions, the env's steps and the
-    record of each (not a table column).
+    every decision.  The env is :func:`env_for`'s (kept from the last run of
+    its kind, or new), reset with the scenario's seed.  The end state's
+    ``drive_cpu_s`` is the CPU time [s] of the decision loop: the driver's
+    decisions, the env's steps and the record of each (not a table column).
 
     Raises
     ------
@@ -161,7 +236,8 @@ def drive_episode(
         The run took longer than ``scenario.max_wall_s``.
     """
     started = time.perf_counter() if started_s is None else started_s
-    env = make_env(scenario)
+    env, kept = env_for(scenario)
+    ended = False
     try:
         rack_loop = rack_loop_verdict(env.ego.config, scenario.speed.start_kph / 3.6, scenario.name)
         driver = make_driver(scenario.driver.name, env.dt_s, **scenario.driver.params)
@@ -199,14 +275,10 @@ def drive_episode(
             k += 1
             _check_wall_time(scenario, started, float(info["time_s"]))
         drive_cpu_s = time.process_time() - loop_cpu_s
-        steps = pd.DataFrame(
-            {
-                **{c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)},
-                "segment_id": segment_ids,
-                "surface": surfaces,
-            },
-            columns=list(STEP_COLUMNS),
-        )
+        filled: dict[str, Any] = {c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)}
+        filled.update(segment_id=segment_ids, surface=surfaces)
+        # the columns handed over in their order (a frame told `columns=` reorders: dearer)
+        steps = pd.DataFrame({c: filled[c] for c in STEP_COLUMNS})
         history = EpisodeHistory(
             meta=_meta(scenario, run_id, driver),
             samples=spool,
@@ -238,9 +310,13 @@ def drive_episode(
             **({"policy": policy} if policy is not None else {}),
             "drive_cpu_s": drive_cpu_s,  # not in the episode row: RunResult.drive_cpu_s
         }
+        ended = True
         return history, end
     finally:
-        env.close()
+        if not kept:
+            env.close()
+        elif not ended:  # an episode that raised may leave its env in any state
+            release_env()
 
 
 def run_scenario(scenario: Scenario, run_id: str, surface: str = "") -> RunResult:
