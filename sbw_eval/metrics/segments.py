@@ -734,12 +734,12 @@ def _score_one(
     del motor, theta
     # estimator
     row.update(_estimator(history, first, end, k0 * dt))
-    last = samples[k1 - 1]
+    last = k1 - 1  # the four values read alone (a spool reads a whole sample column by column)
     row.update(
-        final_rho_d=float(last[K.O_RHO_D]),
-        final_rho_f=float(last[K.O_RHO_F]),
-        final_rho_k=float(last[K.O_RHO_K]),
-        final_gamma=float(last[K.O_GAMMA]),
+        final_rho_d=float(samples[last : last + 1, K.O_RHO_D][0]),
+        final_rho_f=float(samples[last : last + 1, K.O_RHO_F][0]),
+        final_rho_k=float(samples[last : last + 1, K.O_RHO_K][0]),
+        final_gamma=float(samples[last : last + 1, K.O_GAMMA][0]),
     )
     return row
 
