@@ -9,8 +9,8 @@ episode's length), the per-decision values into one preallocated array, and
 the episode is scored after it ends (:mod:`sbw_eval.metrics.segments`, a
 column at a time).
 
-A process keeps the own-road env of its last run and resets it for the next
-run built from the same scenario but its seed (:func:`env_for`,
+A process (each of its threads) keeps the own-road env of its last run and
+resets it for the next run built from the same scenario but its seed (:func:`env_for`,
 :func:`reuse_key`): a batch worker's runs of a seed axis build their env once.
 A run on the kept env gives the tables a fresh env gives, value for value
 (``tests/sbw_eval/batch/test_env_reuse.py``).
@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -118,7 +119,7 @@ def make_env(scenario: Scenario) -> Any:
 
 @dataclass(frozen=True)
 class _KeptEnv:
-    """The own-road env of the last run of this process, kept for the next run of its kind."""
+    """The own-road env of the last run of this thread, kept for the next run of its kind."""
 
     key: str
     env: Any
@@ -128,8 +129,22 @@ class _KeptEnv:
     """The hands' damping it was built with (a hands-off run sets it to 0)."""
 
 
-_KEPT: list[_KeptEnv] = []
-"""At most one kept env per process (:func:`env_for`)."""
+_HERE = threading.local()
+"""This thread's kept env (``kept``: a list of at most one, :func:`env_for`): two threads of a
+process never share one."""
+
+
+def _kept() -> list[_KeptEnv]:
+    kept: list[_KeptEnv] | None = getattr(_HERE, "kept", None)
+    if kept is None:
+        kept = _HERE.kept = []
+    return kept
+
+
+def kept_env() -> Any | None:
+    """The env this thread keeps for its next run (``None``: none)."""
+    kept = _kept()
+    return kept[0].env if kept else None
 
 
 def reuse_key(scenario: Scenario) -> str | None:
@@ -154,7 +169,7 @@ def reuse_key(scenario: Scenario) -> str | None:
 def env_for(scenario: Scenario) -> tuple[Any, bool]:
     """The env of a run and whether it is kept for the next one (:func:`reuse_key`).
 
-    The env kept from this process's last run when it was built from the
+    The env kept from this thread's last run when it was built from the
     same scenario (but the seed) and the same steering-model table, with the
     hands' damping it was built with; else a new one (:func:`make_env`),
     kept in place of the last one when its kind is reusable.  The caller
@@ -162,8 +177,9 @@ def env_for(scenario: Scenario) -> tuple[Any, bool]:
     (:func:`release_env`) when its episode fails.
     """
     key = reuse_key(scenario)
-    if key is not None and _KEPT and _KEPT[0].key == key:
-        kept = _KEPT[0]
+    here = _kept()
+    if key is not None and here and here[0].key == key:
+        kept = here[0]
         ego = kept.env.ego
         if ego.config.steering_table() is kept.table:
             if ego.hand_damping_nms_per_rad != kept.hand_damping_nms_per_rad:
@@ -174,14 +190,15 @@ def env_for(scenario: Scenario) -> tuple[Any, bool]:
     if key is None:
         return env, False
     ego = env.ego
-    _KEPT.append(_KeptEnv(key, env, ego.config.steering_table(), ego.hand_damping_nms_per_rad))
+    here.append(_KeptEnv(key, env, ego.config.steering_table(), ego.hand_damping_nms_per_rad))
     return env, True
 
 
 def release_env() -> None:
     """Close and forget the kept env (after a failed episode, or to free it)."""
-    while _KEPT:
-        _KEPT.pop().env.close()
+    here = _kept()
+    while here:
+        here.pop().env.close()
 
 
 def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:

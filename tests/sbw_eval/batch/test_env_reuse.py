@@ -49,7 +49,7 @@ CASES = [
 def _drive(scenario):
     history, end = runner.drive_episode(scenario, "r")
     end.pop("drive_cpu_s")
-    return history, end, runner._KEPT[0].env
+    return history, end, runner.kept_env()
 
 
 def _assert_same(fresh, reused):
@@ -103,18 +103,18 @@ def test_only_runs_of_the_same_kind_share_an_env():
     assert runner.reuse_key(highway) is None
     runner.release_env()
     runner.drive_episode(base, "a")
-    first = runner._KEPT[0].env
+    first = runner.kept_env()
     runner.drive_episode(substitute(unfilled, surface="wet"), "b")  # another kind: a new env
-    assert runner._KEPT[0].env is not first and len(runner._KEPT) == 1
+    assert runner.kept_env() is not first
     runner.release_env()
-    assert runner._KEPT == []
+    assert runner.kept_env() is None
 
 
 def test_an_episode_that_raises_lets_its_env_go(monkeypatch):
     scenario = _scenario("road_surface.toml", 0.2, surface="dry")
     runner.release_env()
     runner.drive_episode(scenario, "a")
-    kept = runner._KEPT[0].env
+    kept = runner.kept_env()
     closed = []
     monkeypatch.setattr(kept, "close", lambda: closed.append(True))
 
@@ -124,7 +124,29 @@ def test_an_episode_that_raises_lets_its_env_go(monkeypatch):
     monkeypatch.setattr(kept, "step", fail)
     with pytest.raises(RuntimeError, match="a step failed"):
         runner.drive_episode(scenario, "b")
-    assert runner._KEPT == [] and closed == [True]
+    assert runner.kept_env() is None and closed == [True]
     runner.drive_episode(scenario, "c")  # a fresh env again
-    assert runner._KEPT[0].env is not kept
+    assert runner.kept_env() is not kept
+    runner.release_env()
+
+
+def test_two_threads_never_share_a_kept_env():
+    import threading
+
+    scenario = _scenario("road_surface.toml", 0.2, surface="dry")
+    runner.release_env()
+    runner.drive_episode(scenario, "a")
+    mine, theirs = runner.kept_env(), []
+
+    def other():
+        theirs.append(runner.kept_env())
+        runner.drive_episode(scenario, "b")
+        theirs.append(runner.kept_env())
+        runner.release_env()
+
+    thread = threading.Thread(target=other)
+    thread.start()
+    thread.join()
+    assert theirs[0] is None and theirs[1] is not None and theirs[1] is not mine
+    assert runner.kept_env() is mine
     runner.release_env()
