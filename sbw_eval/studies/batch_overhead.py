@@ -2,10 +2,11 @@
 
 Runs of one simulated second on the own road (``road_surface`` on a dry
 road, one seed each), so that what is measured is what the engine does per
-run — build the scenario and its env, reset, drive 50 decisions, score the
-segments, write the segment table and the history (two parquet files,
-each ``fsync``-ed and renamed) and the run record — rather than the
-simulation.
+run — build the scenario, reset the env (built once per worker for runs
+that differ only in their seed, as these do: :func:`sbw_eval.batch.runner.env_for`),
+drive 50 decisions, score the segments, write the segment table and the
+history (two parquet files, each ``fsync``-ed and renamed) and the run
+record — rather than the simulation.
 
 * ``batch_overhead_cpu_ms_per_run``: process CPU time per run of that
   work as a local-engine worker does it (:func:`sbw_eval.batch.task.execute_run`
