@@ -17,6 +17,29 @@ from scenarios.sweep import Run
 
 _BLAS_THREADS: list[Any] = []
 """The :func:`threadpoolctl.threadpool_limits` of this worker process, once set."""
+_SETTLED: list[bool] = []
+"""Whether this process's objects have been moved out of the collector's reach (once)."""
+
+
+def _settle_after_first_run() -> None:
+    """After a process's first run, freeze what it holds out of the cyclic collector (once).
+
+    By then the worker has imported everything a run needs and built its
+    per-process caches (compiled kernels, filter designs, the kept env):
+    some 200,000 long-lived objects.  Left in the collector's oldest
+    generation, they are scanned by every full collection, which a run's
+    allocations trigger every few dozen runs — about 100 ms each, 2–3 ms
+    per one-second run on average (docs/batch-engine.md).  :func:`gc.freeze`
+    after one full collection moves them to the permanent generation; they
+    are still freed by reference counting, and everything a later run
+    allocates is collected as before.  The tables do not depend on it.
+    """
+    if not _SETTLED:
+        import gc
+
+        gc.collect()
+        gc.freeze()
+        _SETTLED.append(True)
 
 
 def _one_blas_thread() -> None:
@@ -91,6 +114,7 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
             "rows": segments.num_rows,
         },
     }  # fmt: skip
+    _settle_after_first_run()
     return {"run_id": run_id, "episode": result.episode, "wall_s": result.wall_s,
             "drive_cpu_s": result.drive_cpu_s, "files": files}  # fmt: skip
 

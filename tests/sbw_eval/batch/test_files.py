@@ -51,3 +51,18 @@ def test_a_parquet_file_through_the_buffered_stream_has_the_bytes_of_one_written
     direct = (tmp_path / "direct.parquet").read_bytes()
     assert (tmp_path / "buffered.parquet").read_bytes() == direct
     assert digest == file_digest(tmp_path / "direct.parquet")
+
+
+def test_a_worker_freezes_its_objects_once_after_its_first_run(monkeypatch):
+    """The collector's full scans of the worker's long-lived objects stop after one run."""
+    import gc
+
+    from sbw_eval.batch import task
+
+    calls: list[str] = []
+    monkeypatch.setattr(task, "_SETTLED", [])
+    monkeypatch.setattr(gc, "collect", lambda *a: calls.append("collect") or 0)
+    monkeypatch.setattr(gc, "freeze", lambda: calls.append("freeze"))
+    task._settle_after_first_run()
+    task._settle_after_first_run()
+    assert calls == ["collect", "freeze"]
