@@ -8,6 +8,7 @@ applies to the hand wheel [N·m].  Environments take actions normalised to
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -27,7 +28,11 @@ class Driver(Protocol):
 
 
 def to_action(torque_nm: float, max_torque_nm: float) -> np.ndarray:
-    """The env action for a torque: ``torque / max_torque`` clipped to [-1, 1]."""
-    if not np.isfinite(torque_nm):
+    """The env action for a torque: ``torque / max_torque`` clipped to [-1, 1].
+
+    Called once per decision: plain float arithmetic (the value of
+    ``np.clip`` for a finite float, without numpy's scalar dispatch).
+    """
+    if not math.isfinite(torque_nm):
         raise ParameterError("torque_nm", f"must be finite, got {torque_nm}")
-    return np.array([np.clip(torque_nm / max_torque_nm, -1.0, 1.0)], dtype=np.float32)
+    return np.array([min(1.0, max(-1.0, torque_nm / max_torque_nm))], dtype=np.float32)
