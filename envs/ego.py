@@ -295,20 +295,120 @@ def _truth_add(out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.nd
     acc[_T_RATIO] = _solve_ratio(acc[:9].reshape(3, 3), acc[9:12], params[2])
 
 
-@njit
+_JACOBI_SWEEPS = 30
+"""Most cyclic Jacobi sweeps of :func:`_symmetric_eigenvalues_3` (a 3×3 needs 4-6)."""
+_EPS = float(np.finfo(np.float64).eps)
+"""The float64 machine epsilon [-]."""
+
+
+@exact_njit
+def _symmetric_eigenvalues_3(b: np.ndarray, eig: np.ndarray) -> None:
+    """Eigenvalues of the symmetric 3×3 ``b`` by cyclic Jacobi rotations, into ``eig``.
+
+    Plain loops instead of LAPACK's ``dsyevd`` (what ``numpy.linalg.eigvalsh``
+    calls): no LAPACK to compile or to differ between machines.  Each
+    rotation zeroes one off-diagonal element (Rutishauser's form,
+    ``t = sgn θ / (|θ| + √(θ² + 1))``, ``θ = (b_qq − b_pp) / 2 b_pq``); the
+    sweeps stop when every off-diagonal element is below the rounding of
+    its diagonal pair, which for a positive definite matrix with a unit
+    diagonal gives the small eigenvalues to a relative accuracy of about
+    ``ε · cond`` (Demmel and Veselić), as good as LAPACK's.  ``b`` is
+    left untouched.
+    """
+    w = b.copy()
+    eps = _EPS
+    for _ in range(_JACOBI_SWEEPS):
+        rotated = False
+        for k in range(3):  # the pairs (0, 1), (0, 2), (1, 2)
+            p, q = k // 2, 1 + (k + 1) // 2
+            apq = w[p, q]
+            if apq == 0.0 or abs(apq) <= eps * np.sqrt(abs(w[p, p] * w[q, q])):
+                w[p, q] = w[q, p] = 0.0
+                continue
+            rotated = True
+            theta = (w[q, q] - w[p, p]) / (2.0 * apq)
+            if abs(theta) > 1e150:
+                t = 0.5 / theta
+            else:
+                t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta < 0.0:
+                    t = -t
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            w[p, p] -= t * apq
+            w[q, q] += t * apq
+            w[p, q] = w[q, p] = 0.0
+            r = 3 - p - q
+            arp, arq = w[r, p], w[r, q]
+            w[r, p] = w[p, r] = c * arp - s * arq
+            w[r, q] = w[q, r] = s * arp + c * arq
+        if not rotated:
+            break
+    for i in range(3):
+        eig[i] = w[i, i]
+
+
+@exact_njit
+def _solve_3(a: np.ndarray, c: np.ndarray, x: np.ndarray) -> None:
+    """``x`` of ``a x = c`` (3×3) by Gaussian elimination with partial pivoting.
+
+    The algorithm of LAPACK's ``dgesv`` (what ``numpy.linalg.solve``
+    calls), written out for 3×3: the results agree with it to rounding
+    (a few ulps times the condition number).  ``a`` and ``c`` are left
+    untouched; a zero pivot gives inf/NaN, as a singular ``a`` does.
+    """
+    m = a.copy()
+    y = c.copy()
+    for k in range(2):
+        piv = k
+        for i in range(k + 1, 3):
+            if abs(m[i, k]) > abs(m[piv, k]):
+                piv = i
+        if piv != k:
+            for j in range(3):
+                m[k, j], m[piv, j] = m[piv, j], m[k, j]
+            y[k], y[piv] = y[piv], y[k]
+        for i in range(k + 1, 3):
+            f = m[i, k] / m[k, k]
+            for j in range(k + 1, 3):
+                m[i, j] -= f * m[k, j]
+            y[i] -= f * y[k]
+    for i in range(2, -1, -1):
+        acc = y[i]
+        for j in range(i + 1, 3):
+            acc -= m[i, j] * x[j]
+        x[i] = acc / m[i, i]
+
+
+@exact_njit
 def _solve_ratio(a: np.ndarray, c: np.ndarray, max_condition: float) -> float:
     """Third unknown of ``a x = c``, or NaN when the scaled ``a`` is worse than ``max_condition``.
 
     ``a`` is symmetric positive semi-definite, so its 2-norm condition number
     is the ratio of its extreme eigenvalues (what ``numpy.linalg.cond``
-    returns), taken after scaling rows and columns to a unit diagonal.
+    returns), taken after scaling rows and columns to a unit diagonal.  The
+    eigenvalues (:func:`_symmetric_eigenvalues_3`) and the solve
+    (:func:`_solve_3`) are written out for 3×3 rather than taken from
+    LAPACK (numba's LAPACK bindings cost seconds of compile in every fresh
+    clone and their results depend on the BLAS kernel the machine picks).
     """
-    d = np.sqrt(np.maximum(np.diag(a), 1e-300))
-    scaled = a / np.outer(d, d)
-    eig = np.abs(np.linalg.eigvalsh(scaled))
-    if eig.min() <= 0.0 or eig.max() / eig.min() > max_condition:
+    scaled = np.empty((3, 3))
+    d = np.empty(3)
+    for i in range(3):
+        d[i] = np.sqrt(max(a[i, i], 1e-300))
+    for i in range(3):
+        for j in range(3):
+            scaled[i, j] = a[i, j] / (d[i] * d[j])
+    eig = np.empty(3)
+    _symmetric_eigenvalues_3(scaled, eig)
+    lo = hi = abs(eig[0])
+    for i in range(1, 3):
+        lo, hi = min(lo, abs(eig[i])), max(hi, abs(eig[i]))
+    if lo <= 0.0 or hi / lo > max_condition:
         return np.nan
-    return np.linalg.solve(a, c)[2]
+    x = np.empty(3)
+    _solve_3(a, c, x)
+    return x[2]
 
 
 _STATE_TO_OUT = (

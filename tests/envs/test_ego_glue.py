@@ -5,7 +5,15 @@ from collections import deque
 import numpy as np
 import pytest
 
-from envs.ego import RunningTruth, SbwEgo, _regression_sums, _solve_ratio, front_axle_arc_m
+from envs.ego import (
+    RunningTruth,
+    SbwEgo,
+    _regression_sums,
+    _solve_3,
+    _solve_ratio,
+    _symmetric_eigenvalues_3,
+    front_axle_arc_m,
+)
 from envs.road_env import SbwRoadEnv
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, MAX_CONDITION
@@ -96,3 +104,56 @@ def test_fast_action_path_still_rejects_non_finite(bad):
     env.reset(seed=0)
     with pytest.raises(ParameterError, match="action"):
         env.step(bad)
+
+
+def _random_normal_matrix(rng: np.random.Generator, condition: float) -> np.ndarray:
+    """A symmetric positive definite 3×3 of the given scaled condition, badly scaled."""
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    lam = np.array([1.0, condition ** rng.uniform(0.0, 1.0), condition]) / condition
+    b = (q * lam) @ q.T
+    scale = 10.0 ** rng.uniform(-4.0, 4.0, 3)
+    return (b + b.T) / 2.0 * np.outer(scale, scale)
+
+
+@pytest.mark.parametrize("log_condition", [0.0, 2.0, 4.0, 5.5, 6.5, 8.0, 12.0])
+def test_the_written_out_3x3_eigenvalues_and_solve_agree_with_lapack(log_condition):
+    rng = np.random.default_rng(int(log_condition * 10))
+    for _ in range(300):
+        a = _random_normal_matrix(rng, 10.0**log_condition)
+        c = rng.normal(size=3) * np.sqrt(np.diag(a))
+        d = np.sqrt(np.diag(a))
+        scaled = a / np.outer(d, d)
+        want_eig = np.sort(np.linalg.eigvalsh(scaled))
+        got_eig = np.empty(3)
+        _symmetric_eigenvalues_3(scaled, got_eig)
+        assert np.allclose(np.sort(got_eig), want_eig, rtol=0.0, atol=1e-14 * want_eig[-1])
+        got_x, want_x = np.empty(3), np.linalg.solve(a, c)
+        _solve_3(a, c, got_x)
+        condition = np.linalg.cond(scaled)
+        assert np.allclose(
+            got_x * d, want_x * d, rtol=0.0, atol=1e-14 * condition * np.abs(want_x * d).max()
+        )
+        # the solve/hold decision of the former numpy.linalg version, away from its edge
+        eig = np.abs(want_eig)
+        hold = eig.min() <= 0.0 or eig.max() / eig.min() > MAX_CONDITION
+        ratio = _solve_ratio(a, c, MAX_CONDITION)
+        if abs(np.log(condition / MAX_CONDITION)) > 1e-6:
+            assert np.isnan(ratio) == hold
+        if not hold:
+            assert abs(ratio - want_x[2]) <= 1e-14 * condition * np.abs(want_x * d).max() / d[2]
+
+
+def test_a_well_conditioned_ratio_is_lapacks_to_1e_12():
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        a = _random_normal_matrix(rng, 10.0 ** rng.uniform(0.0, 2.0))
+        c = rng.normal(size=3) * np.sqrt(np.diag(a))
+        want = np.linalg.solve(a, c)[2]
+        assert abs(_solve_ratio(a, c, MAX_CONDITION) - want) <= 1e-12 * abs(want)
+
+
+def test_a_singular_normal_matrix_is_held():
+    h = np.array([[1.0, 0.5, 2.0], [2.0, 1.0, 4.0], [-1.0, -0.5, -2.0]])  # rank 1
+    a = h.T @ h
+    assert np.isnan(_solve_ratio(a, np.ones(3), MAX_CONDITION))
+    assert np.isnan(_solve_ratio(np.zeros((3, 3)), np.zeros(3), MAX_CONDITION))
