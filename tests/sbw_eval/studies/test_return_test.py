@@ -22,10 +22,12 @@ def test_rendering_costs_between_zero_and_25_percent(result):
     assert 1.0 <= d["remaining_angle_ratio"] <= 1.25
 
 
+@pytest.mark.slow  # the fixture runs the hand-wheel loop (a kernel of its own)
 def test_gamma_choice_is_passive(result):
     assert result.gamma_choice.result.passive
 
 
+@pytest.mark.slow  # the fixture runs the hand-wheel loop (a kernel of its own)
 def test_overshoot_grows_with_release_angle(result):
     rel = result.releases[result.releases["model"] == "target"].sort_values("release_deg")
     assert rel["overshoot_deg"].is_monotonic_increasing
