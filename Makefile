@@ -2,9 +2,10 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,299 of 1,767), and nothing else (no ruff, no mypy,
-#               no docs build); on 2 shared cores 104-117 s of CPU from a fresh clone (numba compiles
-#               the serial kernel and the env glue), 58 s warm (docs/testing.md)
+#   make test-fast  the tests not marked slow (1,325 of 1,797), and nothing else (no ruff, no mypy,
+#               no docs build); on 2 shared cores at a load of 1-3, 89-102 s of CPU and 95-103 s wall
+#               from a fresh clone (numba compiles the serial kernel and the env glue), 54 s warm
+#               (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
