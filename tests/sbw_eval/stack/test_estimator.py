@@ -175,6 +175,7 @@ def test_rack_signals_compose_sensor_functions():
     assert fd_prev == pytest.approx(w_fd[-1])
 
 
+@pytest.mark.slow  # 0.7-1.4 s of CPU warm per ratio
 @pytest.mark.parametrize("ratio", [0.6, 1.0])
 def test_estimate_converges_on_known_linear_rack(ratio):
     df = synthetic_drive(ratio, seed=100 + int(ratio * 10))
@@ -204,6 +205,7 @@ def test_wet_reads_below_dry():
     assert dry - wet == pytest.approx(0.4, abs=0.05)
 
 
+@pytest.mark.slow  # 0.7 s of CPU warm
 def test_estimated_inertia_mode_also_converges():
     p = EstimatorParams(estimate_inertia=True)
     out = estimate_offline(synthetic_drive(0.8, seed=5, noise_nm=0.05), params=p)
