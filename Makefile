@@ -2,8 +2,8 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,325 of 1,797), and nothing else (no ruff, no mypy,
-#               no docs build); on 2 shared cores at a load of 1-3, 89-102 s of CPU and 95-103 s wall
+#   make test-fast  the tests not marked slow (1,322 of 1,797), and nothing else (no ruff, no mypy,
+#               no docs build); on 2 shared cores at a load of 1-3, 89-102 s of CPU and 90-103 s wall
 #               from a fresh clone (numba compiles the serial kernel and the env glue), 54 s warm
 #               (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
