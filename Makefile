@@ -2,7 +2,7 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,322 of 1,797), and nothing else (no ruff, no mypy,
+#   make test-fast  the tests not marked slow (1,343 of 1,818), and nothing else (no ruff, no mypy,
 #               no docs build); on 2 shared cores at a load of 1-3, 89-102 s of CPU and 90-103 s wall
 #               from a fresh clone (numba compiles the serial kernel and the env glue), 54 s warm
 #               (docs/testing.md)
