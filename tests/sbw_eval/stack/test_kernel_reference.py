@@ -165,10 +165,11 @@ def kernel_run(config: SbwConfig, inputs: SbwInputs, serial: bool, calls: int) -
     edges = np.linspace(0, inp.shape[1], calls + 1).astype(int)
     for start, stop in itertools.pairwise(edges):
         part = np.zeros((1, stop - start, K.N_OUT))
-        run(
-            cfg, np.ascontiguousarray(inp[:, start:stop]), state, grid, a_full, b_full, scalars,
-            gammas, ef, effd, part,
-        )  # fmt: skip
+        run(*K.KernelArrays(
+            cfg=cfg, inputs=np.ascontiguousarray(inp[:, start:stop]), state=state, grid_kph=grid,
+            a_table=a_full, b_table=b_full, model_scalars=scalars, gammas=gammas, ef=ef,
+            effd=effd, out=part,
+        ))  # fmt: skip
         out[:, start:stop] = part
     return out
 

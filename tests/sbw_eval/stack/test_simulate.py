@@ -192,7 +192,11 @@ def test_kernel_state_carries_over_between_calls():
     grid, a, b, sc = model_arrays(table)
     row = cfg.config_row(table)[None]
     g, ef, effd = gamma_tables(cfg.sensor, cfg.bounds)
-    tabs = (grid, a, b, sc, g, ef[None], effd[None])
+    tabs = {"grid_kph": grid, "a_table": a, "b_table": b, "model_scalars": sc, "gammas": g,
+            "ef": ef[None], "effd": effd[None]}  # fmt: skip
+
+    def call(inputs: np.ndarray, state: np.ndarray, out: np.ndarray) -> None:
+        K.run_sbw(*K.KernelArrays(cfg=row, inputs=inputs, state=state, out=out, **tabs))
 
     def fresh():
         st = np.zeros((1, K.N_KSTATE))
@@ -201,12 +205,12 @@ def test_kernel_state_carries_over_between_calls():
 
     whole = np.zeros((1, 2000, K.N_OUT))
     st = fresh()
-    K.run_sbw(row, inp, st, *tabs, whole)
+    call(inp, st, whole)
     parts = np.zeros((1, 2000, K.N_OUT))
     st2 = fresh()
     for lo in (0, 1000):
         chunk = np.zeros((1, 1000, K.N_OUT))
-        K.run_sbw(row, np.ascontiguousarray(inp[:, lo : lo + 1000]), st2, *tabs, chunk)
+        call(np.ascontiguousarray(inp[:, lo : lo + 1000]), st2, chunk)
         parts[:, lo : lo + 1000] = chunk
     np.testing.assert_array_equal(parts, whole)
     np.testing.assert_array_equal(st2, st)
