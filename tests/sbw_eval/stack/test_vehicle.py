@@ -64,6 +64,7 @@ def test_linear_tyre_can_be_swapped_in_and_matches_the_linear_gain_tighter():
     assert abs(r_lin / delta - gain) < abs(r_brush / delta - gain)
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_steady_state_rack_load_is_total_trail_times_front_force_over_ratio():
     delta, speed = 0.002, 20.0
     last = settle(delta, speed).iloc[-1]
@@ -81,6 +82,7 @@ def test_steady_state_rack_load_is_total_trail_times_front_force_over_ratio():
     )
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_wheel_goes_light_on_ice():
     # same steer, 20 m/s: lateral acceleration barely drops, the rack load collapses
     dry = settle(0.0078, 20.0, mu=0.85).iloc[-1]
@@ -93,6 +95,7 @@ def test_wheel_goes_light_on_ice():
     assert abs(ice["fy_front_n"]) <= 0.1 * P.static_axle_loads_n()[0]
 
 
+@pytest.mark.slow  # compiles the closure-built vehicle_step (~4 s, not cached)
 def test_standstill_steps_are_finite_and_load_free():
     state = np.array([1.0, 2.0, 0.3, 0.5, 0.2])  # moving state, then the car stands still
     p = P.as_array()
@@ -111,6 +114,7 @@ def test_standstill_steps_are_finite_and_load_free():
     assert np.array_equal(state, [1.0, 2.0, 0.3, 0.5, 0.2])
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_standstill_history_through_the_runner():
     df = simulate_vehicle(np.linspace(0.0, 0.5, 2000), 0.0, 0.85)
     assert np.all(np.isfinite(df.to_numpy()))
@@ -118,6 +122,7 @@ def test_standstill_history_through_the_runner():
     assert np.all(df[["x_m", "y_m", "psi_rad"]].to_numpy() == 0.0)
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_pull_away_from_standstill_is_smooth_through_the_blend():
     n = 6000
     speed = np.linspace(0.0, 6.0, n)
@@ -135,6 +140,7 @@ def test_pull_away_from_standstill_is_smooth_through_the_blend():
     )
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_result_converges_with_substep_length():
     t = np.arange(3000) * 1e-3
     delta = 0.03 * np.sin(2 * np.pi * 0.5 * t)
@@ -150,6 +156,7 @@ def test_result_converges_with_substep_length():
     np.testing.assert_allclose(x10, x1, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow  # simulate_vehicle compiles the closure-built run_vehicle (~7 s, not cached)
 def test_table_columns():
     df = simulate_vehicle(np.zeros(5), 10.0, 0.85)
     assert list(df.columns) == ["time_s", "delta_rad", "speed_mps", "mu", *STATE_NAMES, *OUT_NAMES]
