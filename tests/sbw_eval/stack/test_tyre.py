@@ -34,12 +34,13 @@ def test_force_never_exceeds_friction_limit_and_reaches_it_at_full_sliding(mu):
     alphas = np.linspace(-math.pi, math.pi, 20001)
     a_sl = sliding_slip_angle(FZ, mu, C)
     assert a_sl == pytest.approx(math.atan(3 * mu * FZ / C))
-    for a in alphas:
-        fy, mz = tyre_forces(float(a), FZ, mu, C, T0)
-        assert abs(fy) <= mu * FZ * (1 + 1e-12)
-        if abs(a) >= a_sl:
-            assert abs(fy) == pytest.approx(mu * FZ, rel=1e-12)
-            assert mz == 0.0
+    fy, mz = np.array([tyre_forces(float(a), FZ, mu, C, T0) for a in alphas]).T
+    assert np.all(np.abs(fy) <= mu * FZ * (1 + 1e-12))
+    sliding = np.abs(alphas) >= a_sl
+    assert sliding.any()
+    # pytest.approx(mu·FZ, rel=1e-12) at every sliding angle, as one array comparison
+    assert np.all(np.abs(np.abs(fy[sliding]) - mu * FZ) <= 1e-12 * mu * FZ)
+    assert np.all(mz[sliding] == 0.0)
     # continuous at the sliding limit
     fy_below, mz_below = tyre_forces(a_sl * (1 - 1e-7), FZ, mu, C, T0)
     assert abs(fy_below) == pytest.approx(mu * FZ, rel=1e-6)
