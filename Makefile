@@ -2,10 +2,9 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,343 of 1,818), and nothing else (no ruff, no mypy,
-#               no docs build); on 2 shared cores at a load of 1-3, 89-102 s of CPU and 90-103 s wall
-#               from a fresh clone (numba compiles the serial kernel and the env glue), 54 s warm
-#               (docs/testing.md)
+#   make test-fast  the tests not marked slow (1,336 of 1,818), and nothing else (no ruff, no mypy,
+#               no docs build); on 2 cores about 91 s wall from a fresh clone (numba compiles the
+#               serial kernel and the env glue: about 46 s of it), 45 s warm (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
