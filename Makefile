@@ -2,7 +2,7 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,336 of 1,818), and nothing else (no ruff, no mypy,
+#   make test-fast  the tests not marked slow (1,317 of 1,797), and nothing else (no ruff, no mypy,
 #               no docs build); on 2 cores about 91 s wall from a fresh clone (numba compiles the
 #               serial kernel and the env glue: about 46 s of it), 45 s warm (docs/testing.md)
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
