@@ -3,8 +3,8 @@
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
 #   make test-fast  the tests not marked slow (1,317 of 1,797), and nothing else (no ruff, no mypy,
-#               no docs build); on 2 cores about 91 s wall from a fresh clone (numba compiles the
-#               serial kernel and the env glue: about 46 s of it), 45 s warm (docs/testing.md)
+#               no docs build), in FAST_WORKERS processes (pytest-xdist; default 2, FAST_WORKERS=0
+#               runs them in this process); figures from a fresh clone in docs/testing.md
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
 #   make docs   builds the documentation site into site/ (results pages from $(DEMO_OUT))
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
@@ -12,6 +12,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_OUT ?= demo_out
+FAST_WORKERS ?= 2
 
 .PHONY: demo test test-fast format venv lint docs clean
 
@@ -41,7 +42,7 @@ test: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir build/site-check
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -m "not slow" -n $(FAST_WORKERS)
 
 format: $(STAMP)
 	$(BIN)/ruff format .
