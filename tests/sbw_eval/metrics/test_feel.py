@@ -245,12 +245,36 @@ def test_the_zero_phase_filter_is_sosfiltfilt_with_its_initial_conditions_given(
         zi = sps.sosfilt_zi(sos)
         for pad in sorted({0, 1, n - 1, min(n - 1, 27), min(n - 1, 600)}):
             want = sps.sosfiltfilt(sos, x, padlen=pad)
-            np.testing.assert_array_equal(
-                feel.zero_phase_filter(sos, zi, x, pad), want, strict=True
-            )
+            got = feel.zero_phase_filter(sos, zi, x, pad)
+            np.testing.assert_array_equal(got, want, strict=True)
+            assert got.tobytes() == want.tobytes()  # bit for bit, signed zeros included
         strided = x[::3]  # a view, as a column of the samples is
         pad = min(strided.size - 1, 5)
         np.testing.assert_array_equal(
             feel.zero_phase_filter(sos, zi, strided, pad), sps.sosfiltfilt(sos, strided, padlen=pad)
         )
     assert feel._bandpass_zi(5.0, 50.0, 1000.0).flags.writeable is False
+
+
+_INTERPRETED_FILTER = """
+import numpy as np
+from scipy import signal as sps
+from sbw_eval.metrics import feel
+rng = np.random.default_rng(7)
+for order, band, kind in ((4, 5.0, "lowpass"), (4, [5.0, 50.0], "bandpass"), (3, 80.0, "highpass")):
+    sos = sps.butter(order, band, btype=kind, fs=1000.0, output="sos")
+    x = rng.standard_normal(777).cumsum()
+    got = feel.zero_phase_filter(sos, sps.sosfilt_zi(sos), x, 40)
+    assert got.tobytes() == sps.sosfiltfilt(sos, x, padlen=40).tobytes(), kind
+"""
+
+
+@pytest.mark.slow
+def test_the_zero_phase_filter_interpreted_is_sosfiltfilt_too():
+    """With ``NUMBA_DISABLE_JIT=1`` the filter's loop runs as Python: the same bits."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+    subprocess.run([sys.executable, "-c", _INTERPRETED_FILTER], check=True, env=env)
