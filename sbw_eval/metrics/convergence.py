@@ -177,6 +177,11 @@ def convergence_time_s(
     floor = non_negative("abs_band", abs_band)
     s = _scored(time_s, estimate, truth, start_s)
     _require_samples(s, "convergence_time_s")
+    return _entry_time_s(s, width, floor)
+
+
+def _entry_time_s(s: _Scored, width: float, floor: float) -> float | None:
+    """:func:`convergence_time_s` of validated samples (its Notes)."""
     margin = np.abs(s.estimate - s.truth) - band_half_width(s.truth, width, floor)
     inside = margin <= 0.0
     if not inside[-1]:
@@ -251,6 +256,61 @@ def settled_convergence_time_s(
         target = finite("settled_truth", settled_truth)
     return convergence_time_s(
         time_s, estimate, target, band=REL_BAND, start_s=start_s, abs_band=ABS_BAND
+    )
+
+
+@dataclass(frozen=True)
+class SettledScores:
+    """The estimator's scores against one settled truth (:func:`settled_scores`)."""
+
+    convergence_time_s: float | None
+    """:func:`settled_convergence_time_s` [s] (``None``: outside the band at the end)."""
+    rmse: float
+    """:func:`rmse`, in the estimate's unit."""
+    bias: float
+    """:func:`bias`, in the estimate's unit."""
+    final_error: float
+    """:func:`final_error`, in the estimate's unit."""
+
+
+def settled_scores(
+    time_s: Any, estimate: Any, settled_truth: float, start_s: float | None = None
+) -> SettledScores:
+    """Convergence time, RMSE, bias and final error against one settled truth, at once.
+
+    The values of ``settled_convergence_time_s(time_s, estimate, settled_truth,
+    start_s, settled_truth)``, ``rmse``, ``bias`` and ``final_error`` of
+    ``(time_s, estimate, settled_truth, start_s)``, bit for bit (the same
+    operations), with the inputs validated once instead of four times (what
+    the segment scorer asks of every identifiable segment).
+
+    Parameters
+    ----------
+    time_s
+        Sample times, strictly increasing [s].
+    estimate
+        Estimated value per sample (finite).
+    settled_truth
+        The settled true value of the interval (finite).
+    start_s
+        Start of the scored interval [s]; ``None`` takes the first sample.
+
+    Raises
+    ------
+    ParameterError
+        As the four functions do (``settled_truth`` not finite, bad samples).
+    SimulationError
+        If no sample is at or after ``start_s``.
+    """
+    target = finite("settled_truth", settled_truth)
+    s = _scored(time_s, estimate, target, start_s)
+    _require_samples(s, "settled_scores")
+    error = s.estimate - s.truth
+    return SettledScores(
+        convergence_time_s=_entry_time_s(s, REL_BAND, ABS_BAND),
+        rmse=float(np.sqrt(np.mean(error**2))),
+        bias=float(np.mean(error)),
+        final_error=float(s.estimate[-1] - s.truth[-1]),
     )
 
 

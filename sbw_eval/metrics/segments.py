@@ -536,18 +536,12 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
         settled_true_stiffness_ratio=truth,
         final_estimated_stiffness_ratio=float(est[-1]),
     )
-    ct = _try(convergence.settled_convergence_time_s, t, est, truth, start_s, truth)
-    if ct is not None:
-        out["converged"] = True
-        out["convergence_time_s"] = ct
-    for key, fn in (
-        ("est_rmse", convergence.rmse),
-        ("est_bias", convergence.bias),
-        ("est_final_error", convergence.final_error),
-    ):
-        value = _try(fn, t, est, truth, start_s)
-        if value is not None:
-            out[key] = value
+    scores = _try(convergence.settled_scores, t, est, truth, start_s)  # validated once
+    if scores is not None:
+        if scores.convergence_time_s is not None:
+            out["converged"] = True
+            out["convergence_time_s"] = scores.convergence_time_s
+        out.update(est_rmse=scores.rmse, est_bias=scores.bias, est_final_error=scores.final_error)
     if abs(truth) >= convergence.ABS_BAND:
         out["estimate_error"] = out["est_final_error"] / truth
     return out

@@ -11,6 +11,7 @@ from sbw_eval.metrics.convergence import (
     final_error,
     rmse,
     settled_convergence_time_s,
+    settled_scores,
 )
 
 DT = 1e-3
@@ -184,3 +185,29 @@ def test_settled_convergence_from_a_step():
 def test_settled_truth_must_be_finite():
     with pytest.raises(ParameterError, match="settled_truth"):
         settled_convergence_time_s([0.0, 1.0], [1.0, 1.0], 1.0, settled_truth=math.inf)
+
+
+@pytest.mark.parametrize("case", range(40))
+def test_the_settled_scores_are_the_four_functions_bit_for_bit(case):
+    """One validation, the values of settled_convergence_time_s, rmse, bias and final_error."""
+    rng = np.random.default_rng(case)
+    n = int(rng.integers(1, 300))
+    t = np.cumsum(rng.uniform(0.01, 0.05, n))
+    truth = float(rng.choice([0.0, 0.01, rng.uniform(-0.5, 2.5)]))
+    est = truth + rng.standard_normal(n) * rng.choice([1e-3, 0.05, 0.5]) * np.exp(-t)
+    start = float(t[0] - rng.uniform(0.0, 0.1)) if case % 3 else float(t[min(n - 1, n // 2)])
+    got = settled_scores(t, est, truth, start)
+    assert got.convergence_time_s == settled_convergence_time_s(t, est, truth, start, truth)
+    for name, fn in (("rmse", rmse), ("bias", bias), ("final_error", final_error)):
+        want = fn(t, est, truth, start)
+        assert np.float64(getattr(got, name)).tobytes() == np.float64(want).tobytes(), name
+
+
+def test_the_settled_scores_reject_what_the_four_functions_reject():
+    t = np.arange(1.0, 6.0)
+    with pytest.raises(ParameterError, match="settled_truth"):
+        settled_scores(t, np.ones(5), math.nan)
+    with pytest.raises(ParameterError, match="start_s"):
+        settled_scores(t, np.ones(5), 1.0, start_s=9.0)
+    with pytest.raises(ParameterError, match="estimate"):
+        settled_scores(t, np.array([1.0, np.nan, 1.0, 1.0, 1.0]), 1.0)
