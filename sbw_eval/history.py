@@ -111,6 +111,22 @@ class EpisodeHistory:
         return np.repeat(self.steps[step_column].to_numpy(), self.samples_per_step)
 
 
+_STR_DTYPE = pd.Series([], dtype=str).dtype
+"""pandas' default text dtype (what ``astype(str)`` gives)."""
+
+
+def text_values(column: pd.Series) -> np.ndarray:
+    """``column.astype(str).to_numpy()``, without the copy when it is text already.
+
+    A step table's text columns are built in pandas' default text dtype, for
+    which ``astype(str)`` is a copy of the same values (half of the cost of
+    reading them, once per segment cut and once per stored history).
+    """
+    if column.dtype == _STR_DTYPE:
+        return column.to_numpy()
+    return column.astype(str).to_numpy()
+
+
 def _decimation(history: EpisodeHistory, rate_hz: float) -> int:
     """Samples per stored row at ``rate_hz`` (which must divide the sample rate)."""
     every = round(1.0 / (rate_hz * history.sample_time_s))
@@ -176,7 +192,7 @@ def _stored_columns(
         "speed_kph": 3.6 * col(K.O_SPEED),
         "lateral_acc_mps2": col(K.O_AY_),
         "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
-        "segment_id": steps["segment_id"].astype(str).to_numpy()[step_of],
+        "segment_id": text_values(steps["segment_id"])[step_of],
     }
 
 

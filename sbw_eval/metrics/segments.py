@@ -216,7 +216,7 @@ import pandas as pd
 from scipy import signal as sps
 
 from sbw_eval.errors import ParameterError, SbwError
-from sbw_eval.history import EpisodeHistory
+from sbw_eval.history import EpisodeHistory, text_values
 from sbw_eval.metrics import convergence, feel, identifiability
 from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg, summarize_motion
 from sbw_eval.stack import kernel as K
@@ -318,7 +318,7 @@ def cut_segments(history: EpisodeHistory) -> list[tuple[str, int, int]]:
         ``(segment_id, first_step, end_step_exclusive)`` in time order; a
         segment id that comes back after another is a new entry.
     """
-    ids = history.steps["segment_id"].astype(str).to_numpy()
+    ids = text_values(history.steps["segment_id"])
     if ids.size == 0:
         return []
     starts = np.concatenate(([0], np.flatnonzero(ids[1:] != ids[:-1]) + 1))
