@@ -3,7 +3,10 @@
 :func:`execute_run` runs one sweep row and stores its segment table and
 history atomically (:mod:`sbw_eval.batch.files`); the engine then writes its
 record (:mod:`sbw_eval.batch.records`).  :func:`payload` is what a worker is
-sent: plain JSON-able values, no objects of the batch process.
+sent: plain values and the run's resolved scenario, an immutable
+:class:`~scenarios.schema.Scenario` that the batch validated when it loaded the
+sweep (a user's file is validated once, there), so the worker does not validate
+it again.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import Any
 
 from sbw_eval.batch.files import atomic_write, write_parquet_file
 from sbw_eval.batch.layout import tmp_dir_of
+from scenarios.schema import Scenario
 from scenarios.sweep import Run
 
 _BLAS_THREADS: list[Any] = []
@@ -90,7 +94,9 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     out = Path(payload["out_dir"])
     tmp = tmp_dir_of(out)
     run_id = payload["run_id"]
-    scenario = scenario_from_dict(payload["scenario"], f"<run {run_id}>")
+    scenario = payload["scenario"]
+    if not isinstance(scenario, Scenario):  # its plain values (a dict): validated here
+        scenario = scenario_from_dict(scenario, f"<run {run_id}>")
     result = run_scenario(scenario, run_id, payload["surface"])
     rows: list[int] = []  # the stored history is written a row group at a time
     segments = result.segments_table()  # what result.segments.to_parquet(index=False) writes
@@ -120,10 +126,16 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 def payload(run: Run, out_dir: Path) -> dict[str, Any]:
-    """What a worker is sent for ``run``: its id, surface, resolved scenario, batch folder."""
+    """What a worker is sent for ``run``: its id, surface, resolved scenario, batch folder.
+
+    The scenario goes as the validated, frozen model the sweep was loaded into
+    (pickled with the task: no second validation in the worker, about 0.4 ms
+    of a one-second run, docs/batch-engine.md); :func:`execute_run` also takes
+    its plain values (``Scenario.model_dump(mode="json")``), which it validates.
+    """
     return {
         "run_id": run.run_id,
         "surface": run.surface,
-        "scenario": run.scenario.model_dump(mode="json"),
+        "scenario": run.scenario,
         "out_dir": str(out_dir),
     }
