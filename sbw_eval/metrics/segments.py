@@ -210,6 +210,7 @@ from collections.abc import Callable, Iterable, Iterator
 from functools import cache, lru_cache
 from typing import Any, TypeVar
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
@@ -221,6 +222,7 @@ from sbw_eval.metrics import convergence, feel, identifiability
 from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg, summarize_motion
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.energy import (
+    _shifted_rises,
     energy_bookkeeping,
     kinetic_energy,
     potential_energy,
@@ -424,16 +426,52 @@ def _min_quadratic_storage(base: FloatArray, q: FloatArray, k_high: float) -> fl
 
     The rise is a maximum of functions affine in ``K``, hence convex: each
     level of the nested grid keeps the cells either side of its best point.
+    The levels run in one compiled call (:func:`_storage_search`); ``base`` and
+    ``q`` (finite, one length) are whatever storage the caller scores.
     """
-    lo, hi = 0.0, k_high
-    best = 0.0
-    for _ in range(_STORAGE_GRID_LEVELS):
-        ks = np.linspace(lo, hi, _STORAGE_GRID_POINTS)
-        rise = shifted_rises(base, q, ks)
-        i = int(np.argmin(rise))
-        best = float(ks[i])
-        lo = float(ks[max(i - 1, 0)])
-        hi = float(ks[min(i + 1, ks.size - 1)])
+    return float(
+        _storage_search(
+            np.ascontiguousarray(base, dtype=np.float64),
+            np.ascontiguousarray(q, dtype=np.float64),
+            float(k_high),
+            _STORAGE_GRID_POINTS,
+            _STORAGE_GRID_LEVELS,
+        )
+    )
+
+
+@numba.njit(cache=True)  # no contraction (fastmath): the bits of NumPy's separate * and +
+def _storage_search(
+    base: FloatArray, q: FloatArray, k_high: float, points: int, levels: int
+) -> float:
+    """:func:`_min_quadratic_storage`'s nested grid, the same numbers as in NumPy.
+
+    Each level's grid is ``np.linspace(lo, hi, points)`` as NumPy computes it
+    (``i·step + lo`` with ``step = (hi − lo)/(points − 1)``, or ``(i/(points −
+    1))·(hi − lo) + lo`` when that step is zero, the last point ``hi``), its rises
+    :func:`sbw_eval.stack.energy.shifted_rises`' loop, its best point
+    ``np.argmin``'s (the first least, or the first NaN).
+    """
+    ks = np.empty(points)
+    rise = np.empty(points)
+    div = points - 1
+    lo, hi, best = 0.0, k_high, 0.0
+    for _ in range(levels):
+        delta = hi - lo
+        step = delta / div
+        for i in range(points):
+            ks[i] = ((i / div) * delta if step == 0.0 else i * step) + lo
+        ks[points - 1] = hi
+        _shifted_rises(base, q, ks, rise)
+        j = 0
+        for i in range(1, points):
+            if np.isnan(rise[j]):
+                break
+            if np.isnan(rise[i]) or rise[i] < rise[j]:
+                j = i
+        best = ks[j]
+        lo = ks[max(j - 1, 0)]
+        hi = ks[min(j + 1, points - 1)]
         if hi <= lo:
             break
     return best

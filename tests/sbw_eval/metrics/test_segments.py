@@ -592,3 +592,64 @@ def test_scoring_a_spooled_history_holds_a_few_columns():
     growth = _scoring_peak_mb(spooled(long)) - _scoring_peak_mb(spooled(short))
     # a few copies of one segment's column; the 17-point storage grid alone held 34
     assert growth < 8.0 * grown_column_mb
+
+
+def _storage_by_numpy(base, q, k_high, points=17, levels=7):
+    """The storage search as NumPy calls made it (the reference of the compiled one)."""
+    from sbw_eval.stack.energy import shifted_rises
+
+    lo, hi, best = 0.0, k_high, 0.0
+    for _ in range(levels):
+        ks = np.linspace(lo, hi, points)
+        i = int(np.argmin(shifted_rises(base, q, ks)))
+        best = float(ks[i])
+        lo, hi = float(ks[max(i - 1, 0)]), float(ks[min(i + 1, ks.size - 1)])
+        if hi <= lo:
+            break
+    return best
+
+
+@pytest.mark.parametrize("case", range(60))
+def test_the_compiled_storage_search_is_numpy_s_nested_grid_bit_for_bit(case):
+    from sbw_eval.metrics.segments import _min_quadratic_storage
+
+    rng = np.random.default_rng(case)
+    n = int(rng.integers(2, 3000))
+    theta = np.cumsum(rng.standard_normal(n)) * rng.choice([1e-6, 1e-3, 0.05])
+    motor = rng.standard_normal(n) * rng.choice([0.0, 1e-3, 2.0]) - rng.uniform(0, 30) * theta
+    work = np.concatenate(([0.0], np.cumsum(-motor[:-1] * np.diff(theta))))
+    q = 0.5 * theta * theta
+    amp = float(np.max(np.abs(theta)))
+    bounds = [4.0 * float(np.max(np.abs(motor))) / amp, 0.0, rng.uniform(0, 1e-300)]
+    if case % 10 == 0:
+        bounds += [math.inf, math.nan, 1e308]
+    for k_high in bounds:
+        with np.errstate(invalid="ignore"):  # an infinite bound: NaN in the grid, as compiled
+            want = _storage_by_numpy(work, q, k_high)
+        got = _min_quadratic_storage(work, q, k_high)
+        assert np.float64(got).tobytes() == np.float64(want).tobytes(), k_high
+
+
+@pytest.mark.slow
+def test_the_storage_search_interpreted_gives_the_same_stiffness():
+    """With ``NUMBA_DISABLE_JIT=1`` the search runs as Python: the same bits as compiled."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import numpy as np\n"
+        "from sbw_eval.metrics.segments import _min_quadratic_storage\n"
+        "rng = np.random.default_rng(3)\n"
+        "theta = np.cumsum(rng.standard_normal(900)) * 1e-3\n"
+        "q = 0.5 * theta * theta\n"
+        "work = np.concatenate(([0.0], np.cumsum(-(25.0 * theta[:-1]) * np.diff(theta))))\n"
+        "print(np.float64(_min_quadratic_storage(work, q, 100.0)).tobytes().hex())\n"
+    )
+    out = {}
+    for flag in ("0", "1"):
+        env = dict(os.environ, NUMBA_DISABLE_JIT=flag)
+        cmd = [sys.executable, "-c", script]
+        run = subprocess.run(cmd, check=True, env=env, capture_output=True)
+        out[flag] = run.stdout
+    assert out["0"] == out["1"] and out["0"].strip()
