@@ -151,7 +151,18 @@ class Table:
         """
         import pyarrow as pa
 
-        arrays = [_arrow_array(values[c.name], c.dtype) for c in self.columns]
+        # the float columns as slices of one arrow array (a few µs per column saved)
+        floats = [c.name for c in self.columns if c.dtype == "float64"]
+        rows = len(values[floats[0]]) if floats else 0
+        packed: dict[str, Any] = {}
+        if rows:
+            block = np.array([values[name] for name in floats], dtype=np.float64)
+            whole = pa.array(block.ravel(), from_pandas=True)  # NaN → null, as from_pandas
+            packed = {name: whole.slice(i * rows, rows) for i, name in enumerate(floats)}
+        arrays = [
+            packed[c.name] if c.name in packed else _arrow_array(values[c.name], c.dtype)
+            for c in self.columns
+        ]
         return pa.Table.from_arrays(arrays, schema=arrow_schema(self))
 
 
