@@ -15,8 +15,9 @@ from pathlib import Path
 
 from sbw_eval.batch.files import write_text
 
-COMPILED_SOURCE_DIRS = ("sbw_eval/stack", "envs")
-"""Packages (relative to the repository root) whose functions numba compiles and caches."""
+COMPILED_SOURCE_DIRS = ("sbw_eval/stack", "envs", "sbw_eval/metrics")
+"""Packages (relative to the repository root) whose functions numba compiles and caches
+(the scorer's storage search calls :mod:`sbw_eval.stack.energy`'s loop: another file)."""
 
 _ROOT = Path(__file__).resolve().parents[2]
 _STAMP = _ROOT / "sbw_eval" / "__pycache__" / "numba_sources.sha256"
@@ -65,8 +66,9 @@ def compile_before_fan_out() -> None:
     """Compile (or load) every per-decision compiled function once, in this process.
 
     Runs a 0.1 s own-road episode over gravel (the serial kernel, its state
-    set-up, the env glue, the running truth, the gravel filter) and the SUMO
-    lane helpers.  Run by the fork server (:mod:`sbw_eval.batch.warm`), whose
+    set-up, the env glue, the running truth, the gravel filter), the SUMO
+    lane helpers and the scorer's compiled loops (the zero-phase filter, the
+    storage search).  Run by the fork server (:mod:`sbw_eval.batch.warm`), whose
     workers inherit the code; before spawned workers, so that they find
     numba's disk cache warm and load the code instead of all compiling it at
     once.  numba writes a cache file under a temporary name and renames it,
@@ -87,6 +89,21 @@ def compile_before_fan_out() -> None:
         _, _, term, trunc, _ = env.step(zero)
         done = term or trunc
     compile_lane_helpers()
+    _compile_scorer()
+
+
+def _compile_scorer() -> None:
+    """Compile (or load) the segment scorer's loops on a few samples."""
+    import numpy as np
+    from scipy import signal as sps
+
+    from sbw_eval.metrics.feel import zero_phase_filter
+    from sbw_eval.metrics.segments import _min_quadratic_storage
+
+    sos = sps.butter(2, 0.1, output="sos")
+    zero_phase_filter(sos, sps.sosfilt_zi(sos), np.linspace(0.0, 1.0, 8), 3)
+    ramp = np.linspace(0.0, 1.0, 4)
+    _min_quadratic_storage(ramp, ramp, 1.0)
 
 
 PRELOAD_MODULES = (
