@@ -54,7 +54,9 @@ def atomic_write(
     return digest
 
 
-def atomic_write_bytes(path: Path, data: bytes, tmp_dir: Path | None = None) -> dict[str, Any]:
+def atomic_write_bytes(
+    path: Path, data: bytes | memoryview, tmp_dir: Path | None = None
+) -> dict[str, Any]:
     """Write ``data`` to ``path`` as :func:`atomic_write` does; its digest, from ``data``.
 
     The bytes are written with one ``write`` call (looped for a partial
@@ -99,6 +101,21 @@ def write_parquet_file(path: Path, write: Callable[[Any], Any]) -> None:
         pa.BufferedOutputStream(raw, PARQUET_BUFFER_BYTES) as sink,
     ):
         write(sink)
+
+
+def parquet_bytes(write: Callable[[Any], Any]) -> memoryview:
+    """What ``write(sink)`` writes to an in-memory pyarrow stream, as bytes (a view, not copied).
+
+    For a small file (a run's segment table, the history of a short run):
+    :func:`atomic_write_bytes` then writes it in one call and takes its digest
+    from memory, without opening it for writing through pyarrow and again to
+    read it back (about 0.2 ms per file of a one-second run; the same bytes).
+    """
+    import pyarrow as pa
+
+    sink = pa.BufferOutputStream()
+    write(sink)
+    return memoryview(sink.getvalue())
 
 
 def _tmp_name(path: Path, tmp_dir: Path | None) -> Path:

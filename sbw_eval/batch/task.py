@@ -14,11 +14,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sbw_eval.batch.files import atomic_write, write_parquet_file
+from sbw_eval.batch.files import (
+    atomic_write,
+    atomic_write_bytes,
+    parquet_bytes,
+    write_parquet_file,
+)
 from sbw_eval.batch.layout import tmp_dir_of
 from scenarios.schema import Scenario
 from scenarios.sweep import Run
 
+_IN_MEMORY_HISTORY_SAMPLES = 20_000
+"""Most kernel samples of a history whose stored file is built in memory (20 s at 1 kHz: one
+row group of the 100 Hz stored table, about 0.3 MB); a longer one is streamed to disk."""
 _BLAS_THREADS: list[Any] = []
 """The :func:`threadpoolctl.threadpool_limits` of this worker process, once set."""
 _SETTLED: list[bool] = []
@@ -107,19 +115,22 @@ def execute_run(payload: dict[str, Any]) -> dict[str, Any]:
     def segment_table(sink: Any) -> None:
         pq.write_table(segments, sink, compression="snappy")
 
-    # each through a buffered native file (write_parquet_file): the same bytes, fewer calls
+    # the segment table and a short run's history (one row group) built in memory and written
+    # in one call (parquet_bytes); a longer history streamed through a buffered native file
+    # (write_parquet_file), a row group at a time: the same bytes either way
+    hist_path = out / "histories" / f"{run_id}.parquet"
+    if result.history.samples.shape[0] <= _IN_MEMORY_HISTORY_SAMPLES:
+        hist_file = atomic_write_bytes(hist_path, parquet_bytes(history), tmp)
+    else:
+        hist_file = atomic_write(hist_path, lambda p: write_parquet_file(p, history), tmp)
+    seg_path = out / "runs" / f"{run_id}.segments.parquet"
     files = {
-        "history": {
-            **atomic_write(out / "histories" / f"{run_id}.parquet",
-                           lambda p: write_parquet_file(p, history), tmp),
-            "rows": rows[-1],
-        },
+        "history": {**hist_file, "rows": rows[-1]},
         "segments": {
-            **atomic_write(out / "runs" / f"{run_id}.segments.parquet",
-                           lambda p: write_parquet_file(p, segment_table), tmp),
+            **atomic_write_bytes(seg_path, parquet_bytes(segment_table), tmp),
             "rows": segments.num_rows,
         },
-    }  # fmt: skip
+    }
     _settle_after_first_run()
     return {"run_id": run_id, "episode": result.episode, "wall_s": result.wall_s,
             "drive_cpu_s": result.drive_cpu_s, "files": files}  # fmt: skip

@@ -53,6 +53,45 @@ def test_a_parquet_file_through_the_buffered_stream_has_the_bytes_of_one_written
     assert digest == file_digest(tmp_path / "direct.parquet")
 
 
+def test_a_parquet_file_built_in_memory_has_the_bytes_of_one_written_to_its_path(tmp_path):
+    frame = pd.DataFrame({"x": [0.5, float("nan"), 2.0] * 5000, "s": ["a", "b", "c"] * 5000})
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    pq.write_table(table, tmp_path / "direct.parquet", compression="snappy")
+    data = files.parquet_bytes(lambda sink: pq.write_table(table, sink, compression="snappy"))
+    digest = files.atomic_write_bytes(tmp_path / "memory.parquet", data, tmp_path)
+    assert (tmp_path / "memory.parquet").read_bytes() == (tmp_path / "direct.parquet").read_bytes()
+    assert digest == file_digest(tmp_path / "direct.parquet")
+
+
+def test_a_long_history_is_streamed_and_a_short_one_built_in_memory(tmp_path, monkeypatch):
+    """The same files either way; a history over one row group never wholly in memory."""
+    from dataclasses import replace
+
+    from sbw_eval.batch import task
+    from sbw_eval.studies.batch_overhead import one_second_sweep
+    from scenarios.sweep import load_sweep, substitute
+
+    _, runs = load_sweep(one_second_sweep(tmp_path, 1))
+    run = replace(runs[0], scenario=substitute(runs[0].scenario, duration_s=0.2))
+    streamed: list[object] = []
+    real = files.write_parquet_file
+
+    def spy(path, write):
+        streamed.append(path)
+        return real(path, write)
+
+    monkeypatch.setattr(task, "write_parquet_file", spy)
+    got = {}
+    for limit in (10**9, 100):  # 0.2 s = 200 samples: in memory, then streamed
+        out = tmp_path / f"out{limit}"
+        for sub in ("runs", "histories", ".sbw-batch/tmp"):
+            (out / sub).mkdir(parents=True)
+        monkeypatch.setattr(task, "_IN_MEMORY_HISTORY_SAMPLES", limit)
+        got[limit] = task.execute_run(task.payload(run, out))["files"]
+    assert len(streamed) == 1  # only the history over the limit went through a file stream
+    assert got[10**9] == got[100]
+
+
 def test_a_worker_freezes_its_objects_once_after_its_first_run(monkeypatch):
     """The collector's full scans of the worker's long-lived objects stop after one run."""
     import gc
