@@ -210,17 +210,19 @@ from collections.abc import Callable, Iterable, Iterator
 from functools import cache, lru_cache
 from typing import Any, TypeVar
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
 from scipy import signal as sps
 
 from sbw_eval.errors import ParameterError, SbwError
-from sbw_eval.history import EpisodeHistory
+from sbw_eval.history import EpisodeHistory, text_values
 from sbw_eval.metrics import convergence, feel, identifiability
 from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg, summarize_motion
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.energy import (
+    _shifted_rises,
     energy_bookkeeping,
     kinetic_energy,
     potential_energy,
@@ -318,7 +320,7 @@ def cut_segments(history: EpisodeHistory) -> list[tuple[str, int, int]]:
         ``(segment_id, first_step, end_step_exclusive)`` in time order; a
         segment id that comes back after another is a new entry.
     """
-    ids = history.steps["segment_id"].astype(str).to_numpy()
+    ids = text_values(history.steps["segment_id"])
     if ids.size == 0:
         return []
     starts = np.concatenate(([0], np.flatnonzero(ids[1:] != ids[:-1]) + 1))
@@ -424,16 +426,52 @@ def _min_quadratic_storage(base: FloatArray, q: FloatArray, k_high: float) -> fl
 
     The rise is a maximum of functions affine in ``K``, hence convex: each
     level of the nested grid keeps the cells either side of its best point.
+    The levels run in one compiled call (:func:`_storage_search`); ``base`` and
+    ``q`` (finite, one length) are whatever storage the caller scores.
     """
-    lo, hi = 0.0, k_high
-    best = 0.0
-    for _ in range(_STORAGE_GRID_LEVELS):
-        ks = np.linspace(lo, hi, _STORAGE_GRID_POINTS)
-        rise = shifted_rises(base, q, ks)
-        i = int(np.argmin(rise))
-        best = float(ks[i])
-        lo = float(ks[max(i - 1, 0)])
-        hi = float(ks[min(i + 1, ks.size - 1)])
+    return float(
+        _storage_search(
+            np.ascontiguousarray(base, dtype=np.float64),
+            np.ascontiguousarray(q, dtype=np.float64),
+            float(k_high),
+            _STORAGE_GRID_POINTS,
+            _STORAGE_GRID_LEVELS,
+        )
+    )
+
+
+@numba.njit(cache=True)  # no contraction (fastmath): the bits of NumPy's separate * and +
+def _storage_search(
+    base: FloatArray, q: FloatArray, k_high: float, points: int, levels: int
+) -> float:
+    """:func:`_min_quadratic_storage`'s nested grid, the same numbers as in NumPy.
+
+    Each level's grid is ``np.linspace(lo, hi, points)`` as NumPy computes it
+    (``i·step + lo`` with ``step = (hi − lo)/(points − 1)``, or ``(i/(points −
+    1))·(hi − lo) + lo`` when that step is zero, the last point ``hi``), its rises
+    :func:`sbw_eval.stack.energy.shifted_rises`' loop, its best point
+    ``np.argmin``'s (the first least, or the first NaN).
+    """
+    ks = np.empty(points)
+    rise = np.empty(points)
+    div = points - 1
+    lo, hi, best = 0.0, k_high, 0.0
+    for _ in range(levels):
+        delta = hi - lo
+        step = delta / div
+        for i in range(points):
+            ks[i] = ((i / div) * delta if step == 0.0 else i * step) + lo
+        ks[points - 1] = hi
+        _shifted_rises(base, q, ks, rise)
+        j = 0
+        for i in range(1, points):
+            if np.isnan(rise[j]):
+                break
+            if np.isnan(rise[i]) or rise[i] < rise[j]:
+                j = i
+        best = ks[j]
+        lo = ks[max(j - 1, 0)]
+        hi = ks[min(j + 1, points - 1)]
         if hi <= lo:
             break
     return best
@@ -536,18 +574,12 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
         settled_true_stiffness_ratio=truth,
         final_estimated_stiffness_ratio=float(est[-1]),
     )
-    ct = _try(convergence.settled_convergence_time_s, t, est, truth, start_s, truth)
-    if ct is not None:
-        out["converged"] = True
-        out["convergence_time_s"] = ct
-    for key, fn in (
-        ("est_rmse", convergence.rmse),
-        ("est_bias", convergence.bias),
-        ("est_final_error", convergence.final_error),
-    ):
-        value = _try(fn, t, est, truth, start_s)
-        if value is not None:
-            out[key] = value
+    scores = _try(convergence.settled_scores, t, est, truth, start_s)  # validated once
+    if scores is not None:
+        if scores.convergence_time_s is not None:
+            out["converged"] = True
+            out["convergence_time_s"] = scores.convergence_time_s
+        out.update(est_rmse=scores.rmse, est_bias=scores.bias, est_final_error=scores.final_error)
     if abs(truth) >= convergence.ABS_BAND:
         out["estimate_error"] = out["est_final_error"] / truth
     return out
