@@ -14,7 +14,8 @@ the Ray engine count the same way and write the same records.
   the cluster was lost) is given back: no attempt charged;
 * a crashed local pool does not say which run crashed it: the runs in
   flight become *suspects*, are not charged, and each runs alone next; a
-  suspect that crashes the pool alone is charged (:meth:`report_pool_crash`);
+  suspect that crashes the pool it runs alone in is charged
+  (:meth:`report_pool_crash`);
 * a Ray task whose worker or node died is not charged, and is recorded as
   failed after a given number of such reruns (:meth:`report_crash`).
 """
@@ -34,7 +35,7 @@ DETERMINISTIC_ERRORS = (ConfigFileError, ParameterError)
 """Errors a retry cannot cure (bad input found only at run time): recorded at once."""
 
 POOL_CRASH_ERROR = "worker process crashed (killed or segfault) on every attempt"
-"""The error recorded for a run that crashed the local pool alone on its last attempt."""
+"""The error recorded for a suspect that crashed the local pool alone on its last attempt."""
 
 
 def error_text(err: BaseException) -> str:
@@ -140,16 +141,19 @@ class RetryScheduler:
     def report_pool_crash(self, runs: list[Run]) -> None:
         """A worker of the local pool crashed while ``runs`` were in flight.
 
-        Several in flight: none is known to be the culprit; each becomes a
-        suspect, uncharged, to run alone.  One alone: it is the culprit,
-        charged, and rerun alone while attempts are left.
+        None is known to be the culprit unless it ran alone as a suspect: a
+        pool breaks when any of its workers dies, an idle one included (killed
+        from outside, or out of memory), so one run in flight is not yet
+        proof.  Each becomes a suspect, uncharged, to run alone.  A suspect
+        that crashes the pool it ran alone in is the culprit: charged, and
+        rerun alone while attempts are left.
         """
-        alone = len(runs) == 1
+        culprit = len(runs) == 1 and runs[0].run_id in self.suspects
         for run in runs:
             self.reruns[run.run_id] += 1
-            if not alone:
+            if not culprit:
                 self.attempts[run.run_id] -= 1
-            if not alone or self.attempts[run.run_id] < self._max_attempts:
+            if not culprit or self.attempts[run.run_id] < self._max_attempts:
                 self.suspects.add(run.run_id)
                 self._front(run)
             else:

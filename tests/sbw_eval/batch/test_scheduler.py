@@ -62,12 +62,35 @@ def test_pool_crash_suspects_run_alone_and_the_culprit_is_charged(runs, out):
     sched.report_ok(b, _ok(b))
     assert (_record(out, b)["attempts"], _record(out, b)["reruns_after_crash"]) == (1, 1)
     assert sched.next(2) == a and sched.next(2) is None
-    sched.report_pool_crash([a])  # alone: the culprit, charged, rerun while attempts are left
+    sched.report_pool_crash([a])  # a suspect alone: the culprit, charged, rerun while attempts left
     assert sched.attempts[a.run_id] == 1 and sched.next(2) == a
     sched.report_pool_crash([a])
     rec = _record(out, a)
     assert (rec["attempts"], rec["reruns_after_crash"]) == (2, 3)
     assert rec["episode"]["error"] == POOL_CRASH_ERROR and sched.failed == 1
+
+
+def test_one_run_in_flight_when_an_idle_worker_dies_is_not_charged(runs, out):
+    # a pool breaks when any worker dies: with one run in flight and its neighbour idle (killed
+    # from outside), that run is a suspect first, not the culprit; the batch's one attempt is kept
+    a, b = runs
+    sched = RetryScheduler(runs, out, 1, lambda: None)
+    assert sched.next(2) == a
+    sched.report_ok(a, _ok(a))
+    assert sched.next(2) == b
+    sched.report_pool_crash([b])
+    assert sched.attempts[b.run_id] == 0 and sched.suspects == {b.run_id} and sched.failed == 0
+    assert sched.next(2) == b and sched.next(2) is None  # alone now
+    sched.report_ok(b, _ok(b))
+    assert (_record(out, b)["attempts"], _record(out, b)["reruns_after_crash"]) == (1, 1)
+    # a suspect that crashes the pool it ran alone in, on its last attempt, is recorded as failed
+    for sub in ("runs", ".sbw-batch/tmp"):
+        (out / "c" / sub).mkdir(parents=True)
+    c = RetryScheduler(runs[:1], out / "c", 1, lambda: None)
+    c.report_pool_crash([c.next()])
+    c.report_pool_crash([c.next()])
+    rec = _record(out / "c", a)
+    assert (rec["attempts"], rec["reruns_after_crash"], c.failed) == (1, 2, 1)
 
 
 def test_a_dead_worker_is_rerun_uncharged_until_its_limit(runs, out):
