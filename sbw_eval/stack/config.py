@@ -300,6 +300,7 @@ class SbwConfig:
         c[L.C_EXC_MIN] = e.excitation_threshold_rad
         c[L.C_EXC_POLE] = e.excitation_pole()
         c[L.C_UPD_HOLD] = float(u.hold)
+        c[L.C_UPD_TANK_FRACTION] = u.tank_fraction
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
         c[L.C_BASE_BM : L.C_BASE_BM + 4] = (base.b_m, base.f_m, base.k_f, base.k_m)
         c[L.C_DIVERGE] = self.diverge_rad

@@ -132,6 +132,7 @@ def energy_bookkeeping(
     rel_tol: float = 1e-4,
     abs_tol_j: float = 1e-7,
     driver_torque_nm: np.ndarray | None = None,
+    stiffness_scale: np.ndarray | None = None,
 ) -> EnergyReport:
     """Energy bookkeeping (5.6)–(5.14) of a trajectory at the sample instants.
 
@@ -154,6 +155,11 @@ def energy_bookkeeping(
         length as ``theta_rad``; ``None`` for a hands-off run.  Its work
         ``W[h] = Σ_{j<h} T_sw[j] (θ[j+1] − θ[j])`` is subtracted from ``H``
         before the rises are taken.
+    stiffness_scale
+        Ratio of the rendered stiffness to ``K_m`` at every sample [-], same
+        length as ``theta_rad`` (a time-varying spring ``K_m s(t)``, e.g. the
+        parameter update's ``ρ_k(t)/ρ_k(0)``: its storage is ``s(t) H_p``);
+        ``None`` for a constant ``K_m``.
 
     Notes
     -----
@@ -166,7 +172,15 @@ def energy_bookkeeping(
     non_negative("k_m", k_m)
     positive("inertia_kgm2", inertia_kgm2)
     positive("resolution_rad", resolution_rad)
-    stored = kinetic_energy(omega, inertia_kgm2) + potential_energy(theta, k_m, resolution_rad)
+    potential = potential_energy(theta, k_m, resolution_rad)
+    if stiffness_scale is not None:
+        scale = finite_array("stiffness_scale", stiffness_scale, ndim=1)
+        if scale.shape != theta.shape or np.any(scale < 0.0):
+            raise ParameterError(
+                "stiffness_scale", f"must have {theta.size} non-negative samples, got {scale.size}"
+            )
+        potential = potential * scale
+    stored = kinetic_energy(omega, inertia_kgm2) + potential
     work = np.zeros_like(stored)
     if driver_torque_nm is not None:
         torque = finite_array("driver_torque_nm", driver_torque_nm, ndim=1)

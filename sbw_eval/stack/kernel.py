@@ -47,10 +47,12 @@ ring buffers, update ages and the motor-rate limiter are state
 faults every sample computes exactly what it did before they existed.
 
 Order within a sample ``h``: sense both angles (5.1a, 5.2b, 5.3), estimate
-(4.12–4.14) with the rack torque applied over the previous sample, update ρ
-and γ (6.2–6.6), compute the feel command (6.2, 6.8, 6.9) and the rack
-command (4.9, 4.10), evaluate the truth vehicle at the rack steer (3.6 of
-SPEC), then integrate both plants over the sample with the commands held.
+(4.12–4.14) with the rack torque applied over the previous sample, move the
+elastic equilibrium (3.8), update ρ and γ (6.2–6.6) with the ρ_k change paid
+from the update's energy tank and fill the tank (U.1–U.5), compute the feel
+command (6.2, 6.8, 6.9) and the rack command (4.9, 4.10), evaluate the truth
+vehicle at the rack steer (3.6 of SPEC), then integrate both plants over the
+sample with the commands held.
 """
 
 # ruff: noqa: F405  (the layout's indices come from the star import of sbw_eval.stack.layout)
@@ -126,7 +128,16 @@ from sbw_eval.stack.steering_model import (
     equilibrium_scale,
     interp_coefficients,
 )
-from sbw_eval.stack.update import fixed_update, limited_ratios, update_step
+from sbw_eval.stack.update import (
+    fixed_update,
+    limited_ratios,
+    passive_change,
+    passive_stiffness_target,
+    spring_potential,
+    tank_after_sample,
+    tank_after_update,
+    update_step,
+)
 from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
 from sbw_eval.stack.vehicle import N_STATE as N_VEH_STATE
 from sbw_eval.stack.vehicle import O_ALPHA_FRONT as VO_ALPHA
@@ -733,6 +744,7 @@ def run_scenario(
     gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
     hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
     exc_mean, exc_var = st[K_EXC_MEAN], st[K_EXC_VAR]
+    tank, peak, tank_frac = st[K_UPD_TANK], st[K_UPD_PEAK], c[C_UPD_TANK_FRACTION]
     stopped = st[K_DIVERGED] >= 0.0
     for k in range(m):
         if stopped:
@@ -804,19 +816,28 @@ def run_scenario(
         else:
             for j in range(4):
                 p_cov[j, j] += q[j]  # (4.13) prediction only
-        # --- parameter update (6.2)-(6.6)
+        # --- elastic equilibrium (3.8), (3.10)
+        theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
+        theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+        # --- parameter update (6.2)-(6.6), its ρ_k change paid from the tank (U.1)-(U.5)
         if uses_update and excited and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
             limited_ratios(
                 x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
             )  # (6.3)
+            potential = spring_potential(sen, theta0_felt, a)  # (U.1)
+            rho_raw[2] = passive_stiffness_target(rho[2], rho_raw[2], potential, tank)  # (U.4)
             update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
-            for j in range(3):  # element-wise: both are views of the state
-                rho[j] = upd[j]
-            gamma = upd[3]
-            m33a, m35, reduced = upd[4], upd[5], upd[6]
-        # --- elastic equilibrium (3.8), (3.10)
-        theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
-        theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+            if passive_change(rho[2], upd[2], potential, tank):  # else deferred (U.4)
+                tank = tank_after_update(tank, rho[2], upd[2], potential, tank_frac * peak)
+                for j in range(3):  # element-wise: both are views of the state
+                    rho[j] = upd[j]
+                gamma = upd[3]
+                m33a, m35, reduced = upd[4], upd[5], upd[6]
+                peak = max(peak, rho[2] * potential)  # (U.5)
+        if uses_update:  # the rendered damping and friction fill the tank (U.3)
+            tank = tank_after_sample(
+                tank, w_iir, rho[0], rho[1], b, st[K_B_SUM], f_sen, t_s, tank_frac * peak
+            )
         # --- command: column-torque sensor, feel controller and rack control
         if ts_used:
             ts_held = torque_sensor_step(h, ts_period, ts_res, inv_ts_res, tsw_prev, ts_held)
@@ -885,6 +906,7 @@ def run_scenario(
         out[s, k, O_THETA0] = theta0
         out[s, k, O_EXC] = excitation
         out[s, k, O_TSW] = t_sw
+        out[s, k, O_UPD_TANK] = tank
         tsw_prev = t_sw
         t_mr_prev = t_mr  # the controllers know their command only
         bad = not (np.isfinite(theta) and np.isfinite(omega) and np.isfinite(rack))
@@ -907,6 +929,7 @@ def run_scenario(
         st[K_TS_HELD], st[K_TSW_PREV] = ts_held, tsw_prev
         st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
         st[K_EXC_MEAN], st[K_EXC_VAR] = exc_mean, exc_var
+        st[K_UPD_TANK], st[K_UPD_PEAK] = tank, peak
         if m > 0 and st[K_CALL_DIVERGED] < 0:
             for j in range(N_OUT):
                 st[K_LAST + j] = out[s, m - 1, j]

@@ -243,6 +243,7 @@ CFG = Layout(
         _one("C_EXC_MIN", "rad", "least rack-steer excitation of the gate, 0: no gate"),
         _one("C_EXC_POLE", doc="pole of the excitation's exponential window"),
         _one("C_UPD_HOLD", doc="1 if the update is held at ρ = 1 for the whole run"),
+        _one("C_UPD_TANK_FRACTION", doc="update's tank capacity / largest spring energy (U.5)"),
     ),
 )
 
@@ -303,6 +304,7 @@ OUT = Layout(
         _one("O_REDUCED", "-", "1 if the update was reduced", "update_reduced"),
         _one("O_THETA0", "rad", "elastic equilibrium θ_0 (3.8)", "theta0_rad"),
         _one("O_EXC", "rad", "online rack-steer excitation", "est_excitation_rad"),
+        _one("O_UPD_TANK", "J", "energy tank of the passive update (U.3)", "update_tank_j"),
     ),
 )
 
@@ -370,6 +372,8 @@ STATE = Layout(
         Column("K_WS_SIG", N_SIG, doc="workspace: the controller's signals (SIG_*)"),
         _one("K_EXC_MEAN", "rad", "EW mean of the sensed rack steer (excitation gate)"),
         _one("K_EXC_VAR", "rad²", "EW variance of the sensed rack steer"),
+        _one("K_UPD_TANK", "J", "energy tank of the passive update (U.3)"),
+        _one("K_UPD_PEAK", "J", "largest rendered spring energy at an update (U.5)"),
     ),
 )
 
@@ -461,6 +465,7 @@ C_ACT_P = CFG["C_ACT_P"]
 C_EXC_MIN = CFG["C_EXC_MIN"]
 C_EXC_POLE = CFG["C_EXC_POLE"]
 C_UPD_HOLD = CFG["C_UPD_HOLD"]
+C_UPD_TANK_FRACTION = CFG["C_UPD_TANK_FRACTION"]
 
 # inputs: the integer indices (numba reads them as compile-time constants)
 I_DRIVER_TORQUE = IN["I_DRIVER_TORQUE"]
@@ -509,6 +514,7 @@ O_M35 = OUT["O_M35"]
 O_REDUCED = OUT["O_REDUCED"]
 O_THETA0 = OUT["O_THETA0"]
 O_EXC = OUT["O_EXC"]
+O_UPD_TANK = OUT["O_UPD_TANK"]
 
 # state: the integer indices (numba reads them as compile-time constants)
 K_THETA = STATE["K_THETA"]
@@ -569,6 +575,8 @@ K_WS_VOUT = STATE["K_WS_VOUT"]
 K_WS_SIG = STATE["K_WS_SIG"]
 K_EXC_MEAN = STATE["K_EXC_MEAN"]
 K_EXC_VAR = STATE["K_EXC_VAR"]
+K_UPD_TANK = STATE["K_UPD_TANK"]
+K_UPD_PEAK = STATE["K_UPD_PEAK"]
 N_CFG = CFG.size
 N_IN = IN.size
 N_OUT = OUT.size

@@ -6,8 +6,9 @@ and returns a time-history table (pandas) with every signal an engineer would
 plot.  :func:`simulate_batch` runs many scenarios in one call of the compiled
 kernel (:func:`sbw_eval.stack.kernel.run_sbw`).  :func:`run_reference` runs
 the same scenario through a Python loop with the filterpy estimator and the
-reference passivity analysis: it is the reference the kernel is tested
-against.
+reference passivity analysis (with the same energy tank of the passive update,
+(U.1)–(U.5) of :mod:`sbw_eval.stack.update`): it is the reference the kernel is
+tested against.
 
 Controllers (:mod:`sbw_eval.stack.controllers`): ``proposed`` (6.9 with the
 update), ``proposed-no-update`` (ρ = 1), ``rack-force`` and ``position-error``
@@ -55,7 +56,15 @@ from sbw_eval.stack.steering_model import (
     equilibrium_scale,
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
-from sbw_eval.stack.update import limited_ratios, reference_update
+from sbw_eval.stack.update import (
+    limited_ratios,
+    passive_change,
+    passive_stiffness_target,
+    reference_update,
+    spring_potential,
+    tank_after_sample,
+    tank_after_update,
+)
 from sbw_eval.validation import finite_array, in_range
 
 LOG = logging.getLogger("sbw_eval")
@@ -267,15 +276,20 @@ def simulate(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
 
 
 def _reference_ratios_update(
-    config: SbwConfig, base: RenderingCoefficients, estimate: RoadEstimate, raw: np.ndarray
-) -> tuple[np.ndarray, float, float, float, float]:
-    """The limited ratios (6.3) of an estimate into ``raw``, then :func:`_reference_update`."""
+    config: SbwConfig, base: RenderingCoefficients, estimate: RoadEstimate, raw: np.ndarray,
+    rho_k: float, potential: float, tank: float,
+) -> tuple[np.ndarray, float, float, float, float]:  # fmt: skip
+    """The limited ratios (6.3) into ``raw``, ρ_k limited by the tank (U.4), then the update.
+
+    :func:`_reference_update` of the limited ratios.
+    """
     u = config.update
     # (6.3)
     limited_ratios(
         estimate.damping_nms_per_rad, estimate.friction_nm, estimate.stiffness_ratio,
         u.nominal_damping_nms_per_rad, u.nominal_friction_nm, u.rho_floor, raw,
     )  # fmt: skip
+    raw[2] = passive_stiffness_target(rho_k, raw[2], potential, tank)  # (U.4)
     return _reference_update(config, base, (raw[0], raw[1], raw[2]))
 
 
@@ -356,6 +370,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     raw, rho_arr = np.ones(3), np.array(rho, dtype=float)
     ts_res, ts_period = c[K.C_TS_RES], max(1, int(c[K.C_TS_PERIOD]))
     ts_held = tsw_prev = 0.0
+    tank, peak, frac = 0.0, 0.0, u.tank_fraction
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
@@ -373,17 +388,26 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
         excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
-        # held without excitation, and for a rack loop judged unstable
-        if ctrl.uses_update and not u.hold and excited and v_kph >= u.min_speed_kph:
-            if k % update_every == 0:
-                rho, gamma, m33a, m35, reduced = _reference_ratios_update(config, base, e, raw)
-                rho_arr[:] = rho
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
         K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
-        if ctrl.uses_torque_sensor:
-            ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
         theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+        # held without excitation, and for a rack loop judged unstable; ρ_k paid (U.1)-(U.5)
+        updates = ctrl.uses_update and not u.hold
+        if updates and excited and v_kph >= u.min_speed_kph and k % update_every == 0:
+            pot = spring_potential(sen, theta0_felt, a)  # (U.1)
+            new = _reference_ratios_update(config, base, e, raw, rho_arr[2], pot, tank)
+            if passive_change(rho_arr[2], new[0][2], pot, tank):  # else deferred (U.4)
+                tank = tank_after_update(tank, rho_arr[2], new[0][2], pot, frac * peak)
+                rho, gamma, m33a, m35, reduced = new
+                rho_arr[:] = rho
+                peak = max(peak, rho_arr[2] * pot)  # (U.5)
+        if updates:  # (U.3)
+            tank = tank_after_sample(
+                tank, w_iir, rho_arr[0], rho_arr[1], b, st[K.K_B_SUM], f_sen, t_s, frac * peak
+            )
+        if ctrl.uses_torque_sensor:
+            ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(
             int(c[K.C_MODE]), ctrl.adapts_rack_stiffness, c[K.C_RK_LIMIT], t_s, sig, a, b,
             rho_arr, p_ctrl, xc, gains, sen, w_iir, theta0_felt, rk_sen, rk_iir, rk_accel,
@@ -408,7 +432,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             K.O_EST_F: e.friction_nm, K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho_arr[0],
             K.O_RHO_F: rho_arr[1], K.O_RHO_K: rho_arr[2], K.O_GAMMA: gamma, K.O_M33A: m33a,
             K.O_M35: m35, K.O_REDUCED: reduced, K.O_THETA0: theta0, K.O_TSW: t_sw,
-            K.O_EXC: e.excitation_rad,
+            K.O_EXC: e.excitation_rad, K.O_UPD_TANK: tank,
         }  # fmt: skip
         for j, v in values.items():
             out[k, j] = v

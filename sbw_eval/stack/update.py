@@ -13,6 +13,19 @@ three ratios are scaled down by the largest factor that makes one passive
 (×0.999) and the event is flagged.
 Below 10 km/h nothing is updated: the last applied set is held.
 
+**A passive update (U.1)–(U.6).**  A stiffness ratio that rises while the
+rendered spring is deflected adds energy (``½ Δk θ²`` for a linear spring): the
+rendering is time varying, which the fixed-parameter margins (5.33a), (5.35)
+do not cover.  Every ρ_k change is therefore paid from an energy tank that the
+rendered damping and friction fill and whose capacity is a small fraction of
+the largest energy the rendered spring has held (:func:`spring_potential`,
+:func:`tank_after_sample`, :func:`passive_stiffness_target`,
+:func:`tank_after_update`; docs/rack-loop.md, "A passive update").  A rise the
+tank cannot pay is limited to what it can, the rest deferred to later updates
+(the next time the spring is near rest it costs almost nothing); a fall refills
+it.  ρ_d and ρ_f scale memoryless torques and store nothing: they are not
+charged.
+
 **No update without information.**  The kernel also holds the ρ's and γ while
 the estimator's online excitation is below its threshold
 (:func:`sbw_eval.stack.estimator.excitation_step`, the estimator's gate): a
@@ -45,11 +58,20 @@ from sbw_eval.stack.passivity import (
 )
 from sbw_eval.stack.plant import HandWheelParams
 from sbw_eval.stack.sensors import SensorParams
-from sbw_eval.stack.steering_model import RenderingCoefficients
+from sbw_eval.stack.steering_model import (
+    N_STIFF,
+    RAD2DEG,
+    RenderingCoefficients,
+    damping_torque_sum,
+    friction_torque,
+)
 from sbw_eval.validation import in_range, positive
 
 UPDATE_MIN_SPEED_KPH = 10.0
 """No update below this speed [km/h] (6.2)."""
+TANK_FRACTION = 1e-5
+"""Default capacity of the update's energy tank, as a fraction of the largest energy
+the rendered spring has held at an update [-] (U.5)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,6 +101,12 @@ class UpdateParams:
         analysis calls unstable (``scenarios.adapters``): the road estimate
         of a rack that does not follow its command is not carried into the
         feel.
+    tank_fraction
+        ``ε``: capacity of the energy tank that pays the ρ_k changes, as a
+        fraction of the largest energy the rendered spring has held at an
+        update [-], in [0, 1] (U.5).  It bounds the energy the update can
+        release over any interval; 0 allows a rise of ρ_k only with the
+        spring at rest.
     """
 
     rho_floor: float = 0.3
@@ -88,6 +116,7 @@ class UpdateParams:
     period_s: float = 0.01
     gamma_rule: str = "capacity"
     hold: bool = False
+    tank_fraction: float = TANK_FRACTION
 
     def __post_init__(self) -> None:
         if not isinstance(self.hold, bool):
@@ -101,6 +130,7 @@ class UpdateParams:
         positive("nominal_friction_nm", self.nominal_friction_nm)
         in_range("min_speed_kph", self.min_speed_kph, 0.0, 250.0)
         in_range("period_s", self.period_s, 1e-4, 1.0)
+        in_range("tank_fraction", self.tank_fraction, 0.0, 1.0)
 
 
 def gamma_tables(
@@ -273,6 +303,98 @@ def limited_ratios(
     out[0] = min(1.0, max(floor, damping_hat / nominal_damping))  # (6.3) ρ_d
     out[1] = min(1.0, max(floor, friction_hat / nominal_friction))  # (6.3) ρ_f
     out[2] = min(1.0, max(floor, ratio_hat))  # (6.3) ρ_k
+
+
+DEG2RAD = 1.0 / RAD2DEG
+"""Radians per degree [rad/deg]."""
+
+
+@njit
+def spring_potential(theta: float, theta0: float, a: np.ndarray) -> float:
+    """Energy stored in the rendered stiffness (3.2)/(3.11) at ρ_k = 1, (U.1) [J].
+
+    ``V(θ) = ∫ T_s dθ = (π/180) [½ a_20 (x − x_0)² + Σ_{i<20} a_i F_i(x)]`` with
+    ``x = θ`` in degrees and ``F_i(x) = ∫_0^|x| f_i = ((|x|+1)^{q_i} − 1)/q_i − |x|``,
+    ``q_i = (i + 60)/40`` (the antiderivative of the basis (3.3)).  ``V ≥ 0`` for
+    non-negative coefficients (every shipped table), 0 at the equilibrium.
+
+    Parameters
+    ----------
+    theta, theta0
+        Angle the spring is rendered at (``θ_sen``) and the elastic equilibrium
+        felt (3.10) [rad].
+    a
+        Stiffness coefficients at the current speed (3.6).
+    """
+    x = theta * RAD2DEG
+    d = x - theta0 * RAD2DEG
+    total = 0.5 * a[N_STIFF - 1] * d * d  # (3.11) linear part
+    ax = abs(x)
+    if ax > 0.0:
+        log_ax1 = np.log1p(ax)
+        for i in range(1, N_STIFF):
+            q = (i + 60) / 40.0
+            total += a[i - 1] * (np.expm1(q * log_ax1) / q - ax)  # ∫ f_i, (3.3)
+    return total * DEG2RAD  # (U.1)
+
+
+@njit
+def tank_after_sample(
+    tank: float, w_iir: float, rho_d: float, rho_f: float, b: np.ndarray, b_sum: float,
+    f_sen_per_dps: float, t_s: float, capacity: float,
+) -> float:  # fmt: skip
+    """The tank after one sample: plus the energy the rendered damping and friction took, (U.3) [J].
+
+    ``E_T ← min(E_max, max(0, E_T + T ω_IIR (ρ_d T_f.d(ω_IIR) + ρ_f T_f.f(ω_IIR))))``:
+    the rendering's dissipative torques of (6.2) at the filtered rate over one
+    sample ``T`` (for a first-order filter ``∫ ω_IIR² = ∫ ω_IIR ω`` over a
+    period, so this is what the port absorbs).  Never negative, never above
+    the capacity ``E_max`` (U.5).
+    """
+    torque = rho_d * damping_torque_sum(w_iir, b, b_sum) + rho_f * friction_torque(
+        w_iir, b, f_sen_per_dps
+    )  # (6.2) damping and friction
+    return min(capacity, max(0.0, tank + t_s * w_iir * torque))  # (U.3)
+
+
+@njit
+def passive_stiffness_target(rho_k: float, target: float, potential: float, tank: float) -> float:
+    """The ρ_k an update may apply towards ``target`` with the tank it has, (U.4).
+
+    A change injects ``(ρ_k⁺ − ρ_k) V(θ_sen)`` (U.2); one the tank cannot pay is
+    limited to ``ρ_k + E_T / V`` (the rest waits for a later update).  A change
+    that takes energy out of the spring (a fall with ``V > 0``) is never limited.
+    """
+    injected = (target - rho_k) * potential  # (U.2)
+    if injected <= tank:
+        return target
+    limited = rho_k + tank / potential  # (U.4): injected > tank ≥ 0, so potential ≠ 0
+    while (limited - rho_k) * potential > tank:  # rounded towards ρ_k: the tank pays exactly
+        limited = np.nextafter(limited, rho_k)
+    return limited
+
+
+@njit
+def passive_change(rho_k: float, rho_k_new: float, potential: float, tank: float) -> bool:
+    """Whether the tank pays a ρ_k change (U.2): ``(ρ_k⁺ − ρ_k) V ≤ E_T``.
+
+    Always true for a change :func:`passive_stiffness_target` limited and then
+    only scaled down (6.6) with ``V ≥ 0``; false (the update deferred, the last
+    set held) where the scale-down of a ``V < 0`` spring would inject more.
+    """
+    return (rho_k_new - rho_k) * potential <= tank
+
+
+@njit
+def tank_after_update(
+    tank: float, rho_k: float, rho_k_new: float, potential: float, capacity: float
+) -> float:
+    """The tank after a ρ_k change from ``rho_k`` to ``rho_k_new`` at ``V`` [J], (U.4).
+
+    Pays the injection (U.2) or, for a change that takes energy out of the
+    spring, is refilled by it; kept in ``[0, E_max]``.
+    """
+    return min(capacity, max(0.0, tank - (rho_k_new - rho_k) * potential))  # (U.4)
 
 
 def reference_update(

@@ -204,6 +204,10 @@ def test_grid_has_no_false_stable_rack_loop(scheduled):
     c = confusion(table, "rack_lost")
     assert c["stable_broke"] == 0, table[(table.loop_verdict == "stable") & table.rack_lost]
     assert c["stable_held"] > 0
+    # and with the passive update (docs/rack-loop.md, (U.1)-(U.6)) no proposed run called
+    # stable breaks: no energy above the tolerance, no negative gradient
+    proposed = table[table.controller == "proposed"]
+    assert confusion(proposed)["stable_broke"] == 0, proposed[proposed.false_stable]
     if not scheduled:
         assert c["unstable_broke"] > 0
 
