@@ -129,6 +129,7 @@ from sbw_eval.stack.steering_model import (
     interp_coefficients,
 )
 from sbw_eval.stack.update import (
+    fill_is_nonnegative,
     fixed_update,
     limited_ratios,
     passive_change,
@@ -745,6 +746,7 @@ def run_scenario(
     hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
     exc_mean, exc_var = st[K_EXC_MEAN], st[K_EXC_VAR]
     tank, peak, tank_frac = st[K_UPD_TANK], st[K_UPD_PEAK], c[C_UPD_TANK_FRACTION]
+    fills_only = fill_is_nonnegative(b)  # the fill (U.3) is ≥ 0: a full tank stays full
     stopped = st[K_DIVERGED] >= 0.0
     for k in range(m):
         if stopped:
@@ -791,6 +793,7 @@ def run_scenario(
         # --- steering model and K̄_r at this speed (3.6), (4.8): only when it changes
         if v_kph != last_speed:
             model_at_speed(v_kph, speed, grid_kph, a_table, b_table, c, st, a, b)
+            fills_only = fill_is_nonnegative(b)
             last_speed = v_kph
             kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
             signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
@@ -834,7 +837,10 @@ def run_scenario(
                 gamma = upd[3]
                 m33a, m35, reduced = upd[4], upd[5], upd[6]
                 peak = max(peak, rho[2] * potential)  # (U.5)
-        if uses_update:  # the rendered damping and friction fill the tank (U.3)
+        # the rendered damping and friction fill the tank (U.3); with coefficients ≥ 0 the
+        # fill has the sign of ω², so a full tank stays full and its sample is skipped (the
+        # same number: the reference loop computes every sample)
+        if uses_update and (tank < tank_frac * peak or not fills_only):
             tank = tank_after_sample(
                 tank, w_iir, rho[0], rho[1], b, st[K_B_SUM], f_sen, t_s, tank_frac * peak
             )

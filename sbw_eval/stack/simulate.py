@@ -320,6 +320,23 @@ def _reference_state(
     return st[0]
 
 
+def _reference_paid_update(
+    config: SbwConfig, base: Any, e: Any, raw: np.ndarray, rho_arr: np.ndarray, sen: float,
+    theta0_felt: float, a: np.ndarray, tank: float, capacity: float,
+) -> tuple[float, Any, float] | None:  # fmt: skip
+    """One update of the reference loop, its ρ_k change paid from the tank (U.1)–(U.4).
+
+    Returns the tank after the change, the new ``(ρ, γ, 5.33a, 5.35, reduced)``
+    and the spring's potential ``V`` [J], or ``None`` when the tank cannot pay
+    the change (the update deferred, the last set held).
+    """
+    pot = spring_potential(sen, theta0_felt, a)  # (U.1)
+    new = _reference_ratios_update(config, base, e, raw, rho_arr[2], pot, tank)
+    if not passive_change(rho_arr[2], new[0][2], pot, tank):
+        return None
+    return tank_after_update(tank, rho_arr[2], new[0][2], pot, capacity), new, pot  # (U.4)
+
+
 def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     """The same run through a Python loop: filterpy estimator, reference update.
 
@@ -369,8 +386,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     delta, rk_delta = c[K.C_HW_DELTA], c[K.C_RK_DELTA]
     raw, rho_arr = np.ones(3), np.array(rho, dtype=float)
     ts_res, ts_period = c[K.C_TS_RES], max(1, int(c[K.C_TS_PERIOD]))
-    ts_held = tsw_prev = 0.0
-    tank, peak, frac = 0.0, 0.0, u.tank_fraction
+    ts_held, tsw_prev, tank, peak, frac = 0.0, 0.0, 0.0, 0.0, u.tank_fraction
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
@@ -395,17 +411,15 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         # held without excitation, and for a rack loop judged unstable; ρ_k paid (U.1)-(U.5)
         updates = ctrl.uses_update and not u.hold
         if updates and excited and v_kph >= u.min_speed_kph and k % update_every == 0:
-            pot = spring_potential(sen, theta0_felt, a)  # (U.1)
-            new = _reference_ratios_update(config, base, e, raw, rho_arr[2], pot, tank)
-            if passive_change(rho_arr[2], new[0][2], pot, tank):  # else deferred (U.4)
-                tank = tank_after_update(tank, rho_arr[2], new[0][2], pot, frac * peak)
-                rho, gamma, m33a, m35, reduced = new
+            applied = _reference_paid_update(config, base, e, raw, rho_arr, sen, theta0_felt, a,
+                                             tank, frac * peak)  # fmt: skip
+            if applied is not None:  # else deferred (U.4)
+                tank, (rho, gamma, m33a, m35, reduced), pot = applied
                 rho_arr[:] = rho
                 peak = max(peak, rho_arr[2] * pot)  # (U.5)
         if updates:  # (U.3)
-            tank = tank_after_sample(
-                tank, w_iir, rho_arr[0], rho_arr[1], b, st[K.K_B_SUM], f_sen, t_s, frac * peak
-            )
+            tank = tank_after_sample(tank, w_iir, rho_arr[0], rho_arr[1], b, st[K.K_B_SUM], f_sen,
+                                     t_s, frac * peak)  # fmt: skip
         if ctrl.uses_torque_sensor:
             ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(

@@ -339,6 +339,21 @@ def spring_potential(theta: float, theta0: float, a: np.ndarray) -> float:
 
 
 @njit
+def fill_is_nonnegative(b: np.ndarray) -> bool:
+    """Whether the tank's fill (U.3) is ≥ 0 at every rate: every damping coefficient ≥ 0.
+
+    Each basis term ``u^(i+20) − 1`` (3.3) is ≥ 0 and takes the sign of the rate,
+    as does the friction's ``sat`` (3.4), so with ``b ≥ 0`` (and ρ ≥ 0) the fill
+    ``T ω (ρ_d T_d(ω) + ρ_f T_f(ω))`` is ≥ 0: a full tank stays full exactly
+    (``min(E_max, E_max + fill) = E_max``), and the kernel skips its sample.
+    """
+    for i in range(b.shape[0]):
+        if not b[i] >= 0.0:
+            return False
+    return True
+
+
+@njit
 def tank_after_sample(
     tank: float, w_iir: float, rho_d: float, rho_f: float, b: np.ndarray, b_sum: float,
     f_sen_per_dps: float, t_s: float, capacity: float,
