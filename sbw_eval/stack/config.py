@@ -299,6 +299,8 @@ class SbwConfig:
         c[L.C_EST_LOWER : L.C_EST_LOWER + 4] = e.lower_bounds()
         c[L.C_EXC_MIN] = e.excitation_threshold_rad
         c[L.C_EXC_POLE] = e.excitation_pole()
+        c[L.C_BAND_GAIN] = e.band_gain()
+        c[L.C_BAND_HOLD] = e.band_hold_samples()
         c[L.C_UPD_HOLD] = float(u.hold)
         c[L.C_UPD_TANK_FRACTION] = u.tank_fraction
         base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)

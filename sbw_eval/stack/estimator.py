@@ -148,6 +148,10 @@ FloatArray = npt.NDArray[np.float64]
 EXCITATION_THRESHOLD_RAD = 0.01
 """Default least online excitation of the gate [rad]: the identifiability threshold
 (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`, which imports this module)."""
+BAND_LIMIT_HZ = 2.0
+"""Default ``f_max`` of the band gate (U.7) [Hz]: above the 0.1-1.2 Hz weaves the load model
+is used on (a 1.2 Hz weave reads at most 1.3 Hz on the measure), below the 3-5 Hz that a
+hands-off snap-back reads."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -208,6 +212,13 @@ class EstimatorParams:
         Default 0.5 s: a weave's turning points stay above the threshold
         (a 0.15 Hz, 0.2 rad rack weave reads 0.031 rad at its slowest), and
         the gate closes 4.5 s after a 1.4 rad weave stops at the centre.
+    band_limit_hz
+        ``f_max``: fastest motion the load model (4.12) is taken to hold for
+        [Hz], >= 0; 0 switches the band gate off.  The filter also holds while
+        the pre-filtered rack rate exceeds what a sinusoid of the window's RMS
+        excitation reaches at ``f_max`` (U.7), and for one excitation window
+        after (U.8) (:func:`band_step`; docs/rack-loop.md, "The load model's
+        band").  Default :data:`BAND_LIMIT_HZ`.
     """
 
     inertia_walk_std_kgm2: float = 2.7e-7
@@ -230,6 +241,7 @@ class EstimatorParams:
     min_stiffness_ratio: float = 0.0
     excitation_threshold_rad: float = EXCITATION_THRESHOLD_RAD
     excitation_time_constant_s: float = 0.5
+    band_limit_hz: float = BAND_LIMIT_HZ
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -261,10 +273,19 @@ class EstimatorParams:
         in_range("min_stiffness_ratio", self.min_stiffness_ratio, 0.0, 1.0)
         non_negative("excitation_threshold_rad", self.excitation_threshold_rad)
         positive("excitation_time_constant_s", self.excitation_time_constant_s)
+        in_range("band_limit_hz", self.band_limit_hz, 0.0, 100.0)
 
     def excitation_pole(self) -> float:
         """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
         return float(np.exp(-self.sample_time_s / self.excitation_time_constant_s))
+
+    def band_gain(self) -> float:
+        """``2π √2 f_max`` of the band gate (U.7) [rad/s per rad]; 0 when off."""
+        return float(2.0 * np.pi * np.sqrt(2.0) * self.band_limit_hz)
+
+    def band_hold_samples(self) -> int:
+        """Samples the band gate holds after the motion left the band (U.8): one window."""
+        return max(1, round(self.excitation_time_constant_s / self.sample_time_s))
 
     def prefilter_pole(self) -> float:
         """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
@@ -327,10 +348,13 @@ class RoadEstimate:
     innovation_nm
         ``Y − H X̂[h-1]`` [N·m]; 0 when the update was skipped.
     updated
-        Whether the measurement update ran (speed at or above the gate and
-        excited).
+        Whether the measurement update ran (speed at or above the gate,
+        excited and in the load model's band).
     excitation_rad
         The online excitation measure of the gate (:func:`excitation_step`) [rad].
+    in_band
+        Whether the band gate (U.7), (U.8) let this sample through
+        (:func:`band_step`).
     """
 
     inertia_kgm2: float
@@ -342,6 +366,7 @@ class RoadEstimate:
     innovation_nm: float
     updated: bool
     excitation_rad: float = float("nan")
+    in_band: bool = True
 
     @property
     def stiffness_nm_per_rad(self) -> float:
@@ -380,6 +405,56 @@ def excitation_step(
     mean = mean + (1.0 - pole) * d
     var = pole * (var + (1.0 - pole) * d * d)
     return mean, var, np.sqrt(var)
+
+
+@njit
+def band_step(
+    hold_left: float, omega_pf: float, excitation: float, gain: float, n_hold: int
+) -> float:
+    """One sample of the band gate: the samples it still holds, (U.7), (U.8) [-].
+
+    The load model (4.12) is quasi-static: ``K̄_r θ`` with the known tyre term
+    ``b̄_t(v) ω`` is the first-order expansion of a lagging load, calibrated on
+    weaves below ``f_max``.  A motion is in its band while the pre-filtered
+    rate is no faster than a sinusoid of the window's RMS excitation ``σ``
+    (:func:`excitation_step`) at ``f_max``: ``|ω̄_r| ≤ 2π f_max √2 σ`` (U.7).
+    Outside it (a hands-off snap-back: 3-5 Hz on this measure) the regression
+    error is not the white ``Δ_e`` of (4.12), so the filter holds ``X̂`` and
+    ``P`` as it does without excitation, and for ``n_hold`` samples after (one
+    excitation window: the window, the pre-filter and the vehicle still carry
+    the transient) (U.8).  The filter updates only where the result is 0.
+
+    Parameters
+    ----------
+    hold_left
+        Samples still held before this one [-], >= 0.
+    omega_pf
+        Pre-filtered rack rate, the regressor ``H[1]`` after
+        :func:`prefilter_into` [rad/s].
+    excitation
+        ``σ`` of this sample [rad].
+    gain
+        :meth:`EstimatorParams.band_gain`; 0 switches the gate off.
+    n_hold
+        :meth:`EstimatorParams.band_hold_samples`.
+    """
+    if gain > 0.0 and abs(omega_pf) > gain * excitation:  # (U.7)
+        return float(n_hold)
+    return max(0.0, hold_left - 1.0)  # (U.8)
+
+
+@njit
+def band_series(
+    omega_pf: FloatArray, excitation: FloatArray, gain: float, n_hold: int
+) -> npt.NDArray[np.bool_]:
+    """:func:`band_step` over a record, from an open gate: ``True`` where it holds."""
+    n = omega_pf.shape[0]
+    out = np.empty(n, dtype=np.bool_)
+    left = 0.0
+    for k in range(n):
+        left = band_step(left, omega_pf[k], excitation[k], gain, n_hold)
+        out[k] = left > 0.0
+    return out
 
 
 @njit
@@ -800,6 +875,7 @@ class RoadEstimator:
         self._tyre = self.load_model.tyre_damping_table()
         self._exc: tuple[float, float] | None = None  # the gate starts at rest at sample 0
         self._exc_pole = p.excitation_pole()
+        self._band_left = 0.0  # samples the band gate still holds (U.8)
 
     @property
     def state(self) -> FloatArray:
@@ -864,8 +940,6 @@ class RoadEstimator:
         mean, var, excitation = excitation_step(self._exc[0], self._exc[1], theta, self._exc_pole)
         self._exc = (mean, var)
         fast = speed >= p.min_speed_mps
-        excited = excitation >= p.excitation_threshold_rad
-        updated = fast and excited
         h, y = regression(
             torque,
             theta,
@@ -878,6 +952,12 @@ class RoadEstimator:
             tyre_damping_at(speed, self._tyre[0], self._tyre[1], self._tyre[0].shape[0]),
         )
         y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
+        self._band_left = band_step(
+            self._band_left, h[I_DAMPING], excitation, p.band_gain(), p.band_hold_samples()
+        )  # (U.7), (U.8)
+        in_band = self._band_left == 0.0
+        excited = excitation >= p.excitation_threshold_rad and in_band
+        updated = fast and excited
         if updated:
             self.kf.H = h.reshape(1, N_STATE)
             self.kf.update(y)  # (4.14)
@@ -898,6 +978,7 @@ class RoadEstimator:
             innovation_nm=innovation,
             updated=bool(updated),
             excitation_rad=float(excitation),
+            in_band=bool(in_band),
         )
 
 
@@ -1145,7 +1226,10 @@ def _offline_numba(
     )
     hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
     x0 = p.initial_state()
-    held = (speed >= p.min_speed_mps) & (excitation < p.excitation_threshold_rad)
+    out_of_band = band_series(
+        np.ascontiguousarray(hs[:, I_DAMPING]), excitation, p.band_gain(), p.band_hold_samples()
+    )  # (U.7), (U.8)
+    held = (speed >= p.min_speed_mps) & ((excitation < p.excitation_threshold_rad) | out_of_band)
     updated = updated & ~held
     states, pdiag, _, _ = kalman_batch_gated(
         x0,

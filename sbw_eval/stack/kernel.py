@@ -95,6 +95,7 @@ from sbw_eval.stack.controllers.plugin import (
 )
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
+    band_step,
     excitation_step,
     kalman_step_decoupled,
     kalman_step_inplace,
@@ -745,6 +746,7 @@ def run_scenario(
     gamma, m33a, m35, reduced = st[K_GAMMA], st[K_M33A], st[K_M35], st[K_REDUCED]
     hw_age, rk_age, t_hap_prev = int(st[K_HW_AGE]), int(st[K_RK_AGE]), st[K_TMOT_PREV]
     exc_mean, exc_var = st[K_EXC_MEAN], st[K_EXC_VAR]
+    band_left, band_gain, band_hold = st[K_BAND_LEFT], c[C_BAND_GAIN], int(c[C_BAND_HOLD])
     tank, peak, tank_frac = st[K_UPD_TANK], st[K_UPD_PEAK], c[C_UPD_TANK_FRACTION]
     fills_only = fill_is_nonnegative(b)  # the fill (U.3) is ≥ 0: a full tank stays full
     stopped = st[K_DIVERGED] >= 0.0
@@ -805,7 +807,10 @@ def run_scenario(
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
         exc_mean, exc_var, excitation = excitation_step(exc_mean, exc_var, rk_sen, exc_pole)
-        excited = excitation >= exc_min
+        # the load model's band (U.7), (U.8): a motion faster than the model holds for is
+        # not information either
+        band_left = band_step(band_left, h_row[1], excitation, band_gain, band_hold)
+        excited = excitation >= exc_min and band_left == 0.0
         if speed >= c[C_EST_MIN_SPEED] and not excited:
             pass  # no update without information: X̂ and P hold
         elif speed >= c[C_EST_MIN_SPEED]:
@@ -936,6 +941,7 @@ def run_scenario(
         st[K_HW_AGE], st[K_RK_AGE], st[K_TMOT_PREV] = hw_age, rk_age, t_hap_prev
         st[K_EXC_MEAN], st[K_EXC_VAR] = exc_mean, exc_var
         st[K_UPD_TANK], st[K_UPD_PEAK] = tank, peak
+        st[K_BAND_LEFT] = band_left
         if m > 0 and st[K_CALL_DIVERGED] < 0:
             for j in range(N_OUT):
                 st[K_LAST + j] = out[s, m - 1, j]

@@ -244,6 +244,8 @@ CFG = Layout(
         _one("C_EXC_POLE", doc="pole of the excitation's exponential window"),
         _one("C_UPD_HOLD", doc="1 if the update is held at ρ = 1 for the whole run"),
         _one("C_UPD_TANK_FRACTION", doc="update's tank capacity / largest spring energy (U.5)"),
+        _one("C_BAND_GAIN", "1/s", "band gate's 2π √2 f_max (U.7), 0: no gate"),
+        _one("C_BAND_HOLD", "samples", "band gate's hold after the motion left the band (U.8)"),
     ),
 )
 
@@ -374,6 +376,7 @@ STATE = Layout(
         _one("K_EXC_VAR", "rad²", "EW variance of the sensed rack steer"),
         _one("K_UPD_TANK", "J", "energy tank of the passive update (U.3)"),
         _one("K_UPD_PEAK", "J", "largest rendered spring energy at an update (U.5)"),
+        _one("K_BAND_LEFT", "samples", "samples the band gate still holds (U.8)"),
     ),
 )
 
@@ -466,6 +469,8 @@ C_EXC_MIN = CFG["C_EXC_MIN"]
 C_EXC_POLE = CFG["C_EXC_POLE"]
 C_UPD_HOLD = CFG["C_UPD_HOLD"]
 C_UPD_TANK_FRACTION = CFG["C_UPD_TANK_FRACTION"]
+C_BAND_GAIN = CFG["C_BAND_GAIN"]
+C_BAND_HOLD = CFG["C_BAND_HOLD"]
 
 # inputs: the integer indices (numba reads them as compile-time constants)
 I_DRIVER_TORQUE = IN["I_DRIVER_TORQUE"]
@@ -577,6 +582,7 @@ K_EXC_MEAN = STATE["K_EXC_MEAN"]
 K_EXC_VAR = STATE["K_EXC_VAR"]
 K_UPD_TANK = STATE["K_UPD_TANK"]
 K_UPD_PEAK = STATE["K_UPD_PEAK"]
+K_BAND_LEFT = STATE["K_BAND_LEFT"]
 N_CFG = CFG.size
 N_IN = IN.size
 N_OUT = OUT.size

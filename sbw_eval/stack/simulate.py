@@ -403,7 +403,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         sen_prev, rk_sen_prev = sen, rk_sen
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
+        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad and e.in_band
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
         K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)

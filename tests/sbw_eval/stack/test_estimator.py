@@ -12,6 +12,8 @@ from sbw_eval.stack.estimator import (
     TABLE1_SAMPLE_TIME_S,
     EstimatorParams,
     RoadEstimator,
+    band_series,
+    band_step,
     estimate_offline,
     excitation_series,
     kalman_batch,
@@ -185,9 +187,10 @@ def test_estimate_converges_on_known_linear_rack(ratio):
     settled = t >= 2.0
     assert np.all(np.abs(s[settled] / ratio - 1.0) < 0.10)
     assert abs(s[-1] / ratio - 1.0) < 0.05
-    # updated throughout once the weave has moved the rack (the excitation gate opens
-    # within the first samples of a weave from rest)
-    assert np.all(out["updated"][t >= 0.05])
+    # updated throughout once the weave has moved the rack: the excitation gate opens
+    # within the first samples of a weave from rest, the band gate one window after the
+    # start's rate step (U.7), (U.8)
+    assert np.all(out["updated"][t >= 1.0])
     # b and F stay sane (they freeze near where the data put them, SPEC trap)
     assert 0.0 < out["damping_nms_per_rad"].iloc[-1] < 1.0
     assert 0.5 < out["friction_nm"].iloc[-1] < 3.0
@@ -227,11 +230,12 @@ def test_compiled_engine_reproduces_reference():
             atol=1e-13,
             err_msg=col,
         )
-    assert not ref["updated"].iloc[:501].any() and ref["updated"].iloc[501:].all()
+    assert not ref["updated"].iloc[:501].any() and ref["updated"].iloc[1000:].all()
 
 
 def test_speed_gate_holds_estimate_and_grows_covariance():
-    est = RoadEstimator(EstimatorParams(excitation_threshold_rad=0.0))  # the speed gate alone
+    est = RoadEstimator(EstimatorParams(excitation_threshold_rad=0.0, band_limit_hz=0.0))
+    # the speed gate alone
     x0, p0 = est.state, est.covariance
     e = est.update(10.0, 0.3, 1.0, 0.0, 1.0)  # 3.6 km/h < 10 km/h
     assert not e.updated and e.innovation_nm == 0.0
@@ -615,11 +619,81 @@ def test_compiled_engine_reproduces_reference_across_the_gate():
     held = ~ref["updated"].to_numpy() & straight
     # the variance of the 0.8 rad step decays as exp(-t/τ): closed 4-5 s after it
     assert held[7000:8000].all() and not held[:6000].any()
-    assert ref["updated"].to_numpy()[8100:].all()  # the weave again: open
+    # the weave again: its restart at full rate is outside the load model's band for a
+    # moment and held one window after (U.7), (U.8), then open
+    assert not ref["updated"].to_numpy()[8010:8500].any()
+    assert ref["updated"].to_numpy()[8600:].all()
     first = int(np.argmax(held))
     s = ref["stiffness_ratio"].to_numpy()
     sd = ref["stiffness_ratio_std"].to_numpy()
     assert np.all(s[held] == s[first]) and np.all(sd[held] == sd[first])
-    ungated = estimate_offline(df, params=EstimatorParams(excitation_threshold_rad=0.0))
-    assert ungated["updated"].to_numpy()[straight].all()  # the gate off: the old filter
+    ungated = estimate_offline(
+        df, params=EstimatorParams(excitation_threshold_rad=0.0, band_limit_hz=0.0)
+    )
+    assert ungated["updated"].to_numpy()[straight].all()  # the gates off: the old filter
     assert not np.all(ungated["stiffness_ratio_std"].to_numpy()[straight] == sd[first])
+
+
+def test_band_step_holds_a_window_after_a_fast_sample_and_not_without_a_gain():
+    """(U.7), (U.8): out of band sets the hold, in band counts it down, gain 0 never holds."""
+    assert band_step(0.0, 1.0, 0.01, 10.0, 500) == 500.0  # 1 rad/s > 10 * 0.01
+    assert band_step(0.0, 0.05, 0.01, 10.0, 500) == 0.0
+    assert band_step(500.0, 0.05, 0.01, 10.0, 500) == 499.0
+    assert band_step(3.0, 1e3, 0.0, 0.0, 500) == 2.0  # the gate off
+    p = EstimatorParams()
+    assert p.band_hold_samples() == 500  # one excitation window at 1 kHz
+    assert p.band_gain() == pytest.approx(2 * np.pi * np.sqrt(2) * 2.0)
+    assert EstimatorParams(band_limit_hz=0.0).band_gain() == 0.0
+    with pytest.raises(ParameterError, match="band_limit_hz"):
+        EstimatorParams(band_limit_hz=-1.0)
+
+
+def test_band_gate_passes_the_weaves_and_holds_a_snap_back():
+    """Weaves to 1.2 Hz stay in the band after their first window; a 0.15 s snap does not."""
+    p = EstimatorParams()
+    t = np.arange(12_000) * 1e-3
+    for f in (0.15, 0.3, 1.0, 1.2):
+        for amp in (0.05, 1.4):
+            theta = amp * np.sin(2 * np.pi * f * t)
+            omega = amp * 2 * np.pi * f * np.cos(2 * np.pi * f * t)
+            exc = excitation_series(theta, p.excitation_pole())
+            held = band_series(omega, exc, p.band_gain(), p.band_hold_samples())
+            assert not held[t >= 1.5].any(), (f, amp)
+    # released at 1 rad, back at 0.1 rad 0.15 s later (half a cosine), then at rest
+    snap = np.minimum(t, 0.15)
+    theta = 0.55 + 0.45 * np.cos(np.pi * snap / 0.15)
+    omega = np.where(t < 0.15, -0.45 * np.pi / 0.15 * np.sin(np.pi * snap / 0.15), 0.0)
+    exc = excitation_series(theta, p.excitation_pole())
+    held = band_series(omega, exc, p.band_gain(), p.band_hold_samples())
+    fast = np.abs(omega) > p.band_gain() * exc  # (U.7): from its start to 0.13 s
+    assert t[fast][0] < 0.01 and 0.1 < t[fast][-1] < 0.15
+    last = t[fast][-1]
+    assert held[(t >= t[fast][0]) & (t < last + 0.5 - 1e-6)].all()  # and one window after (U.8)
+    assert not held[t > last + 0.5 + 1e-6].any()
+    assert t[exc >= EXCITATION_THRESHOLD_RAD][0] > 0.02  # the excitation gate alone opens
+
+
+@pytest.mark.slow
+def test_compiled_engine_reproduces_reference_across_the_band_gate():
+    """A snap-back in a weave: filterpy = compiled, the estimate held through it."""
+    df = synthetic_drive(0.7, seed=5, duration_s=6.0, amplitude_rad=0.3)
+    k = np.arange(len(df))
+    snap = (k >= 3000) & (k < 3150)
+    step = 0.45 * (1 - np.cos(np.pi * (k[snap] - 3000) / 150))
+    df.loc[snap, "rack_angle_rad"] += step
+    df.loc[k >= 3150, "rack_angle_rad"] += 0.9
+    df.loc[snap, "rack_torque_nm"] -= 30.0  # a load the quasi-static model does not hold for
+    ref = estimate_offline(df, engine="filterpy")
+    fast = estimate_offline(df, engine="numba")
+    for col in ref.columns:
+        np.testing.assert_allclose(
+            fast[col].to_numpy(dtype=float), ref[col].to_numpy(dtype=float),
+            rtol=1e-10, atol=1e-13, err_msg=col,
+        )  # fmt: skip
+    updated = ref["updated"].to_numpy()
+    # out of the band once the pre-filtered rate has caught up (60 ms), one window after
+    assert updated[2000:3000].all() and not updated[3070:3650].any() and updated[3700:].all()
+    s = ref["stiffness_ratio"].to_numpy()
+    assert np.all(s[3070:3650] == s[3070]) and s[3070] > 0.6  # held, not collapsed
+    ungated = estimate_offline(df, params=EstimatorParams(band_limit_hz=0.0))
+    assert ungated["stiffness_ratio"].to_numpy()[3000:3650].min() < 0.1  # the gate off: it does
