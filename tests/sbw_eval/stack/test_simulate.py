@@ -106,7 +106,10 @@ def test_ice_with_large_steering_goes_light_without_diverging():
     fz_front = 1600 * 9.81 * 1.6 / 2.8
     assert ice["fy_front_n"].abs().max() == pytest.approx(0.1 * fz_front, rel=0.02)  # saturated
     assert ice["rack_load_nm"].abs().max() < 0.3 * dry["rack_load_nm"].abs().max()
-    assert ice["motor_torque_nm"].abs().max() < dry["motor_torque_nm"].abs().max()
+    # once the estimator runs: the weave's start from rest at full rate is outside the load
+    # model's band, so for its first window both render the nominal road (U.7), (U.8)
+    late = ice["time_s"] >= 1.0
+    assert ice["motor_torque_nm"][late].abs().max() < dry["motor_torque_nm"][late].abs().max()
     signals = ice.drop(columns=["true_stiffness_ratio"]).select_dtypes("number")
     assert np.isfinite(signals.to_numpy()).all()
 
