@@ -266,7 +266,7 @@ def _truth_add(out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.nd
     a_new = np.empty((3, 3))
     c_new = np.empty(3)
     t2_new = _regression_sums(
-        out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR], params[3],
+        out[:, K.O_RK_LOAD], out[:, K.O_RK_DYN], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR], params[3],
         a_new, c_new,
     )  # fmt: skip
     oldest, held = int(acc[_T_OLDEST]), int(acc[_T_HELD])

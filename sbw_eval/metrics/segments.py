@@ -498,7 +498,7 @@ def _estimator(history: EpisodeHistory, first: int, end: int, start_s: float) ->
     samples = history.samples
     fit = _try(
         lambda: identifiability.segment_truth(
-            samples[k0:k1, K.O_RK_LOAD], samples[k0:k1, K.O_RK], samples[k0:k1, K.O_RK_OMEGA],
+            samples[k0:k1, K.O_RK_LOAD], samples[k0:k1, K.O_RK_DYN], samples[k0:k1, K.O_RK_OMEGA],
             samples[k0:k1, K.O_KBAR], sample_time_s=history.sample_time_s,
         )
     )  # fmt: skip

@@ -23,7 +23,7 @@ from sbw_eval.stack.controllers.builtin import MODE
 from sbw_eval.stack.estimator import EstimatorParams
 from sbw_eval.stack.faults import Faults, sample_index
 from sbw_eval.stack.feel import BaselineParams, VirtualSpringParams
-from sbw_eval.stack.lateral_load import LateralLoadModel
+from sbw_eval.stack.lateral_load import N_DYNAMICS, LateralLoadModel
 from sbw_eval.stack.passivity import GAMMA_RULES, MotionBounds
 from sbw_eval.stack.plant import HandWheelParams
 from sbw_eval.stack.rack import RackParams, SmcParams
@@ -63,22 +63,27 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
 """Speeds of the default car's tyre-damping table [km/h] (it changes sign near 60 km/h)."""
 TYRE_DAMPING_NMS_PER_RAD = (
-    0.597, 0.8009, 0.9925, 1.0451, 0.9203, 0.6547, -0.2476, -1.4192, -2.6746, -3.7804, -5.1096,
+    -0.0534, -0.1442, -0.1734, -0.1218, -0.0851, -0.0603, -0.0506, -0.0746, -0.1107, -0.1429,
+    -0.1720,
 )  # fmt: skip
 """Nominal tyre damping of the default car at :data:`TYRE_DAMPING_SPEEDS_KPH`
 [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
     a1_m2=7.84,
-    a2_s2=0.0095048,
-    a3_kgm2=0.512511,
+    a2_s2=0.00836289,
+    a3_kgm2=0.503079,
     tyre_damping_speeds_mps=tuple(v / 3.6 for v in TYRE_DAMPING_SPEEDS_KPH),
     tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
+    dynamics=VehicleParams(),
 )
-"""``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (20–110 km/h) by
-:func:`sbw_eval.studies.calibration.calibrate` (as Fig. 4.2 of the text): 10–20 %
-below the linear bicycle model, so that dry asphalt reads ≈ 1; with the nominal
-tyre damping ``b̄_t(v)`` of :func:`sbw_eval.studies.calibration.calibrate_tyre_damping`
-(15–130 km/h)."""
+"""``K̄_r(v)`` of the default vehicle refitted to dry 0.3 g weaves (15–130 km/h,
+0.1–0.3 Hz, tyre in its near-linear range, relative error) by
+:func:`sbw_eval.studies.calibration.calibrate` (as Fig. 4.2 of the text), with the
+vehicle's load dynamics (single track with tyre relaxation, ``dynamics``) so that
+dry asphalt reads ≈ 1 at every weave frequency the tyre stays linear at; with the
+residual tyre damping ``b̄_t(v)`` of
+:func:`sbw_eval.studies.calibration.calibrate_tyre_damping` (15–130 km/h,
+0.1–1.2 Hz pooled).  ``python -m sbw_eval.studies.calibration`` prints these."""
 
 
 def default_load_model(vehicle: VehicleParams) -> LateralLoadModel:
@@ -279,6 +284,7 @@ class SbwConfig:
         c[L.C_BT_N] = bt_speeds.size
         c[L.C_BT_V : L.C_BT_V + bt_speeds.size] = bt_speeds
         c[L.C_BT_B : L.C_BT_B + bt_values.size] = bt_values
+        c[L.C_LD : L.C_LD + N_DYNAMICS] = lm.dynamics_array()
         e = self.estimator
         c[L.C_EST_INERTIA] = e.initial_inertia_kgm2
         c[L.C_EST_USE_INERTIA] = float(e.estimate_inertia)

@@ -85,6 +85,15 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   estimate-projection form of a constrained Kalman filter (Simon 2010,
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
+* **Load dynamics.**  With a load model that carries the vehicle's dynamics
+  (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel` ``dynamics``; the
+  default car's calibration does) the stiffness column is ``K̄_r(v) θ_d`` with
+  the dynamic rack steer ``θ_d`` of the linear single-track model with tyre
+  relaxation driven by ``θ_r,sen``
+  (:func:`~sbw_eval.stack.lateral_load.dynamic_steer_step`, started in its
+  steady state at the first sample): the tyre's lag of ``σ/v`` and the
+  yaw/sideslip response are in the model, so ``Δ̂_k`` reads the road, not the
+  weave's frequency.
 * **No update without information.**  An online excitation measure gates the
   filter: ``θ_exc,online``, the exponentially weighted RMS of ``θ_r,sen``
   about its exponentially weighted mean over ``excitation_time_constant_s``
@@ -127,7 +136,15 @@ import pandas as pd
 
 from sbw_eval.errors import ConfigFileError, ParameterError
 from sbw_eval.stack.jit import njit
-from sbw_eval.stack.lateral_load import LateralLoadModel, lateral_stiffness, tyre_damping_at
+from sbw_eval.stack.lateral_load import (
+    N_DYNAMICS_STATE,
+    LateralLoadModel,
+    dynamic_steer_series,
+    dynamic_steer_step,
+    dynamics_steady_state,
+    lateral_stiffness,
+    tyre_damping_at,
+)
 from sbw_eval.stack.sensors import SensorParams, fd_velocity, iir_lowpass
 from sbw_eval.validation import finite, in_range, non_negative, positive
 
@@ -799,6 +816,8 @@ class RoadEstimator:
         self._lower = p.lower_bounds()
         self._tyre = self.load_model.tyre_damping_table()
         self._exc: tuple[float, float] | None = None  # the gate starts at rest at sample 0
+        self._dyn = self.load_model.dynamics_array()
+        self._dyn_state = np.zeros(N_DYNAMICS_STATE)
         self._exc_pole = p.excitation_pole()
 
     @property
@@ -859,8 +878,13 @@ class RoadEstimator:
         m = self.load_model
         kbar = float(lateral_stiffness(speed, m.a1_m2, m.a2_s2, m.a3_kgm2))
         innovation = 0.0
-        if self._exc is None:
+        if self._exc is None:  # the gate and the load dynamics start at rest here
             self._exc = (theta, 0.0)
+            if self._dyn[0] > 0.0:
+                dynamics_steady_state(self._dyn_state, theta, speed, self._dyn)
+        theta_d = dynamic_steer_step(
+            self._dyn_state, theta, speed, self._dyn, p.sample_time_s
+        )  # load dynamics
         mean, var, excitation = excitation_step(self._exc[0], self._exc[1], theta, self._exc_pole)
         self._exc = (mean, var)
         fast = speed >= p.min_speed_mps
@@ -868,7 +892,7 @@ class RoadEstimator:
         updated = fast and excited
         h, y = regression(
             torque,
-            theta,
+            theta_d,
             omega,
             accel,
             kbar,
@@ -1128,9 +1152,10 @@ def _offline_numba(
 
     Returns what :func:`_offline_filterpy` does, equal to round-off.
     """
+    theta_d = dynamic_steer_series(angle, speed, model.dynamics_array(), p.sample_time_s)
     hs, ys, updated, kbar = regression_rows(
         torque,
-        angle,
+        theta_d,
         omega,
         accel,
         speed,

@@ -111,6 +111,10 @@ from sbw_eval.stack.jit import (
 )
 from sbw_eval.stack.lateral_load import (
     MAX_TYRE_DAMPING_POINTS,
+    N_DYNAMICS,
+    N_DYNAMICS_STATE,
+    dynamic_steer_step,
+    dynamics_steady_state,
     lateral_stiffness,
     tyre_damping_at,
 )
@@ -349,6 +353,14 @@ def init_state(
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
         st[K_EXC_MEAN] = st[K_RK_SEN_PREV]  # the gate starts at rest (variance 0)
+        ld = c[C_LD : C_LD + N_DYNAMICS]
+        if ld[0] > 0.0:  # the load dynamics start in their steady state
+            dynamics_steady_state(
+                st[K_LD_EST : K_LD_EST + N_DYNAMICS_STATE], st[K_RK_SEN_PREV], speed0[s], ld
+            )  # on the sensed rack steer, as the estimator sees it
+            dynamics_steady_state(
+                st[K_LD_TRUE : K_LD_TRUE + N_DYNAMICS_STATE], theta, speed0[s], ld
+            )
         for j in range(MAX_STATE):
             st[K_CTRL_X + j] = c[C_CTRL_X0 + j]
         st[K_LAST_SPEED] = -1.0
@@ -664,6 +676,9 @@ def run_scenario(
     x = st[K_X : K_X + 4]
     p_cov = st[K_P : K_P + 16].reshape((4, 4))
     pf_state = st[K_PF : K_PF + N_PREFILTER]
+    ld = c[C_LD : C_LD + N_DYNAMICS]
+    ld_est = st[K_LD_EST : K_LD_EST + N_DYNAMICS_STATE]
+    ld_true = st[K_LD_TRUE : K_LD_TRUE + N_DYNAMICS_STATE]
     a = st[K_WS_A : K_WS_A + N_STIFF]
     b = st[K_WS_B : K_WS_B + N_DAMP]
     sig = st[K_WS_SIG : K_WS_SIG + N_SIG]
@@ -783,9 +798,11 @@ def run_scenario(
             kbar, b_tyre = st[K_KBAR], st[K_B_TYRE]
             signal_constants(sig, f_sen, t_s, st[K_A_SUM], st[K_B_SUM])
         # --- road estimator (4.12)-(4.14), rack torque of the previous sample;
-        # Y and H pre-filtered alike at every sample
+        # Y and H pre-filtered alike at every sample; the stiffness column on the
+        # load dynamics' rack steer
+        theta_d = dynamic_steer_step(ld_est, rk_sen, speed, ld, t_s)
         y = regression_into(
-            h_row, t_mr_prev, rk_sen, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+            h_row, t_mr_prev, theta_d, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
             use_inertia, c[C_EST_DEADBAND], b_tyre,
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
@@ -835,6 +852,7 @@ def run_scenario(
         out[s, k, O_OMEGA] = omega
         out[s, k, O_RK] = rack
         out[s, k, O_RK_OMEGA] = rack_omega
+        out[s, k, O_RK_DYN] = dynamic_steer_step(ld_true, rack, speed, ld, t_s)  # truth's column
         disturbance = inputs[s, k, I_RACK_DISTURBANCE]
         theta, omega, rack, rack_omega, t_sw = advance_step(
             c,

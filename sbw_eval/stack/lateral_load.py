@@ -91,6 +91,122 @@ def lateral_stiffness(speed: float, a1: float, a2: float, a3: float) -> float:
     return a3 * v2 / (a1 + a2 * v2)  # (4.8)
 
 
+N_DYNAMICS = 8
+"""Parameters of the load dynamics (:meth:`LateralLoadModel.dynamics_array`):
+``[m, I_z, a, b, C_f, C_r, σ, N]``; all zero for the steady-state model."""
+N_DYNAMICS_STATE = 4
+"""States of the load dynamics: ``[v_y, r, s_f, s_r]`` [m/s, rad/s, -, -]."""
+DYNAMICS_MIN_SPEED_MPS = 1.0
+"""Below this speed the load dynamics are held at their steady state [m/s]: the
+single-track model's tyre springs are undamped at standstill, and the estimator
+does not run below 10 km/h anyway."""
+
+
+@njit
+def _dynamics_rates(
+    x: np.ndarray, delta: float, speed: float, d: np.ndarray
+) -> tuple[float, float, float, float]:
+    """``d/dt [v_y, r, s_f, s_r]`` of the linear single-track model with relaxation."""
+    vy, r, sf, sr = x[0], x[1], x[2], x[3]
+    inv_sigma = 1.0 / d[6]
+    fyf = -d[4] * sf  # linear tyre (4.1) at the relaxed slip
+    fyr = -d[5] * sr
+    dvy = (fyf + fyr) / d[0] - speed * r  # m (v̇_y + v r) = F_yf + F_yr
+    dr = (d[2] * fyf - d[3] * fyr) / d[1]  # I_z ṙ = a F_yf − b F_yr
+    dsf = (vy + d[2] * r - speed * delta - speed * sf) * inv_sigma  # σ ṡ = v_wy − v s
+    dsr = (vy - d[3] * r - speed * sr) * inv_sigma
+    return dvy, dr, dsf, dsr
+
+
+@njit
+def dynamics_steady_state(x: np.ndarray, theta: float, speed: float, d: np.ndarray) -> None:
+    """Set ``x`` to the steady state of the load dynamics at rack steer ``theta`` [rad]."""
+    ell = d[2] + d[3]
+    delta = theta / d[7]
+    kus = d[0] / ell * (d[3] / d[4] - d[2] / d[5])
+    r = speed * delta / (ell + kus * speed * speed)  # steady-state yaw rate
+    ay = speed * r
+    sf = -(d[0] * d[3] / ell * ay) / d[4]  # F_yf = m b a_y / L
+    sr = -(d[0] * d[2] / ell * ay) / d[5]  # F_yr = m a a_y / L
+    x[0] = speed * sr + d[3] * r
+    x[1] = r
+    x[2] = sf
+    x[3] = sr
+
+
+@njit
+def dynamic_steer_step(
+    x: np.ndarray, theta: float, speed: float, d: np.ndarray, dt: float
+) -> float:
+    """Advance the load dynamics over one sample and return the dynamic rack steer [rad].
+
+    The rack-steer angle whose **steady-state** front-axle force equals the
+    force the linear single-track model with tyre relaxation carries now
+    (:class:`LateralLoadModel`, "Load dynamics"): ``θ_d = θ_r`` in steady
+    state, lagging it at a weave as the truth vehicle's load does.
+
+    Parameters
+    ----------
+    x
+        State ``[v_y, r, s_f, s_r]`` (:data:`N_DYNAMICS_STATE`), advanced in place.
+    theta
+        Rack steer ``θ_r`` [rad] over the sample.
+    speed
+        Speed ``v`` [m/s].
+    d
+        :meth:`LateralLoadModel.dynamics_array`; ``d[0] = 0`` (no dynamics)
+        returns ``theta`` unchanged.
+    dt
+        Sample time [s].
+
+    Returns
+    -------
+    float
+        ``θ_d`` [rad] at the start of the sample (the force acting over it, as
+        the truth vehicle's outputs); ``theta`` below :data:`DYNAMICS_MIN_SPEED_MPS`,
+        where the state is held at its steady state.
+    """
+    if d[0] <= 0.0:
+        return theta
+    if speed < DYNAMICS_MIN_SPEED_MPS:
+        dynamics_steady_state(x, theta, speed, d)
+        return theta
+    ell = d[2] + d[3]
+    a2 = d[0] * (d[3] / d[4] - d[2] / d[5])
+    gain = d[0] * d[3] * speed * speed / (ell * ell + a2 * speed * speed)  # F_yf,ss / δ (4.4)
+    theta_d = -d[4] * x[2] / gain * d[7]
+    delta = theta / d[7]
+    k1 = _dynamics_rates(x, delta, speed, d)  # Heun (RK2)
+    x0, x1, x2, x3 = x[0], x[1], x[2], x[3]
+    x[0] = x0 + dt * k1[0]
+    x[1] = x1 + dt * k1[1]
+    x[2] = x2 + dt * k1[2]
+    x[3] = x3 + dt * k1[3]
+    k2 = _dynamics_rates(x, delta, speed, d)
+    x[0] = x0 + 0.5 * dt * (k1[0] + k2[0])
+    x[1] = x1 + 0.5 * dt * (k1[1] + k2[1])
+    x[2] = x2 + 0.5 * dt * (k1[2] + k2[2])
+    x[3] = x3 + 0.5 * dt * (k1[3] + k2[3])
+    return theta_d
+
+
+@njit
+def dynamic_steer_series(
+    theta: np.ndarray, speed: np.ndarray, d: np.ndarray, dt: float
+) -> np.ndarray:
+    """:func:`dynamic_steer_step` over a record, from the steady state at its first sample."""
+    n = theta.shape[0]
+    out = np.empty(n)
+    x = np.zeros(N_DYNAMICS_STATE)
+    if n == 0:
+        return out
+    if d[0] > 0.0:
+        dynamics_steady_state(x, theta[0], speed[0], d)
+    for k in range(n):
+        out[k] = dynamic_steer_step(x, theta[k], speed[k], d, dt)
+    return out
+
+
 MAX_TYRE_DAMPING_POINTS = 16
 """Longest speed table of the nominal tyre damping (kernel configuration columns)."""
 
@@ -150,6 +266,25 @@ class LateralLoadModel:
         inertia term, so that neither the rack's damping state nor ``Δ_k``
         has to absorb it.  Calibrated on dry runs like ``A_1..A_3``
         (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`).
+    dynamics
+        The vehicle whose linear single-track dynamics **with tyre relaxation**
+        shape the load (see "Load dynamics" below), or ``None`` for the
+        steady-state model (4.8) alone.
+
+    Notes
+    -----
+    **Load dynamics.**  (4.8) is the steady state of the linear bicycle; at a
+    weave the truth vehicle's load lags the steer through the yaw and
+    sideslip modes and through the tyres' relaxation (a lag of ``σ/v``,
+    :mod:`sbw_eval.stack.vehicle`), a lag that grows with the frequency and
+    falls with speed.  With ``dynamics`` set, the stiffness column of the
+    estimator is ``K̄_r(v) θ_d`` instead of ``K̄_r(v) θ_r``: ``θ_d`` is the rack
+    steer whose steady-state front force equals the force of the linear
+    single-track model with relaxation driven by ``θ_r`` now
+    (:func:`dynamic_steer_step`; ``θ_d = θ_r`` in steady state).  The same
+    dynamics shape the windowed truth's column (:mod:`sbw_eval.stack.truth`),
+    so that ``Δ`` stays a road reading (≈ 1 on dry) at every weave frequency
+    instead of carrying the vehicle's own frequency response.
     """
 
     a1_m2: float
@@ -158,6 +293,7 @@ class LateralLoadModel:
     calibration_factor: float = 1.0
     tyre_damping_speeds_mps: tuple[float, ...] = ()
     tyre_damping_nms_per_rad: tuple[float, ...] = ()
+    dynamics: VehicleParams | None = None
 
     def __post_init__(self) -> None:
         positive("a1_m2", self.a1_m2)
@@ -177,6 +313,19 @@ class LateralLoadModel:
             )
         if speeds.size and (speeds[0] < 0.0 or np.any(np.diff(speeds) <= 0.0)):
             raise ParameterError("tyre_damping_speeds_mps", "must be >= 0 and strictly increasing")
+
+    def dynamics_array(self) -> npt.NDArray[np.float64]:
+        """``[m, I_z, a, b, C_f, C_r, σ, N]`` of the load dynamics (zeros: none), (N_DYNAMICS,)."""
+        out = np.zeros(N_DYNAMICS)
+        v = self.dynamics
+        if v is None or v.relaxation_length_m <= 0.0:
+            return out
+        out[:] = (
+            v.mass_kg, v.yaw_inertia_kgm2, v.cg_to_front_m, v.cg_to_rear_m,
+            v.cornering_stiffness_front_n_per_rad, v.cornering_stiffness_rear_n_per_rad,
+            v.relaxation_length_m, v.steering_ratio,
+        )  # fmt: skip
+        return out
 
     def tyre_damping_table(self) -> tuple[np.ndarray, np.ndarray]:
         """The tyre-damping table as arrays ``(speeds [m/s], values [N·m·s/rad])``."""
@@ -209,7 +358,7 @@ class LateralLoadModel:
         -------
         LateralLoadModel
             ``A_1 = L²``, ``A_2 = m (b/C_f − a/C_r) = K_us L``,
-            ``A_3 = m b (t_m + t_p) / N²``.
+            ``A_3 = m b (t_m + t_p) / N²``, with the vehicle's load dynamics.
 
         Raises
         ------
@@ -236,7 +385,7 @@ class LateralLoadModel:
                 f"{a2 / p.mass_kg:g} rad/N",
             )
         a3 = p.mass_kg * p.cg_to_rear_m * trail / p.steering_ratio**2  # (4.4)–(4.7)
-        return cls(a1_m2=a1, a2_s2=a2, a3_kgm2=a3)
+        return cls(a1_m2=a1, a2_s2=a2, a3_kgm2=a3, dynamics=p)
 
     def calibrated(self, factor: float) -> LateralLoadModel:
         """Return a copy with ``A_3`` multiplied by ``factor``.
@@ -261,6 +410,7 @@ class LateralLoadModel:
             calibration_factor=self.calibration_factor * f,
             tyre_damping_speeds_mps=self.tyre_damping_speeds_mps,
             tyre_damping_nms_per_rad=self.tyre_damping_nms_per_rad,
+            dynamics=self.dynamics,
         )
 
     @property

@@ -28,7 +28,7 @@ from sbw_eval.stack.actuators import N_ACT_PARAMS, N_ACT_STATE
 from sbw_eval.stack.controllers import MAX_PARAMS, MAX_STATE, N_SIG
 from sbw_eval.stack.estimator import N_PREFILTER
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
-from sbw_eval.stack.lateral_load import MAX_TYRE_DAMPING_POINTS
+from sbw_eval.stack.lateral_load import MAX_TYRE_DAMPING_POINTS, N_DYNAMICS, N_DYNAMICS_STATE
 from sbw_eval.stack.steering_model import N_DAMP, N_STIFF
 from sbw_eval.stack.vehicle import N_OUT as N_VEH_OUT
 from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
@@ -243,6 +243,7 @@ CFG = Layout(
         _one("C_EXC_MIN", "rad", "least rack-steer excitation of the gate, 0: no gate"),
         _one("C_EXC_POLE", doc="pole of the excitation's exponential window"),
         _one("C_UPD_HOLD", doc="1 if the update is held at ρ = 1 for the whole run"),
+        Column("C_LD", N_DYNAMICS, doc="load dynamics (LateralLoadModel.dynamics_array), 0: none"),
     ),
 )
 
@@ -303,6 +304,12 @@ OUT = Layout(
         _one("O_REDUCED", "-", "1 if the update was reduced", "update_reduced"),
         _one("O_THETA0", "rad", "elastic equilibrium θ_0 (3.8)", "theta0_rad"),
         _one("O_EXC", "rad", "online rack-steer excitation", "est_excitation_rad"),
+        _one(
+            "O_RK_DYN",
+            "rad",
+            "dynamic rack steer θ_d of the true rack steer (load dynamics)",
+            "rack_steer_dynamic_rad",
+        ),
     ),
 )
 
@@ -370,6 +377,8 @@ STATE = Layout(
         Column("K_WS_SIG", N_SIG, doc="workspace: the controller's signals (SIG_*)"),
         _one("K_EXC_MEAN", "rad", "EW mean of the sensed rack steer (excitation gate)"),
         _one("K_EXC_VAR", "rad²", "EW variance of the sensed rack steer"),
+        Column("K_LD_EST", N_DYNAMICS_STATE, doc="estimator's load dynamics on the sensed rack"),
+        Column("K_LD_TRUE", N_DYNAMICS_STATE, doc="the same dynamics on the true rack (truth)"),
     ),
 )
 
@@ -461,6 +470,7 @@ C_ACT_P = CFG["C_ACT_P"]
 C_EXC_MIN = CFG["C_EXC_MIN"]
 C_EXC_POLE = CFG["C_EXC_POLE"]
 C_UPD_HOLD = CFG["C_UPD_HOLD"]
+C_LD = CFG["C_LD"]
 
 # inputs: the integer indices (numba reads them as compile-time constants)
 I_DRIVER_TORQUE = IN["I_DRIVER_TORQUE"]
@@ -509,6 +519,7 @@ O_M35 = OUT["O_M35"]
 O_REDUCED = OUT["O_REDUCED"]
 O_THETA0 = OUT["O_THETA0"]
 O_EXC = OUT["O_EXC"]
+O_RK_DYN = OUT["O_RK_DYN"]
 
 # state: the integer indices (numba reads them as compile-time constants)
 K_THETA = STATE["K_THETA"]
@@ -569,6 +580,8 @@ K_WS_VOUT = STATE["K_WS_VOUT"]
 K_WS_SIG = STATE["K_WS_SIG"]
 K_EXC_MEAN = STATE["K_EXC_MEAN"]
 K_EXC_VAR = STATE["K_EXC_VAR"]
+K_LD_EST = STATE["K_LD_EST"]
+K_LD_TRUE = STATE["K_LD_TRUE"]
 N_CFG = CFG.size
 N_IN = IN.size
 N_OUT = OUT.size

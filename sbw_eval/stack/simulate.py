@@ -43,7 +43,12 @@ from sbw_eval.stack.config import SbwConfig as SbwConfig
 from sbw_eval.stack.config import default_load_model as default_load_model
 from sbw_eval.stack.estimator import RoadEstimate, RoadEstimator
 from sbw_eval.stack.faults import Faults
-from sbw_eval.stack.lateral_load import lateral_stiffness
+from sbw_eval.stack.lateral_load import (
+    N_DYNAMICS,
+    N_DYNAMICS_STATE,
+    dynamic_steer_step,
+    lateral_stiffness,
+)
 from sbw_eval.stack.steering_model import (
     LOW_SPEED_KPH,
     N_DAMP,
@@ -157,7 +162,7 @@ def _frame(
     df["true_stiffness_ratio"] = windowed_stiffness_ratio(
         df["time_s"].to_numpy(),
         df["rack_load_nm"].to_numpy(),
-        df["rack_steer_rad"].to_numpy(),
+        df["rack_steer_dynamic_rad"].to_numpy(),  # the load model's column (load dynamics)
         df["rack_omega_rad_s"].to_numpy(),
         df["kbar_nm_per_rad"].to_numpy(),
     )  # fmt: skip  (window and excitation: the truth module's defaults)
@@ -352,7 +357,9 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     hw_age = rk_age = 0
     k_hat = st[K.K_KHAT]
     t_mr_prev = t_hap_prev = theta0 = 0.0
-    veh, vout, out = np.zeros(5), np.zeros(8), np.zeros((m, K.N_OUT))
+    veh, vout, out = np.zeros(K.N_VEH_STATE), np.zeros(8), np.zeros((m, K.N_OUT))
+    ld = c[K.C_LD : K.C_LD + N_DYNAMICS]
+    ld_true = st[K.K_LD_TRUE : K.K_LD_TRUE + N_DYNAMICS_STATE].copy()  # init_state's
     diverged_at, u, update_every = -1, config.update, int(c[K.C_UPD_EVERY])
     delta, rk_delta = c[K.C_HW_DELTA], c[K.C_RK_DELTA]
     raw, rho_arr = np.ones(3), np.array(rho, dtype=float)
@@ -396,6 +403,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr, theta, omega, t_s,
         )  # fmt: skip
         out[k, [K.O_THETA, K.O_OMEGA, K.O_RK, K.O_RK_OMEGA]] = theta, omega, rack, rack_omega
+        out[k, K.O_RK_DYN] = dynamic_steer_step(ld_true, rack, speed, ld, t_s)  # truth's column
         theta, omega, rack, rack_omega, t_sw = K.advance_step(
             c, t_s, veh_p, veh, vout, row[K.I_DRIVER_TORQUE], row[K.I_TARGET_ANGLE],
             row[K.I_RACK_DISTURBANCE], theta, omega, rack, rack_omega, t_hap, t_mr_out, speed, mu,

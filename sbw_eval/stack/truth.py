@@ -16,6 +16,14 @@ so that ``Δ[k]`` is the stiffness ratio the estimator ought to converge to at
 sample ``k``.  The ``K̄_r(v)`` column already carries the nominal stiffness, so
 the fitted coefficient is the ratio ``Δ = K_r / K̄_r`` (4.10) directly.
 
+With a load model that carries the vehicle's dynamics (the default car's does,
+:class:`~sbw_eval.stack.lateral_load.LateralLoadModel`), the estimator's stiffness
+column is ``K̄_r(v) θ_d`` with the dynamic rack steer ``θ_d``
+(:func:`~sbw_eval.stack.lateral_load.dynamic_steer_step`), and the truth is fitted
+to the same column: pass ``θ_d`` of the **true** rack steer as ``theta_r_rad`` (the
+kernel's output ``rack_steer_dynamic_rad``), so that ``Δ`` reads the road and not
+the weave's frequency.
+
 Everything is in rack-steer coordinates (SPEC §2): angle ``θ_r`` [rad],
 velocity ``ω_r`` [rad/s], load torque [N·m], ``K̄_r`` [N·m/rad].
 

@@ -8,8 +8,9 @@ Model
 -----
 Dynamic single-track (bicycle) model, body frame x forward, y left, z up.
 The longitudinal speed ``v_x`` is an input (held over a step), not a state;
-the states are ``[x, y, ψ, v_y, r]`` (pose in the world frame, lateral
-velocity and yaw rate at the centre of gravity):
+the states are ``[x, y, ψ, v_y, r, s_f, s_r]`` (pose in the world frame, lateral
+velocity and yaw rate at the centre of gravity, the relaxed slip tangents of the
+front and rear axle, see "Tyre relaxation"):
 
 .. math::
 
@@ -24,11 +25,31 @@ velocity and yaw rate at the centre of gravity):
     \dot y &= v_x \sin\psi + v_y \cos\psi, \quad \dot\psi = r
 
 with axle forces ``F_y`` from the tyre (:func:`sbw_eval.stack.tyre.tyre_forces_tan`,
-brush model by default) at the static axle loads ``F_zf = m g b / L``,
-``F_zr = m g a / L`` (no load transfer: ``v_x`` is held).  Both axles see the
-friction ``μ`` of the segment under the front axle.  Reverse driving is not
-modelled: a negative speed is treated as standstill by the kernels and
-rejected by :func:`simulate_vehicle`.
+brush model by default) evaluated at the **relaxed** slip (below) and the static
+axle loads ``F_zf = m g b / L``, ``F_zr = m g a / L`` (no load transfer: ``v_x``
+is held).  Both axles see the friction ``μ`` of the segment under the front
+axle.  Reverse driving is not modelled: a negative speed is treated as
+standstill by the kernels and rejected by :func:`simulate_vehicle`.
+
+Tyre relaxation
+---------------
+A tyre's force does not follow its slip at once: the carcass must deflect
+first, over a rolling distance of the relaxation length ``σ`` (Pacejka 2012,
+ch. 7, the stretched-string model).  Each axle carries a relaxed slip
+``s = tan α'`` with (first order, the lateral deflection ``σ s``)
+
+.. math:: \sigma \dot s = v_{wy} - v_{wx}\, s
+
+with the contact velocity in the wheel frame, ``v_wx = v_x cos δ + u sin δ``,
+``v_wy = u cos δ − v_x sin δ``, ``u = v_y + a r`` (front; ``v_wx = v_x``,
+``v_wy = v_y − b r`` at the rear): at constant speed a lag of time constant
+``σ / v_wx`` behind ``tan α = v_wy / v_wx``, which grows with the excitation
+frequency and falls with speed.  Force **and** aligning moment are the
+tyre's at ``s``.  Nothing divides by the speed: at standstill ``ṡ = v_wy/σ``
+(zero with the kinematic states) and the relaxed slip holds.  The stiffest
+rate ``v_wx/σ`` bounds the sub-step (``h ≤ σ/v``).  ``σ = 0`` evaluates the
+tyre at the instantaneous slip (the relaxed states then follow it).  The
+reported slip angles ``alpha_*`` are the geometric ones.
 
 Low speed
 ---------
@@ -93,15 +114,17 @@ from sbw_eval.stack.jit import njit, njit_borrowed
 from sbw_eval.stack.tyre import TyreFn, tyre_forces_tan
 from sbw_eval.validation import finite_array, in_range, non_negative, positive, positive_int
 
-# state vector layout
-S_X, S_Y, S_PSI, S_VY, S_R = range(5)
-N_STATE = 5
-STATE_NAMES = ("x_m", "y_m", "psi_rad", "vy_mps", "yaw_rate_rad_s")
+# state vector layout: pose, lateral velocity, yaw rate, the tyres' relaxed slips (tan α')
+S_X, S_Y, S_PSI, S_VY, S_R, S_SLIP_F, S_SLIP_R = range(7)
+N_STATE = 7
+STATE_NAMES = (
+    "x_m", "y_m", "psi_rad", "vy_mps", "yaw_rate_rad_s", "slip_front_tan", "slip_rear_tan",
+)  # fmt: skip
 
 # parameter array layout (VehicleParams.as_array)
 (P_MASS, P_IZ, P_A, P_B, P_CF, P_CR, P_TRAIL_MECH, P_TRAIL_PNEU, P_RATIO,
- P_V_LOW, P_V_HIGH, P_TAU_KIN, P_MAX_SUB, P_G) = range(14)  # fmt: skip
-N_PARAMS = 14
+ P_V_LOW, P_V_HIGH, P_TAU_KIN, P_MAX_SUB, P_G, P_SIGMA) = range(15)  # fmt: skip
+N_PARAMS = 15
 
 # output vector layout
 (O_FY_FRONT, O_MZ_FRONT, O_RACK_LOAD, O_FY_REAR, O_ALPHA_FRONT, O_ALPHA_REAR,
@@ -173,6 +196,13 @@ class VehicleParams:
         Longest integration sub-step [s], in (0, 0.1].
     gravity_mps2
         Gravitational acceleration ``g`` [m/s²].
+    relaxation_length_m
+        Tyre relaxation length ``σ`` [m], in [0, 2]; 0 makes the tyre
+        respond to its slip instantly.  Default 0.4 m: the stretched-string
+        relation ``σ = C_α / c_y`` (Pacejka 2012, ch. 7) with the default car's
+        cornering stiffness per tyre (60 kN/rad front) and a lateral carcass
+        stiffness of 150 kN/m, of the order of the contact-patch length as
+        measured for passenger-car tyres (0.3–0.6 m at the rated load).
     """
 
     mass_kg: float = 1600.0
@@ -189,6 +219,7 @@ class VehicleParams:
     kinematic_time_constant_s: float = 0.02
     max_substep_s: float = 1e-3
     gravity_mps2: float = 9.81
+    relaxation_length_m: float = 0.4
 
     def __post_init__(self) -> None:
         positive("mass_kg", self.mass_kg)
@@ -205,6 +236,7 @@ class VehicleParams:
         positive("kinematic_time_constant_s", self.kinematic_time_constant_s)
         in_range("max_substep_s", self.max_substep_s, 0.0, 0.1, low_open=True)
         positive("gravity_mps2", self.gravity_mps2)
+        in_range("relaxation_length_m", self.relaxation_length_m, 0.0, 2.0)
 
     @property
     def wheelbase_m(self) -> float:
@@ -245,6 +277,7 @@ class VehicleParams:
         out[P_TAU_KIN] = self.kinematic_time_constant_s
         out[P_MAX_SUB] = self.max_substep_s
         out[P_G] = self.gravity_mps2
+        out[P_SIGMA] = self.relaxation_length_m
         return out
 
 
@@ -306,37 +339,61 @@ def _make_axle_forces(tyre: TyreFn) -> Callable[..., tuple[float, float, float, 
 
     @njit_borrowed
     def axle_forces(
-        vy: float, r: float, tan_delta: float, speed: float, mu: float, p: np.ndarray,
-        fz_f: float, fz_r: float, inv_speed: float,
+        vy: float, r: float, sf: float, sr: float, tan_delta: float, speed: float, mu: float,
+        p: np.ndarray, fz_f: float, fz_r: float, inv_speed: float, relaxed: bool,
     ) -> tuple[float, float, float, float, float]:  # fmt: skip
         """Return ``F_yf, M_zf, F_yr, tan α_f, tan α_r`` at a lateral velocity and yaw rate.
 
-        ``tan α_f = tan(atan2(v_y + a r, v) − δ)`` is evaluated as
-        ``(u − v tan δ)/(v + u tan δ)`` with ``u = v_y + a r``: no ``atan2``/``tan``
-        pair in the hot loop.  ``speed`` must be > 0; ``fz_f``, ``fz_r`` are the
-        static axle loads [N] and ``inv_speed`` is ``1/v`` [s/m].
+        The tyre works at the relaxed slips ``sf, sr`` (tan α') when ``relaxed``,
+        at the instantaneous slip otherwise (``σ = 0``); ``tan α_f, tan α_r`` are
+        the instantaneous (geometric) ones, :func:`_slip_tangents`.  ``speed``
+        must be > 0; ``fz_f``, ``fz_r`` are the static axle loads [N] and
+        ``inv_speed`` is ``1/v`` [s/m].
         """
-        u_f = vy + p[P_A] * r
-        den = speed + u_f * tan_delta
-        num = u_f - speed * tan_delta
-        if den > 0.0:
-            tan_f = num / den
-        else:  # contact velocity at or beyond 90 deg to the wheel
-            tan_f = np.inf if num >= 0.0 else -np.inf
-        tan_r = (vy - p[P_B] * r) * inv_speed
-        fyf, mzf = tyre(tan_f, fz_f, mu, p[P_CF], p[P_TRAIL_PNEU])
-        fyr, _ = tyre(tan_r, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
+        tan_f, tan_r = _slip_tangents(vy, r, tan_delta, speed, p, inv_speed)
+        if relaxed:
+            fyf, mzf = tyre(sf, fz_f, mu, p[P_CF], p[P_TRAIL_PNEU])
+            fyr, _ = tyre(sr, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
+        else:
+            fyf, mzf = tyre(tan_f, fz_f, mu, p[P_CF], p[P_TRAIL_PNEU])
+            fyr, _ = tyre(tan_r, fz_r, mu, p[P_CR], p[P_TRAIL_PNEU])
         return fyf, mzf, fyr, tan_f, tan_r
 
     return axle_forces
 
 
 @njit_borrowed
+def _slip_tangents(
+    vy: float, r: float, tan_delta: float, speed: float, p: np.ndarray, inv_speed: float
+) -> tuple[float, float]:
+    """The instantaneous ``tan α_f, tan α_r`` at a lateral velocity and yaw rate.
+
+    ``tan α_f = tan(atan2(v_y + a r, v) − δ)`` is evaluated as
+    ``(u − v tan δ)/(v + u tan δ)`` with ``u = v_y + a r``: no ``atan2``/``tan``
+    pair in the hot loop.
+    """
+    u_f = vy + p[P_A] * r
+    den = speed + u_f * tan_delta
+    num = u_f - speed * tan_delta
+    if den > 0.0:
+        tan_f = num / den
+    else:  # contact velocity at or beyond 90 deg to the wheel
+        tan_f = np.inf if num >= 0.0 else -np.inf
+    return tan_f, (vy - p[P_B] * r) * inv_speed
+
+
+@njit_borrowed
 def _derivative(
-    psi: float, vy: float, r: float, cos_delta: float, speed: float, w: float,
-    fyf: float, fyr: float, p: np.ndarray, inv_mass: float, inv_iz: float,
-) -> tuple[float, float, float, float, float]:  # fmt: skip
-    """Time derivative of ``(x, y, ψ, v_y, r)`` for given axle forces (dynamics × ``w``)."""
+    psi: float, vy: float, r: float, sf: float, sr: float, cos_delta: float,
+    sin_delta: float, speed: float, w: float, fyf: float, fyr: float, p: np.ndarray,
+    inv_mass: float, inv_iz: float, inv_sigma: float,
+) -> tuple[float, float, float, float, float, float, float]:  # fmt: skip
+    """Time derivative of ``(x, y, ψ, v_y, r, s_f, s_r)`` for given axle forces.
+
+    The rigid-body dynamics are weighted by ``w``; the relaxation
+    ``σ ṡ = v_wy − v_wx s`` is not (it divides by nothing), and is 0 without
+    relaxation (``inv_sigma = 0``).
+    """
     dx = speed * math.cos(psi) - vy * math.sin(psi)
     dy = speed * math.sin(psi) + vy * math.cos(psi)
     dvy = 0.0
@@ -345,7 +402,12 @@ def _derivative(
         cd = cos_delta
         dvy = w * ((fyf * cd + fyr) * inv_mass - speed * r)  # m(v̇y + vx r) = ΣFy
         dr = w * (p[P_A] * fyf * cd - p[P_B] * fyr) * inv_iz  # Iz ṙ = a Fyf - b Fyr
-    return dx, dy, r, dvy, dr
+    u_f = vy + p[P_A] * r
+    vwx_f = max(speed * cos_delta + u_f * sin_delta, 0.0)  # contact velocity, wheel frame
+    vwy_f = u_f * cos_delta - speed * sin_delta
+    dsf = (vwy_f - vwx_f * sf) * inv_sigma  # σ ṡ = v_wy − v_wx s (relaxation)
+    dsr = ((vy - p[P_B] * r) - speed * sr) * inv_sigma
+    return dx, dy, r, dvy, dr, dsf, dsr
 
 
 def _make_step_into(
@@ -377,6 +439,11 @@ def _make_step_into(
         h_max = p[P_MAX_SUB]
         if w > 0.0 and w * lam_v * h_max > speed:  # h <= v / (w λ v) = 1/(w λ)
             h_max = speed / (w * lam_v)
+        sigma = p[P_SIGMA]
+        relaxed = sigma > 0.0
+        inv_sigma = 1.0 / sigma if relaxed else 0.0
+        if relaxed and speed * h_max > sigma:  # relaxation rate v/σ: h <= σ/v
+            h_max = sigma / speed
         n_sub = min(max(1, math.ceil(dt / h_max - 1e-9)), MAX_SUBSTEPS)
         h = dt / n_sub
         r_kin = speed * math.tan(delta) / ell  # kinematic single track
@@ -386,8 +453,10 @@ def _make_step_into(
             state_array[S_X], state_array[S_Y], state_array[S_PSI], state_array[S_VY],
             state_array[S_R],
         )  # fmt: skip
+        sf, sr = state_array[S_SLIP_F], state_array[S_SLIP_R]
         tan_delta = math.tan(delta)
         cos_delta = math.cos(delta)
+        sin_delta = math.sin(delta)
         weight = p[P_MASS] * p[P_G]
         fz_f = weight * p[P_B] / ell  # static axle loads
         fz_r = weight * p[P_A] / ell
@@ -398,44 +467,45 @@ def _make_step_into(
         fyf = mzf = fyr = alpha_f = alpha_r = 0.0
         if w > 0.0:
             fyf, mzf, fyr, tan_f, tan_r = axle_forces(
-                vy, r, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed
+                vy, r, sf, sr, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed, relaxed
             )
-            alpha_f = math.atan(tan_f)
+            alpha_f = math.atan(tan_f)  # the geometric slip angles
             alpha_r = math.atan(tan_r)
         f1, r1 = fyf, fyr
         for k in range(n_sub):
             if k > 0 and w > 0.0:
-                f1, _, r1, _, _ = axle_forces(vy, r, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed)
-            a1, a2, a3, a4, a5 = _derivative(
-                psi, vy, r, cos_delta, speed, w, f1, r1, p, inv_mass, inv_iz
-            )  # Heun
+                f1, _, r1, _, _ = axle_forces(
+                    vy, r, sf, sr, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed, relaxed
+                )
+            # Heun
+            a1, a2, a3, a4, a5, a6, a7 = _derivative(
+                psi, vy, r, sf, sr, cos_delta, sin_delta, speed, w, f1, r1, p, inv_mass,
+                inv_iz, inv_sigma,
+            )  # fmt: skip
             f2 = r2 = 0.0
             if w > 0.0:
                 f2, _, r2, _, _ = axle_forces(
-                    vy + h * a4, r + h * a5, tan_delta, speed, mu, p, fz_f, fz_r, inv_speed
-                )
-            b1, b2, b3, b4, b5 = _derivative(
-                psi + h * a3,
-                vy + h * a4,
-                r + h * a5,
-                cos_delta,
-                speed,
-                w,
-                f2,
-                r2,
-                p,
-                inv_mass,
-                inv_iz,
-            )
+                    vy + h * a4, r + h * a5, sf + h * a6, sr + h * a7, tan_delta, speed, mu,
+                    p, fz_f, fz_r, inv_speed, relaxed,
+                )  # fmt: skip
+            b1, b2, b3, b4, b5, b6, b7 = _derivative(
+                psi + h * a3, vy + h * a4, r + h * a5, sf + h * a6, sr + h * a7, cos_delta,
+                sin_delta, speed, w, f2, r2, p, inv_mass, inv_iz, inv_sigma,
+            )  # fmt: skip
             px += 0.5 * h * (a1 + b1)
             py += 0.5 * h * (a2 + b2)
             psi += 0.5 * h * (a3 + b3)
             vy += 0.5 * h * (a4 + b4)
             r += 0.5 * h * (a5 + b5)
+            sf += 0.5 * h * (a6 + b6)
+            sr += 0.5 * h * (a7 + b7)
             vy = vy_kin + (vy - vy_kin) * decay  # exact relaxation to kinematic
             r = r_kin + (r - r_kin) * decay
+        if not relaxed and speed > 0.0:  # no relaxation: the states follow the slip
+            sf, sr = _slip_tangents(vy, r, tan_delta, speed, p, inv_speed)
         x = state_array
         x[S_X], x[S_Y], x[S_PSI], x[S_VY], x[S_R] = px, py, psi, vy, r
+        x[S_SLIP_F], x[S_SLIP_R] = sf, sr
         # kinematic forces: linear-tyre slip carrying a_y,kin = v r_kin (only while blending)
         fyf_k = mzf_k = fyr_k = alpha_fk = alpha_rk = 0.0
         if w < 1.0:
@@ -512,7 +582,7 @@ vehicle_step: StepFn = _brush_step
 Parameters
 ----------
 state_array
-    ``[x, y, ψ, v_y, r]`` [m, m, rad, m/s, rad/s] (``S_*`` layout) at the
+    ``[x, y, ψ, v_y, r, s_f, s_r]`` [m, m, rad, m/s, rad/s, -, -] (``S_*`` layout) at the
     start of the step; not modified.
 delta_rad
     Front road-wheel angle ``δ`` [rad], held over the step, ``|δ| < π/2``.
@@ -545,7 +615,7 @@ run_vehicle: RunFn = _brush_run
 Parameters
 ----------
 state0
-    Initial state ``[x, y, ψ, v_y, r]``.
+    Initial state ``[x, y, ψ, v_y, r, s_f, s_r]``.
 delta, speed, mu
     Per-step road-wheel angle [rad], speed [m/s], friction [-], length ``n``.
 dt
@@ -586,7 +656,7 @@ def simulate_vehicle(
     params
         Vehicle parameters; defaults to :class:`VehicleParams`.
     initial_state
-        ``[x, y, ψ, v_y, r]`` at t = 0; zeros by default.
+        ``[x, y, ψ, v_y, r, s_f, s_r]`` at t = 0; zeros by default.
     tyre
         A compiled tyre with the signature of
         :func:`sbw_eval.stack.tyre.tyre_forces_tan` (slip as tan α); the brush tyre by default.

@@ -242,7 +242,7 @@ def _with_truth_window(df: pd.DataFrame, weave_hz: float) -> pd.DataFrame:
     df["true_stiffness_ratio"] = windowed_stiffness_ratio(
         df["time_s"].to_numpy(),
         df["rack_load_nm"].to_numpy(),
-        df["rack_steer_rad"].to_numpy(),
+        df["rack_steer_dynamic_rad"].to_numpy(),
         df["rack_omega_rad_s"].to_numpy(),
         df["kbar_nm_per_rad"].to_numpy(),
         window_s=half_cycle_window_s(weave_hz),

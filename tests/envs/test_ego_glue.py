@@ -21,7 +21,7 @@ class _DequeTruth:
 
     def add(self, out: np.ndarray) -> None:
         a, c = np.empty((3, 3)), np.empty(3)
-        t2 = _regression_sums(out[:, K.O_RK_LOAD], out[:, K.O_RK], out[:, K.O_RK_OMEGA],
+        t2 = _regression_sums(out[:, K.O_RK_LOAD], out[:, K.O_RK_DYN], out[:, K.O_RK_OMEGA],
                               out[:, K.O_KBAR], DEFAULT_SIGN_DEADBAND_RAD_S, a, c)  # fmt: skip
         self.parts.append((a, c, t2, out.shape[0]))
         self.a += a
@@ -56,6 +56,7 @@ def test_running_truth_is_the_deque_version_bit_for_bit():
         out[:, K.O_RK_OMEGA] = amp * 20.0 * np.cos(phase) + rng.normal(0, 1e-3, 20)
         out[:, K.O_KBAR] = 400.0 + rng.normal(0, 5.0, 20)
         out[:, K.O_RK_LOAD] = 0.8 * out[:, K.O_KBAR] * out[:, K.O_RK] + rng.normal(0, 0.05, 20)
+        out[:, K.O_RK_DYN] = out[:, K.O_RK]  # the truth's column: the load dynamics' steer
         new.add(out)
         old.add(out)
         assert new.value() == old.value(), k

@@ -195,7 +195,7 @@ def test_running_truth_agrees_with_the_offline_windowed_truth():
         running.append(np.nan if v is None else v)
     o = np.concatenate(outs)
     offline = windowed_stiffness_ratio(
-        np.arange(len(o)) * 1e-3, o[:, K.O_RK_LOAD], o[:, K.O_RK], o[:, K.O_RK_OMEGA],
+        np.arange(len(o)) * 1e-3, o[:, K.O_RK_LOAD], o[:, K.O_RK_DYN], o[:, K.O_RK_OMEGA],
         o[:, K.O_KBAR],
     )[env.samples_per_step - 1 :: env.samples_per_step]  # fmt: skip
     running = np.array(running)

@@ -404,6 +404,7 @@ def rack_weave(s: np.ndarray, t: np.ndarray, ratio: np.ndarray, amp_rad: float =
     s[:, K.O_KBAR] = KBAR
     sgn = deadband_sign(s[:, K.O_RK_OMEGA], DEFAULT_SIGN_DEADBAND_RAD_S)
     s[:, K.O_RK_LOAD] = ratio * KBAR * s[:, K.O_RK] + b_nms * s[:, K.O_RK_OMEGA] + f_nm * sgn
+    s[:, K.O_RK_DYN] = s[:, K.O_RK]  # the truth's column (a static rack: the steer itself)
 
 
 def estimator_history(est_of_t, ratios=(1.0, 0.5), seg_s: float = 10.0,

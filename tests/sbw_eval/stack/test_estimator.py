@@ -21,11 +21,12 @@ from sbw_eval.stack.estimator import (
     regression,
     regression_rows,
 )
-from sbw_eval.stack.lateral_load import LateralLoadModel
+from sbw_eval.stack.lateral_load import LateralLoadModel, dynamic_steer_series
 from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
 from sbw_eval.stack.truth import DEFAULT_MIN_EXCITATION_RAD
 
 MODEL = LateralLoadModel.from_vehicle()
+DYN = MODEL.dynamics_array()
 SPEED = 35 / 3.6
 
 
@@ -42,7 +43,10 @@ def synthetic_drive(
     friction: float = 1.5,
     noise_nm: float = 0.2,
 ) -> pd.DataFrame:
-    """Known linear rack (4.8) with stiffness ratio ``ratio``, quantized angle, noisy torque."""
+    """Known linear rack (4.8) with stiffness ratio ``ratio``, quantized angle, noisy torque.
+
+    The load is the estimator's own model: ``ratio · K̄_r θ_d`` with the load dynamics.
+    """
     rng = np.random.default_rng(seed)
     t = np.arange(round(duration_s / 1e-3)) * 1e-3
     w = 2 * np.pi * freq_hz
@@ -54,7 +58,7 @@ def synthetic_drive(
         inertia * accel
         + damping * omega
         + friction * np.sign(omega)
-        + ratio * kbar * theta
+        + ratio * kbar * dynamic_steer_series(theta, np.full(t.size, speed), DYN, 1e-3)
         + noise_nm * rng.standard_normal(t.size)
     )
     delta = 0.1 * DEG
@@ -180,7 +184,9 @@ def test_estimate_converges_on_known_linear_rack(ratio):
     t = out["time_s"].to_numpy()
     settled = t >= 2.0
     assert np.all(np.abs(s[settled] / ratio - 1.0) < 0.10)
-    assert abs(s[-1] / ratio - 1.0) < 0.05
+    # 6 %: b̂ and F̂ are held near nominal (0.3, 2) while this rack has 0.4, 1.5; the
+    # load dynamics' column has a part along θ̇ that carries some of that into Δ̂
+    assert abs(s[-1] / ratio - 1.0) < 0.06
     # updated throughout once the weave has moved the rack (the excitation gate opens
     # within the first samples of a weave from rest)
     assert np.all(out["updated"][t >= 0.05])
@@ -499,7 +505,10 @@ def test_projection_keeps_damping_and_friction_physical_in_both_engines():
     np.testing.assert_allclose(fast["stiffness_ratio"], ref["stiffness_ratio"], atol=1e-9)
     # without the projection the same data drive both negative
     hs, ys, active, _ = regression_rows(
-        df["rack_torque_nm"].to_numpy(), df["rack_angle_rad"].to_numpy(),
+        df["rack_torque_nm"].to_numpy(),
+        dynamic_steer_series(
+            df["rack_angle_rad"].to_numpy(), df["speed_mps"].to_numpy(), DYN, 1e-3
+        ),
         *rack_signals(df["time_s"].to_numpy(), df["rack_angle_rad"].to_numpy(), 0.93)[1:],
         df["speed_mps"].to_numpy(), *MODEL.as_array(), p.initial_inertia_kgm2, False,
         p.sign_deadband_rad_s, p.min_speed_mps, np.zeros(0), np.zeros(0),

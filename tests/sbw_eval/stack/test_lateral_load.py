@@ -196,3 +196,27 @@ def test_bad_tyre_damping_tables_are_refused(field, speeds, values):
             a1_m2=7.84, a2_s2=0.01, a3_kgm2=0.5,
             tyre_damping_speeds_mps=speeds, tyre_damping_nms_per_rad=values,
         )  # fmt: skip
+
+
+def test_load_dynamics_are_the_steer_in_steady_state_and_lag_at_a_weave():
+    from sbw_eval.stack.lateral_load import dynamic_steer_series
+
+    model = LateralLoadModel.from_vehicle()
+    d = model.dynamics_array()
+    t = np.arange(8000) * 1e-3
+    steady = dynamic_steer_series(np.full(t.size, 0.3), np.full(t.size, 20.0), d, 1e-3)
+    assert steady[-1] == pytest.approx(0.3, rel=1e-6)
+    weave = 0.3 * np.sin(2 * np.pi * 1.0 * t)
+    out = dynamic_steer_series(weave, np.full(t.size, 20.0), d, 1e-3)
+    late = t >= 3.0
+    z = np.exp(-2j * np.pi * t[late])
+    phase = np.angle(np.sum(out[late] * z) / np.sum(weave[late] * z), deg=True)
+    assert -60.0 < phase < -1.0  # the load lags the steer
+    # without dynamics the column is the steer itself
+    none = LateralLoadModel(a1_m2=7.84, a2_s2=0.01, a3_kgm2=0.5).dynamics_array()
+    np.testing.assert_array_equal(
+        dynamic_steer_series(weave, np.full(t.size, 20.0), none, 1e-3), weave
+    )
+    # at standstill the dynamics hold their steady state: no division by the speed
+    still = dynamic_steer_series(weave, np.zeros(t.size), d, 1e-3)
+    np.testing.assert_array_equal(still, weave)

@@ -41,7 +41,7 @@ def test_default_parameters_are_the_documented_car():
         1600 / 2.8 * (1.6 / 120e3 - 1.2 / 140e3)
     )
     assert P.steering_ratio == 15.0
-    assert P.as_array().shape == (14,)
+    assert P.as_array().shape == (15,)
 
 
 @pytest.mark.slow
@@ -282,3 +282,33 @@ def test_bad_gravel_inputs_raise_naming_the_field(kwargs, field):
     with pytest.raises(ParameterError) as info:
         gravel_torque_sequence(100, **call)
     assert info.value.field == field
+
+
+def _phase_deg(signal, reference, t, f):
+    z = np.exp(-2j * np.pi * f * t)
+    return float(np.angle(np.sum(signal * z) / np.sum(reference * z), deg=True))
+
+
+@pytest.mark.parametrize("speed", [10.0, 30.0])
+def test_relaxation_lags_the_force_behind_the_slip_by_sigma_over_v(speed):
+    # a small 2 Hz steer: the front force lags the geometric slip by about atan(ω σ / v)
+    f = 2.0
+    t = np.arange(6000) * 1e-3
+    df = simulate_vehicle(0.005 * np.sin(2 * np.pi * f * t), speed, 0.85)
+    late = t >= 2.0
+    lag = _phase_deg(-df["fy_front_n"].to_numpy()[late], df["alpha_front_rad"].to_numpy()[late],
+                     t[late], f)  # fmt: skip
+    expected = -np.rad2deg(np.arctan(2 * np.pi * f * P.relaxation_length_m / speed))
+    assert lag == pytest.approx(expected, abs=2.0)
+    no_lag = VehicleParams(relaxation_length_m=0.0)
+    instant = simulate_vehicle(0.005 * np.sin(2 * np.pi * f * t), speed, 0.85, params=no_lag)
+    lag0 = _phase_deg(-instant["fy_front_n"].to_numpy()[late],
+                      instant["alpha_front_rad"].to_numpy()[late], t[late], f)  # fmt: skip
+    assert abs(lag0) < 0.5
+
+
+def test_relaxation_does_not_change_the_steady_state():
+    a = settle(0.02, 20.0).iloc[-1]
+    b = settle(0.02, 20.0, params=VehicleParams(relaxation_length_m=0.0)).iloc[-1]
+    assert a["rack_load_nm"] == pytest.approx(b["rack_load_nm"], rel=1e-4)
+    assert a["yaw_rate_rad_s"] == pytest.approx(b["yaw_rate_rad_s"], rel=1e-4)

@@ -8,6 +8,7 @@ from sbw_eval.studies.calibration import calibrate, calibrate_tyre_damping
 from sbw_eval.studies.road_estimate import run_estimate
 
 
+@pytest.mark.slow
 def test_shipped_calibration_is_what_calibrate_produces():
     fitted = calibrate()
     assert fitted.a1_m2 == pytest.approx(DRY_CALIBRATED.a1_m2)
@@ -15,6 +16,7 @@ def test_shipped_calibration_is_what_calibrate_produces():
     assert fitted.a3_kgm2 == pytest.approx(DRY_CALIBRATED.a3_kgm2, rel=0.01)
 
 
+@pytest.mark.slow
 def test_shipped_tyre_damping_is_what_calibrate_tyre_damping_produces():
     fitted = calibrate_tyre_damping(DRY_CALIBRATED)
     np.testing.assert_allclose(
@@ -26,10 +28,14 @@ def test_shipped_tyre_damping_is_what_calibrate_tyre_damping_produces():
         rtol=0.01,
         atol=5e-3,
     )
-    # the tyre's rate term leads the steer at low speed and lags it at high speed
-    assert (
-        DRY_CALIBRATED.tyre_damping(35 / 3.6) > 0.5 > -0.5 > DRY_CALIBRATED.tyre_damping(80 / 3.6)
-    )
+    # the load dynamics carry the tyre's lag: what is left of its rate term is small
+    # (it was +1.0 N·m·s/rad at 35 km/h and −5.1 at 130 km/h with the steady-state model)
+    assert max(abs(b) for b in DRY_CALIBRATED.tyre_damping_nms_per_rad) < 0.3
+
+
+def test_shipped_model_carries_the_vehicle_dynamics():
+    assert DRY_CALIBRATED.dynamics == VehicleParams()
+    assert DRY_CALIBRATED.dynamics_array()[6] == VehicleParams().relaxation_length_m
 
 
 def test_calibrated_model_lies_below_the_linear_bicycle_model():

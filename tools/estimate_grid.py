@@ -1,0 +1,182 @@
+"""The estimator-accuracy grid of docs/guide/whole-vehicle.md: every weave × speed × surface.
+
+Usage::
+
+    PYTHONPATH=. nice python tools/estimate_grid.py [--duration-s 30] [--json grid.json] \
+        [--markdown table.md] [--no-highway]
+
+Runs ``sbw-eval estimate``'s study (:func:`sbw_eval.studies.road_estimate.run_estimate`,
+batched through :func:`sbw_eval.stack.simulate.simulate_batch`: the same runs, one kernel
+call per controller and surface) for every weave frequency of :data:`FREQUENCIES_HZ`,
+speed of :data:`SPEEDS_KPH`, surface of :data:`SURFACES` and the three controllers
+(240 runs of 30 s), then the highway (``sbw/Highway-v0``, model-based driver, 110 km/h,
+dry) per controller.  Prints the Markdown table (end-of-run relative error, and whether
+it meets the target: 3 % proposed, 5 % baselines) and writes the JSON rows if asked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from sbw_eval.stack.simulate import simulate_batch
+from sbw_eval.studies.road_estimate import (
+    ESTIMATE_CONTROLLERS,
+    EstimateResult,
+    _with_truth_window,
+    relative_error,
+    study_config,
+    weave_inputs,
+)
+from sbw_eval.surfaces import surface_mu
+
+FREQUENCIES_HZ = (0.15, 0.3, 0.5, 1.0)
+"""Weave frequencies of the table [Hz]."""
+SPEEDS_KPH = (20.0, 35.0, 50.0, 80.0, 120.0)
+"""Speeds of the table [km/h]."""
+SURFACES = ("dry", "wet", "snow", "gravel")
+"""Surfaces of the table (gravel: its friction, without the rack noise)."""
+TARGET = {"proposed": 0.03, "rack-force": 0.05, "position-error": 0.05}
+"""Largest end-of-run |relative error| of the Done-when line, per controller [-]."""
+HIGHWAY_SPEED_KPH = 110.0
+"""Speed of the highway runs [km/h]."""
+
+
+def weave_rows(duration_s: float) -> list[dict[str, Any]]:
+    """One row per controller × surface × frequency × speed."""
+    rows = []
+    for controller in ESTIMATE_CONTROLLERS:
+        cfg = study_config(controller)
+        for surface in SURFACES:
+            mu = surface_mu(surface)
+            cases = [(f, v) for f in FREQUENCIES_HZ for v in SPEEDS_KPH]
+            runs = simulate_batch(
+                [cfg] * len(cases), [weave_inputs(v, mu, duration_s, f) for f, v in cases]
+            )
+            for (f, v), df in zip(cases, runs, strict=True):
+                res = EstimateResult(
+                    surface, v, _with_truth_window(df, f), controller=controller,
+                    rho_floor=cfg.update.rho_floor,
+                ).to_dict()  # fmt: skip
+                rows.append({"weave_hz": f, **res})
+            print(f"# {controller} {surface}: done", file=sys.stderr, flush=True)
+    return rows
+
+
+def highway_rows(duration_s: float) -> list[dict[str, Any]]:
+    """The highway at :data:`HIGHWAY_SPEED_KPH` with the model-based driver, per controller."""
+    from drivers.base import to_action
+    from drivers.catalogue import make_driver
+    from envs.highway import SbwHighwayEnv
+
+    rows = []
+    for controller in ESTIMATE_CONTROLLERS:
+        env = SbwHighwayEnv(
+            surfaces=(), default_surface="dry", speed_kph=HIGHWAY_SPEED_KPH,
+            duration_s=duration_s, decision_hz=50, controller=controller,
+        )  # fmt: skip
+        agent = make_driver("model-based", 1.0 / 50)
+        try:
+            obs, info = env.reset(seed=0)
+            agent.reset(0)
+            term = trunc = False
+            while not (term or trunc):
+                obs, _, term, trunc, info = env.step(
+                    to_action(agent.act(obs, info), env.max_torque_nm)
+                )
+        finally:
+            env.close()
+        truth = info["true_stiffness_ratio"]
+        est = float(info["estimated_stiffness_ratio"])
+        rows.append(
+            {
+                "controller": controller,
+                "surface": "dry",
+                "speed_kph": HIGHWAY_SPEED_KPH,
+                "duration_s": float(info["time_s"]),
+                "true_stiffness_ratio": truth,
+                "estimated_stiffness_ratio": est,
+                **relative_error(est, math.nan if truth is None else float(truth)),
+            }
+        )
+    return rows
+
+
+def _cell(row: dict[str, Any]) -> str:
+    err = row["relative_error"]
+    if err is None:
+        return "n/a"
+    mark = "" if abs(err) <= TARGET[row["controller"]] else " ✗"
+    return f"{100 * err:+.1f}{mark}"
+
+
+def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
+    """The tables: one per controller, rows surface × frequency, columns speed."""
+    out = []
+    for controller in ESTIMATE_CONTROLLERS:
+        lim = 100 * TARGET[controller]
+        out.append(f"### {controller} (target |error| ≤ {lim:.0f} %)\n")
+        speeds = " | ".join(f"{v:g} km/h" for v in SPEEDS_KPH)
+        out.append(f"| surface | weave [Hz] | {speeds} |")
+        out.append("|---|---|" + "---|" * len(SPEEDS_KPH))
+        for surface in SURFACES:
+            for f in FREQUENCIES_HZ:
+                cells = [
+                    _cell(r)
+                    for v in SPEEDS_KPH
+                    for r in rows
+                    if r["controller"] == controller
+                    and r["surface"] == surface
+                    and r["weave_hz"] == f
+                    and r["speed_kph"] == v
+                ]
+                out.append(f"| {surface} | {f:g} | " + " | ".join(cells) + " |")
+        n = sum(1 for r in rows if r["controller"] == controller)
+        bad = sum(
+            1
+            for r in rows
+            if r["controller"] == controller
+            and (r["relative_error"] is None or abs(r["relative_error"]) > TARGET[controller])
+        )
+        out.append(f"\n{n - bad} of {n} cells meet the target.\n")
+    if highway:
+        out.append("### highway, model-based driver, 110 km/h, dry\n")
+        out.append("| controller | truth | estimate | relative error [%] |")
+        out.append("|---|---|---|---|")
+        for r in highway:
+            truth = r["true_stiffness_ratio"]
+            t_txt = "n/a" if truth is None else f"{truth:.3f}"
+            err = r["relative_error"]
+            e_txt = r.get("relative_error_reason", "") if err is None else _cell(r)
+            out.append(
+                f"| {r['controller']} | {t_txt} | {r['estimated_stiffness_ratio']:.3f} | {e_txt} |"
+            )
+    out.append("\nCells: end-of-run relative error [%]; ✗ misses the target.")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration-s", type=float, default=30.0)
+    parser.add_argument("--json", help="write the rows here")
+    parser.add_argument("--markdown", help="write the tables here")
+    parser.add_argument("--no-highway", action="store_true")
+    args = parser.parse_args(argv)
+    rows = weave_rows(args.duration_s)
+    highway = [] if args.no_highway else highway_rows(args.duration_s)
+    text = markdown(rows, highway)
+    sys.stdout.write(text)
+    if args.markdown:
+        with open(args.markdown, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump({"weave": rows, "highway": highway}, fh, indent=1, allow_nan=False)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
