@@ -28,7 +28,7 @@ from sbw_eval.stack.actuators import N_ACT_PARAMS, N_ACT_STATE
 from sbw_eval.stack.controllers import MAX_PARAMS, MAX_STATE, N_SIG
 from sbw_eval.stack.estimator import N_PREFILTER
 from sbw_eval.stack.faults import MAX_DELAY_SAMPLES
-from sbw_eval.stack.lateral_load import MAX_TYRE_DAMPING_POINTS
+from sbw_eval.stack.lateral_load import MAX_TYRE_DAMPING_POINTS, N_DYNAMICS, N_DYNAMICS_STATE
 from sbw_eval.stack.steering_model import N_DAMP, N_STIFF
 from sbw_eval.stack.vehicle import N_OUT as N_VEH_OUT
 from sbw_eval.stack.vehicle import N_PARAMS as N_VEH
@@ -246,6 +246,7 @@ CFG = Layout(
         _one("C_UPD_TANK_FRACTION", doc="update's tank capacity / largest spring energy (U.5)"),
         _one("C_BAND_GAIN", "1/s", "band gate's 2π √2 f_max (U.7), 0: no gate"),
         _one("C_BAND_HOLD", "samples", "band gate's hold after the motion left the band (U.8)"),
+        Column("C_LD", N_DYNAMICS, doc="load dynamics (LateralLoadModel.dynamics_array), 0: none"),
     ),
 )
 
@@ -307,6 +308,12 @@ OUT = Layout(
         _one("O_THETA0", "rad", "elastic equilibrium θ_0 (3.8)", "theta0_rad"),
         _one("O_EXC", "rad", "online rack-steer excitation", "est_excitation_rad"),
         _one("O_UPD_TANK", "J", "energy tank of the passive update (U.3)", "update_tank_j"),
+        _one(
+            "O_RK_DYN",
+            "rad",
+            "dynamic rack steer θ_d of the true rack steer (load dynamics)",
+            "rack_steer_dynamic_rad",
+        ),
     ),
 )
 
@@ -377,6 +384,8 @@ STATE = Layout(
         _one("K_UPD_TANK", "J", "energy tank of the passive update (U.3)"),
         _one("K_UPD_PEAK", "J", "largest rendered spring energy at an update (U.5)"),
         _one("K_BAND_LEFT", "samples", "samples the band gate still holds (U.8)"),
+        Column("K_LD_EST", N_DYNAMICS_STATE, doc="estimator's load dynamics on the sensed rack"),
+        Column("K_LD_TRUE", N_DYNAMICS_STATE, doc="the same dynamics on the true rack (truth)"),
     ),
 )
 
@@ -471,6 +480,7 @@ C_UPD_HOLD = CFG["C_UPD_HOLD"]
 C_UPD_TANK_FRACTION = CFG["C_UPD_TANK_FRACTION"]
 C_BAND_GAIN = CFG["C_BAND_GAIN"]
 C_BAND_HOLD = CFG["C_BAND_HOLD"]
+C_LD = CFG["C_LD"]
 
 # inputs: the integer indices (numba reads them as compile-time constants)
 I_DRIVER_TORQUE = IN["I_DRIVER_TORQUE"]
@@ -520,6 +530,7 @@ O_REDUCED = OUT["O_REDUCED"]
 O_THETA0 = OUT["O_THETA0"]
 O_EXC = OUT["O_EXC"]
 O_UPD_TANK = OUT["O_UPD_TANK"]
+O_RK_DYN = OUT["O_RK_DYN"]
 
 # state: the integer indices (numba reads them as compile-time constants)
 K_THETA = STATE["K_THETA"]
@@ -583,6 +594,8 @@ K_EXC_VAR = STATE["K_EXC_VAR"]
 K_UPD_TANK = STATE["K_UPD_TANK"]
 K_UPD_PEAK = STATE["K_UPD_PEAK"]
 K_BAND_LEFT = STATE["K_BAND_LEFT"]
+K_LD_EST = STATE["K_LD_EST"]
+K_LD_TRUE = STATE["K_LD_TRUE"]
 N_CFG = CFG.size
 N_IN = IN.size
 N_OUT = OUT.size
