@@ -207,12 +207,16 @@ def test_the_scheduled_grid_and_the_slow_1_khz_runs_of_proposed_generate_no_ener
 
 @pytest.mark.slow
 def test_the_reference_loop_limits_and_fills_alike():
-    # compiled = reference (filterpy, select_gamma) with the tank limiting ρ_k under load
+    # compiled = reference (filterpy, select_gamma) with the tank limiting ρ_k under load:
+    # a weave from snow onto dry at 1.5 s, so that the estimate climbs (0.49 → 0.84) while
+    # the wheel is deflected.  On a steady wet road the only rise is the estimate's own
+    # start-up overshoot, which the load dynamics made small (0.77 → 0.85, ρ_k held 0.055
+    # below it, against 0.76 → 0.90 and 0.14 with the quasi-static column)
     from sbw_eval.stack.simulate import run_reference
 
     t = np.arange(3000) * 1e-3
     inp = SbwInputs(duration_s=3.0, target_angle_rad=1.4 * np.sin(2 * np.pi * 0.3 * t),
-                    speed_mps=35.0 / 3.6, mu=0.5)  # fmt: skip
+                    speed_mps=35.0 / 3.6, mu=np.where(t < 1.5, 0.3, 0.85))  # fmt: skip
     cfg = SbwConfig(**ARM)
     fast, ref = simulate(cfg, inp), run_reference(cfg, inp)
     cols = [c for c in fast.columns if fast[c].dtype.kind == "f"]
