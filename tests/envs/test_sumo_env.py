@@ -208,8 +208,10 @@ def test_model_based_driver_keeps_the_lane_for_60_s_in_traffic(make_env, surface
 
 @pytest.mark.slow
 def test_info_reports_the_friction_of_the_lane_under_the_front_axle(make_env):
-    surfaces = ["dry", "wet", "wet", "dry", "dry", "dry", "dry"]  # 600 m dry, 800 m wet, dry
-    env = make_env(surfaces=surfaces, vehicles=20, duration_s=72.0)
+    # 600 m dry, 800 m wet, dry: the 400 m right curve e3, then the 400 m straight e4, where
+    # the run ends (90 s at 80 km/h: 15 s into e4)
+    surfaces = ["dry", "wet", "wet", "dry", "dry", "dry", "dry"]
+    env = make_env(surfaces=surfaces, vehicles=20, duration_s=90.0)
     obs, info = env.reset(seed=1)
     driver = WeavingPreviewDriver(decision_dt_s=env.dt_s)
     driver.reset(1)
@@ -230,7 +232,7 @@ def test_info_reports_the_friction_of_the_lane_under_the_front_axle(make_env):
             assert info["surface"] == surfaces[env.route_edges.index(road)]
             checked.setdefault(road, set()).add(info["mu"])
     assert checked["e0"] == {0.85} and checked["e1"] == checked["e2"] == {0.5}
-    assert checked["e3"] == {0.85}
+    assert checked["e3"] == checked["e4"] == {0.85}
 
     def mean_estimate(edge, last_s):
         on = [i for i, road, _ in rows if road == edge]
@@ -241,6 +243,13 @@ def test_info_reports_the_friction_of_the_lane_under_the_front_axle(make_env):
     assert rows[-1][0]["estimated_stiffness_ratio"] > wet + 0.03  # ... and back up on dry
     truth = [i["true_stiffness_ratio"] for i, road, _ in rows if road == "e2"][-1]
     assert truth is not None and truth < 0.95
+    # back up by as much as the truth: on the dry curve e3 the weave and the curve use about
+    # half the grip and the truth climbs only ≈ 0.03 above the wet straight; on the dry
+    # straight e4 it climbs ≈ 0.13
+    assert rows[-1][1] == "e4"
+    truth_climb = rows[-1][0]["true_stiffness_ratio"] - truth
+    assert truth_climb > 0.1
+    assert rows[-1][0]["estimated_stiffness_ratio"] - wet > 0.75 * truth_climb
 
 
 @pytest.fixture(scope="module")
