@@ -30,7 +30,7 @@ from sbw_eval.validation import in_range, non_negative
 LANE_KEEPING_HZ = 0.5
 """Upper edge of the lane-keeping corrections' band [Hz]."""
 SETTLE_S = 0.0
-"""Time after the weave stops from which the move is measured [s] (from the stop)."""
+"""Default time after the weave stops from which the move is measured [s]: from the stop."""
 
 
 @dataclass(frozen=True)
@@ -40,11 +40,12 @@ class WeaveStraightResult:
     Attributes
     ----------
     at_stop
-        ``Δ̂_k``, ``ρ_d``, ``ρ_f``, ``ρ_k`` when the weave stops [-].
+        ``Δ̂_k``, ``ρ_d``, ``ρ_f``, ``ρ_k`` when the weave stops, or ``settle_s``
+        after (:func:`run_weave_straight`) [-].
     at_end
         The same at the end of the straight [-].
     max_move
-        Largest ``|x(t) / x(stop) − 1|`` over the straight, per quantity [-].
+        Largest ``|x(t) / x(stop) − 1|`` over the straight from then, per quantity [-].
     excited_fraction
         Share of the straight's samples with the gate open [-].
     """
@@ -78,6 +79,7 @@ def run_weave_straight(
     gate: bool = True,
     seed: int = 0,
     controller: str = "proposed",
+    settle_s: float = SETTLE_S,
 ) -> WeaveStraightResult:
     """Weave for ``weave_s``, then drive straight for ``straight_s``.
 
@@ -101,6 +103,12 @@ def run_weave_straight(
         Seed of the corrections' generator.
     controller
         Feel controller.
+    settle_s
+        Time after the stop at which the reference ``x(stop)`` is taken and
+        from which the move is measured [s], 0 … 10 and at most half the
+        straight: 0 measures from the stop, the weave's last half-cycle
+        included; one excitation window (0.5 s) measures what the straight
+        alone does, once the gate's window has taken in the end of the weave.
     """
     v = in_range("speed_kph", speed_kph, 10.0, 200.0) / 3.6
     half = 0.5 / WEAVE_HZ
@@ -108,6 +116,7 @@ def run_weave_straight(
     s = in_range("straight_s", straight_s, 1.0, 600.0)
     rms = np.deg2rad(in_range("lane_keeping_deg", lane_keeping_deg, 0.0, 5.0))
     non_negative("seed", seed)
+    settle = round(in_range("settle_s", settle_s, 0.0, min(10.0, 0.5 * s)) * 1000)
     n_w, n = round(w * 1000), round((w + s) * 1000)
     t = np.arange(n) * 1e-3
     target = weave_amplitude_rad(v) * np.sin(2 * np.pi * WEAVE_HZ * t)
@@ -127,8 +136,8 @@ def run_weave_straight(
         cfg, SbwInputs(duration_s=w + s, target_angle_rad=target, speed_mps=v,
                        mu=surface_mu(surface)),
     )  # fmt: skip
-    after = df.iloc[n_w + round(SETTLE_S * 1000) :]
-    stop = df.iloc[n_w - 1]
+    after = df.iloc[n_w + settle :]
+    stop = df.iloc[n_w - 1 + settle]
     at_stop = {k: float(stop[c]) for k, c in COLUMNS.items()}
     at_end = {k: float(df[c].iloc[-1]) for k, c in COLUMNS.items()}
     max_move = {

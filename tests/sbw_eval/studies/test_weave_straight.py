@@ -17,11 +17,18 @@ def test_a_straight_after_a_weave_moves_the_estimate_by_under_2_percent():
 
 @pytest.mark.slow
 def test_lane_keeping_on_a_snowy_highway_no_longer_drags_the_estimate():
-    """The model-based stand-in for the learned driver on a straight snow highway."""
-    kwargs = {"weave_s": 20.0, "straight_s": 60.0, "lane_keeping_deg": 0.5}
+    """The model-based stand-in for the learned driver on a straight snow highway.
+
+    Measured from one excitation window after the stop: at 110 km/h the load dynamics'
+    estimate ripples by ±0.75 % over the weave's cycle (0.701-0.716 in its last one) and
+    the gate's window still takes in the last half-cycle after the stop (0.709 → 0.715 in
+    0.25 s, ρ_k, which the tank (U.4) held at 0.705 at the stop, with it: 0.96 % and 1.5 %
+    from the stop); from 20.5 s to the end of the straight the gated estimate moves 0.13 %.
+    """
+    kwargs = {"weave_s": 20.0, "straight_s": 60.0, "lane_keeping_deg": 0.5, "settle_s": 0.5}
     free = run_weave_straight("snow", 110.0, gate=False, **kwargs)
     gated = run_weave_straight("snow", 110.0, **kwargs)
-    assert free.max_move["stiffness_ratio"] > 0.05  # without the gate it drags (14 %)
+    assert free.max_move["stiffness_ratio"] > 0.05  # without the gate it drags (11 %)
     assert gated.max_move["stiffness_ratio"] < 0.01
     assert gated.max_move["rho_k"] < 0.01
 
@@ -31,6 +38,8 @@ def test_bad_arguments_are_refused_naming_the_field():
         run_weave_straight(lane_keeping_deg=9.0)
     with pytest.raises(ParameterError, match="straight_s"):
         run_weave_straight(straight_s=0.0)
+    with pytest.raises(ParameterError, match="settle_s"):
+        run_weave_straight(straight_s=1.0, settle_s=0.6)
 
 
 def test_the_grid_variants_set_the_gate_and_the_hold():
