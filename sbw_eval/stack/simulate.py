@@ -379,12 +379,10 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     veh_p = c[K.C_VEH : K.C_VEH + K.N_VEH]
     act_p = c[K.C_ACT_P : K.C_ACT_P + N_ACT_PARAMS]
     act_x = st[K.K_ACT : K.K_ACT + N_ACT_STATE]
-    theta, omega = st[K.K_THETA], 0.0
-    rack, rack_omega = st[K.K_RACK], 0.0
+    theta, omega, rack, rack_omega = st[K.K_THETA], 0.0, st[K.K_RACK], 0.0
     sen_prev, rk_sen_prev = st[K.K_SEN_PREV], st[K.K_RK_SEN_PREV]
     w_iir = rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
-    hw_age = rk_age = 0
-    k_hat = st[K.K_KHAT]
+    hw_age, rk_age, k_hat = 0, 0, st[K.K_KHAT]
     t_mr_prev = t_hap_prev = theta0 = 0.0
     veh, vout, out = np.zeros(K.N_VEH_STATE), np.zeros(8), np.zeros((m, K.N_OUT))
     ld = c[K.C_LD : K.C_LD + N_DYNAMICS]
