@@ -430,16 +430,17 @@ def band_step(
 ) -> float:
     """One sample of the band gate: the samples it still holds, (U.7), (U.8) [-].
 
-    The load model (4.12) is quasi-static: ``K̄_r θ`` with the known tyre term
-    ``b̄_t(v) ω`` is the first-order expansion of a lagging load, calibrated on
-    weaves below ``f_max``.  A motion is in its band while the pre-filtered
-    rate is no faster than a sinusoid of the window's RMS excitation ``σ``
-    (:func:`excitation_step`) at ``f_max``: ``|ω̄_r| ≤ 2π f_max √2 σ`` (U.7).
-    Outside it (a hands-off snap-back: 3-5 Hz on this measure) the regression
-    error is not the white ``Δ_e`` of (4.12), so the filter holds ``X̂`` and
-    ``P`` as it does without excitation, and for ``n_hold`` samples after (one
-    excitation window: the window, the pre-filter and the vehicle still carry
-    the transient) (U.8).  The filter updates only where the result is 0.
+    The load model (4.12) is calibrated on weaves below ``f_max``: ``K̄_r θ_d`` (the
+    linear single-track response with tyre relaxation, or ``θ`` itself without the
+    load dynamics) with the known tyre term ``b̄_t(v) ω`` holds for a tyre near its
+    linear range and a motion the calibration saw.  A motion is in its band while
+    the pre-filtered rate is no faster than a sinusoid of the window's RMS
+    excitation ``σ`` (:func:`excitation_step`) at ``f_max``:
+    ``|ω̄_r| ≤ 2π f_max √2 σ`` (U.7).  Outside it (a hands-off snap-back: 3-5 Hz on this measure) the
+    regression error is not the white ``Δ_e`` of (4.12), so the filter holds ``X̂``
+    and ``P`` as it does without excitation, and for ``n_hold`` samples after (one
+    excitation window: the window, the pre-filter and the vehicle still carry the
+    transient) (U.8).  The filter updates only where the result is 0.
 
     Parameters
     ----------
