@@ -6,8 +6,9 @@ and returns a time-history table (pandas) with every signal an engineer would
 plot.  :func:`simulate_batch` runs many scenarios in one call of the compiled
 kernel (:func:`sbw_eval.stack.kernel.run_sbw`).  :func:`run_reference` runs
 the same scenario through a Python loop with the filterpy estimator and the
-reference passivity analysis: it is the reference the kernel is tested
-against.
+reference passivity analysis (with the same energy tank of the passive update,
+(U.1)–(U.5) of :mod:`sbw_eval.stack.update`): it is the reference the kernel is
+tested against.
 
 Controllers (:mod:`sbw_eval.stack.controllers`): ``proposed`` (6.9 with the
 update), ``proposed-no-update`` (ρ = 1), ``rack-force`` and ``position-error``
@@ -43,7 +44,12 @@ from sbw_eval.stack.config import SbwConfig as SbwConfig
 from sbw_eval.stack.config import default_load_model as default_load_model
 from sbw_eval.stack.estimator import RoadEstimate, RoadEstimator
 from sbw_eval.stack.faults import Faults
-from sbw_eval.stack.lateral_load import lateral_stiffness
+from sbw_eval.stack.lateral_load import (
+    N_DYNAMICS,
+    N_DYNAMICS_STATE,
+    dynamic_steer_step,
+    lateral_stiffness,
+)
 from sbw_eval.stack.steering_model import (
     LOW_SPEED_KPH,
     N_DAMP,
@@ -55,7 +61,15 @@ from sbw_eval.stack.steering_model import (
     equilibrium_scale,
 )
 from sbw_eval.stack.truth import windowed_stiffness_ratio
-from sbw_eval.stack.update import limited_ratios, reference_update
+from sbw_eval.stack.update import (
+    limited_ratios,
+    passive_change,
+    passive_stiffness_target,
+    reference_update,
+    spring_potential,
+    tank_after_sample,
+    tank_after_update,
+)
 from sbw_eval.validation import finite_array, in_range
 
 LOG = logging.getLogger("sbw_eval")
@@ -157,7 +171,7 @@ def _frame(
     df["true_stiffness_ratio"] = windowed_stiffness_ratio(
         df["time_s"].to_numpy(),
         df["rack_load_nm"].to_numpy(),
-        df["rack_steer_rad"].to_numpy(),
+        df["rack_steer_dynamic_rad"].to_numpy(),  # the load model's column (load dynamics)
         df["rack_omega_rad_s"].to_numpy(),
         df["kbar_nm_per_rad"].to_numpy(),
     )  # fmt: skip  (window and excitation: the truth module's defaults)
@@ -267,15 +281,20 @@ def simulate(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
 
 
 def _reference_ratios_update(
-    config: SbwConfig, base: RenderingCoefficients, estimate: RoadEstimate, raw: np.ndarray
-) -> tuple[np.ndarray, float, float, float, float]:
-    """The limited ratios (6.3) of an estimate into ``raw``, then :func:`_reference_update`."""
+    config: SbwConfig, base: RenderingCoefficients, estimate: RoadEstimate, raw: np.ndarray,
+    rho_k: float, potential: float, tank: float,
+) -> tuple[np.ndarray, float, float, float, float]:  # fmt: skip
+    """The limited ratios (6.3) into ``raw``, ρ_k limited by the tank (U.4), then the update.
+
+    :func:`_reference_update` of the limited ratios.
+    """
     u = config.update
     # (6.3)
     limited_ratios(
         estimate.damping_nms_per_rad, estimate.friction_nm, estimate.stiffness_ratio,
         u.nominal_damping_nms_per_rad, u.nominal_friction_nm, u.rho_floor, raw,
     )  # fmt: skip
+    raw[2] = passive_stiffness_target(rho_k, raw[2], potential, tank)  # (U.4)
     return _reference_update(config, base, (raw[0], raw[1], raw[2]))
 
 
@@ -304,6 +323,23 @@ def _reference_state(
         ef[None, :], effd[None, :], st,
     )  # fmt: skip
     return st[0]
+
+
+def _reference_paid_update(
+    config: SbwConfig, base: Any, e: Any, raw: np.ndarray, rho_arr: np.ndarray, sen: float,
+    theta0_felt: float, a: np.ndarray, tank: float, capacity: float,
+) -> tuple[float, Any, float] | None:  # fmt: skip
+    """One update of the reference loop, its ρ_k change paid from the tank (U.1)–(U.4).
+
+    Returns the tank after the change, the new ``(ρ, γ, 5.33a, 5.35, reduced)``
+    and the spring's potential ``V`` [J], or ``None`` when the tank cannot pay
+    the change (the update deferred, the last set held).
+    """
+    pot = spring_potential(sen, theta0_felt, a)  # (U.1)
+    new = _reference_ratios_update(config, base, e, raw, rho_arr[2], pot, tank)
+    if not passive_change(rho_arr[2], new[0][2], pot, tank):
+        return None
+    return tank_after_update(tank, rho_arr[2], new[0][2], pot, capacity), new, pot  # (U.4)
 
 
 def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
@@ -343,19 +379,19 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     veh_p = c[K.C_VEH : K.C_VEH + K.N_VEH]
     act_p = c[K.C_ACT_P : K.C_ACT_P + N_ACT_PARAMS]
     act_x = st[K.K_ACT : K.K_ACT + N_ACT_STATE]
-    theta, omega = st[K.K_THETA], 0.0
-    rack, rack_omega = st[K.K_RACK], 0.0
+    theta, omega, rack, rack_omega = st[K.K_THETA], 0.0, st[K.K_RACK], 0.0
     sen_prev, rk_sen_prev = st[K.K_SEN_PREV], st[K.K_RK_SEN_PREV]
     w_iir = rk_iir = rk_accel = ref_rate_prev = ref_accel = 0.0
-    hw_age = rk_age = 0
-    k_hat = st[K.K_KHAT]
+    hw_age, rk_age, k_hat = 0, 0, st[K.K_KHAT]
     t_mr_prev = t_hap_prev = theta0 = 0.0
-    veh, vout, out = np.zeros(5), np.zeros(8), np.zeros((m, K.N_OUT))
+    veh, vout, out = np.zeros(K.N_VEH_STATE), np.zeros(8), np.zeros((m, K.N_OUT))
+    ld = c[K.C_LD : K.C_LD + N_DYNAMICS]
+    ld_true = st[K.K_LD_TRUE : K.K_LD_TRUE + N_DYNAMICS_STATE].copy()  # init_state's
     diverged_at, u, update_every = -1, config.update, int(c[K.C_UPD_EVERY])
     delta, rk_delta = c[K.C_HW_DELTA], c[K.C_RK_DELTA]
     raw, rho_arr = np.ones(3), np.array(rho, dtype=float)
     ts_res, ts_period = c[K.C_TS_RES], max(1, int(c[K.C_TS_PERIOD]))
-    ts_held = tsw_prev = 0.0
+    ts_held, tsw_prev, tank, peak, frac = 0.0, 0.0, 0.0, 0.0, u.tank_fraction
     for k in range(m):
         row = inp[k]
         speed = float(row[K.I_SPEED])
@@ -372,18 +408,25 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
         sen_prev, rk_sen_prev = sen, rk_sen
         kbar = float(lateral_stiffness(speed, lm.a1_m2, lm.a2_s2, lm.a3_kgm2))
         e = est.update(t_mr_prev, rk_sen, rk_iir, rk_accel, speed)
-        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad
-        # held without excitation, and for a rack loop judged unstable
-        if ctrl.uses_update and not u.hold and excited and v_kph >= u.min_speed_kph:
-            if k % update_every == 0:
-                rho, gamma, m33a, m35, reduced = _reference_ratios_update(config, base, e, raw)
-                rho_arr[:] = rho
+        excited = e.excitation_rad >= config.estimator.excitation_threshold_rad and e.in_band
         K.model_at_speed(v_kph, speed, grid, a_full, b_full, c, st, a, b)  # every sample here
         K.signal_constants(sig, f_sen, t_s, st[K.K_A_SUM], st[K.K_B_SUM])
-        if ctrl.uses_torque_sensor:
-            ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         theta0 += t_s * equilibrium_rate(sen, theta0, limit, k0)
         theta0_felt = theta0 * equilibrium_scale(v_kph) if theta0 != 0.0 else 0.0
+        # held without excitation, and for a rack loop judged unstable; ρ_k paid (U.1)-(U.5)
+        updates = ctrl.uses_update and not u.hold
+        if updates and excited and v_kph >= u.min_speed_kph and k % update_every == 0:
+            applied = _reference_paid_update(config, base, e, raw, rho_arr, sen, theta0_felt, a,
+                                             tank, frac * peak)  # fmt: skip
+            if applied is not None:  # else deferred (U.4)
+                tank, (rho, gamma, m33a, m35, reduced), pot = applied
+                rho_arr[:] = rho
+                peak = max(peak, rho_arr[2] * pot)  # (U.5)
+        if updates:  # (U.3)
+            tank = tank_after_sample(tank, w_iir, rho_arr[0], rho_arr[1], b, st[K.K_B_SUM], f_sen,
+                                     t_s, frac * peak)  # fmt: skip
+        if ctrl.uses_torque_sensor:
+            ts_held = K.torque_sensor_step(k, ts_period, ts_res, 1.0 / ts_res, tsw_prev, ts_held)
         t_cmd, t_f, t_add, t_mr, k_hat = kernel.command(
             int(c[K.C_MODE]), ctrl.adapts_rack_stiffness, c[K.C_RK_LIMIT], t_s, sig, a, b,
             rho_arr, p_ctrl, xc, gains, sen, w_iir, theta0_felt, rk_sen, rk_iir, rk_accel,
@@ -394,6 +437,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             c[K.C_RK_LOST], k, t_cmd, t_hap_prev, t_mr, theta, omega, t_s,
         )  # fmt: skip
         out[k, [K.O_THETA, K.O_OMEGA, K.O_RK, K.O_RK_OMEGA]] = theta, omega, rack, rack_omega
+        out[k, K.O_RK_DYN] = dynamic_steer_step(ld_true, rack, speed, ld, t_s)  # truth's column
         theta, omega, rack, rack_omega, t_sw = K.advance_step(
             c, t_s, veh_p, veh, vout, row[K.I_DRIVER_TORQUE], row[K.I_TARGET_ANGLE],
             row[K.I_RACK_DISTURBANCE], theta, omega, rack, rack_omega, t_hap, t_mr_out, speed, mu,
@@ -408,7 +452,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
             K.O_EST_F: e.friction_nm, K.O_EST_K: e.stiffness_ratio, K.O_RHO_D: rho_arr[0],
             K.O_RHO_F: rho_arr[1], K.O_RHO_K: rho_arr[2], K.O_GAMMA: gamma, K.O_M33A: m33a,
             K.O_M35: m35, K.O_REDUCED: reduced, K.O_THETA0: theta0, K.O_TSW: t_sw,
-            K.O_EXC: e.excitation_rad,
+            K.O_EXC: e.excitation_rad, K.O_UPD_TANK: tank,
         }  # fmt: skip
         for j, v in values.items():
             out[k, j] = v
