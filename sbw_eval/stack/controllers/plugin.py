@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import inspect
 import io
 import math
@@ -84,10 +85,26 @@ def describe(exc: BaseException) -> str:
 
 
 # ------------------------------------------------------------------ standard output
+@functools.cache
+def _libc() -> Any:
+    """The C library of this process (``ctypes.CDLL(None)``), loaded once; ``None`` if none.
+
+    Loading it costs a ``dlopen`` and a new handle object, twice per run
+    (:func:`stdout_to_stderr` flushes before and after): kept, it costs the
+    call alone.  The handle stays valid in a forked worker.
+    """
+    try:
+        return ctypes.CDLL(None)
+    except OSError:
+        return None
+
+
 def _flush_c_stdio() -> None:
     """Flush C's ``stdout`` buffer (numba's ``print`` in compiled code may write there)."""
-    with contextlib.suppress(OSError, AttributeError, TypeError):
-        ctypes.CDLL(None).fflush(None)
+    libc = _libc()
+    if libc is not None:
+        with contextlib.suppress(OSError, AttributeError, TypeError):
+            libc.fflush(None)
 
 
 _REDIRECT_DEPTH = 0
