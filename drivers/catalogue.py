@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import inspect
 from collections.abc import Callable
 from pathlib import Path
@@ -75,13 +76,23 @@ def driver_parameters(name: str) -> tuple[str, ...]:
     if is_policy_name(name):
         return ()
     try:
-        sig = inspect.signature(DRIVERS[name])
+        return _keyword_parameters(DRIVERS[name])
     except KeyError:
         raise ParameterError(
             "driver",
             f"must be one of {sorted(NAMES)}, {POLICY_PREFIX}PATH or {TORCH_PREFIX}PATH, "
             f"got {name!r}",
         ) from None
+
+
+@functools.cache
+def _keyword_parameters(driver: Callable[..., Driver]) -> tuple[str, ...]:
+    """The keyword parameters of a driver class (or callable), read from its signature once.
+
+    All but ``decision_dt_s``, ``arm`` and ``vehicle``.  Kept per class:
+    ``inspect.signature`` is dear, and a batch makes a driver every run.
+    """
+    sig = inspect.signature(driver)
     return tuple(p for p in sig.parameters if p not in ("decision_dt_s", "arm", "vehicle"))
 
 

@@ -90,3 +90,19 @@ def test_preview_feedforward_is_the_steady_state_steer():
 def test_bad_driver_parameters(factory, field):
     with pytest.raises(ParameterError, match=field):
         factory()
+
+
+def test_driver_parameters_kept_per_class_are_the_signatures() -> None:
+    """The parameters read once per class are those of each call's signature."""
+    import inspect
+
+    from drivers.catalogue import DRIVERS, driver_parameters
+
+    for name, cls in DRIVERS.items():
+        want = tuple(
+            p
+            for p in inspect.signature(cls).parameters
+            if p not in ("decision_dt_s", "arm", "vehicle")
+        )
+        assert driver_parameters(name) == want
+        assert driver_parameters(name) == want  # the kept tuple
