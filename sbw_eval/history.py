@@ -30,7 +30,7 @@ from sbw_eval.errors import ParameterError
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.layout import OUT
-from sbw_eval.tables import DECISIONS, HISTORIES, arrow_schema, from_layout
+from sbw_eval.tables import DECISIONS, HISTORIES, TEXT_DTYPES, arrow_schema, from_layout
 
 SAMPLES = from_layout(
     "samples",
@@ -46,6 +46,102 @@ and ``surface`` are strings; ``true_stiffness_ratio`` is NaN while not identifia
 
 STORED_COLUMNS = HISTORIES.names
 """Columns of the stored (decimated) history table (:data:`sbw_eval.tables.HISTORIES`)."""
+
+
+_TEXT_STEP_COLUMNS = DECISIONS.of(*TEXT_DTYPES)
+"""The text columns of the step table (``segment_id``, ``surface``); the others are floats."""
+
+
+@dataclass(frozen=True)
+class StepColumns:
+    """An episode's step table as its columns, before (or without) its frame.
+
+    What :func:`sbw_eval.batch.runner.drive_episode` fills, given as the
+    ``steps`` of an :class:`EpisodeHistory`: the history's readers (the
+    scorer, the stored history, :meth:`EpisodeHistory.step_values`) read these
+    arrays, and :attr:`EpisodeHistory.steps` is built from them
+    (:meth:`frame`) only when asked for, the frame that was built before
+    every run (building it and reading it back a column at a time cost some
+    10 % of a one-second run).
+
+    Attributes
+    ----------
+    numbers
+        The float columns (every column of :data:`STEP_COLUMNS` but the
+        text ones; units as :data:`sbw_eval.tables.DECISIONS` declares), 1-D
+        arrays of one length.
+    text
+        The text columns (``segment_id``, ``surface``): lists of ``str`` of
+        that length.
+    """
+
+    numbers: dict[str, np.ndarray]
+    text: dict[str, list[str]]
+
+    def __post_init__(self) -> None:
+        names = (*self.numbers, *self.text)
+        if sorted(names) != sorted(STEP_COLUMNS) or set(self.text) != set(_TEXT_STEP_COLUMNS):
+            raise ParameterError("steps", f"columns must be {list(STEP_COLUMNS)}, got {names}")
+        lengths = {len(v) for v in self.numbers.values()} | {len(v) for v in self.text.values()}
+        if len(lengths) != 1:
+            raise ParameterError("steps", f"columns of different lengths {sorted(lengths)}")
+        if not all(type(v) is str for values in self.text.values() for v in values):
+            raise ParameterError("steps", "text columns must hold str values only")
+        arrays = {c: np.array(v, dtype=object) for c, v in self.text.items()}
+        object.__setattr__(self, "_text_arrays", arrays)  # what text_values reads of the frame
+
+    def __len__(self) -> int:
+        """Decisions [-]."""
+        return len(self.numbers["time_s"])
+
+    def values(self, name: str) -> np.ndarray:
+        """A column's values, as :meth:`EpisodeHistory.step_values` gives them.
+
+        Parameters
+        ----------
+        name
+            A column of :data:`STEP_COLUMNS`.
+
+        Returns
+        -------
+        numpy.ndarray
+            float64 for a number column (its unit), ``str`` objects for a text one.
+        """
+        text: dict[str, np.ndarray] = self.__dict__["_text_arrays"]
+        return text[name] if name in text else self.numbers[name]
+
+    def frame(self) -> pd.DataFrame:
+        """The step table: columns :data:`STEP_COLUMNS`, in their order (the floats float64)."""
+        # the columns handed over in their order (a frame told `columns=` reorders: dearer)
+        return pd.DataFrame(
+            {c: self.text[c] if c in self.text else self.numbers[c] for c in STEP_COLUMNS}
+        )
+
+
+class _StepTable:
+    """:attr:`EpisodeHistory.steps`: the frame given, or the one of its :class:`StepColumns`.
+
+    A data descriptor: the history's ``__init__`` sets the field through it
+    (``object.__setattr__``), and the frame of columns given is built on
+    first access and kept.  The field itself is declared without a default;
+    the descriptor is put on the class after :func:`~dataclasses.dataclass`
+    made it.
+    """
+
+    def __get__(self, history: EpisodeHistory | None, owner: type | None = None) -> pd.DataFrame:
+        if history is None:  # a dataclass field without a default
+            raise AttributeError("steps")
+        kept = history.__dict__
+        frame: pd.DataFrame | None = kept.get("_steps_frame")
+        if frame is None:
+            frame = kept["_steps_frame"] = kept["_step_columns"].frame()
+        return frame
+
+    def __set__(self, history: EpisodeHistory, value: pd.DataFrame | StepColumns) -> None:
+        if isinstance(value, StepColumns):
+            history.__dict__["_step_columns"] = value
+        else:
+            history.__dict__["_steps_frame"] = value
 
 
 @dataclass(frozen=True)
@@ -64,7 +160,10 @@ class EpisodeHistory:
         :class:`~sbw_eval.spool.SampleSpool` an episode run streamed them to
         (same values; indexed the same way, a column at a time).
     steps
-        One row per decision, columns :data:`STEP_COLUMNS`.
+        One row per decision, columns :data:`STEP_COLUMNS`: a frame.  Given
+        as :class:`StepColumns` (what a run fills), the frame is built from
+        them on first access and the history's own readers
+        (:meth:`step_values`) read the columns without it.
     samples_per_step
         Samples per decision.
     sample_time_s
@@ -75,24 +174,28 @@ class EpisodeHistory:
 
     meta: dict[str, Any]
     samples: np.ndarray | SampleSpool
-    steps: pd.DataFrame
-    samples_per_step: int
-    sample_time_s: float
+    steps: _StepTable = _StepTable()  # a pd.DataFrame, given as one or as StepColumns
+    # no default before these: the descriptor's class access raises AttributeError, which
+    # dataclasses reads as "no default" (mypy takes the descriptor for one)
+    samples_per_step: int  # type: ignore[misc]
+    sample_time_s: float  # type: ignore[misc]
     hand_wheel_inertia_kgm2: float = 0.0019
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.samples.ndim != 2 or self.samples.shape[1] != K.N_OUT:
             raise ParameterError("samples", f"must be (n, {K.N_OUT}), got {self.samples.shape}")
-        if self.samples.shape[0] != len(self.steps) * self.samples_per_step:
+        columns: StepColumns | None = self.__dict__.get("_step_columns")
+        decisions = len(self.steps if columns is None else columns)
+        if self.samples.shape[0] != decisions * self.samples_per_step:
             raise ParameterError(
                 "steps",
-                f"{len(self.steps)} steps × {self.samples_per_step} "
-                f"≠ {self.samples.shape[0]} samples",
+                f"{decisions} steps × {self.samples_per_step} ≠ {self.samples.shape[0]} samples",
             )
-        missing = set(STEP_COLUMNS) - set(self.steps.columns)
-        if missing:
-            raise ParameterError("steps", f"missing columns {sorted(missing)}")
+        if columns is None:  # a StepColumns has them all
+            missing = set(STEP_COLUMNS) - set(self.steps.columns)
+            if missing:
+                raise ParameterError("steps", f"missing columns {sorted(missing)}")
 
     @property
     def time_s(self) -> np.ndarray:
@@ -108,7 +211,32 @@ class EpisodeHistory:
 
     def per_sample(self, step_column: str) -> np.ndarray:
         """A step column repeated onto the samples of each decision."""
+        columns: StepColumns | None = self.__dict__.get("_step_columns")
+        if columns is not None:
+            return np.repeat(columns.values(step_column), self.samples_per_step)
         return np.repeat(self.steps[step_column].to_numpy(), self.samples_per_step)
+
+    def step_values(self, name: str) -> np.ndarray:
+        """A step column's values, read without the frame where the history has its columns.
+
+        Parameters
+        ----------
+        name
+            A column of :data:`STEP_COLUMNS`.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``steps[name].to_numpy(float)`` (float64, the column's unit) for a
+            number column, :func:`text_values` of it for a text one; from the
+            :class:`StepColumns` the history was given when it was, the same
+            values.
+        """
+        columns: StepColumns | None = self.__dict__.get("_step_columns")
+        if columns is not None:
+            return columns.values(name)
+        column = self.steps[name]
+        return text_values(column) if name in _TEXT_STEP_COLUMNS else column.to_numpy(float)
 
 
 _STR_DTYPE = pd.Series([], dtype=str).dtype
@@ -168,7 +296,6 @@ def _stored_columns(
     first = start + (every - 1 - start) % every
     idx = np.arange(first, stop, every)
     step_of = idx // history.samples_per_step
-    steps = history.steps
 
     def col(j: int) -> np.ndarray:  # one decimated column (a spool reads only that column)
         return samples[first:stop:every, j]
@@ -182,7 +309,7 @@ def _stored_columns(
         "rack_load_nm": col(K.O_RK_LOAD),
         "mu": col(K.O_MU),
         "estimated_stiffness_ratio": col(K.O_EST_K),
-        "true_stiffness_ratio": steps["true_stiffness_ratio"].to_numpy(float)[step_of],
+        "true_stiffness_ratio": history.step_values("true_stiffness_ratio")[step_of],
         "rho_d": col(K.O_RHO_D),
         "rho_f": col(K.O_RHO_F),
         "rho_k": col(K.O_RHO_K),
@@ -191,8 +318,8 @@ def _stored_columns(
         "margin_5_35": col(K.O_M35),
         "speed_kph": 3.6 * col(K.O_SPEED),
         "lateral_acc_mps2": col(K.O_AY_),
-        "lateral_offset_m": steps["lateral_offset_m"].to_numpy(float)[step_of],
-        "segment_id": text_values(steps["segment_id"])[step_of],
+        "lateral_offset_m": history.step_values("lateral_offset_m")[step_of],
+        "segment_id": history.step_values("segment_id")[step_of],
     }
 
 

@@ -38,8 +38,8 @@ import pandas as pd
 from drivers.base import to_action
 from drivers.catalogue import lets_go_of_the_wheel, make_driver
 from drivers.scripted import HandsOffDriver, TransitionDriver
-from sbw_eval.errors import RunTimeout
-from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
+from sbw_eval.errors import ParameterError, RunTimeout
+from sbw_eval.history import STEP_COLUMNS, EpisodeHistory, StepColumns
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.controllers.plugin import stdout_to_stderr
@@ -235,6 +235,24 @@ def _check_wall_time(scenario: Scenario, started_s: float, simulated_s: float) -
         )
 
 
+def _step_columns(
+    numbers: np.ndarray, segment_ids: list[str], surfaces: list[str]
+) -> StepColumns | pd.DataFrame:
+    """The step table of a run as its columns (:class:`~sbw_eval.history.StepColumns`).
+
+    ``numbers`` holds the float columns :data:`_NUMBER_COLUMNS` as rows
+    (units as :data:`sbw_eval.tables.DECISIONS` declares).  Where a text
+    value is not a ``str`` (an env's label of another type), the frame
+    itself, which converts it as it always did.
+    """
+    filled = {c: numbers[i] for i, c in enumerate(_NUMBER_COLUMNS)}
+    text = {"segment_id": segment_ids, "surface": surfaces}
+    try:
+        return StepColumns(filled, text)
+    except ParameterError:
+        return pd.DataFrame({c: text[c] if c in text else filled[c] for c in STEP_COLUMNS})
+
+
 def drive_episode(
     scenario: Scenario, run_id: str, started_s: float | None = None
 ) -> tuple[EpisodeHistory, dict[str, Any]]:
@@ -292,10 +310,7 @@ def drive_episode(
             k += 1
             _check_wall_time(scenario, started, float(info["time_s"]))
         drive_cpu_s = time.process_time() - loop_cpu_s
-        filled: dict[str, Any] = {c: numbers[i, :k] for i, c in enumerate(_NUMBER_COLUMNS)}
-        filled.update(segment_id=segment_ids, surface=surfaces)
-        # the columns handed over in their order (a frame told `columns=` reorders: dearer)
-        steps = pd.DataFrame({c: filled[c] for c in STEP_COLUMNS})
+        steps = _step_columns(numbers[:, :k], segment_ids, surfaces)
         history = EpisodeHistory(
             meta=_meta(scenario, run_id, driver),
             samples=spool,

@@ -217,7 +217,7 @@ import pandas as pd
 from scipy import signal as sps
 
 from sbw_eval.errors import ParameterError, SbwError
-from sbw_eval.history import EpisodeHistory, text_values
+from sbw_eval.history import EpisodeHistory
 from sbw_eval.metrics import convergence, feel, identifiability
 from sbw_eval.metrics.motion import overshoot_deg, remaining_angle_deg, summarize_motion
 from sbw_eval.stack import kernel as K
@@ -320,7 +320,7 @@ def cut_segments(history: EpisodeHistory) -> list[tuple[str, int, int]]:
         ``(segment_id, first_step, end_step_exclusive)`` in time order; a
         segment id that comes back after another is a new entry.
     """
-    ids = text_values(history.steps["segment_id"])
+    ids = history.step_values("segment_id")
     if ids.size == 0:
         return []
     starts = np.concatenate(([0], np.flatnonzero(ids[1:] != ids[:-1]) + 1))
@@ -682,14 +682,13 @@ def _score_one(
     sps, dt = history.samples_per_step, history.sample_time_s
     k0, k1 = first * sps, end * sps
     samples = history.samples
-    steps = history.steps
     row = _empty_row()
     row.update(ids)
     row.update(
         segment_index=index,
         segment_id=seg_id,
-        surface=str(steps["surface"].iloc[first]),
-        mu=float(steps["mu"].iloc[first]),
+        surface=str(history.step_values("surface")[first]),
+        mu=float(history.step_values("mu")[first]),
         start_s=k0 * dt,
         end_s=k1 * dt,
         duration_s=(k1 - k0) * dt,

@@ -82,3 +82,68 @@ def test_the_file_is_the_one_written_through_the_frame(episode, tmp_path, monkey
     monkeypatch.setattr(H, "_stored_table", _through_the_frame)
     H.write_stored_history(episode, tmp_path / "frame.parquet")
     assert (tmp_path / "arrays.parquet").read_bytes() == (tmp_path / "frame.parquet").read_bytes()
+
+
+def _frame_values(steps: pd.DataFrame, name: str) -> np.ndarray:
+    """What the readers took of the frame before the columns were kept."""
+    if name in ("segment_id", "surface"):
+        return H.text_values(steps[name])
+    return steps[name].to_numpy(float)
+
+
+def test_a_runs_step_columns_are_read_without_the_frame_and_equal_it():
+    """A run hands its step columns over (StepColumns): read as the frame's, frame built lazily."""
+    from sbw_eval.metrics.segments import score_segment_rows, segments_frame
+
+    history, _ = drive_episode(scenario_from_dict({**SCENARIO, "duration_s": 1.5}), "c")
+    columns = history.__dict__["_step_columns"]
+    assert isinstance(columns, H.StepColumns)
+    rows = score_segment_rows(history)
+    table = H._stored_table(history, 10, 0, history.samples.shape[0])
+    assert "_steps_frame" not in history.__dict__  # scored and stored without the frame
+    steps = history.steps
+    assert steps is history.steps  # built once, kept
+    assert list(steps.columns) == list(H.STEP_COLUMNS)
+    text = ("segment_id", "surface")
+    assert {c: str(t) for c, t in steps.dtypes.items()} == {
+        c: "str" if c in text else "float64" for c in H.STEP_COLUMNS
+    }
+    assert list(steps["segment_id"].unique()) == ["0", "1"]
+    for name in H.STEP_COLUMNS:
+        have, want = history.step_values(name), _frame_values(steps, name)
+        assert have.dtype == want.dtype
+        np.testing.assert_array_equal(have, want)
+        per_sample = np.repeat(steps[name].to_numpy(), history.samples_per_step)
+        np.testing.assert_array_equal(history.per_sample(name), per_sample)
+    # the same history from its frame (how a user builds one): same rows, same stored table
+    framed = replace(history, steps=steps.copy())
+    assert "_step_columns" not in framed.__dict__
+    for name in H.STEP_COLUMNS:
+        np.testing.assert_array_equal(framed.step_values(name), history.step_values(name))
+    pd.testing.assert_frame_equal(
+        segments_frame(score_segment_rows(framed)), segments_frame(rows), check_exact=True
+    )
+    assert H._stored_table(framed, 10, 0, framed.samples.shape[0]).equals(table, True)
+
+
+def test_step_columns_are_checked():
+    numbers = {c: np.zeros(2) for c in H.STEP_COLUMNS if c not in ("segment_id", "surface")}
+    H.StepColumns(numbers, {"segment_id": ["0", "0"], "surface": ["dry", "dry"]})
+    with pytest.raises(ParameterError, match="lengths"):
+        H.StepColumns(numbers, {"segment_id": ["0"], "surface": ["dry", "dry"]})
+    with pytest.raises(ParameterError, match="columns"):
+        H.StepColumns(numbers, {"segment_id": ["0", "0"]})
+    with pytest.raises(ParameterError, match="str"):
+        H.StepColumns(numbers, {"segment_id": ["0", "0"], "surface": ["dry", None]})
+
+
+def test_a_run_with_a_label_other_than_text_keeps_its_frame():
+    """The runner hands over the frame itself (which converts such a value as it did)."""
+    from sbw_eval.batch.runner import _step_columns
+
+    frame = _step_columns(np.zeros((6, 2)), ["0", "0"], ["dry", None])  # type: ignore[list-item]
+    assert isinstance(frame, pd.DataFrame)
+    assert list(frame.columns) == list(H.STEP_COLUMNS)
+    kept = _step_columns(np.zeros((6, 2)), ["0", "0"], ["dry", "dry"])
+    assert isinstance(kept, H.StepColumns)
+    pd.testing.assert_frame_equal(kept.frame(), frame.assign(surface=["dry", "dry"]))
