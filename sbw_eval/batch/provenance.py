@@ -30,6 +30,7 @@ import importlib.metadata
 import json
 import os
 import platform
+import stat
 import sys
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -225,8 +226,34 @@ def _name(path: Path) -> str:
     return str(resolved)
 
 
+@functools.lru_cache(maxsize=4096)
+def _file_entry(path: str, device: int, inode: int, size: int, mtime_ns: int) -> tuple[str, str]:
+    """``(name, SHA-256)`` of the file at ``path`` (:func:`_name`, :func:`_sha256`).
+
+    Kept per path and the file its ``stat`` finds (device, inode, size [B],
+    modification time [ns]): a batch reads the same few files for every run,
+    and resolving each path twice cost more than the hash kept for it.  A
+    changed file (size or time, as :func:`_sha256` tells) or a path that now
+    leads to another file is another key.
+    """
+    del device, inode  # with the size and time, the cache key
+    p = Path(path)
+    return _name(p), _sha256(str(p.resolve()), size, mtime_ns)
+
+
 def _hash_into(out: dict[str, str], path: Path) -> None:
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    try:
+        st = os.stat(path)
+    except OSError:
+        st = None
+    if st is not None and not stat.S_ISDIR(st.st_mode):  # one file: its entry as kept
+        try:
+            name, digest = _file_entry(str(path), st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+        except OSError as err:  # not cached: read again next time
+            name, digest = _name(path), f"unreadable ({err.strerror})"
+        out[name] = digest
+        return
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if st is not None else [path]
     for p in files:
         try:
             st = p.stat()

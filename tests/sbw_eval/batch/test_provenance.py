@@ -8,6 +8,7 @@ A run record edited by hand no longer matches its checksum and is rerun.
 The lock and the engine's state folder are never followed through a link.
 """
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -268,3 +269,42 @@ def test_a_folder_without_provenance_is_refused_unless_the_flag_is_given(done, t
         run_batch(sweep, out)
     assert run_batch(sweep, out, allow_mixed_provenance=True).skipped == 2
     assert _manifest(out)["provenance"] == provenance.current_provenance()
+
+
+def _hashed_as_before(path):
+    """What ``_hash_into`` gave before a file's entry was kept (resolved and hashed per call)."""
+    out = {}
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for p in files:
+        try:
+            st = p.stat()
+            out[provenance._name(p)] = provenance._sha256(
+                str(p.resolve()), st.st_size, st.st_mtime_ns
+            )
+        except OSError as err:
+            out[provenance._name(p)] = f"unreadable ({err.strerror})"
+    return out
+
+
+def test_an_input_files_kept_entry_is_the_one_hashed_each_time(tmp_path, monkeypatch):
+    from sbw_eval.stack.steering_model import DEFAULT_TABLE_PATH
+
+    folder = tmp_path / "bundle"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "a.json").write_text("{}")
+    (folder / "sub" / "b.bin").write_bytes(b"\0\1")
+    mine = tmp_path / "mine.xml"
+    mine.write_text("<net/>")
+    link = tmp_path / "link.xml"
+    link.symlink_to(mine)
+    monkeypatch.chdir(tmp_path)
+    paths = (DEFAULT_TABLE_PATH, folder, mine, link, Path("mine.xml"), tmp_path / "missing")
+    for _ in range(2):  # the second time from the kept entries
+        for path in paths:
+            out: dict[str, str] = {}
+            provenance._hash_into(out, path)
+            assert out == _hashed_as_before(path)
+    mine.write_text("<net><!-- changed --></net>")  # another size: hashed again
+    out = {}
+    provenance._hash_into(out, link)
+    assert out == {str(mine.resolve()): hashlib.sha256(mine.read_bytes()).hexdigest()}
