@@ -31,6 +31,10 @@ def test_lane_keeping_on_a_snowy_highway_no_longer_drags_the_estimate():
     assert free.max_move["stiffness_ratio"] > 0.05  # without the gate it drags (11 %)
     assert gated.max_move["stiffness_ratio"] < 0.01
     assert gated.max_move["rho_k"] < 0.01
+    # from the stop itself, the bound on a straight after a weave: within 2 %
+    at_stop = run_weave_straight("snow", 110.0, **{**kwargs, "settle_s": 0.0})
+    assert at_stop.max_move["stiffness_ratio"] < 0.02
+    assert at_stop.max_move["rho_k"] < 0.02
 
 
 def test_bad_arguments_are_refused_naming_the_field():
