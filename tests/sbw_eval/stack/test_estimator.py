@@ -221,21 +221,24 @@ def test_estimated_inertia_mode_also_converges():
     assert out["stiffness_ratio"].iloc[-1] == pytest.approx(0.8, rel=0.10)
 
 
+def _engines_agree(df, **kwargs):
+    """The compiled offline engine equals filterpy's column for column; the reference frame."""
+    ref = estimate_offline(df, engine="filterpy", **kwargs)
+    fast = estimate_offline(df, engine="numba", **kwargs)
+    assert list(ref.columns) == list(fast.columns)
+    for col in ref.columns:
+        np.testing.assert_allclose(
+            fast[col].to_numpy(dtype=float), ref[col].to_numpy(dtype=float),
+            rtol=1e-10, atol=1e-13, err_msg=col,
+        )  # fmt: skip
+    return ref
+
+
 @pytest.mark.slow
 def test_compiled_engine_reproduces_reference():
     df = synthetic_drive(0.7, seed=9, duration_s=3.0)
     df.loc[:500, "speed_mps"] = 1.0  # below the 10 km/h gate at the start
-    ref = estimate_offline(df, engine="filterpy")
-    fast = estimate_offline(df, engine="numba")
-    assert list(ref.columns) == list(fast.columns)
-    for col in ref.columns:
-        np.testing.assert_allclose(
-            fast[col].to_numpy(dtype=float),
-            ref[col].to_numpy(dtype=float),
-            rtol=1e-10,
-            atol=1e-13,
-            err_msg=col,
-        )
+    ref = _engines_agree(df)
     assert not ref["updated"].iloc[:501].any() and ref["updated"].iloc[1000:].all()
 
 
@@ -618,13 +621,7 @@ def test_compiled_engine_reproduces_reference_across_the_gate():
     df.loc[straight, "rack_torque_nm"] = 0.3 * np.random.default_rng(3).standard_normal(
         int(straight.sum())
     )  # noise only: what the filter would have followed without the gate
-    ref = estimate_offline(df, engine="filterpy")
-    fast = estimate_offline(df, engine="numba")
-    for col in ref.columns:
-        np.testing.assert_allclose(
-            fast[col].to_numpy(dtype=float), ref[col].to_numpy(dtype=float),
-            rtol=1e-10, atol=1e-13, err_msg=col,
-        )  # fmt: skip
+    ref = _engines_agree(df)
     held = ~ref["updated"].to_numpy() & straight
     # the variance of the 0.8 rad step decays as exp(-t/τ): closed 4-5 s after it
     assert held[7000:8000].all() and not held[:6000].any()
@@ -692,13 +689,7 @@ def test_compiled_engine_reproduces_reference_across_the_band_gate():
     df.loc[snap, "rack_angle_rad"] += step
     df.loc[k >= 3150, "rack_angle_rad"] += 0.9
     df.loc[snap, "rack_torque_nm"] -= 30.0  # a load the quasi-static model does not hold for
-    ref = estimate_offline(df, engine="filterpy")
-    fast = estimate_offline(df, engine="numba")
-    for col in ref.columns:
-        np.testing.assert_allclose(
-            fast[col].to_numpy(dtype=float), ref[col].to_numpy(dtype=float),
-            rtol=1e-10, atol=1e-13, err_msg=col,
-        )  # fmt: skip
+    ref = _engines_agree(df)
     updated = ref["updated"].to_numpy()
     # out of the band once the pre-filtered rate has caught up (60 ms), one window after
     assert updated[2000:3000].all() and not updated[3070:3650].any() and updated[3700:].all()
