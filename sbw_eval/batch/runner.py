@@ -130,21 +130,19 @@ class _KeptEnv:
 
 
 _HERE = threading.local()
-"""This thread's kept env (``kept``: a list of at most one, :func:`env_for`): two threads of a
-process never share one."""
+"""This thread's kept env (attribute ``kept``, a :class:`_KeptEnv` or absent,
+:func:`env_for`): two threads of a process never share one."""
 
 
-def _kept() -> list[_KeptEnv]:
-    kept: list[_KeptEnv] | None = getattr(_HERE, "kept", None)
-    if kept is None:
-        kept = _HERE.kept = []
+def _kept() -> _KeptEnv | None:
+    kept: _KeptEnv | None = getattr(_HERE, "kept", None)
     return kept
 
 
 def kept_env() -> Any | None:
     """The env this thread keeps for its next run (``None``: none)."""
     kept = _kept()
-    return kept[0].env if kept else None
+    return None if kept is None else kept.env
 
 
 def reuse_key(scenario: Scenario) -> str | None:
@@ -177,9 +175,8 @@ def env_for(scenario: Scenario) -> tuple[Any, bool]:
     (:func:`release_env`) when its episode fails.
     """
     key = reuse_key(scenario)
-    here = _kept()
-    if key is not None and here and here[0].key == key:
-        kept = here[0]
+    kept = _kept()
+    if key is not None and kept is not None and kept.key == key:
         ego = kept.env.ego
         if ego.config.steering_table() is kept.table:
             if ego.hand_damping_nms_per_rad != kept.hand_damping_nms_per_rad:
@@ -190,15 +187,16 @@ def env_for(scenario: Scenario) -> tuple[Any, bool]:
     if key is None:
         return env, False
     ego = env.ego
-    here.append(_KeptEnv(key, env, ego.config.steering_table(), ego.hand_damping_nms_per_rad))
+    _HERE.kept = _KeptEnv(key, env, ego.config.steering_table(), ego.hand_damping_nms_per_rad)
     return env, True
 
 
 def release_env() -> None:
     """Close and forget the kept env (after a failed episode, or to free it)."""
-    here = _kept()
-    while here:
-        here.pop().env.close()
+    kept = _kept()
+    if kept is not None:
+        _HERE.kept = None
+        kept.env.close()
 
 
 def _meta(scenario: Scenario, run_id: str, driver: Any) -> dict[str, Any]:

@@ -223,7 +223,7 @@ def excitation_rad(
     def squares(a: int) -> list[float]:  # squared residuals of one piece
         x, col = piece(a)
         resid = col - x @ coef
-        return list(np.square(resid).tolist())
+        return np.square(resid).tolist()
 
     rss = math.fsum(chain.from_iterable(squares(a) for a in pieces))  # a piece at a time
     return float(math.sqrt(rss / n / k2))
