@@ -281,7 +281,7 @@ def settled_scores(
     The values of ``settled_convergence_time_s(time_s, estimate, settled_truth,
     start_s, settled_truth)``, ``rmse``, ``bias`` and ``final_error`` of
     ``(time_s, estimate, settled_truth, start_s)``, bit for bit (the same
-    operations), with the inputs validated once instead of four times (what
+    functions of the validated samples), with the inputs validated once instead of four times (what
     the segment scorer asks of every identifiable segment).
 
     Parameters
@@ -305,12 +305,11 @@ def settled_scores(
     target = finite("settled_truth", settled_truth)
     s = _scored(time_s, estimate, target, start_s)
     _require_samples(s, "settled_scores")
-    error = s.estimate - s.truth
     return SettledScores(
         convergence_time_s=_entry_time_s(s, REL_BAND, ABS_BAND),
-        rmse=float(np.sqrt(np.mean(error**2))),
-        bias=float(np.mean(error)),
-        final_error=float(s.estimate[-1] - s.truth[-1]),
+        rmse=_rmse(s),
+        bias=_bias(s),
+        final_error=_final_error(s),
     )
 
 
@@ -345,6 +344,11 @@ def rmse(time_s: Any, estimate: Any, truth: Any, start_s: float | None = None) -
     """
     s = _scored(time_s, estimate, truth, start_s)
     _require_samples(s, "rmse")
+    return _rmse(s)
+
+
+def _rmse(s: _Scored) -> float:
+    """:func:`rmse` of validated samples."""
     return float(np.sqrt(np.mean((s.estimate - s.truth) ** 2)))
 
 
@@ -379,6 +383,11 @@ def bias(time_s: Any, estimate: Any, truth: Any, start_s: float | None = None) -
     """
     s = _scored(time_s, estimate, truth, start_s)
     _require_samples(s, "bias")
+    return _bias(s)
+
+
+def _bias(s: _Scored) -> float:
+    """:func:`bias` of validated samples."""
     return float(np.mean(s.estimate - s.truth))
 
 
@@ -412,4 +421,9 @@ def final_error(time_s: Any, estimate: Any, truth: Any, start_s: float | None = 
     """
     s = _scored(time_s, estimate, truth, start_s)
     _require_samples(s, "final_error")
+    return _final_error(s)
+
+
+def _final_error(s: _Scored) -> float:
+    """:func:`final_error` of validated samples."""
     return float(s.estimate[-1] - s.truth[-1])
