@@ -211,10 +211,7 @@ class EpisodeHistory:
 
     def per_sample(self, step_column: str) -> np.ndarray:
         """A step column repeated onto the samples of each decision."""
-        columns: StepColumns | None = self.__dict__.get("_step_columns")
-        if columns is not None:
-            return np.repeat(columns.values(step_column), self.samples_per_step)
-        return np.repeat(self.steps[step_column].to_numpy(), self.samples_per_step)
+        return np.repeat(self.step_values(step_column), self.samples_per_step)
 
     def step_values(self, name: str) -> np.ndarray:
         """A step column's values, read without the frame where the history has its columns.
