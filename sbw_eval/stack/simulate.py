@@ -367,9 +367,9 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     c = config.config_row(table, ctrl)
     grid, a_full, b_full, scalars = model_arrays(table)
     f_sen, limit, k0 = scalars
-    est = RoadEstimator(config.estimator, config.lateral_load())
-    base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
     lm = config.lateral_load()
+    est = RoadEstimator(config.estimator, lm)
+    base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
     rho, gamma, m33a, m35, reduced = _reference_update(config, base, (1.0, 1.0, 1.0))
     kernel = K.kernel_for(ctrl)
     st = _reference_state(config, c, inp, inputs.theta_init_rad)
