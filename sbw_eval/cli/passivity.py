@@ -65,7 +65,8 @@ def _register_passivity(sub: Subparsers) -> None:
     p.add_argument("--speed-kph", type=float, default=35.0, help="rack-loop speed [km/h]")
     p.add_argument(
         "--controller", default="proposed",
-        help=f"rack loop of this controller: {listing('controller')}",
+        help=f"loop verdict of this controller (its rack gains; whether the margins "
+        f"cover its rendering): {listing('controller')}",
     )  # fmt: skip
     add_json(p)
     p.set_defaults(func=_cmd_passivity)
@@ -93,7 +94,7 @@ def _cmd_passivity(args: argparse.Namespace) -> int:
     else:
         cols = ["margin_5_33a", "margin_5_34a", "margin_5_34b", "margin_5_35", "e_f", "verdict"]
         console().print(table("Passivity of the rendering model (5.5)", [res.to_dict()], cols))
-        title = f"Rack loop at {args.speed_kph:g} km/h, {args.controller} (docs/rack-loop.md)"
+        title = f"Loop verdict at {args.speed_kph:g} km/h, {args.controller} (docs/rack-loop.md)"
         console().print(table(title, [loop], list(loop)))
     return 0
 

@@ -83,6 +83,17 @@ filtered velocity estimate, adaptive-stiffness deviation.
   default configurations keep their numbers bit for bit); a loop that is
   unstable at ``θ_0 = 0`` cannot be mended by ``ρ`` and stays flagged.
 
+* (R.9) the whole-loop verdict (:class:`LoopVerdict`) is ``stable`` only when
+  (R.6) is positive **and** the controller's hand-wheel torque renders the
+  steering model whose passivity (5.33a), (5.35) describe
+  (:attr:`~sbw_eval.stack.controllers.FeelController.renders_steering_model`,
+  :attr:`RackLoopDesign.rendering_certified`).  A rendering those margins do
+  not cover — the baselines' low-passed rack motor torque or gain on the
+  rack–wheel error, a plug-in that does not declare the flag — is certified
+  by nothing here: its verdict is ``unstable`` with the reason
+  :data:`RENDERING_NOT_COVERED`, whatever its rack loop's margin (which is
+  still reported as computed).
+
 Sign convention of every margin here: positive is stable.
 """
 
@@ -116,6 +127,8 @@ N_STATES = 5
 """Size of the sampled loop's state ``[θ, ω, θ_s, ω̂, k̃]`` (R.1)–(R.4)."""
 STABLE, UNSTABLE = "stable", "unstable"
 """The two verdicts."""
+RENDERING_NOT_COVERED = "rendering not covered by the passivity analysis (5.33a), (5.35)"
+"""The reason (R.9) gives for a controller whose rendering the margins do not describe."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -163,6 +176,10 @@ class RackLoopDesign:
         Car whose bicycle model gives ``θ_op(v)`` (R.6).
     bounds
         Operating set.
+    rendering_certified
+        Whether the controller's hand-wheel rendering is the steering model
+        that (5.33a) and (5.35) describe (its ``renders_steering_model``);
+        ``False`` makes the whole-loop verdict ``unstable`` (R.9).
     """
 
     rack: RackParams
@@ -173,8 +190,13 @@ class RackLoopDesign:
     load_model: LateralLoadModel
     vehicle: VehicleParams
     bounds: RackLoopBounds = RackLoopBounds()
+    rendering_certified: bool = True
 
     def __post_init__(self) -> None:
+        if not isinstance(self.rendering_certified, bool | np.bool_):
+            raise ParameterError(
+                "rendering_certified", f"must be true or false, got {self.rendering_certified!r}"
+            )
         positive_int("period_samples", self.period_samples, 1, 100)
         finite("resolution_rad", self.resolution_rad)
         positive("resolution_rad", self.resolution_rad)
@@ -184,18 +206,26 @@ class RackLoopDesign:
         """The rack loop of a whole-vehicle configuration, its rack-sensor fault included.
 
         A sensor that switches later (``from_s``) is judged by the degraded one.
+        The controller is the one the run resolves
+        (:meth:`~sbw_eval.stack.simulate.SbwConfig.feel_controller`, nothing
+        else imported or called); its rendering is certified (R.9) only when
+        it declares ``renders_steering_model`` as the bool ``True`` (a
+        plug-in that leaves the default, or declares anything else, is not).
         """
         fault = config.faults.rack_sensor
         res = config.rack.resolution_rad if fault.resolution_rad is None else fault.resolution_rad
+        controller = config.feel_controller()
+        renders = controller.renders_steering_model
         return cls(
             rack=config.rack,
             smc=config.smc,
             period_samples=fault.period_samples,
             resolution_rad=res,
-            adapts=config.feel_controller().adapts_rack_stiffness,
+            adapts=controller.adapts_rack_stiffness,
             load_model=config.lateral_load(),
             vehicle=config.vehicle,
             bounds=bounds if bounds is not None else RackLoopBounds(),
+            rendering_certified=isinstance(renders, bool | np.bool_) and bool(renders),
         )
 
     def operating_steer_rad(self, speed_mps: float) -> float:
@@ -239,19 +269,90 @@ class RackLoopResult:
 
     @property
     def verdict(self) -> str:
-        """``stable`` when the margin is positive, else ``unstable``."""
+        """The rack loop's own: ``stable`` when the margin is positive, else ``unstable``.
+
+        Not the whole loop's (R.9): :class:`LoopVerdict` adds the rendering.
+        """
         return STABLE if self.margin_per_s > 0.0 else UNSTABLE
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON keys (``rack_loop_*`` in ``sbw-eval passivity --json``)."""
+        """The rack loop's JSON keys (:meth:`LoopVerdict.to_dict` adds the whole verdict)."""
         return {
-            "loop_verdict": self.verdict,
+            "rack_loop_verdict": self.verdict,
             "min_rack_loop_margin": self.margin_per_s,
             "rack_loop_spectral_radius": self.spectral_radius,
             "rack_loop_theta0_rad": self.theta0_rad,
             "rack_loop_operating_steer_rad": self.operating_steer_rad,
             "rack_loop_quantization_torque_nm": self.quantization_torque_nm,
         }
+
+
+@dataclass(frozen=True)
+class LoopVerdict:
+    """The whole-loop verdict (R.9): the rack loop's margin and the rendering's coverage.
+
+    Attributes
+    ----------
+    rack_loop
+        The rack loop's result (R.6), ``None`` where there was no finite speed
+        to judge it at (then ``unstable``).
+    rendering_certified
+        :attr:`RackLoopDesign.rendering_certified` of the design judged.
+    """
+
+    rack_loop: RackLoopResult | None
+    rendering_certified: bool = True
+
+    @property
+    def margin_per_s(self) -> float:
+        """The rack loop's margin ``σ`` [1/s] (NaN without a result), whatever the rendering."""
+        return math.nan if self.rack_loop is None else self.rack_loop.margin_per_s
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        """Why the loop is not certified: empty when ``stable``."""
+        out: list[str] = []
+        if self.rack_loop is None:
+            out.append("rack loop not judged (no finite speed)")
+        elif self.rack_loop.verdict != STABLE:
+            out.append(f"rack loop margin {self.rack_loop.margin_per_s:.1f} 1/s")
+        if not self.rendering_certified:
+            out.append(RENDERING_NOT_COVERED)
+        return tuple(out)
+
+    @property
+    def verdict(self) -> str:
+        """``stable`` when the rack loop's margin is positive and the rendering covered."""
+        return UNSTABLE if self.reasons else STABLE
+
+    @property
+    def reason(self) -> str:
+        """:attr:`reasons` joined with ``"; "`` (``""`` when ``stable``)."""
+        return "; ".join(self.reasons)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON keys of ``sbw-eval passivity --json``: the verdict, its reason, the rack loop's."""
+        loop = {} if self.rack_loop is None else self.rack_loop.to_dict()
+        return {
+            "loop_verdict": self.verdict,
+            "loop_verdict_reason": self.reason,
+            "min_rack_loop_margin": self.margin_per_s,
+            **loop,
+        }
+
+
+def judge_loop(design: RackLoopDesign, result: RackLoopResult | None) -> LoopVerdict:
+    """The whole-loop verdict (R.9) of ``design`` with its rack loop's ``result``.
+
+    Parameters
+    ----------
+    design
+        The loop judged (its :attr:`~RackLoopDesign.rendering_certified`).
+    result
+        :func:`analyze_rack_loop` or :func:`min_margin_over_speeds` of
+        ``design``; ``None`` where no speed could be judged.
+    """
+    return LoopVerdict(result, bool(design.rendering_certified))
 
 
 def plant_zoh(
@@ -447,20 +548,23 @@ LOG = logging.getLogger("sbw_eval")
 def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") -> RackLoopDesign:
     """The rack loop of ``config``, judged before a run at its first speed.
 
-    Logs a warning when :func:`analyze_rack_loop` calls it unstable (the run
-    goes ahead, its segments carry ``loop_verdict = unstable``), and returns
-    the design for the per-segment verdict.
+    Logs a warning when the whole-loop verdict (R.9) is unstable, saying why
+    (the rack loop's margin, a rendering the passivity analysis does not
+    cover, or both; the run goes ahead, its segments carry
+    ``loop_verdict = unstable``), and returns the design for the per-segment
+    verdict.
     """
     design = RackLoopDesign.from_config(config)
     res = analyze_rack_loop(design, min(max(float(speed_mps), 0.0), 100.0))
-    if res.verdict == UNSTABLE:
+    whole = judge_loop(design, res)
+    if whole.verdict == UNSTABLE:
         LOG.warning(
-            "%s: the rack loop of this configuration is unstable at %.0f km/h "
-            "(rack sensor %.0f Hz, %.3g deg; margin %.3g 1/s): its segments are flagged "
+            "%s: the loop of this configuration is not certified at %.0f km/h "
+            "(rack sensor %.0f Hz, %.3g deg, controller %s: %s): its segments are flagged "
             "loop_verdict = unstable whatever the passivity margins say%s",
             what, 3.6 * speed_mps,
             1.0 / (design.period_samples * design.rack.sample_time_s),
-            math.degrees(design.resolution_rad), res.margin_per_s,
+            math.degrees(design.resolution_rad), config.controller, whole.reason,
             "; the parameter update is held at rho = 1" if config.update.hold else "",
         )  # fmt: skip
     return design
@@ -468,8 +572,11 @@ def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") ->
 
 def cli_rack_loop(
     period_s: float, resolution_deg: float, speed_kph: float, controller: str = "proposed"
-) -> RackLoopResult:
-    """The rack loop of the default configuration with a given rack sensor (``sbw-eval passivity``).
+) -> LoopVerdict:
+    """The whole-loop verdict (R.9) of the default configuration with a given rack sensor.
+
+    ``sbw-eval passivity``: the rack loop's margin and whether ``controller``'s
+    rendering is covered by the passivity analysis.
 
     Parameters
     ----------
@@ -480,7 +587,8 @@ def cli_rack_loop(
     speed_kph
         Speed [km/h], in [0, 250].
     controller
-        Built-in controller or plug-in path (whether it adapts ``k̂_r``).
+        Built-in controller or plug-in path (whether it adapts ``k̂_r``, whether
+        it renders the steering model).
 
     Raises
     ------
@@ -505,7 +613,8 @@ def cli_rack_loop(
         )
     fault = SensorFault(period_samples=n, resolution_rad=math.radians(resolution_deg))
     config = replace(config, faults=Faults(rack_sensor=fault))
-    return analyze_rack_loop(RackLoopDesign.from_config(config), speed_kph / 3.6)
+    design = RackLoopDesign.from_config(config)
+    return judge_loop(design, analyze_rack_loop(design, speed_kph / 3.6))
 
 
 RHO_SCHEDULE_MAX = 1e4

@@ -6,8 +6,10 @@ before it runs, then run on the studies' weave (the 0.3 g weave of
 :mod:`sbw_eval.studies.road_estimate`) and scored as one segment by
 :func:`sbw_eval.metrics.segments.score_segments`.  A run *breaks* when it
 generates energy above the scorer's tolerance (``generated_energy_j > 0``),
-turns the on-centre gradient negative, or diverges; the verdict must then be
-``unstable`` (no false ``stable``).
+turns the on-centre gradient negative, or diverges; the verdict — the whole
+loop's (R.9): the rack loop's margin and whether the controller's rendering is
+covered by the passivity analysis — must then be ``unstable`` (no false
+``stable``).
 """
 
 from __future__ import annotations
@@ -24,7 +26,12 @@ from sbw_eval.history import STEP_COLUMNS, EpisodeHistory
 from sbw_eval.metrics.segments import score_segments
 from sbw_eval.stack import kernel as K
 from sbw_eval.stack.faults import Faults, SensorFault
-from sbw_eval.stack.rack_loop import RackLoopDesign, analyze_rack_loop, schedule_rack_gains
+from sbw_eval.stack.rack_loop import (
+    RackLoopDesign,
+    analyze_rack_loop,
+    judge_loop,
+    schedule_rack_gains,
+)
 from sbw_eval.stack.simulate import SbwConfig, simulate_batch
 from sbw_eval.studies.road_estimate import study_config, weave_inputs
 from sbw_eval.surfaces import surface_mu
@@ -130,8 +137,10 @@ def run_grid(points: list[GridPoint], duration_s: float = 8.0) -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        One row per point: the grid keys, ``loop_verdict``,
-        ``min_rack_loop_margin`` [1/s] (both before the run), and of the run
+        One row per point: the grid keys, ``loop_verdict`` (the whole loop's,
+        (R.9)), ``loop_verdict_reason``, ``rack_loop_verdict`` (the rack loop's
+        alone), ``min_rack_loop_margin`` [1/s] (all before the run),
+        ``segment_loop_verdict`` (the scored segment's), and of the run
         ``max_tracking_error_deg``, ``rms_tracking_error_deg`` (rack − hand
         wheel), ``generated_energy_j``, ``torque_gradient_nm_per_deg``,
         ``diverged``, ``broke`` (energy above tolerance, negative gradient or
@@ -145,7 +154,8 @@ def run_grid(points: list[GridPoint], duration_s: float = 8.0) -> pd.DataFrame:
         configs = [p.config() for p in chunk]
         designs = [RackLoopDesign.from_config(c) for c in configs]
         verdicts = [
-            analyze_rack_loop(d, p.speed_kph / 3.6) for d, p in zip(designs, chunk, strict=True)
+            judge_loop(d, analyze_rack_loop(d, p.speed_kph / 3.6))
+            for d, p in zip(designs, chunk, strict=True)
         ]
         inputs = [weave_inputs(p.speed_kph, surface_mu(p.surface), duration_s) for p in chunk]
         frames = simulate_batch(configs, inputs)
@@ -162,6 +172,8 @@ def run_grid(points: list[GridPoint], duration_s: float = 8.0) -> pd.DataFrame:
                     "controller": p.controller, "rate_hz": p.rate_hz,
                     "resolution_deg": p.resolution_deg, "speed_kph": p.speed_kph,
                     "surface": p.surface, "scheduled": p.scheduled, "loop_verdict": v.verdict,
+                    "loop_verdict_reason": v.reason,
+                    "rack_loop_verdict": v.rack_loop.verdict if v.rack_loop else "unstable",
                     "min_rack_loop_margin": v.margin_per_s,
                     "segment_loop_verdict": str(seg["loop_verdict"]),
                     "max_tracking_error_deg": float(np.nanmax(np.abs(err))),

@@ -32,6 +32,24 @@ def test_passivity_json_contract(capsys):
     d = json.loads(out)
     assert {"passive", "margin_5_33a", "margin_5_34a", "margin_5_34b", "e_f"} <= set(d)
     assert d["passive"] is True
+    # the whole-loop verdict (docs/rack-loop.md, (R.9)): proposed at 35 km/h, 1 kHz rack sensor
+    loop = {"loop_verdict", "loop_verdict_reason", "min_rack_loop_margin", "rack_loop_verdict"}
+    assert loop <= set(d)
+    assert (d["loop_verdict"], d["loop_verdict_reason"]) == ("stable", "")
+
+
+def test_passivity_json_flags_a_rendering_the_margins_do_not_cover(capsys):
+    argv = ("passivity", "--B-m", "0.012", "--K-m", "1.4", "--F-m", "0.35", "--k-f", "0.15",
+            "--gamma", "0.93", "--controller", "rack-force", "--json")  # fmt: skip
+    code, out, _ = run(capsys, *argv)
+    assert code == 0
+    d = json.loads(out)
+    assert d["passive"] is True and d["rack_loop_verdict"] == "stable"
+    assert d["loop_verdict"] == "unstable"
+    assert d["loop_verdict_reason"] == (
+        "rendering not covered by the passivity analysis (5.33a), (5.35)"
+    )
+    assert d["min_rack_loop_margin"] > 0.0  # the rack loop's own number
 
 
 def test_passivity_table_output(capsys):

@@ -9,21 +9,32 @@ import pytest
 
 from sbw_eval.cli import main
 from sbw_eval.errors import ParameterError
+from sbw_eval.stack.controllers.builtin import PROPOSED
 from sbw_eval.stack.faults import Faults, SensorFault
 from sbw_eval.stack.rack_loop import (
+    RENDERING_NOT_COVERED,
     RackLoopBounds,
     RackLoopDesign,
     analyze_rack_loop,
     cli_rack_loop,
     decay_rate_per_s,
+    judge_loop,
     min_margin_over_speeds,
     period_map,
     plant_zoh,
+    rack_loop_verdict,
     schedule_rack_gains,
     spectral_radius,
 )
-from sbw_eval.studies.rack_loop_grid import GridPoint, confusion, grid, run_grid
+from sbw_eval.stack.simulate import SbwConfig
+from sbw_eval.studies.rack_loop_grid import CONTROLLERS, GridPoint, confusion, grid, run_grid
 from sbw_eval.studies.road_estimate import study_config
+
+CERTIFIED_PLUGIN = replace(PROPOSED, name="certified-plugin")
+"""A plug-in (by import path) that declares it renders the steering model."""
+MISDECLARED_PLUGIN = replace(PROPOSED, name="misdeclared", renders_steering_model="yes")
+"""A plug-in whose flag is not a bool: not taken as certified."""
+HERE = "tests.sbw_eval.stack.test_rack_loop"
 
 PASSIVITY = ["passivity", "--B-m", "0.012", "--K-m", "1.4", "--F-m", "0.35", "--k-f", "0.15",
              "--gamma", "0.93"]  # fmt: skip
@@ -141,6 +152,93 @@ def test_design_rejects_bad_sensors(field, value):
 def test_cli_rack_loop_matches_the_design():
     res = cli_rack_loop(0.004, 0.1, 20.0)
     assert res.verdict == "unstable" and res.margin_per_s < 0.0
+    assert res.reason == f"rack loop margin {res.margin_per_s:.1f} 1/s"
+
+
+# --- the whole-loop verdict (R.9) ---------------------------------------------------------
+
+
+def test_proposed_is_certified_and_stable_where_its_rack_loop_is():
+    d = design(1, "proposed")
+    assert d.rendering_certified
+    whole = judge_loop(d, analyze_rack_loop(d, 50 / 3.6))
+    assert whole.verdict == "stable" and whole.reason == "" and whole.margin_per_s > 0.0
+
+
+@pytest.mark.parametrize("controller", ["rack-force", "position-error"])
+def test_a_baseline_is_flagged_for_its_rendering_with_its_margin_unchanged(controller):
+    d = design(1, controller)
+    assert not d.rendering_certified
+    rack = analyze_rack_loop(d, 50 / 3.6)
+    whole = judge_loop(d, rack)
+    assert rack.verdict == "stable"  # the rack loop alone is stable ...
+    assert whole.verdict == "unstable"  # ... its rendering is certified by nothing
+    assert whole.reason == RENDERING_NOT_COVERED
+    assert whole.margin_per_s == rack.margin_per_s
+    # the margin is the one the certified design of the same rack loop has
+    same = replace(d, rendering_certified=True)
+    assert analyze_rack_loop(same, 50 / 3.6).margin_per_s == rack.margin_per_s
+
+
+def test_both_reasons_are_joined():
+    d = design(4, "rack-force")
+    whole = judge_loop(d, analyze_rack_loop(d, 20 / 3.6))
+    margin = f"rack loop margin {whole.margin_per_s:.1f} 1/s"
+    assert whole.verdict == "unstable" and whole.reason == f"{margin}; {RENDERING_NOT_COVERED}"
+    assert whole.reasons == (margin, RENDERING_NOT_COVERED)
+
+
+def test_no_speed_is_unstable_with_its_reason():
+    whole = judge_loop(design(), None)
+    assert whole.verdict == "unstable" and math.isnan(whole.margin_per_s)
+    assert "not judged" in whole.reason
+
+
+@pytest.mark.parametrize(
+    ("controller", "certified"),
+    [("tests.sbw_eval.stack.plugin_fixture:RACK_FORCE_CLONE", False),  # the default flag
+     (f"{HERE}:CERTIFIED_PLUGIN", True), (f"{HERE}:MISDECLARED_PLUGIN", False)],
+)  # fmt: skip
+def test_a_plugin_follows_its_own_declared_flag(controller, certified):
+    d = RackLoopDesign.from_config(SbwConfig(controller=controller))
+    assert d.rendering_certified is certified
+    whole = judge_loop(d, analyze_rack_loop(d, 50 / 3.6))
+    assert (whole.verdict == "stable") is certified
+    assert (RENDERING_NOT_COVERED in whole.reason) is not certified
+
+
+def test_design_rejects_a_flag_that_is_not_a_bool():
+    with pytest.raises(ParameterError, match="rendering_certified"):
+        replace(design(), rendering_certified="yes")
+
+
+def test_the_runner_warning_says_why(caplog):
+    cfg = study_config("position-error")
+    with caplog.at_level("WARNING", logger="sbw_eval"):
+        d = rack_loop_verdict(cfg, 50 / 3.6, "pe-run")
+    assert not d.rendering_certified
+    (record,) = [r for r in caplog.records if "pe-run" in r.getMessage()]
+    assert RENDERING_NOT_COVERED in record.getMessage()
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="sbw_eval"):
+        rack_loop_verdict(study_config("proposed"), 50 / 3.6, "p-run")
+    assert not [r for r in caplog.records if "p-run" in r.getMessage()]
+
+
+def test_passivity_json_gives_the_reason(capsys):
+    argv = [*PASSIVITY, "--rack-sensor-period-s", "0.001", "--rack-resolution-deg", "0.1",
+            "--speed-kph", "50", "--json"]  # fmt: skip
+    assert main([*argv, "--controller", "rack-force"]) == 0
+    d = json.loads(capsys.readouterr()[0])
+    assert d["loop_verdict"] == "unstable"
+    assert d["loop_verdict_reason"] == RENDERING_NOT_COVERED
+    assert d["rack_loop_verdict"] == "stable" and d["min_rack_loop_margin"] > 0.0
+    assert main([*argv, "--controller", "proposed"]) == 0
+    d = json.loads(capsys.readouterr()[0])
+    assert d["loop_verdict"] == "stable" and d["loop_verdict_reason"] == ""
+    assert main([*argv[:-1], "--controller", "position-error"]) == 0
+    out = capsys.readouterr()[0]
+    assert "loop_verdict_reason" in out and "rendering not covered" in out
 
 
 def test_passivity_prints_the_rack_loop(capsys):
@@ -152,6 +250,7 @@ def test_passivity_prints_the_rack_loop(capsys):
     assert d["passive"] is True  # the hand-wheel chain alone says passive ...
     assert d["loop_verdict"] == "unstable"  # ... the rack loop does not
     assert d["min_rack_loop_margin"] < 0.0
+    assert d["loop_verdict_reason"] == f"rack loop margin {d['min_rack_loop_margin']:.1f} 1/s"
     assert main(PASSIVITY) == 0
     out, _ = capsys.readouterr()
     assert "min_rack_loop_margin" in out
@@ -204,10 +303,18 @@ def test_grid_has_no_false_stable_rack_loop(scheduled):
     c = confusion(table, "rack_lost")
     assert c["stable_broke"] == 0, table[(table.loop_verdict == "stable") & table.rack_lost]
     assert c["stable_held"] > 0
-    # and with the passive update (docs/rack-loop.md, (U.1)-(U.6)) no proposed run called
-    # stable breaks: no energy above the tolerance, no negative gradient
-    proposed = table[table.controller == "proposed"]
-    assert confusion(proposed)["stable_broke"] == 0, proposed[proposed.false_stable]
+    # and no run of any controller called stable breaks (the issue's criterion: no energy
+    # above the tolerance, no negative gradient): proposed by the passive update
+    # (docs/rack-loop.md, (U.1)-(U.6)), the baselines because the whole-loop verdict (R.9)
+    # does not certify their rendering
+    assert set(table.controller) == set(CONTROLLERS)
+    for controller, rows in table.groupby("controller"):
+        assert confusion(rows)["stable_broke"] == 0, rows[rows.false_stable]
+        assert (rows.segment_loop_verdict == rows.loop_verdict).all(), controller
+        if controller != "proposed":
+            assert (rows.loop_verdict == "unstable").all()
+            assert rows.loop_verdict_reason.str.contains(RENDERING_NOT_COVERED, regex=False).all()
+    assert not table.false_stable.any()
     if not scheduled:
         assert c["unstable_broke"] > 0
 
