@@ -19,6 +19,9 @@ from sbw_eval.metrics.segments import (
 )
 from sbw_eval.spool import SampleSpool
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.faults import Faults, SensorFault
+from sbw_eval.stack.rack_loop import RENDERING_NOT_COVERED, RackLoopDesign
+from sbw_eval.stack.simulate import SbwConfig
 from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, deadband_sign
 
 DT = 1e-3
@@ -37,6 +40,7 @@ def make_history(
     inertia_kgm2: float = 0.0019,
     mu: float = 0.85,
     lateral_offset_m: np.ndarray | None = None,
+    extra: dict | None = None,
 ) -> EpisodeHistory:
     """A history whose decisions belong to ``segments`` = [(id, duration_s), ...]."""
     n_steps = samples.shape[0] // SPS
@@ -59,6 +63,7 @@ def make_history(
     return EpisodeHistory(
         meta={**META, **(meta or {})}, samples=samples, steps=steps,
         samples_per_step=SPS, sample_time_s=DT, hand_wheel_inertia_kgm2=inertia_kgm2,
+        extra=extra or {},
     )  # fmt: skip
 
 
@@ -108,6 +113,60 @@ def test_columns_dtypes_and_ids():
     assert df["segment_index"].dtype == np.int64
     assert df["torque_gradient_nm_per_deg"].dtype == np.float64
     assert df["generated_energy_j"].dtype == np.float64
+
+
+# --- the whole-loop verdict (R.9) ---------------------------------------------------------
+
+LOOP = ["loop_verdict", "loop_verdict_reason", "min_rack_loop_margin"]
+
+
+def loop_of(**kwargs) -> pd.Series:
+    s, _ = zeros(1.0)
+    return score_segments(make_history(s, [("a", 1.0)], **kwargs)).iloc[0][LOOP]
+
+
+def test_proposed_at_the_default_configuration_is_stable_with_no_reason():
+    row = loop_of()
+    assert row.loop_verdict == "stable" and row.loop_verdict_reason == ""
+    assert row.min_rack_loop_margin > 0.0  # 72 km/h, the nominal 1 kHz rack sensor
+
+
+@pytest.mark.parametrize("controller", ["rack-force", "position-error"])
+def test_a_baseline_segment_is_flagged_for_its_rendering_with_its_margin(controller):
+    design = RackLoopDesign.from_config(SbwConfig(controller=controller))
+    row = loop_of(meta={"controller": controller}, extra={"rack_loop": design})
+    assert row.loop_verdict == "unstable"
+    assert row.loop_verdict_reason == RENDERING_NOT_COVERED
+    # the rack loop's own margin, unchanged: the same design certified gives the same number
+    certified = dataclasses.replace(design, rendering_certified=True)
+    same = loop_of(meta={"controller": controller}, extra={"rack_loop": certified})
+    assert same.loop_verdict == "stable" and same.loop_verdict_reason == ""
+    assert row.min_rack_loop_margin == same.min_rack_loop_margin > 0.0
+    # without a design the history's built-in controller is judged alike
+    assert loop_of(meta={"controller": controller}).equals(row)
+
+
+def test_an_unknown_controller_without_a_design_is_flagged_not_imported():
+    row = loop_of(meta={"controller": "no_such_package.module:Controller"})
+    assert row.loop_verdict == "unstable" and row.loop_verdict_reason == RENDERING_NOT_COVERED
+    assert row.min_rack_loop_margin == loop_of().min_rack_loop_margin
+
+
+def test_a_plugin_without_the_flag_is_flagged():
+    name = "tests.sbw_eval.stack.plugin_fixture:RACK_FORCE_CLONE"
+    design = RackLoopDesign.from_config(SbwConfig(controller=name))
+    row = loop_of(meta={"controller": name}, extra={"rack_loop": design})
+    assert row.loop_verdict == "unstable" and row.loop_verdict_reason == RENDERING_NOT_COVERED
+
+
+def test_an_unstable_rack_loop_gives_its_margin_as_the_reason():
+    cfg = SbwConfig(faults=Faults(rack_sensor=SensorFault(period_samples=4)))
+    row = loop_of(extra={"rack_loop": RackLoopDesign.from_config(cfg)})
+    assert row.loop_verdict == "unstable" and row.min_rack_loop_margin < 0.0
+    assert row.loop_verdict_reason == f"rack loop margin {row.min_rack_loop_margin:.1f} 1/s"
+    flagged = RackLoopDesign.from_config(dataclasses.replace(cfg, controller="rack-force"))
+    both = loop_of(extra={"rack_loop": flagged})
+    assert both.loop_verdict_reason == f"{row.loop_verdict_reason}; {RENDERING_NOT_COVERED}"
 
 
 def test_unseeded_run_has_missing_seed():
