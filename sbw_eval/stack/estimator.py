@@ -85,6 +85,18 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   estimate-projection form of a constrained Kalman filter (Simon 2010,
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
+* **Stick band.**  A sample whose filtered rack velocity is below
+  ``stick_band_rad_s`` is left out: its ``H`` and ``Y`` are zero before the
+  pre-filter (:func:`regression`, (4.12s)).  The measurement equation (4.12)
+  holds with a known friction ``F̂_r sgn(θ̇̂_r)`` only while the rack slides;
+  the truth rack sticks at each turning point of a weave (9 % of the time at
+  1 Hz and 80 km/h on dry, 15–18 % at 120 km/h on wet and snow) with a
+  friction anywhere in ``[−F_r, F_r]``, and the filtered velocity keeps the
+  old sign for about one IIR lag after the reversal.  Both errors fall where
+  the stiffness column peaks: at a 1 Hz weave at 80 km/h on dry they read
+  ``Δ̂_k`` 9.5 % low (the sign's lag 5.7 %, the stuck rack 3.8 %, least
+  squares of the logged signals over the last 10 s), where the load alone
+  accounts for +1.2 %.  A zero row keeps the pre-filtered regression exact.
 * **Load dynamics.**  With a load model that carries the vehicle's dynamics
   (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel` ``dynamics``; the
   default car's calibration does) the stiffness column is ``K̄_r(v) θ_d`` with
@@ -165,6 +177,17 @@ FloatArray = npt.NDArray[np.float64]
 EXCITATION_THRESHOLD_RAD = 0.01
 """Default least online excitation of the gate [rad]: the identifiability threshold
 (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`, which imports this module)."""
+STICK_BAND_RAD_S = 0.01
+"""Default stick band of the regression (4.12s) [rad/s].  A rack that sticks at a turning
+point reads 0 on its filtered velocity within a few IIR lags (the sensed angle does not
+change, the filter output decays geometrically), so a band above 0 leaves the stuck samples
+out; 0.01 rad/s is the sign's lag after a reversal, ``γT/(1−γ) |θ̈_r|``, at a 1 Hz weave of
+0.05 rad (5.7 ms at γ = 0.85, 2 rad/s²), and a quarter of the whole-vehicle rack sensor's
+quantization noise on the filtered velocity (0.04 rad/s at 0.02 deg, 1 ms, γ = 0.85), so
+that little of a sliding rack is lost.  Measured over the 240-run weave grid
+(docs/guide/whole-vehicle.md), cells within target: 166 without the band; 185, 190, 192,
+188, 184, 175, 164, 138 at 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2 rad/s.  A band
+that also grows with the rack's acceleration (``0.05 + 0.0057 |θ̈|``) met 168."""
 BAND_LIMIT_HZ = 2.0
 """Default ``f_max`` of the band gate (U.7) [Hz]: above the 0.1-1.2 Hz weaves the load model
 is used on (a 1.2 Hz weave reads at most 1.3 Hz on the measure), below the 3-5 Hz that a
@@ -202,6 +225,13 @@ class EstimatorParams:
         Whether the acceleration column enters ``H`` (``M_r`` estimated).
     sign_deadband_rad_s
         ``|θ̇̂_r|`` at or below which the sign column is 0 [rad/s], >= 0.
+    stick_band_rad_s
+        ``|θ̇̂_r|`` below which a sample is left out of the regression (its
+        ``H`` and ``Y`` are 0 before the pre-filter) [rad/s], >= 0; 0 keeps
+        every sample.  There the rack may be stuck, with a friction torque
+        anywhere in ``[−F_r, F_r]`` that the sample cannot tell from the
+        load, and the filtered velocity's sign lags the rack's (4.12s).
+        Default :data:`STICK_BAND_RAD_S`.
     min_speed_mps
         Speed below which the measurement update is skipped [m/s]; 10 km/h.
     sample_time_s
@@ -250,6 +280,7 @@ class EstimatorParams:
     initial_variance: tuple[float, float, float, float] = (1e-4, 1e-6, 1e-6, 0.04)
     estimate_inertia: bool = False
     sign_deadband_rad_s: float = 1e-3
+    stick_band_rad_s: float = STICK_BAND_RAD_S
     min_speed_mps: float = 10.0 / 3.6
     sample_time_s: float = TABLE1_SAMPLE_TIME_S
     prefilter_hz: float = 5.0
@@ -282,6 +313,7 @@ class EstimatorParams:
                 "estimate_inertia", f"must be True or False, got {self.estimate_inertia!r}"
             )
         non_negative("sign_deadband_rad_s", self.sign_deadband_rad_s)
+        non_negative("stick_band_rad_s", self.stick_band_rad_s)
         non_negative("min_speed_mps", self.min_speed_mps)
         in_range("sample_time_s", self.sample_time_s, 0.0, 1.0, low_open=True)
         in_range("prefilter_hz", self.prefilter_hz, 0.0, 100.0)
@@ -499,6 +531,7 @@ def regression(
     use_inertia: bool,
     deadband: float,
     known_damping: float = 0.0,
+    stick_band: float = 0.0,
 ) -> tuple[FloatArray, float]:
     """Regressor row and measurement of one sample, (4.12).
 
@@ -523,16 +556,32 @@ def regression(
     known_damping
         Nominal tyre damping ``b̄_t(v)`` [N·m·s/rad] whose term ``b̄_t θ̇̂_r`` is
         subtracted from ``Y`` (:class:`LateralLoadModel`); 0 for none.
+    stick_band
+        ``|θ̇̂_r|`` below which the sample is left out [rad/s]: ``H`` and ``Y``
+        are then 0 (4.12s); 0 keeps every sample.
 
     Returns
     -------
     tuple
         ``H`` (4 floats) and ``Y`` [N·m].
+
+    Notes
+    -----
+    The sample left out near a velocity reversal (4.12s): the rack's
+    friction is ``F_r sgn(θ̇_r)`` only while it slides; stuck, it takes any
+    value in ``[−F_r, F_r]`` that balances the other torques, so ``Y``
+    holds no information on the load there, and for about one IIR lag
+    ``γT/(1−γ)`` after a reversal ``sgn(θ̇̂_r)`` still has the old sign.
+    Both errors fall at the turning points of the weave, where the
+    stiffness column peaks, and read ``Δ̂_k`` low (−9 % at a 1 Hz weave at
+    80 km/h).  A zero row keeps the pre-filtered regression exact: the
+    pre-filter is linear, so a residual that is 0 on every kept sample stays
+    0 after it.
     """
     h = np.empty(4)
     y = regression_into(
         h, rack_torque, theta_sen, omega, accel, kbar, inertia_hold, use_inertia, deadband,
-        known_damping,
+        known_damping, stick_band,
     )  # fmt: skip
     return h, y
 
@@ -549,8 +598,13 @@ def regression_into(
     use_inertia: bool,
     deadband: float,
     known_damping: float,
+    stick_band: float,
 ) -> float:
     """:func:`regression` writing ``H`` into ``h`` (4,) and returning ``Y`` [N·m]."""
+    if abs(omega) < stick_band:  # (4.12s) stuck or reversing: no information on the load
+        for j in range(4):
+            h[j] = 0.0
+        return 0.0
     sgn = 0.0
     if omega > deadband:
         sgn = 1.0
@@ -786,6 +840,7 @@ def regression_rows(
     inertia_hold: float,
     use_inertia: bool,
     deadband: float,
+    stick_band: float,
     min_speed: float,
     tyre_speeds: FloatArray,
     tyre_damping: FloatArray,
@@ -798,7 +853,7 @@ def regression_rows(
         Per-sample signals (m,) in [N·m], [rad], [rad/s], [rad/s²], [m/s].
     a1, a2, a3
         Lateral load model constants ``A_1..A_3``.
-    inertia_hold, use_inertia, deadband
+    inertia_hold, use_inertia, deadband, stick_band
         As in :func:`regression`.
     min_speed
         Speed gate [m/s].
@@ -829,6 +884,7 @@ def regression_rows(
             use_inertia,
             deadband,
             bt,
+            stick_band,
         )
         hs[k] = h
         ys[k] = y
@@ -975,6 +1031,7 @@ class RoadEstimator:
             p.estimate_inertia,
             p.sign_deadband_rad_s,
             tyre_damping_at(speed, self._tyre[0], self._tyre[1], self._tyre[0].shape[0]),
+            p.stick_band_rad_s,
         )
         y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
         self._band_left = band_step(
@@ -1247,6 +1304,7 @@ def _offline_numba(
         p.initial_inertia_kgm2,
         p.estimate_inertia,
         p.sign_deadband_rad_s,
+        p.stick_band_rad_s,
         p.min_speed_mps,
         *model.tyre_damping_table(),
     )

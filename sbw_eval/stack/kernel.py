@@ -820,7 +820,7 @@ def run_scenario(
         theta_d = dynamic_steer_step(ld_est, rk_sen, speed, ld, t_s)
         y = regression_into(
             h_row, t_mr_prev, theta_d, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-            use_inertia, c[C_EST_DEADBAND], b_tyre,
+            use_inertia, c[C_EST_DEADBAND], b_tyre, c[C_EST_STICK_BAND],
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
         exc_mean, exc_var, excitation = excitation_step(exc_mean, exc_var, rk_sen, exc_pole)

@@ -169,6 +169,7 @@ CFG = Layout(
         _one("C_EST_INERTIA", "kg·m²", "estimator's initial M̂_r"),
         _one("C_EST_USE_INERTIA", doc="1 if the estimator estimates M_r"),
         _one("C_EST_DEADBAND", "rad/s", "sign dead band of the regression"),
+        _one("C_EST_STICK_BAND", "rad/s", "rack rate below which a sample is left out (4.12s)"),
         _one("C_EST_MIN_SPEED", "m/s", "speed below which the estimator only predicts"),
         _one("C_EST_R", "N²·m²", "measurement variance (4.13)"),
         _one("C_A1", "m²", "K̄_r(v) coefficient a1"),
@@ -409,6 +410,7 @@ C_RK_LIMIT = CFG["C_RK_LIMIT"]
 C_EST_INERTIA = CFG["C_EST_INERTIA"]
 C_EST_USE_INERTIA = CFG["C_EST_USE_INERTIA"]
 C_EST_DEADBAND = CFG["C_EST_DEADBAND"]
+C_EST_STICK_BAND = CFG["C_EST_STICK_BAND"]
 C_EST_MIN_SPEED = CFG["C_EST_MIN_SPEED"]
 C_EST_R = CFG["C_EST_R"]
 C_A1 = CFG["C_A1"]

@@ -3,8 +3,10 @@
 ``record_*`` drive an env with a fixed action sequence and return every
 observation, reward, flag and ``info`` entry of every step.  The JSON file
 ``data/env_golden.json`` holds what the code gave when the per-decision work
-moved into compiled code (regenerated once since, when the margins' (6.4)
-sums stopped going through BLAS: one ulp of ``margin_5_35``); floats are
+moved into compiled code (regenerated twice since: when the margins' (6.4)
+sums stopped going through BLAS, one ulp of ``margin_5_35``; when the road
+estimator's stick band (4.12s) began to leave a stuck rack's samples out,
+which moves every estimator-fed value); floats are
 stored with ``repr``, which round-trips exactly.  ``test_env_golden.py``
 compares the episodes with it within the tolerance of :mod:`tests.recorded`
 and checks that two runs on one machine are bit for bit the same.

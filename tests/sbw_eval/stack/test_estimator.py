@@ -162,6 +162,60 @@ def test_regression_row_inertia_and_sign():
     assert h[2] == 0.0  # inside the dead band: not sliding
 
 
+def test_stick_band_leaves_a_stuck_sample_out():
+    # below the band the row and the measurement are 0 (4.12s); at the band it is kept
+    h, y = regression(5.0, 0.2, 0.049, -2.0, 6.0, 0.05, False, 1e-3, 0.3, 0.05)
+    np.testing.assert_array_equal(h, np.zeros(4))
+    assert y == 0.0
+    h, y = regression(5.0, 0.2, -0.05, -2.0, 6.0, 0.05, False, 1e-3, 0.3, 0.05)
+    np.testing.assert_allclose(h, [0.0, -0.05, -1.0, 1.2])
+    assert y == pytest.approx(5.0 + 0.05 * 2.0 + 0.3 * 0.05)
+
+
+def test_stick_band_removes_the_turning_point_bias():
+    # A rack that sticks at each turning point: the load is exactly 0.8 K θ, the
+    # friction F sgn θ̇ while it slides and, stuck, swings linearly from +F to −F.
+    # The estimator's velocity lags by the IIR (5.3) and keeps the old sign into the
+    # stick.  Least squares of the pre-filtered rows with b and F known (the
+    # estimator's design) reads the ratio exactly with the band, and low without it.
+    dt, f, amp, k_bar, fric, stuck_s = 1e-3, 1.0, 0.05, 60.0, 2.0, 0.04
+    t = np.arange(0.0, 10.0, dt)
+    phase = 2 * np.pi * f * t
+    theta = amp * np.sin(phase)
+    omega = amp * 2 * np.pi * f * np.cos(phase)
+    # stuck for stuck_s after each reversal: θ held, ω = 0, friction ramps
+    half = 0.5 / f
+    since = np.mod(t - 0.25 / f, half)  # time since the last turning point
+    stuck = since < stuck_s
+    turn = t - since
+    theta = np.where(stuck, amp * np.sin(2 * np.pi * f * turn), theta)
+    omega = np.where(stuck, 0.0, omega)
+    sign_before = np.sign(np.cos(2 * np.pi * f * (turn - 1e-3)))
+    fr = np.where(stuck, sign_before * fric * (1 - 2 * since / stuck_s), fric * np.sign(omega))
+    torque = 0.8 * k_bar * theta + fr
+    pole = EstimatorParams().prefilter_pole()
+    omega_iir = np.empty_like(omega)  # the estimator's lagged velocity (5.3), γ = 0.85
+    acc = 0.0
+    for k in range(t.size):
+        acc = 0.85 * acc + 0.15 * omega[k]
+        omega_iir[k] = acc
+
+    def ratio(band: float) -> float:
+        hs = np.empty((t.size, 4))
+        ys = np.empty(t.size)
+        for k in range(t.size):
+            hs[k], ys[k] = regression(
+                torque[k], theta[k], omega_iir[k], 0.0, k_bar, 0.0, False, 1e-3, 0.0, band
+            )
+        hs, ys = prefilter_rows(hs, ys, pole)
+        y_known = ys - fric * hs[:, 2]  # b = 0, F known: the ratio alone is free
+        col = hs[:, 3]
+        return float(col @ y_known / (col @ col))
+
+    assert ratio(0.05) == pytest.approx(0.8, rel=1e-9)
+    assert ratio(0.0) < 0.8 * 0.97  # the stuck rack's friction reads as a softer road
+
+
 def test_rack_signals_compose_sensor_functions():
     rng = np.random.default_rng(11)
     t = np.cumsum(rng.uniform(0.9e-3, 1.1e-3, size=200))
@@ -422,19 +476,22 @@ def test_regression_rows_match_scalar_regression():
     table = (np.array([5.0, 15.0]), np.array([0.8, -0.4]))
     hs, ys, active, kbar = regression_rows(
         df["rack_torque_nm"].to_numpy(), ang, w, acc, spd, *MODEL.as_array(), 0.05, False, 1e-3,
-        2.0, *table,
+        0.02, 2.0, *table,
     )  # fmt: skip
     bt = 0.8 + (SPEED - 5.0) / 10.0 * (-1.2)  # the table interpolated at 35 km/h
+    assert np.any(np.abs(w) < 0.02) and np.any(np.abs(w) >= 0.02)  # both kinds of row
     for k in range(0, len(t), 37):
         h, y = regression(
-            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3, bt
-        )
+            df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3, bt,
+            0.02,
+        )  # fmt: skip
         np.testing.assert_array_equal(hs[k], h)
         assert ys[k] == pytest.approx(y, rel=1e-14, abs=1e-14)
         _, y0 = regression(
             df["rack_torque_nm"].iloc[k], ang[k], w[k], acc[k], kbar[k], 0.05, False, 1e-3
         )
-        assert y0 - y == pytest.approx(bt * w[k], rel=1e-12, abs=1e-15)  # the known term
+        if abs(w[k]) >= 0.02:
+            assert y0 - y == pytest.approx(bt * w[k], rel=1e-12, abs=1e-15)  # the known term
     assert np.all(active)
     np.testing.assert_allclose(kbar, MODEL.stiffness_nm_per_rad(spd), rtol=1e-14)
 
@@ -528,7 +585,7 @@ def test_projection_keeps_damping_and_friction_physical_in_both_engines():
         ),
         *rack_signals(df["time_s"].to_numpy(), df["rack_angle_rad"].to_numpy(), 0.93)[1:],
         df["speed_mps"].to_numpy(), *MODEL.as_array(), p.initial_inertia_kgm2, False,
-        p.sign_deadband_rad_s, p.min_speed_mps, np.zeros(0), np.zeros(0),
+        p.sign_deadband_rad_s, p.stick_band_rad_s, p.min_speed_mps, np.zeros(0), np.zeros(0),
     )  # fmt: skip
     hs, ys = prefilter_rows(hs, ys, p.prefilter_pole())
     free, _, _, _ = kalman_batch(
