@@ -97,8 +97,10 @@ def run_weave_straight(
     lane_keeping_deg
         RMS of the hand-wheel corrections on the straight [deg], 0 … 5.
     gate
-        Whether the estimator's excitation gate is on (off: threshold 0, the
-        behaviour before the gate).
+        Whether the estimator's gates on information are on (off: excitation
+        threshold 0 and no stick band (4.12s), the behaviour before either;
+        each alone holds a straight: a hands-on straight's slow rack is
+        mostly inside the stick band).
     seed
         Seed of the corrections' generator.
     controller
@@ -131,7 +133,10 @@ def run_weave_straight(
         target[n_w:] = rms * ramp * slow / max(float(np.std(slow)), 1e-12)
     cfg = study_config(controller)
     if not gate:
-        cfg = replace(cfg, estimator=replace(cfg.estimator, excitation_threshold_rad=0.0))
+        cfg = replace(
+            cfg,
+            estimator=replace(cfg.estimator, excitation_threshold_rad=0.0, stick_band_rad_s=0.0),
+        )
     df = simulate(
         cfg, SbwInputs(duration_s=w + s, target_angle_rad=target, speed_mps=v,
                        mu=surface_mu(surface)),

@@ -18,6 +18,10 @@ bit for bit, except two explained ones:
   ``numpy.dot`` through BLAS, whose result depended on the BLAS kernel (one
   ulp of ``B_m``).
 
+Recorded again, on purpose, when the physics changed since: the road
+estimator's stick band (4.12s) leaves a stuck rack's samples out of the
+regression, which moves every estimator-fed column.
+
 Two checks, kept apart:
 
 * **against the recording** (made on another machine): every sample within
