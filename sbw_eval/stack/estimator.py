@@ -85,6 +85,24 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   estimate-projection form of a constrained Kalman filter (Simon 2010,
   *IET Control Theory Appl.* 4(8)); the covariance is left as the
   unconstrained filter has it.
+* **The tyre's part of the damping and sign columns (4.12t).**  The tyre's
+  load has a part in phase with ``θ̇_r`` and a part in phase with
+  ``sgn θ̇_r`` beyond the known ``b̄_t(v) θ̇̂_r``: the relaxation's lag and
+  the saturation of a tyre near its grip (the truth's free fit puts
+  ``b_t`` −3.4 N·m·s/rad and ``F_t`` +1.05 N·m there on snow at 120 km/h and
+  a 0.5 Hz weave, ``F_t`` −1.2 to −4.3 N·m at 20 km/h).  Held out of the
+  regression, that load is not orthogonal to the lagged ``θ_d`` and ``Δ̂_k``
+  takes it (+14 % in that cell).  Two nuisance states ``b_t``, ``F_t`` share
+  the damping and sign columns with ``b_r``, ``F_r``, with prior variances
+  ``tyre_load_variance`` and no walk.  Two states on one column are one sum
+  to the data, so the filter runs on the sums ``b_r + b_t``, ``F_r + F_t``
+  (``P[0]`` the sum of the priors) and splits them by the priors:
+  ``b̂_r = b_0 + w (ŝ − b_0)``, ``w = P_r/(P_r + P_t)`` (:func:`rack_part`;
+  exact for the linear filter, and Table 1's walk moves ``w`` by 0.02 % over
+  10 min).  With the rack's ``P[0]`` of 1e-6 against the tyre's 1 and 0.25,
+  ``b̂_r`` and ``F̂_r`` stay at the rack's values (SPEC 3.9: the rendered
+  ``ρ_d``, ``ρ_f`` follow them) and the tyre's parts take what the road
+  puts in those columns.  The projection bounds the rack's shares.
 * **Stick band.**  A sample whose filtered rack velocity is below
   ``stick_band_rad_s`` is left out: its ``H`` and ``Y`` are zero before the
   pre-filter (:func:`regression`, (4.12s)).  The measurement equation (4.12)
@@ -177,6 +195,12 @@ FloatArray = npt.NDArray[np.float64]
 EXCITATION_THRESHOLD_RAD = 0.01
 """Default least online excitation of the gate [rad]: the identifiability threshold
 (:data:`sbw_eval.stack.truth.DEFAULT_MIN_EXCITATION_RAD`, which imports this module)."""
+TYRE_LOAD_VARIANCE = (1.0, 0.25)
+"""Default prior variances of the tyre's load in phase with ``θ̇_r`` and with ``sgn θ̇_r``
+(4.12t) [(N·m·s/rad)², N·m²]: standard deviations of 1 N·m·s/rad and 0.5 N·m, the
+order of what the truth's free fit puts there (``b_t`` −0.2 … −4.2 N·m·s/rad, ``F_t``
+−4.3 … +1.1 N·m over the weave grid).  Measured over the 240-run grid, cells within target:
+192 without the nuisance states, 212 with (1, 0.25), 211 with (4, 1)."""
 STICK_BAND_RAD_S = 0.01
 """Default stick band of the regression (4.12s) [rad/s].  A rack that sticks at a turning
 point reads 0 on its filtered velocity within a few IIR lags (the sensed angle does not
@@ -259,6 +283,11 @@ class EstimatorParams:
         Default 0.5 s: a weave's turning points stay above the threshold
         (a 0.15 Hz, 0.2 rad rack weave reads 0.031 rad at its slowest), and
         the gate closes 4.5 s after a 1.4 rad weave stops at the centre.
+    tyre_load_variance
+        Prior variances of the two nuisance states of the regression (4.12t):
+        the tyre's load in phase with ``θ̇̂_r``, ``b_t`` [(N·m·s/rad)²], and
+        with ``sgn θ̇̂_r``, ``F_t`` [N·m²]; each >= 0, ``(0, 0)`` is the filter
+        without them.  Default :data:`TYRE_LOAD_VARIANCE`.
     band_limit_hz
         ``f_max``: fastest motion the load model (4.12) is taken to hold for
         [Hz], >= 0; 0 switches the band gate off.  The filter also holds while
@@ -290,6 +319,7 @@ class EstimatorParams:
     excitation_threshold_rad: float = EXCITATION_THRESHOLD_RAD
     excitation_time_constant_s: float = 0.5
     band_limit_hz: float = BAND_LIMIT_HZ
+    tyre_load_variance: tuple[float, float] = TYRE_LOAD_VARIANCE
 
     def __post_init__(self) -> None:
         non_negative("inertia_walk_std_kgm2", self.inertia_walk_std_kgm2)
@@ -323,6 +353,13 @@ class EstimatorParams:
         non_negative("excitation_threshold_rad", self.excitation_threshold_rad)
         positive("excitation_time_constant_s", self.excitation_time_constant_s)
         in_range("band_limit_hz", self.band_limit_hz, 0.0, 100.0)
+        if not isinstance(self.tyre_load_variance, tuple) or len(self.tyre_load_variance) != 2:
+            raise ParameterError(
+                "tyre_load_variance",
+                f"must be a tuple of 2 floats (b_t, F_t), got {self.tyre_load_variance!r}",
+            )
+        for k, value in enumerate(self.tyre_load_variance):
+            non_negative(f"tyre_load_variance[{k}]", value)
 
     def excitation_pole(self) -> float:
         """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
@@ -342,11 +379,47 @@ class EstimatorParams:
             return 0.0
         return float(np.exp(-2.0 * np.pi * self.prefilter_hz * self.sample_time_s))
 
+    def rack_shares(self) -> FloatArray:
+        """``w = P_r / (P_r + P_t)`` of the damping and the friction sums (4.12t) [-].
+
+        The share of a change of the filter's sum ``b_r + b_t`` (``F_r + F_t``)
+        that belongs to the rack; 1 without the nuisance states.
+        """
+        p_rack = np.array(self.initial_variance[1:3], dtype=np.float64)
+        return p_rack / (p_rack + np.array(self.tyre_load_variance, dtype=np.float64))
+
     def lower_bounds(self) -> FloatArray:
-        """Physical lower bounds of ``[M_r, b_r, F_r, Δ_k]``."""
+        """Lower bounds of the filter's states ``[M_r, b_r + b_t, F_r + F_t, Δ_k]``.
+
+        The physical bounds of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k``; those of the
+        rack's damping and friction taken through their share of the sums
+        (:meth:`rack_shares`, (4.12t)): ``b̂_r = b_0 + w (s − b_0) >= b_min`` is
+        ``s >= b_0 + (b_min − b_0)/w``.  The tyre's parts are free.
+        """
+        w = self.rack_shares()
+        b0, f0 = self.initial_damping_nms_per_rad, self.initial_friction_nm
         return np.array(
-            [0.0, self.min_damping_nms_per_rad, self.min_friction_nm, self.min_stiffness_ratio]
+            [
+                0.0,
+                b0 + (self.min_damping_nms_per_rad - b0) / w[0],
+                f0 + (self.min_friction_nm - f0) / w[1],
+                self.min_stiffness_ratio,
+            ]
         )
+
+    def split_sums(
+        self, damping_sum: FloatArray | float, friction_sum: FloatArray | float
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The rack's and the tyre's parts of the filter's sums (4.12t).
+
+        Returns ``b̂_r``, ``F̂_r``, ``b̂_t``, ``F̂_t`` [N·m·s/rad, N·m].
+        """
+        w = self.rack_shares()
+        s_b = np.asarray(damping_sum, dtype=np.float64)
+        s_f = np.asarray(friction_sum, dtype=np.float64)
+        b_r = rack_part(s_b, self.initial_damping_nms_per_rad, float(w[0]))
+        f_r = rack_part(s_f, self.initial_friction_nm, float(w[1]))
+        return b_r, f_r, s_b - b_r, s_f - f_r
 
     def process_variances(self) -> FloatArray:
         """Diagonal of ``R_1`` per filter sample [state units squared]."""
@@ -372,8 +445,22 @@ class EstimatorParams:
         )
 
     def initial_covariance(self) -> FloatArray:
-        """``P[0] = diag(initial_variance)``."""
-        return np.diag(np.array(self.initial_variance, dtype=np.float64))
+        """``P[0]`` of the filter's states: ``diag(initial_variance)`` plus the tyre's (4.12t)."""
+        tyre = np.array([0.0, *self.tyre_load_variance, 0.0])
+        return np.diag(np.array(self.initial_variance, dtype=np.float64) + tyre)
+
+
+def rack_part(total: FloatArray, initial: float, share: float) -> FloatArray:
+    """The rack's part of a filter sum (4.12t): ``x_0 + w (s − x_0)`` [the sum's unit].
+
+    A plain expression: the kernel inlines it on floats (:func:`rack_part_jit`),
+    :meth:`EstimatorParams.split_sums` runs it on arrays.
+    """
+    return initial + share * (total - initial)  # (4.12t)
+
+
+rack_part_jit = njit(rack_part)
+""":func:`rack_part` compiled for the 1 kHz loop."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -385,9 +472,9 @@ class RoadEstimate:
     inertia_kgm2
         ``M̂_r`` [kg·m²] (held when inertia is not estimated).
     damping_nms_per_rad
-        ``b̂_r`` [N·m·s/rad].
+        ``b̂_r``, the rack's share of the damping sum (4.12t) [N·m·s/rad].
     friction_nm
-        ``F̂_r`` [N·m].
+        ``F̂_r``, the rack's share of the friction sum (4.12t) [N·m].
     stiffness_ratio
         ``Δ̂_k`` [-] (4.10).
     stiffness_ratio_std
@@ -404,6 +491,9 @@ class RoadEstimate:
     in_band
         Whether the band gate (U.7), (U.8) let this sample through
         (:func:`band_step`).
+    tyre_damping_nms_per_rad, tyre_friction_nm
+        ``b̂_t`` [N·m·s/rad] and ``F̂_t`` [N·m], the tyre's load in phase with
+        ``θ̇̂_r`` and with ``sgn θ̇̂_r`` beyond the known ``b̄_t(v)`` (4.12t).
     """
 
     inertia_kgm2: float
@@ -416,6 +506,8 @@ class RoadEstimate:
     updated: bool
     excitation_rad: float = float("nan")
     in_band: bool = True
+    tyre_damping_nms_per_rad: float = 0.0
+    tyre_friction_nm: float = 0.0
 
     @property
     def stiffness_nm_per_rad(self) -> float:
@@ -1050,10 +1142,13 @@ class RoadEstimator:
         if excited or not fast:
             self.kf.predict()  # (4.13); estimate and P held without excitation
         x = self.kf.x[:, 0]
+        b_r, f_r, b_t, f_t = p.split_sums(x[I_DAMPING], x[I_FRICTION])  # (4.12t)
         return RoadEstimate(
             inertia_kgm2=float(x[I_INERTIA]),
-            damping_nms_per_rad=float(x[I_DAMPING]),
-            friction_nm=float(x[I_FRICTION]),
+            damping_nms_per_rad=float(b_r),
+            friction_nm=float(f_r),
+            tyre_damping_nms_per_rad=float(b_t),
+            tyre_friction_nm=float(f_t),
             stiffness_ratio=float(x[I_RATIO]),
             stiffness_ratio_std=float(np.sqrt(self.kf.P[I_RATIO, I_RATIO])),
             lateral_stiffness_nm_per_rad=kbar,
@@ -1187,7 +1282,8 @@ def estimate_offline(
     pandas.DataFrame
         One row per sample: ``time_s``, ``speed_mps``, ``rack_angle_rad``,
         ``omega_iir_rad_s``, ``accel_rad_s2``, ``lateral_stiffness_nm_per_rad``,
-        ``inertia_kgm2``, ``damping_nms_per_rad``, ``friction_nm``,
+        ``inertia_kgm2``, ``damping_nms_per_rad``, ``friction_nm`` (the rack's),
+        ``tyre_damping_nms_per_rad``, ``tyre_friction_nm`` (the tyre's, (4.12t)),
         ``stiffness_ratio``, ``stiffness_ratio_std``, ``stiffness_nm_per_rad``
         (``Δ̂_k K̄_r``), ``innovation_nm``, ``updated`` and ``excitation_rad``
         (the gate's measure, :func:`excitation_step`).
@@ -1225,6 +1321,7 @@ def estimate_offline(
         states, ratio_std, kbar, innov, updated = _offline_filterpy(p, model, *signals)
     else:
         states, ratio_std, kbar, innov, updated = _offline_numba(p, model, excitation, *signals)
+    b_r, f_r, b_t, f_t = p.split_sums(states[:, I_DAMPING], states[:, I_FRICTION])  # (4.12t)
     return pd.DataFrame(
         {
             "time_s": t,
@@ -1234,8 +1331,10 @@ def estimate_offline(
             "accel_rad_s2": accel,
             "lateral_stiffness_nm_per_rad": kbar,
             "inertia_kgm2": states[:, I_INERTIA],
-            "damping_nms_per_rad": states[:, I_DAMPING],
-            "friction_nm": states[:, I_FRICTION],
+            "damping_nms_per_rad": b_r,
+            "friction_nm": f_r,
+            "tyre_damping_nms_per_rad": b_t,
+            "tyre_friction_nm": f_t,
             "stiffness_ratio": states[:, I_RATIO],
             "stiffness_ratio_std": ratio_std,
             "stiffness_nm_per_rad": states[:, I_RATIO] * kbar,
@@ -1269,7 +1368,7 @@ def _offline_filterpy(
     updated = np.zeros(m, dtype=bool)
     for k in range(m):
         e = est.update(torque[k], angle[k], omega[k], accel[k], speed[k])
-        states[k] = (e.inertia_kgm2, e.damping_nms_per_rad, e.friction_nm, e.stiffness_ratio)
+        states[k] = est.state  # the filter's states: the damping and friction sums (4.12t)
         ratio_std[k] = e.stiffness_ratio_std
         kbar[k] = e.lateral_stiffness_nm_per_rad
         innov[k] = e.innovation_nm

@@ -101,6 +101,7 @@ from sbw_eval.stack.estimator import (
     kalman_step_inplace,
     prefilter_into,
     project_into,
+    rack_part_jit,
     regression_into,
 )
 from sbw_eval.stack.jit import (
@@ -847,8 +848,10 @@ def run_scenario(
         # --- parameter update (6.2)-(6.6), its ρ_k change paid from the tank (U.1)-(U.5)
         if uses_update and excited and v_kph >= c[C_UPD_MIN_KPH] and h % update_every == 0:
             limited_ratios(
-                x[1], x[2], x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw
-            )  # (6.3)
+                rack_part_jit(x[1], c[C_X0 + 1], c[C_EST_SHARE_B]),
+                rack_part_jit(x[2], c[C_X0 + 2], c[C_EST_SHARE_F]),
+                x[3], c[C_UPD_B], c[C_UPD_F], c[C_UPD_FLOOR], rho_raw,
+            )  # (6.3) of the rack's shares (4.12t)  # fmt: skip
             potential = spring_potential(sen, theta0_felt, a)  # (U.1)
             rho_raw[2] = passive_stiffness_target(rho[2], rho_raw[2], potential, tank)  # (U.4)
             update_step(rho_raw, base, plant_sensor, gammas, ef_now, effd_now, upd, gamma_rule)
@@ -922,8 +925,8 @@ def run_scenario(
         out[s, k, O_SPEED] = speed
         out[s, k, O_MU] = mu
         out[s, k, O_KBAR] = kbar
-        out[s, k, O_EST_B] = x[1]
-        out[s, k, O_EST_F] = x[2]
+        out[s, k, O_EST_B] = rack_part_jit(x[1], c[C_X0 + 1], c[C_EST_SHARE_B])  # (4.12t)
+        out[s, k, O_EST_F] = rack_part_jit(x[2], c[C_X0 + 2], c[C_EST_SHARE_F])
         out[s, k, O_EST_K] = x[3]
         out[s, k, O_RHO_D] = rho[0]
         out[s, k, O_RHO_F] = rho[1]

@@ -170,6 +170,8 @@ CFG = Layout(
         _one("C_EST_USE_INERTIA", doc="1 if the estimator estimates M_r"),
         _one("C_EST_DEADBAND", "rad/s", "sign dead band of the regression"),
         _one("C_EST_STICK_BAND", "rad/s", "rack rate below which a sample is left out (4.12s)"),
+        _one("C_EST_SHARE_B", doc="rack's share of the damping sum b_r + b_t (4.12t)"),
+        _one("C_EST_SHARE_F", doc="rack's share of the friction sum F_r + F_t (4.12t)"),
         _one("C_EST_MIN_SPEED", "m/s", "speed below which the estimator only predicts"),
         _one("C_EST_R", "N²·m²", "measurement variance (4.13)"),
         _one("C_A1", "m²", "K̄_r(v) coefficient a1"),
@@ -206,7 +208,7 @@ CFG = Layout(
         ),
         Column("C_Q", 4, doc="estimator's process variances"),
         Column("C_X0", 4, doc="estimator's initial state"),
-        Column("C_P0", 4, doc="estimator's initial variances"),
+        Column("C_P0", 4, doc="estimator's initial variances (the tyre's (4.12t) added)"),
         Column("C_VEH", N_VEH, doc="vehicle parameters (VehicleParams.as_array)"),
         _one("C_HW_PERIOD", "samples", "hand-wheel sensor update period (fault)"),
         _one("C_HW_BIAS", "rad", "hand-wheel sensor bias (fault)"),
@@ -225,7 +227,7 @@ CFG = Layout(
         _one("C_FIX_GAMMA", doc="γ of the fixed design, used if > 0 (fitted sensor differs)"),
         _one("C_FIX_REDUCED", doc="1 if the fixed design was reduced"),
         _one("C_EST_PF_POLE", doc="pole of the estimator's measurement pre-filter (0: off)"),
-        Column("C_EST_LOWER", 4, doc="lower bounds of M̂_r, b̂_r, F̂_r, Δ̂_k (projection)"),
+        Column("C_EST_LOWER", 4, doc="lower bounds of the filter's states (projection, (4.12t))"),
         _one("C_UPD_GAMMA_RULE", doc="γ criterion (sbw_eval.stack.update.GAMMA_RULES index)"),
         _one("C_HW_FROM", "samples", "hand-wheel sensor switch sample, -1: from the start"),
         _one("C_HW_DELTA0", "rad", "hand-wheel sensor resolution before the switch"),
@@ -411,6 +413,8 @@ C_EST_INERTIA = CFG["C_EST_INERTIA"]
 C_EST_USE_INERTIA = CFG["C_EST_USE_INERTIA"]
 C_EST_DEADBAND = CFG["C_EST_DEADBAND"]
 C_EST_STICK_BAND = CFG["C_EST_STICK_BAND"]
+C_EST_SHARE_B = CFG["C_EST_SHARE_B"]
+C_EST_SHARE_F = CFG["C_EST_SHARE_F"]
 C_EST_MIN_SPEED = CFG["C_EST_MIN_SPEED"]
 C_EST_R = CFG["C_EST_R"]
 C_A1 = CFG["C_A1"]

@@ -80,7 +80,11 @@ def test_table1_defaults_are_std_devs_squared():
     q = p.process_variances()
     np.testing.assert_allclose(q, np.array([2.7e-7, 1.9e-8, 3.5e-9, 5.2e-5]) ** 2, rtol=1e-15)
     assert p.measurement_variance_nm2 == 1.0
-    np.testing.assert_array_equal(np.diag(p.initial_covariance()), [1e-4, 1e-6, 1e-6, 0.04])
+    assert p.initial_variance == (1e-4, 1e-6, 1e-6, 0.04)
+    # the filter's damping and friction states are the sums with the tyre's (4.12t)
+    np.testing.assert_array_equal(
+        np.diag(p.initial_covariance()), [1e-4, 1e-6 + 1.0, 1e-6 + 0.25, 0.04]
+    )
     assert p.estimate_inertia is False
     # variance of a random walk grows with time: 10 ms samples get 10x per sample
     q10 = replace(p, sample_time_s=10 * TABLE1_SAMPLE_TIME_S).process_variances()
@@ -160,6 +164,69 @@ def test_regression_row_inertia_and_sign():
     assert y == 5.0
     h, _ = regression(5.0, 0.2, 5e-4, 0.0, 6.0, 0.05, False, 1e-3)
     assert h[2] == 0.0  # inside the dead band: not sliding
+
+
+def test_the_filter_on_the_sums_is_the_six_state_filter():
+    # (4.12t): b_r, b_t on one column and F_r, F_t on another are one sum each to the
+    # data; the 4-state filter on the sums, split by the priors, is the 6-state filter
+    rng = np.random.default_rng(3)
+    m = 3000
+    hs = np.column_stack(
+        [np.zeros(m), rng.normal(size=m), np.sign(rng.normal(size=m)), rng.normal(size=m)]
+    )
+    ys = hs @ np.array([0.0, -1.2, 0.8, 0.7]) + 0.1 * rng.normal(size=m)
+    p = EstimatorParams(tyre_load_variance=(1.0, 0.25))
+    x, cov = p.initial_state(), p.initial_covariance()
+    q = p.process_variances()
+    for k in range(m):
+        x, cov = kalman_step(x, cov, hs[k], ys[k], q, 1.0)
+    kf = KalmanFilter(dim_x=6, dim_z=1)
+    x0 = p.initial_state()
+    kf.x = np.array([*x0, 0.0, 0.0]).reshape(6, 1)
+    kf.P = np.diag([*p.initial_variance, *p.tyre_load_variance])
+    kf.Q = np.diag([*q, 0.0, 0.0])
+    kf.R = np.array([[1.0]])
+    for k in range(m):
+        kf.H = np.array([[*hs[k], hs[k, 1], hs[k, 2]]])
+        kf.update(ys[k])
+        kf.predict()
+    six = kf.x[:, 0]
+    b_r, f_r, b_t, f_t = p.split_sums(x[1], x[2])
+    assert x[3] == pytest.approx(six[3], abs=1e-9)  # the same Δ̂_k
+    assert float(b_r) == pytest.approx(six[1], abs=1e-6)
+    assert float(f_r) == pytest.approx(six[2], abs=1e-6)
+    assert float(b_t) == pytest.approx(six[4], abs=1e-6)
+    assert float(f_t) == pytest.approx(six[5], abs=1e-6)
+    assert float(b_t) == pytest.approx(-1.5, abs=0.05)  # the tyre took the sum's change
+    assert float(b_r) == pytest.approx(0.3, abs=1e-5)  # the rack stays at its value
+
+
+def test_without_the_tyre_states_the_filter_is_the_four_state_one():
+    p = EstimatorParams(tyre_load_variance=(0.0, 0.0))
+    np.testing.assert_array_equal(p.rack_shares(), [1.0, 1.0])
+    np.testing.assert_array_equal(p.initial_covariance(), np.diag(p.initial_variance))
+    np.testing.assert_array_equal(
+        p.lower_bounds(),
+        [0.0, p.min_damping_nms_per_rad, p.min_friction_nm, p.min_stiffness_ratio],
+    )
+    b_r, f_r, b_t, f_t = p.split_sums(0.5, 1.5)
+    assert (float(b_r), float(f_r), float(b_t), float(f_t)) == (0.5, 1.5, 0.0, 0.0)
+
+
+def test_the_bounds_hold_the_rack_share_not_the_tyre():
+    p = EstimatorParams(min_damping_nms_per_rad=0.1, min_friction_nm=0.5)
+    lower = p.lower_bounds()
+    b_r, f_r, _, _ = p.split_sums(lower[1], lower[2])
+    assert float(b_r) == pytest.approx(0.1) and float(f_r) == pytest.approx(0.5)
+    assert lower[1] < -1e4 and lower[2] < -1e4  # the tyre's parts are free
+
+
+@pytest.mark.parametrize(
+    "value", [(1.0,), (1.0, 2.0, 3.0), [1.0, 0.25], (-1.0, 0.25), (1.0, float("nan"))]
+)
+def test_bad_tyre_load_variance_is_refused(value):
+    with pytest.raises(ParameterError, match="tyre_load_variance"):
+        EstimatorParams(tyre_load_variance=value)
 
 
 def test_stick_band_leaves_a_stuck_sample_out():

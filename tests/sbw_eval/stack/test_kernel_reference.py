@@ -20,7 +20,8 @@ bit for bit, except two explained ones:
 
 Recorded again, on purpose, when the physics changed since: the road
 estimator's stick band (4.12s) leaves a stuck rack's samples out of the
-regression, which moves every estimator-fed column.
+regression, and its tyre states (4.12t) take the tyre's load in phase with
+``θ̇`` and ``sgn θ̇``; each moves every estimator-fed column.
 
 Two checks, kept apart:
 

@@ -99,6 +99,29 @@ def test_friction_step_from_dry_reconverges_and_the_time_is_reported(after, drop
         assert res["reconvergence_time_s"] > 1.0
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "surface, speed_kph, weave_hz",
+    [("snow", 120.0, 0.3), ("wet", 20.0, 0.5), ("dry", 80.0, 1.0)],
+)
+def test_the_cells_the_tyre_states_and_the_stick_band_mend(surface, speed_kph, weave_hz):
+    """Cells that missed before (4.12t), (4.12s): +8.9, +4.9 and −9.4 % → within 3 %.
+
+    Snow at 120 km/h and wet at 20 km/h put a large share of the tyre's load in phase
+    with θ̇ and sgn θ̇ (the tyre states take it); at 1 Hz and 80 km/h the rack sticks
+    at every turning point (the stick band leaves it out).  The rack's damping and
+    friction stay at their values, so the rendering stays nominal (SPEC 3.9).
+    """
+    res = run_estimate(surface, speed_kph, 30.0, weave_hz=weave_hz)
+    out = res.to_dict()
+    assert abs(out["relative_error"]) <= 0.03
+    df = res.history
+    assert (df["est_damping_nms_per_rad"] - 0.3).abs().max() < 1e-3
+    assert (df["est_friction_nm"] - 2.0).abs().max() < 1e-3
+    assert out["rho_d_final"] == pytest.approx(1.0, abs=1e-5)
+    assert out["rho_f_final"] == pytest.approx(1.0, abs=1e-5)
+
+
 def test_ice_with_large_steering_goes_light_without_diverging():
     dry = simulate(SbwConfig(**ARM), weave(10.0, 1.2, 50.0, 0.85))
     ice = simulate(SbwConfig(**ARM), weave(10.0, 1.2, 50.0, 0.1))
