@@ -75,9 +75,9 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   tyre's velocity-like load is then no state's to absorb: its nominal part
   ``b̄_t(v) θ̇̂_r`` is subtracted from ``Y`` as a known term
   (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel`), and what the
-  road changes of it stays in the residual — over whole weave cycles
-  orthogonal to ``K̄_r θ`` (``∮ θ θ̇ dt = 0``), within a cycle a ripple of
-  ``Δ̂_k`` (without ``b̄_t`` it was 2–4 % at 35 km/h).  Every update is followed by a
+  road changes of it is the tyre states' (next item; without them it
+  stayed in the residual, over whole cycles orthogonal to ``K̄_r θ`` but not to
+  the lagged ``θ_d``).  Every update is followed by a
   projection of ``M̂_r``, ``b̂_r``, ``F̂_r``, ``Δ̂_k`` onto their physical
   ranges (``≥ 0``, ``≥ min_damping_nms_per_rad``, ``≥ min_friction_nm``,
   ``≥ min_stiffness_ratio``, 0 by default: a sliding tyre offers no
@@ -158,7 +158,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -191,6 +191,8 @@ INPUT_COLUMNS = ("time_s", "rack_torque_nm", "rack_angle_rad", "speed_mps")
 """Columns :func:`estimate_offline` needs, in [s], [N·m], [rad] (rack steer), [m/s]."""
 
 FloatArray = npt.NDArray[np.float64]
+SumT = TypeVar("SumT", float, FloatArray)
+"""A float or an array of floats (:func:`rack_part`)."""
 
 EXCITATION_THRESHOLD_RAD = 0.01
 """Default least online excitation of the gate [rad]: the identifiability threshold
@@ -450,7 +452,7 @@ class EstimatorParams:
         return np.diag(np.array(self.initial_variance, dtype=np.float64) + tyre)
 
 
-def rack_part(total: FloatArray, initial: float, share: float) -> FloatArray:
+def rack_part(total: SumT, initial: float, share: float) -> SumT:
     """The rack's part of a filter sum (4.12t): ``x_0 + w (s − x_0)`` [the sum's unit].
 
     A plain expression: the kernel inlines it on floats (:func:`rack_part_jit`),

@@ -669,10 +669,19 @@ def test_default_priors_hold_damping_and_friction_at_nominal():
     p = EstimatorParams()
     assert abs(out["damping_nms_per_rad"].iloc[-1] - p.initial_damping_nms_per_rad) < 0.05
     assert abs(out["friction_nm"].iloc[-1] - p.initial_friction_nm) < 0.05
+    # the rack's extra damping and friction are in the columns the tyre states share (4.12t):
+    # their sums follow the data while the rack's shares hold
+    assert abs(out["damping_nms_per_rad"].iloc[-1] + out["tyre_damping_nms_per_rad"].iloc[-1]
+               - 1.2) < 0.3  # fmt: skip
     wide = estimate_offline(
-        df, params=EstimatorParams(initial_variance=(1e-4, 1e-2, 0.25, 0.04)), engine="numba"
+        df,
+        params=EstimatorParams(
+            initial_variance=(1e-4, 1e-2, 0.25, 0.04), tyre_load_variance=(0.0, 0.0)
+        ),
+        engine="numba",
     )
     assert abs(wide["damping_nms_per_rad"].iloc[-1] - 1.2) < 0.3  # wide priors follow the data
+    assert wide["tyre_damping_nms_per_rad"].abs().max() < 1e-12
 
 
 @pytest.mark.parametrize(
@@ -695,8 +704,12 @@ def test_prefilter_and_bounds_are_validated(field, kwargs):
 def test_stiffness_ratio_never_leaves_its_physical_range():
     """A rack load that falls as the rack turns (a negative ratio) reads 0, not below."""
     df = synthetic_drive(-0.3, seed=9, duration_s=8.0)
+    without_tyre = EstimatorParams(tyre_load_variance=(0.0, 0.0))
     for engine in ("filterpy", "numba"):
         out = estimate_offline(df, engine=engine)  # type: ignore[arg-type]
+        assert (out["stiffness_ratio"] >= 0.0).all()
+        assert out["stiffness_ratio"].iloc[-1] < 0.15  # the tyre states (4.12t) take some
+        out = estimate_offline(df, params=without_tyre, engine=engine)  # type: ignore[arg-type]
         assert (out["stiffness_ratio"] >= 0.0).all()
         assert out["stiffness_ratio"].iloc[-1] < 0.05
         assert (out["stiffness_ratio"] == 0.0).mean() > 0.5  # held at the bound
@@ -820,4 +833,5 @@ def test_compiled_engine_reproduces_reference_across_the_band_gate():
     s = ref["stiffness_ratio"].to_numpy()
     assert np.all(s[3070:3650] == s[3070]) and s[3070] > 0.6  # held, not collapsed
     ungated = estimate_offline(df, params=EstimatorParams(band_limit_hz=0.0))
-    assert ungated["stiffness_ratio"].to_numpy()[3000:3650].min() < 0.1  # the gate off: it does
+    # the gate off: it falls (to 0.51 from 0.70; below 0.1 without the tyre states (4.12t))
+    assert ungated["stiffness_ratio"].to_numpy()[3000:3650].min() < 0.75 * s[3070]
