@@ -211,7 +211,8 @@ out; 0.01 rad/s is the sign's lag after a reversal, ``γT/(1−γ) |θ̈_r|``, a
 0.05 rad (5.7 ms at γ = 0.85, 2 rad/s²), and a quarter of the whole-vehicle rack sensor's
 quantization noise on the filtered velocity (0.04 rad/s at 0.02 deg, 1 ms, γ = 0.85), so
 that little of a sliding rack is lost.  Measured over the 240-run weave grid
-(docs/guide/whole-vehicle.md), cells within target: 166 without the band; 185, 190, 192,
+(docs/guide/whole-vehicle.md) before the tyre states (4.12t), cells within target: 166
+without the band; 185, 190, 192,
 188, 184, 175, 164, 138 at 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2 rad/s.  A band
 that also grows with the rack's acceleration (``0.05 + 0.0057 |θ̈|``) met 168."""
 BAND_LIMIT_HZ = 2.0
