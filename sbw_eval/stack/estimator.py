@@ -1050,7 +1050,10 @@ class RoadEstimator:
 
     @property
     def state(self) -> FloatArray:
-        """Current ``X̂ = [M_r, b_r, F_r, Δ_k]`` (copy)."""
+        """Current filter state ``[M̂_r, b̂_r + b̂_t, F̂_r + F̂_t, Δ̂_k]`` (copy; (4.12t)).
+
+        The rack's and the tyre's parts: :meth:`EstimatorParams.split_sums`.
+        """
         return np.asarray(self.kf.x, dtype=np.float64).ravel().copy()
 
     @property
