@@ -545,6 +545,10 @@ LOG = logging.getLogger("sbw_eval")
 """The project's logger: a configuration the analysis calls unstable is reported on it."""
 
 
+_RENDERING_SAID: set[str] = set()
+"""Controllers whose uncovered rendering (R.9) this process has warned about."""
+
+
 def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") -> RackLoopDesign:
     """The rack loop of ``config``, judged before a run at its first speed.
 
@@ -552,12 +556,21 @@ def rack_loop_verdict(config: SbwConfig, speed_mps: float, what: str = "run") ->
     (the rack loop's margin, a rendering the passivity analysis does not
     cover, or both; the run goes ahead, its segments carry
     ``loop_verdict = unstable``), and returns the design for the per-segment
-    verdict.
+    verdict.  A rack loop that is unstable is said before every run; a
+    rendering that is not covered, with a stable rack loop, once per
+    controller in a process (every run of it carries the flag all the same).
     """
     design = RackLoopDesign.from_config(config)
     res = analyze_rack_loop(design, min(max(float(speed_mps), 0.0), 100.0))
     whole = judge_loop(design, res)
     if whole.verdict == UNSTABLE:
+        # a rendering the analysis does not cover is a property of the controller: said
+        # once per controller in a process, not before each of a batch's runs
+        rendering_only = res.verdict == STABLE
+        if rendering_only and config.controller in _RENDERING_SAID:
+            return design
+        if rendering_only:
+            _RENDERING_SAID.add(config.controller)
         LOG.warning(
             "%s: the loop of this configuration is not certified at %.0f km/h "
             "(rack sensor %.0f Hz, %.3g deg, controller %s: %s): its segments are flagged "

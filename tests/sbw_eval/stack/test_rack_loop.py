@@ -9,6 +9,7 @@ import pytest
 
 from sbw_eval.cli import main
 from sbw_eval.errors import ParameterError
+from sbw_eval.stack import rack_loop
 from sbw_eval.stack.controllers.builtin import PROPOSED
 from sbw_eval.stack.faults import Faults, SensorFault
 from sbw_eval.stack.rack_loop import (
@@ -212,13 +213,26 @@ def test_design_rejects_a_flag_that_is_not_a_bool():
         replace(design(), rendering_certified="yes")
 
 
-def test_the_runner_warning_says_why(caplog):
+def test_the_runner_warning_says_why(caplog, monkeypatch):
+    monkeypatch.setattr(rack_loop, "_RENDERING_SAID", set())
     cfg = study_config("position-error")
     with caplog.at_level("WARNING", logger="sbw_eval"):
         d = rack_loop_verdict(cfg, 50 / 3.6, "pe-run")
+        rack_loop_verdict(cfg, 50 / 3.6, "pe-run-2")  # a rendering: said once per controller
     assert not d.rendering_certified
     (record,) = [r for r in caplog.records if "pe-run" in r.getMessage()]
     assert RENDERING_NOT_COVERED in record.getMessage()
+    caplog.clear()
+    slow = replace(
+        cfg,
+        faults=Faults(rack_sensor=SensorFault(period_samples=4, resolution_rad=np.deg2rad(0.2))),
+    )
+    with caplog.at_level("WARNING", logger="sbw_eval"):
+        for name in ("slow-1", "slow-2"):  # an unstable rack loop: said before every run
+            rack_loop_verdict(slow, 20 / 3.6, name)
+    said = [r.getMessage() for r in caplog.records]
+    assert all(any(name in m for m in said) for name in ("slow-1", "slow-2"))
+    assert "rack loop margin" in said[-1]
     caplog.clear()
     with caplog.at_level("WARNING", logger="sbw_eval"):
         rack_loop_verdict(study_config("proposed"), 50 / 3.6, "p-run")
