@@ -209,13 +209,13 @@ class RackLoopDesign:
         The controller is the one the run resolves
         (:meth:`~sbw_eval.stack.simulate.SbwConfig.feel_controller`, nothing
         else imported or called); its rendering is certified (R.9) only when
-        it declares ``renders_steering_model`` as the bool ``True`` (a
-        plug-in that leaves the default, or declares anything else, is not).
+        it declares ``renders_steering_model`` (a plug-in that leaves the
+        default is not; a flag that is not a bool is refused where the
+        controller is declared, :class:`~sbw_eval.stack.controllers.FeelController`).
         """
         fault = config.faults.rack_sensor
         res = config.rack.resolution_rad if fault.resolution_rad is None else fault.resolution_rad
         controller = config.feel_controller()
-        renders = controller.renders_steering_model
         return cls(
             rack=config.rack,
             smc=config.smc,
@@ -225,7 +225,7 @@ class RackLoopDesign:
             load_model=config.lateral_load(),
             vehicle=config.vehicle,
             bounds=bounds if bounds is not None else RackLoopBounds(),
-            rendering_certified=isinstance(renders, bool | np.bool_) and bool(renders),
+            rendering_certified=bool(controller.renders_steering_model),
         )
 
     def operating_steer_rad(self, speed_mps: float) -> float:

@@ -145,7 +145,10 @@ class FeelController:
             )
         if not 0 <= size <= MAX_STATE:
             raise ParameterError("state_size", f"must be in [0, {MAX_STATE}], got {size}")
-        for flag in ("uses_update", "adapts_rack_stiffness", "uses_torque_sensor"):
+        for flag in (
+            "uses_update", "adapts_rack_stiffness", "uses_torque_sensor",
+            "renders_steering_model",
+        ):  # fmt: skip
             value = getattr(self, flag)
             if not isinstance(value, bool | np.bool_):
                 raise ParameterError(flag, f"must be true or false (a bool), got {value!r}")

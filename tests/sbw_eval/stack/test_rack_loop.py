@@ -33,8 +33,6 @@ from sbw_eval.studies.road_estimate import study_config
 
 CERTIFIED_PLUGIN = replace(PROPOSED, name="certified-plugin")
 """A plug-in (by import path) that declares it renders the steering model."""
-MISDECLARED_PLUGIN = replace(PROPOSED, name="misdeclared", renders_steering_model="yes")
-"""A plug-in whose flag is not a bool: not taken as certified."""
 HERE = "tests.sbw_eval.stack.test_rack_loop"
 
 PASSIVITY = ["passivity", "--B-m", "0.012", "--K-m", "1.4", "--F-m", "0.35", "--k-f", "0.15",
@@ -198,7 +196,7 @@ def test_no_speed_is_unstable_with_its_reason():
 @pytest.mark.parametrize(
     ("controller", "certified"),
     [("tests.sbw_eval.stack.plugin_fixture:RACK_FORCE_CLONE", False),  # the default flag
-     (f"{HERE}:CERTIFIED_PLUGIN", True), (f"{HERE}:MISDECLARED_PLUGIN", False)],
+     (f"{HERE}:CERTIFIED_PLUGIN", True)],
 )  # fmt: skip
 def test_a_plugin_follows_its_own_declared_flag(controller, certified):
     d = RackLoopDesign.from_config(SbwConfig(controller=controller))
@@ -206,6 +204,12 @@ def test_a_plugin_follows_its_own_declared_flag(controller, certified):
     whole = judge_loop(d, analyze_rack_loop(d, 50 / 3.6))
     assert (whole.verdict == "stable") is certified
     assert (RENDERING_NOT_COVERED in whole.reason) is not certified
+
+
+def test_a_rendering_flag_that_is_not_a_bool_is_refused_where_it_is_declared():
+    # one line naming the field, as for the controller's other flags
+    with pytest.raises(ParameterError, match="renders_steering_model"):
+        replace(PROPOSED, name="misdeclared", renders_steering_model="yes")
 
 
 def test_design_rejects_a_flag_that_is_not_a_bool():
