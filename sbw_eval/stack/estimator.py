@@ -98,7 +98,7 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   to the data, so the filter runs on the sums ``b_r + b_t``, ``F_r + F_t``
   (``P[0]`` the sum of the priors) and splits them by the priors:
   ``b̂_r = b_0 + w (ŝ − b_0)``, ``w = P_r/(P_r + P_t)`` (:func:`rack_part`;
-  exact for the linear filter, and Table 1's walk moves ``w`` by 0.02 % over
+  exact for the linear filter, and Table 1's walk moves ``w`` by 0.02 % (computed) over
   10 min).  With the rack's ``P[0]`` of 1e-6 against the tyre's 1 and 0.25,
   ``b̂_r`` and ``F̂_r`` stay at the rack's values (SPEC 3.9: the rendered
   ``ρ_d``, ``ρ_f`` follow them) and the tyre's parts take what the road
@@ -200,8 +200,9 @@ EXCITATION_THRESHOLD_RAD = 0.01
 TYRE_LOAD_VARIANCE = (1.0, 0.25)
 """Default prior variances of the tyre's load in phase with ``θ̇_r`` and with ``sgn θ̇_r``
 (4.12t) [(N·m·s/rad)², N·m²]: standard deviations of 1 N·m·s/rad and 0.5 N·m, the
-order of what the truth's free fit puts there (``b_t`` −0.2 … −4.2 N·m·s/rad, ``F_t``
-−4.3 … +1.1 N·m over the weave grid).  Measured over the 240-run grid, cells within target:
+order of what the truth's free fit puts there (``b_t`` −4.2 … +0.2 N·m·s/rad, ``F_t``
+−4.3 … +1.1 N·m in the 29 proposed cells of the weave grid that the stick band alone
+missed).  Measured over the 240-run grid, cells within target:
 192 without the nuisance states, 212 with (1, 0.25), 211 with (4, 1)."""
 STICK_BAND_RAD_S = 0.01
 """Default stick band of the regression (4.12s) [rad/s].  A rack that sticks at a turning
@@ -209,7 +210,8 @@ point reads 0 on its filtered velocity within a few IIR lags (the sensed angle d
 change, the filter output decays geometrically), so a band above 0 leaves the stuck samples
 out; 0.01 rad/s is the sign's lag after a reversal, ``γT/(1−γ) |θ̈_r|``, at a 1 Hz weave of
 0.05 rad (5.7 ms at γ = 0.85, 2 rad/s²), and a quarter of the whole-vehicle rack sensor's
-quantization noise on the filtered velocity (0.04 rad/s at 0.02 deg, 1 ms, γ = 0.85), so
+quantization noise on the filtered velocity (0.04 rad/s computed for 0.02 deg, 1 ms,
+γ = 0.85: ``Δ/T · √(1/6) · √((1−γ)/(1+γ))``), so
 that little of a sliding rack is lost.  Measured over the 240-run weave grid
 (docs/guide/whole-vehicle.md) before the tyre states (4.12t), cells within target: 166
 without the band; 185, 190, 192,
