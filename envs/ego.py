@@ -59,12 +59,15 @@ from envs.observation import (
 )
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
+from sbw_eval.stack.estimator import prefilter_into
 from sbw_eval.stack.faults import FaultStream
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.simulate import SbwConfig, model_arrays
 from sbw_eval.stack.truth import (
     DEFAULT_MIN_EXCITATION_RAD,
+    DEFAULT_PREFILTER_HZ,
     DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_STICK_BAND_RAD_S,
     DEFAULT_WINDOW_S,
     MAX_CONDITION,
 )
@@ -159,14 +162,21 @@ def _regression_sums(
     omega: np.ndarray,
     kbar: np.ndarray,
     deadband: float,
+    stick_band: float,
+    pole: float,
+    pf: np.ndarray,
     a: np.ndarray,
     c: np.ndarray,
 ) -> float:
     """Normal-equation sums ``HᵀH``, ``Hᵀy`` and ``Σθ²`` of ``H = [ω, sgn ω, K̄ θ]``.
 
-    The sign has the estimator's dead band
-    (:func:`sbw_eval.stack.truth.deadband_sign`); ``a`` (3×3) and ``c`` (3)
-    are written in place.
+    As :func:`sbw_eval.stack.truth.windowed_stiffness_ratio` builds its rows:
+    the sign with the estimator's dead band, a sample with ``|ω|`` below
+    ``stick_band`` a zero row (4.12s) (its ``θ²`` still counts), then the
+    row and the load through the estimator's pre-filter
+    (:func:`sbw_eval.stack.estimator.prefilter_into`, pole ``pole``, its
+    state ``pf`` (8,) carried from call to call; 0 passes them through).
+    ``a`` (3×3) and ``c`` (3) are written in place.
     """
     a[:, :] = 0.0
     c[:] = 0.0
@@ -174,15 +184,24 @@ def _regression_sums(
     h = np.empty(3)
     for k in range(load.shape[0]):
         w = omega[k]
-        h[0] = w
-        h[1] = 1.0 if w > deadband else (-1.0 if w < -deadband else 0.0)
-        h[2] = kbar[k] * theta[k]
+        theta2 += theta[k] * theta[k]
+        y = load[k]
+        if abs(w) < stick_band:  # (4.12s) a stuck rack adds a zero row
+            h[0] = h[1] = h[2] = y = 0.0
+        else:
+            h[0] = w
+            h[1] = 1.0 if w > deadband else (-1.0 if w < -deadband else 0.0)
+            h[2] = kbar[k] * theta[k]
+        y = prefilter_into(h, y, pf, pole)
         for i in range(3):
-            c[i] += h[i] * load[k]
+            c[i] += h[i] * y
             for j in range(3):
                 a[i, j] += h[i] * h[j]
-        theta2 += theta[k] * theta[k]
     return theta2
+
+
+N_PREFILTER_TRUTH = 8
+"""Pre-filter state of the running truth: two sections for each of 3 columns and the load."""
 
 
 class RunningTruth:
@@ -201,13 +220,24 @@ class RunningTruth:
         Window length in driver decisions.
     min_excitation_rad
         RMS rack angle below which the ratio is not identifiable [rad].
+    sample_time_s
+        The kernel's sample time [s] (the pre-filter's pole).
+    prefilter_hz
+        Corner of the rows' pre-filter [Hz]; the truth's default, 0: none.
     """
 
     def __init__(
-        self, window_steps: int, min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD
+        self,
+        window_steps: int,
+        min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD,
+        *,
+        sample_time_s: float = 1e-3,
+        prefilter_hz: float = DEFAULT_PREFILTER_HZ,
     ) -> None:
         self.window_steps = window_steps
         self.min_excitation = min_excitation_rad
+        pole = math.exp(-2.0 * math.pi * prefilter_hz * sample_time_s) if prefilter_hz > 0 else 0.0
+        self._pf = np.zeros(N_PREFILTER_TRUTH)  # the pre-filter starts at rest
         # one row per step held (the newest is added before the oldest leaves):
         # HᵀH (9), Hᵀy (3), Σθ², samples
         self._ring = np.zeros((window_steps + 1, _T_ROW))
@@ -216,8 +246,11 @@ class RunningTruth:
         self._acc = np.zeros(_T_ROW + 3)
         self._acc[_T_RATIO] = np.nan
         self._params = np.array(
-            [float(window_steps), min_excitation_rad, MAX_CONDITION, DEFAULT_SIGN_DEADBAND_RAD_S]
-        )
+            [
+                float(window_steps), min_excitation_rad, MAX_CONDITION,
+                DEFAULT_SIGN_DEADBAND_RAD_S, DEFAULT_STICK_BAND_RAD_S, pole,
+            ]
+        )  # fmt: skip
 
     @property
     def a(self) -> np.ndarray:
@@ -241,7 +274,7 @@ class RunningTruth:
 
     def add(self, out: np.ndarray) -> None:
         """Add one decision's kernel outputs ``(samples, N_OUT)`` (rack load, angle, rate, K̄)."""
-        _truth_add(out, self._ring, self._acc, self._params)
+        _truth_add(out, self._ring, self._acc, self._params, self._pf)
 
     def value(self) -> float | None:
         """The ratio over the window, or ``None`` while it is not identifiable."""
@@ -255,7 +288,9 @@ _T_RATIO, _T_OLDEST, _T_HELD = 14, 15, 16
 
 
 @exact_njit
-def _truth_add(out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.ndarray) -> None:
+def _truth_add(
+    out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.ndarray, pf: np.ndarray
+) -> None:
     """One step of :class:`RunningTruth`: add the part, drop the oldest, solve when full.
 
     The sums are updated in the order of the former ``deque`` version (add
@@ -267,7 +302,7 @@ def _truth_add(out: np.ndarray, ring: np.ndarray, acc: np.ndarray, params: np.nd
     c_new = np.empty(3)
     t2_new = _regression_sums(
         out[:, K.O_RK_LOAD], out[:, K.O_RK_DYN], out[:, K.O_RK_OMEGA], out[:, K.O_KBAR], params[3],
-        a_new, c_new,
+        params[4], params[5], pf, a_new, c_new,
     )  # fmt: skip
     oldest, held = int(acc[_T_OLDEST]), int(acc[_T_HELD])
     row = ring[(oldest + held) % slots]
@@ -511,7 +546,7 @@ class SbwEgo:
         self._vehicle_state = self._state0[K.K_VEH : K.K_VEH + K.N_VEH_STATE]
         self._disturbed = False
         self.last = np.zeros(K.N_OUT)
-        self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)))
+        self.truth = RunningTruth(max(1, round(DEFAULT_WINDOW_S / self.dt_s)), sample_time_s=t_s)
         self.steps = 0
         self.offsets_s = t_s * np.arange(self.samples_per_step)
         """Time of each sample of a decision after its start [s]."""
@@ -571,7 +606,7 @@ class SbwEgo:
         self.last[K.O_EST_K] = st[K.K_EST_STIFFNESS_RATIO]
         for o_col, k_col in _STATE_TO_OUT:
             self.last[o_col] = st[k_col]
-        self.truth = RunningTruth(self.truth.window_steps)
+        self.truth = RunningTruth(self.truth.window_steps, sample_time_s=self.sample_time_s)
         self.steps = 0
 
     def torque_from_action(self, action: Any) -> float:

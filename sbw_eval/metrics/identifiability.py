@@ -49,7 +49,8 @@ centre at constant speed).  A stretch is identifiable when it lasts at least
 Settled truth
 -------------
 The same regression, least squares of the noise-free rack load of the truth
-model (:mod:`sbw_eval.stack.truth` defines the load and the dead-band sign)
+model (:mod:`sbw_eval.stack.truth` defines the load, the dead-band sign and the
+rows: a stuck rack adds none, rows and load pass the estimator's pre-filter)
 over the **last** :data:`SETTLE_WINDOW_S` of the stretch (the whole stretch
 when it is shorter): the value the truth has settled to by the end of the
 stretch, taken wholly inside it.  It is one constant per stretch, so a
@@ -89,10 +90,13 @@ from sbw_eval.errors import ParameterError
 from sbw_eval.metrics.convergence import ABS_BAND
 from sbw_eval.stack.truth import (
     DEFAULT_MIN_EXCITATION_RAD,
+    DEFAULT_PREFILTER_HZ,
     DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_STICK_BAND_RAD_S,
     DEFAULT_WINDOW_S,
     MAX_CONDITION,
     deadband_sign,
+    truth_rows,
 )
 from sbw_eval.validation import finite, non_negative, positive
 
@@ -104,6 +108,9 @@ MIN_DURATION_S = 1.0
 """Shortest identifiable stretch [s]: one half-cycle of a 0.5 Hz weave."""
 SETTLE_WINDOW_S: float = DEFAULT_WINDOW_S
 """Final part of a stretch its settled truth is fitted over [s] (the truth window)."""
+PREFILTER_LEAD_S = 0.5
+"""Time the truth's pre-filter runs before the settle window [s]: its two 5 Hz sections
+forget their start to below 1e-4 in 0.4 s."""
 EXCITATION_CHUNK = 1 << 13
 """Samples per piece in which :func:`excitation_rad` accumulates its regression [-]."""
 
@@ -299,11 +306,12 @@ def segment_truth(
     if first == 0:  # the stretch is no longer than the settle window: its tail is all of it
         tail_exc = exc
     else:
-        load, theta, omega, kbar = load[first:], theta[first:], omega[first:], kbar[first:]
-        tail_exc = excitation_rad(theta, omega, kbar, sign_deadband_rad_s=sign_deadband_rad_s)
+        tail_exc = excitation_rad(
+            theta[first:], omega[first:], kbar[first:], sign_deadband_rad_s=sign_deadband_rad_s
+        )
     if not tail_exc >= max(min_exc, 1e-300):
         return no
-    ratio = _fit_ratio(load, theta, omega, kbar, sign_deadband_rad_s)
+    ratio = _fit_ratio(load, theta, omega, kbar, sign_deadband_rad_s, dt, first)
     low, high = STIFFNESS_RATIO_RANGE
     if not (low - ABS_BAND <= ratio <= high):  # NaN fails too
         return no
@@ -313,10 +321,22 @@ def segment_truth(
 
 
 def _fit_ratio(
-    load: FloatArray, theta: FloatArray, omega: FloatArray, kbar: FloatArray, deadband: float
-) -> float:
-    """Least-squares ``Δ`` of ``[ω, sgn ω, K̄θ]`` against the load (NaN if ill-conditioned)."""
-    h = np.column_stack([omega, deadband_sign(omega, deadband), kbar * theta])
+    load: FloatArray, theta: FloatArray, omega: FloatArray, kbar: FloatArray, deadband: float,
+    sample_time_s: float, first: int,
+) -> float:  # fmt: skip
+    """Least-squares ``Δ`` of ``[ω, sgn ω, K̄θ]`` against the load from sample ``first`` on.
+
+    The rows of the windowed truth (:func:`sbw_eval.stack.truth.truth_rows`: a stuck
+    rack adds none, rows and load through the estimator's pre-filter, started
+    :data:`PREFILTER_LEAD_S` before ``first`` where the stretch has it, so that the
+    tail's rows carry no start of the filter); NaN if ill-conditioned.
+    """
+    lead = max(0, first - round(PREFILTER_LEAD_S / sample_time_s))
+    h, y, _ = truth_rows(
+        omega[lead:], theta[lead:], load[lead:], kbar[lead:], deadband,
+        DEFAULT_STICK_BAND_RAD_S, DEFAULT_PREFILTER_HZ, sample_time_s,
+    )  # fmt: skip
+    h, y = h[first - lead :], y[first - lead :]
     scale = np.sqrt(np.mean(h * h, axis=0))
     keep = scale > 0.0  # a column that vanishes (e.g. no sign change) carries nothing
     hs = h[:, keep] / scale[keep]
@@ -324,5 +344,5 @@ def _fit_ratio(
     d = np.sqrt(np.diag(a))
     if not keep[2] or np.linalg.cond(a / np.outer(d, d)) > MAX_CONDITION:
         return math.nan
-    coef, *_ = np.linalg.lstsq(hs, load, rcond=None)
+    coef, *_ = np.linalg.lstsq(hs, y, rcond=None)
     return float(coef[-1] / scale[2])

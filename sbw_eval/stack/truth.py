@@ -38,6 +38,31 @@ Decisions:
   rack at rest does not read as sliding.  Pass the noise-free truth velocity;
   pass the IIR-filtered velocity instead to reproduce the estimator's
   regressors exactly (its phase lag then lands in ``b`` as it does in ``b̂``).
+* **A stuck rack reads nothing (4.12s).**  A sample whose true rack-steer
+  velocity is inside the estimator's stick band, ``|ω_r| <
+  stick_band_rad_s``, adds no row to the fit, as it adds none to the
+  estimator's: while the rack sticks at a reversal its static friction takes
+  whatever value balances the motor against the tyre, so the rack's force
+  balance says nothing about the load there.  Those instants are the
+  steering's peaks, where a tyre near its limit is most nonlinear, so the
+  fitted ratio depends on whether they count: on snow at 80 km/h and
+  0.15 Hz, where the rack sticks for 16 % of the weave, a fit over every
+  sample reads 0.667 and the fit over the samples the rack's balance can
+  see 0.703.  The truth is the second (``stick_band_rad_s = 0`` gives the
+  first).  The excitation test below still takes every sample.
+* **In the load model's band, through the estimator's pre-filter.**  Every
+  column and the load pass the estimator's measurement pre-filter
+  (:func:`sbw_eval.stack.estimator.prefilter_into`: two first-order sections
+  at ``prefilter_hz``, from rest, the zero rows of the stuck samples
+  included) before the sums, as the estimator's rows do.  The load model
+  is one of the weave's band (0.1–1.2 Hz); what the rack does far above it
+  is not the road's stiffness.  A rack loop that chatters shows why: the
+  rack-force baseline's rack oscillates at 55 Hz with half of its velocity's
+  RMS (snow, 120 km/h, 0.5 Hz), the tyre hardly answers at 55 Hz, and a fit
+  of the unfiltered samples spends its damping and friction on that and
+  reads 0.713 where the fit in the band reads 0.600.  For the proposed
+  controller the two differ by 0.1–3 % (computed on the weave grid's
+  failing cells).  ``prefilter_hz = 0`` fits the raw samples.
 * **Window.**  Sample ``j`` belongs to the window of sample ``k`` when
   ``t_k − window_s < t_j ≤ t_k`` (causal, ``window_s`` long); every sample has
   weight 1, as in the estimator's per-sample updates.  A window is full once
@@ -50,7 +75,7 @@ Decisions:
   the stacked ``(n, 3, 3)`` systems are solved by one
   :func:`numpy.linalg.solve`.
 * **NaN means "not identifiable here".**  A sample gets NaN before the first
-  full window, where the window holds fewer than 3 samples, where the RMS of
+  full window, where the window holds fewer than 3 rows (moving samples), where the RMS of
   ``θ_r`` over the window is below ``min_excitation_rad`` (at a tiny amplitude
   wet and dry are honestly indistinguishable, and the harness says so rather
   than pretend), and where the normal matrix, scaled to unit diagonal, has a
@@ -66,10 +91,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from scipy.signal import lfilter
 
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack.estimator import EstimatorParams
-from sbw_eval.validation import finite_array, non_negative, positive
+from sbw_eval.validation import finite_array, in_range, non_negative, positive
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -82,6 +108,10 @@ MAX_CONDITION = 1e6
 
 DEFAULT_SIGN_DEADBAND_RAD_S: float = EstimatorParams.sign_deadband_rad_s
 """Sign dead band [rad/s], the estimator's default (``EstimatorParams``)."""
+DEFAULT_STICK_BAND_RAD_S: float = EstimatorParams.stick_band_rad_s
+"""Stick band [rad/s] below which a sample adds no row (4.12s), the estimator's floor."""
+DEFAULT_PREFILTER_HZ: float = EstimatorParams.prefilter_hz
+"""Corner of the rows' pre-filter [Hz], the estimator's default."""
 
 N_REGRESSORS = 3
 """Columns of the truth regression ``[ω_r, sgn(ω_r), K̄_r θ_r]``."""
@@ -119,6 +149,68 @@ def _window_sums(cum: FloatArray, start: npt.NDArray[np.intp]) -> FloatArray:
     return cum[1:] - cum[start]
 
 
+def _signals(
+    time_s: Any, rack_load_nm: Any, theta_r_rad: Any, omega_r_rad_s: Any, kbar_nm_per_rad: Any
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Validated ``time_s``, its steps, load, angle, rate and ``K̄_r`` per sample."""
+    t = finite_array("time_s", time_s, ndim=1)
+    m = t.shape[0]
+    if m < 2:
+        raise ParameterError("time_s", f"need at least 2 samples, got {m}")
+    steps = np.diff(t)
+    if np.any(steps <= 0.0):
+        row = int(np.flatnonzero(steps <= 0.0)[0]) + 1
+        raise ParameterError("time_s", f"must be strictly increasing; entry {row} does not advance")
+    load = _same_length("rack_load_nm", rack_load_nm, m)
+    theta = _same_length("theta_r_rad", theta_r_rad, m)
+    omega = _same_length("omega_r_rad_s", omega_r_rad_s, m)
+    kbar_in = finite_array("kbar_nm_per_rad", kbar_nm_per_rad)
+    if kbar_in.ndim == 0:
+        kbar = np.full(m, float(kbar_in))
+    else:
+        kbar = _same_length("kbar_nm_per_rad", kbar_in, m)
+    if np.any(kbar < 0.0):
+        row = int(np.flatnonzero(kbar < 0.0)[0])
+        raise ParameterError("kbar_nm_per_rad", f"must be >= 0; entry {row} is {kbar[row]}")
+    return t, steps, load, theta, omega, kbar
+
+
+def truth_rows(
+    omega: FloatArray, theta: FloatArray, load: FloatArray, kbar: FloatArray,
+    deadband: float, stick: float, corner_hz: float, step_s: float,
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:  # fmt: skip
+    """The truth's rows ``H`` (m, 3), its load (m,) and the moving samples (m,).
+
+    The estimator's regressors without the inertia column (4.12), a zero row
+    where the rack is stuck (4.12s), then all of it through the estimator's
+    pre-filter at ``corner_hz`` (0: none) from rest (module notes).
+
+    Parameters
+    ----------
+    omega, theta, load, kbar
+        Rack-steer rate [rad/s], the stiffness column's angle [rad], the
+        noise-free load [N·m] and ``K̄_r`` [N·m/rad] per sample (m,).
+    deadband
+        Sign dead band [rad/s].
+    stick
+        Stick band [rad/s]: a slower sample is a zero row.
+    corner_hz
+        Pre-filter corner [Hz]; 0: none.
+    step_s
+        Sample time [s].
+    """
+    h = np.column_stack([omega, deadband_sign(omega, deadband), kbar * theta])
+    moving = np.abs(omega) >= stick  # (4.12s): a stuck rack adds no row
+    h[~moving] = 0.0
+    y = np.where(moving, load, 0.0)
+    if corner_hz > 0.0:  # the estimator's pre-filter, every column and the load alike
+        pole = math.exp(-2.0 * math.pi * corner_hz * step_s)
+        b_coef, a_coef = [(1.0 - pole) ** 2], [1.0, -2.0 * pole, pole * pole]
+        h = lfilter(b_coef, a_coef, h, axis=0)
+        y = lfilter(b_coef, a_coef, y)
+    return h, y, moving
+
+
 def windowed_stiffness_ratio(
     time_s: Any,
     rack_load_nm: Any,
@@ -129,6 +221,8 @@ def windowed_stiffness_ratio(
     window_s: float = DEFAULT_WINDOW_S,
     min_excitation_rad: float = DEFAULT_MIN_EXCITATION_RAD,
     sign_deadband_rad_s: float = DEFAULT_SIGN_DEADBAND_RAD_S,
+    stick_band_rad_s: float = DEFAULT_STICK_BAND_RAD_S,
+    prefilter_hz: float = DEFAULT_PREFILTER_HZ,
 ) -> FloatArray:
     """True stiffness ratio over a trailing window, the estimator's target (SPEC §3.5).
 
@@ -153,6 +247,13 @@ def windowed_stiffness_ratio(
         reported [rad], >= 0.
     sign_deadband_rad_s
         Dead band of the sign column [rad/s], >= 0; the estimator's default.
+    stick_band_rad_s
+        ``|ω_r|`` below which a sample adds no row (4.12s) [rad/s], >= 0; the
+        estimator's floor; 0 fits every sample.
+    prefilter_hz
+        Corner of the pre-filter of the rows [Hz], in [0, 100]; the
+        estimator's default; 0 leaves the rows unfiltered.  The sample time
+        is the median step of ``time_s``.
 
     Returns
     -------
@@ -167,31 +268,19 @@ def windowed_stiffness_ratio(
         Naming the argument: not 1-D, non-finite, wrong length, time not
         strictly increasing, ``K̄_r < 0``, or a scalar option out of range.
     """
-    t = finite_array("time_s", time_s, ndim=1)
+    t, steps, load, theta, omega, kbar = _signals(
+        time_s, rack_load_nm, theta_r_rad, omega_r_rad_s, kbar_nm_per_rad
+    )
     m = t.shape[0]
-    if m < 2:
-        raise ParameterError("time_s", f"need at least 2 samples, got {m}")
-    steps = np.diff(t)
-    if np.any(steps <= 0.0):
-        row = int(np.flatnonzero(steps <= 0.0)[0]) + 1
-        raise ParameterError("time_s", f"must be strictly increasing; entry {row} does not advance")
-    load = _same_length("rack_load_nm", rack_load_nm, m)
-    theta = _same_length("theta_r_rad", theta_r_rad, m)
-    omega = _same_length("omega_r_rad_s", omega_r_rad_s, m)
-    kbar_in = finite_array("kbar_nm_per_rad", kbar_nm_per_rad)
-    if kbar_in.ndim == 0:
-        kbar = np.full(m, float(kbar_in))
-    else:
-        kbar = _same_length("kbar_nm_per_rad", kbar_in, m)
-    if np.any(kbar < 0.0):
-        row = int(np.flatnonzero(kbar < 0.0)[0])
-        raise ParameterError("kbar_nm_per_rad", f"must be >= 0; entry {row} is {kbar[row]}")
     w_len = positive("window_s", window_s)
     min_rms = non_negative("min_excitation_rad", min_excitation_rad)
     deadband = non_negative("sign_deadband_rad_s", sign_deadband_rad_s)
+    stick = non_negative("stick_band_rad_s", stick_band_rad_s)
+    corner = in_range("prefilter_hz", prefilter_hz, 0.0, 100.0)
 
-    # regressors of the estimator without the inertia column, (4.12)
-    h = np.column_stack([omega, deadband_sign(omega, deadband), kbar * theta])
+    h, load, moving = truth_rows(
+        omega, theta, load, kbar, deadband, stick, corner, float(np.median(steps))
+    )
     scale = np.sqrt(np.mean(h * h, axis=0))
     scale = np.where(scale > 0.0, scale, 1.0)
     load_scale = float(np.sqrt(np.mean(load * load))) or 1.0
@@ -202,6 +291,7 @@ def windowed_stiffness_ratio(
     tol = 1e-9 * float(np.min(steps))
     start = np.searchsorted(t, t - w_len + tol, side="right")
     count = np.arange(1, m + 1) - start
+    rows = _window_sums(np.concatenate([[0.0], np.cumsum(moving.astype(np.float64))]), start)
     full = t - w_len + tol >= t[0]
 
     outer = (hs[:, :, None] * hs[:, None, :]).reshape(m, N_REGRESSORS * N_REGRESSORS)
@@ -214,7 +304,7 @@ def windowed_stiffness_ratio(
     theta_sq = _window_sums(np.concatenate([[0.0], np.cumsum(theta * theta)]), start)
     theta_rms = np.sqrt(np.maximum(theta_sq, 0.0) / count)
 
-    ok = full & (count >= N_REGRESSORS) & (theta_rms >= min_rms)
+    ok = full & (rows >= N_REGRESSORS) & (theta_rms >= min_rms)
     diag = np.diagonal(a_mat, axis1=1, axis2=2)
     ok &= np.all(diag > 0.0, axis=1)
     out = np.full(m, np.nan)

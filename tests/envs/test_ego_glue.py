@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from envs.ego import (
+    N_PREFILTER_TRUTH,
     RunningTruth,
     SbwEgo,
     _regression_sums,
@@ -16,7 +17,11 @@ from envs.ego import (
 )
 from envs.road_env import SbwRoadEnv
 from sbw_eval.stack import kernel as K
-from sbw_eval.stack.truth import DEFAULT_SIGN_DEADBAND_RAD_S, MAX_CONDITION
+from sbw_eval.stack.truth import (
+    DEFAULT_SIGN_DEADBAND_RAD_S,
+    DEFAULT_STICK_BAND_RAD_S,
+    MAX_CONDITION,
+)
 
 
 class _DequeTruth:
@@ -26,11 +31,13 @@ class _DequeTruth:
         self.window_steps, self.min_excitation = window_steps, min_excitation
         self.parts: deque = deque()
         self.a, self.c, self.theta2, self.count = np.zeros((3, 3)), np.zeros(3), 0.0, 0
+        self.pf, self.pole = np.zeros(N_PREFILTER_TRUTH), np.exp(-2.0 * np.pi * 5.0 * 1e-3)
 
     def add(self, out: np.ndarray) -> None:
         a, c = np.empty((3, 3)), np.empty(3)
         t2 = _regression_sums(out[:, K.O_RK_LOAD], out[:, K.O_RK_DYN], out[:, K.O_RK_OMEGA],
-                              out[:, K.O_KBAR], DEFAULT_SIGN_DEADBAND_RAD_S, a, c)  # fmt: skip
+                              out[:, K.O_KBAR], DEFAULT_SIGN_DEADBAND_RAD_S,
+                              DEFAULT_STICK_BAND_RAD_S, self.pole, self.pf, a, c)  # fmt: skip
         self.parts.append((a, c, t2, out.shape[0]))
         self.a += a
         self.c += c

@@ -52,12 +52,17 @@ def test_step_in_ratio():
         t, load(ratio, kbar, theta, omega), theta, omega, kbar, window_s=window
     )
     pre = (t >= window) & (t < 10.0)
-    post = t >= 10.0 + window
+    # the rows' pre-filter (two sections at 5 Hz, 32 ms each) remembers the old ratio
+    # for about 0.4 s beyond the window (its tail (1 + t/τ) e^(−t/τ) below 1e-4)
+    post = t >= 10.0 + window + 0.4
     np.testing.assert_allclose(out[pre], 1.0, rtol=0, atol=1e-6)
     np.testing.assert_allclose(out[post], 0.6, rtol=0, atol=1e-6)
-    mid = out[(t >= 10.0 - DT) & (t < 10.0 + window + DT)]
+    mid = out[(t >= 10.0 - DT) & (t < 10.0 + window + 0.4)]
     assert np.all(np.isfinite(mid))
-    assert np.all(np.diff(mid) <= 1e-9)  # monotone non-increasing through the change
+    # through the change the ratio moves between the two (not monotone: the pre-filter
+    # mixes the rows of the two ratios with weights that are not the window's alone)
+    assert np.all((mid >= 0.6 - 1e-3) & (mid <= 1.0 + 1e-6))
+    assert mid[0] == pytest.approx(1.0, abs=1e-6) and mid[-1] == pytest.approx(0.6, abs=1e-3)
 
 
 def test_tiny_amplitude_is_not_identifiable():
@@ -65,9 +70,16 @@ def test_tiny_amplitude_is_not_identifiable():
     kbar = MODEL.stiffness_nm_per_rad(35 / 3.6)
     out = windowed_stiffness_ratio(t, load(0.7, kbar, theta, omega), theta, omega, kbar)
     assert np.all(np.isnan(out))
-    # the same signal is identifiable once the threshold allows it
+    # the same signal is identifiable once the threshold allows it (and the stick
+    # band: the weave's rate, 0.0094 rad/s at most, is below its 0.01 rad/s)
     loose = windowed_stiffness_ratio(
-        t, load(0.7, kbar, theta, omega), theta, omega, kbar, min_excitation_rad=0.0
+        t,
+        load(0.7, kbar, theta, omega),
+        theta,
+        omega,
+        kbar,
+        min_excitation_rad=0.0,
+        stick_band_rad_s=0.0,
     )
     np.testing.assert_allclose(loose[t >= DEFAULT_WINDOW_S], 0.7, rtol=0, atol=1e-6)
 
@@ -180,3 +192,66 @@ def test_half_cycle_window_bad_input(field, kwargs):
     with pytest.raises(ParameterError) as info:
         half_cycle_window_s(**kwargs)
     assert info.value.field == field
+
+
+def test_a_stuck_rack_adds_no_row():
+    # The rack sticks for 0.3 s at each turning point of the weave; there its load is
+    # balanced by a static friction, here a load that has saturated (held at its value
+    # on arrival, the tyre at its limit).  The moving samples carry Δ = 0.7 exactly: the
+    # truth reads it; with the stuck samples counted it reads the saturation too.
+    t, theta, omega = weave(20.0, amplitude_rad=0.1)
+    kbar = MODEL.stiffness_nm_per_rad(35 / 3.6)
+    half = 0.5 / FREQ
+    since = np.mod(t - 0.25 / FREQ, half)
+    stuck = since < 0.3
+    omega = np.where(stuck, 0.0, omega)
+    y = load(0.7, kbar, theta, omega)
+    y = np.where(stuck, 0.9 * y, y)
+    out = windowed_stiffness_ratio(t, y, theta, omega, kbar, window_s=half_cycle_window_s(FREQ))
+    late = t >= 5.0
+    np.testing.assert_allclose(out[late], 0.7, rtol=0, atol=1e-6)
+    counted = windowed_stiffness_ratio(
+        t, y, theta, omega, kbar, window_s=half_cycle_window_s(FREQ), stick_band_rad_s=0.0
+    )
+    assert np.all(counted[late] < 0.7 - 0.01)
+
+
+def test_the_truth_is_the_ratio_in_the_load_models_band():
+    # A 55 Hz rack chatter (a rack loop that limit-cycles) on which the load answers
+    # with another ratio (0.2) than on the weave (0.7).  Through the estimator's 5 Hz
+    # pre-filter the truth is the weave's ratio; over the raw samples it mixes the two.
+    t, theta, omega = weave(20.0, amplitude_rad=0.1)
+    kbar = MODEL.stiffness_nm_per_rad(35 / 3.6)
+    w_c = 2 * np.pi * 55.0
+    theta_c = 0.02 * np.sin(w_c * t)
+    y = (
+        load(0.7, kbar, theta, omega)
+        + 0.2 * kbar * theta_c
+        + DAMPING * 0.02 * w_c * np.cos(w_c * t)
+    )
+    theta_all, omega_all = theta + theta_c, omega + 0.02 * w_c * np.cos(w_c * t)
+    y = y - FRICTION * deadband_sign(omega, DEFAULT_SIGN_DEADBAND_RAD_S)
+    y = y + FRICTION * deadband_sign(omega_all, DEFAULT_SIGN_DEADBAND_RAD_S)
+    window = half_cycle_window_s(FREQ)
+    banded = windowed_stiffness_ratio(t, y, theta_all, omega_all, kbar, window_s=window)
+    raw = windowed_stiffness_ratio(
+        t, y, theta_all, omega_all, kbar, window_s=window, prefilter_hz=0.0
+    )
+    late = t >= 5.0
+    np.testing.assert_allclose(banded[late], 0.7, rtol=0, atol=2e-3)
+    np.testing.assert_allclose(raw[late], (0.7 * 0.1**2 + 0.2 * 0.02**2) / (0.1**2 + 0.02**2),
+                               rtol=0, atol=2e-3)  # fmt: skip
+
+
+@pytest.mark.parametrize("value", [-1.0, 101.0, float("nan")])
+def test_bad_prefilter_corner_names_the_field(value):
+    t, theta, omega = weave(5.0)
+    with pytest.raises(ParameterError, match="prefilter_hz"):
+        windowed_stiffness_ratio(t, theta, theta, omega, 100.0, prefilter_hz=value)
+
+
+@pytest.mark.parametrize("value", [-0.1, float("nan")])
+def test_bad_stick_band_names_the_field(value):
+    t, theta, omega = weave(5.0)
+    with pytest.raises(ParameterError, match="stick_band_rad_s"):
+        windowed_stiffness_ratio(t, theta, theta, omega, 100.0, stick_band_rad_s=value)
