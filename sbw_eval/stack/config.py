@@ -290,6 +290,8 @@ class SbwConfig:
         c[L.C_EST_USE_INERTIA] = float(e.estimate_inertia)
         c[L.C_EST_DEADBAND] = e.sign_deadband_rad_s
         c[L.C_EST_STICK_BAND] = e.stick_band_rad_s
+        c[L.C_EST_STICK_QUANTA] = e.stick_band_quanta
+        c[L.C_EST_ALIGN] = float(e.align_lag)
         c[L.C_EST_SHARE_B], c[L.C_EST_SHARE_F] = e.rack_shares()
         c[L.C_EST_MIN_SPEED] = e.min_speed_mps
         c[L.C_EST_R] = e.measurement_variance_nm2

@@ -115,6 +115,15 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   ``Δ̂_k`` 9.5 % low (the sign's lag 5.7 %, the stuck rack 3.8 %, least
   squares of the logged signals over the last 10 s), where the load alone
   accounts for +1.2 %.  A zero row keeps the pre-filtered regression exact.
+  The band is the larger of ``stick_band_rad_s`` and ``stick_band_quanta``
+  quantum steps of the filtered velocity, ``(1 − γ_r) Δ_r / T_r`` of the rack
+  sensor in use (:func:`stick_band_of`; 0.052 rad/s for the whole vehicle's
+  0.02 deg at 1 ms): after the rack sticks, the filtered velocity decays
+  through that range for about 15 ms with the old sign.  Splitting the
+  estimate's error at a 1 Hz weave at 120 km/h (the estimator's own rows
+  logged, each error term's least-squares bias on ``Δ̂_k``): with the 0.01
+  floor alone, the rows where the truth rack is stuck but the filter still
+  reads motion cost −2.8 % on dry and −2.9 % of 0.58 on snow.
 * **Load dynamics.**  With a load model that carries the vehicle's dynamics
   (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel` ``dynamics``; the
   default car's calibration does) the stiffness column is ``K̄_r(v) θ_d`` with
@@ -205,18 +214,22 @@ order of what the truth's free fit puts there (``b_t`` −4.2 … +0.2 N·m·s/r
 missed).  Measured over the 240-run grid, cells within target:
 192 without the nuisance states, 212 with (1, 0.25), 211 with (4, 1)."""
 STICK_BAND_RAD_S = 0.01
-"""Default stick band of the regression (4.12s) [rad/s].  A rack that sticks at a turning
-point reads 0 on its filtered velocity within a few IIR lags (the sensed angle does not
-change, the filter output decays geometrically), so a band above 0 leaves the stuck samples
-out; 0.01 rad/s is the sign's lag after a reversal, ``γT/(1−γ) |θ̈_r|``, at a 1 Hz weave of
-0.05 rad (5.7 ms at γ = 0.85, 2 rad/s²), and a quarter of the whole-vehicle rack sensor's
-quantization noise on the filtered velocity (0.04 rad/s computed for 0.02 deg, 1 ms,
-γ = 0.85: ``Δ/T · √(1/6) · √((1−γ)/(1+γ))``), so
-that little of a sliding rack is lost.  Measured over the 240-run weave grid
-(docs/guide/whole-vehicle.md) before the tyre states (4.12t), cells within target: 166
-without the band; 185, 190, 192,
-188, 184, 175, 164, 138 at 0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.1, 0.2 rad/s.  A band
-that also grows with the rack's acceleration (``0.05 + 0.0057 |θ̈|``) met 168."""
+"""Default floor of the stick band (4.12s) [rad/s]: a rack slower than this is at rest (the
+truth's fit leaves such samples out too, :mod:`sbw_eval.stack.truth`)."""
+STICK_BAND_QUANTA = 1.0
+"""Default stick band in quantum steps of the filtered rack velocity (4.12s) [-].
+
+One step of the sensed rack angle by its resolution ``Δ_r`` moves the IIR velocity by
+``(1 − γ_r) Δ_r / T_r`` (``T_r`` the sensor's update period): 0.052 rad/s for the
+whole-vehicle sensor (0.02 deg, 1 ms, ``γ_r`` = 0.85).  Below one step the velocity is the
+tail of the last step's decay, which a rack that has just stuck shows for
+``T_r/(1 − γ_r)·ln(…)`` ≈ 15 ms at a reversal (the sensed angle stops changing, the filter
+output decays geometrically): such a sample cannot tell a slow slide from a stuck rack,
+whose friction is anywhere in ``[−F_r, F_r]``.  Measured over the 240-run weave grid
+(docs/guide/whole-vehicle.md, truth on the moving samples), cells within target: 218 with the
+0.01 rad/s floor alone; 229, 230, 230, 230 at fixed bands of 0.03, 0.05, 0.08, 0.1 rad/s
+(estimator and truth alike); at 0.08 and 0.1 rad/s snow at 20 km/h and 0.15 Hz reads +3.4 and
++4.2 % (too little of the slow weave is left)."""
 BAND_LIMIT_HZ = 2.0
 """Default ``f_max`` of the band gate (U.7) [Hz]: above the 0.1-1.2 Hz weaves the load model
 is used on (a 1.2 Hz weave reads at most 1.3 Hz on the measure), below the 3-5 Hz that a
@@ -255,12 +268,22 @@ class EstimatorParams:
     sign_deadband_rad_s
         ``|θ̇̂_r|`` at or below which the sign column is 0 [rad/s], >= 0.
     stick_band_rad_s
-        ``|θ̇̂_r|`` below which a sample is left out of the regression (its
-        ``H`` and ``Y`` are 0 before the pre-filter) [rad/s], >= 0; 0 keeps
-        every sample.  There the rack may be stuck, with a friction torque
+        Floor of the stick band: ``|θ̇̂_r|`` below which a sample is left out
+        of the regression (its ``H`` and ``Y`` are 0 before the pre-filter)
+        [rad/s], >= 0.  There the rack may be stuck, with a friction torque
         anywhere in ``[−F_r, F_r]`` that the sample cannot tell from the
         load, and the filtered velocity's sign lags the rack's (4.12s).
         Default :data:`STICK_BAND_RAD_S`.
+    stick_band_quanta
+        The stick band in quantum steps of the filtered rack velocity,
+        ``(1 − γ_r) Δ_r / T_r`` of the rack sensor in use [-], >= 0; the band
+        is the larger of this and the floor (:meth:`stick_band`); 0 leaves
+        the floor alone.  Default :data:`STICK_BAND_QUANTA`.
+    align_lag
+        Whether ``Y``'s rack torque and the stiffness column's angle are
+        delayed by the rack velocity's IIR lag before the regression
+        (:func:`align_step`, (4.12l)), so that every column carries the same
+        delay.  Default on.
     min_speed_mps
         Speed below which the measurement update is skipped [m/s]; 10 km/h.
     sample_time_s
@@ -315,6 +338,8 @@ class EstimatorParams:
     estimate_inertia: bool = False
     sign_deadband_rad_s: float = 1e-3
     stick_band_rad_s: float = STICK_BAND_RAD_S
+    stick_band_quanta: float = STICK_BAND_QUANTA
+    align_lag: bool = True
     min_speed_mps: float = 10.0 / 3.6
     sample_time_s: float = TABLE1_SAMPLE_TIME_S
     prefilter_hz: float = 5.0
@@ -349,6 +374,9 @@ class EstimatorParams:
             )
         non_negative("sign_deadband_rad_s", self.sign_deadband_rad_s)
         non_negative("stick_band_rad_s", self.stick_band_rad_s)
+        non_negative("stick_band_quanta", self.stick_band_quanta)
+        if not isinstance(self.align_lag, bool):
+            raise ParameterError("align_lag", f"must be True or False, got {self.align_lag!r}")
         non_negative("min_speed_mps", self.min_speed_mps)
         in_range("sample_time_s", self.sample_time_s, 0.0, 1.0, low_open=True)
         in_range("prefilter_hz", self.prefilter_hz, 0.0, 100.0)
@@ -365,6 +393,36 @@ class EstimatorParams:
             )
         for k, value in enumerate(self.tyre_load_variance):
             non_negative(f"tyre_load_variance[{k}]", value)
+
+    def stick_band(
+        self, *, iir_gamma: float, resolution_rad: float, update_period_s: float
+    ) -> float:
+        """The stick band (4.12s) for a rack sensor [rad/s].
+
+        Parameters
+        ----------
+        iir_gamma
+            IIR coefficient ``γ_r`` of the rack velocity [-], in [0, 1).
+        resolution_rad
+            Resolution ``Δ_r`` of the sensed rack angle [rad], >= 0.
+        update_period_s
+            Time between the sensor's updates ``T_r`` [s], > 0.
+
+        Returns
+        -------
+        float
+            ``max(stick_band_rad_s, stick_band_quanta (1 − γ_r) Δ_r / T_r)``
+            (:func:`stick_band_of`).
+        """
+        in_range("iir_gamma", iir_gamma, 0.0, 1.0, high_open=True)
+        non_negative("resolution_rad", resolution_rad)
+        positive("update_period_s", update_period_s)
+        return float(
+            stick_band_of(
+                self.stick_band_rad_s, self.stick_band_quanta, iir_gamma, resolution_rad,
+                update_period_s,
+            )
+        )  # fmt: skip
 
     def excitation_pole(self) -> float:
         """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
@@ -684,6 +742,106 @@ def regression(
 
 
 @njit
+def stick_band_of(
+    floor_rad_s: float, quanta: float, iir_gamma: float, resolution_rad: float,
+    update_period_s: float,
+) -> float:  # fmt: skip
+    """The stick band (4.12s) for a rack sensor [rad/s].
+
+    Parameters
+    ----------
+    floor_rad_s
+        Smallest band [rad/s] (``stick_band_rad_s``).
+    quanta
+        Band in quantum steps of the filtered velocity [-] (``stick_band_quanta``).
+    iir_gamma
+        IIR coefficient ``γ_r`` of the rack velocity [-].
+    resolution_rad
+        Resolution ``Δ_r`` of the sensed rack angle [rad].
+    update_period_s
+        Time between the sensor's updates ``T_r`` [s], > 0.
+
+    Returns
+    -------
+    float
+        ``max(floor, quanta (1 − γ_r) Δ_r / T_r)`` [rad/s].
+
+    Notes
+    -----
+    One step of the sensed angle by ``Δ_r`` enters the finite difference as
+    ``Δ_r / T_r`` and the IIR velocity ``ω̂ ← γ_r ω̂ + (1 − γ_r) FD`` as
+    ``(1 − γ_r) Δ_r / T_r``; a filtered velocity below that is the decay of
+    the last step, which a rack that has just stuck shows as well as one
+    that slides slowly (4.12s).
+    """
+    return max(
+        floor_rad_s, quanta * (1.0 - iir_gamma) * resolution_rad / update_period_s
+    )  # (4.12s)
+
+
+@njit
+def align_pole(iir_gamma: float, update_period_s: float, sample_time_s: float) -> float:
+    """Per-sample pole of the lag alignment (4.12l) for a rack sensor [-].
+
+    Parameters
+    ----------
+    iir_gamma
+        IIR coefficient ``γ_r`` of the rack velocity [-], in [0, 1).
+    update_period_s
+        Time between the rack sensor's updates ``T_r`` [s], > 0.
+    sample_time_s
+        The estimator's sample time ``T`` [s], > 0.
+
+    Returns
+    -------
+    float
+        ``a = τ / (τ + T)`` with the IIR's group delay ``τ = T_r γ_r / (1 − γ_r)``:
+        a first-order low pass at every sample whose delay ``a T / (1 − a)`` is
+        ``τ``; ``γ_r`` itself for a sensor updated at every sample.
+    """
+    tau = update_period_s * iir_gamma / (1.0 - iir_gamma)
+    return tau / (tau + sample_time_s)
+
+
+@njit
+def align_step(
+    state: FloatArray, rack_torque: float, theta: float, pole: float
+) -> tuple[float, float]:
+    """Delay the rack torque and the stiffness column's angle as the velocity is (4.12l).
+
+    Parameters
+    ----------
+    state
+        ``(2,)`` low-pass outputs (torque [N·m], angle [rad]), advanced in place.
+    rack_torque
+        Rack torque ``G_r T_m,r`` [N·m].
+    theta
+        The stiffness column's rack steer ``θ_d`` [rad].
+    pole
+        :func:`align_pole`; 0 passes both through.
+
+    Returns
+    -------
+    tuple of float
+        The aligned torque [N·m] and angle [rad].
+
+    Notes
+    -----
+    The damping and sign columns use the IIR velocity, which lags the rack by
+    the filter's group delay ``τ``; the torque and the angle do not.  On a
+    weave of angular frequency ``ω`` the lag reads a damping ``b`` as
+    ``b (ω − τ θ̈)`` and puts ``b τ ω²`` into the stiffness column, ``Δ̂_k``
+    low by ``b τ ω² / K̄_r``: −3.4 % on snow at 20 km/h and 1 Hz.  The same
+    first-order lag on ``Y``'s torque and on ``θ_d`` (the velocity's and the
+    acceleration's terms of ``Y`` are lagged already) gives every column one
+    delay, and a static regression on equally delayed signals is exact.
+    """
+    state[0] = pole * state[0] + (1.0 - pole) * rack_torque
+    state[1] = pole * state[1] + (1.0 - pole) * theta
+    return state[0], state[1]
+
+
+@njit
 def regression_into(
     h: FloatArray,
     rack_torque: float,
@@ -990,6 +1148,22 @@ def regression_rows(
 
 
 @njit
+def align_series(
+    rack_torque: FloatArray, theta: FloatArray, pole: float
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`align_step` over many samples, started on the first (4.12l)."""
+    m = rack_torque.shape[0]
+    torque_a = np.empty(m)
+    theta_a = np.empty(m)
+    if m == 0:
+        return torque_a, theta_a
+    state = np.array([rack_torque[0], theta[0]])
+    for k in range(m):
+        torque_a[k], theta_a[k] = align_step(state, rack_torque[k], theta[k], pole)
+    return torque_a, theta_a
+
+
+@njit
 def prefilter_rows(hs: FloatArray, ys: FloatArray, pole: float) -> tuple[FloatArray, FloatArray]:
     """:func:`prefilter_into` over many samples from rest: filtered copies of ``H``, ``Y``."""
     m = ys.shape[0]
@@ -1011,6 +1185,9 @@ class RoadEstimator:
     load_model
         Nominal lateral load model ``K̄_r(v)``; the (uncalibrated) model of
         the default :class:`sbw_eval.stack.vehicle.VehicleParams` if omitted.
+    sensor
+        The rack angle sensor whose IIR velocity :meth:`update` is given;
+        its ``sample_time_s`` is the time between its updates.
 
     Notes
     -----
@@ -1018,14 +1195,23 @@ class RoadEstimator:
     (:func:`prefilter_into`, at every sample), sets ``kf.H`` to it, then calls
     ``kf.update(Y)``, projects the state onto its physical range
     (:func:`project_into`) and calls ``kf.predict()`` (``F = I``,
-    ``Q = R_1``), which is (4.14) in the dissertation's order.
+    ``Q = R_1``), which is (4.14) in the dissertation's order.  With a
+    ``sensor`` (the rack angle's: resolution, update period, IIR ``γ``) the
+    stick band is :meth:`EstimatorParams.stick_band` and the lag alignment
+    (4.12l) runs; without one the band is ``params.stick_band_rad_s`` and
+    the signals are used as given.
     """
 
     def __init__(
-        self, params: EstimatorParams | None = None, load_model: LateralLoadModel | None = None
+        self,
+        params: EstimatorParams | None = None,
+        load_model: LateralLoadModel | None = None,
+        *,
+        sensor: SensorParams | None = None,
     ) -> None:
         self.params = EstimatorParams() if params is None else params
         self.load_model = LateralLoadModel.from_vehicle() if load_model is None else load_model
+        self.sensor = sensor
         from filterpy.kalman import KalmanFilter  # only the reference loop needs filterpy
 
         self.kf = KalmanFilter(dim_x=N_STATE, dim_z=1)
@@ -1049,6 +1235,20 @@ class RoadEstimator:
         self._dyn_state = np.zeros(N_DYNAMICS_STATE)
         self._exc_pole = p.excitation_pole()
         self._band_left = 0.0  # samples the band gate still holds (U.8)
+        sen = self.sensor
+        if sen is None:
+            self._stick, self._align_pole = p.stick_band_rad_s, 0.0
+        else:
+            self._stick = p.stick_band(
+                iir_gamma=sen.iir_gamma, resolution_rad=sen.resolution_rad,
+                update_period_s=sen.sample_time_s,
+            )  # fmt: skip
+            self._align_pole = (
+                align_pole(sen.iir_gamma, sen.sample_time_s, p.sample_time_s)
+                if p.align_lag
+                else 0.0
+            )
+        self._align: FloatArray | None = None  # (4.12l) starts on the first sample
 
     @property
     def state(self) -> FloatArray:
@@ -1121,9 +1321,12 @@ class RoadEstimator:
         mean, var, excitation = excitation_step(self._exc[0], self._exc[1], theta, self._exc_pole)
         self._exc = (mean, var)
         fast = speed >= p.min_speed_mps
+        if self._align is None:
+            self._align = np.array([torque, theta_d])
+        torque_a, theta_a = align_step(self._align, torque, theta_d, self._align_pole)  # (4.12l)
         h, y = regression(
-            torque,
-            theta_d,
+            torque_a,
+            theta_a,
             omega,
             accel,
             kbar,
@@ -1131,7 +1334,7 @@ class RoadEstimator:
             p.estimate_inertia,
             p.sign_deadband_rad_s,
             tyre_damping_at(speed, self._tyre[0], self._tyre[1], self._tyre[0].shape[0]),
-            p.stick_band_rad_s,
+            self._stick,
         )
         y = prefilter_into(h, y, self._prefilter, self._pole)  # runs at every sample
         self._band_left = band_step(
@@ -1279,7 +1482,9 @@ def estimate_offline(
     load_model
         Nominal lateral load model; the default vehicle if omitted.
     sensor
-        Supplies the IIR coefficient ``γ``; :class:`SensorParams` defaults.
+        Supplies the IIR coefficient ``γ`` and, with the log's sample step,
+        the stick band's quantum (:meth:`EstimatorParams.stick_band`, its
+        resolution the logged angle's); :class:`SensorParams` defaults.
     engine
         ``"filterpy"``: the reference :class:`RoadEstimator`;
         ``"numba"``: the compiled :func:`kalman_batch` (same numbers to
@@ -1319,6 +1524,7 @@ def estimate_offline(
     p = replace(base, sample_time_s=in_range("time_s", dt, 0.0, 1.0, low_open=True))
     model = LateralLoadModel.from_vehicle() if load_model is None else load_model
     sens = SensorParams() if sensor is None else sensor
+    sens = replace(sens, sample_time_s=dt)  # the log's step: the sensor's update period
     angle = cols["rack_angle_rad"]
     torque = cols["rack_torque_nm"]
     speed = cols["speed_mps"]
@@ -1326,9 +1532,11 @@ def estimate_offline(
     excitation = excitation_series(angle, p.excitation_pole())
     signals = (torque, angle, omega, accel, speed)
     if engine == "filterpy":
-        states, ratio_std, kbar, innov, updated = _offline_filterpy(p, model, *signals)
+        states, ratio_std, kbar, innov, updated = _offline_filterpy(p, model, sens, *signals)
     else:
-        states, ratio_std, kbar, innov, updated = _offline_numba(p, model, excitation, *signals)
+        states, ratio_std, kbar, innov, updated = _offline_numba(
+            p, model, sens, excitation, *signals
+        )
     b_r, f_r, b_t, f_t = p.split_sums(states[:, I_DAMPING], states[:, I_FRICTION])  # (4.12t)
     return pd.DataFrame(
         {
@@ -1356,6 +1564,7 @@ def estimate_offline(
 def _offline_filterpy(
     p: EstimatorParams,
     model: LateralLoadModel,
+    sensor: SensorParams,
     torque: np.ndarray,
     angle: np.ndarray,
     omega: np.ndarray,
@@ -1368,7 +1577,7 @@ def _offline_filterpy(
     innovation and the updated flag per sample.
     """
     m = torque.shape[0]
-    est = RoadEstimator(p, model)
+    est = RoadEstimator(p, model, sensor=sensor)
     states = np.empty((m, N_STATE))
     ratio_std = np.empty(m)
     kbar = np.empty(m)
@@ -1387,6 +1596,7 @@ def _offline_filterpy(
 def _offline_numba(
     p: EstimatorParams,
     model: LateralLoadModel,
+    sensor: SensorParams,
     excitation: np.ndarray,
     torque: np.ndarray,
     angle: np.ndarray,
@@ -1399,9 +1609,17 @@ def _offline_numba(
     Returns what :func:`_offline_filterpy` does, equal to round-off.
     """
     theta_d = dynamic_steer_series(angle, speed, model.dynamics_array(), p.sample_time_s)
+    pole = (
+        align_pole(sensor.iir_gamma, sensor.sample_time_s, p.sample_time_s) if p.align_lag else 0.0
+    )
+    torque_a, theta_a = align_series(torque, theta_d, pole)  # (4.12l)
+    band = p.stick_band(
+        iir_gamma=sensor.iir_gamma, resolution_rad=sensor.resolution_rad,
+        update_period_s=sensor.sample_time_s,
+    )  # fmt: skip
     hs, ys, updated, kbar = regression_rows(
-        torque,
-        theta_d,
+        torque_a,
+        theta_a,
         omega,
         accel,
         speed,
@@ -1411,7 +1629,7 @@ def _offline_numba(
         p.initial_inertia_kgm2,
         p.estimate_inertia,
         p.sign_deadband_rad_s,
-        p.stick_band_rad_s,
+        band,
         p.min_speed_mps,
         *model.tyre_damping_table(),
     )

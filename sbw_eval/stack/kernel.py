@@ -95,6 +95,8 @@ from sbw_eval.stack.controllers.plugin import (
 )
 from sbw_eval.stack.estimator import (
     N_PREFILTER,
+    align_pole,
+    align_step,
     band_step,
     excitation_step,
     kalman_step_decoupled,
@@ -103,6 +105,7 @@ from sbw_eval.stack.estimator import (
     project_into,
     rack_part_jit,
     regression_into,
+    stick_band_of,
 )
 from sbw_eval.stack.jit import (
     NO_NRT,
@@ -367,6 +370,8 @@ def init_state(
             st[K_X + j] = c[C_X0 + j]
             st[K_P + 5 * j] = c[C_P0 + j]
         st[K_EXC_MEAN] = st[K_RK_SEN_PREV]  # the gate starts at rest (variance 0)
+        st[K_ALIGN] = st[K_TMR_PREV]  # the lag alignment starts at rest (4.12l)
+        st[K_ALIGN + 1] = st[K_RK_SEN_PREV]
         ld = c[C_LD : C_LD + N_DYNAMICS]
         if ld[0] > 0.0:  # the load dynamics start in their steady state
             dynamics_steady_state(
@@ -692,6 +697,7 @@ def run_scenario(
     pf_state = st[K_PF : K_PF + N_PREFILTER]
     ld = c[C_LD : C_LD + N_DYNAMICS]
     ld_est = st[K_LD_EST : K_LD_EST + N_DYNAMICS_STATE]
+    align = st[K_ALIGN : K_ALIGN + 2]
     ld_true = st[K_LD_TRUE : K_LD_TRUE + N_DYNAMICS_STATE]
     a = st[K_WS_A : K_WS_A + N_STIFF]
     b = st[K_WS_B : K_WS_B + N_DAMP]
@@ -752,6 +758,10 @@ def run_scenario(
     effd_now = effd[s, ph : ph + n_g]
     rk_period, rk_delta = rack_sensor_now(c, rk_on)
     inv_rk_delta = 1.0 / rk_delta
+    stick = stick_band_of(
+        c[C_EST_STICK_BAND], c[C_EST_STICK_QUANTA], rk_gamma, rk_delta, rk_period * t_s
+    )  # (4.12s) of the rack sensor in use
+    a_pole = align_pole(rk_gamma, rk_period * t_s, t_s) if c[C_EST_ALIGN] > 0.5 else 0.0
     # unpack the scalar state
     theta, omega = st[K_THETA], st[K_OMEGA]
     rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
@@ -797,6 +807,11 @@ def run_scenario(
             rk_on = True
             rk_period, rk_delta = rack_sensor_now(c, True)
             inv_rk_delta = 1.0 / rk_delta
+            stick = stick_band_of(
+                c[C_EST_STICK_BAND], c[C_EST_STICK_QUANTA], rk_gamma, rk_delta, rk_period * t_s
+            )  # (4.12s)
+            if c[C_EST_ALIGN] > 0.5:
+                a_pole = align_pole(rk_gamma, rk_period * t_s, t_s)
         # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
         sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
             sense_step(
@@ -819,9 +834,10 @@ def run_scenario(
         # Y and H pre-filtered alike at every sample; the stiffness column on the
         # load dynamics' rack steer
         theta_d = dynamic_steer_step(ld_est, rk_sen, speed, ld, t_s)
+        t_mr_a, theta_a = align_step(align, t_mr_prev, theta_d, a_pole)  # (4.12l)
         y = regression_into(
-            h_row, t_mr_prev, theta_d, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
-            use_inertia, c[C_EST_DEADBAND], b_tyre, c[C_EST_STICK_BAND],
+            h_row, t_mr_a, theta_a, rk_iir, rk_accel, kbar, c[C_EST_INERTIA],
+            use_inertia, c[C_EST_DEADBAND], b_tyre, stick,
         )  # fmt: skip
         y = prefilter_into(h_row, y, pf_state, pf_pole)
         exc_mean, exc_var, excitation = excitation_step(exc_mean, exc_var, rk_sen, exc_pole)

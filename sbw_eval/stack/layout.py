@@ -169,7 +169,9 @@ CFG = Layout(
         _one("C_EST_INERTIA", "kg·m²", "estimator's initial M̂_r"),
         _one("C_EST_USE_INERTIA", doc="1 if the estimator estimates M_r"),
         _one("C_EST_DEADBAND", "rad/s", "sign dead band of the regression"),
-        _one("C_EST_STICK_BAND", "rad/s", "rack rate below which a sample is left out (4.12s)"),
+        _one("C_EST_STICK_BAND", "rad/s", "floor of the stick band (4.12s)"),
+        _one("C_EST_STICK_QUANTA", doc="stick band in quantum steps of the rack velocity (4.12s)"),
+        _one("C_EST_ALIGN", doc="1 if Y's torque and θ_d get the velocity's lag (4.12l)"),
         _one("C_EST_SHARE_B", doc="rack's share of the damping sum b_r + b_t (4.12t)"),
         _one("C_EST_SHARE_F", doc="rack's share of the friction sum F_r + F_t (4.12t)"),
         _one("C_EST_MIN_SPEED", "m/s", "speed below which the estimator only predicts"),
@@ -389,6 +391,7 @@ STATE = Layout(
         _one("K_BAND_LEFT", "samples", "samples the band gate still holds (U.8)"),
         Column("K_LD_EST", N_DYNAMICS_STATE, doc="estimator's load dynamics on the sensed rack"),
         Column("K_LD_TRUE", N_DYNAMICS_STATE, doc="the same dynamics on the true rack (truth)"),
+        Column("K_ALIGN", 2, doc="estimator's lag alignment: rack torque [N·m], θ_d [rad] (4.12l)"),
     ),
 )
 
@@ -413,6 +416,8 @@ C_EST_INERTIA = CFG["C_EST_INERTIA"]
 C_EST_USE_INERTIA = CFG["C_EST_USE_INERTIA"]
 C_EST_DEADBAND = CFG["C_EST_DEADBAND"]
 C_EST_STICK_BAND = CFG["C_EST_STICK_BAND"]
+C_EST_STICK_QUANTA = CFG["C_EST_STICK_QUANTA"]
+C_EST_ALIGN = CFG["C_EST_ALIGN"]
 C_EST_SHARE_B = CFG["C_EST_SHARE_B"]
 C_EST_SHARE_F = CFG["C_EST_SHARE_F"]
 C_EST_MIN_SPEED = CFG["C_EST_MIN_SPEED"]
@@ -602,6 +607,7 @@ K_UPD_PEAK = STATE["K_UPD_PEAK"]
 K_BAND_LEFT = STATE["K_BAND_LEFT"]
 K_LD_EST = STATE["K_LD_EST"]
 K_LD_TRUE = STATE["K_LD_TRUE"]
+K_ALIGN = STATE["K_ALIGN"]
 N_CFG = CFG.size
 N_IN = IN.size
 N_OUT = OUT.size

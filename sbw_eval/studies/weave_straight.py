@@ -135,7 +135,12 @@ def run_weave_straight(
     if not gate:
         cfg = replace(
             cfg,
-            estimator=replace(cfg.estimator, excitation_threshold_rad=0.0, stick_band_rad_s=0.0),
+            estimator=replace(
+                cfg.estimator,
+                excitation_threshold_rad=0.0,
+                stick_band_rad_s=0.0,
+                stick_band_quanta=0.0,
+            ),
         )
     df = simulate(
         cfg, SbwInputs(duration_s=w + s, target_angle_rad=target, speed_mps=v,

@@ -12,6 +12,9 @@ from sbw_eval.stack.estimator import (
     TABLE1_SAMPLE_TIME_S,
     EstimatorParams,
     RoadEstimator,
+    align_pole,
+    align_series,
+    align_step,
     band_series,
     band_step,
     estimate_offline,
@@ -22,6 +25,7 @@ from sbw_eval.stack.estimator import (
     rack_signals,
     regression,
     regression_rows,
+    stick_band_of,
 )
 from sbw_eval.stack.lateral_load import LateralLoadModel, dynamic_steer_series
 from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
@@ -281,6 +285,86 @@ def test_stick_band_removes_the_turning_point_bias():
 
     assert ratio(0.05) == pytest.approx(0.8, rel=1e-9)
     assert ratio(0.0) < 0.8 * 0.97  # the stuck rack's friction reads as a softer road
+
+
+def test_stick_band_is_one_quantum_step_of_the_filtered_velocity():
+    # one step of 0.02 deg moves the IIR velocity (γ = 0.85, 1 ms) by 0.15 · Δ/T (4.12s)
+    quantum = 0.15 * np.deg2rad(0.02) / 1e-3
+    assert stick_band_of(0.01, 1.0, 0.85, np.deg2rad(0.02), 1e-3) == pytest.approx(quantum)
+    assert quantum == pytest.approx(0.05236, abs=1e-5)
+    p = EstimatorParams()
+    band = p.stick_band(iir_gamma=0.85, resolution_rad=np.deg2rad(0.02), update_period_s=1e-3)
+    assert band == pytest.approx(quantum)
+    # a slower sensor updates less often: the step is spread over its period
+    assert p.stick_band(
+        iir_gamma=0.85, resolution_rad=np.deg2rad(0.02), update_period_s=4e-3
+    ) == pytest.approx(0.01309, abs=1e-5)  # fmt: skip
+    # the floor holds for a fine sensor; quanta 0 leaves the floor alone
+    assert p.stick_band(iir_gamma=0.85, resolution_rad=1e-6, update_period_s=1e-3) == 0.01
+    off = replace(p, stick_band_quanta=0.0)
+    assert off.stick_band(iir_gamma=0.5, resolution_rad=1.0, update_period_s=1e-3) == 0.01
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("stick_band_quanta", -1.0), ("stick_band_quanta", float("nan")), ("align_lag", 1)],
+)
+def test_bad_stick_band_and_alignment_options_name_the_field(field, value):
+    with pytest.raises(ParameterError, match=field):
+        EstimatorParams(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"iir_gamma": 1.0, "resolution_rad": 1e-3, "update_period_s": 1e-3}, "iir_gamma"),
+        ({"iir_gamma": 0.8, "resolution_rad": -1e-3, "update_period_s": 1e-3}, "resolution_rad"),
+        ({"iir_gamma": 0.8, "resolution_rad": 1e-3, "update_period_s": 0.0}, "update_period_s"),
+    ],
+)
+def test_stick_band_rejects_a_bad_sensor(kwargs, field):
+    with pytest.raises(ParameterError, match=field):
+        EstimatorParams().stick_band(**kwargs)
+
+
+def test_align_pole_matches_the_velocity_filters_group_delay():
+    assert align_pole(0.85, 1e-3, 1e-3) == pytest.approx(0.85)  # a sensor at every sample
+    a = align_pole(0.85, 4e-3, 1e-3)  # every 4th sample: τ = 4 T γ/(1 − γ)
+    assert a * 1e-3 / (1 - a) == pytest.approx(4e-3 * 0.85 / 0.15)
+    state = np.array([1.0, 2.0])
+    assert align_step(state, 5.0, 7.0, 0.0) == (5.0, 7.0)  # pole 0 passes through
+    torque, theta = align_series(np.array([3.0, 3.0]), np.array([0.1, 0.1]), 0.9)
+    np.testing.assert_allclose(torque, 3.0)  # started on the first sample: at rest
+    np.testing.assert_allclose(theta, 0.1)
+
+
+def test_lag_alignment_removes_the_velocity_lag_from_the_stiffness():
+    # Y = b ω + Δ K̄ θ exactly on a 1 Hz weave; the damping column is the IIR velocity
+    # (γ = 0.85), which lags by τ = γT/(1 − γ): fitted against the unlagged Y and θ the
+    # ratio reads low by about b τ ω²/K̄; with Y and θ lagged alike (4.12l) it is exact
+    # to the IIR's departure from a pure delay.
+    dt, f, k_bar, b, ratio = 1e-3, 1.0, 40.0, 2.0, 0.7
+    t = np.arange(0.0, 8.0, dt)
+    w0 = 2 * np.pi * f
+    theta = 0.05 * np.sin(w0 * t)
+    omega = 0.05 * w0 * np.cos(w0 * t)
+    y = b * omega + ratio * k_bar * theta
+    omega_iir = np.empty_like(omega)
+    acc = 0.0
+    for k in range(t.size):
+        acc = iir_lowpass(acc, omega[k], 0.85)  # (5.3)
+        omega_iir[k] = acc
+    late = t > 2.0
+
+    def fit(yy: np.ndarray, th: np.ndarray) -> float:
+        h = np.column_stack([omega_iir, k_bar * th])[late]
+        return float(np.linalg.lstsq(h, yy[late], rcond=None)[0][1])
+
+    tau = 0.85 * dt / 0.15
+    plain = fit(y, theta)
+    assert plain - ratio == pytest.approx(-b * tau * w0**2 / k_bar, rel=0.1)
+    y_a, th_a = align_series(y, theta, align_pole(0.85, dt, dt))
+    assert abs(fit(y_a, th_a) - ratio) < 0.05 * abs(plain - ratio)
 
 
 def test_rack_signals_compose_sensor_functions():
@@ -609,9 +693,9 @@ def test_prefilter_keeps_an_exact_linear_regression_exact():
 def test_rack_chatter_no_longer_biases_the_closed_loop_estimate():
     """Rack-force feel, dry, 80 km/h weave: the chatter bias is gone.
 
-    With the former measurement path (no pre-filter, wide b/F priors, ε = 0.05 rad/s)
-    the chattering rack made the estimate read low by more than 12 %; with the
-    defaults it is within 5 % (mean over 8–20 s).
+    With the former measurement path (no pre-filter, wide b/F priors, ε = 0.05 rad/s,
+    no stick band, no lag alignment) the chattering rack makes the estimate read low by
+    0.26 (computed); with the defaults it is within 0.05 (mean over 8–20 s).
     """
     from sbw_eval.stack.simulate import simulate
     from sbw_eval.studies.road_estimate import study_config, weave_inputs
@@ -620,7 +704,12 @@ def test_rack_chatter_no_longer_biases_the_closed_loop_estimate():
     old = replace(
         new,
         estimator=replace(
-            new.estimator, prefilter_hz=0.0, initial_variance=(1e-4, 1e-2, 0.25, 0.04)
+            new.estimator,
+            prefilter_hz=0.0,
+            initial_variance=(1e-4, 1e-2, 0.25, 0.04),
+            stick_band_rad_s=0.0,
+            stick_band_quanta=0.0,
+            align_lag=False,
         ),
         smc=replace(new.smc, friction_velocity_rad_s=0.05),
     )

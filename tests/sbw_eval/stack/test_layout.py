@@ -33,7 +33,7 @@ def test_the_sizes_and_names_the_kernel_uses_are_the_declarations() -> None:
     for layout in LAYOUTS:  # numba reads these as plain int globals of the kernel's module
         for key, index in layout.index.items():
             assert type(getattr(K, key)) is int and getattr(K, key) == index, key
-    assert L.STATE.columns[-1].key == "K_LD_TRUE"
+    assert L.STATE.columns[-1].key == "K_ALIGN"
     assert K.K_LAST + K.N_OUT == K.K_HW_AGE and K.K_WS_SIG + N_SIG == K.K_EXC_MEAN
 
 
