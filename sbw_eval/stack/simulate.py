@@ -50,6 +50,7 @@ from sbw_eval.stack.lateral_load import (
     dynamic_steer_step,
     lateral_stiffness,
 )
+from sbw_eval.stack.sensors import SensorParams
 from sbw_eval.stack.steering_model import (
     LOW_SPEED_KPH,
     N_DAMP,
@@ -368,7 +369,11 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     grid, a_full, b_full, scalars = model_arrays(table)
     f_sen, limit, k0 = scalars
     lm = config.lateral_load()
-    est = RoadEstimator(config.estimator, lm)
+    rk = config.rack  # the nominal rack sensor: its stick band and lag alignment (4.12s, l)
+    rack_sensor = SensorParams(
+        resolution_rad=rk.resolution_rad, sample_time_s=t_s, iir_gamma=rk.iir_gamma
+    )
+    est = RoadEstimator(config.estimator, lm, sensor=rack_sensor)
     base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
     rho, gamma, m33a, m35, reduced = _reference_update(config, base, (1.0, 1.0, 1.0))
     kernel = K.kernel_for(ctrl)
