@@ -63,15 +63,15 @@ DEFAULT_SPRING = VirtualSpringParams(dead_zone_rad=np.deg2rad(1.0))
 TYRE_DAMPING_SPEEDS_KPH = (15.0, 20.0, 28.0, 35.0, 42.0, 50.0, 65.0, 80.0, 95.0, 110.0, 130.0)
 """Speeds of the default car's tyre-damping table [km/h] (it changes sign near 60 km/h)."""
 TYRE_DAMPING_NMS_PER_RAD = (
-    -0.0534, -0.1442, -0.1734, -0.1218, -0.0851, -0.0603, -0.0506, -0.0746, -0.1107, -0.1429,
-    -0.1720,
+    -0.0534, -0.1439, -0.1734, -0.1217, -0.0851, -0.0603, -0.0506, -0.0746, -0.1106, -0.1427,
+    -0.1724,
 )  # fmt: skip
 """Nominal tyre damping of the default car at :data:`TYRE_DAMPING_SPEEDS_KPH`
 [N·m·s/rad] (:func:`sbw_eval.studies.calibration.calibrate_tyre_damping`)."""
 DRY_CALIBRATED = LateralLoadModel(
     a1_m2=7.84,
-    a2_s2=0.00836289,
-    a3_kgm2=0.503079,
+    a2_s2=0.00800157,
+    a3_kgm2=0.502772,
     tyre_damping_speeds_mps=tuple(v / 3.6 for v in TYRE_DAMPING_SPEEDS_KPH),
     tyre_damping_nms_per_rad=TYRE_DAMPING_NMS_PER_RAD,
     dynamics=VehicleParams(),

@@ -343,6 +343,16 @@ def _reference_paid_update(
     return tank_after_update(tank, rho_arr[2], new[0][2], pot, capacity), new, pot  # (U.4)
 
 
+def _nominal_rack_sensor(config: SbwConfig) -> SensorParams:
+    """The rack angle sensor without faults: its stick band and lag alignment (4.12s, l)."""
+    rk = config.rack
+    return SensorParams(
+        resolution_rad=rk.resolution_rad,
+        sample_time_s=config.sensor.sample_time_s,
+        iir_gamma=rk.iir_gamma,
+    )
+
+
 def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     """The same run through a Python loop: filterpy estimator, reference update.
 
@@ -369,11 +379,7 @@ def run_reference(config: SbwConfig, inputs: SbwInputs) -> pd.DataFrame:
     grid, a_full, b_full, scalars = model_arrays(table)
     f_sen, limit, k0 = scalars
     lm = config.lateral_load()
-    rk = config.rack  # the nominal rack sensor: its stick band and lag alignment (4.12s, l)
-    rack_sensor = SensorParams(
-        resolution_rad=rk.resolution_rad, sample_time_s=t_s, iir_gamma=rk.iir_gamma
-    )
-    est = RoadEstimator(config.estimator, lm, sensor=rack_sensor)
+    est = RoadEstimator(config.estimator, lm, sensor=_nominal_rack_sensor(config))
     base = ArtificialSteeringModel(table).linearize(LOW_SPEED_KPH)
     rho, gamma, m33a, m35, reduced = _reference_update(config, base, (1.0, 1.0, 1.0))
     kernel = K.kernel_for(ctrl)

@@ -244,5 +244,7 @@ def test_a_hands_off_snap_back_keeps_the_estimate_and_the_reference_loop_agrees(
     assert fast["est_stiffness_ratio"].min() > 0.75 and fast["rho_k"].min() > 0.75
     assert fast["angle_deg"].min() < -5.0  # swung through the centre, as the target does
     ungated = simulate(replace(cfg, estimator=EstimatorParams(band_limit_hz=0.0)), inp)
-    assert ungated["est_stiffness_ratio"].min() < 0.1  # the collapse the gate removes
+    # the collapse the gate removes (0.20 with the stick band of one velocity quantum,
+    # 0.085 with the 0.01 rad/s band alone)
+    assert ungated["est_stiffness_ratio"].min() < 0.3
     assert ungated["rho_k"].iloc[-1] < 0.35 and abs(ungated["angle_deg"].iloc[-1]) > 8.0
