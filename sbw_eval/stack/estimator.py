@@ -124,6 +124,14 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   logged, each error term's least-squares bias on ``Δ̂_k``): with the 0.01
   floor alone, the rows where the truth rack is stuck but the filter still
   reads motion cost −2.8 % on dry and −2.9 % of 0.58 on snow.
+* **Lag alignment (4.12l).**  The damping and sign columns are built on the
+  IIR velocity, which lags the rack by the filter's group delay
+  ``τ = T_r γ_r / (1 − γ_r)``; ``Y``'s torque and the stiffness column's
+  ``θ_d`` pass a first-order lag of the same delay (:func:`align_step`,
+  :func:`align_pole`) before the regression, so every column carries one
+  delay and the static regression (4.12) holds on the delayed signals
+  (``align_lag``; the kernel, :class:`RoadEstimator` with a ``sensor`` and
+  both offline engines alike).
 * **Load dynamics.**  With a load model that carries the vehicle's dynamics
   (:class:`~sbw_eval.stack.lateral_load.LateralLoadModel` ``dynamics``; the
   default car's calibration does) the stiffness column is ``K̄_r(v) θ_d`` with
