@@ -59,7 +59,7 @@ from envs.observation import (
 )
 from sbw_eval.errors import ParameterError
 from sbw_eval.stack import kernel as K
-from sbw_eval.stack.estimator import prefilter_into
+from sbw_eval.stack.estimator import prefilter_into, prefilter_pole_of
 from sbw_eval.stack.faults import FaultStream
 from sbw_eval.stack.jit import njit
 from sbw_eval.stack.simulate import SbwConfig, model_arrays
@@ -70,6 +70,7 @@ from sbw_eval.stack.truth import (
     DEFAULT_STICK_BAND_RAD_S,
     DEFAULT_WINDOW_S,
     MAX_CONDITION,
+    N_REGRESSORS,
 )
 from sbw_eval.stack.vehicle import S_PSI, S_VY, S_X, S_Y
 from sbw_eval.validation import in_range, positive_int
@@ -200,8 +201,8 @@ def _regression_sums(
     return theta2
 
 
-N_PREFILTER_TRUTH = 8
-"""Pre-filter state of the running truth: two sections for each of 3 columns and the load."""
+N_PREFILTER_TRUTH = 2 * (N_REGRESSORS + 1)
+"""Pre-filter state of the running truth: two sections for each column and the load."""
 
 
 class RunningTruth:
@@ -236,7 +237,7 @@ class RunningTruth:
     ) -> None:
         self.window_steps = window_steps
         self.min_excitation = min_excitation_rad
-        pole = math.exp(-2.0 * math.pi * prefilter_hz * sample_time_s) if prefilter_hz > 0 else 0.0
+        pole = prefilter_pole_of(prefilter_hz, sample_time_s)
         self._pf = np.zeros(N_PREFILTER_TRUTH)  # the pre-filter starts at rest
         # one row per step held (the newest is added before the oldest leaves):
         # HᵀH (9), Hᵀy (3), Σθ², samples

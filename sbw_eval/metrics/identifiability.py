@@ -110,7 +110,7 @@ SETTLE_WINDOW_S: float = DEFAULT_WINDOW_S
 """Final part of a stretch its settled truth is fitted over [s] (the truth window)."""
 PREFILTER_LEAD_S = 0.5
 """Time the truth's pre-filter runs before the settle window [s]: its two 5 Hz sections
-forget their start to below 1e-4 in 0.4 s."""
+forget their start to below 1e-4 in 0.4 s (computed: ``(1 + t/τ) e^(−t/τ)``, τ = 32 ms)."""
 EXCITATION_CHUNK = 1 << 13
 """Samples per piece in which :func:`excitation_rad` accumulates its regression [-]."""
 

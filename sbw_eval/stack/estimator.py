@@ -119,7 +119,8 @@ Decisions (SPEC §3.5 is binding where the seed is garbled):
   quantum steps of the filtered velocity, ``(1 − γ_r) Δ_r / T_r`` of the rack
   sensor in use (:func:`stick_band_of`; 0.052 rad/s for the whole vehicle's
   0.02 deg at 1 ms): after the rack sticks, the filtered velocity decays
-  through that range for about 15 ms with the old sign.  Splitting the
+  through that range with the old sign, from one step to the 0.01 floor in
+  ``T_r ln(step/floor)/ln(1/γ_r)`` = 10 ms (computed).  Splitting the
   estimate's error at a 1 Hz weave at 120 km/h (the estimator's own rows
   logged, each error term's least-squares bias on ``Δ̂_k``): with the 0.01
   floor alone, the rows where the truth rack is stuck but the filter still
@@ -231,13 +232,14 @@ One step of the sensed rack angle by its resolution ``Δ_r`` moves the IIR veloc
 ``(1 − γ_r) Δ_r / T_r`` (``T_r`` the sensor's update period): 0.052 rad/s for the
 whole-vehicle sensor (0.02 deg, 1 ms, ``γ_r`` = 0.85).  Below one step the velocity is the
 tail of the last step's decay, which a rack that has just stuck shows for
-``T_r/(1 − γ_r)·ln(…)`` ≈ 15 ms at a reversal (the sensed angle stops changing, the filter
-output decays geometrically): such a sample cannot tell a slow slide from a stuck rack,
-whose friction is anywhere in ``[−F_r, F_r]``.  Measured over the 240-run weave grid
-(docs/guide/whole-vehicle.md, truth on the moving samples), cells within target: 218 with the
-0.01 rad/s floor alone; 229, 230, 230, 230 at fixed bands of 0.03, 0.05, 0.08, 0.1 rad/s
-(estimator and truth alike); at 0.08 and 0.1 rad/s snow at 20 km/h and 0.15 Hz reads +3.4 and
-+4.2 % (too little of the slow weave is left)."""
+``T_r ln(step/floor)/ln(1/γ_r)`` = 10 ms (computed, from one step to the 0.01 rad/s floor; the
+sensed angle stops changing, the filter output decays geometrically): such a sample cannot
+tell a slow slide from a stuck rack, whose friction is anywhere in ``[−F_r, F_r]``.  Measured
+over the 240-run weave grid (docs/guide/whole-vehicle.md, truth on the moving samples, before
+its pre-filter and the lag alignment), cells within target: 218 with the 0.01 rad/s floor
+alone; 229, 230, 230, 230 at fixed bands of 0.03, 0.05, 0.08, 0.1 rad/s (estimator and truth
+alike); at 0.08 and 0.1 rad/s snow at 20 km/h and 0.15 Hz reads +3.4 and +4.2 % (too little
+of the slow weave is left)."""
 BAND_LIMIT_HZ = 2.0
 """Default ``f_max`` of the band gate (U.7) [Hz]: above the 0.1-1.2 Hz weaves the load model
 is used on (a 1.2 Hz weave reads at most 1.3 Hz on the measure), below the 3-5 Hz that a
@@ -432,6 +434,22 @@ class EstimatorParams:
             )
         )  # fmt: skip
 
+    def align_pole(self, *, iir_gamma: float, update_period_s: float) -> float:
+        """Pole of the lag alignment (4.12l) for a rack sensor [-]; 0 with ``align_lag`` off.
+
+        Parameters
+        ----------
+        iir_gamma
+            IIR coefficient ``γ_r`` of the rack velocity [-], in [0, 1).
+        update_period_s
+            Time between the sensor's updates ``T_r`` [s], > 0.
+        """
+        in_range("iir_gamma", iir_gamma, 0.0, 1.0, high_open=True)
+        positive("update_period_s", update_period_s)
+        if not self.align_lag:
+            return 0.0
+        return float(align_pole(iir_gamma, update_period_s, self.sample_time_s))
+
     def excitation_pole(self) -> float:
         """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
         return float(np.exp(-self.sample_time_s / self.excitation_time_constant_s))
@@ -446,9 +464,7 @@ class EstimatorParams:
 
     def prefilter_pole(self) -> float:
         """Pole ``p = exp(−2π f_c T)`` of each pre-filter section [-]; 0 when off."""
-        if self.prefilter_hz == 0.0:
-            return 0.0
-        return float(np.exp(-2.0 * np.pi * self.prefilter_hz * self.sample_time_s))
+        return prefilter_pole_of(self.prefilter_hz, self.sample_time_s)
 
     def rack_shares(self) -> FloatArray:
         """``w = P_r / (P_r + P_t)`` of the damping and the friction sums (4.12t) [-].
@@ -519,6 +535,17 @@ class EstimatorParams:
         """``P[0]`` of the filter's states: ``diag(initial_variance)`` plus the tyre's (4.12t)."""
         tyre = np.array([0.0, *self.tyre_load_variance, 0.0])
         return np.diag(np.array(self.initial_variance, dtype=np.float64) + tyre)
+
+
+def prefilter_pole_of(corner_hz: float, sample_time_s: float) -> float:
+    """Pole ``p = exp(−2π f_c T)`` of a pre-filter section [-]; 0 for a corner of 0 (off).
+
+    The estimator's (:meth:`EstimatorParams.prefilter_pole`) and the truth's rows'
+    (:func:`sbw_eval.stack.truth.truth_rows`) pre-filter alike.
+    """
+    if corner_hz == 0.0:
+        return 0.0
+    return float(np.exp(-2.0 * np.pi * corner_hz * sample_time_s))
 
 
 def rack_part(total: SumT, initial: float, share: float) -> SumT:
@@ -839,7 +866,7 @@ def align_step(
     the filter's group delay ``τ``; the torque and the angle do not.  On a
     weave of angular frequency ``ω`` the lag reads a damping ``b`` as
     ``b (ω − τ θ̈)`` and puts ``b τ ω²`` into the stiffness column, ``Δ̂_k``
-    low by ``b τ ω² / K̄_r``: −3.4 % on snow at 20 km/h and 1 Hz.  The same
+    low by ``b τ ω² / K̄_r``: −3.9 % on snow at 20 km/h and 1 Hz (−0.6 % aligned).  The same
     first-order lag on ``Y``'s torque and on ``θ_d`` (the velocity's and the
     acceleration's terms of ``Y`` are lagged already) gives every column one
     delay, and a static regression on equally delayed signals is exact.
@@ -1251,10 +1278,8 @@ class RoadEstimator:
                 iir_gamma=sen.iir_gamma, resolution_rad=sen.resolution_rad,
                 update_period_s=sen.sample_time_s,
             )  # fmt: skip
-            self._align_pole = (
-                align_pole(sen.iir_gamma, sen.sample_time_s, p.sample_time_s)
-                if p.align_lag
-                else 0.0
+            self._align_pole = p.align_pole(
+                iir_gamma=sen.iir_gamma, update_period_s=sen.sample_time_s
             )
         self._align: FloatArray | None = None  # (4.12l) starts on the first sample
 
@@ -1617,9 +1642,7 @@ def _offline_numba(
     Returns what :func:`_offline_filterpy` does, equal to round-off.
     """
     theta_d = dynamic_steer_series(angle, speed, model.dynamics_array(), p.sample_time_s)
-    pole = (
-        align_pole(sensor.iir_gamma, sensor.sample_time_s, p.sample_time_s) if p.align_lag else 0.0
-    )
+    pole = p.align_pole(iir_gamma=sensor.iir_gamma, update_period_s=sensor.sample_time_s)
     torque_a, theta_a = align_series(torque, theta_d, pole)  # (4.12l)
     band = p.stick_band(
         iir_gamma=sensor.iir_gamma, resolution_rad=sensor.resolution_rad,

@@ -312,6 +312,24 @@ def rack_sensor_now(c: np.ndarray, after: bool) -> tuple[int, float]:
 
 
 @njit
+def rack_sensor_terms(
+    c: np.ndarray, rk_gamma: float, rk_delta: float, rk_period: int, t_s: float
+) -> tuple[float, float]:
+    """The estimator's stick band [rad/s] (4.12s) and lag-alignment pole [-] (4.12l).
+
+    For the rack sensor in use: IIR coefficient ``rk_gamma``, resolution
+    ``rk_delta`` [rad], an update every ``rk_period`` samples of ``t_s`` [s]
+    (:func:`~sbw_eval.stack.estimator.stick_band_of`,
+    :func:`~sbw_eval.stack.estimator.align_pole`; the pole is 0 with the
+    alignment off).
+    """
+    period_s = rk_period * t_s
+    stick = stick_band_of(c[C_EST_STICK_BAND], c[C_EST_STICK_QUANTA], rk_gamma, rk_delta, period_s)
+    a_pole = align_pole(rk_gamma, period_s, t_s) if c[C_EST_ALIGN] > 0.5 else 0.0
+    return stick, a_pole
+
+
+@njit
 def init_state(
     cfg: np.ndarray,
     theta_init: np.ndarray,
@@ -758,10 +776,7 @@ def run_scenario(
     effd_now = effd[s, ph : ph + n_g]
     rk_period, rk_delta = rack_sensor_now(c, rk_on)
     inv_rk_delta = 1.0 / rk_delta
-    stick = stick_band_of(
-        c[C_EST_STICK_BAND], c[C_EST_STICK_QUANTA], rk_gamma, rk_delta, rk_period * t_s
-    )  # (4.12s) of the rack sensor in use
-    a_pole = align_pole(rk_gamma, rk_period * t_s, t_s) if c[C_EST_ALIGN] > 0.5 else 0.0
+    stick, a_pole = rack_sensor_terms(c, rk_gamma, rk_delta, rk_period, t_s)
     # unpack the scalar state
     theta, omega = st[K_THETA], st[K_OMEGA]
     rack, rack_omega = st[K_RACK], st[K_RACK_OMEGA]
@@ -807,11 +822,7 @@ def run_scenario(
             rk_on = True
             rk_period, rk_delta = rack_sensor_now(c, True)
             inv_rk_delta = 1.0 / rk_delta
-            stick = stick_band_of(
-                c[C_EST_STICK_BAND], c[C_EST_STICK_QUANTA], rk_gamma, rk_delta, rk_period * t_s
-            )  # (4.12s)
-            if c[C_EST_ALIGN] > 0.5:
-                a_pole = align_pole(rk_gamma, rk_period * t_s, t_s)
+            stick, a_pole = rack_sensor_terms(c, rk_gamma, rk_delta, rk_period, t_s)
         # --- sense (5.1a), (5.2b), (5.3); rack (4.11), (4.12); with the faults
         sen, w_iir, hw_age, rk_sen, rk_iir, rk_age, rk_accel, ref_rate_prev, ref_accel = (
             sense_step(

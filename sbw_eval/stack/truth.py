@@ -91,10 +91,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import lfilter
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.stack.estimator import EstimatorParams
+from sbw_eval.stack.estimator import EstimatorParams, prefilter_pole_of, prefilter_rows
 from sbw_eval.validation import finite_array, in_range, non_negative, positive
 
 FloatArray = npt.NDArray[np.float64]
@@ -204,10 +203,7 @@ def truth_rows(
     h[~moving] = 0.0
     y = np.where(moving, load, 0.0)
     if corner_hz > 0.0:  # the estimator's pre-filter, every column and the load alike
-        pole = math.exp(-2.0 * math.pi * corner_hz * step_s)
-        b_coef, a_coef = [(1.0 - pole) ** 2], [1.0, -2.0 * pole, pole * pole]
-        h = lfilter(b_coef, a_coef, h, axis=0)
-        y = lfilter(b_coef, a_coef, y)
+        h, y = prefilter_rows(h, y, prefilter_pole_of(corner_hz, step_s))
     return h, y, moving
 
 

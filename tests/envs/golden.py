@@ -6,8 +6,10 @@ observation, reward, flag and ``info`` entry of every step.  The JSON file
 moved into compiled code (regenerated twice since: when the margins' (6.4)
 sums stopped going through BLAS, one ulp of ``margin_5_35``; when the road
 estimator's stick band (4.12s) began to leave a stuck rack's samples out,
-and when its tyre states (4.12t) came in, each of which moves every
-estimator-fed value); floats are
+when its tyre states (4.12t) came in, and when the stick band became one
+velocity quantum, the lag alignment (4.12l) came in, the truth's rows left a
+stuck rack out and passed the pre-filter and ``K̄_r`` was recalibrated on
+that truth, each of which moves every estimator-fed value); floats are
 stored with ``repr``, which round-trips exactly.  ``test_env_golden.py``
 compares the episodes with it within the tolerance of :mod:`tests.recorded`
 and checks that two runs on one machine are bit for bit the same.

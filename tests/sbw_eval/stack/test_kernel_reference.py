@@ -21,7 +21,9 @@ bit for bit, except two explained ones:
 Recorded again, on purpose, when the physics changed since: the road
 estimator's stick band (4.12s) leaves a stuck rack's samples out of the
 regression, and its tyre states (4.12t) take the tyre's load in phase with
-``θ̇`` and ``sgn θ̇``; each moves every estimator-fed column.
+``θ̇`` and ``sgn θ̇``; then the band became one velocity quantum, the lag
+alignment (4.12l) came in and ``K̄_r`` was recalibrated on the truth's new
+rows; each moves every estimator-fed column.
 
 Two checks, kept apart:
 
