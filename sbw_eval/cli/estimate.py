@@ -6,6 +6,11 @@ import argparse
 from typing import TYPE_CHECKING
 
 from sbw_eval.cli.common import add_json, console, listing, print_json, table
+from sbw_eval.studies.road_estimate import (
+    MAX_WEAVE_LAT_ACC_MPS2,
+    MIN_WEAVE_LAT_ACC_MPS2,
+    REFERENCE_LAT_ACC_MPS2,
+)
 
 if TYPE_CHECKING:
     from sbw_eval.cli.common import Subparsers
@@ -41,6 +46,13 @@ def register(sub: Subparsers) -> None:
     p.add_argument(
         "--weave-frequency-hz", type=float, default=0.3, help="weave frequency [Hz], 0.05 … 3"
     )
+    p.add_argument(
+        "--weave-lat-acc-mps2",
+        type=float,
+        default=REFERENCE_LAT_ACC_MPS2,
+        help="lateral acceleration on dry the weave's amplitude is sized for [m/s²], "
+        f"{MIN_WEAVE_LAT_ACC_MPS2:g} … {MAX_WEAVE_LAT_ACC_MPS2:g} (default 0.3 g)",
+    )
     add_json(p)
     p.set_defaults(func=_cmd_estimate)
 
@@ -50,7 +62,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
 
     result = run_estimate(
         args.surface, args.speed_kph, args.duration_s, args.step_from, args.controller,
-        weave_hz=args.weave_frequency_hz,
+        weave_hz=args.weave_frequency_hz, lat_acc_mps2=args.weave_lat_acc_mps2,
     ).to_dict()  # fmt: skip
     if args.json:
         print_json(result)
@@ -58,7 +70,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         cols = ESTIMATE_COLUMNS + (STEP_COLUMNS if "reconvergence_time_s" in result else [])
         console().print(
             table(
-                f"Road estimate: {args.weave_frequency_hz:g} Hz weave sized for 0.3 g on dry",
+                f"Road estimate: {args.weave_frequency_hz:g} Hz weave sized for "
+                f"{args.weave_lat_acc_mps2 / 9.81:.2g} g on dry",
                 [result],
                 cols,
             )

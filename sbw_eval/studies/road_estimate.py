@@ -3,7 +3,9 @@
 The driver's arm tracks a sinusoidal (0.3 Hz by default) hand-wheel angle whose amplitude
 would give 0.3 g on dry asphalt in the linear bicycle model (SPEC 3.5: a
 manoeuvre meant to reveal a wet road must excite a meaningful share of the
-friction limit).  The run is scored against the windowed ground truth.
+friction limit); a gentler or a harder weave is sized for another lateral
+acceleration (``lat_acc_mps2``, ``estimate --weave-lat-acc-mps2``).  The run is
+scored against the windowed ground truth.
 """
 
 from __future__ import annotations
@@ -34,6 +36,10 @@ WEAVE_HZ = 0.3
 """Weave frequency [Hz]."""
 REFERENCE_LAT_ACC_MPS2 = 0.3 * 9.81
 """Lateral acceleration the weave amplitude is sized for, on dry [m/s²]."""
+MIN_WEAVE_LAT_ACC_MPS2 = 0.1
+"""Gentlest weave of the study [m/s²] (a lane-keeping correction)."""
+MAX_WEAVE_LAT_ACC_MPS2 = 8.0
+"""Hardest weave of the study [m/s²] (about the dry road's limit)."""
 ARM_STIFFNESS_NM_PER_RAD = 30.0
 """Driver arm stiffness of the studies (a relaxed grip) [N·m/rad]."""
 ARM_DAMPING_NMS_PER_RAD = 0.3
@@ -49,25 +55,49 @@ def study_config(controller: str = "proposed") -> SbwConfig:
     )
 
 
-def weave_amplitude_rad(speed_mps: float, vehicle: VehicleParams | None = None) -> float:
-    """Hand-wheel amplitude [rad] of a weave at the reference lateral acceleration."""
+def weave_amplitude_rad(
+    speed_mps: float,
+    vehicle: VehicleParams | None = None,
+    lat_acc_mps2: float = REFERENCE_LAT_ACC_MPS2,
+) -> float:
+    """Hand-wheel amplitude [rad] of a weave sized for a lateral acceleration.
+
+    Parameters
+    ----------
+    speed_mps
+        Speed [m/s], > 0.
+    vehicle
+        The vehicle (its wheelbase, understeer gradient and steering ratio);
+        the defaults if ``None``.
+    lat_acc_mps2
+        Steady-state lateral acceleration on dry the amplitude is sized for
+        [m/s²] (:data:`REFERENCE_LAT_ACC_MPS2` by default).
+
+    Notes
+    -----
+    The linear bicycle model's steady-state steer ``δ = (L / v² + K_us) a_y``
+    times the steering ratio.
+    """
     p = vehicle if vehicle is not None else VehicleParams()
-    delta = (
-        p.wheelbase_m / speed_mps**2 + p.understeer_gradient_rad_s2_per_m()
-    ) * REFERENCE_LAT_ACC_MPS2
+    delta = (p.wheelbase_m / speed_mps**2 + p.understeer_gradient_rad_s2_per_m()) * lat_acc_mps2
     return float(p.steering_ratio * delta)
 
 
 def weave_inputs(
-    speed_kph: float, mu: float | np.ndarray, duration_s: float, weave_hz: float = WEAVE_HZ
+    speed_kph: float,
+    mu: float | np.ndarray,
+    duration_s: float,
+    weave_hz: float = WEAVE_HZ,
+    lat_acc_mps2: float = REFERENCE_LAT_ACC_MPS2,
 ) -> SbwInputs:
     """Inputs of a constant-speed weave at ``weave_hz`` [Hz], sized by :func:`weave_amplitude_rad`.
 
-    The amplitude does not depend on the frequency (the same hand-wheel sweep).
+    The amplitude does not depend on the frequency (the same hand-wheel sweep);
+    ``lat_acc_mps2`` [m/s²] is the lateral acceleration it is sized for.
     """
     v = speed_kph / 3.6
     t = np.arange(round(duration_s * 1000)) * 1e-3
-    amp = weave_amplitude_rad(v)
+    amp = weave_amplitude_rad(v, lat_acc_mps2=lat_acc_mps2)
     return SbwInputs(
         duration_s=duration_s,
         target_angle_rad=amp * np.sin(2 * np.pi * weave_hz * t),
@@ -94,6 +124,10 @@ class EstimateResult:
         Feel controller of the run.
     rho_floor
         The update's ratio floor (for the floor fractions).
+    weave_hz
+        The weave's frequency [Hz].
+    weave_lat_acc_mps2
+        The lateral acceleration the weave's amplitude is sized for [m/s²].
     """
 
     surface: str
@@ -103,6 +137,8 @@ class EstimateResult:
     step_from: str | None = None
     controller: str = "proposed"
     rho_floor: float = 0.3
+    weave_hz: float = WEAVE_HZ
+    weave_lat_acc_mps2: float = REFERENCE_LAT_ACC_MPS2
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON contract of ``sbw-eval estimate --json``."""
@@ -118,6 +154,8 @@ class EstimateResult:
             "convergence_time_s": _scored_or_none(settled_convergence_time_s, t, est, truth),
             "rmse": _scored_or_none(rmse, t, est, truth, start_s=5.0),
             "max_lateral_acc_mps2": float(df["ay_mps2"].abs().max()),
+            "weave_hz": self.weave_hz,
+            "weave_lat_acc_mps2": self.weave_lat_acc_mps2,
             "controller": self.controller,
             **relative_error(float(est[-1]), float(truth[-1])),
             **update_diagnostics(df, self.rho_floor),
@@ -257,6 +295,7 @@ def run_estimate(
     step_from: str | None = None,
     controller: str = "proposed",
     weave_hz: float = WEAVE_HZ,
+    lat_acc_mps2: float = REFERENCE_LAT_ACC_MPS2,
 ) -> EstimateResult:
     """Run the weave on one surface.
 
@@ -284,6 +323,10 @@ def run_estimate(
         The windowed truth is refitted over the whole number of half-cycles
         closest to 3 s (:func:`sbw_eval.stack.truth.half_cycle_window_s`), or
         it ripples by 1–2 % (SPEC §3.5).
+    lat_acc_mps2
+        Lateral acceleration on dry the weave's amplitude is sized for [m/s²], in
+        [:data:`MIN_WEAVE_LAT_ACC_MPS2`, :data:`MAX_WEAVE_LAT_ACC_MPS2`]
+        (:func:`weave_amplitude_rad`).
     """
     from sbw_eval.stack.controllers import resolve
 
@@ -292,16 +335,20 @@ def run_estimate(
     v = in_range("speed_kph", speed_kph, 10.0, 200.0)
     d = in_range("duration_s", duration_s, 10.0, 600.0)
     f = in_range("weave_hz", weave_hz, MIN_WEAVE_HZ, MAX_WEAVE_HZ)
+    a = in_range("weave_lat_acc_mps2", lat_acc_mps2, MIN_WEAVE_LAT_ACC_MPS2, MAX_WEAVE_LAT_ACC_MPS2)
     cfg = study_config(controller)
     floor = cfg.update.rho_floor
     if step_from is None:
-        df = _with_truth_window(simulate(cfg, weave_inputs(v, mu, d, f)), f)
-        return EstimateResult(surface, v, df, controller=controller, rho_floor=floor)
+        df = _with_truth_window(simulate(cfg, weave_inputs(v, mu, d, f, a)), f)
+        return EstimateResult(
+            surface, v, df, controller=controller, rho_floor=floor, weave_hz=f,
+            weave_lat_acc_mps2=a,
+        )  # fmt: skip
     mu0 = surface_mu(step_from)
     n = round(d * 1000)
     mu_path = np.where(np.arange(n) < n // 2, mu0, mu)
-    df = _with_truth_window(simulate(cfg, weave_inputs(v, mu_path, d, f)), f)
+    df = _with_truth_window(simulate(cfg, weave_inputs(v, mu_path, d, f, a)), f)
     return EstimateResult(
         surface, v, df, step_s=(n // 2) * 1e-3, step_from=step_from,
-        controller=controller, rho_floor=floor,
+        controller=controller, rho_floor=floor, weave_hz=f, weave_lat_acc_mps2=a,
     )  # fmt: skip

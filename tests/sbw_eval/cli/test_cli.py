@@ -182,9 +182,11 @@ def test_estimate_json_contract(capsys):
     keys = {"surface", "speed_kph", "true_stiffness_ratio", "estimated_stiffness_ratio",
             "convergence_time_s", "rmse", "controller", "relative_error", "rho_d_final",
             "rho_f_final", "rho_k_final", "rho_d_floor_fraction", "rho_f_floor_fraction",
-            "gamma_final", "gamma_changes", "rack_accel_hf_rms_rad_s2"}  # fmt: skip
+            "gamma_final", "gamma_changes", "rack_accel_hf_rms_rad_s2", "weave_hz",
+            "weave_lat_acc_mps2"}  # fmt: skip
     assert keys <= set(d)
     assert d["controller"] == "proposed"
+    assert d["weave_hz"] == 0.3 and d["weave_lat_acc_mps2"] == pytest.approx(0.3 * 9.81)
     assert (
         abs(d["estimated_stiffness_ratio"] - d["true_stiffness_ratio"])
         < 0.1 * d["true_stiffness_ratio"]
@@ -264,6 +266,18 @@ def test_bench_json_contract(capsys):
         (("estimate", "--surface", "mud", "--speed-kph", "50"), "surface"),
         (("estimate", "--surface", "dry", "--speed-kph", "5"), "speed_kph"),
         (("estimate", "--surface", "dry", "--speed-kph", "nan"), "speed_kph"),
+        (
+            ("estimate", "--surface", "dry", "--speed-kph", "50", "--weave-lat-acc-mps2", "0"),
+            "weave_lat_acc_mps2",
+        ),
+        (
+            ("estimate", "--surface", "dry", "--speed-kph", "50", "--weave-lat-acc-mps2", "nan"),
+            "weave_lat_acc_mps2",
+        ),
+        (
+            ("estimate", "--surface", "dry", "--speed-kph", "50", "--weave-lat-acc-mps2", "20"),
+            "weave_lat_acc_mps2",
+        ),
         (("bench", "--batch", "0"), "--batch"),
     ],
 )

@@ -7,7 +7,13 @@ import math
 import pytest
 
 from sbw_eval.errors import ParameterError
-from sbw_eval.studies.road_estimate import relative_error, run_estimate
+from sbw_eval.studies.road_estimate import (
+    REFERENCE_LAT_ACC_MPS2,
+    relative_error,
+    run_estimate,
+    weave_amplitude_rad,
+    weave_inputs,
+)
 
 
 def test_relative_error_of_a_normal_truth() -> None:
@@ -34,6 +40,32 @@ def test_relative_error_without_a_truth() -> None:
 def test_weave_frequency_is_range_checked() -> None:
     with pytest.raises(ParameterError, match="weave_hz"):
         run_estimate("dry", 35.0, weave_hz=10.0)
+
+
+@pytest.mark.parametrize("lat_acc", [0.0, 0.05, 9.0, math.nan, math.inf])
+def test_weave_lateral_acceleration_is_range_checked(lat_acc: float) -> None:
+    with pytest.raises(ParameterError, match="weave_lat_acc_mps2"):
+        run_estimate("dry", 35.0, lat_acc_mps2=lat_acc)
+
+
+def test_weave_amplitude_is_linear_in_the_lateral_acceleration() -> None:
+    # the bicycle model's steady-state steer is linear in a_y: δ = (L / v² + K_us) a_y
+    v = 110.0 / 3.6
+    ref = weave_amplitude_rad(v)
+    assert weave_amplitude_rad(v, lat_acc_mps2=REFERENCE_LAT_ACC_MPS2 / 4) == pytest.approx(
+        ref / 4, rel=1e-12
+    )
+    soft = weave_inputs(110.0, 0.85, 10.0, lat_acc_mps2=1.0).target_angle_rad
+    hard = weave_inputs(110.0, 0.85, 10.0, lat_acc_mps2=2.0).target_angle_rad
+    assert float(abs(hard).max()) == pytest.approx(2.0 * float(abs(soft).max()), rel=1e-12)
+
+
+@pytest.mark.slow
+def test_a_gentler_weave_is_reported_as_run() -> None:
+    d = run_estimate("dry", 80.0, duration_s=12.0, lat_acc_mps2=1.0).to_dict()
+    assert d["weave_lat_acc_mps2"] == 1.0 and d["weave_hz"] == 0.3
+    # the linear range: a third of the reference weave's peak lateral acceleration, give or take
+    assert 0.6 <= d["max_lateral_acc_mps2"] <= 1.6
 
 
 @pytest.mark.slow
