@@ -9,9 +9,12 @@ Runs ``sbw-eval estimate``'s study (:func:`sbw_eval.studies.road_estimate.run_es
 batched through :func:`sbw_eval.stack.simulate.simulate_batch`: the same runs, one kernel
 call per controller and surface) for every weave frequency of :data:`FREQUENCIES_HZ`,
 speed of :data:`SPEEDS_KPH`, surface of :data:`SURFACES` and the three controllers
-(240 runs of 30 s), then the highway (``sbw/Highway-v0``, model-based driver, 110 km/h,
-dry) per controller.  Prints the Markdown table (end-of-run relative error, and whether
-it meets the target: 3 % proposed, 5 % baselines) and writes the JSON rows if asked.
+(240 runs of 30 s), then the highway (``sbw/Highway-v0`` in its traffic of 20 vehicles,
+model-based driver, cruise set to 110 km/h) per controller, surface and driver: lane
+keeping, and the weave of the catalogue's ``highway_surface`` (0.15 rad) at each of
+:data:`HIGHWAY_WEAVES_HZ`.  Prints the Markdown tables (end-of-run relative error, and
+whether it meets the target: 3 % proposed, 5 % baselines) and writes the JSON rows if
+asked.
 """
 
 from __future__ import annotations
@@ -42,7 +45,11 @@ SURFACES = ("dry", "wet", "snow", "gravel")
 TARGET = {"proposed": 0.03, "rack-force": 0.05, "position-error": 0.05}
 """Largest end-of-run |relative error| of the Done-when line, per controller [-]."""
 HIGHWAY_SPEED_KPH = 110.0
-"""Speed of the highway runs [km/h]."""
+"""Set speed of the highway runs' cruise control [km/h] (the ego slows behind traffic)."""
+HIGHWAY_WEAVE_AMPLITUDE_RAD = 0.15
+"""The model-based driver's weave on the highway [rad]: the catalogue's ``highway_surface``."""
+HIGHWAY_WEAVES_HZ = (0.0, 0.3, 0.5, 1.0)
+"""The model-based driver's weave frequencies on the highway [Hz]; 0 is lane keeping."""
 
 
 def weave_rows(duration_s: float) -> list[dict[str, Any]]:
@@ -67,41 +74,64 @@ def weave_rows(duration_s: float) -> list[dict[str, Any]]:
 
 
 def highway_rows(duration_s: float) -> list[dict[str, Any]]:
-    """The highway at :data:`HIGHWAY_SPEED_KPH` with the model-based driver, per controller."""
+    """The highway per controller × surface × weave of :data:`HIGHWAY_WEAVES_HZ` (seed 0).
+
+    The row's ``speed_kph`` is the cruise set speed; ``mean_speed_kph`` and
+    ``end_speed_kph`` are what the ego drove (it follows the traffic ahead).
+    """
+    import numpy as np
+
     from drivers.base import to_action
     from drivers.catalogue import make_driver
     from envs.highway import SbwHighwayEnv
 
     rows = []
-    for controller in ESTIMATE_CONTROLLERS:
-        env = SbwHighwayEnv(
-            surfaces=(), default_surface="dry", speed_kph=HIGHWAY_SPEED_KPH,
-            duration_s=duration_s, decision_hz=50, controller=controller,
-        )  # fmt: skip
-        agent = make_driver("model-based", 1.0 / 50)
-        try:
-            obs, info = env.reset(seed=0)
-            agent.reset(0)
-            term = trunc = False
-            while not (term or trunc):
-                obs, _, term, trunc, info = env.step(
-                    to_action(agent.act(obs, info), env.max_torque_nm)
+    for surface in SURFACES:
+        for weave_hz in HIGHWAY_WEAVES_HZ:
+            for controller in ESTIMATE_CONTROLLERS:
+                env = SbwHighwayEnv(
+                    surfaces=(), default_surface=surface, speed_kph=HIGHWAY_SPEED_KPH,
+                    duration_s=duration_s, decision_hz=50, controller=controller,
+                )  # fmt: skip
+                params = (
+                    {}
+                    if weave_hz == 0.0
+                    else {
+                        "weave_amplitude_rad": HIGHWAY_WEAVE_AMPLITUDE_RAD,
+                        "weave_frequency_hz": weave_hz,
+                    }
                 )
-        finally:
-            env.close()
-        truth = info["true_stiffness_ratio"]
-        est = float(info["estimated_stiffness_ratio"])
-        rows.append(
-            {
-                "controller": controller,
-                "surface": "dry",
-                "speed_kph": HIGHWAY_SPEED_KPH,
-                "duration_s": float(info["time_s"]),
-                "true_stiffness_ratio": truth,
-                "estimated_stiffness_ratio": est,
-                **relative_error(est, math.nan if truth is None else float(truth)),
-            }
-        )
+                agent = make_driver("model-based", 1.0 / 50, **params)
+                speeds = []
+                try:
+                    obs, info = env.reset(seed=0)
+                    agent.reset(0)
+                    term = trunc = False
+                    while not (term or trunc):
+                        obs, _, term, trunc, info = env.step(
+                            to_action(agent.act(obs, info), env.max_torque_nm)
+                        )
+                        speeds.append(float(info["speed_mps"]))
+                finally:
+                    env.close()
+                truth = info["true_stiffness_ratio"]
+                est = float(info["estimated_stiffness_ratio"])
+                rows.append(
+                    {
+                        "controller": controller,
+                        "surface": surface,
+                        "weave_hz": weave_hz,
+                        "weave_amplitude_rad": params.get("weave_amplitude_rad", 0.0),
+                        "speed_kph": HIGHWAY_SPEED_KPH,
+                        "mean_speed_kph": 3.6 * float(np.mean(speeds)),
+                        "end_speed_kph": 3.6 * speeds[-1],
+                        "duration_s": float(info["time_s"]),
+                        "true_stiffness_ratio": truth,
+                        "estimated_stiffness_ratio": est,
+                        **relative_error(est, math.nan if truth is None else float(truth)),
+                    }
+                )
+        print(f"# highway {surface}: done", file=sys.stderr, flush=True)
     return rows
 
 
@@ -143,17 +173,37 @@ def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
         )
         out.append(f"\n{n - bad} of {n} cells meet the target.\n")
     if highway:
-        out.append("### highway, model-based driver, 110 km/h, dry\n")
-        out.append("| controller | truth | estimate | relative error [%] |")
-        out.append("|---|---|---|---|")
-        for r in highway:
-            truth = r["true_stiffness_ratio"]
-            t_txt = "n/a" if truth is None else f"{truth:.3f}"
-            err = r["relative_error"]
-            e_txt = r.get("relative_error_reason", "") if err is None else _cell(r)
-            out.append(
-                f"| {r['controller']} | {t_txt} | {r['estimated_stiffness_ratio']:.3f} | {e_txt} |"
-            )
+        lo = min(r["end_speed_kph"] for r in highway)
+        hi = max(r["mean_speed_kph"] for r in highway)
+        out.append(
+            f"### highway, model-based driver, cruise set to {HIGHWAY_SPEED_KPH:g} km/h, "
+            "in traffic\n"
+        )
+        out.append(
+            f"The ego follows the traffic ahead: it drove {lo:.0f}–{hi:.0f} km/h (end speed – "
+            f"mean speed).  Weave: {HIGHWAY_WEAVE_AMPLITUDE_RAD:g} rad on the lane keeping "
+            "(the catalogue's `highway_surface`); n/a: not identifiable at the end of the run.\n"
+        )
+        heads = " | ".join(ESTIMATE_CONTROLLERS)
+        out.append(f"| surface | driver | {heads} |")
+        out.append("|---|---|" + "---|" * len(ESTIMATE_CONTROLLERS))
+        for surface in SURFACES:
+            for weave_hz in HIGHWAY_WEAVES_HZ:
+                cells = [
+                    _cell(r)
+                    for c in ESTIMATE_CONTROLLERS
+                    for r in highway
+                    if r["controller"] == c and r["surface"] == surface
+                    and r["weave_hz"] == weave_hz
+                ]  # fmt: skip
+                driver = "lane keeping" if weave_hz == 0.0 else f"weave {weave_hz:g} Hz"
+                out.append(f"| {surface} | {driver} | " + " | ".join(cells) + " |")
+        scored = [r for r in highway if r["relative_error"] is not None]
+        good = sum(1 for r in scored if abs(r["relative_error"]) <= TARGET[r["controller"]])
+        out.append(
+            f"\n{good} of the {len(scored)} runs with a truth meet the target; "
+            f"{len(highway) - len(scored)} are not identifiable.\n"
+        )
     out.append("\nCells: end-of-run relative error [%]; ✗ misses the target.")
     return "\n".join(out) + "\n"
 
