@@ -143,8 +143,13 @@ def _cell(row: dict[str, Any]) -> str:
     return f"{100 * err:+.1f}{mark}"
 
 
-def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
-    """The tables: one per controller, rows surface × frequency, columns speed."""
+def _matching(rows: list[dict[str, Any]], **keys: Any) -> list[dict[str, Any]]:
+    """The rows whose entries equal every one of ``keys``."""
+    return [r for r in rows if all(r[k] == v for k, v in keys.items())]
+
+
+def _weave_tables(rows: list[dict[str, Any]]) -> list[str]:
+    """One table per controller: rows surface × frequency, columns speed."""
     out = []
     for controller in ESTIMATE_CONTROLLERS:
         lim = 100 * TARGET[controller]
@@ -157,53 +162,54 @@ def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
                 cells = [
                     _cell(r)
                     for v in SPEEDS_KPH
-                    for r in rows
-                    if r["controller"] == controller
-                    and r["surface"] == surface
-                    and r["weave_hz"] == f
-                    and r["speed_kph"] == v
+                    for r in _matching(
+                        rows, controller=controller, surface=surface, weave_hz=f, speed_kph=v
+                    )
                 ]
                 out.append(f"| {surface} | {f:g} | " + " | ".join(cells) + " |")
-        n = sum(1 for r in rows if r["controller"] == controller)
+        mine = _matching(rows, controller=controller)
         bad = sum(
             1
-            for r in rows
-            if r["controller"] == controller
-            and (r["relative_error"] is None or abs(r["relative_error"]) > TARGET[controller])
+            for r in mine
+            if r["relative_error"] is None or abs(r["relative_error"]) > TARGET[controller]
         )
-        out.append(f"\n{n - bad} of {n} cells meet the target.\n")
-    if highway:
-        lo = min(r["end_speed_kph"] for r in highway)
-        hi = max(r["mean_speed_kph"] for r in highway)
-        out.append(
-            f"### highway, model-based driver, cruise set to {HIGHWAY_SPEED_KPH:g} km/h, "
-            "in traffic\n"
-        )
-        out.append(
-            f"The ego follows the traffic ahead: it drove {lo:.0f}–{hi:.0f} km/h (end speed – "
-            f"mean speed).  Weave: {HIGHWAY_WEAVE_AMPLITUDE_RAD:g} rad on the lane keeping "
-            "(the catalogue's `highway_surface`); n/a: not identifiable at the end of the run.\n"
-        )
-        heads = " | ".join(ESTIMATE_CONTROLLERS)
-        out.append(f"| surface | driver | {heads} |")
-        out.append("|---|---|" + "---|" * len(ESTIMATE_CONTROLLERS))
-        for surface in SURFACES:
-            for weave_hz in HIGHWAY_WEAVES_HZ:
-                cells = [
-                    _cell(r)
-                    for c in ESTIMATE_CONTROLLERS
-                    for r in highway
-                    if r["controller"] == c and r["surface"] == surface
-                    and r["weave_hz"] == weave_hz
-                ]  # fmt: skip
-                driver = "lane keeping" if weave_hz == 0.0 else f"weave {weave_hz:g} Hz"
-                out.append(f"| {surface} | {driver} | " + " | ".join(cells) + " |")
-        scored = [r for r in highway if r["relative_error"] is not None]
-        good = sum(1 for r in scored if abs(r["relative_error"]) <= TARGET[r["controller"]])
-        out.append(
-            f"\n{good} of the {len(scored)} runs with a truth meet the target; "
-            f"{len(highway) - len(scored)} are not identifiable.\n"
-        )
+        out.append(f"\n{len(mine) - bad} of {len(mine)} cells meet the target.\n")
+    return out
+
+
+def _highway_table(highway: list[dict[str, Any]]) -> list[str]:
+    """The highway: rows surface × driver, columns controller."""
+    lo = min(r["end_speed_kph"] for r in highway)
+    hi = max(r["mean_speed_kph"] for r in highway)
+    out = [
+        f"### highway, model-based driver, cruise set to {HIGHWAY_SPEED_KPH:g} km/h, in traffic\n",
+        f"The ego follows the traffic ahead: it drove {lo:.0f}–{hi:.0f} km/h (end speed – "
+        f"mean speed).  Weave: {HIGHWAY_WEAVE_AMPLITUDE_RAD:g} rad on the lane keeping "
+        "(the catalogue's `highway_surface`); n/a: not identifiable at the end of the run.\n",
+        "| surface | driver | " + " | ".join(ESTIMATE_CONTROLLERS) + " |",
+        "|---|---|" + "---|" * len(ESTIMATE_CONTROLLERS),
+    ]
+    for surface in SURFACES:
+        for weave_hz in HIGHWAY_WEAVES_HZ:
+            cells = [
+                _cell(r)
+                for c in ESTIMATE_CONTROLLERS
+                for r in _matching(highway, controller=c, surface=surface, weave_hz=weave_hz)
+            ]
+            driver = "lane keeping" if weave_hz == 0.0 else f"weave {weave_hz:g} Hz"
+            out.append(f"| {surface} | {driver} | " + " | ".join(cells) + " |")
+    scored = [r for r in highway if r["relative_error"] is not None]
+    good = sum(1 for r in scored if abs(r["relative_error"]) <= TARGET[r["controller"]])
+    out.append(
+        f"\n{good} of the {len(scored)} runs with a truth meet the target; "
+        f"{len(highway) - len(scored)} are not identifiable.\n"
+    )
+    return out
+
+
+def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
+    """The weave tables, then the highway's if there are highway rows."""
+    out = _weave_tables(rows) + (_highway_table(highway) if highway else [])
     out.append("\nCells: end-of-run relative error [%]; ✗ misses the target.")
     return "\n".join(out) + "\n"
 
