@@ -51,3 +51,31 @@ def test_the_highway_table_marks_misses_and_counts_the_runs_with_a_truth(
     assert f"{n_truth // 3} of the {n_truth} runs with a truth meet the target" in text
     assert f"{n_null} are not identifiable" in text
     assert "drove 75–77 km/h" in text
+
+
+def test_the_amplitude_table_has_a_cell_per_case_and_counts_per_amplitude(
+    grid: ModuleType,
+) -> None:
+    errors = {"proposed": 0.031, "rack-force": -0.049, "position-error": None}
+    keys = ("controller", "surface", "speed_kph", "weave_hz", "weave_lat_acc_mps2")
+    rows = [
+        dict(zip(keys, (c, s, v, f, a), strict=True)) | {"relative_error": e}
+        for s in grid.AMPLITUDE_SURFACES
+        for v in grid.AMPLITUDE_SPEEDS_KPH
+        for f in grid.AMPLITUDE_FREQUENCIES_HZ
+        for a in grid.AMPLITUDE_LAT_ACC_MPS2
+        for c, e in errors.items()
+    ]
+    text = grid.markdown([], [], rows)
+    cell = "+3.1✗ / -4.9 / n/a"  # 3.1 % misses 3 %, −4.9 % meets 5 %, no truth is a miss
+    n_rows = (
+        len(grid.AMPLITUDE_SURFACES)
+        * len(grid.AMPLITUDE_SPEEDS_KPH)
+        * len(grid.AMPLITUDE_FREQUENCIES_HZ)
+    )
+    amplitude = text[text.index("### the weave's amplitude") :]
+    lines = [ln for ln in amplitude.splitlines() if ln.startswith(("| dry |", "| snow |"))]
+    assert len(lines) == n_rows
+    assert all(ln.count(cell) == len(grid.AMPLITUDE_LAT_ACC_MPS2) for ln in lines)
+    per = n_rows * len(errors)
+    assert f"{n_rows} of {per} at 1.5 m/s²" in text

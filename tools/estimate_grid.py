@@ -3,7 +3,7 @@
 Usage::
 
     PYTHONPATH=. nice python tools/estimate_grid.py [--duration-s 30] [--json grid.json] \
-        [--markdown table.md] [--no-highway]
+        [--markdown table.md] [--no-highway] [--amplitude]
 
 Runs ``sbw-eval estimate``'s study (:func:`sbw_eval.studies.road_estimate.run_estimate`,
 batched through :func:`sbw_eval.stack.simulate.simulate_batch`: the same runs, one kernel
@@ -14,7 +14,9 @@ model-based driver, cruise set to 110 km/h) per controller, surface and driver: 
 keeping, and the weave of the catalogue's ``highway_surface`` (0.15 rad) at each of
 :data:`HIGHWAY_WEAVES_HZ`.  Prints the Markdown tables (end-of-run relative error, and
 whether it meets the target: 3 % proposed, 5 % baselines) and writes the JSON rows if
-asked.
+asked.  ``--amplitude`` adds the gentler weaves: :data:`AMPLITUDE_LAT_ACC_MPS2` ×
+:data:`AMPLITUDE_SPEEDS_KPH` × :data:`AMPLITUDE_FREQUENCIES_HZ` ×
+:data:`AMPLITUDE_SURFACES` × the three controllers (144 runs of 30 s).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import Any
 from sbw_eval.stack.simulate import simulate_batch
 from sbw_eval.studies.road_estimate import (
     ESTIMATE_CONTROLLERS,
+    REFERENCE_LAT_ACC_MPS2,
     EstimateResult,
     _with_truth_window,
     relative_error,
@@ -50,27 +53,58 @@ HIGHWAY_WEAVE_AMPLITUDE_RAD = 0.15
 """The model-based driver's weave on the highway [rad]: the catalogue's ``highway_surface``."""
 HIGHWAY_WEAVES_HZ = (0.0, 0.3, 0.5, 1.0)
 """The model-based driver's weave frequencies on the highway [Hz]; 0 is lane keeping."""
+AMPLITUDE_LAT_ACC_MPS2 = (REFERENCE_LAT_ACC_MPS2, 1.5, 0.9, 0.6)
+"""Lateral accelerations the amplitude table's weaves are sized for [m/s²]."""
+AMPLITUDE_SPEEDS_KPH = (35.0, 80.0, 110.0)
+"""Speeds of the amplitude table [km/h]."""
+AMPLITUDE_FREQUENCIES_HZ = (0.3, 1.0)
+"""Weave frequencies of the amplitude table [Hz]."""
+AMPLITUDE_SURFACES = ("dry", "snow")
+"""Surfaces of the amplitude table."""
 
 
-def weave_rows(duration_s: float) -> list[dict[str, Any]]:
-    """One row per controller × surface × frequency × speed."""
+def _study_rows(
+    surfaces: tuple[str, ...], cases: list[tuple[float, float, float]], duration_s: float
+) -> list[dict[str, Any]]:
+    """``estimate``'s result per controller × surface × case.
+
+    A case is (weave [Hz], speed [km/h], lateral acceleration [m/s²]); one batched
+    kernel call per controller and surface.
+    """
     rows = []
     for controller in ESTIMATE_CONTROLLERS:
         cfg = study_config(controller)
-        for surface in SURFACES:
+        for surface in surfaces:
             mu = surface_mu(surface)
-            cases = [(f, v) for f in FREQUENCIES_HZ for v in SPEEDS_KPH]
             runs = simulate_batch(
-                [cfg] * len(cases), [weave_inputs(v, mu, duration_s, f) for f, v in cases]
+                [cfg] * len(cases), [weave_inputs(v, mu, duration_s, f, a) for f, v, a in cases]
             )
-            for (f, v), df in zip(cases, runs, strict=True):
-                res = EstimateResult(
-                    surface, v, _with_truth_window(df, f), controller=controller,
-                    rho_floor=cfg.update.rho_floor,
-                ).to_dict()  # fmt: skip
-                rows.append({"weave_hz": f, **res})
+            for (f, v, a), df in zip(cases, runs, strict=True):
+                rows.append(
+                    EstimateResult(
+                        surface, v, _with_truth_window(df, f), controller=controller,
+                        rho_floor=cfg.update.rho_floor, weave_hz=f, weave_lat_acc_mps2=a,
+                    ).to_dict()
+                )  # fmt: skip
             print(f"# {controller} {surface}: done", file=sys.stderr, flush=True)
     return rows
+
+
+def weave_rows(duration_s: float) -> list[dict[str, Any]]:
+    """One row per controller × surface × frequency × speed, the 0.3 g weave."""
+    cases = [(f, v, REFERENCE_LAT_ACC_MPS2) for f in FREQUENCIES_HZ for v in SPEEDS_KPH]
+    return _study_rows(SURFACES, cases, duration_s)
+
+
+def amplitude_rows(duration_s: float) -> list[dict[str, Any]]:
+    """One row per controller × surface × speed × frequency × lateral acceleration."""
+    cases = [
+        (f, v, a)
+        for v in AMPLITUDE_SPEEDS_KPH
+        for f in AMPLITUDE_FREQUENCIES_HZ
+        for a in AMPLITUDE_LAT_ACC_MPS2
+    ]
+    return _study_rows(AMPLITUDE_SURFACES, cases, duration_s)
 
 
 def highway_rows(duration_s: float) -> list[dict[str, Any]]:
@@ -207,9 +241,49 @@ def _highway_table(highway: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def markdown(rows: list[dict[str, Any]], highway: list[dict[str, Any]]) -> str:
-    """The weave tables, then the highway's if there are highway rows."""
+def _amplitude_table(rows: list[dict[str, Any]]) -> list[str]:
+    """Gentler weaves: rows surface × speed × frequency, columns lateral acceleration."""
+    heads = " | ".join(f"{a:.3g} m/s²" for a in AMPLITUDE_LAT_ACC_MPS2)
+    out = [
+        "### the weave's amplitude (proposed / rack-force / position-error)\n",
+        f"| surface | speed | weave | {heads} |",
+        "|---|---|---|" + "---|" * len(AMPLITUDE_LAT_ACC_MPS2),
+    ]
+    for surface in AMPLITUDE_SURFACES:
+        for v in AMPLITUDE_SPEEDS_KPH:
+            for f in AMPLITUDE_FREQUENCIES_HZ:
+                here = _matching(rows, surface=surface, speed_kph=v, weave_hz=f)
+                cells = [
+                    " / ".join(
+                        _cell(r).replace(" ✗", "✗")
+                        for c in ESTIMATE_CONTROLLERS
+                        for r in _matching(here, controller=c, weave_lat_acc_mps2=a)
+                    )
+                    for a in AMPLITUDE_LAT_ACC_MPS2
+                ]
+                out.append(f"| {surface} | {v:g} km/h | {f:g} Hz | " + " | ".join(cells) + " |")
+    counts = []
+    for a in AMPLITUDE_LAT_ACC_MPS2:
+        mine = _matching(rows, weave_lat_acc_mps2=a)
+        good = sum(
+            1
+            for r in mine
+            if r["relative_error"] is not None
+            and abs(r["relative_error"]) <= TARGET[r["controller"]]
+        )
+        counts.append(f"{good} of {len(mine)} at {a:.3g} m/s²")
+    out.append("\nWithin target: " + ", ".join(counts) + ".\n")
+    return out
+
+
+def markdown(
+    rows: list[dict[str, Any]],
+    highway: list[dict[str, Any]],
+    amplitude: list[dict[str, Any]] | None = None,
+) -> str:
+    """The weave tables, then the highway's and the amplitude's where there are rows."""
     out = _weave_tables(rows) + (_highway_table(highway) if highway else [])
+    out += _amplitude_table(amplitude) if amplitude else []
     out.append("\nCells: end-of-run relative error [%]; ✗ misses the target.")
     return "\n".join(out) + "\n"
 
@@ -220,17 +294,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", help="write the rows here")
     parser.add_argument("--markdown", help="write the tables here")
     parser.add_argument("--no-highway", action="store_true")
+    parser.add_argument("--amplitude", action="store_true", help="add the gentler weaves")
     args = parser.parse_args(argv)
     rows = weave_rows(args.duration_s)
     highway = [] if args.no_highway else highway_rows(args.duration_s)
-    text = markdown(rows, highway)
+    amplitude = amplitude_rows(args.duration_s) if args.amplitude else []
+    text = markdown(rows, highway, amplitude)
     sys.stdout.write(text)
     if args.markdown:
         with open(args.markdown, "w", encoding="utf-8") as fh:
             fh.write(text)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump({"weave": rows, "highway": highway}, fh, indent=1, allow_nan=False)
+            json.dump(
+                {"weave": rows, "highway": highway, "amplitude": amplitude},
+                fh, indent=1, allow_nan=False,
+            )  # fmt: skip
     return 0
 
 
