@@ -450,6 +450,21 @@ class EstimatorParams:
             return 0.0
         return float(align_pole(iir_gamma, update_period_s, self.sample_time_s))
 
+    def rack_sensor_terms(self, sensor: SensorParams) -> tuple[float, float]:
+        """The stick band [rad/s] (4.12s) and the lag-alignment pole [-] (4.12l) of a rack sensor.
+
+        :meth:`stick_band` and :meth:`align_pole` for the sensor's IIR ``γ``,
+        resolution and update period (its ``sample_time_s``); the kernel's
+        ``rack_sensor_terms`` computes the same from its configuration.
+        """
+        g, period = sensor.iir_gamma, sensor.sample_time_s
+        return (
+            self.stick_band(
+                iir_gamma=g, resolution_rad=sensor.resolution_rad, update_period_s=period
+            ),
+            self.align_pole(iir_gamma=g, update_period_s=period),
+        )
+
     def excitation_pole(self) -> float:
         """Pole ``exp(−T/τ)`` of the excitation measure's exponential window [-]."""
         return float(np.exp(-self.sample_time_s / self.excitation_time_constant_s))
@@ -1271,16 +1286,9 @@ class RoadEstimator:
         self._exc_pole = p.excitation_pole()
         self._band_left = 0.0  # samples the band gate still holds (U.8)
         sen = self.sensor
-        if sen is None:
-            self._stick, self._align_pole = p.stick_band_rad_s, 0.0
-        else:
-            self._stick = p.stick_band(
-                iir_gamma=sen.iir_gamma, resolution_rad=sen.resolution_rad,
-                update_period_s=sen.sample_time_s,
-            )  # fmt: skip
-            self._align_pole = p.align_pole(
-                iir_gamma=sen.iir_gamma, update_period_s=sen.sample_time_s
-            )
+        self._stick, self._align_pole = (
+            (p.stick_band_rad_s, 0.0) if sen is None else p.rack_sensor_terms(sen)
+        )
         self._align: FloatArray | None = None  # (4.12l) starts on the first sample
 
     @property
@@ -1642,12 +1650,8 @@ def _offline_numba(
     Returns what :func:`_offline_filterpy` does, equal to round-off.
     """
     theta_d = dynamic_steer_series(angle, speed, model.dynamics_array(), p.sample_time_s)
-    pole = p.align_pole(iir_gamma=sensor.iir_gamma, update_period_s=sensor.sample_time_s)
+    band, pole = p.rack_sensor_terms(sensor)
     torque_a, theta_a = align_series(torque, theta_d, pole)  # (4.12l)
-    band = p.stick_band(
-        iir_gamma=sensor.iir_gamma, resolution_rad=sensor.resolution_rad,
-        update_period_s=sensor.sample_time_s,
-    )  # fmt: skip
     hs, ys, updated, kbar = regression_rows(
         torque_a,
         theta_a,

@@ -28,7 +28,7 @@ from sbw_eval.stack.estimator import (
     stick_band_of,
 )
 from sbw_eval.stack.lateral_load import LateralLoadModel, dynamic_steer_series
-from sbw_eval.stack.sensors import DEG, fd_velocity, iir_lowpass
+from sbw_eval.stack.sensors import DEG, SensorParams, fd_velocity, iir_lowpass
 from sbw_eval.stack.truth import DEFAULT_MIN_EXCITATION_RAD
 
 MODEL = LateralLoadModel.from_vehicle()
@@ -303,6 +303,16 @@ def test_stick_band_is_one_quantum_step_of_the_filtered_velocity():
     assert p.stick_band(iir_gamma=0.85, resolution_rad=1e-6, update_period_s=1e-3) == 0.01
     off = replace(p, stick_band_quanta=0.0)
     assert off.stick_band(iir_gamma=0.5, resolution_rad=1.0, update_period_s=1e-3) == 0.01
+
+
+def test_rack_sensor_terms_are_the_sensors_stick_band_and_alignment_pole():
+    sensor = SensorParams(resolution_rad=np.deg2rad(0.02), sample_time_s=4e-3, iir_gamma=0.85)
+    p = EstimatorParams()
+    stick, pole = p.rack_sensor_terms(sensor)
+    assert stick == pytest.approx(0.01309, abs=1e-5)  # one step spread over 4 ms (4.12s)
+    tau = 4e-3 * 0.85 / 0.15  # the IIR's group delay (4.12l)
+    assert pole == pytest.approx(tau / (tau + p.sample_time_s), rel=1e-12)
+    assert replace(p, align_lag=False).rack_sensor_terms(sensor) == (stick, 0.0)
 
 
 @pytest.mark.parametrize(
