@@ -27,6 +27,8 @@ import math
 import sys
 from typing import Any
 
+import numpy as np
+
 from sbw_eval.stack.simulate import simulate_batch
 from sbw_eval.studies.road_estimate import (
     ESTIMATE_CONTROLLERS,
@@ -113,8 +115,6 @@ def highway_rows(duration_s: float) -> list[dict[str, Any]]:
     The row's ``speed_kph`` is the cruise set speed; ``mean_speed_kph`` and
     ``end_speed_kph`` are what the ego drove (it follows the traffic ahead).
     """
-    import numpy as np
-
     from drivers.base import to_action
     from drivers.catalogue import make_driver
     from envs.highway import SbwHighwayEnv
@@ -169,11 +169,12 @@ def highway_rows(duration_s: float) -> list[dict[str, Any]]:
     return rows
 
 
-def _cell(row: dict[str, Any]) -> str:
+def _cell(row: dict[str, Any], miss: str = " ✗") -> str:
+    """The row's error [%], ``miss`` appended where it misses the target; n/a without one."""
     err = row["relative_error"]
     if err is None:
         return "n/a"
-    mark = "" if abs(err) <= TARGET[row["controller"]] else " ✗"
+    mark = "" if abs(err) <= TARGET[row["controller"]] else miss
     return f"{100 * err:+.1f}{mark}"
 
 
@@ -255,7 +256,7 @@ def _amplitude_table(rows: list[dict[str, Any]]) -> list[str]:
                 here = _matching(rows, surface=surface, speed_kph=v, weave_hz=f)
                 cells = [
                     " / ".join(
-                        _cell(r).replace(" ✗", "✗")
+                        _cell(r, miss="✗")
                         for c in ESTIMATE_CONTROLLERS
                         for r in _matching(here, controller=c, weave_lat_acc_mps2=a)
                     )

@@ -71,7 +71,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         console().print(
             table(
                 f"Road estimate: {args.weave_frequency_hz:g} Hz weave sized for "
-                f"{args.weave_lat_acc_mps2 / 9.81:.2g} g on dry",
+                f"{args.weave_lat_acc_mps2:.3g} m/s² on dry",
                 [result],
                 cols,
             )

@@ -64,8 +64,11 @@ def test_weave_amplitude_is_linear_in_the_lateral_acceleration() -> None:
 def test_a_gentler_weave_is_reported_as_run() -> None:
     d = run_estimate("dry", 80.0, duration_s=12.0, lat_acc_mps2=1.0).to_dict()
     assert d["weave_lat_acc_mps2"] == 1.0 and d["weave_hz"] == 0.3
-    # the linear range: a third of the reference weave's peak lateral acceleration, give or take
-    assert 0.6 <= d["max_lateral_acc_mps2"] <= 1.6
+    ref = run_estimate("dry", 80.0, duration_s=12.0).to_dict()
+    # near the linear range the peak lateral acceleration scales with the amplitude:
+    # 0.829 / 2.549 m/s² measured, against the amplitudes' 1 / 2.943
+    ratio = d["max_lateral_acc_mps2"] / ref["max_lateral_acc_mps2"]
+    assert ratio == pytest.approx(1.0 / REFERENCE_LAT_ACC_MPS2, rel=0.1)
 
 
 @pytest.mark.slow
