@@ -2,7 +2,7 @@
 #   make demo   creates .venv, installs the project and runs the main job
 #   make test   creates .venv, installs the project and runs lint, the format check, types, tests
 #               and the docs build
-#   make test-fast  the tests not marked slow (1,514 of 2,004), and nothing else (no ruff, no mypy,
+#   make test-fast  the tests not marked slow (1,515 of 2,005), and nothing else (no ruff, no mypy,
 #               no docs build), in FAST_WORKERS processes (pytest-xdist; default 2, FAST_WORKERS=0
 #               runs them in this process); figures from a fresh clone in docs/testing.md
 #   make format rewrites the tree with ruff format (make test checks it: ruff format --check)
